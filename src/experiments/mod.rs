@@ -1,0 +1,145 @@
+//! Suites that run the algorithms side by side: one entry point per algorithm name, JSON
+//! reports, and the benchmarks behind `pachs bench`.
+
+pub mod threads;
+
+use crate::domain::MotionPrimitives;
+use crate::policy::ProposerHandle;
+use crate::search::beam::{BeamConfig, BeamSearch};
+use crate::search::epase::{Epase, EpaseConfig};
+use crate::search::pachs::{Pachs, PachsConfig};
+use crate::search::rollout::{ParallelRollout, ParallelRolloutConfig, SingleRollout, SingleRolloutConfig};
+use crate::search::{Budget, SearchError, SearchReport};
+use serde::{Deserialize, Serialize};
+use serde_json::json;
+
+/// The algorithms, by their CLI names.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Algorithm {
+    /// PACHS (actor proposes, critic ranks, parallel edge search).
+    Pachs,
+    /// ePA*SE with motion primitives and the hand-made heuristic.
+    Epase,
+    /// The actor's mean action, step by step.
+    SingleRollout,
+    /// Sampled rollouts in parallel, with restarts.
+    ParallelRollout,
+    /// Beam search ranked by Q.
+    Beam,
+}
+
+impl Algorithm {
+    /// Every algorithm, in a fixed order.
+    pub const ALL: [Algorithm; 5] = [Algorithm::Pachs, Algorithm::Epase, Algorithm::SingleRollout, Algorithm::ParallelRollout, Algorithm::Beam];
+
+    /// The CLI name.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Algorithm::Pachs => "pachs",
+            Algorithm::Epase => "epase",
+            Algorithm::SingleRollout => "single-rollout",
+            Algorithm::ParallelRollout => "parallel-rollout",
+            Algorithm::Beam => "beam",
+        }
+    }
+}
+
+impl std::str::FromStr for Algorithm {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        Algorithm::ALL
+            .into_iter()
+            .find(|a| a.name() == s)
+            .ok_or_else(|| format!("unknown algorithm `{s}` (expected one of: pachs, epase, single-rollout, parallel-rollout, beam)"))
+    }
+}
+
+/// The parameters of every algorithm in one place (what `pachs plan` takes as flags).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct AlgoParams {
+    /// Worker threads.
+    pub threads: usize,
+    /// Actions per expansion (PACHS), samples per beam state (beam).
+    pub k: usize,
+    /// Heuristic weight (PACHS, ePA*SE).
+    pub w: f64,
+    /// Seed of every sampling.
+    pub seed: u64,
+    /// Whether the mean action is always among the K (PACHS, beam).
+    pub include_mean: bool,
+    /// Beam width.
+    pub beam_width: usize,
+    /// Horizon of rollouts and beam layers.
+    pub horizon: usize,
+    /// Most rollouts of the parallel-rollout baseline (`None`: until the budget ends).
+    pub max_rollouts: Option<u64>,
+}
+
+impl Default for AlgoParams {
+    fn default() -> Self {
+        let p = PachsConfig::default();
+        AlgoParams { threads: p.threads, k: p.k, w: p.w, seed: p.seed, include_mean: p.include_mean, beam_width: 8, horizon: 200, max_rollouts: Some(64) }
+    }
+}
+
+/// Runs `algo` on `domain`.
+pub fn run_algorithm<D: MotionPrimitives>(algo: Algorithm, params: &AlgoParams, domain: &D, proposer: &dyn ProposerHandle, budget: &Budget) -> Result<SearchReport<D::State>, SearchError> {
+    let p = params;
+    match algo {
+        Algorithm::Pachs => Pachs::new(PachsConfig { threads: p.threads, k: p.k, w: p.w, seed: p.seed, include_mean: p.include_mean })?.plan(domain, proposer, budget),
+        Algorithm::Epase => Epase::new(EpaseConfig { threads: p.threads, w: p.w })?.plan(domain, budget),
+        Algorithm::SingleRollout => SingleRollout::new(SingleRolloutConfig { horizon: p.horizon })?.plan(domain, proposer, budget),
+        Algorithm::ParallelRollout => ParallelRollout::new(ParallelRolloutConfig { threads: p.threads, horizon: p.horizon, max_rollouts: p.max_rollouts, seed: p.seed })?.plan(domain, proposer, budget),
+        Algorithm::Beam => BeamSearch::new(BeamConfig { width: p.beam_width, k: p.k, horizon: p.horizon, threads: p.threads, seed: p.seed, include_mean: p.include_mean, g_weight: 0.0 })?.plan(domain, proposer, budget),
+    }
+}
+
+/// The JSON object `pachs plan --json` prints for one search.
+pub fn report_json<D: crate::domain::Domain>(domain: &D, report: &SearchReport<D::State>) -> serde_json::Value {
+    let plan = report.outcome.plan();
+    let s = &report.stats;
+    json!({
+        "domain": domain.name(),
+        "algorithm": s.algorithm,
+        "status": report.outcome.status().as_str(),
+        "solved": report.outcome.is_solved(),
+        "cost": plan.cost(),
+        "steps": plan.steps(),
+        "final_distance_to_goal": domain.distance_to_goal(plan.last()),
+        "planning_time_s": s.wall_time_s,
+        "expansions": s.expansions,
+        "edges_evaluated": s.edges_evaluated,
+        "edges_per_expansion": s.edges_per_expansion(),
+        "threads": s.threads,
+        "start": domain.state_to_vec(&domain.start()),
+        "goal": domain.goal(),
+        "plan": {
+            "states": plan.states.iter().map(|x| domain.state_to_vec(x)).collect::<Vec<_>>(),
+            "actions": plan.actions,
+            "costs": plan.costs,
+        },
+        "stats": s,
+    })
+}
+
+/// A short human summary of one search.
+pub fn report_summary<D: crate::domain::Domain>(domain: &D, report: &SearchReport<D::State>) -> String {
+    let plan = report.outcome.plan();
+    let s = &report.stats;
+    format!(
+        "{} on {}: {} — cost {:.3} in {} steps (distance to goal {:.3}); {} expansions, {} edges evaluated ({:.2}/expansion), {} threads, {:.3} s",
+        s.algorithm,
+        domain.name(),
+        report.outcome.status().as_str(),
+        plan.cost(),
+        plan.steps(),
+        domain.distance_to_goal(plan.last()),
+        s.expansions,
+        s.edges_evaluated,
+        s.edges_per_expansion(),
+        s.threads,
+        s.wall_time_s
+    )
+}

@@ -1,0 +1,45 @@
+//! # pachs — Parallel Actor-Critic Heuristic Search
+//!
+//! Most actor-critic models are deployed as one-step predictors and their critic is thrown
+//! away. PACHS keeps both: the actor proposes a batch of actions for a state, the critic's
+//! `Q(s, a)` (trained on negated costs, so a cost-to-go) ranks them, and a parallel best-first
+//! search over edges decides which state-action pair to simulate next, with priority
+//! `f = g(s) + w * Q(s, a)`. Edge evaluation (physics, collision checks) runs with no lock held
+//! on many threads.
+//!
+//! The crate is layered (see `DESIGN.md`): [`domain`] (what a state is, how an edge is
+//! evaluated), [`policy`] (where actions and cost-to-go estimates come from), [`search`] (the
+//! algorithms, which know only the [`domain::Domain`] and [`policy::ProposerHandle`] traits).
+//!
+//! ## Example
+//!
+//! Plan on the toy domain (a point among discs) with its hand-made proposer:
+//!
+//! ```
+//! use pachs::domain::toy::{ToyConfig, ToyDomain, ToyProposer};
+//! use pachs::policy::Locked;
+//! use pachs::search::{pachs::{Pachs, PachsConfig}, verify_plan, Budget};
+//!
+//! let domain = ToyDomain::new(ToyConfig::wall_with_gap())?;
+//! let proposer = Locked::new(ToyProposer::for_domain(&domain));
+//! let planner = Pachs::new(PachsConfig { threads: 2, k: 8, w: 2.0, seed: 7, include_mean: true })?;
+//! let report = planner.plan(&domain, &proposer, &Budget::edges(20_000))?;
+//!
+//! assert!(report.outcome.is_solved());
+//! let plan = report.outcome.plan();
+//! // Solved plans were already replayed through the domain; replaying again gives the cost.
+//! assert!((verify_plan(&domain, plan)? - plan.cost()).abs() < 1e-9);
+//! println!("cost {:.2} in {} steps, {} edges evaluated", plan.cost(), plan.steps(), report.stats.edges_evaluated);
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
+
+#![warn(missing_docs)]
+
+pub mod domain;
+pub mod experiments;
+pub mod policy;
+pub mod search;
+
+pub use domain::{Domain, MotionPrimitives, StateKey, Transition};
+pub use policy::{Proposer, ProposerHandle};
+pub use search::{Budget, Cancel, Outcome, Plan, SearchError, SearchReport, Stats, Status};

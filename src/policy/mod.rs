@@ -1,0 +1,226 @@
+//! The proposer side: where actions and heuristics come from.
+//!
+//! A [`Proposer`] turns a batch of observations into `K` actions per observation plus a
+//! cost-to-go estimate `Q(s, a)` for each (lower is better: a critic trained on negated costs,
+//! already converted to a cost by the model card's sign convention). It also scores given
+//! actions ([`Proposer::q_values`]), which beam search and model inspection use.
+//!
+//! Proposers are `Send` but need not be `Sync` (Burn modules are not). The search reaches one
+//! through a [`ProposerHandle`], which is `Sync`: [`Locked`] is the simplest handle (a mutex
+//! around the proposer); the batching dispatcher is the fast one.
+//!
+//! Sampling is seeded per observation ([`ProposeRequest::seeds`]), so the proposals for a state
+//! do not depend on which thread asked or how requests were batched.
+
+use std::sync::Mutex;
+
+/// Why a proposer could not answer.
+#[derive(Debug, thiserror::Error, Clone, PartialEq)]
+pub enum PolicyError {
+    /// The request or the answer has the wrong shape.
+    #[error("shape mismatch: {0}")]
+    Shape(String),
+    /// The backend failed (device lost, out of memory, ...).
+    #[error("backend error: {0}")]
+    Backend(String),
+    /// The proposer panicked or its thread is gone.
+    #[error("proposer unavailable: {0}")]
+    Unavailable(String),
+}
+
+/// A batch request: `batch` observations of `obs_dim` values each, row-major.
+#[derive(Clone, Debug)]
+pub struct ProposeRequest<'a> {
+    /// Observations, `batch * obs_dim` values.
+    pub observations: &'a [f32],
+    /// Number of observations.
+    pub batch: usize,
+    /// Actions wanted per observation (at least 1).
+    pub k: usize,
+    /// Whether the first of the `k` actions is the policy's mean (greedy) action.
+    pub include_mean: bool,
+    /// One sampling seed per observation (`batch` values).
+    pub seeds: &'a [u64],
+}
+
+/// The answer to a [`ProposeRequest`].
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Proposals {
+    /// Number of observations answered.
+    pub batch: usize,
+    /// Actions per observation.
+    pub k: usize,
+    /// Action dimension.
+    pub action_dim: usize,
+    /// Actions, `[batch][k][action_dim]` row-major.
+    pub actions: Vec<f32>,
+    /// Cost-to-go estimates `Q(s, a)`, `[batch][k]` row-major.
+    pub q: Vec<f32>,
+}
+
+impl Proposals {
+    /// The `j`-th action for observation `i`.
+    pub fn action(&self, i: usize, j: usize) -> &[f32] {
+        let start = (i * self.k + j) * self.action_dim;
+        &self.actions[start..start + self.action_dim]
+    }
+
+    /// The cost-to-go of the `j`-th action for observation `i`.
+    pub fn q(&self, i: usize, j: usize) -> f32 {
+        self.q[i * self.k + j]
+    }
+
+    /// Checks that the buffers match the declared shape.
+    pub fn check_shape(&self, batch: usize, k: usize, action_dim: usize) -> Result<(), PolicyError> {
+        if self.batch != batch || self.k != k || self.action_dim != action_dim {
+            return Err(PolicyError::Shape(format!(
+                "asked for batch {batch} x k {k} x action {action_dim}, got {} x {} x {}",
+                self.batch, self.k, self.action_dim
+            )));
+        }
+        if self.actions.len() != batch * k * action_dim || self.q.len() != batch * k {
+            return Err(PolicyError::Shape(format!(
+                "buffers hold {} actions values and {} Q values, expected {} and {}",
+                self.actions.len(),
+                self.q.len(),
+                batch * k * action_dim,
+                batch * k
+            )));
+        }
+        Ok(())
+    }
+}
+
+fn check_request(req: &ProposeRequest<'_>, obs_dim: usize) -> Result<(), PolicyError> {
+    if req.k == 0 {
+        return Err(PolicyError::Shape("k must be at least 1".into()));
+    }
+    if req.observations.len() != req.batch * obs_dim {
+        return Err(PolicyError::Shape(format!(
+            "{} observation values for batch {} of dimension {obs_dim}",
+            req.observations.len(),
+            req.batch
+        )));
+    }
+    if req.seeds.len() != req.batch {
+        return Err(PolicyError::Shape(format!(
+            "{} seeds for batch {}",
+            req.seeds.len(),
+            req.batch
+        )));
+    }
+    Ok(())
+}
+
+/// Actions and cost-to-go estimates from observations. See the module docs.
+pub trait Proposer: Send {
+    /// A short name for reports.
+    fn name(&self) -> &str;
+    /// Observation length this proposer expects.
+    fn observation_dim(&self) -> usize;
+    /// Dimension of the actions it produces.
+    fn action_dim(&self) -> usize;
+    /// `K` actions and their `Q` per observation.
+    fn propose(&mut self, req: &ProposeRequest<'_>) -> Result<Proposals, PolicyError>;
+    /// `Q(s, a)` for given actions: `n` actions per observation, `actions` is
+    /// `[batch][n][action_dim]`; the answer is `[batch][n]`.
+    fn q_values(
+        &mut self,
+        observations: &[f32],
+        batch: usize,
+        actions: &[f32],
+        n: usize,
+    ) -> Result<Vec<f32>, PolicyError>;
+}
+
+/// A shareable way to reach a proposer from many search threads.
+pub trait ProposerHandle: Send + Sync {
+    /// A short name for reports.
+    fn name(&self) -> String;
+    /// Observation length the proposer expects.
+    fn observation_dim(&self) -> usize;
+    /// Dimension of the actions it produces.
+    fn action_dim(&self) -> usize;
+    /// See [`Proposer::propose`]. The answer's shape is checked.
+    fn propose(&self, req: &ProposeRequest<'_>) -> Result<Proposals, PolicyError>;
+    /// See [`Proposer::q_values`]. The answer's length is checked.
+    fn q_values(
+        &self,
+        observations: &[f32],
+        batch: usize,
+        actions: &[f32],
+        n: usize,
+    ) -> Result<Vec<f32>, PolicyError>;
+}
+
+/// The simplest [`ProposerHandle`]: a mutex around one proposer. Every call is serialised;
+/// fine for cheap hand-made proposers, while networks go through the batching dispatcher.
+pub struct Locked<P: Proposer> {
+    inner: Mutex<P>,
+    name: String,
+    obs_dim: usize,
+    act_dim: usize,
+}
+
+impl<P: Proposer> Locked<P> {
+    /// Wraps `proposer`.
+    pub fn new(proposer: P) -> Self {
+        let name = proposer.name().to_string();
+        let obs_dim = proposer.observation_dim();
+        let act_dim = proposer.action_dim();
+        Locked { inner: Mutex::new(proposer), name, obs_dim, act_dim }
+    }
+
+    /// Unwraps the proposer.
+    pub fn into_inner(self) -> P {
+        self.inner.into_inner().unwrap_or_else(|p| p.into_inner())
+    }
+
+    fn with<R>(&self, f: impl FnOnce(&mut P) -> Result<R, PolicyError>) -> Result<R, PolicyError> {
+        // A panic inside a proposer poisons the mutex; the proposer's own state is then
+        // suspect, so refuse further calls instead of continuing with it.
+        let mut guard = self
+            .inner
+            .lock()
+            .map_err(|_| PolicyError::Unavailable("an earlier call panicked".into()))?;
+        f(&mut guard)
+    }
+}
+
+impl<P: Proposer> ProposerHandle for Locked<P> {
+    fn name(&self) -> String {
+        self.name.clone()
+    }
+    fn observation_dim(&self) -> usize {
+        self.obs_dim
+    }
+    fn action_dim(&self) -> usize {
+        self.act_dim
+    }
+    fn propose(&self, req: &ProposeRequest<'_>) -> Result<Proposals, PolicyError> {
+        check_request(req, self.obs_dim)?;
+        let out = self.with(|p| p.propose(req))?;
+        out.check_shape(req.batch, req.k, self.act_dim)?;
+        Ok(out)
+    }
+    fn q_values(
+        &self,
+        observations: &[f32],
+        batch: usize,
+        actions: &[f32],
+        n: usize,
+    ) -> Result<Vec<f32>, PolicyError> {
+        if observations.len() != batch * self.obs_dim || actions.len() != batch * n * self.act_dim {
+            return Err(PolicyError::Shape(format!(
+                "q_values: {} observation values and {} action values for batch {batch}, n {n}",
+                observations.len(),
+                actions.len()
+            )));
+        }
+        let q = self.with(|p| p.q_values(observations, batch, actions, n))?;
+        if q.len() != batch * n {
+            return Err(PolicyError::Shape(format!("q_values returned {} values, expected {}", q.len(), batch * n)));
+        }
+        Ok(q)
+    }
+}

@@ -1,0 +1,279 @@
+//! The parallel edge-based best-first search shared by PACHS and ePA*SE.
+//!
+//! This is the worker loop of Algorithm 1 of the PACHS paper (and of ePA*SE, which it
+//! generalises). What differs between the two algorithms is only where actions and their
+//! heuristic values come from, which an [`EdgeGenerator`] supplies:
+//!
+//! * PACHS: the actor proposes `K` actions for a state and the critic scores each, so every
+//!   evaluation edge has its own `h = Q(s, a)`; a successor inherits `h = Q - c`.
+//! * ePA*SE: a fixed set of motion primitives, all with the state's hand-made `h(s)`; a
+//!   successor gets `h(s')`.
+//!
+//! The loop, run by `threads` workers (numbers refer to the steps in DESIGN.md):
+//!
+//! 1. lock; pop the best edge; unlock.
+//! 2. expansion edge `(s, dummy)`: mark `s` closed; with no lock held, generate its actions;
+//!    lock; push one evaluation edge per action with `f = g(s) + w * h(s, a)`; unlock.
+//! 3. evaluation edge `(s, a)`: with no lock held, `evaluate(s, a) -> (s', c)` and the goal
+//!    test on `s'`; lock; if `s'` is not closed and `g(s) + c` improves `g(s')`, set g and
+//!    parent and push `(s', dummy)` with `f = g(s') + w * h(s')`; unlock.
+//! 4. stop on goal, on budget (edges, expansions), on time, on cancel, or when OPEN is empty and
+//!    no worker is busy (nothing can ever be pushed again).
+//!
+//! Locks guard OPEN, CLOSED and g only, never an edge evaluation or a proposer call. A panic in
+//! either is caught on its worker, stops the search, and is returned as
+//! [`SearchError::WorkerPanicked`] once every worker has been joined.
+
+use super::open::{EdgeKind, NodeId, OpenList, SearchGraph};
+use super::{panic_message, verify_plan, Budget, Limits, Outcome, SearchError, SearchReport, Stats, Status};
+use crate::domain::Domain;
+use std::panic::{catch_unwind, AssertUnwindSafe};
+use std::sync::{Condvar, Mutex, MutexGuard, PoisonError};
+use std::time::{Duration, Instant};
+
+/// Where the actions of an expansion and their heuristic values come from.
+pub trait EdgeGenerator<D: Domain>: Sync {
+    /// The actions to try from `state` (node `node`, expanded as the `expansion`-th expansion of
+    /// this search), each with its heuristic value `h(s, a)` (finite, non-negative). Non-finite
+    /// proposals must be dropped here and counted in `stats.nan_proposals_dropped`.
+    fn generate(&self, domain: &D, state: &D::State, node: NodeId, stats: &mut Stats) -> Result<Vec<(Vec<f32>, f64)>, SearchError>;
+
+    /// The heuristic of a successor `next`, reached by an edge of heuristic value `edge_h` and
+    /// cost `cost`.
+    fn successor_h(&self, domain: &D, next: &D::State, edge_h: f64, cost: f64) -> f64;
+}
+
+/// Parameters of the engine.
+#[derive(Clone, Debug)]
+pub(crate) struct EngineParams {
+    pub threads: usize,
+    pub w: f64,
+    pub algorithm: &'static str,
+}
+
+enum Stop {
+    Status(Status),
+    Goal(NodeId),
+    Error(SearchError),
+}
+
+struct Shared<S> {
+    open: OpenList,
+    graph: SearchGraph<S>,
+    busy: usize,
+    edges_reserved: u64,
+    expansions_reserved: u64,
+    stop: Option<Stop>,
+}
+
+enum Work<S> {
+    Expand { node: NodeId, state: S, g: f64 },
+    Evaluate { node: NodeId, state: S, g: f64, action: Vec<f32>, h: f64 },
+}
+
+fn lock<'a, T>(m: &'a Mutex<T>, wait: &mut f64) -> MutexGuard<'a, T> {
+    let t0 = Instant::now();
+    // No user code ever runs under this lock, so poisoning can only come from a bug in the
+    // engine itself; the shared state is still consistent at every unlock point.
+    let g = m.lock().unwrap_or_else(PoisonError::into_inner);
+    *wait += t0.elapsed().as_secs_f64();
+    g
+}
+
+/// Runs the edge-based search. Preconditions (checked by the callers): `threads >= 1`, `w`
+/// finite and non-negative, the start state valid.
+pub(crate) fn run<D: Domain, G: EdgeGenerator<D>>(domain: &D, generator: &G, params: &EngineParams, budget: &Budget) -> Result<SearchReport<D::State>, SearchError> {
+    let limits = Limits::new(budget);
+    let start = domain.start();
+    domain.check_start(&start)?;
+    let mut stats = Stats { algorithm: params.algorithm.to_string(), threads: params.threads, ..Stats::default() };
+
+    if domain.is_goal(&start) {
+        stats.wall_time_s = limits.start.elapsed().as_secs_f64();
+        return Ok(SearchReport { outcome: Outcome::Solved(super::Plan::at(start)), stats });
+    }
+
+    let graph = SearchGraph::new(start.clone(), domain.state_key(&start), domain.distance_to_goal(&start));
+    let mut open = OpenList::new();
+    open.push(0.0, 0, EdgeKind::Expansion);
+    let shared = Mutex::new(Shared { open, graph, busy: 0, edges_reserved: 0, expansions_reserved: 0, stop: None });
+    let cv = Condvar::new();
+
+    let worker_stats: Vec<Result<Stats, String>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..params.threads)
+            .map(|_| scope.spawn(|| worker(domain, generator, params, &limits, &shared, &cv)))
+            .collect();
+        handles.into_iter().map(|h| h.join().map_err(|p| panic_message(p.as_ref()))).collect()
+    });
+
+    let mut engine_panic = None;
+    for ws in &worker_stats {
+        match ws {
+            Ok(s) => stats.absorb(s),
+            Err(msg) => engine_panic = Some(msg.clone()),
+        }
+    }
+    let shared = shared.into_inner().unwrap_or_else(PoisonError::into_inner);
+    stats.peak_open = shared.open.peak();
+    stats.wall_time_s = limits.start.elapsed().as_secs_f64();
+    if let Some(msg) = engine_panic {
+        return Err(SearchError::WorkerPanicked(msg));
+    }
+    let outcome = match shared.stop {
+        Some(Stop::Error(e)) => return Err(e),
+        Some(Stop::Goal(id)) => {
+            let plan = shared.graph.path(id);
+            verify_plan(domain, &plan)?;
+            Outcome::Solved(plan)
+        }
+        Some(Stop::Status(st)) => Outcome::new(st, shared.graph.path(shared.graph.best())),
+        None => Outcome::NoSolution(shared.graph.path(shared.graph.best())),
+    };
+    Ok(SearchReport { outcome, stats })
+}
+
+fn set_stop<S>(sh: &mut Shared<S>, stop: Stop, cv: &Condvar) {
+    if sh.stop.is_none() {
+        sh.stop = Some(stop);
+    }
+    cv.notify_all();
+}
+
+fn worker<D: Domain, G: EdgeGenerator<D>>(
+    domain: &D,
+    generator: &G,
+    params: &EngineParams,
+    limits: &Limits,
+    shared: &Mutex<Shared<D::State>>,
+    cv: &Condvar,
+) -> Stats {
+    let mut local = Stats::default();
+    loop {
+        // ---- 1. lock; pop the best edge; unlock --------------------------------------------
+        let mut sh = lock(shared, &mut local.lock_wait_s);
+        let work = loop {
+            if sh.stop.is_some() {
+                break None;
+            }
+            if let Some(st) = limits.external_stop() {
+                set_stop(&mut sh, Stop::Status(st), cv);
+                break None;
+            }
+            let Some(top) = sh.open.peek() else {
+                if sh.busy == 0 {
+                    // OPEN is empty and nobody can push: the reachable space is exhausted.
+                    set_stop(&mut sh, Stop::Status(Status::NoSolution), cv);
+                    break None;
+                }
+                let mut wait = Duration::from_millis(20);
+                if let Some(d) = limits.deadline {
+                    wait = wait.min(d.saturating_duration_since(Instant::now()));
+                }
+                let t0 = Instant::now();
+                sh = cv.wait_timeout(sh, wait).unwrap_or_else(PoisonError::into_inner).0;
+                local.lock_wait_s += t0.elapsed().as_secs_f64();
+                continue;
+            };
+            let node = top.node;
+            match top.kind {
+                EdgeKind::Expansion => {
+                    if sh.graph.node(node).closed {
+                        sh.open.pop(); // stale: the node was expanded through a better edge
+                        continue;
+                    }
+                    if !limits.expansions_left(sh.expansions_reserved) {
+                        set_stop(&mut sh, Stop::Status(Status::BudgetExhausted), cv);
+                        break None;
+                    }
+                    sh.open.pop();
+                    sh.expansions_reserved += 1;
+                    sh.busy += 1;
+                    // CLOSED on expansion: no other worker expands this state again.
+                    let n = sh.graph.node_mut(node);
+                    n.closed = true;
+                    break Some(Work::Expand { node, state: n.state.clone(), g: n.g });
+                }
+                EdgeKind::Evaluation { .. } => {
+                    if !limits.edges_left(sh.edges_reserved) {
+                        set_stop(&mut sh, Stop::Status(Status::BudgetExhausted), cv);
+                        break None;
+                    }
+                    let edge = sh.open.pop().expect("peeked edge is present");
+                    let EdgeKind::Evaluation { action, h } = edge.kind else { unreachable!() };
+                    sh.edges_reserved += 1;
+                    sh.busy += 1;
+                    let n = sh.graph.node(node);
+                    break Some(Work::Evaluate { node, state: n.state.clone(), g: n.g, action, h });
+                }
+            }
+        };
+        drop(sh);
+        let Some(work) = work else { return local };
+
+        match work {
+            // ---- 2. expansion edge: generate actions with no lock held; push them ----------
+            Work::Expand { node, state, g } => {
+                local.expansions += 1;
+                let result = catch_unwind(AssertUnwindSafe(|| generator.generate(domain, &state, node, &mut local)));
+                let mut sh = lock(shared, &mut local.lock_wait_s);
+                sh.busy -= 1;
+                match result {
+                    Ok(Ok(actions)) => {
+                        local.edges_generated += actions.len() as u64;
+                        for (action, h) in actions {
+                            let f = g + params.w * h;
+                            sh.open.push(f, node, EdgeKind::Evaluation { action, h });
+                        }
+                        cv.notify_all();
+                    }
+                    Ok(Err(e)) => set_stop(&mut sh, Stop::Error(e), cv),
+                    Err(p) => set_stop(&mut sh, Stop::Error(SearchError::WorkerPanicked(format!("in action generation: {}", panic_message(p.as_ref())))), cv),
+                }
+                if sh.busy == 0 {
+                    cv.notify_all();
+                }
+            }
+            // ---- 3. evaluation edge: evaluate with no lock held; relax the successor -------
+            Work::Evaluate { node, state, g, action, h } => {
+                let t0 = Instant::now();
+                let result = catch_unwind(AssertUnwindSafe(|| {
+                    let t = domain.evaluate(&state, &action);
+                    if t.valid && t.cost.is_finite() && t.cost >= 0.0 {
+                        let key = domain.state_key(&t.next);
+                        let goal = domain.is_goal(&t.next);
+                        let dist = domain.distance_to_goal(&t.next);
+                        let h_next = generator.successor_h(domain, &t.next, h, t.cost);
+                        Some((t, key, goal, dist, h_next))
+                    } else {
+                        None
+                    }
+                }));
+                local.evaluation_time_s += t0.elapsed().as_secs_f64();
+                local.edges_evaluated += 1;
+                let mut sh = lock(shared, &mut local.lock_wait_s);
+                sh.busy -= 1;
+                match result {
+                    Err(p) => set_stop(&mut sh, Stop::Error(SearchError::WorkerPanicked(format!("in edge evaluation: {}", panic_message(p.as_ref())))), cv),
+                    Ok(None) => local.invalid_edges += 1,
+                    Ok(Some((t, key, goal, dist, h_next))) => {
+                        let g_next = g + t.cost;
+                        if sh.stop.is_none() {
+                            match sh.graph.relax(key, t.next, g_next, node, action, t.cost, dist) {
+                                Some(id) if goal => set_stop(&mut sh, Stop::Goal(id), cv),
+                                Some(id) => {
+                                    let f = g_next + params.w * h_next;
+                                    sh.open.push(if f.is_nan() { f64::INFINITY } else { f }, id, EdgeKind::Expansion);
+                                    cv.notify_all();
+                                }
+                                None => local.duplicate_successors += 1,
+                            }
+                        }
+                    }
+                }
+                if sh.busy == 0 {
+                    cv.notify_all();
+                }
+            }
+        }
+    }
+}

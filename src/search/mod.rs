@@ -1,0 +1,462 @@
+//! The algorithms. They share [`Budget`], [`Outcome`], [`Stats`] and [`Plan`].
+//!
+//! * [`pachs::Pachs`]: PACHS, Algorithm 1 of the paper (actor proposes, critic ranks, parallel
+//!   best-first search over edges).
+//! * [`epase::Epase`]: ePA*SE with motion primitives and a hand-made heuristic.
+//! * [`rollout::SingleRollout`] and [`rollout::ParallelRollout`]: the policy alone.
+//! * [`beam::BeamSearch`]: beam search ranked by Q.
+//!
+//! Every algorithm returns a [`SearchReport`]: an [`Outcome`] that says how it stopped (each
+//! variant carries the best plan found, complete or partial) and the [`Stats`] of the run. A
+//! plan is reported as [`Outcome::Solved`] only after [`verify_plan`] has replayed its edges
+//! through the domain.
+//!
+//! This module knows the [`Domain`] and [`ProposerHandle`] traits only: no network library, no
+//! physics engine.
+
+pub mod beam;
+pub mod engine;
+pub mod epase;
+pub mod open;
+pub mod pachs;
+pub mod rollout;
+
+use crate::domain::{Domain, DomainError};
+use crate::policy::PolicyError;
+use serde::{Deserialize, Serialize};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+/// An external cancel token: clone it, hand a copy to the search, call [`Cancel::cancel`] from
+/// anywhere. Searches poll it between edges.
+#[derive(Clone, Debug, Default)]
+pub struct Cancel(Arc<AtomicBool>);
+
+impl Cancel {
+    /// A fresh, un-cancelled token.
+    pub fn new() -> Self {
+        Cancel::default()
+    }
+    /// Requests cancellation.
+    pub fn cancel(&self) {
+        self.0.store(true, Ordering::SeqCst);
+    }
+    /// Whether cancellation was requested.
+    pub fn is_cancelled(&self) -> bool {
+        self.0.load(Ordering::SeqCst)
+    }
+}
+
+/// Limits on one search. `None` means unlimited. A limit of zero stops the search before it
+/// does any work (with [`Outcome::BudgetExhausted`] or [`Outcome::TimedOut`]).
+#[derive(Clone, Debug, Default)]
+pub struct Budget {
+    /// Most edges evaluated (calls to [`Domain::evaluate`]). Never exceeded.
+    pub max_edges: Option<u64>,
+    /// Most expansions (proposer calls for a state). Never exceeded.
+    pub max_expansions: Option<u64>,
+    /// Wall-time limit, measured from the start of the search call. Checked between edges: an
+    /// edge in flight finishes, so the overshoot is at most one edge evaluation.
+    pub time_limit: Option<Duration>,
+    /// External cancellation.
+    pub cancel: Option<Cancel>,
+}
+
+impl Budget {
+    /// No limits at all.
+    pub fn unlimited() -> Self {
+        Budget::default()
+    }
+    /// At most `n` edge evaluations.
+    pub fn edges(n: u64) -> Self {
+        Budget { max_edges: Some(n), ..Budget::default() }
+    }
+    /// Sets the edge limit.
+    pub fn with_edges(mut self, n: u64) -> Self {
+        self.max_edges = Some(n);
+        self
+    }
+    /// Sets the expansion limit.
+    pub fn with_expansions(mut self, n: u64) -> Self {
+        self.max_expansions = Some(n);
+        self
+    }
+    /// Sets the wall-time limit.
+    pub fn with_time_limit(mut self, t: Duration) -> Self {
+        self.time_limit = Some(t);
+        self
+    }
+    /// Sets the cancel token.
+    pub fn with_cancel(mut self, c: Cancel) -> Self {
+        self.cancel = Some(c);
+        self
+    }
+}
+
+/// How a search stopped, by name (for JSON and summaries).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Status {
+    /// A plan reaching the goal was found and verified.
+    Solved,
+    /// The edge or expansion budget ran out.
+    BudgetExhausted,
+    /// The wall-time limit passed.
+    TimedOut,
+    /// The cancel token was set.
+    Cancelled,
+    /// The search space (or the rollout budget of a policy baseline) was exhausted without a
+    /// solution.
+    NoSolution,
+}
+
+impl Status {
+    /// The snake-case name used in JSON.
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            Status::Solved => "solved",
+            Status::BudgetExhausted => "budget_exhausted",
+            Status::TimedOut => "timed_out",
+            Status::Cancelled => "cancelled",
+            Status::NoSolution => "no_solution",
+        }
+    }
+}
+
+/// A sequence of edges from the start. `states[0]` is the start; `actions[i]` leads from
+/// `states[i]` to `states[i + 1]` at cost `costs[i]`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Plan<S> {
+    /// States visited, start first.
+    pub states: Vec<S>,
+    /// Actions taken (one fewer than states).
+    pub actions: Vec<Vec<f32>>,
+    /// Cost of each edge.
+    pub costs: Vec<f64>,
+}
+
+impl<S> Plan<S> {
+    /// The plan that stays at `start`.
+    pub fn at(start: S) -> Self {
+        Plan { states: vec![start], actions: Vec::new(), costs: Vec::new() }
+    }
+    /// Total cost (sum of edge costs).
+    pub fn cost(&self) -> f64 {
+        self.costs.iter().sum()
+    }
+    /// Number of edges.
+    pub fn steps(&self) -> usize {
+        self.actions.len()
+    }
+    /// The last state.
+    pub fn last(&self) -> &S {
+        self.states.last().expect("a plan always holds its start state")
+    }
+}
+
+/// How a search stopped, with the best plan it found: the solution for [`Outcome::Solved`],
+/// otherwise the partial plan that ends closest to the goal (by [`Domain::distance_to_goal`]).
+#[derive(Clone, Debug, PartialEq)]
+pub enum Outcome<S> {
+    /// Found and verified a plan to the goal.
+    Solved(Plan<S>),
+    /// Ran out of edges or expansions.
+    BudgetExhausted(Plan<S>),
+    /// Ran out of wall time.
+    TimedOut(Plan<S>),
+    /// Was cancelled.
+    Cancelled(Plan<S>),
+    /// Exhausted its search space without a solution.
+    NoSolution(Plan<S>),
+}
+
+impl<S> Outcome<S> {
+    /// Builds the outcome of `status` carrying `plan`.
+    pub fn new(status: Status, plan: Plan<S>) -> Self {
+        match status {
+            Status::Solved => Outcome::Solved(plan),
+            Status::BudgetExhausted => Outcome::BudgetExhausted(plan),
+            Status::TimedOut => Outcome::TimedOut(plan),
+            Status::Cancelled => Outcome::Cancelled(plan),
+            Status::NoSolution => Outcome::NoSolution(plan),
+        }
+    }
+    /// The status without the plan.
+    pub fn status(&self) -> Status {
+        match self {
+            Outcome::Solved(_) => Status::Solved,
+            Outcome::BudgetExhausted(_) => Status::BudgetExhausted,
+            Outcome::TimedOut(_) => Status::TimedOut,
+            Outcome::Cancelled(_) => Status::Cancelled,
+            Outcome::NoSolution(_) => Status::NoSolution,
+        }
+    }
+    /// The plan carried (solution or best partial plan).
+    pub fn plan(&self) -> &Plan<S> {
+        match self {
+            Outcome::Solved(p)
+            | Outcome::BudgetExhausted(p)
+            | Outcome::TimedOut(p)
+            | Outcome::Cancelled(p)
+            | Outcome::NoSolution(p) => p,
+        }
+    }
+    /// Whether the search found a verified solution.
+    pub fn is_solved(&self) -> bool {
+        matches!(self, Outcome::Solved(_))
+    }
+}
+
+/// What a search did. Times are summed over worker threads.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Stats {
+    /// Algorithm name.
+    pub algorithm: String,
+    /// Worker threads used.
+    pub threads: usize,
+    /// States expanded (action generation calls, one per state).
+    pub expansions: u64,
+    /// Edges evaluated (calls to `Domain::evaluate`).
+    pub edges_evaluated: u64,
+    /// Edges generated (pushed to OPEN or otherwise proposed).
+    pub edges_generated: u64,
+    /// Evaluated edges that were invalid (collision, limits).
+    pub invalid_edges: u64,
+    /// Valid edges whose successor was already closed or not improved.
+    pub duplicate_successors: u64,
+    /// Proposals dropped because the proposer returned a non-finite action or Q.
+    pub nan_proposals_dropped: u64,
+    /// Proposer calls made.
+    pub proposer_calls: u64,
+    /// Largest OPEN size seen.
+    pub peak_open: usize,
+    /// Wall time of the whole search, seconds.
+    pub wall_time_s: f64,
+    /// Time spent waiting to acquire the OPEN lock, seconds (summed over threads).
+    pub lock_wait_s: f64,
+    /// Time spent in the proposer, seconds (summed over threads).
+    pub proposer_time_s: f64,
+    /// Time spent in edge evaluation, seconds (summed over threads).
+    pub evaluation_time_s: f64,
+    /// Rollouts started (rollout baselines only).
+    pub rollouts: u64,
+}
+
+impl Stats {
+    /// Edges evaluated per expansion (0 when nothing was expanded).
+    pub fn edges_per_expansion(&self) -> f64 {
+        if self.expansions == 0 {
+            0.0
+        } else {
+            self.edges_evaluated as f64 / self.expansions as f64
+        }
+    }
+    /// Edges evaluated per second of wall time.
+    pub fn edges_per_second(&self) -> f64 {
+        if self.wall_time_s > 0.0 {
+            self.edges_evaluated as f64 / self.wall_time_s
+        } else {
+            0.0
+        }
+    }
+    /// Adds the counters and times of `other` (a worker's local stats) into `self`.
+    pub fn absorb(&mut self, other: &Stats) {
+        self.expansions += other.expansions;
+        self.edges_evaluated += other.edges_evaluated;
+        self.edges_generated += other.edges_generated;
+        self.invalid_edges += other.invalid_edges;
+        self.duplicate_successors += other.duplicate_successors;
+        self.nan_proposals_dropped += other.nan_proposals_dropped;
+        self.proposer_calls += other.proposer_calls;
+        self.peak_open = self.peak_open.max(other.peak_open);
+        self.lock_wait_s += other.lock_wait_s;
+        self.proposer_time_s += other.proposer_time_s;
+        self.evaluation_time_s += other.evaluation_time_s;
+        self.rollouts += other.rollouts;
+    }
+}
+
+/// The result of a search call.
+#[derive(Clone, Debug)]
+pub struct SearchReport<S> {
+    /// How it stopped, with its plan.
+    pub outcome: Outcome<S>,
+    /// What it did.
+    pub stats: Stats,
+}
+
+/// Why a search could not run or had to abort. Stopping on a budget is not an error: it is an
+/// [`Outcome`].
+#[derive(Debug, thiserror::Error, Clone, PartialEq)]
+pub enum SearchError {
+    /// A parameter is out of its range (0 threads, K = 0, negative or NaN w, ...).
+    #[error("invalid parameter `{name}`: {reason}")]
+    InvalidParameter {
+        /// The parameter.
+        name: &'static str,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// The domain rejected the start state or its configuration.
+    #[error(transparent)]
+    Domain(#[from] DomainError),
+    /// The proposer and the domain disagree on observation or action dimension.
+    #[error("proposer/domain mismatch: {0}")]
+    Mismatch(String),
+    /// The proposer failed.
+    #[error("proposer failed: {0}")]
+    Proposer(#[from] PolicyError),
+    /// A worker thread panicked (inside `Domain::evaluate` or the proposer); the search was
+    /// stopped and every other worker joined.
+    #[error("a search worker panicked: {0}")]
+    WorkerPanicked(String),
+    /// A plan failed its replay through the domain (a bug in a domain's purity or in the search).
+    #[error("plan failed replay at step {step}: {reason}")]
+    ReplayMismatch {
+        /// The first edge that disagreed.
+        step: usize,
+        /// How it disagreed.
+        reason: String,
+    },
+}
+
+/// Replays `plan` through `domain.evaluate` from its first state and checks that every edge is
+/// valid, lands in the recorded state's key cell, costs what was recorded (to 1e-9 relative),
+/// and that the replayed final state satisfies the goal test. Returns the replayed cost.
+pub fn verify_plan<D: Domain>(domain: &D, plan: &Plan<D::State>) -> Result<f64, SearchError> {
+    if plan.states.len() != plan.actions.len() + 1 || plan.costs.len() != plan.actions.len() {
+        return Err(SearchError::ReplayMismatch { step: 0, reason: "plan buffers have inconsistent lengths".into() });
+    }
+    let mut state = plan.states[0].clone();
+    let mut total = 0.0;
+    for (i, action) in plan.actions.iter().enumerate() {
+        let t = domain.evaluate(&state, action);
+        if !t.valid {
+            return Err(SearchError::ReplayMismatch { step: i, reason: "edge is invalid on replay".into() });
+        }
+        if domain.state_key(&t.next) != domain.state_key(&plan.states[i + 1]) {
+            return Err(SearchError::ReplayMismatch {
+                step: i,
+                reason: format!(
+                    "replayed state {:?} differs from recorded {:?}",
+                    domain.state_to_vec(&t.next),
+                    domain.state_to_vec(&plan.states[i + 1])
+                ),
+            });
+        }
+        let tol = 1e-9 * t.cost.abs().max(1.0);
+        if (t.cost - plan.costs[i]).abs() > tol {
+            return Err(SearchError::ReplayMismatch {
+                step: i,
+                reason: format!("replayed cost {} differs from recorded {}", t.cost, plan.costs[i]),
+            });
+        }
+        total += t.cost;
+        state = t.next;
+    }
+    if !domain.is_goal(&state) {
+        return Err(SearchError::ReplayMismatch { step: plan.actions.len(), reason: "replayed plan does not reach the goal".into() });
+    }
+    Ok(total)
+}
+
+/// Deadline, budget and cancel checks shared by the algorithms.
+#[derive(Clone, Debug)]
+pub(crate) struct Limits {
+    pub start: Instant,
+    pub deadline: Option<Instant>,
+    pub max_edges: Option<u64>,
+    pub max_expansions: Option<u64>,
+    pub cancel: Option<Cancel>,
+}
+
+impl Limits {
+    pub fn new(budget: &Budget) -> Self {
+        let start = Instant::now();
+        Limits {
+            start,
+            deadline: budget.time_limit.map(|t| start + t),
+            max_edges: budget.max_edges,
+            max_expansions: budget.max_expansions,
+            cancel: budget.cancel.clone(),
+        }
+    }
+
+    /// A stop forced by cancel or time, if any (cancel wins).
+    pub fn external_stop(&self) -> Option<Status> {
+        if self.cancel.as_ref().is_some_and(|c| c.is_cancelled()) {
+            return Some(Status::Cancelled);
+        }
+        if self.deadline.is_some_and(|d| Instant::now() >= d) {
+            return Some(Status::TimedOut);
+        }
+        None
+    }
+
+    pub fn edges_left(&self, used: u64) -> bool {
+        self.max_edges.is_none_or(|m| used < m)
+    }
+
+    pub fn expansions_left(&self, used: u64) -> bool {
+        self.max_expansions.is_none_or(|m| used < m)
+    }
+}
+
+/// Validates the search weight `w`.
+pub(crate) fn check_weight(w: f64) -> Result<(), SearchError> {
+    if !w.is_finite() || w < 0.0 {
+        return Err(SearchError::InvalidParameter { name: "w", reason: format!("must be finite and non-negative, got {w}") });
+    }
+    Ok(())
+}
+
+/// Validates a count parameter that must be at least 1.
+pub(crate) fn check_positive(name: &'static str, v: usize) -> Result<(), SearchError> {
+    if v == 0 {
+        return Err(SearchError::InvalidParameter { name, reason: "must be at least 1".into() });
+    }
+    Ok(())
+}
+
+/// Checks that proposer and domain agree on dimensions.
+pub(crate) fn check_dims<D: Domain>(domain: &D, proposer: &dyn crate::policy::ProposerHandle) -> Result<(), SearchError> {
+    if proposer.observation_dim() != domain.observation_dim() {
+        return Err(SearchError::Mismatch(format!(
+            "proposer `{}` expects observations of {} values, domain `{}` gives {}",
+            proposer.name(),
+            proposer.observation_dim(),
+            domain.name(),
+            domain.observation_dim()
+        )));
+    }
+    if proposer.action_dim() != domain.action_dim() {
+        return Err(SearchError::Mismatch(format!(
+            "proposer `{}` produces {}-D actions, domain `{}` takes {}-D",
+            proposer.name(),
+            proposer.action_dim(),
+            domain.name(),
+            domain.action_dim()
+        )));
+    }
+    Ok(())
+}
+
+/// Turns a panic payload into a message.
+pub(crate) fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
+    if let Some(s) = payload.downcast_ref::<&str>() {
+        (*s).to_string()
+    } else if let Some(s) = payload.downcast_ref::<String>() {
+        s.clone()
+    } else {
+        "non-string panic payload".to_string()
+    }
+}
+
+/// Mixes a search seed with a counter into a sampling seed (splitmix64).
+pub(crate) fn mix_seed(seed: u64, n: u64) -> u64 {
+    let mut z = seed ^ n.wrapping_mul(0x9E37_79B9_7F4A_7C15).wrapping_add(0x632B_E59B_D9B4_E019);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}

@@ -1,0 +1,255 @@
+//! The edge OPEN list, CLOSED, g-values and parents, shared by the edge-based searches.
+//!
+//! OPEN holds *edges*, not states (as in ePA*SE and PACHS):
+//! * an expansion edge `(s, dummy)` means "state s is ready for action generation";
+//! * an evaluation edge `(s, a)` means "simulate a from s".
+//!
+//! Priorities are `f64` under a total order ([`f64::total_cmp`]); ties break by insertion order
+//! (a global sequence number), so a single-threaded search is deterministic.
+
+use crate::domain::StateKey;
+use crate::search::Plan;
+use std::cmp::Ordering;
+use std::collections::{BinaryHeap, HashMap};
+
+/// Index of a node in the [`SearchGraph`].
+pub type NodeId = usize;
+
+/// What an edge in OPEN asks a worker to do.
+#[derive(Clone, Debug)]
+pub enum EdgeKind {
+    /// `(s, dummy)`: generate actions for the source node.
+    Expansion,
+    /// `(s, a)`: evaluate `action` from the source node; `h` is its heuristic value
+    /// (for PACHS, the critic's cost-to-go `Q(s, a)`).
+    Evaluation {
+        /// The action to simulate.
+        action: Vec<f32>,
+        /// The edge's heuristic value.
+        h: f64,
+    },
+}
+
+/// An edge in OPEN.
+#[derive(Clone, Debug)]
+pub struct Edge {
+    /// Priority (lower first).
+    pub f: f64,
+    /// Insertion order (lower first on ties).
+    pub seq: u64,
+    /// Source node.
+    pub node: NodeId,
+    /// What to do with it.
+    pub kind: EdgeKind,
+}
+
+impl PartialEq for Edge {
+    fn eq(&self, other: &Self) -> bool {
+        self.cmp(other) == Ordering::Equal
+    }
+}
+impl Eq for Edge {}
+impl PartialOrd for Edge {
+    fn partial_cmp(&self, other: &Self) -> Option<Ordering> {
+        Some(self.cmp(other))
+    }
+}
+impl Ord for Edge {
+    /// Reversed, so that [`BinaryHeap`] (a max-heap) pops the lowest `(f, seq)` first.
+    fn cmp(&self, other: &Self) -> Ordering {
+        other.f.total_cmp(&self.f).then_with(|| other.seq.cmp(&self.seq))
+    }
+}
+
+/// A min-priority queue of edges with insertion-order tie-breaking.
+#[derive(Debug, Default)]
+pub struct OpenList {
+    heap: BinaryHeap<Edge>,
+    next_seq: u64,
+    peak: usize,
+}
+
+impl OpenList {
+    /// An empty list.
+    pub fn new() -> Self {
+        OpenList::default()
+    }
+    /// Pushes an edge with priority `f` (must not be NaN; callers filter).
+    pub fn push(&mut self, f: f64, node: NodeId, kind: EdgeKind) {
+        debug_assert!(!f.is_nan());
+        let seq = self.next_seq;
+        self.next_seq += 1;
+        self.heap.push(Edge { f, seq, node, kind });
+        self.peak = self.peak.max(self.heap.len());
+    }
+    /// The best edge, without removing it.
+    pub fn peek(&self) -> Option<&Edge> {
+        self.heap.peek()
+    }
+    /// Removes and returns the best edge.
+    pub fn pop(&mut self) -> Option<Edge> {
+        self.heap.pop()
+    }
+    /// Number of edges.
+    pub fn len(&self) -> usize {
+        self.heap.len()
+    }
+    /// Whether OPEN is empty.
+    pub fn is_empty(&self) -> bool {
+        self.heap.is_empty()
+    }
+    /// Largest size reached.
+    pub fn peak(&self) -> usize {
+        self.peak
+    }
+}
+
+/// A search node: one lattice cell's representative state.
+#[derive(Clone, Debug)]
+pub struct Node<S> {
+    /// The state (the one reached by the current best parent edge).
+    pub state: S,
+    /// Best known cost from the start.
+    pub g: f64,
+    /// Parent node and the edge's action and cost; `None` for the start.
+    pub parent: Option<(NodeId, Vec<f32>, f64)>,
+    /// Whether the node has been expanded (CLOSED). A closed node's parent never changes.
+    pub closed: bool,
+    /// The domain's distance to goal, for choosing the best partial plan.
+    pub distance_to_goal: f64,
+}
+
+/// Nodes, the key index (CLOSED and g live on the nodes) and plan extraction.
+#[derive(Debug)]
+pub struct SearchGraph<S> {
+    nodes: Vec<Node<S>>,
+    index: HashMap<StateKey, NodeId>,
+    best: NodeId,
+}
+
+impl<S: Clone> SearchGraph<S> {
+    /// A graph holding the start node (id 0).
+    pub fn new(start: S, key: StateKey, distance_to_goal: f64) -> Self {
+        let mut index = HashMap::new();
+        index.insert(key, 0);
+        SearchGraph { nodes: vec![Node { state: start, g: 0.0, parent: None, closed: false, distance_to_goal }], index, best: 0 }
+    }
+    /// The node `id`.
+    pub fn node(&self, id: NodeId) -> &Node<S> {
+        &self.nodes[id]
+    }
+    /// Mutable access to node `id`.
+    pub fn node_mut(&mut self, id: NodeId) -> &mut Node<S> {
+        &mut self.nodes[id]
+    }
+    /// The node of `key`, if any.
+    pub fn lookup(&self, key: &StateKey) -> Option<NodeId> {
+        self.index.get(key).copied()
+    }
+    /// Number of nodes.
+    pub fn len(&self) -> usize {
+        self.nodes.len()
+    }
+    /// Whether the graph is empty (never: it holds the start).
+    pub fn is_empty(&self) -> bool {
+        self.nodes.is_empty()
+    }
+    /// The node closest to the goal so far (ties: lower g).
+    pub fn best(&self) -> NodeId {
+        self.best
+    }
+
+    fn consider_best(&mut self, id: NodeId) {
+        let (n, b) = (&self.nodes[id], &self.nodes[self.best]);
+        if n.distance_to_goal < b.distance_to_goal || (n.distance_to_goal == b.distance_to_goal && n.g < b.g) {
+            self.best = id;
+        }
+    }
+
+    /// Records that `parent --action (cost)--> state` reaches `key` with cost-from-start `g`.
+    /// Returns the node id if this created the node or improved its g (the caller then pushes
+    /// its expansion edge), `None` if the node is closed or not improved.
+    pub fn relax(&mut self, key: StateKey, state: S, g: f64, parent: NodeId, action: Vec<f32>, cost: f64, distance_to_goal: f64) -> Option<NodeId> {
+        match self.index.get(&key).copied() {
+            Some(id) => {
+                let n = &mut self.nodes[id];
+                if n.closed || g >= n.g {
+                    return None;
+                }
+                n.state = state;
+                n.g = g;
+                n.parent = Some((parent, action, cost));
+                n.distance_to_goal = distance_to_goal;
+                self.consider_best(id);
+                Some(id)
+            }
+            None => {
+                let id = self.nodes.len();
+                self.nodes.push(Node { state, g, parent: Some((parent, action, cost)), closed: false, distance_to_goal });
+                self.index.insert(key, id);
+                self.consider_best(id);
+                Some(id)
+            }
+        }
+    }
+
+    /// The plan from the start to node `id`, following parents.
+    pub fn path(&self, id: NodeId) -> Plan<S> {
+        let mut states = Vec::new();
+        let mut actions = Vec::new();
+        let mut costs = Vec::new();
+        let mut cur = id;
+        // Parents always point to closed nodes, and closed nodes never change parent, so this
+        // walk is acyclic; the bound is a guard against a bug turning it into a hang.
+        for _ in 0..=self.nodes.len() {
+            let n = &self.nodes[cur];
+            states.push(n.state.clone());
+            match &n.parent {
+                Some((p, a, c)) => {
+                    actions.push(a.clone());
+                    costs.push(*c);
+                    cur = *p;
+                }
+                None => break,
+            }
+        }
+        states.reverse();
+        actions.reverse();
+        costs.reverse();
+        Plan { states, actions, costs }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pops_lowest_f_then_insertion_order() {
+        let mut open = OpenList::new();
+        open.push(2.0, 0, EdgeKind::Expansion);
+        open.push(1.0, 1, EdgeKind::Expansion);
+        open.push(1.0, 2, EdgeKind::Expansion);
+        open.push(f64::INFINITY, 3, EdgeKind::Expansion);
+        open.push(-0.0, 4, EdgeKind::Expansion);
+        let order: Vec<_> = std::iter::from_fn(|| open.pop()).map(|e| e.node).collect();
+        assert_eq!(order, vec![4, 1, 2, 0, 3]);
+        assert_eq!(open.peak(), 5);
+    }
+
+    #[test]
+    fn relax_improves_open_nodes_only() {
+        let k = |i| StateKey(vec![i]);
+        let mut g = SearchGraph::new(0u32, k(0), 5.0);
+        assert_eq!(g.relax(k(1), 1, 2.0, 0, vec![], 2.0, 3.0), Some(1));
+        assert_eq!(g.relax(k(1), 11, 3.0, 0, vec![], 3.0, 3.0), None, "worse g is ignored");
+        assert_eq!(g.relax(k(1), 12, 1.0, 0, vec![], 1.0, 3.0), Some(1));
+        assert_eq!(g.node(1).state, 12);
+        g.node_mut(1).closed = true;
+        assert_eq!(g.relax(k(1), 13, 0.5, 0, vec![], 0.5, 3.0), None, "closed nodes are never reopened");
+        assert_eq!(g.best(), 1);
+        let p = g.path(1);
+        assert_eq!(p.states, vec![0, 12]);
+        assert_eq!(p.cost(), 1.0);
+    }
+}

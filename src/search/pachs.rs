@@ -1,0 +1,127 @@
+//! PACHS: Parallel Actor-Critic Heuristic Search (Algorithm 1 of the paper).
+//!
+//! The actor proposes `K` actions for a state, the critic's `Q(s, a)` (a cost-to-go, lower is
+//! better) ranks them, and a parallel best-first search over edges decides which state-action
+//! pair to simulate next:
+//!
+//! * expansion edge `(s, dummy)`: priority `g(s) + w * h(s)`, where `h(s) = max(0, Q - c)` is
+//!   the Q-value of the edge that reached `s` minus that edge's cost (the start's single
+//!   expansion edge has priority 0);
+//! * evaluation edge `(s, a)`: priority `g(s) + w * Q(s, a)`.
+//!
+//! The worker loop itself lives in [`super::engine`]; this module supplies what is PACHS about
+//! it: where actions come from (the proposer, through a [`ProposerHandle`]), how a successor's
+//! heuristic is carried over, and the parameters.
+//!
+//! Non-finite proposals (NaN or infinite actions or Q) are dropped and counted in
+//! [`Stats::nan_proposals_dropped`]; they never reach OPEN. Negative Q values are clamped to 0
+//! (a cost-to-go is never negative).
+
+use super::engine::{self, EdgeGenerator, EngineParams};
+use super::open::NodeId;
+use super::{check_dims, check_positive, check_weight, mix_seed, Budget, SearchError, SearchReport, Stats};
+use crate::domain::Domain;
+use crate::policy::{ProposeRequest, ProposerHandle};
+use serde::{Deserialize, Serialize};
+use std::time::Instant;
+
+/// Parameters of PACHS. Every field maps one to one onto a CLI flag of `pachs plan`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct PachsConfig {
+    /// Worker threads evaluating edges (at least 1).
+    pub threads: usize,
+    /// Actions proposed per expansion (at least 1).
+    pub k: usize,
+    /// Heuristic weight `w` (finite, non-negative; `w > 1` trades optimality for speed).
+    pub w: f64,
+    /// Seed of the proposer's sampling. With one thread, the same seed gives the same plan.
+    pub seed: u64,
+    /// Whether the actor's mean (greedy) action is always among the `K`.
+    pub include_mean: bool,
+}
+
+impl Default for PachsConfig {
+    fn default() -> Self {
+        PachsConfig { threads: 4, k: 8, w: 2.0, seed: 0, include_mean: true }
+    }
+}
+
+impl PachsConfig {
+    /// Checks every parameter; the typed error names the first bad one.
+    pub fn validate(&self) -> Result<(), SearchError> {
+        check_positive("threads", self.threads)?;
+        check_positive("k", self.k)?;
+        check_weight(self.w)
+    }
+}
+
+/// The PACHS planner. Cheap to build; holds only its parameters.
+#[derive(Clone, Debug)]
+pub struct Pachs {
+    config: PachsConfig,
+}
+
+impl Pachs {
+    /// Validates `config` and builds the planner.
+    pub fn new(config: PachsConfig) -> Result<Self, SearchError> {
+        config.validate()?;
+        Ok(Pachs { config })
+    }
+
+    /// The parameters.
+    pub fn config(&self) -> &PachsConfig {
+        &self.config
+    }
+
+    /// Plans on `domain` from its start state with actions and cost-to-go from `proposer`.
+    ///
+    /// Errors: a proposer whose dimensions do not match the domain, an invalid start state, a
+    /// proposer failure, a panic in a worker. Running out of budget is an [`super::Outcome`],
+    /// not an error.
+    pub fn plan<D: Domain>(&self, domain: &D, proposer: &dyn ProposerHandle, budget: &Budget) -> Result<SearchReport<D::State>, SearchError> {
+        check_dims(domain, proposer)?;
+        let generator = PachsGenerator { proposer, k: self.config.k, include_mean: self.config.include_mean, seed: self.config.seed };
+        let params = EngineParams { threads: self.config.threads, w: self.config.w, algorithm: "pachs" };
+        engine::run(domain, &generator, &params, budget)
+    }
+}
+
+struct PachsGenerator<'a> {
+    proposer: &'a dyn ProposerHandle,
+    k: usize,
+    include_mean: bool,
+    seed: u64,
+}
+
+impl<D: Domain> EdgeGenerator<D> for PachsGenerator<'_> {
+    fn generate(&self, domain: &D, state: &D::State, node: NodeId, stats: &mut Stats) -> Result<Vec<(Vec<f32>, f64)>, SearchError> {
+        // Algorithm 1: "ask the proposer (actor + critic) for K actions and their Q-values".
+        let mut obs = Vec::with_capacity(domain.observation_dim());
+        domain.observe(state, &mut obs);
+        // The seed depends on the node (its creation order), not on the thread that expands it.
+        let seeds = [mix_seed(self.seed, node as u64)];
+        let req = ProposeRequest { observations: &obs, batch: 1, k: self.k, include_mean: self.include_mean, seeds: &seeds };
+        let t0 = Instant::now();
+        let proposals = self.proposer.propose(&req);
+        stats.proposer_time_s += t0.elapsed().as_secs_f64();
+        stats.proposer_calls += 1;
+        let proposals = proposals?;
+        let mut out = Vec::with_capacity(self.k);
+        for j in 0..self.k {
+            let a = proposals.action(0, j);
+            let q = proposals.q(0, j);
+            if !q.is_finite() || !a.iter().all(|x| x.is_finite()) {
+                stats.nan_proposals_dropped += 1;
+                continue;
+            }
+            out.push((a.to_vec(), (q as f64).max(0.0)));
+        }
+        Ok(out)
+    }
+
+    fn successor_h(&self, _domain: &D, _next: &D::State, edge_h: f64, cost: f64) -> f64 {
+        // The Q - c carry-over: the edge's cost-to-go minus what the edge itself cost.
+        (edge_h - cost).max(0.0)
+    }
+}
