@@ -79,7 +79,7 @@ struct PlanArgs {
     #[arg(long, default_value_t = AlgoParams::default().k)]
     k: usize,
     /// Heuristic weight w.
-    #[arg(long, default_value_t = AlgoParams::default().w)]
+    #[arg(long, allow_hyphen_values = true, default_value_t = AlgoParams::default().w)]
     w: f64,
     /// Seed.
     #[arg(long, default_value_t = 0)]
@@ -103,7 +103,7 @@ struct PlanArgs {
     #[arg(long)]
     budget_expansions: Option<u64>,
     /// Wall-time limit, seconds.
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     time_limit: Option<f64>,
     /// Print one JSON object instead of a summary.
     #[arg(long)]

@@ -1,0 +1,254 @@
+//! Algorithm properties on the toy domain: solves what is solvable, never fakes a plan,
+//! replays, is deterministic with one thread, never deadlocks with many, honours budgets.
+
+mod common;
+
+use common::{toy, watchdog};
+use pachs::domain::toy::{ToyConfig, ToyDomain, ToyProposer};
+use pachs::domain::{Domain, SyntheticWork};
+use pachs::experiments::{run_algorithm, AlgoParams, Algorithm};
+use pachs::policy::Locked;
+use pachs::search::pachs::{Pachs, PachsConfig};
+use pachs::search::{verify_plan, Budget, Cancel, SearchReport, Status};
+use std::time::{Duration, Instant};
+
+fn params(threads: usize, seed: u64) -> AlgoParams {
+    AlgoParams { threads, seed, ..AlgoParams::default() }
+}
+
+/// Checks a report's plan against the domain: a solved plan replays to the goal with the
+/// reported cost and the recorded states; an unsolved one does not claim the goal.
+fn check_report(domain: &ToyDomain, rep: &SearchReport<pachs::domain::toy::ToyState>) {
+    let plan = rep.outcome.plan();
+    assert_eq!(plan.states.len(), plan.actions.len() + 1);
+    assert_eq!(plan.states[0], domain.start());
+    if rep.outcome.is_solved() {
+        let replayed = verify_plan(domain, plan).expect("a solved plan replays");
+        assert!((replayed - plan.cost()).abs() < 1e-9, "replayed cost {replayed} vs reported {}", plan.cost());
+        // Replay by hand as well: every state is exactly what evaluate produces.
+        let mut s = domain.start();
+        for (i, a) in plan.actions.iter().enumerate() {
+            let t = domain.evaluate(&s, a);
+            assert!(t.valid, "edge {i} invalid on replay");
+            assert_eq!(t.next, plan.states[i + 1], "edge {i} lands elsewhere");
+            assert_eq!(t.cost, plan.costs[i]);
+            s = t.next;
+        }
+        assert!(domain.is_goal(&s));
+    } else {
+        assert!(verify_plan(domain, plan).is_err(), "an unsolved outcome must not carry a plan to the goal");
+    }
+}
+
+#[test]
+fn every_algorithm_solves_instances_with_a_straight_free_path() {
+    for seed in 0..8 {
+        let (d, p) = toy(ToyConfig::easy(seed));
+        for algo in Algorithm::ALL {
+            let rep = run_algorithm(algo, &params(2, seed), &d, &p, &Budget::edges(50_000)).unwrap();
+            assert_eq!(rep.outcome.status(), Status::Solved, "{} failed on easy:{seed}", algo.name());
+            check_report(&d, &rep);
+        }
+    }
+}
+
+#[test]
+fn searches_solve_cluttered_instances_with_a_known_free_path() {
+    let mut instances: Vec<(String, ToyConfig)> = (0..10).map(|s| (format!("cluttered:{s}"), ToyConfig::cluttered(s, 14))).collect();
+    instances.push(("wall".into(), ToyConfig::wall_with_gap()));
+    instances.push(("u-trap".into(), ToyConfig::u_trap()));
+    for (name, cfg) in instances {
+        let (d, p) = toy(cfg);
+        assert!(d.has_free_path(0.25), "{name} must have a free path");
+        for algo in [Algorithm::Pachs, Algorithm::Epase] {
+            for threads in [1, 3] {
+                let rep = run_algorithm(algo, &params(threads, 1), &d, &p, &Budget::edges(100_000)).unwrap();
+                assert_eq!(rep.outcome.status(), Status::Solved, "{} ({threads} threads) failed on {name}", algo.name());
+                check_report(&d, &rep);
+            }
+        }
+    }
+}
+
+#[test]
+fn the_greedy_policy_alone_fails_where_search_succeeds() {
+    // The point of the paper: the same proposer, used as a one-step predictor, gets stuck.
+    for cfg in [ToyConfig::wall_with_gap(), ToyConfig::u_trap()] {
+        let (d, p) = toy(cfg);
+        let single = run_algorithm(Algorithm::SingleRollout, &params(1, 0), &d, &p, &Budget::edges(10_000)).unwrap();
+        assert_eq!(single.outcome.status(), Status::NoSolution);
+        check_report(&d, &single);
+        let pachs = run_algorithm(Algorithm::Pachs, &params(2, 0), &d, &p, &Budget::edges(100_000)).unwrap();
+        assert!(pachs.outcome.is_solved());
+    }
+}
+
+#[test]
+fn no_algorithm_fakes_a_plan_when_no_path_exists() {
+    let (d, p) = toy(ToyConfig::enclosed_goal());
+    assert!(!d.has_free_path(0.1));
+    for algo in Algorithm::ALL {
+        let rep = run_algorithm(algo, &params(2, 3), &d, &p, &Budget::edges(30_000)).unwrap();
+        let st = rep.outcome.status();
+        assert!(matches!(st, Status::NoSolution | Status::BudgetExhausted), "{} returned {st:?}", algo.name());
+        check_report(&d, &rep);
+        // The best partial plan ends closer to the goal than the start.
+        let plan = rep.outcome.plan();
+        assert!(d.distance_to_goal(plan.last()) <= d.distance_to_goal(&d.start()));
+        assert!(!d.is_goal(plan.last()));
+    }
+    // Given enough budget, the edge searches prove there is no path: OPEN runs dry.
+    for algo in [Algorithm::Pachs, Algorithm::Epase] {
+        let rep = run_algorithm(algo, &params(2, 3), &d, &p, &Budget::edges(1_000_000)).unwrap();
+        assert_eq!(rep.outcome.status(), Status::NoSolution, "{}", algo.name());
+    }
+}
+
+#[test]
+fn pachs_with_one_thread_and_a_seed_is_deterministic() {
+    for cfg in [ToyConfig::wall_with_gap(), ToyConfig::cluttered(4, 14)] {
+        let (d, p) = toy(cfg);
+        let planner = Pachs::new(PachsConfig { threads: 1, seed: 42, ..PachsConfig::default() }).unwrap();
+        let first = planner.plan(&d, &p, &Budget::edges(100_000)).unwrap();
+        assert!(first.outcome.is_solved());
+        for _ in 0..3 {
+            let again = planner.plan(&d, &p, &Budget::edges(100_000)).unwrap();
+            assert_eq!(again.outcome, first.outcome, "same seed, one thread: identical plan");
+            assert_eq!(again.stats.edges_evaluated, first.stats.edges_evaluated);
+            assert_eq!(again.stats.expansions, first.stats.expansions);
+        }
+    }
+}
+
+#[test]
+fn pachs_and_epase_with_many_threads_return_valid_plans_and_never_deadlock() {
+    for threads in [2, 4, 8, 16] {
+        for algo in [Algorithm::Pachs, Algorithm::Epase, Algorithm::ParallelRollout, Algorithm::Beam] {
+            let rep = watchdog(Duration::from_secs(60), move || {
+                let mut cfg = ToyConfig::wall_with_gap();
+                cfg.work = SyntheticWork { iterations: 2_000 }; // some real work so threads overlap
+                let (d, p) = toy(cfg);
+                let rep = run_algorithm(algo, &params(threads, threads as u64), &d, &p, &Budget::edges(200_000)).unwrap();
+                if algo == Algorithm::Pachs || algo == Algorithm::Epase {
+                    assert!(rep.outcome.is_solved(), "{} with {threads} threads", algo.name());
+                }
+                check_report(&d, &rep);
+                rep
+            });
+            assert_eq!(rep.stats.threads, threads);
+        }
+        // An instance without a path: termination needs every worker idle and OPEN empty.
+        watchdog(Duration::from_secs(60), move || {
+            let (d, p) = toy(ToyConfig::enclosed_goal());
+            for algo in [Algorithm::Pachs, Algorithm::Epase] {
+                let rep = run_algorithm(algo, &params(threads, 0), &d, &p, &Budget::unlimited()).unwrap();
+                assert_eq!(rep.outcome.status(), Status::NoSolution);
+            }
+        });
+    }
+}
+
+#[test]
+fn zero_budgets_and_a_cancelled_token_return_at_once() {
+    let (d, p) = toy(ToyConfig::wall_with_gap());
+    for algo in Algorithm::ALL {
+        let rep = run_algorithm(algo, &params(4, 0), &d, &p, &Budget::edges(0)).unwrap();
+        assert_eq!(rep.outcome.status(), Status::BudgetExhausted, "{}", algo.name());
+        assert_eq!(rep.stats.edges_evaluated, 0, "{}", algo.name());
+        assert_eq!(rep.outcome.plan().states, vec![d.start()]);
+
+        let rep = run_algorithm(algo, &params(4, 0), &d, &p, &Budget::unlimited().with_expansions(0)).unwrap();
+        assert_eq!(rep.outcome.status(), Status::BudgetExhausted, "{}", algo.name());
+        assert_eq!(rep.stats.expansions, 0, "{}", algo.name());
+
+        let cancel = Cancel::new();
+        cancel.cancel();
+        let rep = run_algorithm(algo, &params(4, 0), &d, &p, &Budget::edges(1_000).with_cancel(cancel)).unwrap();
+        assert_eq!(rep.outcome.status(), Status::Cancelled, "{}", algo.name());
+        assert_eq!(rep.stats.edges_evaluated, 0);
+
+        let rep = run_algorithm(algo, &params(4, 0), &d, &p, &Budget::edges(1_000).with_time_limit(Duration::ZERO)).unwrap();
+        assert_eq!(rep.outcome.status(), Status::TimedOut, "{}", algo.name());
+        assert_eq!(rep.stats.edges_evaluated, 0);
+    }
+}
+
+#[test]
+fn the_edge_budget_is_never_exceeded() {
+    let (d, p) = toy(ToyConfig::enclosed_goal());
+    for algo in Algorithm::ALL {
+        for budget in [1u64, 7, 100, 333] {
+            let mut prm = params(8, 0);
+            prm.max_rollouts = None;
+            let rep = run_algorithm(algo, &prm, &d, &p, &Budget::edges(budget)).unwrap();
+            assert!(rep.stats.edges_evaluated <= budget, "{}: {} > {budget}", algo.name(), rep.stats.edges_evaluated);
+            if matches!(algo, Algorithm::Pachs | Algorithm::Epase | Algorithm::ParallelRollout) {
+                assert_eq!(rep.outcome.status(), Status::BudgetExhausted);
+                assert_eq!(rep.stats.edges_evaluated, budget, "{} spends its budget on an unsolvable instance", algo.name());
+            }
+        }
+    }
+}
+
+#[test]
+fn the_wall_time_limit_is_honoured() {
+    // Each edge costs about 1 ms of real work; the instance has no path, so only the limit
+    // stops the search. The overshoot allowed is generous: this checks the limit is obeyed at
+    // all, not how precisely on a loaded machine.
+    let mut cfg = ToyConfig::enclosed_goal();
+    cfg.work = SyntheticWork::calibrate(Duration::from_millis(1));
+    let (d, p) = toy(cfg);
+    for algo in Algorithm::ALL {
+        let mut prm = params(2, 0);
+        prm.max_rollouts = None;
+        let limit = Duration::from_millis(150);
+        let t0 = Instant::now();
+        let rep = run_algorithm(algo, &prm, &d, &p, &Budget::unlimited().with_time_limit(limit)).unwrap();
+        let took = t0.elapsed();
+        assert!(took < limit + Duration::from_secs(2), "{} took {took:?}", algo.name());
+        if algo == Algorithm::SingleRollout {
+            // One greedy rollout hits the ring after a few steps: it ends on its own.
+            assert_eq!(rep.outcome.status(), Status::NoSolution);
+            continue;
+        }
+        assert_eq!(rep.outcome.status(), Status::TimedOut, "{}", algo.name());
+        assert!(took >= limit, "{} stopped before the limit", algo.name());
+    }
+}
+
+#[test]
+fn cancelling_from_another_thread_stops_a_running_search() {
+    let mut cfg = ToyConfig::enclosed_goal();
+    cfg.work = SyntheticWork::calibrate(Duration::from_millis(1));
+    let (d, p) = toy(cfg);
+    let cancel = Cancel::new();
+    let c2 = cancel.clone();
+    let canceller = std::thread::spawn(move || {
+        std::thread::sleep(Duration::from_millis(100));
+        c2.cancel();
+    });
+    let planner = Pachs::new(PachsConfig { threads: 4, ..PachsConfig::default() }).unwrap();
+    let rep = planner.plan(&d, &p, &Budget::unlimited().with_cancel(cancel)).unwrap();
+    canceller.join().unwrap();
+    assert_eq!(rep.outcome.status(), Status::Cancelled);
+    assert!(rep.stats.edges_evaluated > 0);
+}
+
+#[test]
+fn include_mean_puts_the_greedy_action_first() {
+    let (d, _) = toy(ToyConfig::open_field());
+    let p = Locked::new(ToyProposer::for_domain(&d));
+    use pachs::policy::{ProposeRequest, ProposerHandle};
+    let mut obs = Vec::new();
+    d.observe(&d.start(), &mut obs);
+    let with = p.propose(&ProposeRequest { observations: &obs, batch: 1, k: 4, include_mean: true, seeds: &[9] }).unwrap();
+    let dir = [obs[4] / (obs[4].hypot(obs[5])), obs[5] / (obs[4].hypot(obs[5]))];
+    assert!((with.action(0, 0)[0] - dir[0]).abs() < 1e-6 && (with.action(0, 0)[1] - dir[1]).abs() < 1e-6);
+    // The mean has the lowest Q of the batch in open space.
+    assert!((1..4).all(|j| with.q(0, 0) <= with.q(0, j)));
+    let without = p.propose(&ProposeRequest { observations: &obs, batch: 1, k: 4, include_mean: false, seeds: &[9] }).unwrap();
+    assert_ne!(without.action(0, 0), with.action(0, 0));
+    // Same seed, same proposals.
+    let again = p.propose(&ProposeRequest { observations: &obs, batch: 1, k: 4, include_mean: false, seeds: &[9] }).unwrap();
+    assert_eq!(again, without);
+}
