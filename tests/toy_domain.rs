@@ -94,8 +94,8 @@ fn the_proposers_q_is_an_admissible_cost_to_go_in_open_space() {
     assert!((props.q(0, 0) as f64 - straight).abs() < 1e-4);
     // q_values agrees with propose.
     let q = p.q_values(&o, 1, &props.actions, 16).unwrap();
-    for j in 0..16 {
-        assert!((q[j] - props.q(0, j)).abs() < 1e-6);
+    for (j, qj) in q.iter().enumerate() {
+        assert!((qj - props.q(0, j)).abs() < 1e-6);
     }
 }
 
@@ -138,4 +138,49 @@ fn synthetic_work_is_calibrated_to_real_time() {
     assert!(w.iterations > 1000);
     assert_ne!(w.run(1), w.run(2));
     assert_eq!(w.run(7), w.run(7));
+}
+
+#[test]
+fn the_distance_field_critic_knows_about_obstacles() {
+    use pachs::domain::toy::DistanceField;
+    let d = ToyDomain::new(ToyConfig::wall_with_gap()).unwrap();
+    let f = DistanceField::new(&d, 0.1);
+    let behind = ToyState { x: 4.0, y: 2.0 }; // in front of the wall, goal straight behind it
+    let straight = d.distance_to_goal(&behind);
+    let field = f.at([behind.x, behind.y]);
+    // The way round the wall's top end (y ~ 7.9) is much longer than the straight line.
+    let detour = ((5.0f64 - 4.0).powi(2) + (7.95f64 - 2.0).powi(2)).sqrt() + ((9.0f64 - 5.0).powi(2) + (7.95f64 - 2.0).powi(2)).sqrt() - 0.3;
+    assert!(field > 2.0 * straight, "field {field} vs straight {straight}");
+    assert!(field <= detour * 1.01 && field >= detour / 1.09, "field {field} vs detour {detour}");
+    // Beyond the wall, in open view of the goal, it is the straight line (to the lattice's error).
+    let open = [8.0, 3.0];
+    let s = ToyState { x: 8.0, y: 3.0 };
+    assert!((f.at(open) - d.distance_to_goal(&s)).abs() < 0.1);
+    // Inside an obstacle: penalised far above any free point.
+    assert!(f.at([5.0, 1.0]) > 30.0);
+}
+
+#[test]
+fn a_critic_that_knows_the_obstacles_cuts_the_edges_pachs_evaluates() {
+    use pachs::experiments::{run_algorithm, AlgoParams, Algorithm};
+    use pachs::search::Budget;
+    // Deterministic (one thread, fixed seeds): counts, not times.
+    let (mut field_edges, mut blind_edges, mut epase_edges) = (0, 0, 0);
+    for seed in 0..6 {
+        let d = ToyDomain::new(ToyConfig::trap(seed)).unwrap();
+        let prm = AlgoParams { threads: 1, ..AlgoParams::default() };
+        let field = Locked::new(ToyProposer::with_distance_field(&d, 0.1));
+        let blind = Locked::new(ToyProposer::for_domain(&d));
+        let r = run_algorithm(Algorithm::Pachs, &prm, &d, &field, &Budget::edges(100_000)).unwrap();
+        assert!(r.outcome.is_solved());
+        field_edges += r.stats.edges_evaluated;
+        let r = run_algorithm(Algorithm::Pachs, &prm, &d, &blind, &Budget::edges(100_000)).unwrap();
+        assert!(r.outcome.is_solved());
+        blind_edges += r.stats.edges_evaluated;
+        let r = run_algorithm(Algorithm::Epase, &prm, &d, &blind, &Budget::edges(100_000)).unwrap();
+        assert!(r.outcome.is_solved());
+        epase_edges += r.stats.edges_evaluated;
+    }
+    assert!(field_edges * 3 < epase_edges, "field critic {field_edges} vs ePA*SE {epase_edges}");
+    assert!(field_edges * 3 < blind_edges, "field critic {field_edges} vs obstacle-blind critic {blind_edges}");
 }

@@ -22,6 +22,21 @@ enum Command {
     Demo,
     /// Plan one instance with one algorithm.
     Plan(PlanArgs),
+    /// Draw plans as SVG: PACHS, ePA*SE and the single rollout on one toy instance.
+    Render {
+        /// Toy instance (as for `plan`).
+        #[arg(long, default_value = "wall")]
+        instance: String,
+        /// Critic of the toy proposer: euclidean or field.
+        #[arg(long, default_value = "euclidean")]
+        critic: String,
+        /// Output file.
+        #[arg(long, default_value = "plan.svg")]
+        out: std::path::PathBuf,
+        /// Seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
     /// Benchmarks that print JSON.
     Bench {
         #[command(subcommand)]
@@ -63,12 +78,16 @@ struct PlanArgs {
     /// Algorithm: pachs, epase, single-rollout, parallel-rollout, beam.
     #[arg(long, default_value = "pachs")]
     algo: Algorithm,
-    /// Toy instance: open-field, wall, u-trap, enclosed, easy:SEED, cluttered:SEED.
+    /// Toy instance: open-field, wall, u-trap, enclosed, easy:SEED, cluttered:SEED, trap:SEED.
     #[arg(long, default_value = "wall")]
     instance: String,
     /// A toy configuration as JSON (overrides --instance).
     #[arg(long)]
     config: Option<std::path::PathBuf>,
+    /// Critic of the toy proposer: `euclidean` (obstacle-blind) or `field` (obstacle-aware
+    /// distance field, a stand-in for a trained critic).
+    #[arg(long, default_value = "euclidean")]
+    critic: String,
     /// Extra CPU work per evaluated edge, milliseconds (stands in for physics).
     #[arg(long, default_value_t = 0.0)]
     work_ms: f64,
@@ -117,13 +136,14 @@ fn toy_instance(name: &str) -> Result<ToyConfig, String> {
         "wall" => ToyConfig::wall_with_gap(),
         "u-trap" => ToyConfig::u_trap(),
         "enclosed" => ToyConfig::enclosed_goal(),
+        _ if name.starts_with("trap:") => ToyConfig::trap(seeded("trap:").expect("prefix checked")?),
         _ => {
             if let Some(s) = seeded("easy:") {
                 ToyConfig::easy(s?)
             } else if let Some(s) = seeded("cluttered:") {
                 ToyConfig::cluttered(s?, 14)
             } else {
-                return Err(format!("unknown toy instance `{name}` (open-field, wall, u-trap, enclosed, easy:SEED, cluttered:SEED)"));
+                return Err(format!("unknown toy instance `{name}` (open-field, wall, u-trap, enclosed, easy:SEED, cluttered:SEED, trap:SEED)"));
             }
         }
     })
@@ -147,7 +167,7 @@ fn plan(args: PlanArgs) -> Result<(), String> {
         cfg.work = SyntheticWork::calibrate(Duration::from_secs_f64(args.work_ms / 1e3));
     }
     let domain = ToyDomain::new(cfg).map_err(|e| e.to_string())?;
-    let proposer = Locked::new(ToyProposer::for_domain(&domain));
+    let proposer = Locked::new(toy_proposer(&domain, &args.critic)?);
     let mut budget = Budget { max_edges: args.budget_edges, max_expansions: args.budget_expansions, ..Budget::default() };
     if let Some(t) = args.time_limit {
         if !(t.is_finite() && t >= 0.0) {
@@ -175,6 +195,39 @@ fn plan(args: PlanArgs) -> Result<(), String> {
     Ok(())
 }
 
+fn toy_proposer(domain: &ToyDomain, critic: &str) -> Result<ToyProposer, String> {
+    match critic {
+        "euclidean" => Ok(ToyProposer::for_domain(domain)),
+        "field" => Ok(ToyProposer::with_distance_field(domain, 0.1)),
+        other => Err(format!("unknown critic `{other}` (euclidean, field)")),
+    }
+}
+
+fn render(instance: &str, critic: &str, out: &std::path::Path, seed: u64) -> Result<(), String> {
+    let domain = ToyDomain::new(toy_instance(instance)?).map_err(|e| e.to_string())?;
+    let proposer = Locked::new(toy_proposer(&domain, critic)?);
+    let params = AlgoParams { threads: 1, seed, ..AlgoParams::default() };
+    let colors = ["#d1495b", "#edae49", "#00798c"];
+    let mut reports = Vec::new();
+    for algo in [Algorithm::Pachs, Algorithm::Epase, Algorithm::SingleRollout] {
+        let r = experiments::run_algorithm(algo, &params, &domain, &proposer, &Budget::edges(100_000)).map_err(|e| e.to_string())?;
+        println!("{}", experiments::report_summary(&domain, &r));
+        reports.push(r);
+    }
+    let traces: Vec<_> = reports
+        .iter()
+        .zip(colors)
+        .map(|(r, color)| experiments::svg::Trace {
+            label: format!("{}: {}, cost {:.2}, {} edges evaluated", r.stats.algorithm, r.outcome.status().as_str(), r.outcome.plan().cost(), r.stats.edges_evaluated),
+            color,
+            plan: r.outcome.plan(),
+        })
+        .collect();
+    std::fs::write(out, experiments::svg::toy_svg(&domain, &traces, 48.0)).map_err(|e| format!("cannot write {}: {e}", out.display()))?;
+    println!("wrote {}", out.display());
+    Ok(())
+}
+
 fn demo() -> Result<(), String> {
     println!("pachs demo: every domain, best proposer available.");
     println!("toy domain (point mass among discs), instance `wall` (a wall with a gap; the straight line is blocked).");
@@ -196,9 +249,10 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Demo => demo(),
         Command::Plan(args) => plan(args),
+        Command::Render { instance, critic, out, seed } => render(&instance, &critic, &out, seed),
         Command::Bench { which: BenchCommand::Threads { json, threads, work_ms, edges, repeats, instances } } => {
             let cfg = threads::ThreadsBenchConfig { threads, work_ms, edges, repeats, instances };
-            let steps = (cfg.threads.len() * cfg.repeats.max(1) + Algorithm::ALL.len()) as u64;
+            let steps = (cfg.threads.len() * cfg.repeats.max(1) + 2 * (Algorithm::ALL.len() + 1)) as u64;
             let bar = indicatif::ProgressBar::new(steps);
             bar.set_style(indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} {msg}").expect("valid template"));
             let report = threads::run(&cfg, |msg| {
@@ -213,7 +267,7 @@ fn main() -> ExitCode {
                     println!("{} threads: {:.0} edges/s, parallel efficiency {:.3}", p.threads, p.edges_per_s, p.parallel_efficiency);
                 }
                 for c in &report.comparison {
-                    println!("{}: solved {}/{}, {:.2} edges/expansion, {:.0} edges/instance", c.algorithm, c.solved, c.instances, c.edges_per_expansion, c.mean_edges_evaluated);
+                    println!("{} on {}: solved {}/{}, {:.2} edges/expansion, {:.0} edges/instance", c.algorithm, c.instance_set, c.solved, c.instances, c.edges_per_expansion, c.mean_edges_evaluated);
                 }
             }
             Ok(())

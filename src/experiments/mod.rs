@@ -1,6 +1,7 @@
 //! Suites that run the algorithms side by side: one entry point per algorithm name, JSON
 //! reports, and the benchmarks behind `pachs bench`.
 
+pub mod svg;
 pub mod threads;
 
 use crate::domain::MotionPrimitives;

@@ -26,7 +26,7 @@ pub struct ThreadsBenchConfig {
     pub edges: u64,
     /// Runs per thread count (best kept).
     pub repeats: usize,
-    /// Toy instances for the edges-per-expansion comparison (cluttered seeds).
+    /// Toy instances per family for the comparison (cluttered seeds and trap seeds).
     pub instances: u64,
 }
 
@@ -52,6 +52,9 @@ pub struct ThreadPoint {
 /// One algorithm's totals on the comparison instances.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct AlgoSummary {
+    /// Which instance family (`cluttered`: random discs; `traps`: a U-shaped trap around the
+    /// start, the goal behind it).
+    pub instance_set: String,
     /// Algorithm name.
     pub algorithm: String,
     /// Instances solved.
@@ -79,10 +82,15 @@ pub struct ThreadsBenchReport {
     pub work_iterations: u64,
     /// PACHS throughput per thread count.
     pub pachs: Vec<ThreadPoint>,
-    /// Every algorithm on the same instances (1 thread, no synthetic work).
+    /// Every algorithm on the same instances (1 thread, no synthetic work), plus PACHS with the
+    /// toy proposer's distance-field critic (`pachs-field-critic`).
     pub comparison: Vec<AlgoSummary>,
-    /// `edges_per_expansion(ePA*SE) / edges_per_expansion(PACHS)`.
+    /// `edges_per_expansion(ePA*SE) / edges_per_expansion(PACHS)` over both instance sets, with
+    /// the obstacle-blind (Euclidean) critic.
     pub epase_over_pachs_edges_per_expansion: f64,
+    /// The same ratio with the obstacle-aware distance-field critic (a stand-in for a trained
+    /// critic).
+    pub epase_over_pachs_field_edges_per_expansion: f64,
 }
 
 /// Runs the bench. `progress` is told each finished step (for a progress bar).
@@ -113,12 +121,15 @@ pub fn run(cfg: &ThreadsBenchConfig, mut progress: impl FnMut(&str)) -> ThreadsB
         }
     }
 
-    let instances: Vec<ToyDomain> = (0..cfg.instances).map(|s| ToyDomain::new(ToyConfig::cluttered(s, 14)).expect("generated instances are valid")).collect();
     let mut comparison = Vec::new();
-    for algo in Algorithm::ALL {
+    for (group, make) in [("cluttered", ToyConfig::cluttered as fn(u64, usize) -> ToyConfig), ("traps", |s, _| ToyConfig::trap(s))] {
+    let instances: Vec<ToyDomain> = (0..cfg.instances).map(|s| ToyDomain::new(make(s, 14)).expect("generated instances are valid")).collect();
+    let mut variants: Vec<(String, Algorithm, bool)> = Algorithm::ALL.iter().map(|a| (a.name().to_string(), *a, false)).collect();
+    variants.insert(1, ("pachs-field-critic".into(), Algorithm::Pachs, true));
+    for (label, algo, field) in variants {
         let (mut solved, mut edges, mut exps, mut cost) = (0usize, 0u64, 0u64, 0.0);
         for d in &instances {
-            let p = Locked::new(ToyProposer::for_domain(d));
+            let p = Locked::new(if field { ToyProposer::with_distance_field(d, 0.1) } else { ToyProposer::for_domain(d) });
             let params = AlgoParams { threads: 1, ..AlgoParams::default() };
             let rep = run_algorithm(algo, &params, d, &p, &Budget::edges(50_000)).expect("comparison search runs");
             edges += rep.stats.edges_evaluated;
@@ -130,7 +141,8 @@ pub fn run(cfg: &ThreadsBenchConfig, mut progress: impl FnMut(&str)) -> ThreadsB
         }
         let n = instances.len().max(1) as f64;
         comparison.push(AlgoSummary {
-            algorithm: algo.name().into(),
+            instance_set: group.to_string(),
+            algorithm: label.clone(),
             solved,
             instances: instances.len(),
             edges_per_expansion: if exps > 0 { edges as f64 / exps as f64 } else { 0.0 },
@@ -138,15 +150,20 @@ pub fn run(cfg: &ThreadsBenchConfig, mut progress: impl FnMut(&str)) -> ThreadsB
             mean_expansions: exps as f64 / n,
             mean_cost_solved: if solved > 0 { cost / solved as f64 } else { f64::NAN },
         });
-        progress(&format!("{} on {} instances: {solved} solved", algo.name(), instances.len()));
+        progress(&format!("{label} on {} {group} instances: {solved} solved", instances.len()));
     }
-    let epe = |name: &str| comparison.iter().find(|c| c.algorithm == name).map(|c| c.edges_per_expansion).unwrap_or(f64::NAN);
+    }
+    let epe = |name: &str| {
+        let (e, x) = comparison.iter().filter(|c| c.algorithm == name).fold((0.0, 0.0), |(e, x), c| (e + c.mean_edges_evaluated, x + c.mean_expansions));
+        if x > 0.0 { e / x } else { f64::NAN }
+    };
     ThreadsBenchReport {
         config: cfg.clone(),
         available_cores: std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1),
         work_iterations: work.iterations,
         pachs: points,
         epase_over_pachs_edges_per_expansion: epe("epase") / epe("pachs"),
+        epase_over_pachs_field_edges_per_expansion: epe("epase") / epe("pachs-field-critic"),
         comparison,
     }
 }

@@ -24,7 +24,7 @@
 //! either is caught on its worker, stops the search, and is returned as
 //! [`SearchError::WorkerPanicked`] once every worker has been joined.
 
-use super::open::{EdgeKind, NodeId, OpenList, SearchGraph};
+use super::open::{Arrival, EdgeKind, NodeId, OpenList, SearchGraph};
 use super::{panic_message, verify_plan, Budget, Limits, Outcome, SearchError, SearchReport, Stats, Status};
 use crate::domain::Domain;
 use std::panic::{catch_unwind, AssertUnwindSafe};
@@ -258,7 +258,7 @@ fn worker<D: Domain, G: EdgeGenerator<D>>(
                     Ok(Some((t, key, goal, dist, h_next))) => {
                         let g_next = g + t.cost;
                         if sh.stop.is_none() {
-                            match sh.graph.relax(key, t.next, g_next, node, action, t.cost, dist) {
+                            match sh.graph.relax(Arrival { key, state: t.next, g: g_next, parent: node, action, cost: t.cost, distance_to_goal: dist }) {
                                 Some(id) if goal => set_stop(&mut sh, Stop::Goal(id), cv),
                                 Some(id) => {
                                     let f = g_next + params.w * h_next;

@@ -143,7 +143,7 @@ impl<S> Plan<S> {
     }
     /// Total cost (sum of edge costs).
     pub fn cost(&self) -> f64 {
-        self.costs.iter().sum()
+        self.costs.iter().fold(0.0, |a, c| a + c)
     }
     /// Number of edges.
     pub fn steps(&self) -> usize {

@@ -119,6 +119,25 @@ pub struct Node<S> {
     pub distance_to_goal: f64,
 }
 
+/// A successor reached by an evaluated edge, as [`SearchGraph::relax`] takes it.
+#[derive(Clone, Debug)]
+pub struct Arrival<S> {
+    /// The successor's lattice cell.
+    pub key: StateKey,
+    /// The successor state.
+    pub state: S,
+    /// Its cost from the start through this edge.
+    pub g: f64,
+    /// The edge's source node.
+    pub parent: NodeId,
+    /// The edge's action.
+    pub action: Vec<f32>,
+    /// The edge's cost.
+    pub cost: f64,
+    /// The successor's distance to goal.
+    pub distance_to_goal: f64,
+}
+
 /// Nodes, the key index (CLOSED and g live on the nodes) and plan extraction.
 #[derive(Debug)]
 pub struct SearchGraph<S> {
@@ -166,10 +185,11 @@ impl<S: Clone> SearchGraph<S> {
         }
     }
 
-    /// Records that `parent --action (cost)--> state` reaches `key` with cost-from-start `g`.
-    /// Returns the node id if this created the node or improved its g (the caller then pushes
-    /// its expansion edge), `None` if the node is closed or not improved.
-    pub fn relax(&mut self, key: StateKey, state: S, g: f64, parent: NodeId, action: Vec<f32>, cost: f64, distance_to_goal: f64) -> Option<NodeId> {
+    /// Records that `r.parent --r.action (r.cost)--> r.state` reaches `r.key` with
+    /// cost-from-start `r.g`. Returns the node id if this created the node or improved its g
+    /// (the caller then pushes its expansion edge), `None` if the node is closed or not improved.
+    pub fn relax(&mut self, r: Arrival<S>) -> Option<NodeId> {
+        let Arrival { key, state, g, parent, action, cost, distance_to_goal } = r;
         match self.index.get(&key).copied() {
             Some(id) => {
                 let n = &mut self.nodes[id];
@@ -241,12 +261,12 @@ mod tests {
     fn relax_improves_open_nodes_only() {
         let k = |i| StateKey(vec![i]);
         let mut g = SearchGraph::new(0u32, k(0), 5.0);
-        assert_eq!(g.relax(k(1), 1, 2.0, 0, vec![], 2.0, 3.0), Some(1));
-        assert_eq!(g.relax(k(1), 11, 3.0, 0, vec![], 3.0, 3.0), None, "worse g is ignored");
-        assert_eq!(g.relax(k(1), 12, 1.0, 0, vec![], 1.0, 3.0), Some(1));
+        assert_eq!(g.relax(Arrival { key: k(1), state: 1, g: 2.0, parent: 0, action: vec![], cost: 2.0, distance_to_goal: 3.0 }), Some(1));
+        assert_eq!(g.relax(Arrival { key: k(1), state: 11, g: 3.0, parent: 0, action: vec![], cost: 3.0, distance_to_goal: 3.0 }), None, "worse g is ignored");
+        assert_eq!(g.relax(Arrival { key: k(1), state: 12, g: 1.0, parent: 0, action: vec![], cost: 1.0, distance_to_goal: 3.0 }), Some(1));
         assert_eq!(g.node(1).state, 12);
         g.node_mut(1).closed = true;
-        assert_eq!(g.relax(k(1), 13, 0.5, 0, vec![], 0.5, 3.0), None, "closed nodes are never reopened");
+        assert_eq!(g.relax(Arrival { key: k(1), state: 13, g: 0.5, parent: 0, action: vec![], cost: 0.5, distance_to_goal: 3.0 }), None, "closed nodes are never reopened");
         assert_eq!(g.best(), 1);
         let p = g.path(1);
         assert_eq!(p.states, vec![0, 12]);

@@ -280,7 +280,7 @@ impl ParallelRollout {
             local
         };
         let results: Vec<_> = std::thread::scope(|s| {
-            let hs: Vec<_> = (0..cfg.threads).map(|_| s.spawn(&worker)).collect();
+            let hs: Vec<_> = (0..cfg.threads).map(|_| s.spawn(worker)).collect();
             hs.into_iter().map(|h| h.join()).collect()
         });
         for r in results {
