@@ -55,12 +55,17 @@ pub struct ConfigCheck {
 }
 
 /// The arm's sphere model against one scene. Cheap to share between threads (`Sync`).
+///
+/// The fixed base (`panda_link0`) stands on the table and is not checked against the scene;
+/// every other body is, and non-adjacent link pairs (minus [`SELF_COLLISION_SKIP`]) are checked
+/// against each other.
 #[derive(Clone, Debug)]
 pub struct CollisionChecker {
     obstacles: Vec<Prepared>,
     obstacle_names: Vec<String>,
     self_pairs: Vec<(u16, u16)>,
     spheres: Vec<Sphere>,
+    first_moving: usize,
 }
 
 impl CollisionChecker {
@@ -79,7 +84,9 @@ impl CollisionChecker {
                 self_pairs.push((a as u16, b as u16));
             }
         }
-        CollisionChecker { obstacles, obstacle_names, self_pairs, spheres }
+        // The base (link0) is fixed on the table: it is not checked against the scene.
+        let first_moving = spheres.iter().position(|s| s.link > 0).unwrap_or(0);
+        CollisionChecker { obstacles, obstacle_names, self_pairs, spheres, first_moving }
     }
 
     /// The arm spheres in the base frame for `frames`: (centre, radius, link).
@@ -103,7 +110,7 @@ impl CollisionChecker {
             centers[k] = body_pose(&frames, s.link).transform_point3(DVec3::from_array(s.center));
         }
         for o in &self.obstacles {
-            for (k, s) in self.spheres.iter().enumerate() {
+            for (k, s) in self.spheres.iter().enumerate().skip(self.first_moving) {
                 let c = centers[k];
                 // quick reject on the obstacle's bounding sphere
                 if (c - o.bound_center).length_squared() > (o.bound_radius + s.radius).powi(2) {
@@ -134,7 +141,7 @@ impl CollisionChecker {
         let mut contact = None;
         let mut min_clearance = f64::INFINITY;
         for (oi, o) in self.obstacles.iter().enumerate() {
-            for &(c, r, link) in &world {
+            for &(c, r, link) in &world[self.first_moving..] {
                 let d = o.signed_distance(c) - r;
                 min_clearance = min_clearance.min(d);
                 if d < 0.0 && contact.is_none() {
@@ -153,6 +160,12 @@ impl CollisionChecker {
         }
         ConfigCheck { valid: contact.is_none(), contact, min_clearance, min_self_clearance: min_self }
     }
+}
+
+/// Signed clearance between the sphere `(center, radius)` and every obstacle of `scene`
+/// (negative: penetration), in scene order. The primitive the arm checks are made of.
+pub fn sphere_clearance(scene: &Scene, center: DVec3, radius: f64) -> Vec<f64> {
+    scene.obstacles.iter().map(|o| Prepared::new(o).signed_distance(center) - radius).collect()
 }
 
 /// The pose of body `link` (0..=7 links, 8 hand).
