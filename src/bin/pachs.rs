@@ -1,8 +1,15 @@
 //! The `pachs` command line: demo, plan, bench.
 
 use clap::{Args, Parser, Subcommand};
+use pachs::domain::panda::kinematics::{clamp_to_limits, forward, pose_parts, NEUTRAL};
+use pachs::domain::panda::proposer::PandaHandProposer;
+use pachs::domain::panda::scene::Scene;
+use pachs::domain::panda::shelf::{self, ShelfConfig};
+use pachs::domain::panda::{collision::CollisionChecker, PandaDomain};
 use pachs::domain::toy::{ToyConfig, ToyDomain, ToyProposer};
-use pachs::domain::SyntheticWork;
+use pachs::domain::{MotionPrimitives, SyntheticWork};
+use pachs::policy::ProposerHandle;
+use serde_json::json;
 use pachs::experiments::{self, threads, AlgoParams, Algorithm};
 use pachs::policy::Locked;
 use pachs::search::{Budget, Cancel};
@@ -22,14 +29,23 @@ enum Command {
     Demo,
     /// Plan one instance with one algorithm.
     Plan(PlanArgs),
-    /// Draw plans as SVG: PACHS, ePA*SE and the single rollout on one toy instance.
+    /// The Panda arm: forward kinematics and collision checks.
+    Panda {
+        #[command(subcommand)]
+        which: PandaCommand,
+    },
+    /// Draw plans as SVG. toy: PACHS, ePA*SE and the single rollout on one instance; panda-shelf:
+    /// three orthographic views of a PACHS plan.
     Render {
-        /// Toy instance (as for `plan`).
-        #[arg(long, default_value = "wall")]
-        instance: String,
-        /// Critic of the toy proposer: euclidean or field.
-        #[arg(long, default_value = "euclidean")]
-        critic: String,
+        /// Domain: toy or panda-shelf.
+        #[arg(long, default_value = "toy")]
+        domain: String,
+        /// Instance (as for `plan`).
+        #[arg(long)]
+        instance: Option<String>,
+        /// Critic of the hand proposer: euclidean or field.
+        #[arg(long)]
+        critic: Option<String>,
         /// Output file.
         #[arg(long, default_value = "plan.svg")]
         out: std::path::PathBuf,
@@ -45,7 +61,46 @@ enum Command {
 }
 
 #[derive(Subcommand)]
+enum PandaCommand {
+    /// Every link frame's pose, the flange pose and the TCP position for a configuration.
+    Fk {
+        /// Joint angles q1,...,q7 (radians).
+        #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+        q: Vec<f64>,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Whether a configuration is valid in a scene: the first contact and the clearance.
+    Check {
+        /// Scene JSON (default: the shelf task's scene).
+        #[arg(long)]
+        scene: Option<std::path::PathBuf>,
+        /// Joint angles q1,...,q7 (radians).
+        #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+        q: Vec<f64>,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+#[derive(Subcommand)]
 enum BenchCommand {
+    /// Microseconds per configuration check and per edge check of the Panda (FK + all spheres
+    /// against the shelf), on random configurations.
+    Panda {
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+        /// Configurations to time.
+        #[arg(long, default_value_t = 20_000)]
+        n: usize,
+        /// Also run PACHS (field critic), PACHS (obstacle-blind critic), ePA*SE and the single
+        /// rollout on the first N instances of the fixed test set (100k-edge budget each).
+        #[arg(long, default_value_t = 0)]
+        instances: u64,
+    },
     /// Edges evaluated per second at 1, 2, 4 threads (1 ms of CPU work per edge), and edges
     /// per expansion of PACHS vs ePA*SE.
     Threads {
@@ -72,22 +127,29 @@ enum BenchCommand {
 
 #[derive(Args)]
 struct PlanArgs {
-    /// Domain (only `toy` so far).
+    /// Domain: toy or panda-shelf.
     #[arg(long, default_value = "toy")]
     domain: String,
     /// Algorithm: pachs, epase, single-rollout, parallel-rollout, beam.
     #[arg(long, default_value = "pachs")]
     algo: Algorithm,
-    /// Toy instance: open-field, wall, u-trap, enclosed, easy:SEED, cluttered:SEED, trap:SEED.
-    #[arg(long, default_value = "wall")]
-    instance: String,
+    /// Instance. toy: open-field, wall (default), u-trap, enclosed, easy:SEED, cluttered:SEED,
+    /// trap:SEED. panda-shelf: an index of the fixed test set (default 0).
+    #[arg(long)]
+    instance: Option<String>,
     /// A toy configuration as JSON (overrides --instance).
     #[arg(long)]
     config: Option<std::path::PathBuf>,
-    /// Critic of the toy proposer: `euclidean` (obstacle-blind) or `field` (obstacle-aware
-    /// distance field, a stand-in for a trained critic).
-    #[arg(long, default_value = "euclidean")]
-    critic: String,
+    /// panda-shelf: a scene JSON instead of the shelf.
+    #[arg(long)]
+    scene: Option<std::path::PathBuf>,
+    /// panda-shelf: the goal TCP position x,y,z (metres, base frame) instead of the instance's.
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+    goal: Option<Vec<f64>>,
+    /// Critic of the hand proposer: `euclidean` (obstacle-blind; toy default) or `field`
+    /// (obstacle-aware distance field, a stand-in for a trained critic; panda-shelf default).
+    #[arg(long)]
+    critic: Option<String>,
     /// Extra CPU work per evaluated edge, milliseconds (stands in for physics).
     #[arg(long, default_value_t = 0.0)]
     work_ms: f64,
@@ -97,9 +159,9 @@ struct PlanArgs {
     /// Actions per expansion (PACHS) or samples per beam state (beam).
     #[arg(long, default_value_t = AlgoParams::default().k)]
     k: usize,
-    /// Heuristic weight w.
-    #[arg(long, allow_hyphen_values = true, default_value_t = AlgoParams::default().w)]
-    w: f64,
+    /// Heuristic weight w (default: 2 on toy, 5 on panda-shelf).
+    #[arg(long, allow_hyphen_values = true)]
+    w: Option<f64>,
     /// Seed.
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -149,25 +211,7 @@ fn toy_instance(name: &str) -> Result<ToyConfig, String> {
     })
 }
 
-fn plan(args: PlanArgs) -> Result<(), String> {
-    if args.domain != "toy" {
-        return Err(format!("unknown domain `{}` (available: toy)", args.domain));
-    }
-    let mut cfg = match &args.config {
-        Some(path) => {
-            let text = std::fs::read_to_string(path).map_err(|e| format!("cannot read {}: {e}", path.display()))?;
-            serde_json::from_str(&text).map_err(|e| format!("malformed toy config {}: {e}", path.display()))?
-        }
-        None => toy_instance(&args.instance)?,
-    };
-    if !(args.work_ms.is_finite() && args.work_ms >= 0.0) {
-        return Err(format!("--work-ms must be finite and non-negative, got {}", args.work_ms));
-    }
-    if args.work_ms > 0.0 {
-        cfg.work = SyntheticWork::calibrate(Duration::from_secs_f64(args.work_ms / 1e3));
-    }
-    let domain = ToyDomain::new(cfg).map_err(|e| e.to_string())?;
-    let proposer = Locked::new(toy_proposer(&domain, &args.critic)?);
+fn budget_of(args: &PlanArgs) -> Result<Budget, String> {
     let mut budget = Budget { max_edges: args.budget_edges, max_expansions: args.budget_expansions, ..Budget::default() };
     if let Some(t) = args.time_limit {
         if !(t.is_finite() && t >= 0.0) {
@@ -176,23 +220,129 @@ fn plan(args: PlanArgs) -> Result<(), String> {
         budget.time_limit = Some(Duration::from_secs_f64(t));
     }
     budget.cancel = Some(Cancel::new());
-    let params = AlgoParams {
+    Ok(budget)
+}
+
+fn params_of(args: &PlanArgs, default_w: f64) -> AlgoParams {
+    AlgoParams {
         threads: args.threads,
         k: args.k,
-        w: args.w,
+        w: args.w.unwrap_or(default_w),
         seed: args.seed,
         include_mean: !args.no_mean,
         beam_width: args.beam_width,
         horizon: args.horizon,
         max_rollouts: (args.max_rollouts > 0).then_some(args.max_rollouts),
-    };
-    let report = experiments::run_algorithm(args.algo, &params, &domain, &proposer, &budget).map_err(|e| e.to_string())?;
+    }
+}
+
+fn run_and_print<D: MotionPrimitives>(args: &PlanArgs, domain: &D, proposer: &dyn ProposerHandle, default_w: f64) -> Result<(), String> {
+    let budget = budget_of(args)?;
+    let report = experiments::run_algorithm(args.algo, &params_of(args, default_w), domain, proposer, &budget).map_err(|e| e.to_string())?;
     if args.json {
-        println!("{}", serde_json::to_string(&experiments::report_json(&domain, &report)).map_err(|e| e.to_string())?);
+        println!("{}", serde_json::to_string(&experiments::report_json(domain, &report)).map_err(|e| e.to_string())?);
     } else {
-        println!("{}", experiments::report_summary(&domain, &report));
+        println!("{}", experiments::report_summary(domain, &report));
     }
     Ok(())
+}
+
+fn toy_domain_of(args: &PlanArgs) -> Result<ToyDomain, String> {
+    let mut cfg = match &args.config {
+        Some(path) => {
+            let text = std::fs::read_to_string(path).map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+            serde_json::from_str(&text).map_err(|e| format!("malformed toy config {}: {e}", path.display()))?
+        }
+        None => toy_instance(args.instance.as_deref().unwrap_or("wall"))?,
+    };
+    if !(args.work_ms.is_finite() && args.work_ms >= 0.0) {
+        return Err(format!("--work-ms must be finite and non-negative, got {}", args.work_ms));
+    }
+    if args.work_ms > 0.0 {
+        cfg.work = SyntheticWork::calibrate(Duration::from_secs_f64(args.work_ms / 1e3));
+    }
+    ToyDomain::new(cfg).map_err(|e| e.to_string())
+}
+
+fn panda_domain(instance: Option<&str>, scene: Option<&std::path::Path>, goal: Option<&[f64]>) -> Result<PandaDomain, String> {
+    let id: u64 = instance.unwrap_or("0").parse().map_err(|e| format!("--instance for panda-shelf is a test-set index: {e}"))?;
+    let shelf_cfg = ShelfConfig::default();
+    let scene = match scene {
+        Some(path) => Scene::from_file(path).map_err(|e| e.to_string())?,
+        None => shelf_cfg.scene(),
+    };
+    let goal: [f64; 3] = match goal {
+        Some(g) => g.try_into().map_err(|_| format!("--goal takes 3 values x,y,z, got {}", g.len()))?,
+        None => shelf::instance(&shelf_cfg, &CollisionChecker::new(&shelf_cfg.scene()), id).goal,
+    };
+    PandaDomain::new(scene, clamp_to_limits(&NEUTRAL), goal, Default::default()).map_err(|e| e.to_string())
+}
+
+fn panda_proposer(domain: &PandaDomain, critic: &str) -> Result<PandaHandProposer, String> {
+    match critic {
+        "euclidean" => Ok(PandaHandProposer::new(domain.config().clone())),
+        "field" => Ok(PandaHandProposer::for_domain(domain)),
+        other => Err(format!("unknown critic `{other}` (euclidean, field)")),
+    }
+}
+
+fn plan(args: PlanArgs) -> Result<(), String> {
+    match args.domain.as_str() {
+        "toy" => {
+            let domain = toy_domain_of(&args)?;
+            let proposer = Locked::new(toy_proposer(&domain, args.critic.as_deref().unwrap_or("euclidean"))?);
+            run_and_print(&args, &domain, &proposer, 2.0)
+        }
+        "panda-shelf" => {
+            let domain = panda_domain(args.instance.as_deref(), args.scene.as_deref(), args.goal.as_deref())?;
+            let proposer = Locked::new(panda_proposer(&domain, args.critic.as_deref().unwrap_or("field"))?);
+            run_and_print(&args, &domain, &proposer, 5.0)
+        }
+        other => Err(format!("unknown domain `{other}` (available: toy, panda-shelf)")),
+    }
+}
+
+fn q7(q: &[f64]) -> Result<[f64; 7], String> {
+    q.try_into().map_err(|_| format!("--q takes 7 joint angles, got {}", q.len()))
+}
+
+fn panda_cmd(which: PandaCommand) -> Result<(), String> {
+    match which {
+        PandaCommand::Fk { q, json } => {
+            let q = q7(&q)?;
+            if !q.iter().all(|v| v.is_finite()) {
+                return Err("--q must be finite".into());
+            }
+            let f = forward(&q);
+            let pose = |t: &glam::DAffine3| {
+                let (p, r) = pose_parts(t);
+                json!({"position": p, "quaternion_xyzw": r})
+            };
+            let links: Vec<_> = f.links.iter().enumerate().map(|(i, t)| json!({"frame": format!("panda_link{i}"), "pose": pose(t)})).collect();
+            let out = json!({"q": q, "links": links, "flange": pose(&f.flange), "hand": pose(&f.hand), "tcp": f.tcp.translation.to_array()});
+            if json {
+                println!("{out}");
+            } else {
+                let t = f.tcp.translation;
+                println!("flange {:.4?}, TCP ({:.4}, {:.4}, {:.4})", f.flange.translation.to_array(), t.x, t.y, t.z);
+            }
+            Ok(())
+        }
+        PandaCommand::Check { scene, q, json } => {
+            let q = q7(&q)?;
+            let scene = match scene {
+                Some(p) => Scene::from_file(&p).map_err(|e| e.to_string())?,
+                None => ShelfConfig::default().scene(),
+            };
+            let c = CollisionChecker::new(&scene).check(&q);
+            if json {
+                println!("{}", serde_json::to_string(&c).map_err(|e| e.to_string())?);
+            } else {
+                println!("valid: {}, contact: {:?}, min clearance {:.4} m", c.valid, c.contact, c.min_clearance);
+            }
+            Ok(())
+        }
+    }
 }
 
 fn toy_proposer(domain: &ToyDomain, critic: &str) -> Result<ToyProposer, String> {
@@ -203,44 +353,142 @@ fn toy_proposer(domain: &ToyDomain, critic: &str) -> Result<ToyProposer, String>
     }
 }
 
-fn render(instance: &str, critic: &str, out: &std::path::Path, seed: u64) -> Result<(), String> {
-    let domain = ToyDomain::new(toy_instance(instance)?).map_err(|e| e.to_string())?;
-    let proposer = Locked::new(toy_proposer(&domain, critic)?);
-    let params = AlgoParams { threads: 1, seed, ..AlgoParams::default() };
-    let colors = ["#d1495b", "#edae49", "#00798c"];
-    let mut reports = Vec::new();
-    for algo in [Algorithm::Pachs, Algorithm::Epase, Algorithm::SingleRollout] {
-        let r = experiments::run_algorithm(algo, &params, &domain, &proposer, &Budget::edges(100_000)).map_err(|e| e.to_string())?;
-        println!("{}", experiments::report_summary(&domain, &r));
-        reports.push(r);
-    }
-    let traces: Vec<_> = reports
-        .iter()
-        .zip(colors)
-        .map(|(r, color)| experiments::svg::Trace {
-            label: format!("{}: {}, cost {:.2}, {} edges evaluated", r.stats.algorithm, r.outcome.status().as_str(), r.outcome.plan().cost(), r.stats.edges_evaluated),
-            color,
-            plan: r.outcome.plan(),
-        })
-        .collect();
-    std::fs::write(out, experiments::svg::toy_svg(&domain, &traces, 48.0)).map_err(|e| format!("cannot write {}: {e}", out.display()))?;
+fn render(domain: &str, instance: Option<&str>, critic: Option<&str>, out: &std::path::Path, seed: u64) -> Result<(), String> {
+    let svg = match domain {
+        "toy" => {
+            let domain = ToyDomain::new(toy_instance(instance.unwrap_or("wall"))?).map_err(|e| e.to_string())?;
+            let proposer = Locked::new(toy_proposer(&domain, critic.unwrap_or("euclidean"))?);
+            let params = AlgoParams { threads: 1, seed, ..AlgoParams::default() };
+            let colors = ["#d1495b", "#edae49", "#00798c"];
+            let mut reports = Vec::new();
+            for algo in [Algorithm::Pachs, Algorithm::Epase, Algorithm::SingleRollout] {
+                let r = experiments::run_algorithm(algo, &params, &domain, &proposer, &Budget::edges(100_000)).map_err(|e| e.to_string())?;
+                println!("{}", experiments::report_summary(&domain, &r));
+                reports.push(r);
+            }
+            let traces: Vec<_> = reports
+                .iter()
+                .zip(colors)
+                .map(|(r, color)| experiments::svg::Trace {
+                    label: format!("{}: {}, cost {:.2}, {} edges evaluated", r.stats.algorithm, r.outcome.status().as_str(), r.outcome.plan().cost(), r.stats.edges_evaluated),
+                    color,
+                    plan: r.outcome.plan(),
+                })
+                .collect();
+            experiments::svg::toy_svg(&domain, &traces, 48.0)
+        }
+        "panda-shelf" => {
+            let domain = panda_domain(instance, None, None)?;
+            let proposer = Locked::new(panda_proposer(&domain, critic.unwrap_or("field"))?);
+            let params = AlgoParams { threads: 2, seed, w: 5.0, ..AlgoParams::default() };
+            let r = experiments::run_algorithm(Algorithm::Pachs, &params, &domain, &proposer, &Budget::edges(100_000)).map_err(|e| e.to_string())?;
+            println!("{}", experiments::report_summary(&domain, &r));
+            let title = format!("PACHS on panda-shelf instance {}: {}, cost {:.2} rad, {} edges evaluated", instance.unwrap_or("0"), r.outcome.status().as_str(), r.outcome.plan().cost(), r.stats.edges_evaluated);
+            experiments::svg::panda_svg(&domain, r.outcome.plan(), &title)
+        }
+        other => return Err(format!("unknown domain `{other}` (available: toy, panda-shelf)")),
+    };
+    std::fs::write(out, svg).map_err(|e| format!("cannot write {}: {e}", out.display()))?;
     println!("wrote {}", out.display());
     Ok(())
 }
 
+fn bench_panda(json: bool, n: usize, instances: u64) -> Result<(), String> {
+    use rand::{Rng, SeedableRng};
+    let shelf_cfg = ShelfConfig::default();
+    let inst = shelf::instance(&shelf_cfg, &CollisionChecker::new(&shelf_cfg.scene()), 0);
+    let domain = PandaDomain::shelf(&shelf_cfg, &inst).map_err(|e| e.to_string())?;
+    let checker = domain.checker();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+    use pachs::domain::panda::kinematics::{Q_MAX, Q_MIN};
+    let qs: Vec<[f64; 7]> = (0..n.max(1)).map(|_| std::array::from_fn(|i| rng.random_range(Q_MIN[i]..Q_MAX[i]))).collect();
+    let acts: Vec<Vec<f32>> = (0..n.max(1)).map(|_| (0..7).map(|_| rng.random_range(-1.0f32..1.0)).collect()).collect();
+    let time = |f: &mut dyn FnMut() -> usize| {
+        let mut best = f64::INFINITY;
+        let mut count = 0;
+        for _ in 0..5 {
+            let t0 = std::time::Instant::now();
+            count = f();
+            best = best.min(t0.elapsed().as_secs_f64());
+        }
+        (best, count)
+    };
+    let (t_cfg, valid) = time(&mut || qs.iter().filter(|q| checker.is_valid(q)).count());
+    let (t_fk, _) = time(&mut || qs.iter().map(|q| forward(q).tcp.translation.x as usize).sum::<usize>());
+    // Edges from valid configurations only (a realistic search never starts an edge in collision).
+    let valid_qs: Vec<&[f64; 7]> = qs.iter().filter(|q| checker.is_valid(q)).collect();
+    let (t_edge, valid_edges) = time(&mut || valid_qs.iter().zip(&acts).filter(|(q, a)| pachs::domain::Domain::evaluate(&domain, q, a).valid).count());
+    let m = valid_qs.len().max(1) as f64;
+    let mut algos = Vec::new();
+    if instances > 0 {
+        let set = shelf::test_set(&shelf_cfg, instances);
+        let bar = indicatif::ProgressBar::new(4 * instances);
+        for (label, algo, field) in [("pachs-field-critic", Algorithm::Pachs, true), ("pachs-euclidean-critic", Algorithm::Pachs, false), ("epase", Algorithm::Epase, false), ("single-rollout", Algorithm::SingleRollout, true)] {
+            let (mut solved, mut edges, mut exps, mut cost, mut time) = (0u64, 0u64, 0u64, 0.0, 0.0);
+            for inst in &set {
+                let d = PandaDomain::shelf(&shelf_cfg, inst).map_err(|e| e.to_string())?;
+                let p = Locked::new(if field { PandaHandProposer::for_domain(&d) } else { PandaHandProposer::new(d.config().clone()) });
+                let params = AlgoParams { threads: 2, w: 5.0, ..AlgoParams::default() };
+                let r = experiments::run_algorithm(algo, &params, &d, &p, &Budget::edges(100_000)).map_err(|e| e.to_string())?;
+                solved += r.outcome.is_solved() as u64;
+                edges += r.stats.edges_evaluated;
+                exps += r.stats.expansions;
+                time += r.stats.wall_time_s;
+                if r.outcome.is_solved() {
+                    cost += r.outcome.plan().cost();
+                }
+                bar.inc(1);
+            }
+            algos.push(json!({"algorithm": label, "solved": solved, "instances": instances, "edges_per_expansion": edges as f64 / exps.max(1) as f64, "mean_edges_evaluated": edges as f64 / instances as f64, "mean_planning_time_s": time / instances as f64, "mean_cost_solved": if solved > 0 { cost / solved as f64 } else { f64::NAN }}));
+        }
+        bar.finish_and_clear();
+    }
+    let out = json!({
+        "algorithms": algos,
+        "configurations": qs.len(),
+        "valid_fraction": valid as f64 / qs.len() as f64,
+        "fk_us": 1e6 * t_fk / qs.len() as f64,
+        "config_check_us": 1e6 * t_cfg / qs.len() as f64,
+        "edge_check_us": 1e6 * t_edge / m,
+        "edge_valid_fraction": valid_edges as f64 / m,
+        "spheres": pachs::domain::panda::spheres::ARM_SPHERES.len(),
+        "obstacles": domain.scene().obstacles.len(),
+        "self_pairs": checker.self_pair_count(),
+        "note": "random configurations within the limits against the shelf scene; best of 5 passes; edges are 0.05 rad max-norm steps checked every 0.01 rad",
+    });
+    if json {
+        println!("{}", serde_json::to_string_pretty(&out).expect("json"));
+    } else {
+        println!("FK {:.2} us, configuration check {:.2} us, edge check {:.2} us", out["fk_us"].as_f64().unwrap_or(0.0), out["config_check_us"].as_f64().unwrap_or(0.0), out["edge_check_us"].as_f64().unwrap_or(0.0));
+        for a in &algos {
+            println!("{}: solved {}/{}, {:.2} edges/expansion, {:.0} edges per instance, {:.3} s per instance", a["algorithm"].as_str().unwrap_or(""), a["solved"], a["instances"], a["edges_per_expansion"].as_f64().unwrap_or(0.0), a["mean_edges_evaluated"].as_f64().unwrap_or(0.0), a["mean_planning_time_s"].as_f64().unwrap_or(0.0));
+        }
+    }
+    Ok(())
+}
+
 fn demo() -> Result<(), String> {
-    println!("pachs demo: every domain, best proposer available.");
-    println!("toy domain (point mass among discs), instance `wall` (a wall with a gap; the straight line is blocked).");
-    println!("proposer: the toy domain's hand-made proposer (no trained weights exist for this domain).");
+    println!("pachs demo: one instance of every domain, best proposer available (no trained weights are shipped yet).");
+    let budget = || Budget::edges(50_000).with_time_limit(Duration::from_secs(30));
+    println!("\n[toy] point mass among discs, instance `wall` (a wall with a gap; the straight line is blocked).");
+    println!("  proposer: the toy domain's hand-made proposer (noisy goal-directed actions, obstacle-blind Q).");
     let domain = ToyDomain::new(ToyConfig::wall_with_gap()).map_err(|e| e.to_string())?;
     let proposer = Locked::new(ToyProposer::for_domain(&domain));
     let params = AlgoParams { threads: 2, ..AlgoParams::default() };
     for algo in [Algorithm::SingleRollout, Algorithm::Pachs, Algorithm::Epase] {
-        let report = experiments::run_algorithm(algo, &params, &domain, &proposer, &Budget::edges(20_000).with_time_limit(Duration::from_secs(30)))
-            .map_err(|e| e.to_string())?;
+        let report = experiments::run_algorithm(algo, &params, &domain, &proposer, &budget()).map_err(|e| e.to_string())?;
         println!("  {}", experiments::report_summary(&domain, &report));
     }
-    println!("(solved plans were re-checked by replaying every edge through the domain)");
+    println!("\n[panda-shelf] Franka Panda, TCP into the lower shelf cell (test-set instance 1).");
+    println!("  proposer: the Panda hand-made proposer (Jacobian steps down a workspace distance field; Q from that field).");
+    let domain = panda_domain(Some("1"), None, None)?;
+    let proposer = Locked::new(PandaHandProposer::for_domain(&domain));
+    let params = AlgoParams { threads: 2, w: 5.0, ..AlgoParams::default() };
+    for algo in [Algorithm::SingleRollout, Algorithm::Pachs, Algorithm::Epase] {
+        let report = experiments::run_algorithm(algo, &params, &domain, &proposer, &budget()).map_err(|e| e.to_string())?;
+        println!("  {}", experiments::report_summary(&domain, &report));
+    }
+    println!("\n(solved plans were re-checked by replaying every edge through the domain)");
     Ok(())
 }
 
@@ -249,7 +497,9 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Demo => demo(),
         Command::Plan(args) => plan(args),
-        Command::Render { instance, critic, out, seed } => render(&instance, &critic, &out, seed),
+        Command::Render { domain, instance, critic, out, seed } => render(&domain, instance.as_deref(), critic.as_deref(), &out, seed),
+        Command::Panda { which } => panda_cmd(which),
+        Command::Bench { which: BenchCommand::Panda { json, n, instances } } => bench_panda(json, n, instances),
         Command::Bench { which: BenchCommand::Threads { json, threads, work_ms, edges, repeats, instances } } => {
             let cfg = threads::ThreadsBenchConfig { threads, work_ms, edges, repeats, instances };
             let steps = (cfg.threads.len() * cfg.repeats.max(1) + 2 * (Algorithm::ALL.len() + 1)) as u64;

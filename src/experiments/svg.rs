@@ -47,3 +47,94 @@ pub fn toy_svg(domain: &ToyDomain, traces: &[Trace<'_>], px: f64) -> String {
 fn escape(t: &str) -> String {
     t.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;")
 }
+
+/// Three orthographic views (top: x-y, front: y-z, side: x-z) of a Panda plan: the scene's
+/// obstacles, the arm's link chain at evenly spaced steps fading in over time, the TCP path and
+/// the goal.
+pub fn panda_svg(domain: &crate::domain::panda::PandaDomain, plan: &Plan<[f64; 7]>, title: &str) -> String {
+    use crate::domain::panda::kinematics::forward;
+    use crate::domain::panda::scene::Obstacle;
+    use glam::DVec3;
+    let px = 260.0; // pixels per metre
+    let views: [(&str, usize, usize, [f64; 4]); 3] = [
+        ("top (x right, y up)", 0, 1, [-0.4, 1.1, -0.65, 0.65]),
+        ("front (y right, z up)", 1, 2, [-0.65, 0.65, -0.1, 1.15]),
+        ("side (x right, z up)", 0, 2, [-0.4, 1.1, -0.1, 1.15]),
+    ];
+    let chains: Vec<Vec<DVec3>> = plan
+        .states
+        .iter()
+        .map(|q| {
+            let f = forward(q);
+            let mut pts: Vec<DVec3> = f.links.iter().map(|t| t.translation).collect();
+            pts.push(f.flange.translation);
+            pts.push(f.tcp.translation);
+            pts
+        })
+        .collect();
+    let n = plan.states.len();
+    let shown: Vec<usize> = if n <= 8 { (0..n).collect() } else { (0..8).map(|i| i * (n - 1) / 7).collect() };
+    let mut s = String::new();
+    let widths: Vec<f64> = views.iter().map(|v| (v.3[1] - v.3[0]) * px).collect();
+    let height = views.iter().map(|v| (v.3[3] - v.3[2]) * px).fold(0.0, f64::max);
+    let total_w: f64 = widths.iter().sum::<f64>() + 20.0 * (views.len() as f64 + 1.0);
+    let _ = writeln!(s, r#"<svg xmlns="http://www.w3.org/2000/svg" width="{:.0}" height="{:.0}" font-family="sans-serif" font-size="13">"#, total_w, height + 90.0);
+    let _ = writeln!(s, r#"<text x="20" y="20">{}</text>"#, escape(title));
+    let mut x0 = 20.0;
+    let goal = domain.goal_position();
+    for (vi, (name, a, b, r)) in views.iter().enumerate() {
+        let h = (r[3] - r[2]) * px;
+        let map = |p: DVec3| (x0 + (p[*a] - r[0]) * px, 35.0 + h - (p[*b] - r[2]) * px);
+        let _ = writeln!(s, r##"<rect x="{x0:.1}" y="35" width="{:.1}" height="{h:.1}" fill="#fbfbf8" stroke="#333"/>"##, widths[vi]);
+        let _ = writeln!(s, r#"<text x="{:.1}" y="{:.1}">{name}</text>"#, x0 + 4.0, 35.0 + h + 16.0);
+        let _ = writeln!(s, r#"<svg x="{x0:.1}" y="35" width="{:.1}" height="{h:.1}" overflow="hidden"><g transform="translate({:.1},-35)">"#, widths[vi], -x0);
+        for o in &domain.scene().obstacles {
+            if o.name() == Some("table") && *a == 0 && *b == 1 {
+                continue; // the table would cover the whole top view
+            }
+            let pose = o.pose();
+            match o {
+                Obstacle::Sphere { radius, .. } => {
+                    let (cx, cy) = map(pose.translation);
+                    let _ = writeln!(s, r##"<circle cx="{cx:.1}" cy="{cy:.1}" r="{:.1}" fill="#9a9a9a" fill-opacity="0.6"/>"##, radius * px);
+                }
+                Obstacle::Cylinder { radius, height, .. } if *a == 0 && *b == 1 => {
+                    let (cx, cy) = map(pose.translation);
+                    let _ = (height,);
+                    let _ = writeln!(s, r##"<circle cx="{cx:.1}" cy="{cy:.1}" r="{:.1}" fill="#6d5a44" fill-opacity="0.8"/>"##, radius * px);
+                }
+                _ => {
+                    // Project the 8 corners of the bounding box and draw their hull's box.
+                    let half = match o {
+                        Obstacle::Box { size, .. } => DVec3::from_array(*size) * 0.5,
+                        Obstacle::Cylinder { radius, height, .. } => DVec3::new(*radius, *radius, height / 2.0),
+                        Obstacle::Sphere { radius, .. } => DVec3::splat(*radius),
+                    };
+                    let (mut lo, mut hi) = ((f64::INFINITY, f64::INFINITY), (f64::NEG_INFINITY, f64::NEG_INFINITY));
+                    for c in 0..8 {
+                        let corner = DVec3::new(if c & 1 == 0 { -half.x } else { half.x }, if c & 2 == 0 { -half.y } else { half.y }, if c & 4 == 0 { -half.z } else { half.z });
+                        let (u, v) = map(pose.transform_point3(corner));
+                        lo = (lo.0.min(u), lo.1.min(v));
+                        hi = (hi.0.max(u), hi.1.max(v));
+                    }
+                    let fill = if o.name() == Some("table") { "#d9cbb3" } else { "#8b6f4e" };
+                    let _ = writeln!(s, r#"<rect x="{:.1}" y="{:.1}" width="{:.1}" height="{:.1}" fill="{fill}" fill-opacity="0.55"/>"#, lo.0, lo.1, (hi.0 - lo.0).max(1.0), (hi.1 - lo.1).max(1.0));
+                }
+            }
+        }
+        for (k, &i) in shown.iter().enumerate() {
+            let op = 0.2 + 0.8 * (k as f64 + 1.0) / shown.len() as f64;
+            let pts: Vec<String> = chains[i].iter().map(|p| map(*p)).map(|(u, v)| format!("{u:.1},{v:.1}")).collect();
+            let _ = writeln!(s, r##"<polyline points="{}" fill="none" stroke="#1f4e9c" stroke-width="4" stroke-linejoin="round" stroke-opacity="{op:.2}"/>"##, pts.join(" "));
+        }
+        let tcp: Vec<String> = chains.iter().map(|c| map(*c.last().expect("chain"))).map(|(u, v)| format!("{u:.1},{v:.1}")).collect();
+        let _ = writeln!(s, r##"<polyline points="{}" fill="none" stroke="#d1495b" stroke-width="2"/>"##, tcp.join(" "));
+        let (gx, gy) = map(goal);
+        let _ = writeln!(s, r##"<circle cx="{gx:.1}" cy="{gy:.1}" r="{:.1}" fill="#7bd389" fill-opacity="0.6" stroke="#2f8f46"/>"##, domain.config().goal_tolerance * px);
+        s.push_str("</g></svg>\n");
+        x0 += widths[vi] + 20.0;
+    }
+    let _ = writeln!(s, r##"<text x="20" y="{:.0}">arm (blue, darker = later), TCP path (red), goal tolerance (green), shelf (brown), table (tan)</text>"##, height + 80.0);
+    s.push_str("</svg>\n");
+    s
+}

@@ -66,6 +66,10 @@ pub struct CollisionChecker {
     self_pairs: Vec<(u16, u16)>,
     spheres: Vec<Sphere>,
     first_moving: usize,
+    /// Per body: range of its spheres, bounding sphere centre (link frame) and radius.
+    bodies: Vec<(std::ops::Range<usize>, DVec3, f64)>,
+    /// Body pairs checked for self-collision, each with its sphere pairs.
+    body_pairs: Vec<(usize, usize)>,
 }
 
 impl CollisionChecker {
@@ -86,7 +90,25 @@ impl CollisionChecker {
         }
         // The base (link0) is fixed on the table: it is not checked against the scene.
         let first_moving = spheres.iter().position(|s| s.link > 0).unwrap_or(0);
-        CollisionChecker { obstacles, obstacle_names, self_pairs, spheres, first_moving }
+        let bodies = (0..BODIES)
+            .map(|b| {
+                let start = spheres.iter().position(|s| s.link == b).unwrap_or(spheres.len());
+                let end = spheres.iter().rposition(|s| s.link == b).map_or(start, |e| e + 1);
+                let n = (end - start).max(1) as f64;
+                let c = spheres[start..end].iter().fold(DVec3::ZERO, |acc, s| acc + DVec3::from_array(s.center)) / n;
+                let r = spheres[start..end].iter().map(|s| (DVec3::from_array(s.center) - c).length() + s.radius).fold(0.0, f64::max);
+                (start..end, c, r)
+            })
+            .collect();
+        let mut body_pairs = Vec::new();
+        for i in 0..BODIES {
+            for j in i + 2..BODIES {
+                if !SELF_COLLISION_SKIP.contains(&(i, j)) {
+                    body_pairs.push((i, j));
+                }
+            }
+        }
+        CollisionChecker { obstacles, obstacle_names, self_pairs, spheres, first_moving, bodies, body_pairs }
     }
 
     /// The arm spheres in the base frame for `frames`: (centre, radius, link).
@@ -105,27 +127,41 @@ impl CollisionChecker {
             return false;
         }
         let frames = forward(q);
+        // Body bounding spheres first: most (body, obstacle) and (body, body) pairs are far
+        // apart and are rejected without touching their spheres.
         let mut centers = [DVec3::ZERO; ARM_SPHERES.len()];
-        for (k, s) in self.spheres.iter().enumerate() {
-            centers[k] = body_pose(&frames, s.link).transform_point3(DVec3::from_array(s.center));
+        let mut bound = [DVec3::ZERO; BODIES];
+        for (b, (range, c, _)) in self.bodies.iter().enumerate() {
+            let pose = body_pose(&frames, b);
+            bound[b] = pose.transform_point3(*c);
+            for k in range.clone() {
+                centers[k] = pose.transform_point3(DVec3::from_array(self.spheres[k].center));
+            }
         }
         for o in &self.obstacles {
-            for (k, s) in self.spheres.iter().enumerate().skip(self.first_moving) {
-                let c = centers[k];
-                // quick reject on the obstacle's bounding sphere
-                if (c - o.bound_center).length_squared() > (o.bound_radius + s.radius).powi(2) {
+            for (b, (range, _, r)) in self.bodies.iter().enumerate().skip(1) {
+                if o.signed_distance(bound[b]) >= *r {
                     continue;
                 }
-                if o.signed_distance(c) < s.radius {
-                    return false;
+                for k in range.clone() {
+                    if o.signed_distance(centers[k]) < self.spheres[k].radius {
+                        return false;
+                    }
                 }
             }
         }
-        for &(a, b) in &self.self_pairs {
-            let (a, b) = (a as usize, b as usize);
-            let r = self.spheres[a].radius + self.spheres[b].radius;
-            if (centers[a] - centers[b]).length_squared() < r * r {
-                return false;
+        for &(i, j) in &self.body_pairs {
+            let (ri, rj) = (self.bodies[i].2, self.bodies[j].2);
+            if (bound[i] - bound[j]).length_squared() >= (ri + rj) * (ri + rj) {
+                continue;
+            }
+            for a in self.bodies[i].0.clone() {
+                for b in self.bodies[j].0.clone() {
+                    let r = self.spheres[a].radius + self.spheres[b].radius;
+                    if (centers[a] - centers[b]).length_squared() < r * r {
+                        return false;
+                    }
+                }
             }
         }
         true

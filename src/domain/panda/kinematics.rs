@@ -62,8 +62,16 @@ pub fn first_limit_violation(q: &[f64; DOF]) -> Option<usize> {
     (0..DOF).find(|&i| !(q[i].is_finite() && q[i] >= Q_MIN[i] && q[i] <= Q_MAX[i]))
 }
 
+/// `RotX(alpha) * TransX(a) * RotZ(theta) * TransZ(d)`, written out (one matrix, no products).
+#[inline]
 fn dh(a: f64, d: f64, alpha: f64, theta: f64) -> DAffine3 {
-    DAffine3::from_rotation_x(alpha) * DAffine3::from_translation(DVec3::new(a, 0.0, 0.0)) * DAffine3::from_rotation_z(theta) * DAffine3::from_translation(DVec3::new(0.0, 0.0, d))
+    let (st, ct) = theta.sin_cos();
+    // alpha is 0 or +-pi/2 here: exact cosines and sines avoid 6e-17 noise in the frames.
+    let (sa, ca) = if alpha == 0.0 { (0.0, 1.0) } else if alpha > 0.0 && (alpha - std::f64::consts::FRAC_PI_2).abs() < 1e-12 { (1.0, 0.0) } else if alpha < 0.0 && (alpha + std::f64::consts::FRAC_PI_2).abs() < 1e-12 { (-1.0, 0.0) } else { alpha.sin_cos() };
+    DAffine3 {
+        matrix3: glam::DMat3::from_cols(DVec3::new(ct, st * ca, st * sa), DVec3::new(-st, ct * ca, ct * sa), DVec3::new(0.0, -sa, ca)),
+        translation: DVec3::new(a, -sa * d, ca * d),
+    }
 }
 
 /// Poses (base frame) of every frame of the arm for one configuration.
@@ -85,7 +93,7 @@ pub fn forward(q: &[f64; DOF]) -> Frames {
     let mut t = DAffine3::IDENTITY;
     for i in 0..DOF {
         let (a, d, alpha) = DH[i];
-        t = t * dh(a, d, alpha, q[i]);
+        t *= dh(a, d, alpha, q[i]);
         links[i + 1] = t;
     }
     let flange = t * DAffine3::from_translation(DVec3::new(0.0, 0.0, FLANGE_D));
@@ -112,7 +120,7 @@ pub fn position_jacobian(q: &[f64; DOF]) -> [DVec3; DOF] {
 
 /// A pose as position plus unit quaternion `[x, y, z, w]`.
 pub fn pose_parts(t: &DAffine3) -> ([f64; 3], [f64; 4]) {
-    let q = DQuat::from_mat3(&DMat3::from(t.matrix3)).normalize();
+    let q = DQuat::from_mat3(&t.matrix3).normalize();
     (t.translation.to_array(), [q.x, q.y, q.z, q.w])
 }
 

@@ -183,9 +183,6 @@ impl Scene {
 pub(crate) struct Prepared {
     inv: DAffine3,
     shape: PreparedShape,
-    /// A bounding sphere (centre, radius) for a quick reject.
-    pub bound_center: DVec3,
-    pub bound_radius: f64,
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -198,15 +195,12 @@ enum PreparedShape {
 impl Prepared {
     pub fn new(o: &Obstacle) -> Prepared {
         let pose = o.pose();
-        let (shape, bound_radius) = match o {
-            Obstacle::Box { size, .. } => {
-                let half = DVec3::from_array(*size) * 0.5;
-                (PreparedShape::Box { half }, half.length())
-            }
-            Obstacle::Cylinder { radius, height, .. } => (PreparedShape::Cylinder { radius: *radius, half_height: height * 0.5 }, (radius * radius + height * height * 0.25).sqrt()),
-            Obstacle::Sphere { radius, .. } => (PreparedShape::Sphere { radius: *radius }, *radius),
+        let shape = match o {
+            Obstacle::Box { size, .. } => PreparedShape::Box { half: DVec3::from_array(*size) * 0.5 },
+            Obstacle::Cylinder { radius, height, .. } => PreparedShape::Cylinder { radius: *radius, half_height: height * 0.5 },
+            Obstacle::Sphere { radius, .. } => PreparedShape::Sphere { radius: *radius },
         };
-        Prepared { inv: pose.inverse(), shape, bound_center: pose.translation, bound_radius }
+        Prepared { inv: pose.inverse(), shape }
     }
 
     /// Signed distance from point `p` (base frame) to the obstacle's surface (negative inside).
