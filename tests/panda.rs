@@ -289,3 +289,23 @@ fn the_panda_cli_prints_fk_and_checks() {
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("reach"));
 }
+
+#[test]
+fn reach_most_of_each_cells_front_half_is_reachable() {
+    use pachs::domain::panda::shelf::reachable;
+    let shelf = ShelfConfig::default();
+    let checker = CollisionChecker::new(&shelf.scene());
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+    for (ci, c) in shelf.cells().iter().enumerate() {
+        let n = 150;
+        let mut ok = 0;
+        for _ in 0..n {
+            // Points of the front half, 5 cm from the walls (a TCP cannot touch a board).
+            let p = DVec3::new(rng.random_range(c.lo[0] + 0.02..c.lo[0] + shelf.depth / 2.0), rng.random_range(c.lo[1] + 0.05..c.hi[1] - 0.05), rng.random_range(c.lo[2] + 0.05..c.hi[2] - 0.05));
+            ok += reachable(&checker, p, 0.01, 8, &mut rng).is_some() as u32;
+        }
+        let frac = ok as f64 / n as f64;
+        println!("cell {ci}: {:.0}% of the front half reachable collision-free (IK, {n} samples)", 100.0 * frac);
+        assert!(frac > 0.5, "cell {ci}: only {frac}");
+    }
+}

@@ -62,6 +62,12 @@ enum Command {
 
 #[derive(Subcommand)]
 enum PandaCommand {
+    /// The fixed test set of the shelf task (every experiment uses the first 100), as JSON.
+    Instances {
+        /// How many.
+        #[arg(long, default_value_t = 100)]
+        n: u64,
+    },
     /// Every link frame's pose, the flange pose and the TCP position for a configuration.
     Fk {
         /// Joint angles q1,...,q7 (radians).
@@ -308,6 +314,11 @@ fn q7(q: &[f64]) -> Result<[f64; 7], String> {
 
 fn panda_cmd(which: PandaCommand) -> Result<(), String> {
     match which {
+        PandaCommand::Instances { n } => {
+            let cfg = ShelfConfig::default();
+            println!("{}", serde_json::to_string_pretty(&json!({"shelf": cfg, "instances": shelf::test_set(&cfg, n)})).map_err(|e| e.to_string())?);
+            Ok(())
+        }
         PandaCommand::Fk { q, json } => {
             let q = q7(&q)?;
             if !q.iter().all(|v| v.is_finite()) {
