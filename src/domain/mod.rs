@@ -17,6 +17,7 @@
 //! hand-made heuristic: a domain offers them through the optional [`MotionPrimitives`] trait.
 
 pub mod panda;
+pub mod pusht;
 pub mod toy;
 
 use serde::{Deserialize, Serialize};

@@ -1,0 +1,188 @@
+//! The T block's geometry and the exact overlap of two T poses.
+//!
+//! Geometry of ManiSkill's PushT-v1 task, in metres: a crossbar 0.20 x 0.05 and a stem
+//! 0.05 x 0.15, the stem centred under the crossbar. The block frame's origin is on the T's
+//! axis, 0.0375 m from the crossbar's centre towards the stem. Our convention (stated, since the
+//! task's yaw is measured in it): at yaw 0 the crossbar lies along x and the stem points to -y,
+//! so the crossbar's centre is at (0, 0.0375) and the stem's at (0, -0.0625) in the block frame.
+//!
+//! Overlap is `area(block T ∩ goal T) / area(goal T)`, computed by clipping: the block's two
+//! rectangles are expressed in the goal's frame (where the goal's rectangles are axis-aligned)
+//! and clipped against each goal rectangle (Sutherland-Hodgman with inclusive half-planes), the
+//! four pieces' shoelace areas summed. The two rectangles of a T only share an edge, so the sum
+//! counts nothing twice; identical poses give exactly 1.0 (the transform is then the identity
+//! and nothing is clipped), coincident edges give zero-area slivers that are dropped.
+
+use serde::{Deserialize, Serialize};
+
+/// Crossbar length (x) and width (y).
+pub const CROSSBAR: [f64; 2] = [0.20, 0.05];
+/// Stem width (x) and length (y).
+pub const STEM: [f64; 2] = [0.05, 0.15];
+/// Distance from the crossbar's centre to the block origin, towards the stem.
+pub const ORIGIN_OFFSET: f64 = 0.0375;
+
+/// The two rectangles of the T in the block frame: (centre, half extents).
+pub const RECTS: [([f64; 2], [f64; 2]); 2] = [
+    ([0.0, ORIGIN_OFFSET], [CROSSBAR[0] / 2.0, CROSSBAR[1] / 2.0]),
+    ([0.0, ORIGIN_OFFSET - CROSSBAR[1] / 2.0 - STEM[1] / 2.0], [STEM[0] / 2.0, STEM[1] / 2.0]),
+];
+
+/// Area of the T.
+pub const AREA: f64 = CROSSBAR[0] * CROSSBAR[1] + STEM[0] * STEM[1];
+
+/// A planar pose: position and yaw.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Pose2 {
+    /// x, metres.
+    pub x: f64,
+    /// y, metres.
+    pub y: f64,
+    /// Yaw, radians.
+    pub yaw: f64,
+}
+
+impl Pose2 {
+    /// A pose.
+    pub const fn new(x: f64, y: f64, yaw: f64) -> Self {
+        Pose2 { x, y, yaw }
+    }
+    /// Maps a point of this frame to the world.
+    pub fn apply(&self, p: [f64; 2]) -> [f64; 2] {
+        let (s, c) = self.yaw.sin_cos();
+        [self.x + c * p[0] - s * p[1], self.y + s * p[0] + c * p[1]]
+    }
+    /// Maps a world point into this frame.
+    pub fn inverse_apply(&self, p: [f64; 2]) -> [f64; 2] {
+        let (s, c) = self.yaw.sin_cos();
+        let (dx, dy) = (p[0] - self.x, p[1] - self.y);
+        [c * dx + s * dy, -s * dx + c * dy]
+    }
+    /// `other` expressed in this pose's frame.
+    pub fn relative(&self, other: &Pose2) -> Pose2 {
+        let p = self.inverse_apply([other.x, other.y]);
+        Pose2 { x: p[0], y: p[1], yaw: wrap_angle(other.yaw - self.yaw) }
+    }
+}
+
+/// Wraps an angle into `(-pi, pi]`.
+pub fn wrap_angle(a: f64) -> f64 {
+    let t = std::f64::consts::TAU;
+    let mut r = a % t;
+    if r > std::f64::consts::PI {
+        r -= t;
+    } else if r <= -std::f64::consts::PI {
+        r += t;
+    }
+    r
+}
+
+/// Corners (counter-clockwise) of a rectangle `(centre, half)` of the block frame, placed by
+/// `pose`.
+pub fn rect_corners(pose: &Pose2, center: [f64; 2], half: [f64; 2]) -> [[f64; 2]; 4] {
+    [[-half[0], -half[1]], [half[0], -half[1]], [half[0], half[1]], [-half[0], half[1]]].map(|c| pose.apply([center[0] + c[0], center[1] + c[1]]))
+}
+
+/// The T's two rectangles at `pose`, as corner lists.
+pub fn t_polygons(pose: &Pose2) -> [[[f64; 2]; 4]; 2] {
+    [rect_corners(pose, RECTS[0].0, RECTS[0].1), rect_corners(pose, RECTS[1].0, RECTS[1].1)]
+}
+
+/// Shoelace area of a polygon (positive when counter-clockwise).
+pub fn polygon_area(p: &[[f64; 2]]) -> f64 {
+    let n = p.len();
+    if n < 3 {
+        return 0.0;
+    }
+    let mut s = 0.0;
+    for i in 0..n {
+        let (a, b) = (p[i], p[(i + 1) % n]);
+        s += a[0] * b[1] - b[0] * a[1];
+    }
+    0.5 * s
+}
+
+/// Clips `poly` to the axis-aligned box `[lo, hi]` (inclusive half-planes).
+fn clip_to_box(poly: &[[f64; 2]], lo: [f64; 2], hi: [f64; 2]) -> Vec<[f64; 2]> {
+    let mut out: Vec<[f64; 2]> = poly.to_vec();
+    // (axis, bound, keep >= bound?)
+    for (axis, bound, keep_above) in [(0, lo[0], true), (0, hi[0], false), (1, lo[1], true), (1, hi[1], false)] {
+        if out.is_empty() {
+            break;
+        }
+        let inside = |p: &[f64; 2]| if keep_above { p[axis] >= bound } else { p[axis] <= bound };
+        let input = std::mem::take(&mut out);
+        let n = input.len();
+        for i in 0..n {
+            let cur = input[i];
+            let prev = input[(i + n - 1) % n];
+            let (ci, pi) = (inside(&cur), inside(&prev));
+            if ci != pi {
+                // The edge crosses the line: the crossing point, with the clipped coordinate
+                // set exactly to the bound.
+                let t = (bound - prev[axis]) / (cur[axis] - prev[axis]);
+                let other = 1 - axis;
+                let mut x = [0.0; 2];
+                x[axis] = bound;
+                x[other] = prev[other] + t * (cur[other] - prev[other]);
+                out.push(x);
+            }
+            if ci {
+                out.push(cur);
+            }
+        }
+    }
+    out
+}
+
+/// Area of `T(block) ∩ T(goal)`, exactly (to rounding), by clipping.
+pub fn intersection_area(block: &Pose2, goal: &Pose2) -> f64 {
+    // Work in the goal frame, where the goal's rectangles are axis-aligned boxes.
+    let rel = goal.relative(block);
+    let rel = Pose2 { yaw: if rel.yaw == 0.0 { 0.0 } else { rel.yaw }, ..rel };
+    let mut total = 0.0;
+    for (bc, bh) in RECTS {
+        let poly = rect_corners(&rel, bc, bh);
+        for (gc, gh) in RECTS {
+            let lo = [gc[0] - gh[0], gc[1] - gh[1]];
+            let hi = [gc[0] + gh[0], gc[1] + gh[1]];
+            let piece = clip_to_box(&poly, lo, hi);
+            let a = polygon_area(&piece).abs();
+            // Slivers along coincident edges have zero area; drop their rounding residue.
+            if a > 1e-15 {
+                total += a;
+            }
+        }
+    }
+    total
+}
+
+/// The goal T's area as the clipping computes it (the same arithmetic, so that identical
+/// poses give exactly 1.0).
+fn goal_area() -> f64 {
+    let id = Pose2::new(0.0, 0.0, 0.0);
+    RECTS.iter().map(|(c, h)| polygon_area(&rect_corners(&id, *c, *h)).abs()).sum()
+}
+
+/// `area(block T ∩ goal T) / area(goal T)`, in `[0, 1]`.
+pub fn overlap(block: &Pose2, goal: &Pose2) -> f64 {
+    (intersection_area(block, goal) / goal_area()).clamp(0.0, 1.0)
+}
+
+/// Signed distance from point `p` (world) to the T at `pose` (negative inside).
+pub fn t_signed_distance(pose: &Pose2, p: [f64; 2]) -> f64 {
+    let l = pose.inverse_apply(p);
+    RECTS
+        .iter()
+        .map(|(c, h)| {
+            let q = [(l[0] - c[0]).abs() - h[0], (l[1] - c[1]).abs() - h[1]];
+            let outside = (q[0].max(0.0).powi(2) + q[1].max(0.0).powi(2)).sqrt();
+            outside + q[0].max(q[1]).min(0.0)
+        })
+        .fold(f64::INFINITY, f64::min)
+}
+
+/// How far the T at `pose` extends from its origin in direction `u` (unit vector, world).
+pub fn support(pose: &Pose2, u: [f64; 2]) -> f64 {
+    t_polygons(pose).iter().flatten().map(|c| (c[0] - pose.x) * u[0] + (c[1] - pose.y) * u[1]).fold(f64::NEG_INFINITY, f64::max)
+}

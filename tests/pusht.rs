@@ -1,0 +1,250 @@
+//! The PushT domain: exact overlap, quasi-static physics, determinism, variants, bad input.
+
+use pachs::domain::pusht::geometry::{overlap, t_polygons, t_signed_distance, Pose2, AREA};
+use pachs::domain::pusht::physics::{simulate, Obstacle2, PhysicsParams};
+use pachs::domain::pusht::proposer::PushTHandProposer;
+use pachs::domain::pusht::{instance, test_set, PushTConfig, PushTDomain, PushTState, Variant, FIXED_GOAL};
+use pachs::domain::{Domain, DomainError, MotionPrimitives};
+use pachs::experiments::{run_algorithm, AlgoParams, Algorithm};
+use pachs::policy::Locked;
+use pachs::search::{verify_plan, Budget};
+use rand::{Rng, SeedableRng};
+
+const WALLS: [f64; 4] = [-0.5, -0.5, 0.5, 0.5];
+
+#[test]
+fn overlap_is_one_for_identical_poses_and_zero_far_apart() {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+    for _ in 0..200 {
+        let p = Pose2::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-10.0..10.0));
+        assert_eq!(overlap(&p, &p), 1.0, "{p:?}");
+        let far = Pose2::new(p.x + 0.5, p.y, rng.random_range(0.0..6.3));
+        assert_eq!(overlap(&far, &p), 0.0);
+    }
+    assert_eq!(overlap(&FIXED_GOAL, &FIXED_GOAL), 1.0);
+}
+
+#[test]
+fn overlap_is_exact_in_degenerate_cases() {
+    let g = Pose2::new(0.0, 0.0, 0.0);
+    // Shifted along x by exactly the crossbar's length: only edges touch.
+    assert_eq!(overlap(&Pose2::new(0.2, 0.0, 0.0), &g), 0.0);
+    // Shifted by half the stem's width: the crossbar keeps 0.15 x 0.05, the stem half of itself
+    // (0.025 x 0.15) overlaps the stem, and nothing else overlaps.
+    let o = overlap(&Pose2::new(0.025, 0.0, 0.0), &g);
+    let expect = (0.175 * 0.05 + 0.025 * 0.15) / AREA;
+    assert!((o - expect).abs() < 1e-12, "{o} vs {expect}");
+    // Shifted down by the crossbar's width: the crossbar lands on the stem's top (0.05 x 0.05).
+    let o = overlap(&Pose2::new(0.0, -0.05, 0.0), &g);
+    let expect = (0.05 * 0.05 + 0.05 * 0.10) / AREA;
+    assert!((o - expect).abs() < 1e-12, "{o} vs {expect}");
+    // A full turn is the same pose.
+    assert!((overlap(&Pose2::new(0.0, 0.0, std::f64::consts::TAU), &g) - 1.0).abs() < 1e-12);
+}
+
+#[test]
+fn overlap_is_symmetric_and_matches_a_raster_estimate() {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
+    for case in 0..25 {
+        let a = Pose2::new(rng.random_range(-0.05..0.05), rng.random_range(-0.05..0.05), rng.random_range(0.0..6.3));
+        let b = Pose2::new(rng.random_range(-0.05..0.05), rng.random_range(-0.05..0.05), rng.random_range(0.0..6.3));
+        let (ab, ba) = (overlap(&a, &b), overlap(&b, &a));
+        assert!((ab - ba).abs() < 1e-12, "both Ts have the same area, so the ratio is symmetric");
+        // Independent estimate: a 1 mm raster over the goal T's bounding box.
+        let (mut inside_b, mut both) = (0u64, 0u64);
+        let h = 0.0005;
+        let mut y = -0.25;
+        while y < 0.25 {
+            let mut x = -0.25;
+            while x < 0.25 {
+                if t_signed_distance(&b, [x, y]) < 0.0 {
+                    inside_b += 1;
+                    if t_signed_distance(&a, [x, y]) < 0.0 {
+                        both += 1;
+                    }
+                }
+                x += h;
+            }
+            y += h;
+        }
+        let raster = both as f64 / inside_b as f64;
+        assert!((ab - raster).abs() < 0.01, "case {case}: clipping {ab}, raster {raster}");
+    }
+}
+
+#[test]
+fn the_block_does_not_move_unless_touched() {
+    let p = PhysicsParams::default();
+    let block = Pose2::new(0.0, 0.0, 0.3);
+    // A move far from the block: no physics, block untouched, pusher moved exactly.
+    let r = simulate(&p, WALLS, &[], block, [0.3, 0.3], [0.02, 0.0]);
+    assert_eq!(r.block, block);
+    assert!(!r.simulated);
+    // A move near it but not touching (physics runs): the block stays put.
+    let pusher = [0.0, -0.16];
+    assert!(t_signed_distance(&block, pusher) > 0.02);
+    let r = simulate(&p, WALLS, &[], block, [0.16, -0.1], [0.0, 0.004]);
+    assert!((r.block.x - block.x).abs() < 1e-6 && (r.block.y - block.y).abs() < 1e-6 && (r.block.yaw - block.yaw).abs() < 1e-6, "{r:?}");
+}
+
+#[test]
+fn a_straight_push_moves_the_block_forward() {
+    let p = PhysicsParams::default();
+    let mut block = Pose2::new(0.0, 0.0, 0.0);
+    let mut pusher = [0.0, -0.16]; // under the stem, pushing up the T's axis
+    for _ in 0..6 {
+        let r = simulate(&p, WALLS, &[], block, pusher, [0.0, 0.02]);
+        block = r.block;
+        pusher = r.pusher;
+    }
+    assert!(block.y > 0.07, "pushed about 8 cm: {block:?}");
+    assert!(block.x.abs() < 0.005 && block.yaw.abs() < 0.05, "a centred push does not turn it: {block:?}");
+    // An off-centre push under the crossbar turns it.
+    let r = (0..4).fold((Pose2::new(0.0, 0.0, 0.0), [0.08, -0.02]), |(b, pu), _| {
+        let r = simulate(&p, WALLS, &[], b, pu, [0.0, 0.02]);
+        (r.block, r.pusher)
+    });
+    assert!(r.0.yaw > 0.2, "{:?}", r.0);
+}
+
+#[test]
+fn transitions_are_identical_on_repeated_runs_and_across_threads() {
+    let d = PushTDomain::new(instance(Variant::Obstacles, 4)).unwrap();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+    // States near the block so the physics runs.
+    let s0 = d.start();
+    let mut states = vec![s0];
+    for _ in 0..40 {
+        let b = s0.block;
+        let ang: f64 = rng.random_range(0.0..6.3);
+        let p = [b.x + 0.14 * ang.cos(), b.y + 0.14 * ang.sin()];
+        states.push(PushTState { pusher: p, block: b });
+    }
+    let actions: Vec<[f32; 2]> = (0..states.len()).map(|_| [rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)]).collect();
+    let reference: Vec<_> = states.iter().zip(&actions).map(|(s, a)| d.evaluate(s, a)).collect();
+    assert!(reference.iter().any(|t| t.valid && t.next.block != s0.block), "some action touches the block");
+    for _ in 0..2 {
+        let again: Vec<_> = states.iter().zip(&actions).map(|(s, a)| d.evaluate(s, a)).collect();
+        assert_eq!(again, reference);
+    }
+    std::thread::scope(|sc| {
+        for _ in 0..4 {
+            sc.spawn(|| {
+                let got: Vec<_> = states.iter().zip(&actions).map(|(s, a)| d.evaluate(s, a)).collect();
+                for (g, r) in got.iter().zip(&reference) {
+                    assert_eq!(g.next.block.x.to_bits(), r.next.block.x.to_bits());
+                    assert_eq!(g.next.block.yaw.to_bits(), r.next.block.yaw.to_bits());
+                    assert_eq!(g, r);
+                }
+            });
+        }
+    });
+}
+
+#[test]
+fn malformed_configs_and_bad_starts_are_clear_errors() {
+    let base = PushTConfig::default();
+    let bad = [
+        PushTConfig { max_displacement: 0.0, ..base.clone() },
+        PushTConfig { success_overlap: 1.5, ..base.clone() },
+        PushTConfig { workspace: [0.0, 0.0, 0.1, 0.1], ..base.clone() },
+        PushTConfig { obstacles: vec![Obstacle2::Disc { center: [0.1, 0.1], radius: -0.01 }], ..base.clone() },
+        PushTConfig { physics: PhysicsParams { substeps: 0, ..PhysicsParams::default() }, ..base.clone() },
+    ];
+    for cfg in bad {
+        assert!(matches!(PushTDomain::new(cfg.clone()), Err(DomainError::InvalidConfig(_))), "{cfg:?}");
+    }
+    // An obstacle overlapping the start block.
+    let b = base.start.block;
+    let cfg = PushTConfig { obstacles: vec![Obstacle2::Disc { center: [b.x, b.y], radius: 0.02 }], ..base.clone() };
+    let e = PushTDomain::new(cfg).unwrap_err();
+    assert!(matches!(&e, DomainError::InvalidStart(m) if m.contains("obstacle 0")), "{e:?}");
+    // The pusher inside the block; the block through a wall; a goal outside the workspace.
+    let cfg = PushTConfig { start: PushTState { pusher: [b.x, b.y], block: b }, ..base.clone() };
+    assert!(matches!(PushTDomain::new(cfg), Err(DomainError::InvalidStart(m)) if m.contains("inside the block")));
+    let cfg = PushTConfig { start: PushTState { pusher: [0.0, 0.2], block: Pose2::new(0.15, 0.0, 0.0) }, ..base.clone() };
+    assert!(matches!(PushTDomain::new(cfg), Err(DomainError::InvalidStart(_))));
+    let cfg = PushTConfig { goal: Pose2::new(0.5, 0.0, 0.0), ..base.clone() };
+    assert!(matches!(PushTDomain::new(cfg), Err(DomainError::InvalidGoal(_))));
+    // Malformed JSON and unknown fields.
+    assert!(serde_json::from_str::<PushTConfig>(r#"{"obstacles": [{"type": "triangle"}]}"#).is_err());
+    assert!(serde_json::from_str::<PushTConfig>(r#"{"max_displacment": 0.02}"#).is_err());
+}
+
+#[test]
+fn instances_are_seeded_valid_and_the_obstacles_sit_between_block_and_goal() {
+    for v in [Variant::Fixed, Variant::Random, Variant::Obstacles] {
+        let set = test_set(v, 30);
+        assert_eq!(set, test_set(v, 30));
+        for cfg in &set {
+            let d = PushTDomain::new(cfg.clone()).unwrap();
+            let s = d.start();
+            assert!(t_signed_distance(&s.block, s.pusher) > 0.05);
+            match v {
+                Variant::Fixed => assert_eq!(cfg.goal, FIXED_GOAL),
+                Variant::Random => {}
+                Variant::Obstacles => {
+                    assert!(!cfg.obstacles.is_empty() && cfg.obstacles.len() <= 3);
+                    assert_eq!(cfg.goal, FIXED_GOAL);
+                }
+            }
+            assert!((cfg.start.block.x - FIXED_GOAL.x).abs() <= 0.1 && cfg.start.block.y - FIXED_GOAL.y >= -0.1 && cfg.start.block.y - FIXED_GOAL.y <= 0.2);
+        }
+        assert!(set.windows(2).all(|w| w[0] != w[1]));
+    }
+    let random_goals: Vec<_> = test_set(Variant::Random, 10).iter().map(|c| c.goal).collect();
+    assert!(random_goals.windows(2).all(|w| w[0] != w[1]));
+}
+
+#[test]
+fn the_pusher_cannot_enter_obstacles_or_leave_the_workspace() {
+    let base = PushTConfig::default();
+    let cfg = PushTConfig { obstacles: vec![Obstacle2::Box { center: [0.1, 0.2], half: [0.01, 0.05], yaw: 0.0 }], start: PushTState { pusher: [0.07, 0.2], ..base.start }, ..base.clone() };
+    let d = PushTDomain::new(cfg).unwrap();
+    assert!(!d.evaluate(&d.start(), &[1.0, 0.0]).valid, "into the box");
+    assert!(d.evaluate(&d.start(), &[-1.0, 0.0]).valid);
+    let edge = PushTState { pusher: [0.145, 0.0], ..base.start };
+    let d = PushTDomain::new(PushTConfig { start: edge, ..base.clone() }).unwrap();
+    assert!(!d.evaluate(&edge, &[1.0, 0.0]).valid, "through the wall");
+    assert!(!d.evaluate(&edge, &[f32::NAN, 0.0]).valid);
+}
+
+#[test]
+fn observation_layout_and_heuristic() {
+    let d = PushTDomain::new(instance(Variant::Random, 1)).unwrap();
+    let s = d.start();
+    let mut o = Vec::new();
+    d.observe(&s, &mut o);
+    assert_eq!(o.len(), 14);
+    assert_eq!([o[0], o[1]], [s.pusher[0] as f32, s.pusher[1] as f32]);
+    assert!((o[4].powi(2) + o[5].powi(2) - 1.0).abs() < 1e-6);
+    assert!((o[12].powi(2) + o[13].powi(2) - 1.0).abs() < 1e-6);
+    assert!(d.heuristic(&s) > 0.0);
+    let at_goal = PushTState { pusher: s.pusher, block: d.config().goal };
+    assert!(d.is_goal(&at_goal));
+    assert_eq!(d.heuristic(&at_goal), 0.0);
+    assert_eq!(d.distance_to_goal(&at_goal), 0.0);
+    assert_eq!(d.primitives().len(), 8);
+    // The key wraps yaw: a full turn lands in the same cell.
+    let turned = PushTState { block: Pose2 { yaw: s.block.yaw + std::f64::consts::TAU, ..s.block }, ..s };
+    assert_eq!(d.state_key(&turned), d.state_key(&s));
+    assert_eq!(t_polygons(&s.block).len(), 2);
+}
+
+#[test]
+fn the_searches_solve_an_easy_push_and_the_plan_replays() {
+    // The block 4 cm beside the fixed goal, rotated a little, the pusher behind it.
+    let base = PushTConfig::default();
+    let g = FIXED_GOAL;
+    let block = Pose2::new(g.x + 0.04, g.y + 0.02, g.yaw + 0.1);
+    let cfg = PushTConfig { start: PushTState { pusher: [g.x + 0.2, g.y + 0.1], block }, ..base };
+    let d = PushTDomain::new(cfg.clone()).unwrap();
+    assert!(!d.is_goal(&d.start()));
+    let p = Locked::new(PushTHandProposer::new(&cfg));
+    for algo in [Algorithm::Pachs, Algorithm::Epase] {
+        let rep = run_algorithm(algo, &AlgoParams { threads: 2, w: 5.0, ..AlgoParams::default() }, &d, &p, &Budget::edges(60_000)).unwrap();
+        assert!(rep.outcome.is_solved(), "{}: {:?} after {} edges", algo.name(), rep.outcome.status(), rep.stats.edges_evaluated);
+        verify_plan(&d, rep.outcome.plan()).unwrap();
+        assert!(d.overlap(rep.outcome.plan().last()) >= 0.9);
+    }
+}
