@@ -248,3 +248,33 @@ fn the_searches_solve_an_easy_push_and_the_plan_replays() {
         assert!(d.overlap(rep.outcome.plan().last()) >= 0.9);
     }
 }
+
+#[test]
+fn the_pusht_cli_prints_overlap_and_plans() {
+    let bin = env!("CARGO_BIN_EXE_pachs");
+    let run = |args: &[&str]| std::process::Command::new(bin).args(args).output().unwrap();
+    let out = run(&["pusht", "overlap", "--pose", "-0.156,-0.1,5.235987755982989", "--json"]);
+    assert!(out.status.success());
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["overlap"], 1.0);
+    assert_eq!(v["success"], true);
+    let out = run(&["pusht", "overlap", "--pose", "0,0,0", "--goal", "0.025,0,0", "--json"]);
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!((v["overlap"].as_f64().unwrap() - (0.175 * 0.05 + 0.025 * 0.15) / AREA).abs() < 1e-12);
+    let out = run(&["pusht", "overlap", "--pose", "0,0"]);
+    assert_eq!(out.status.code(), Some(2));
+    for variant in ["fixed", "random", "obstacles"] {
+        let out = run(&["plan", "--domain", "pusht", "--variant", variant, "--instance", "3", "--algo", "single-rollout", "--json"]);
+        assert!(out.status.success(), "{variant}: {}", String::from_utf8_lossy(&out.stderr));
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        assert_eq!(v["domain"], "pusht");
+        assert_eq!(v["plan"]["states"][0].as_array().unwrap().len(), 5);
+    }
+    let out = run(&["plan", "--domain", "pusht", "--variant", "obstacles", "--instance-seed", "12", "--algo", "pachs", "--budget-edges", "300", "--json"]);
+    assert!(out.status.success());
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(v["edges_evaluated"].as_u64().unwrap() <= 300);
+    let out = run(&["plan", "--domain", "pusht", "--variant", "sideways"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("unknown PushT variant"));
+}

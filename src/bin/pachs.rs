@@ -6,6 +6,9 @@ use pachs::domain::panda::proposer::PandaHandProposer;
 use pachs::domain::panda::scene::Scene;
 use pachs::domain::panda::shelf::{self, ShelfConfig};
 use pachs::domain::panda::{collision::CollisionChecker, PandaDomain};
+use pachs::domain::pusht::geometry::{overlap, Pose2};
+use pachs::domain::pusht::proposer::PushTHandProposer;
+use pachs::domain::pusht::{self, PushTConfig, PushTDomain, Variant};
 use pachs::domain::toy::{ToyConfig, ToyDomain, ToyProposer};
 use pachs::domain::{MotionPrimitives, SyntheticWork};
 use pachs::policy::ProposerHandle;
@@ -34,6 +37,11 @@ enum Command {
         #[command(subcommand)]
         which: PandaCommand,
     },
+    /// PushT geometry.
+    Pusht {
+        #[command(subcommand)]
+        which: PushtCommand,
+    },
     /// Draw plans as SVG. toy: PACHS, ePA*SE and the single rollout on one instance; panda-shelf:
     /// three orthographic views of a PACHS plan.
     Render {
@@ -57,6 +65,22 @@ enum Command {
     Bench {
         #[command(subcommand)]
         which: BenchCommand,
+    },
+}
+
+#[derive(Subcommand)]
+enum PushtCommand {
+    /// The overlap of the block's T at a pose with the goal's T.
+    Overlap {
+        /// Block pose x,y,yaw (metres, radians).
+        #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+        pose: Vec<f64>,
+        /// Goal pose x,y,yaw (default: the fixed goal).
+        #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+        goal: Option<Vec<f64>>,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
     },
 }
 
@@ -93,6 +117,19 @@ enum PandaCommand {
 
 #[derive(Subcommand)]
 enum BenchCommand {
+    /// Microseconds per PushT edge evaluation (one action, 10 physics substeps), and optionally
+    /// success of the algorithms on the fixed test sets.
+    Pusht {
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+        /// Run PACHS, ePA*SE and the single rollout on the first N instances of every variant.
+        #[arg(long, default_value_t = 0)]
+        instances: u64,
+        /// Edge budget per instance.
+        #[arg(long, default_value_t = 50_000)]
+        budget: u64,
+    },
     /// Microseconds per configuration check and per edge check of the Panda (FK + all spheres
     /// against the shelf), on random configurations.
     Panda {
@@ -146,6 +183,12 @@ struct PlanArgs {
     /// A toy configuration as JSON (overrides --instance).
     #[arg(long)]
     config: Option<std::path::PathBuf>,
+    /// pusht: the variant (fixed, random, obstacles).
+    #[arg(long, default_value = "fixed")]
+    variant: Variant,
+    /// pusht: draw a fresh instance with this seed instead of a test-set instance.
+    #[arg(long)]
+    instance_seed: Option<u64>,
     /// panda-shelf: a scene JSON instead of the shelf.
     #[arg(long)]
     scene: Option<std::path::PathBuf>,
@@ -304,7 +347,53 @@ fn plan(args: PlanArgs) -> Result<(), String> {
             let proposer = Locked::new(panda_proposer(&domain, args.critic.as_deref().unwrap_or("field"))?);
             run_and_print(&args, &domain, &proposer, 5.0)
         }
-        other => Err(format!("unknown domain `{other}` (available: toy, panda-shelf)")),
+        "pusht" => {
+            let domain = pusht_domain(&args)?;
+            let proposer = Locked::new(PushTHandProposer::new(domain.config()));
+            run_and_print(&args, &domain, &proposer, 5.0)
+        }
+        other => Err(format!("unknown domain `{other}` (available: toy, panda-shelf, pusht)")),
+    }
+}
+
+fn pusht_domain(args: &PlanArgs) -> Result<PushTDomain, String> {
+    let cfg: PushTConfig = match (&args.config, args.instance_seed) {
+        (Some(path), _) => {
+            let text = std::fs::read_to_string(path).map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+            serde_json::from_str(&text).map_err(|e| format!("malformed PushT config {}: {e}", path.display()))?
+        }
+        (None, Some(seed)) => pusht::instance(args.variant, (1u64 << 40) + seed),
+        (None, None) => {
+            let id: u64 = args.instance.as_deref().unwrap_or("0").parse().map_err(|e| format!("--instance for pusht is a test-set index: {e}"))?;
+            pusht::instance(args.variant, id)
+        }
+    };
+    PushTDomain::new(cfg).map_err(|e| e.to_string())
+}
+
+fn pose3(v: &[f64], what: &str) -> Result<Pose2, String> {
+    match v {
+        [x, y, yaw] if v.iter().all(|a| a.is_finite()) => Ok(Pose2::new(*x, *y, *yaw)),
+        _ => Err(format!("{what} takes 3 finite values x,y,yaw, got {v:?}")),
+    }
+}
+
+fn pusht_cmd(which: PushtCommand) -> Result<(), String> {
+    match which {
+        PushtCommand::Overlap { pose, goal, json } => {
+            let p = pose3(&pose, "--pose")?;
+            let g = match goal {
+                Some(g) => pose3(&g, "--goal")?,
+                None => pusht::FIXED_GOAL,
+            };
+            let o = overlap(&p, &g);
+            if json {
+                println!("{}", json!({"pose": [p.x, p.y, p.yaw], "goal": [g.x, g.y, g.yaw], "overlap": o, "success": o >= 0.9}));
+            } else {
+                println!("overlap {o:.6}");
+            }
+            Ok(())
+        }
     }
 }
 
@@ -397,10 +486,111 @@ fn render(domain: &str, instance: Option<&str>, critic: Option<&str>, out: &std:
             let title = format!("PACHS on panda-shelf instance {}: {}, cost {:.2} rad, {} edges evaluated", instance.unwrap_or("0"), r.outcome.status().as_str(), r.outcome.plan().cost(), r.stats.edges_evaluated);
             experiments::svg::panda_svg(&domain, r.outcome.plan(), &title)
         }
-        other => return Err(format!("unknown domain `{other}` (available: toy, panda-shelf)")),
+        "pusht" => {
+            let id: u64 = instance.unwrap_or("0").parse().map_err(|e| format!("--instance for pusht is a test-set index: {e}"))?;
+            let domain = PushTDomain::new(pusht::instance(Variant::Fixed, id)).map_err(|e| e.to_string())?;
+            let proposer = Locked::new(PushTHandProposer::new(domain.config()));
+            let params = AlgoParams { threads: 2, seed, w: 5.0, ..AlgoParams::default() };
+            let r = experiments::run_algorithm(Algorithm::Pachs, &params, &domain, &proposer, &Budget::edges(100_000)).map_err(|e| e.to_string())?;
+            println!("{}", experiments::report_summary(&domain, &r));
+            let title = format!("PACHS on PushT (fixed goal) instance {id}: {}, {} steps, overlap {:.2}, {} edges evaluated", r.outcome.status().as_str(), r.outcome.plan().steps(), domain.overlap(r.outcome.plan().last()), r.stats.edges_evaluated);
+            experiments::svg::pusht_svg(&domain, r.outcome.plan(), &title)
+        }
+        other => return Err(format!("unknown domain `{other}` (available: toy, panda-shelf, pusht)")),
     };
     std::fs::write(out, svg).map_err(|e| format!("cannot write {}: {e}", out.display()))?;
     println!("wrote {}", out.display());
+    Ok(())
+}
+
+fn bench_pusht(json: bool, instances: u64, budget: u64) -> Result<(), String> {
+    use pachs::domain::Domain;
+    use rand::{Rng, SeedableRng};
+    let domain = PushTDomain::new(pusht::instance(Variant::Fixed, 0)).map_err(|e| e.to_string())?;
+    let b = domain.start().block;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+    // States with the pusher touching distance of the block (the physics runs) ...
+    let mut near = Vec::new();
+    while near.len() < 2000 {
+        let a: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+        let p = [b.x + 0.13 * a.cos(), b.y + 0.13 * a.sin()];
+        let act = [(-(a.cos()) as f32), (-(a.sin()) as f32)];
+        if pachs::domain::pusht::geometry::t_signed_distance(&b, p) > 0.012 {
+            near.push((pusht::PushTState { pusher: p, block: b }, act));
+        }
+    }
+    // ... pushes in contact from the first substep (the pusher 1 mm from the block) ...
+    let mut contact = Vec::new();
+    while contact.len() < 2000 {
+        let a: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+        let (mut lo, mut hi) = (0.0, 0.3);
+        for _ in 0..40 {
+            let mid = 0.5 * (lo + hi);
+            if pachs::domain::pusht::geometry::t_signed_distance(&b, [b.x + mid * a.cos(), b.y + mid * a.sin()]) > 0.011 {
+                hi = mid;
+            } else {
+                lo = mid;
+            }
+        }
+        let p = [b.x + hi * a.cos(), b.y + hi * a.sin()];
+        contact.push((pusht::PushTState { pusher: p, block: b }, [(-(a.cos()) as f32), (-(a.sin()) as f32)]));
+    }
+    // ... and far from it (the block cannot move; no physics).
+    let far: Vec<_> = (0..2000).map(|_| (pusht::PushTState { pusher: [0.1, 0.25], block: b }, [rng.random_range(-1.0f32..1.0), rng.random_range(-1.0f32..0.0)])).collect();
+    let time = |set: &[(pusht::PushTState, [f32; 2])]| {
+        let mut best = f64::INFINITY;
+        let mut moved = 0;
+        for _ in 0..3 {
+            let t0 = std::time::Instant::now();
+            moved = set.iter().filter(|(s, a)| domain.evaluate(s, a).next.block != s.block).count();
+            best = best.min(t0.elapsed().as_secs_f64());
+        }
+        (1e6 * best / set.len() as f64, moved as f64 / set.len() as f64)
+    };
+    let (near_us, near_moved) = time(&near);
+    let (contact_us, contact_moved) = time(&contact);
+    let (far_us, _) = time(&far);
+    let mut algos = Vec::new();
+    if instances > 0 {
+        let bar = indicatif::ProgressBar::new(3 * 3 * instances);
+        for variant in [Variant::Fixed, Variant::Random, Variant::Obstacles] {
+            for algo in [Algorithm::Pachs, Algorithm::Epase, Algorithm::SingleRollout] {
+                let (mut solved, mut edges, mut exps, mut time_s) = (0u64, 0u64, 0u64, 0.0);
+                for cfg in pusht::test_set(variant, instances) {
+                    let d = PushTDomain::new(cfg).map_err(|e| e.to_string())?;
+                    let p = Locked::new(PushTHandProposer::new(d.config()));
+                    let params = AlgoParams { threads: 2, w: 5.0, horizon: 400, ..AlgoParams::default() };
+                    let r = experiments::run_algorithm(algo, &params, &d, &p, &Budget::edges(budget)).map_err(|e| e.to_string())?;
+                    solved += r.outcome.is_solved() as u64;
+                    edges += r.stats.edges_evaluated;
+                    exps += r.stats.expansions;
+                    time_s += r.stats.wall_time_s;
+                    bar.inc(1);
+                }
+                algos.push(json!({"variant": variant, "algorithm": algo.name(), "solved": solved, "instances": instances, "edges_per_expansion": edges as f64 / exps.max(1) as f64, "mean_edges_evaluated": edges as f64 / instances as f64, "mean_planning_time_s": time_s / instances as f64}));
+            }
+        }
+        bar.finish_and_clear();
+    }
+    let out = json!({
+        "evaluate_us_touching": near_us,
+        "evaluate_us_in_contact_every_substep": contact_us,
+        "fraction_of_contact_pushes_that_moved_the_block": contact_moved,
+        "evaluate_us_not_touching": far_us,
+        "fraction_of_touching_pushes_that_moved_the_block": near_moved,
+        "substeps": domain.config().physics.substeps,
+        "budget_per_instance": budget,
+        "algorithms": algos,
+        "note": "in contact: the pusher starts 1 mm from the block and pushes into it; touching: the pusher starts 1-3 cm from the block and pushes at it (rapier2d runs); not touching: the move stays clear of the block (no physics); best of 3 passes over 2000 edges",
+    });
+    if json {
+        println!("{}", serde_json::to_string_pretty(&out).expect("json"));
+    } else {
+        println!("evaluate: {contact_us:.1} us pushing from contact, {near_us:.1} us reaching the block within the step (physics), {far_us:.2} us away from it");
+        for a in &algos {
+            println!("{} {}: solved {}/{}, {:.2} edges/expansion, {:.0} edges per instance", a["variant"].as_str().unwrap_or(""), a["algorithm"].as_str().unwrap_or(""), a["solved"], a["instances"], a["edges_per_expansion"].as_f64().unwrap_or(0.0), a["mean_edges_evaluated"].as_f64().unwrap_or(0.0));
+        }
+    }
     Ok(())
 }
 
@@ -499,6 +689,15 @@ fn demo() -> Result<(), String> {
         let report = experiments::run_algorithm(algo, &params, &domain, &proposer, &budget()).map_err(|e| e.to_string())?;
         println!("  {}", experiments::report_summary(&domain, &report));
     }
+    println!("\n[pusht] push the T onto ManiSkill's fixed goal pose (test-set instance 6; success at 90% overlap), rapier2d physics.");
+    println!("  proposer: the PushT hand-made proposer (scripted contact-point pushing with noise).");
+    let domain = PushTDomain::new(pusht::instance(Variant::Fixed, 6)).map_err(|e| e.to_string())?;
+    let proposer = Locked::new(PushTHandProposer::new(domain.config()));
+    let params = AlgoParams { threads: 2, w: 5.0, horizon: 400, ..AlgoParams::default() };
+    for algo in [Algorithm::SingleRollout, Algorithm::Pachs, Algorithm::Epase] {
+        let report = experiments::run_algorithm(algo, &params, &domain, &proposer, &budget()).map_err(|e| e.to_string())?;
+        println!("  {} (final overlap {:.2})", experiments::report_summary(&domain, &report), domain.overlap(report.outcome.plan().last()));
+    }
     println!("\n(solved plans were re-checked by replaying every edge through the domain)");
     Ok(())
 }
@@ -510,6 +709,8 @@ fn main() -> ExitCode {
         Command::Plan(args) => plan(args),
         Command::Render { domain, instance, critic, out, seed } => render(&domain, instance.as_deref(), critic.as_deref(), &out, seed),
         Command::Panda { which } => panda_cmd(which),
+        Command::Pusht { which } => pusht_cmd(which),
+        Command::Bench { which: BenchCommand::Pusht { json, instances, budget } } => bench_pusht(json, instances, budget),
         Command::Bench { which: BenchCommand::Panda { json, n, instances } } => bench_panda(json, n, instances),
         Command::Bench { which: BenchCommand::Threads { json, threads, work_ms, edges, repeats, instances } } => {
             let cfg = threads::ThreadsBenchConfig { threads, work_ms, edges, repeats, instances };

@@ -138,3 +138,60 @@ pub fn panda_svg(domain: &crate::domain::panda::PandaDomain, plan: &Plan<[f64; 7
     s.push_str("</svg>\n");
     s
 }
+
+/// A PushT plan from above: the workspace, obstacles, the goal T outlined, the block's poses
+/// fading in over time, and the pusher's path.
+pub fn pusht_svg(domain: &crate::domain::pusht::PushTDomain, plan: &Plan<crate::domain::pusht::PushTState>, title: &str) -> String {
+    use crate::domain::pusht::geometry::t_polygons;
+    use crate::domain::pusht::physics::Obstacle2;
+    let c = domain.config();
+    let ws = c.workspace;
+    let px = 1100.0;
+    let (w, h) = ((ws[2] - ws[0]) * px, (ws[3] - ws[1]) * px);
+    let map = |p: [f64; 2]| ((p[0] - ws[0]) * px, 30.0 + h - (p[1] - ws[1]) * px);
+    let poly = |pts: &[[f64; 2]]| pts.iter().map(|p| map(*p)).map(|(x, y)| format!("{x:.1},{y:.1}")).collect::<Vec<_>>().join(" ");
+    let mut s = String::new();
+    let _ = writeln!(s, r#"<svg xmlns="http://www.w3.org/2000/svg" width="{:.0}" height="{:.0}" font-family="sans-serif" font-size="13">"#, w + 20.0, h + 70.0);
+    let _ = writeln!(s, r#"<text x="10" y="20" font-size="12">{}</text>"#, escape(title));
+    let _ = writeln!(s, r##"<rect x="0" y="30" width="{w:.1}" height="{h:.1}" fill="#fbfbf8" stroke="#333" stroke-width="2"/>"##);
+    for o in &c.obstacles {
+        match *o {
+            Obstacle2::Disc { center, radius } => {
+                let (x, y) = map(center);
+                let _ = writeln!(s, r##"<circle cx="{x:.1}" cy="{y:.1}" r="{:.1}" fill="#8a8a8a"/>"##, radius * px);
+            }
+            Obstacle2::Box { center, half, yaw } => {
+                let p = crate::domain::pusht::geometry::Pose2::new(center[0], center[1], yaw);
+                let corners = [[-half[0], -half[1]], [half[0], -half[1]], [half[0], half[1]], [-half[0], half[1]]].map(|q| p.apply(q));
+                let _ = writeln!(s, r##"<polygon points="{}" fill="#8a8a8a"/>"##, poly(&corners));
+            }
+        }
+    }
+    let n = plan.states.len();
+    let shown: Vec<usize> = if n <= 12 { (0..n).collect() } else { (0..12).map(|i| i * (n - 1) / 11).collect() };
+    for (k, &i) in shown.iter().enumerate() {
+        let last = k + 1 == shown.len();
+        let op = 0.15 + 0.6 * (k as f64 + 1.0) / shown.len() as f64;
+        for r in t_polygons(&plan.states[i].block) {
+            if k == 0 {
+                let _ = writeln!(s, r##"<polygon points="{}" fill="#9aa9c4" fill-opacity="0.5" stroke="#1f4e9c" stroke-width="1"/>"##, poly(&r));
+            } else if last {
+                let _ = writeln!(s, r##"<polygon points="{}" fill="#1f4e9c" fill-opacity="0.8" stroke="#1f4e9c" stroke-width="1"/>"##, poly(&r));
+            } else {
+                let _ = writeln!(s, r##"<polygon points="{}" fill="none" stroke="#1f4e9c" stroke-opacity="{op:.2}" stroke-width="1.5"/>"##, poly(&r));
+            }
+        }
+    }
+    for r in t_polygons(&c.goal) {
+        let _ = writeln!(s, r##"<polygon points="{}" fill="none" stroke="#2f8f46" stroke-width="3" stroke-dasharray="6 3"/>"##, poly(&r));
+    }
+    let path: Vec<[f64; 2]> = plan.states.iter().map(|st| st.pusher).collect();
+    let _ = writeln!(s, r##"<polyline points="{}" fill="none" stroke="#d1495b" stroke-width="2"/>"##, poly(&path));
+    if let Some(first) = path.first() {
+        let (x, y) = map(*first);
+        let _ = writeln!(s, r##"<circle cx="{x:.1}" cy="{y:.1}" r="{:.1}" fill="#d1495b"/>"##, c.physics.pusher_radius * px);
+    }
+    let _ = writeln!(s, r##"<text x="10" y="{:.0}" font-size="11">block: start (pale), outlines over time, end (solid); goal (green, dashed); pusher path (red, dot = start); obstacles (grey)</text>"##, h + 55.0);
+    s.push_str("</svg>\n");
+    s
+}

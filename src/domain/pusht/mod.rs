@@ -176,7 +176,7 @@ impl PushTDomain {
         pos("rotation_radius", cfg.rotation_radius)?;
         pos("physics.dt", cfg.physics.dt)?;
         pos("physics.pusher_radius", cfg.physics.pusher_radius)?;
-        if !(cfg.physics.friction.is_finite() && cfg.physics.friction >= 0.0) || !(cfg.physics.contact_margin.is_finite() && cfg.physics.contact_margin >= 0.0) {
+        if !(cfg.physics.friction.is_finite() && cfg.physics.friction >= 0.0 && cfg.physics.contact_margin.is_finite() && cfg.physics.contact_margin >= 0.0) {
             return bad("physics.friction and physics.contact_margin must be finite and non-negative".into());
         }
         if cfg.physics.substeps == 0 {
