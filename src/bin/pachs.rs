@@ -70,6 +70,15 @@ enum Command {
 
 #[derive(Subcommand)]
 enum PushtCommand {
+    /// The fixed test set of a variant (every experiment uses the first 100), as JSON.
+    Instances {
+        /// fixed, random or obstacles.
+        #[arg(long, default_value = "fixed")]
+        variant: Variant,
+        /// How many.
+        #[arg(long, default_value_t = 100)]
+        n: u64,
+    },
     /// The overlap of the block's T at a pose with the goal's T.
     Overlap {
         /// Block pose x,y,yaw (metres, radians).
@@ -380,6 +389,10 @@ fn pose3(v: &[f64], what: &str) -> Result<Pose2, String> {
 
 fn pusht_cmd(which: PushtCommand) -> Result<(), String> {
     match which {
+        PushtCommand::Instances { variant, n } => {
+            println!("{}", serde_json::to_string_pretty(&json!({"variant": variant, "instances": pusht::test_set(variant, n)})).map_err(|e| e.to_string())?);
+            Ok(())
+        }
         PushtCommand::Overlap { pose, goal, json } => {
             let p = pose3(&pose, "--pose")?;
             let g = match goal {
