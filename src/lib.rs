@@ -35,6 +35,7 @@
 
 #![warn(missing_docs)]
 
+pub mod dispatch;
 pub mod domain;
 pub mod experiments;
 pub mod policy;

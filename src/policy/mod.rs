@@ -12,6 +12,11 @@
 //! Sampling is seeded per observation ([`ProposeRequest::seeds`]), so the proposals for a state
 //! do not depend on which thread asked or how requests were batched.
 
+pub mod sac;
+pub mod weights;
+pub mod backend;
+pub mod network;
+
 use std::sync::Mutex;
 
 /// Why a proposer could not answer.

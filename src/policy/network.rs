@@ -1,0 +1,121 @@
+//! A [`Proposer`] backed by the Burn SAC networks.
+
+use super::backend::{select, BackendChoice, SelectedDevice};
+use super::sac::{SacConfig, SacModel};
+use super::weights::{self, Layout, ModelCard, QSign, WeightsError};
+use super::{PolicyError, ProposeRequest, Proposals, Proposer};
+use std::path::Path;
+
+/// Batch sizes observations are padded up to on backends that compile a kernel per shape
+/// (wgpu): a few buckets instead of every size.
+pub const BUCKETS: [usize; 6] = [1, 8, 32, 64, 256, 1024];
+
+/// SAC actor + twin critic as a proposer: `K` samples per observation (the mean first when
+/// asked), cost-to-go from `min(Q1, Q2)` by the model card's sign and scale.
+pub struct NetworkProposer {
+    model: SacModel,
+    cfg: SacConfig,
+    q_sign: QSign,
+    q_scale: f32,
+    obs_norm: Option<super::weights::ObsNorm>,
+    device: SelectedDevice,
+    pad: bool,
+    name: String,
+}
+
+impl std::fmt::Debug for NetworkProposer {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("NetworkProposer").field("name", &self.name).field("cfg", &self.cfg).finish()
+    }
+}
+
+impl NetworkProposer {
+    /// Wraps a model. Without a card the critic is taken as trained on negated costs (scale 1).
+    pub fn new(model: SacModel, cfg: SacConfig, card: Option<&ModelCard>, device: SelectedDevice) -> Self {
+        let pad = device.name == "wgpu";
+        NetworkProposer {
+            model,
+            cfg,
+            q_sign: card.map_or(QSign::NegatedCost, |c| c.q_sign),
+            q_scale: card.map_or(1.0, |c| c.q_scale),
+            obs_norm: card.and_then(|c| c.obs_norm.clone()),
+            name: format!("sac on {}", device.name),
+            device,
+            pad,
+        }
+    }
+
+    /// Loads `weights` (and the card beside it, if there is one) on the chosen backend.
+    pub fn load(weights_path: &Path, layout: Layout, backend: BackendChoice) -> Result<Self, WeightsError> {
+        let card_path = ModelCard::path_for(weights_path);
+        let card = if card_path.exists() { Some(ModelCard::load(&card_path)?) } else { None };
+        let device = select(backend).map_err(|e| WeightsError::Card(format!("backend: {e}")))?;
+        let (model, cfg) = weights::load(weights_path, layout, card.as_ref(), &device.device)?;
+        Ok(NetworkProposer::new(model, cfg, card.as_ref(), device))
+    }
+
+    /// The network shapes.
+    pub fn config(&self) -> &SacConfig {
+        &self.cfg
+    }
+    /// The model.
+    pub fn model(&self) -> &SacModel {
+        &self.model
+    }
+    /// The device.
+    pub fn device(&self) -> &SelectedDevice {
+        &self.device
+    }
+
+    fn normalise(&self, obs: &[f32]) -> Vec<f32> {
+        match &self.obs_norm {
+            None => obs.to_vec(),
+            Some(n) => obs.chunks(self.cfg.obs_dim).flat_map(|o| o.iter().zip(n.mean.iter().zip(&n.std)).map(|(v, (m, s))| (v - m) / s)).collect(),
+        }
+    }
+
+    fn cost(&self, q: f32) -> f32 {
+        match self.q_sign {
+            QSign::NegatedCost => -q * self.q_scale,
+            QSign::Cost => q * self.q_scale,
+        }
+    }
+
+    fn padded(&self, batch: usize) -> usize {
+        if !self.pad {
+            return batch;
+        }
+        BUCKETS.iter().copied().find(|b| *b >= batch).unwrap_or(batch)
+    }
+}
+
+impl Proposer for NetworkProposer {
+    fn name(&self) -> &str {
+        &self.name
+    }
+    fn observation_dim(&self) -> usize {
+        self.cfg.obs_dim
+    }
+    fn action_dim(&self) -> usize {
+        self.cfg.act_dim
+    }
+    fn propose(&mut self, req: &ProposeRequest<'_>) -> Result<Proposals, PolicyError> {
+        if req.observations.iter().any(|v| !v.is_finite()) {
+            return Err(PolicyError::Shape("observations must be finite".into()));
+        }
+        let b = self.padded(req.batch);
+        let mut obs = self.normalise(req.observations);
+        obs.resize(b * self.cfg.obs_dim, 0.0);
+        let mut seeds = req.seeds.to_vec();
+        seeds.resize(b, 0);
+        let out = self.model.propose(&self.cfg, &self.device.device, &obs, b, req.k, req.include_mean, &seeds);
+        let n = req.batch * req.k;
+        let actions = out.actions[..n * self.cfg.act_dim].to_vec();
+        let q = out.q_min[..n].iter().map(|q| self.cost(*q)).collect();
+        Ok(Proposals { batch: req.batch, k: req.k, action_dim: self.cfg.act_dim, actions, q })
+    }
+    fn q_values(&mut self, observations: &[f32], batch: usize, actions: &[f32], n: usize) -> Result<Vec<f32>, PolicyError> {
+        let obs = self.normalise(observations);
+        Ok(self.model.q_min(&self.cfg, &self.device.device, &obs, batch, actions, n).into_iter().map(|q| self.cost(q)).collect())
+    }
+}

@@ -1,0 +1,457 @@
+//! Weights on disk: safetensors plus a JSON model card beside it.
+//!
+//! ## Our layout (`pachs`)
+//!
+//! One safetensors file whose keys carry the prefixes `actor.`, `qf1.`, `qf2.` before the
+//! trainer's own names, PyTorch conventions (a Linear's weight is `[out, in]`; Burn's is
+//! `[in, out]`, transposed on load and on save):
+//!
+//! * actor: `actor.fc1` .. `actor.fcN` (hidden), `actor.fc_mean`, `actor.fc_logstd`
+//!   (`.weight`, `.bias`), `actor.action_scale`, `actor.action_bias` — CleanRL's
+//!   `sac_continuous_action.py` names (it has N = 2);
+//! * critics: `qf1.fc1` .. `qf1.fcN` (hidden), `qf1.fc{N+1}` (output), optional LayerNorms
+//!   `qf1.ln1` .. `qf1.lnN` (`.weight`, `.bias`); the same for `qf2`.
+//!
+//! `cleanrl` is the same layout. `maniskill` maps ManiSkill's SAC baseline (older layout):
+//! actor `actor.backbone.{0,2,4,..}`, `actor.fc_mean`, `actor.fc_logstd`, buffers as above;
+//! critics `qf1.net.{0,2,4,..}` with the output layer last.
+//!
+//! A CleanRL `.cleanrl_model` holds the tuple `(actor, qf1, qf2)` of state dicts; convert it
+//! with two lines of Python:
+//!
+//! ```python
+//! import torch, safetensors.torch as st
+//! a, q1, q2 = torch.load("run.cleanrl_model"); st.save_file({**{"actor."+k: v for k, v in a.items()}, **{"qf1."+k: v for k, v in q1.items()}, **{"qf2."+k: v for k, v in q2.items()}}, "model.safetensors")
+//! ```
+//!
+//! Everything is checked on load, each failure a [`WeightsError`] naming the problem:
+//! truncated or malformed files, missing and extra keys, dtypes other than f32/f64, shapes that
+//! do not chain, NaN or infinite values, and a model card that disagrees with the tensors.
+
+use super::sac::{Actor, QNet, SacConfig, SacModel};
+use burn::module::Param;
+use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
+use burn::tensor::{Device, Tensor, TensorData};
+use safetensors::tensor::{Dtype, SafeTensors, TensorView};
+use serde::{Deserialize, Serialize};
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::Path;
+
+/// Why weights could not be loaded or saved.
+#[derive(Debug, thiserror::Error, Clone, PartialEq)]
+pub enum WeightsError {
+    /// The file cannot be read or written.
+    #[error("cannot access {path}: {reason}")]
+    Io {
+        /// The path.
+        path: String,
+        /// The OS error.
+        reason: String,
+    },
+    /// Not a safetensors file, or truncated.
+    #[error("malformed or truncated safetensors file: {0}")]
+    Malformed(String),
+    /// A tensor the layout needs is missing.
+    #[error("missing tensor `{0}`")]
+    Missing(String),
+    /// Tensors the layout does not use.
+    #[error("unexpected tensors: {0:?}")]
+    Extra(Vec<String>),
+    /// A dtype other than f32 or f64.
+    #[error("tensor `{key}` has dtype {dtype}, expected F32 (or F64)")]
+    Dtype {
+        /// The tensor.
+        key: String,
+        /// Its dtype.
+        dtype: String,
+    },
+    /// A tensor of the wrong shape.
+    #[error("tensor `{key}` has shape {found:?}, expected {expected}")]
+    Shape {
+        /// The tensor.
+        key: String,
+        /// Its shape.
+        found: Vec<usize>,
+        /// What was expected.
+        expected: String,
+    },
+    /// NaN or infinite values.
+    #[error("tensor `{key}` holds {count} non-finite values")]
+    NonFinite {
+        /// The tensor.
+        key: String,
+        /// How many.
+        count: usize,
+    },
+    /// The model card disagrees with the tensors or is malformed.
+    #[error("model card: {0}")]
+    Card(String),
+    /// An unknown layout name.
+    #[error("unknown layout `{0}` (pachs, cleanrl, maniskill)")]
+    Layout(String),
+}
+
+/// Key naming of a checkpoint.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Layout {
+    /// Ours (= CleanRL's names with `actor.`/`qf1.`/`qf2.` prefixes).
+    Pachs,
+    /// CleanRL `sac_continuous_action.py`, converted to one safetensors file.
+    Cleanrl,
+    /// ManiSkill's SAC baseline (Sequential keys), converted to one safetensors file.
+    Maniskill,
+}
+
+impl std::str::FromStr for Layout {
+    type Err = WeightsError;
+    fn from_str(s: &str) -> Result<Self, WeightsError> {
+        match s {
+            "pachs" => Ok(Layout::Pachs),
+            "cleanrl" => Ok(Layout::Cleanrl),
+            "maniskill" => Ok(Layout::Maniskill),
+            other => Err(WeightsError::Layout(other.into())),
+        }
+    }
+}
+
+impl Layout {
+    fn actor_hidden(&self, i: usize) -> String {
+        match self {
+            Layout::Maniskill => format!("actor.backbone.{}", 2 * i),
+            _ => format!("actor.fc{}", i + 1),
+        }
+    }
+    fn q_layer(&self, q: &str, i: usize) -> String {
+        match self {
+            Layout::Maniskill => format!("{q}.net.{}", 2 * i),
+            _ => format!("{q}.fc{}", i + 1),
+        }
+    }
+    fn q_norm(&self, q: &str, i: usize) -> String {
+        format!("{q}.ln{}", i + 1)
+    }
+}
+
+/// How to turn the critic's output into the search's cost-to-go.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum QSign {
+    /// Q is a return trained on negated costs (the usual case): cost-to-go = `-Q * q_scale`.
+    NegatedCost,
+    /// Q already is a cost: cost-to-go = `Q * q_scale`.
+    Cost,
+}
+
+/// Observation normalisation applied before the networks: `(obs - mean) / std`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ObsNorm {
+    /// Per-dimension mean.
+    pub mean: Vec<f32>,
+    /// Per-dimension standard deviation (positive).
+    pub std: Vec<f32>,
+}
+
+/// The JSON model card that sits beside a weights file (`model.safetensors` →
+/// `model.json`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ModelCard {
+    /// Domain name the model was trained on (`toy`, `panda-shelf`, `pusht`).
+    pub domain: String,
+    /// Observation layout name and version (the domain's documented contract).
+    pub observation_layout: String,
+    /// Observation layout version.
+    pub observation_version: u32,
+    /// Network shapes and constants.
+    pub sac: SacConfig,
+    /// Sign convention of Q.
+    pub q_sign: QSign,
+    /// Scale from Q units to the search's cost units.
+    #[serde(default = "one")]
+    pub q_scale: f32,
+    /// Observation normalisation, if the trainer used one.
+    #[serde(default)]
+    pub obs_norm: Option<ObsNorm>,
+    /// Where the weights come from (trainer, run, steps, machine, evaluation): free-form.
+    #[serde(default)]
+    pub provenance: BTreeMap<String, serde_json::Value>,
+}
+
+fn one() -> f32 {
+    1.0
+}
+
+impl ModelCard {
+    /// The card path beside a weights path.
+    pub fn path_for(weights: &Path) -> std::path::PathBuf {
+        weights.with_extension("json")
+    }
+
+    /// Reads and checks a card.
+    pub fn load(path: &Path) -> Result<ModelCard, WeightsError> {
+        let text = std::fs::read_to_string(path).map_err(|e| WeightsError::Io { path: path.display().to_string(), reason: e.to_string() })?;
+        let card: ModelCard = serde_json::from_str(&text).map_err(|e| WeightsError::Card(format!("{}: {e}", path.display())))?;
+        card.check()?;
+        Ok(card)
+    }
+
+    /// Writes the card.
+    pub fn save(&self, path: &Path) -> Result<(), WeightsError> {
+        let text = serde_json::to_string_pretty(self).expect("cards serialise");
+        std::fs::write(path, text).map_err(|e| WeightsError::Io { path: path.display().to_string(), reason: e.to_string() })
+    }
+
+    /// Internal consistency (dimensions, scales, normalisation).
+    pub fn check(&self) -> Result<(), WeightsError> {
+        let s = &self.sac;
+        if s.obs_dim == 0 || s.act_dim == 0 {
+            return Err(WeightsError::Card(format!("obs_dim {} and act_dim {} must be positive", s.obs_dim, s.act_dim)));
+        }
+        if !(self.q_scale.is_finite() && self.q_scale > 0.0) {
+            return Err(WeightsError::Card(format!("q_scale must be positive and finite, got {}", self.q_scale)));
+        }
+        if !(s.log_std_min.is_finite() && s.log_std_max.is_finite() && s.log_std_min < s.log_std_max) {
+            return Err(WeightsError::Card(format!("log-std bounds [{}, {}] are not an interval", s.log_std_min, s.log_std_max)));
+        }
+        if let Some(n) = &self.obs_norm {
+            if n.mean.len() != s.obs_dim || n.std.len() != s.obs_dim {
+                return Err(WeightsError::Card(format!("obs_norm has {} means and {} stds for obs_dim {}", n.mean.len(), n.std.len(), s.obs_dim)));
+            }
+            if !n.std.iter().all(|v| v.is_finite() && *v > 0.0) || !n.mean.iter().all(|v| v.is_finite()) {
+                return Err(WeightsError::Card("obs_norm values must be finite, stds positive".into()));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Reads a weights file's tensors as `f32` with their shapes, checking dtypes and values.
+struct Tensors {
+    map: BTreeMap<String, (Vec<usize>, Vec<f32>)>,
+    used: BTreeSet<String>,
+}
+
+impl Tensors {
+    fn parse(bytes: &[u8]) -> Result<Tensors, WeightsError> {
+        let st = SafeTensors::deserialize(bytes).map_err(|e| WeightsError::Malformed(format!("{e:?}")))?;
+        let mut map = BTreeMap::new();
+        for (key, view) in st.tensors() {
+            let values: Vec<f32> = match view.dtype() {
+                Dtype::F32 => view.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect(),
+                Dtype::F64 => view.data().chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes")) as f32).collect(),
+                other => return Err(WeightsError::Dtype { key, dtype: format!("{other:?}") }),
+            };
+            let bad = values.iter().filter(|v| !v.is_finite()).count();
+            if bad > 0 {
+                return Err(WeightsError::NonFinite { key, count: bad });
+            }
+            map.insert(key, (view.shape().to_vec(), values));
+        }
+        Ok(Tensors { map, used: BTreeSet::new() })
+    }
+
+    fn has(&self, key: &str) -> bool {
+        self.map.contains_key(key)
+    }
+
+    fn take(&mut self, key: &str) -> Result<(Vec<usize>, Vec<f32>), WeightsError> {
+        let v = self.map.get(key).cloned().ok_or_else(|| WeightsError::Missing(key.into()))?;
+        self.used.insert(key.into());
+        Ok(v)
+    }
+
+    fn shape_of(&self, key: &str) -> Result<Vec<usize>, WeightsError> {
+        self.map.get(key).map(|v| v.0.clone()).ok_or_else(|| WeightsError::Missing(key.into()))
+    }
+
+    /// A Linear from `key.weight` `[out, in]` and `key.bias` `[out]`, with `input` checked.
+    fn linear(&mut self, key: &str, input: usize, output: Option<usize>, device: &Device) -> Result<Linear, WeightsError> {
+        let wk = format!("{key}.weight");
+        let (shape, w) = self.take(&wk)?;
+        if shape.len() != 2 || shape[1] != input || output.is_some_and(|o| o != shape[0]) {
+            let expected = match output {
+                Some(o) => format!("[{o}, {input}]"),
+                None => format!("[_, {input}]"),
+            };
+            return Err(WeightsError::Shape { key: wk, found: shape, expected });
+        }
+        let out = shape[0];
+        let bk = format!("{key}.bias");
+        let (bshape, b) = self.take(&bk)?;
+        if bshape != [out] {
+            return Err(WeightsError::Shape { key: bk, found: bshape, expected: format!("[{out}]") });
+        }
+        // PyTorch [out, in] -> Burn [in, out].
+        let mut t = vec![0.0f32; input * out];
+        for o in 0..out {
+            for i in 0..input {
+                t[i * out + o] = w[o * input + i];
+            }
+        }
+        let mut lin = LinearConfig::new(input, out).init(device);
+        lin.weight = Param::from_tensor(Tensor::from_data(TensorData::new(t, [input, out]), device));
+        lin.bias = Some(Param::from_tensor(Tensor::from_data(TensorData::new(b, [out]), device)));
+        Ok(lin)
+    }
+
+    fn vector(&mut self, key: &str, n: usize, device: &Device) -> Result<Param<Tensor<1>>, WeightsError> {
+        let (shape, v) = self.take(key)?;
+        if shape != [n] {
+            return Err(WeightsError::Shape { key: key.into(), found: shape, expected: format!("[{n}]") });
+        }
+        Ok(Param::from_tensor(Tensor::from_data(TensorData::new(v, [n]), device)))
+    }
+
+    fn layer_norm(&mut self, key: &str, n: usize, device: &Device) -> Result<LayerNorm, WeightsError> {
+        let mut ln = LayerNormConfig::new(n).init(device);
+        ln.gamma = self.vector(&format!("{key}.weight"), n, device)?;
+        ln.beta = Some(self.vector(&format!("{key}.bias"), n, device)?);
+        Ok(ln)
+    }
+}
+
+/// Infers the hidden sizes of a chain of layers from their weight shapes.
+fn hidden_sizes(t: &Tensors, key: impl Fn(usize) -> String, stop_at_last: bool) -> Vec<usize> {
+    let mut sizes = Vec::new();
+    let mut i = 0;
+    while let Ok(s) = t.shape_of(&format!("{}.weight", key(i))) {
+        sizes.push(s.first().copied().unwrap_or(0));
+        i += 1;
+    }
+    if stop_at_last {
+        sizes.pop(); // the last layer of a Q network is its output
+    }
+    sizes
+}
+
+fn load_qnet(t: &mut Tensors, layout: Layout, q: &str, cfg: &SacConfig, device: &Device) -> Result<QNet, WeightsError> {
+    let mut d = cfg.obs_dim + cfg.act_dim;
+    let mut hidden = Vec::new();
+    let mut norms = Vec::new();
+    for (i, &h) in cfg.critic_hidden.iter().enumerate() {
+        hidden.push(t.linear(&layout.q_layer(q, i), d, Some(h), device)?);
+        if cfg.critic_layer_norm {
+            norms.push(t.layer_norm(&layout.q_norm(q, i), h, device)?);
+        }
+        d = h;
+    }
+    let out = t.linear(&layout.q_layer(q, cfg.critic_hidden.len()), d, Some(1), device)?;
+    Ok(QNet { hidden, norms, out })
+}
+
+/// Loads a model from safetensors `bytes` in `layout`. With a `card`, the tensors must agree
+/// with it; without one, the shapes are inferred (the log-std bounds default to [-5, 2]).
+pub fn load_from_bytes(bytes: &[u8], layout: Layout, card: Option<&ModelCard>, device: &Device) -> Result<(SacModel, SacConfig), WeightsError> {
+    let mut t = Tensors::parse(bytes)?;
+    // Shapes from the tensors.
+    let actor_hidden = hidden_sizes(&t, |i| layout.actor_hidden(i), false);
+    let critic_hidden = hidden_sizes(&t, |i| layout.q_layer("qf1", i), true);
+    let first = t.shape_of(&format!("{}.weight", layout.actor_hidden(0)))?;
+    let obs_dim = first.get(1).copied().unwrap_or(0);
+    let act_dim = t.shape_of("actor.fc_mean.weight")?.first().copied().unwrap_or(0);
+    let critic_layer_norm = t.has(&format!("{}.weight", layout.q_norm("qf1", 0)));
+    let inferred = SacConfig { obs_dim, act_dim, actor_hidden, critic_hidden, critic_layer_norm, ..SacConfig::default() };
+    let cfg = match card {
+        Some(c) => {
+            c.check()?;
+            let s = &c.sac;
+            let disagree = |what: &str, card: String, tensors: String| Err(WeightsError::Card(format!("{what}: the card says {card}, the tensors say {tensors}")));
+            if s.obs_dim != inferred.obs_dim {
+                return disagree("obs_dim", s.obs_dim.to_string(), inferred.obs_dim.to_string());
+            }
+            if s.act_dim != inferred.act_dim {
+                return disagree("act_dim", s.act_dim.to_string(), inferred.act_dim.to_string());
+            }
+            if s.actor_hidden != inferred.actor_hidden {
+                return disagree("actor_hidden", format!("{:?}", s.actor_hidden), format!("{:?}", inferred.actor_hidden));
+            }
+            if s.critic_hidden != inferred.critic_hidden {
+                return disagree("critic_hidden", format!("{:?}", s.critic_hidden), format!("{:?}", inferred.critic_hidden));
+            }
+            if s.critic_layer_norm != inferred.critic_layer_norm {
+                return disagree("critic_layer_norm", s.critic_layer_norm.to_string(), inferred.critic_layer_norm.to_string());
+            }
+            s.clone()
+        }
+        None => inferred,
+    };
+    if cfg.obs_dim == 0 || cfg.act_dim == 0 || cfg.critic_hidden.is_empty() {
+        return Err(WeightsError::Malformed("no usable actor/critic layers found (wrong --layout?)".into()));
+    }
+    let mut hidden = Vec::new();
+    let mut d = cfg.obs_dim;
+    for (i, &h) in cfg.actor_hidden.iter().enumerate() {
+        hidden.push(t.linear(&layout.actor_hidden(i), d, Some(h), &device.clone())?);
+        d = h;
+    }
+    let actor = Actor {
+        hidden,
+        mean: t.linear("actor.fc_mean", d, Some(cfg.act_dim), device)?,
+        log_std: t.linear("actor.fc_logstd", d, Some(cfg.act_dim), device)?,
+        action_scale: t.vector("actor.action_scale", cfg.act_dim, device)?,
+        action_bias: t.vector("actor.action_bias", cfg.act_dim, device)?,
+    };
+    let qf1 = load_qnet(&mut t, layout, "qf1", &cfg, device)?;
+    let qf2 = load_qnet(&mut t, layout, "qf2", &cfg, device)?;
+    let extra: Vec<String> = t.map.keys().filter(|k| !t.used.contains(*k)).cloned().collect();
+    if !extra.is_empty() {
+        return Err(WeightsError::Extra(extra));
+    }
+    Ok((SacModel { actor, qf1, qf2 }, cfg))
+}
+
+/// Loads `path` (and its card, if `card` is true) in `layout`.
+pub fn load(path: &Path, layout: Layout, card: Option<&ModelCard>, device: &Device) -> Result<(SacModel, SacConfig), WeightsError> {
+    let bytes = std::fs::read(path).map_err(|e| WeightsError::Io { path: path.display().to_string(), reason: e.to_string() })?;
+    load_from_bytes(&bytes, layout, card, device)
+}
+
+fn linear_tensors(out: &mut Vec<(String, Vec<usize>, Vec<u8>)>, key: &str, l: &Linear) {
+    let w = super::sac::to_vec(l.weight.val());
+    let [input, o] = l.weight.val().dims();
+    let mut pt = vec![0.0f32; input * o];
+    for i in 0..input {
+        for j in 0..o {
+            pt[j * input + i] = w[i * o + j];
+        }
+    }
+    out.push((format!("{key}.weight"), vec![o, input], pt.iter().flat_map(|v| v.to_le_bytes()).collect()));
+    let b = l.bias.as_ref().map(|b| super::sac::to_vec(b.val())).unwrap_or_else(|| vec![0.0; o]);
+    out.push((format!("{key}.bias"), vec![o], b.iter().flat_map(|v| v.to_le_bytes()).collect()));
+}
+
+fn vector_tensor(out: &mut Vec<(String, Vec<usize>, Vec<u8>)>, key: &str, v: &Param<Tensor<1>>) {
+    let v = super::sac::to_vec(v.val());
+    out.push((key.to_string(), vec![v.len()], v.iter().flat_map(|x| x.to_le_bytes()).collect()));
+}
+
+/// Serialises `model` in our layout (safetensors bytes).
+pub fn to_bytes(model: &SacModel) -> Vec<u8> {
+    let mut tensors = Vec::new();
+    for (i, l) in model.actor.hidden.iter().enumerate() {
+        linear_tensors(&mut tensors, &format!("actor.fc{}", i + 1), l);
+    }
+    linear_tensors(&mut tensors, "actor.fc_mean", &model.actor.mean);
+    linear_tensors(&mut tensors, "actor.fc_logstd", &model.actor.log_std);
+    vector_tensor(&mut tensors, "actor.action_scale", &model.actor.action_scale);
+    vector_tensor(&mut tensors, "actor.action_bias", &model.actor.action_bias);
+    for (q, net) in [("qf1", &model.qf1), ("qf2", &model.qf2)] {
+        for (i, l) in net.hidden.iter().enumerate() {
+            linear_tensors(&mut tensors, &format!("{q}.fc{}", i + 1), l);
+        }
+        for (i, n) in net.norms.iter().enumerate() {
+            vector_tensor(&mut tensors, &format!("{q}.ln{}.weight", i + 1), &n.gamma);
+            if let Some(b) = &n.beta {
+                vector_tensor(&mut tensors, &format!("{q}.ln{}.bias", i + 1), b);
+            }
+        }
+        linear_tensors(&mut tensors, &format!("{q}.fc{}", net.hidden.len() + 1), &net.out);
+    }
+    let views: Vec<(String, TensorView<'_>)> = tensors.iter().map(|(k, s, b)| (k.clone(), TensorView::new(Dtype::F32, s.clone(), b).expect("consistent view"))).collect();
+    safetensors::tensor::serialize(views, None).expect("serialisable tensors")
+}
+
+/// Saves `model` in our layout to `path` (overwriting).
+pub fn save(model: &SacModel, path: &Path) -> Result<(), WeightsError> {
+    std::fs::write(path, to_bytes(model)).map_err(|e| WeightsError::Io { path: path.display().to_string(), reason: e.to_string() })
+}
