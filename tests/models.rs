@@ -417,3 +417,62 @@ fn pachs_plans_through_the_dispatcher_with_a_network_proposer() {
     assert!(st.requests > 0 && st.submissions > 0);
     eprintln!("PACHS, 8 threads, untrained network: {:?}, mean batch {:.2}", rep.outcome.status(), st.mean_batch());
 }
+
+/// The same checkpoint on wgpu (lavapipe on CPU-only machines) and on the CPU backend.
+#[cfg(feature = "wgpu")]
+#[test]
+fn the_same_checkpoint_agrees_on_wgpu_and_cpu() {
+    use pachs::policy::backend::select;
+    let cfg = SacConfig { obs_dim: 6, act_dim: 2, actor_hidden: vec![64, 64], critic_hidden: vec![64, 64], critic_layer_norm: true, ..SacConfig::default() };
+    let bytes = weights::to_bytes(&SacModel::init(&cfg, &Device::flex()));
+    let gpu = select(BackendChoice::Wgpu).expect("a wgpu adapter (install mesa-vulkan-drivers for lavapipe)");
+    let (mg, cg) = weights::load_from_bytes(&bytes, Layout::Pachs, None, &gpu.device).unwrap();
+    let (mc, cc) = weights::load_from_bytes(&bytes, Layout::Pachs, None, &Device::flex()).unwrap();
+    let mut g = NetworkProposer::new(mg, cg, None, gpu);
+    let mut c = NetworkProposer::new(mc, cc, None, cpu());
+    // Two shapes only: every new shape costs seconds of shader compilation on lavapipe.
+    for batch in [5usize, 8] {
+        let obs: Vec<f32> = (0..batch * 6).map(|i| (i as f32 * 0.61).cos()).collect();
+        let seeds: Vec<u64> = (0..batch as u64).collect();
+        let req = ProposeRequest { observations: &obs, batch, k: 4, include_mean: true, seeds: &seeds };
+        let (pg, pc) = (g.propose(&req).unwrap(), c.propose(&req).unwrap());
+        for (x, y) in pg.actions.iter().zip(&pc.actions).chain(pg.q.iter().zip(&pc.q)) {
+            assert!((x - y).abs() < 1e-4, "wgpu {x} vs cpu {y}");
+        }
+    }
+}
+
+#[test]
+fn the_cli_inspects_weights_and_plans_with_them() {
+    let bin = env!("CARGO_BIN_EXE_pachs");
+    let dir = std::env::temp_dir().join(format!("pachs-cli-weights-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("toy.safetensors");
+    let cfg = SacConfig { obs_dim: 6, act_dim: 2, actor_hidden: vec![16, 16], critic_hidden: vec![16, 16], ..SacConfig::default() };
+    let model = SacModel::init(&cfg, &Device::flex());
+    weights::save(&model, &path).unwrap();
+    let expect = model.inspect(&cfg, &Device::flex(), &[1.0, 2.0, 9.0, 9.0, 8.0, 7.0], Some(&[0.5, -0.5]));
+    let out = std::process::Command::new(bin).args(["inspect", "--weights", path.to_str().unwrap(), "--obs", "1,2,9,9,8,7", "--action", "0.5,-0.5", "--json"]).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!((v["inspection"]["q1"].as_f64().unwrap() - expect.q1 as f64).abs() < 1e-6);
+    assert!((v["inspection"]["mean_action"][1].as_f64().unwrap() - expect.mean_action[1] as f64).abs() < 1e-6);
+    let out = std::process::Command::new(bin).args(["inspect", "--weights", path.to_str().unwrap(), "--obs", "1,2,3"]).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("the model takes 6"));
+    let out = std::process::Command::new(bin).args(["plan", "--domain", "toy", "--instance", "open-field", "--weights", path.to_str().unwrap(), "--backend", "cpu", "--threads", "4", "--budget-edges", "500", "--json"]).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(v["proposer"].as_str().unwrap().contains("dispatched"));
+    assert!(v["dispatch"]["stats"]["requests"].as_u64().unwrap() > 0);
+    // A model for another domain is refused with a clear error.
+    let out = std::process::Command::new(bin).args(["plan", "--domain", "panda-shelf", "--weights", path.to_str().unwrap(), "--backend", "cpu"]).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("observations of 6"), "{}", String::from_utf8_lossy(&out.stderr));
+    // A corrupt file is refused with a clear error.
+    std::fs::write(&path, b"garbage").unwrap();
+    let out = std::process::Command::new(bin).args(["plan", "--weights", path.to_str().unwrap(), "--backend", "cpu"]).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("malformed"), "{}", String::from_utf8_lossy(&out.stderr));
+    std::fs::remove_dir_all(&dir).ok();
+}

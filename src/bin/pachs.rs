@@ -11,6 +11,11 @@ use pachs::domain::pusht::proposer::PushTHandProposer;
 use pachs::domain::pusht::{self, PushTConfig, PushTDomain, Variant};
 use pachs::domain::toy::{ToyConfig, ToyDomain, ToyProposer};
 use pachs::domain::{MotionPrimitives, SyntheticWork};
+use pachs::dispatch::{Dispatcher, DispatcherConfig};
+use pachs::policy::backend::BackendChoice;
+use pachs::policy::network::NetworkProposer;
+use pachs::policy::sac::{SacConfig, SacModel};
+use pachs::policy::weights::Layout;
 use pachs::policy::ProposerHandle;
 use serde_json::json;
 use pachs::experiments::{self, threads, AlgoParams, Algorithm};
@@ -60,6 +65,27 @@ enum Command {
         /// Seed.
         #[arg(long, default_value_t = 0)]
         seed: u64,
+    },
+    /// Print a model's mean action, log-std, and Q1/Q2 for an observation (and an action).
+    Inspect {
+        /// Weights (safetensors; a model card beside it is used when present).
+        #[arg(long)]
+        weights: std::path::PathBuf,
+        /// Key layout: pachs, cleanrl, maniskill.
+        #[arg(long, default_value = "pachs")]
+        layout: String,
+        /// Observation v1,v2,...
+        #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+        obs: Vec<f32>,
+        /// Action a1,... (default: the mean action).
+        #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+        action: Option<Vec<f32>>,
+        /// Backend: auto, wgpu, cpu.
+        #[arg(long, default_value = "cpu")]
+        backend: String,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
     },
     /// Benchmarks that print JSON.
     Bench {
@@ -126,6 +152,31 @@ enum PandaCommand {
 
 #[derive(Subcommand)]
 enum BenchCommand {
+    /// Actor + twin-critic forward throughput ((state, action) pairs per second) by batch size,
+    /// and the dispatcher's overhead against calling the networks directly.
+    Inference {
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+        /// Backend: cpu, wgpu or auto.
+        #[arg(long, default_value = "cpu")]
+        backend: String,
+        /// Observation length.
+        #[arg(long, default_value_t = 20)]
+        obs: usize,
+        /// Action dimension.
+        #[arg(long, default_value_t = 7)]
+        act: usize,
+        /// Hidden sizes (actor and critics).
+        #[arg(long, value_delimiter = ',', default_value = "256,256,256")]
+        hidden: Vec<usize>,
+        /// Samples per state.
+        #[arg(long, default_value_t = 16)]
+        k: usize,
+        /// Batch sizes (states).
+        #[arg(long, value_delimiter = ',', default_value = "1,8,64,256,1024")]
+        batches: Vec<usize>,
+    },
     /// Microseconds per PushT edge evaluation (one action, 10 physics substeps), and optionally
     /// success of the algorithms on the fixed test sets.
     Pusht {
@@ -247,6 +298,18 @@ struct PlanArgs {
     /// Print one JSON object instead of a summary.
     #[arg(long)]
     json: bool,
+    /// A trained actor-critic (safetensors, model card beside it) instead of the hand proposer.
+    #[arg(long)]
+    weights: Option<std::path::PathBuf>,
+    /// Key layout of --weights: pachs, cleanrl, maniskill.
+    #[arg(long, default_value = "pachs")]
+    layout: String,
+    /// Backend of the networks: auto, wgpu, cpu (default: PACHS_BACKEND, else auto).
+    #[arg(long)]
+    backend: Option<String>,
+    /// Most observations per batched network call of the dispatcher.
+    #[arg(long, default_value_t = 256)]
+    max_batch: usize,
 }
 
 fn toy_instance(name: &str) -> Result<ToyConfig, String> {
@@ -294,13 +357,132 @@ fn params_of(args: &PlanArgs, default_w: f64) -> AlgoParams {
     }
 }
 
-fn run_and_print<D: MotionPrimitives>(args: &PlanArgs, domain: &D, proposer: &dyn ProposerHandle, default_w: f64) -> Result<(), String> {
+fn run_and_print<D: MotionPrimitives>(args: &PlanArgs, domain: &D, hand: &dyn ProposerHandle, default_w: f64) -> Result<(), String> {
     let budget = budget_of(args)?;
+    let dispatcher = match &args.weights {
+        Some(path) => {
+            let layout: Layout = args.layout.parse().map_err(|e: pachs::policy::weights::WeightsError| e.to_string())?;
+            let backend = match &args.backend {
+                Some(b) => b.parse::<BackendChoice>().map_err(|e| e.to_string())?,
+                None => BackendChoice::from_env().map_err(|e| e.to_string())?,
+            };
+            let path = path.clone();
+            Some(Dispatcher::spawn(DispatcherConfig { max_batch: args.max_batch, ..DispatcherConfig::default() }, move || NetworkProposer::load(&path, layout, backend).map_err(|e| pachs::policy::PolicyError::Backend(e.to_string()))).map_err(|e| e.to_string())?)
+        }
+        None => None,
+    };
+    let proposer: &dyn ProposerHandle = match &dispatcher {
+        Some(d) => d,
+        None => hand,
+    };
     let report = experiments::run_algorithm(args.algo, &params_of(args, default_w), domain, proposer, &budget).map_err(|e| e.to_string())?;
     if args.json {
-        println!("{}", serde_json::to_string(&experiments::report_json(domain, &report)).map_err(|e| e.to_string())?);
+        let mut v = experiments::report_json(domain, &report);
+        v["proposer"] = json!(proposer.name());
+        if let Some(d) = &dispatcher {
+            let st = d.stats();
+            v["dispatch"] = json!({"mean_batch": st.mean_batch(), "stats": st});
+        }
+        println!("{}", serde_json::to_string(&v).map_err(|e| e.to_string())?);
     } else {
         println!("{}", experiments::report_summary(domain, &report));
+        if let Some(d) = &dispatcher {
+            println!("  proposer {}: {} submissions, mean batch {:.2}", proposer.name(), d.stats().submissions, d.stats().mean_batch());
+        }
+    }
+    Ok(())
+}
+
+fn inspect(weights_path: &std::path::Path, layout: &str, obs: &[f32], action: Option<&[f32]>, backend: &str, json_out: bool) -> Result<(), String> {
+    let layout: Layout = layout.parse().map_err(|e: pachs::policy::weights::WeightsError| e.to_string())?;
+    let backend: BackendChoice = backend.parse().map_err(|e: pachs::policy::PolicyError| e.to_string())?;
+    let p = NetworkProposer::load(weights_path, layout, backend).map_err(|e| e.to_string())?;
+    let cfg = p.config();
+    if obs.len() != cfg.obs_dim {
+        return Err(format!("--obs has {} values, the model takes {}", obs.len(), cfg.obs_dim));
+    }
+    if let Some(a) = action {
+        if a.len() != cfg.act_dim {
+            return Err(format!("--action has {} values, the model takes {}", a.len(), cfg.act_dim));
+        }
+    }
+    if !obs.iter().chain(action.unwrap_or(&[])).all(|v| v.is_finite()) {
+        return Err("--obs and --action must be finite".into());
+    }
+    let ins = p.model().inspect(cfg, &p.device().device, obs, action);
+    if json_out {
+        println!("{}", json!({"weights": weights_path.display().to_string(), "backend": p.device().name, "config": cfg, "inspection": ins}));
+    } else {
+        println!("mean action {:?}, log-std {:?}, Q1 {:.6}, Q2 {:.6} at {:?}", ins.mean_action, ins.log_std, ins.q1, ins.q2, ins.action);
+    }
+    Ok(())
+}
+
+fn bench_inference(json_out: bool, backend: &str, obs_dim: usize, act_dim: usize, hidden: Vec<usize>, k: usize, batches: Vec<usize>) -> Result<(), String> {
+    use pachs::policy::{ProposeRequest, Proposer};
+    let backend: BackendChoice = backend.parse().map_err(|e: pachs::policy::PolicyError| e.to_string())?;
+    let dev = pachs::policy::backend::select(backend).map_err(|e| e.to_string())?;
+    let cfg = SacConfig { obs_dim, act_dim, actor_hidden: hidden.clone(), critic_hidden: hidden, ..SacConfig::default() };
+    let model = SacModel::init(&cfg, &dev.device);
+    let name = dev.name;
+    let mut p = NetworkProposer::new(model, cfg.clone(), None, dev);
+    let mut rows = Vec::new();
+    for &b in &batches {
+        let obs: Vec<f32> = (0..b * obs_dim).map(|i| (i as f32 * 0.013).sin()).collect();
+        let seeds: Vec<u64> = (0..b as u64).collect();
+        let req = ProposeRequest { observations: &obs, batch: b, k, include_mean: true, seeds: &seeds };
+        p.propose(&req).map_err(|e| e.to_string())?; // warm up (and compile, on wgpu)
+        let reps = (2000 / b).clamp(3, 300);
+        let t0 = std::time::Instant::now();
+        for _ in 0..reps {
+            p.propose(&req).map_err(|e| e.to_string())?;
+        }
+        let per = t0.elapsed().as_secs_f64() / reps as f64;
+        rows.push(json!({"states": b, "k": k, "ms_per_call": per * 1e3, "pairs_per_s": (b * k) as f64 / per}));
+    }
+    // Dispatcher overhead: single-state requests, direct vs through the dispatcher (1 client).
+    let obs: Vec<f32> = (0..obs_dim).map(|i| i as f32 * 0.1).collect();
+    let n = 300;
+    let t0 = std::time::Instant::now();
+    for i in 0..n {
+        p.propose(&ProposeRequest { observations: &obs, batch: 1, k, include_mean: true, seeds: &[i] }).map_err(|e| e.to_string())?;
+    }
+    let direct = t0.elapsed().as_secs_f64() / n as f64;
+    let d = Dispatcher::spawn(DispatcherConfig::default(), move || Ok(p)).map_err(|e| e.to_string())?;
+    d.propose(&ProposeRequest { observations: &obs, batch: 1, k, include_mean: true, seeds: &[0] }).map_err(|e| e.to_string())?;
+    let t0 = std::time::Instant::now();
+    for i in 0..n {
+        d.propose(&ProposeRequest { observations: &obs, batch: 1, k, include_mean: true, seeds: &[i] }).map_err(|e| e.to_string())?;
+    }
+    let via = t0.elapsed().as_secs_f64() / n as f64;
+    // 8 clients at once: the dispatcher folds them into batches.
+    d.reset_stats();
+    let t0 = std::time::Instant::now();
+    std::thread::scope(|s| {
+        for w in 0..8u64 {
+            let (d, obs) = (&d, &obs);
+            s.spawn(move || {
+                for i in 0..n / 8 {
+                    let _ = d.propose(&ProposeRequest { observations: obs, batch: 1, k, include_mean: true, seeds: &[w * 1000 + i] });
+                }
+            });
+        }
+    });
+    let eight = t0.elapsed().as_secs_f64() / (8 * (n / 8)) as f64;
+    let st = d.stats();
+    let out = json!({
+        "backend": name, "config": cfg, "batches": rows,
+        "single_request_us_direct": direct * 1e6, "single_request_us_dispatched": via * 1e6,
+        "dispatcher_overhead_us": (via - direct) * 1e6,
+        "eight_clients_us_per_request": eight * 1e6, "eight_clients_mean_batch": st.mean_batch(),
+    });
+    if json_out {
+        println!("{}", serde_json::to_string_pretty(&out).expect("json"));
+    } else {
+        for r in &rows {
+            println!("{} states x {} samples: {:.3} ms, {:.0} pairs/s", r["states"], k, r["ms_per_call"].as_f64().unwrap_or(0.0), r["pairs_per_s"].as_f64().unwrap_or(0.0));
+        }
+        println!("one request: {:.1} us direct, {:.1} us through the dispatcher; 8 clients: {:.1} us per request, mean batch {:.2}", direct * 1e6, via * 1e6, eight * 1e6, st.mean_batch());
     }
     Ok(())
 }
@@ -723,6 +905,8 @@ fn main() -> ExitCode {
         Command::Render { domain, instance, critic, out, seed } => render(&domain, instance.as_deref(), critic.as_deref(), &out, seed),
         Command::Panda { which } => panda_cmd(which),
         Command::Pusht { which } => pusht_cmd(which),
+        Command::Inspect { weights, layout, obs, action, backend, json } => inspect(&weights, &layout, &obs, action.as_deref(), &backend, json),
+        Command::Bench { which: BenchCommand::Inference { json, backend, obs, act, hidden, k, batches } } => bench_inference(json, &backend, obs, act, hidden, k, batches),
         Command::Bench { which: BenchCommand::Pusht { json, instances, budget } } => bench_pusht(json, instances, budget),
         Command::Bench { which: BenchCommand::Panda { json, n, instances } } => bench_panda(json, n, instances),
         Command::Bench { which: BenchCommand::Threads { json, threads, work_ms, edges, repeats, instances } } => {
