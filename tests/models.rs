@@ -155,6 +155,7 @@ fn hand_set_weights_give_hand_computed_outputs() {
 #[test]
 fn cleanrl_and_maniskill_layouts_load_and_match_a_reference() {
     let (obs, act) = (5, 3);
+    #[allow(clippy::type_complexity)]
     let layouts: [(Layout, Box<dyn Fn(usize) -> String>, Box<dyn Fn(&str, usize) -> String>); 2] = [
         (Layout::Cleanrl, Box::new(|i| format!("actor.fc{}", i + 1)), Box::new(|q: &str, i| format!("{q}.fc{}", i + 1))),
         (Layout::Maniskill, Box::new(|i| format!("actor.backbone.{}", 2 * i)), Box::new(|q: &str, i| format!("{q}.net.{}", 2 * i))),
@@ -218,8 +219,8 @@ fn save_then_load_gives_the_same_outputs_and_sampling_is_seeded() {
     assert_ne!(other.action(0, 1), alone.action(0, 1));
     // q_values agrees with propose.
     let q = b.q_values(&obs[6..12], 1, &alone.actions, 4).unwrap();
-    for j in 0..4 {
-        assert!((q[j] - alone.q(0, j)).abs() < 1e-4);
+    for (j, qj) in q.iter().enumerate() {
+        assert!((qj - alone.q(0, j)).abs() < 1e-4);
     }
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -108,7 +108,8 @@ impl Proposer for NetworkProposer {
         obs.resize(b * self.cfg.obs_dim, 0.0);
         let mut seeds = req.seeds.to_vec();
         seeds.resize(b, 0);
-        let out = self.model.propose(&self.cfg, &self.device.device, &obs, b, req.k, req.include_mean, &seeds);
+        let padded = ProposeRequest { observations: &obs, batch: b, k: req.k, include_mean: req.include_mean, seeds: &seeds };
+        let out = self.model.propose(&self.cfg, &self.device.device, &padded);
         let n = req.batch * req.k;
         let actions = out.actions[..n * self.cfg.act_dim].to_vec();
         let q = out.q_min[..n].iter().map(|q| self.cost(*q)).collect();

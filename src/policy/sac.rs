@@ -165,9 +165,10 @@ impl SacModel {
     }
 
     /// `K` actions per observation and `min(Q1, Q2)` for each, in one batched forward.
-    /// `obs` is `[B][obs_dim]` row-major; `seeds` one per observation; with `include_mean` the
-    /// first action of each observation is the mean action.
-    pub fn propose(&self, cfg: &SacConfig, device: &Device, obs: &[f32], batch: usize, k: usize, include_mean: bool, seeds: &[u64]) -> BatchOutput {
+    /// `req.observations` is `[B][obs_dim]` row-major; `req.seeds` one per observation; with
+    /// `req.include_mean` the first action of each observation is the mean action.
+    pub fn propose(&self, cfg: &SacConfig, device: &Device, req: &crate::policy::ProposeRequest<'_>) -> BatchOutput {
+        let (obs, batch, k, include_mean, seeds) = (req.observations, req.batch, req.k, req.include_mean, req.seeds);
         let (od, ad) = (cfg.obs_dim, cfg.act_dim);
         let obs_t = Tensor::<2>::from_data(TensorData::new(obs.to_vec(), [batch, od]), device);
         let (mean, log_std) = self.actor.forward(obs_t.clone(), cfg.log_std_min, cfg.log_std_max);
