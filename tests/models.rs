@@ -426,7 +426,16 @@ fn the_same_checkpoint_agrees_on_wgpu_and_cpu() {
     use pachs::policy::backend::select;
     let cfg = SacConfig { obs_dim: 6, act_dim: 2, actor_hidden: vec![64, 64], critic_hidden: vec![64, 64], critic_layer_norm: true, ..SacConfig::default() };
     let bytes = weights::to_bytes(&SacModel::init(&cfg, &Device::flex()));
-    let gpu = select(BackendChoice::Wgpu).expect("a wgpu adapter (install mesa-vulkan-drivers for lavapipe)");
+    // CI (.ci/run) installs lavapipe and sets PACHS_REQUIRE_WGPU=1: there a missing adapter fails
+    // the test. Elsewhere (a laptop without Vulkan) the test says why it did not run.
+    let gpu = match select(BackendChoice::Wgpu) {
+        Ok(g) => g,
+        Err(e) if std::env::var("PACHS_REQUIRE_WGPU").is_err() => {
+            eprintln!("skipping the wgpu comparison: {e} (set PACHS_REQUIRE_WGPU=1 to make this a failure)");
+            return;
+        }
+        Err(e) => panic!("no wgpu adapter: {e} (install mesa-vulkan-drivers for lavapipe)"),
+    };
     let (mg, cg) = weights::load_from_bytes(&bytes, Layout::Pachs, None, &gpu.device).unwrap();
     let (mc, cc) = weights::load_from_bytes(&bytes, Layout::Pachs, None, &Device::flex()).unwrap();
     let mut g = NetworkProposer::new(mg, cg, None, gpu);
