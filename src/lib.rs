@@ -8,7 +8,10 @@
 //! on many threads.
 //!
 //! The crate is layered (see `DESIGN.md`): [`domain`] (what a state is, how an edge is
-//! evaluated), [`policy`] (where actions and cost-to-go estimates come from), [`search`] (the
+//! evaluated: the toy domain, Panda-Shelf on parry-checked spheres, PushT on rapier2d),
+//! [`policy`] (where actions and cost-to-go estimates come from: hand-made proposers, and the
+//! Burn SAC actor and twin critic with their weights and backends), [`dispatch`] (the thread
+//! that owns a proposer and folds many workers' requests into batched calls), [`search`] (the
 //! algorithms, which know only the [`domain::Domain`] and [`policy::ProposerHandle`] traits).
 //!
 //! ## Example
