@@ -132,8 +132,13 @@ pub(crate) fn run<D: Domain, G: EdgeGenerator<D>>(domain: &D, generator: &G, par
     Ok(SearchReport { outcome, stats })
 }
 
+/// Records why the search stops. The first reason wins, except that an error (a panic or a
+/// proposer failure) always wins over a goal or a budget: a worker that panics after another
+/// found the goal (it may have been descheduled mid-edge for the whole search) still makes the
+/// search an error, since the domain or proposer is broken.
 fn set_stop<S>(sh: &mut Shared<S>, stop: Stop, cv: &Condvar) {
-    if sh.stop.is_none() {
+    let error_over_non_error = matches!(stop, Stop::Error(_)) && !matches!(sh.stop, Some(Stop::Error(_)));
+    if sh.stop.is_none() || error_over_non_error {
         sh.stop = Some(stop);
     }
     cv.notify_all();
