@@ -19,7 +19,7 @@
 //! serve any `Proposer` (hand-made ones too), so this is our own. Its source was not compiled
 //! here (the `rl` feature was not enabled).
 
-use crate::policy::{PolicyError, ProposeRequest, Proposals, Proposer, ProposerHandle};
+use crate::policy::{PolicyError, Proposals, ProposeRequest, Proposer, ProposerHandle};
 use crossbeam_channel::{bounded, unbounded, Receiver, RecvTimeoutError, Sender};
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -40,7 +40,10 @@ pub struct DispatcherConfig {
 
 impl Default for DispatcherConfig {
     fn default() -> Self {
-        DispatcherConfig { max_batch: 256, max_wait_us: 2000 }
+        DispatcherConfig {
+            max_batch: 256,
+            max_wait_us: 2000,
+        }
     }
 }
 
@@ -77,8 +80,22 @@ impl DispatchStats {
 type ProposeReply = Result<Proposals, PolicyError>;
 
 enum Msg {
-    Propose { obs: Vec<f32>, batch: usize, k: usize, include_mean: bool, seeds: Vec<u64>, reply: Sender<ProposeReply>, arrived: Instant },
-    QValues { obs: Vec<f32>, batch: usize, actions: Vec<f32>, n: usize, reply: Sender<Result<Vec<f32>, PolicyError>> },
+    Propose {
+        obs: Vec<f32>,
+        batch: usize,
+        k: usize,
+        include_mean: bool,
+        seeds: Vec<u64>,
+        reply: Sender<ProposeReply>,
+        arrived: Instant,
+    },
+    QValues {
+        obs: Vec<f32>,
+        batch: usize,
+        actions: Vec<f32>,
+        n: usize,
+        reply: Sender<Result<Vec<f32>, PolicyError>>,
+    },
 }
 
 /// The dispatcher and its handle in one: `Sync`, so every search worker can share it.
@@ -116,28 +133,50 @@ impl Dispatcher {
                         return;
                     }
                     Err(_) => {
-                        let _ = ready_tx.send(Err(PolicyError::Unavailable("the proposer panicked while being built".into())));
+                        let _ = ready_tx.send(Err(PolicyError::Unavailable(
+                            "the proposer panicked while being built".into(),
+                        )));
                         return;
                     }
                 };
-                let _ = ready_tx.send(Ok((proposer.name().to_string(), proposer.observation_dim(), proposer.action_dim())));
+                let _ = ready_tx.send(Ok((
+                    proposer.name().to_string(),
+                    proposer.observation_dim(),
+                    proposer.action_dim(),
+                )));
                 run(proposer, config, rx, st);
             })
-            .map_err(|e| PolicyError::Unavailable(format!("cannot start the dispatcher thread: {e}")))?;
+            .map_err(|e| {
+                PolicyError::Unavailable(format!("cannot start the dispatcher thread: {e}"))
+            })?;
         let (name, obs_dim, act_dim) = match ready_rx.recv() {
             Ok(Ok(v)) => v,
             Ok(Err(e)) => {
                 let _ = thread.join();
                 return Err(e);
             }
-            Err(_) => return Err(PolicyError::Unavailable("the dispatcher thread died while starting".into())),
+            Err(_) => {
+                return Err(PolicyError::Unavailable(
+                    "the dispatcher thread died while starting".into(),
+                ))
+            }
         };
-        Ok(Dispatcher { tx: Some(tx), thread: Some(thread), stats, name, obs_dim, act_dim })
+        Ok(Dispatcher {
+            tx: Some(tx),
+            thread: Some(thread),
+            stats,
+            name,
+            obs_dim,
+            act_dim,
+        })
     }
 
     /// A snapshot of the statistics.
     pub fn stats(&self) -> DispatchStats {
-        self.stats.lock().unwrap_or_else(PoisonError::into_inner).clone()
+        self.stats
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .clone()
     }
 
     /// Resets the statistics (between searches).
@@ -146,7 +185,11 @@ impl Dispatcher {
     }
 
     fn send(&self, msg: Msg) -> Result<(), PolicyError> {
-        self.tx.as_ref().ok_or_else(|| PolicyError::Unavailable("dispatcher stopped".into()))?.send(msg).map_err(|_| PolicyError::Unavailable("the dispatcher thread is gone".into()))
+        self.tx
+            .as_ref()
+            .ok_or_else(|| PolicyError::Unavailable("dispatcher stopped".into()))?
+            .send(msg)
+            .map_err(|_| PolicyError::Unavailable("the dispatcher thread is gone".into()))
     }
 }
 
@@ -170,7 +213,10 @@ impl ProposerHandle for Dispatcher {
         self.act_dim
     }
     fn propose(&self, req: &ProposeRequest<'_>) -> Result<Proposals, PolicyError> {
-        if req.k == 0 || req.observations.len() != req.batch * self.obs_dim || req.seeds.len() != req.batch {
+        if req.k == 0
+            || req.observations.len() != req.batch * self.obs_dim
+            || req.seeds.len() != req.batch
+        {
             return Err(PolicyError::Shape(format!(
                 "request of {} observation values, batch {}, k {}, {} seeds for observations of {}",
                 req.observations.len(),
@@ -181,18 +227,44 @@ impl ProposerHandle for Dispatcher {
             )));
         }
         let (reply, answer) = bounded(1);
-        self.send(Msg::Propose { obs: req.observations.to_vec(), batch: req.batch, k: req.k, include_mean: req.include_mean, seeds: req.seeds.to_vec(), reply, arrived: Instant::now() })?;
-        let p = answer.recv().map_err(|_| PolicyError::Unavailable("the dispatcher dropped the request".into()))??;
+        self.send(Msg::Propose {
+            obs: req.observations.to_vec(),
+            batch: req.batch,
+            k: req.k,
+            include_mean: req.include_mean,
+            seeds: req.seeds.to_vec(),
+            reply,
+            arrived: Instant::now(),
+        })?;
+        let p = answer
+            .recv()
+            .map_err(|_| PolicyError::Unavailable("the dispatcher dropped the request".into()))??;
         p.check_shape(req.batch, req.k, self.act_dim)?;
         Ok(p)
     }
-    fn q_values(&self, observations: &[f32], batch: usize, actions: &[f32], n: usize) -> Result<Vec<f32>, PolicyError> {
+    fn q_values(
+        &self,
+        observations: &[f32],
+        batch: usize,
+        actions: &[f32],
+        n: usize,
+    ) -> Result<Vec<f32>, PolicyError> {
         if observations.len() != batch * self.obs_dim || actions.len() != batch * n * self.act_dim {
-            return Err(PolicyError::Shape("q_values: buffers do not match batch and n".into()));
+            return Err(PolicyError::Shape(
+                "q_values: buffers do not match batch and n".into(),
+            ));
         }
         let (reply, answer) = bounded(1);
-        self.send(Msg::QValues { obs: observations.to_vec(), batch, actions: actions.to_vec(), n, reply })?;
-        answer.recv().map_err(|_| PolicyError::Unavailable("the dispatcher dropped the request".into()))?
+        self.send(Msg::QValues {
+            obs: observations.to_vec(),
+            batch,
+            actions: actions.to_vec(),
+            n,
+            reply,
+        })?;
+        answer
+            .recv()
+            .map_err(|_| PolicyError::Unavailable("the dispatcher dropped the request".into()))?
     }
 }
 
@@ -206,7 +278,12 @@ struct Pending {
     arrived: Instant,
 }
 
-fn run<P: Proposer>(mut proposer: P, cfg: DispatcherConfig, rx: Receiver<Msg>, stats: Arc<Mutex<DispatchStats>>) {
+fn run<P: Proposer>(
+    mut proposer: P,
+    cfg: DispatcherConfig,
+    rx: Receiver<Msg>,
+    stats: Arc<Mutex<DispatchStats>>,
+) {
     let obs_dim = proposer.observation_dim();
     let act_dim = proposer.action_dim();
     let max_wait = Duration::from_micros(cfg.max_wait_us);
@@ -219,20 +296,57 @@ fn run<P: Proposer>(mut proposer: P, cfg: DispatcherConfig, rx: Receiver<Msg>, s
         };
         let mut pending: Vec<Pending> = Vec::new();
         let mut observations = 0usize;
-        let handle = |m: Msg, pending: &mut Vec<Pending>, observations: &mut usize, proposer: &mut P, broken: &Option<String>| match m {
-            Msg::Propose { obs, batch, k, include_mean, seeds, reply, arrived } => {
+        let handle = |m: Msg,
+                      pending: &mut Vec<Pending>,
+                      observations: &mut usize,
+                      proposer: &mut P,
+                      broken: &Option<String>| match m {
+            Msg::Propose {
+                obs,
+                batch,
+                k,
+                include_mean,
+                seeds,
+                reply,
+                arrived,
+            } => {
                 *observations += batch;
-                pending.push(Pending { obs, batch, k, include_mean, seeds, reply, arrived });
+                pending.push(Pending {
+                    obs,
+                    batch,
+                    k,
+                    include_mean,
+                    seeds,
+                    reply,
+                    arrived,
+                });
             }
-            Msg::QValues { obs, batch, actions, n, reply } => {
+            Msg::QValues {
+                obs,
+                batch,
+                actions,
+                n,
+                reply,
+            } => {
                 let r = match broken {
                     Some(b) => Err(PolicyError::Unavailable(b.clone())),
-                    None => catch_unwind(AssertUnwindSafe(|| proposer.q_values(&obs, batch, &actions, n))).unwrap_or_else(|_| Err(PolicyError::Unavailable("the proposer panicked".into()))),
+                    None => catch_unwind(AssertUnwindSafe(|| {
+                        proposer.q_values(&obs, batch, &actions, n)
+                    }))
+                    .unwrap_or_else(|_| {
+                        Err(PolicyError::Unavailable("the proposer panicked".into()))
+                    }),
                 };
                 let _ = reply.send(r);
             }
         };
-        handle(first, &mut pending, &mut observations, &mut proposer, &broken);
+        handle(
+            first,
+            &mut pending,
+            &mut observations,
+            &mut proposer,
+            &broken,
+        );
         let start = Instant::now();
         while observations < cfg.max_batch {
             match rx.try_recv() {
@@ -273,10 +387,20 @@ fn run<P: Proposer>(mut proposer: P, cfg: DispatcherConfig, rx: Receiver<Msg>, s
             let t0 = Instant::now();
             let result = match &broken {
                 Some(b) => Err(PolicyError::Unavailable(b.clone())),
-                None => match catch_unwind(AssertUnwindSafe(|| proposer.propose(&ProposeRequest { observations: &obs, batch: total, k, include_mean, seeds: &seeds }))) {
+                None => match catch_unwind(AssertUnwindSafe(|| {
+                    proposer.propose(&ProposeRequest {
+                        observations: &obs,
+                        batch: total,
+                        k,
+                        include_mean,
+                        seeds: &seeds,
+                    })
+                })) {
                     Ok(r) => r.and_then(|p| p.check_shape(total, k, act_dim).map(|_| p)),
                     Err(_) => {
-                        broken = Some("the proposer panicked; the dispatcher refuses further requests".into());
+                        broken = Some(
+                            "the proposer panicked; the dispatcher refuses further requests".into(),
+                        );
                         Err(PolicyError::Unavailable("the proposer panicked".into()))
                     }
                 },
@@ -298,7 +422,13 @@ fn run<P: Proposer>(mut proposer: P, cfg: DispatcherConfig, rx: Receiver<Msg>, s
                     Ok(all) => {
                         let (a0, a1) = (offset * k * act_dim, (offset + p.batch) * k * act_dim);
                         let (q0, q1) = (offset * k, (offset + p.batch) * k);
-                        Ok(Proposals { batch: p.batch, k, action_dim: act_dim, actions: all.actions[a0..a1].to_vec(), q: all.q[q0..q1].to_vec() })
+                        Ok(Proposals {
+                            batch: p.batch,
+                            k,
+                            action_dim: act_dim,
+                            actions: all.actions[a0..a1].to_vec(),
+                            q: all.q[q0..q1].to_vec(),
+                        })
                     }
                     Err(e) => Err(e.clone()),
                 };

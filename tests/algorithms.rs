@@ -13,7 +13,11 @@ use pachs::search::{verify_plan, Budget, Cancel, SearchReport, Status};
 use std::time::{Duration, Instant};
 
 fn params(threads: usize, seed: u64) -> AlgoParams {
-    AlgoParams { threads, seed, ..AlgoParams::default() }
+    AlgoParams {
+        threads,
+        seed,
+        ..AlgoParams::default()
+    }
 }
 
 /// Checks a report's plan against the domain: a solved plan replays to the goal with the
@@ -24,7 +28,11 @@ fn check_report(domain: &ToyDomain, rep: &SearchReport<pachs::domain::toy::ToySt
     assert_eq!(plan.states[0], domain.start());
     if rep.outcome.is_solved() {
         let replayed = verify_plan(domain, plan).expect("a solved plan replays");
-        assert!((replayed - plan.cost()).abs() < 1e-9, "replayed cost {replayed} vs reported {}", plan.cost());
+        assert!(
+            (replayed - plan.cost()).abs() < 1e-9,
+            "replayed cost {replayed} vs reported {}",
+            plan.cost()
+        );
         // Replay by hand as well: every state is exactly what evaluate produces.
         let mut s = domain.start();
         for (i, a) in plan.actions.iter().enumerate() {
@@ -36,7 +44,10 @@ fn check_report(domain: &ToyDomain, rep: &SearchReport<pachs::domain::toy::ToySt
         }
         assert!(domain.is_goal(&s));
     } else {
-        assert!(verify_plan(domain, plan).is_err(), "an unsolved outcome must not carry a plan to the goal");
+        assert!(
+            verify_plan(domain, plan).is_err(),
+            "an unsolved outcome must not carry a plan to the goal"
+        );
     }
 }
 
@@ -45,8 +56,14 @@ fn every_algorithm_solves_instances_with_a_straight_free_path() {
     for seed in 0..8 {
         let (d, p) = toy(ToyConfig::easy(seed));
         for algo in Algorithm::ALL {
-            let rep = run_algorithm(algo, &params(2, seed), &d, &p, &Budget::edges(50_000)).unwrap();
-            assert_eq!(rep.outcome.status(), Status::Solved, "{} failed on easy:{seed}", algo.name());
+            let rep =
+                run_algorithm(algo, &params(2, seed), &d, &p, &Budget::edges(50_000)).unwrap();
+            assert_eq!(
+                rep.outcome.status(),
+                Status::Solved,
+                "{} failed on easy:{seed}",
+                algo.name()
+            );
             check_report(&d, &rep);
         }
     }
@@ -54,7 +71,9 @@ fn every_algorithm_solves_instances_with_a_straight_free_path() {
 
 #[test]
 fn searches_solve_cluttered_instances_with_a_known_free_path() {
-    let mut instances: Vec<(String, ToyConfig)> = (0..10).map(|s| (format!("cluttered:{s}"), ToyConfig::cluttered(s, 14))).collect();
+    let mut instances: Vec<(String, ToyConfig)> = (0..10)
+        .map(|s| (format!("cluttered:{s}"), ToyConfig::cluttered(s, 14)))
+        .collect();
     instances.push(("wall".into(), ToyConfig::wall_with_gap()));
     instances.push(("u-trap".into(), ToyConfig::u_trap()));
     for (name, cfg) in instances {
@@ -62,8 +81,14 @@ fn searches_solve_cluttered_instances_with_a_known_free_path() {
         assert!(d.has_free_path(0.25), "{name} must have a free path");
         for algo in [Algorithm::Pachs, Algorithm::Epase] {
             for threads in [1, 3] {
-                let rep = run_algorithm(algo, &params(threads, 1), &d, &p, &Budget::edges(100_000)).unwrap();
-                assert_eq!(rep.outcome.status(), Status::Solved, "{} ({threads} threads) failed on {name}", algo.name());
+                let rep = run_algorithm(algo, &params(threads, 1), &d, &p, &Budget::edges(100_000))
+                    .unwrap();
+                assert_eq!(
+                    rep.outcome.status(),
+                    Status::Solved,
+                    "{} ({threads} threads) failed on {name}",
+                    algo.name()
+                );
                 check_report(&d, &rep);
             }
         }
@@ -75,10 +100,24 @@ fn the_greedy_policy_alone_fails_where_search_succeeds() {
     // The point of the paper: the same proposer, used as a one-step predictor, gets stuck.
     for cfg in [ToyConfig::wall_with_gap(), ToyConfig::u_trap()] {
         let (d, p) = toy(cfg);
-        let single = run_algorithm(Algorithm::SingleRollout, &params(1, 0), &d, &p, &Budget::edges(10_000)).unwrap();
+        let single = run_algorithm(
+            Algorithm::SingleRollout,
+            &params(1, 0),
+            &d,
+            &p,
+            &Budget::edges(10_000),
+        )
+        .unwrap();
         assert_eq!(single.outcome.status(), Status::NoSolution);
         check_report(&d, &single);
-        let pachs = run_algorithm(Algorithm::Pachs, &params(2, 0), &d, &p, &Budget::edges(100_000)).unwrap();
+        let pachs = run_algorithm(
+            Algorithm::Pachs,
+            &params(2, 0),
+            &d,
+            &p,
+            &Budget::edges(100_000),
+        )
+        .unwrap();
         assert!(pachs.outcome.is_solved());
     }
 }
@@ -90,7 +129,11 @@ fn no_algorithm_fakes_a_plan_when_no_path_exists() {
     for algo in Algorithm::ALL {
         let rep = run_algorithm(algo, &params(2, 3), &d, &p, &Budget::edges(30_000)).unwrap();
         let st = rep.outcome.status();
-        assert!(matches!(st, Status::NoSolution | Status::BudgetExhausted), "{} returned {st:?}", algo.name());
+        assert!(
+            matches!(st, Status::NoSolution | Status::BudgetExhausted),
+            "{} returned {st:?}",
+            algo.name()
+        );
         check_report(&d, &rep);
         // The best partial plan ends closer to the goal than the start.
         let plan = rep.outcome.plan();
@@ -108,12 +151,20 @@ fn no_algorithm_fakes_a_plan_when_no_path_exists() {
 fn pachs_with_one_thread_and_a_seed_is_deterministic() {
     for cfg in [ToyConfig::wall_with_gap(), ToyConfig::cluttered(4, 14)] {
         let (d, p) = toy(cfg);
-        let planner = Pachs::new(PachsConfig { threads: 1, seed: 42, ..PachsConfig::default() }).unwrap();
+        let planner = Pachs::new(PachsConfig {
+            threads: 1,
+            seed: 42,
+            ..PachsConfig::default()
+        })
+        .unwrap();
         let first = planner.plan(&d, &p, &Budget::edges(100_000)).unwrap();
         assert!(first.outcome.is_solved());
         for _ in 0..3 {
             let again = planner.plan(&d, &p, &Budget::edges(100_000)).unwrap();
-            assert_eq!(again.outcome, first.outcome, "same seed, one thread: identical plan");
+            assert_eq!(
+                again.outcome, first.outcome,
+                "same seed, one thread: identical plan"
+            );
             assert_eq!(again.stats.edges_evaluated, first.stats.edges_evaluated);
             assert_eq!(again.stats.expansions, first.stats.expansions);
         }
@@ -123,14 +174,30 @@ fn pachs_with_one_thread_and_a_seed_is_deterministic() {
 #[test]
 fn pachs_and_epase_with_many_threads_return_valid_plans_and_never_deadlock() {
     for threads in [2, 4, 8, 16] {
-        for algo in [Algorithm::Pachs, Algorithm::Epase, Algorithm::ParallelRollout, Algorithm::Beam] {
+        for algo in [
+            Algorithm::Pachs,
+            Algorithm::Epase,
+            Algorithm::ParallelRollout,
+            Algorithm::Beam,
+        ] {
             let rep = watchdog(Duration::from_secs(60), move || {
                 let mut cfg = ToyConfig::wall_with_gap();
                 cfg.work = SyntheticWork { iterations: 2_000 }; // some real work so threads overlap
                 let (d, p) = toy(cfg);
-                let rep = run_algorithm(algo, &params(threads, threads as u64), &d, &p, &Budget::edges(200_000)).unwrap();
+                let rep = run_algorithm(
+                    algo,
+                    &params(threads, threads as u64),
+                    &d,
+                    &p,
+                    &Budget::edges(200_000),
+                )
+                .unwrap();
                 if algo == Algorithm::Pachs || algo == Algorithm::Epase {
-                    assert!(rep.outcome.is_solved(), "{} with {threads} threads", algo.name());
+                    assert!(
+                        rep.outcome.is_solved(),
+                        "{} with {threads} threads",
+                        algo.name()
+                    );
                 }
                 check_report(&d, &rep);
                 rep
@@ -141,7 +208,8 @@ fn pachs_and_epase_with_many_threads_return_valid_plans_and_never_deadlock() {
         watchdog(Duration::from_secs(60), move || {
             let (d, p) = toy(ToyConfig::enclosed_goal());
             for algo in [Algorithm::Pachs, Algorithm::Epase] {
-                let rep = run_algorithm(algo, &params(threads, 0), &d, &p, &Budget::unlimited()).unwrap();
+                let rep =
+                    run_algorithm(algo, &params(threads, 0), &d, &p, &Budget::unlimited()).unwrap();
                 assert_eq!(rep.outcome.status(), Status::NoSolution);
             }
         });
@@ -153,21 +221,52 @@ fn zero_budgets_and_a_cancelled_token_return_at_once() {
     let (d, p) = toy(ToyConfig::wall_with_gap());
     for algo in Algorithm::ALL {
         let rep = run_algorithm(algo, &params(4, 0), &d, &p, &Budget::edges(0)).unwrap();
-        assert_eq!(rep.outcome.status(), Status::BudgetExhausted, "{}", algo.name());
+        assert_eq!(
+            rep.outcome.status(),
+            Status::BudgetExhausted,
+            "{}",
+            algo.name()
+        );
         assert_eq!(rep.stats.edges_evaluated, 0, "{}", algo.name());
         assert_eq!(rep.outcome.plan().states, vec![d.start()]);
 
-        let rep = run_algorithm(algo, &params(4, 0), &d, &p, &Budget::unlimited().with_expansions(0)).unwrap();
-        assert_eq!(rep.outcome.status(), Status::BudgetExhausted, "{}", algo.name());
+        let rep = run_algorithm(
+            algo,
+            &params(4, 0),
+            &d,
+            &p,
+            &Budget::unlimited().with_expansions(0),
+        )
+        .unwrap();
+        assert_eq!(
+            rep.outcome.status(),
+            Status::BudgetExhausted,
+            "{}",
+            algo.name()
+        );
         assert_eq!(rep.stats.expansions, 0, "{}", algo.name());
 
         let cancel = Cancel::new();
         cancel.cancel();
-        let rep = run_algorithm(algo, &params(4, 0), &d, &p, &Budget::edges(1_000).with_cancel(cancel)).unwrap();
+        let rep = run_algorithm(
+            algo,
+            &params(4, 0),
+            &d,
+            &p,
+            &Budget::edges(1_000).with_cancel(cancel),
+        )
+        .unwrap();
         assert_eq!(rep.outcome.status(), Status::Cancelled, "{}", algo.name());
         assert_eq!(rep.stats.edges_evaluated, 0);
 
-        let rep = run_algorithm(algo, &params(4, 0), &d, &p, &Budget::edges(1_000).with_time_limit(Duration::ZERO)).unwrap();
+        let rep = run_algorithm(
+            algo,
+            &params(4, 0),
+            &d,
+            &p,
+            &Budget::edges(1_000).with_time_limit(Duration::ZERO),
+        )
+        .unwrap();
         assert_eq!(rep.outcome.status(), Status::TimedOut, "{}", algo.name());
         assert_eq!(rep.stats.edges_evaluated, 0);
     }
@@ -181,10 +280,23 @@ fn the_edge_budget_is_never_exceeded() {
             let mut prm = params(8, 0);
             prm.max_rollouts = None;
             let rep = run_algorithm(algo, &prm, &d, &p, &Budget::edges(budget)).unwrap();
-            assert!(rep.stats.edges_evaluated <= budget, "{}: {} > {budget}", algo.name(), rep.stats.edges_evaluated);
-            if matches!(algo, Algorithm::Pachs | Algorithm::Epase | Algorithm::ParallelRollout) {
+            assert!(
+                rep.stats.edges_evaluated <= budget,
+                "{}: {} > {budget}",
+                algo.name(),
+                rep.stats.edges_evaluated
+            );
+            if matches!(
+                algo,
+                Algorithm::Pachs | Algorithm::Epase | Algorithm::ParallelRollout
+            ) {
                 assert_eq!(rep.outcome.status(), Status::BudgetExhausted);
-                assert_eq!(rep.stats.edges_evaluated, budget, "{} spends its budget on an unsolvable instance", algo.name());
+                assert_eq!(
+                    rep.stats.edges_evaluated,
+                    budget,
+                    "{} spends its budget on an unsolvable instance",
+                    algo.name()
+                );
             }
         }
     }
@@ -203,9 +315,20 @@ fn the_wall_time_limit_is_honoured() {
         prm.max_rollouts = None;
         let limit = Duration::from_millis(150);
         let t0 = Instant::now();
-        let rep = run_algorithm(algo, &prm, &d, &p, &Budget::unlimited().with_time_limit(limit)).unwrap();
+        let rep = run_algorithm(
+            algo,
+            &prm,
+            &d,
+            &p,
+            &Budget::unlimited().with_time_limit(limit),
+        )
+        .unwrap();
         let took = t0.elapsed();
-        assert!(took < limit + Duration::from_secs(2), "{} took {took:?}", algo.name());
+        assert!(
+            took < limit + Duration::from_secs(2),
+            "{} took {took:?}",
+            algo.name()
+        );
         if algo == Algorithm::SingleRollout {
             // One greedy rollout hits the ring after a few steps: it ends on its own.
             assert_eq!(rep.outcome.status(), Status::NoSolution);
@@ -227,8 +350,14 @@ fn cancelling_from_another_thread_stops_a_running_search() {
         std::thread::sleep(Duration::from_millis(100));
         c2.cancel();
     });
-    let planner = Pachs::new(PachsConfig { threads: 4, ..PachsConfig::default() }).unwrap();
-    let rep = planner.plan(&d, &p, &Budget::unlimited().with_cancel(cancel)).unwrap();
+    let planner = Pachs::new(PachsConfig {
+        threads: 4,
+        ..PachsConfig::default()
+    })
+    .unwrap();
+    let rep = planner
+        .plan(&d, &p, &Budget::unlimited().with_cancel(cancel))
+        .unwrap();
     canceller.join().unwrap();
     assert_eq!(rep.outcome.status(), Status::Cancelled);
     assert!(rep.stats.edges_evaluated > 0);
@@ -241,14 +370,44 @@ fn include_mean_puts_the_greedy_action_first() {
     use pachs::policy::{ProposeRequest, ProposerHandle};
     let mut obs = Vec::new();
     d.observe(&d.start(), &mut obs);
-    let with = p.propose(&ProposeRequest { observations: &obs, batch: 1, k: 4, include_mean: true, seeds: &[9] }).unwrap();
-    let dir = [obs[4] / (obs[4].hypot(obs[5])), obs[5] / (obs[4].hypot(obs[5]))];
-    assert!((with.action(0, 0)[0] - dir[0]).abs() < 1e-6 && (with.action(0, 0)[1] - dir[1]).abs() < 1e-6);
+    let with = p
+        .propose(&ProposeRequest {
+            observations: &obs,
+            batch: 1,
+            k: 4,
+            include_mean: true,
+            seeds: &[9],
+        })
+        .unwrap();
+    let dir = [
+        obs[4] / (obs[4].hypot(obs[5])),
+        obs[5] / (obs[4].hypot(obs[5])),
+    ];
+    assert!(
+        (with.action(0, 0)[0] - dir[0]).abs() < 1e-6
+            && (with.action(0, 0)[1] - dir[1]).abs() < 1e-6
+    );
     // The mean has the lowest Q of the batch in open space.
     assert!((1..4).all(|j| with.q(0, 0) <= with.q(0, j)));
-    let without = p.propose(&ProposeRequest { observations: &obs, batch: 1, k: 4, include_mean: false, seeds: &[9] }).unwrap();
+    let without = p
+        .propose(&ProposeRequest {
+            observations: &obs,
+            batch: 1,
+            k: 4,
+            include_mean: false,
+            seeds: &[9],
+        })
+        .unwrap();
     assert_ne!(without.action(0, 0), with.action(0, 0));
     // Same seed, same proposals.
-    let again = p.propose(&ProposeRequest { observations: &obs, batch: 1, k: 4, include_mean: false, seeds: &[9] }).unwrap();
+    let again = p
+        .propose(&ProposeRequest {
+            observations: &obs,
+            batch: 1,
+            k: 4,
+            include_mean: false,
+            seeds: &[9],
+        })
+        .unwrap();
     assert_eq!(again, without);
 }

@@ -3,16 +3,58 @@
 use std::process::Command;
 
 fn pachs(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_pachs")).args(args).output().expect("the binary runs")
+    Command::new(env!("CARGO_BIN_EXE_pachs"))
+        .args(args)
+        .output()
+        .expect("the binary runs")
 }
 
 #[test]
 fn plan_json_has_the_documented_fields_and_a_replayable_plan() {
-    for algo in ["pachs", "epase", "single-rollout", "parallel-rollout", "beam"] {
-        let out = pachs(&["plan", "--domain", "toy", "--algo", algo, "--instance", "easy:2", "--threads", "2", "--budget-edges", "20000", "--time-limit", "30", "--seed", "3", "--json"]);
-        assert!(out.status.success(), "{algo}: {}", String::from_utf8_lossy(&out.stderr));
+    for algo in [
+        "pachs",
+        "epase",
+        "single-rollout",
+        "parallel-rollout",
+        "beam",
+    ] {
+        let out = pachs(&[
+            "plan",
+            "--domain",
+            "toy",
+            "--algo",
+            algo,
+            "--instance",
+            "easy:2",
+            "--threads",
+            "2",
+            "--budget-edges",
+            "20000",
+            "--time-limit",
+            "30",
+            "--seed",
+            "3",
+            "--json",
+        ]);
+        assert!(
+            out.status.success(),
+            "{algo}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
         let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
-        for key in ["status", "solved", "cost", "steps", "planning_time_s", "expansions", "edges_evaluated", "threads", "start", "goal", "plan"] {
+        for key in [
+            "status",
+            "solved",
+            "cost",
+            "steps",
+            "planning_time_s",
+            "expansions",
+            "edges_evaluated",
+            "threads",
+            "start",
+            "goal",
+            "plan",
+        ] {
             assert!(v.get(key).is_some(), "{algo}: missing `{key}`");
         }
         assert_eq!(v["status"], "solved", "{algo}");
@@ -23,13 +65,26 @@ fn plan_json_has_the_documented_fields_and_a_replayable_plan() {
         assert_eq!(v["steps"].as_u64().unwrap() as usize, actions.len());
         assert_eq!(states[0], v["start"]);
         // The path's length equals the reported cost (toy cost = path length).
-        let pts: Vec<(f64, f64)> = states.iter().map(|s| (s[0].as_f64().unwrap(), s[1].as_f64().unwrap())).collect();
-        let len: f64 = pts.windows(2).map(|w| ((w[1].0 - w[0].0).powi(2) + (w[1].1 - w[0].1).powi(2)).sqrt()).sum();
+        let pts: Vec<(f64, f64)> = states
+            .iter()
+            .map(|s| (s[0].as_f64().unwrap(), s[1].as_f64().unwrap()))
+            .collect();
+        let len: f64 = pts
+            .windows(2)
+            .map(|w| ((w[1].0 - w[0].0).powi(2) + (w[1].1 - w[0].1).powi(2)).sqrt())
+            .sum();
         assert!((len - v["cost"].as_f64().unwrap()).abs() < 1e-6, "{algo}");
         // The last state is inside the goal disc.
-        let (g, r) = (&v["goal"]["target"], v["goal"]["tolerance"].as_f64().unwrap());
+        let (g, r) = (
+            &v["goal"]["target"],
+            v["goal"]["tolerance"].as_f64().unwrap(),
+        );
         let last = pts.last().unwrap();
-        assert!(((last.0 - g[0].as_f64().unwrap()).powi(2) + (last.1 - g[1].as_f64().unwrap()).powi(2)).sqrt() <= r + 1e-9);
+        assert!(
+            ((last.0 - g[0].as_f64().unwrap()).powi(2) + (last.1 - g[1].as_f64().unwrap()).powi(2))
+                .sqrt()
+                <= r + 1e-9
+        );
     }
 }
 
@@ -43,12 +98,26 @@ fn plan_without_json_prints_a_summary() {
 
 #[test]
 fn budgets_show_in_the_status() {
-    let out = pachs(&["plan", "--instance", "enclosed", "--budget-edges", "50", "--json"]);
+    let out = pachs(&[
+        "plan",
+        "--instance",
+        "enclosed",
+        "--budget-edges",
+        "50",
+        "--json",
+    ]);
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["status"], "budget_exhausted");
     assert_eq!(v["solved"], false);
     assert_eq!(v["edges_evaluated"], 50);
-    let out = pachs(&["plan", "--instance", "enclosed", "--time-limit", "0", "--json"]);
+    let out = pachs(&[
+        "plan",
+        "--instance",
+        "enclosed",
+        "--time-limit",
+        "0",
+        "--json",
+    ]);
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["status"], "timed_out");
 }
@@ -63,7 +132,10 @@ fn bad_input_is_a_clear_error_with_exit_code_2() {
         (&["plan", "--domain", "mars"], "unknown domain"),
         (&["plan", "--instance", "cluttered:x"], "bad seed"),
         (&["plan", "--time-limit", "-3"], "time-limit"),
-        (&["plan", "--config", "/nonexistent/toy.json"], "cannot read"),
+        (
+            &["plan", "--config", "/nonexistent/toy.json"],
+            "cannot read",
+        ),
     ];
     for (args, needle) in cases {
         let out = pachs(args);
@@ -81,9 +153,17 @@ fn a_toy_config_file_is_read_and_validated() {
     let dir = std::env::temp_dir().join(format!("pachs-cli-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let good = dir.join("good.json");
-    std::fs::write(&good, r#"{"start": [1, 5], "goal": [9, 5], "obstacles": [{"x": 5, "y": 5, "r": 1.5}]}"#).unwrap();
+    std::fs::write(
+        &good,
+        r#"{"start": [1, 5], "goal": [9, 5], "obstacles": [{"x": 5, "y": 5, "r": 1.5}]}"#,
+    )
+    .unwrap();
     let out = pachs(&["plan", "--config", good.to_str().unwrap(), "--json"]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["solved"], true);
     let malformed = dir.join("bad.json");
@@ -92,7 +172,11 @@ fn a_toy_config_file_is_read_and_validated() {
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("malformed toy config"));
     let colliding = dir.join("collide.json");
-    std::fs::write(&colliding, r#"{"start": [5, 5], "obstacles": [{"x": 5, "y": 5, "r": 1.0}]}"#).unwrap();
+    std::fs::write(
+        &colliding,
+        r#"{"start": [5, 5], "obstacles": [{"x": 5, "y": 5, "r": 1.0}]}"#,
+    )
+    .unwrap();
     let out = pachs(&["plan", "--config", colliding.to_str().unwrap()]);
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("invalid start state"));
@@ -102,7 +186,11 @@ fn a_toy_config_file_is_read_and_validated() {
 #[test]
 fn demo_runs_and_says_what_it_did() {
     let out = pachs(&["demo"]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(text.contains("pachs on toy: solved"), "{text}");
     assert!(text.contains("single-rollout on toy"), "{text}");

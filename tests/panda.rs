@@ -2,7 +2,10 @@
 
 use glam::DVec3;
 use pachs::domain::panda::collision::{CollisionChecker, Contact};
-use pachs::domain::panda::kinematics::{forward, ik_position, position_jacobian, tcp_position, within_limits, NEUTRAL, Q_MAX, Q_MIN, clamp_to_limits};
+use pachs::domain::panda::kinematics::{
+    clamp_to_limits, forward, ik_position, position_jacobian, tcp_position, within_limits, NEUTRAL,
+    Q_MAX, Q_MIN,
+};
 use pachs::domain::panda::proposer::PandaHandProposer;
 use pachs::domain::panda::scene::{Obstacle, Scene, SceneError};
 use pachs::domain::panda::shelf::{test_set, ShelfConfig};
@@ -20,11 +23,16 @@ fn fk_at_zero_puts_the_flange_at_the_published_position() {
     assert!((p - DVec3::new(0.088, 0.0, 0.926)).length() < 1e-9, "{p}");
     // The flange points down at q = 0; the TCP is 0.1034 m further down.
     let t = f.tcp.translation;
-    assert!((t - DVec3::new(0.088, 0.0, 0.926 - 0.1034)).length() < 1e-9, "{t}");
+    assert!(
+        (t - DVec3::new(0.088, 0.0, 0.926 - 0.1034)).length() < 1e-9,
+        "{t}"
+    );
     // Joint 1 frame at the shoulder height.
     assert!((f.links[1].translation - DVec3::new(0.0, 0.0, 0.333)).length() < 1e-12);
     // Turning joint 1 by 90 degrees swings the flange onto the y axis.
-    let p = forward(&[std::f64::consts::FRAC_PI_2, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]).flange.translation;
+    let p = forward(&[std::f64::consts::FRAC_PI_2, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+        .flange
+        .translation;
     assert!((p - DVec3::new(0.0, 0.088, 0.926)).length() < 1e-9, "{p}");
 }
 
@@ -48,7 +56,13 @@ fn the_jacobian_matches_finite_differences_and_ik_converges() {
 
 #[test]
 fn joint_limits_are_enforced() {
-    let d = PandaDomain::new(Scene::default(), clamp_to_limits(&NEUTRAL), [0.4, 0.0, 0.4], PandaConfig::default()).unwrap();
+    let d = PandaDomain::new(
+        Scene::default(),
+        clamp_to_limits(&NEUTRAL),
+        [0.4, 0.0, 0.4],
+        PandaConfig::default(),
+    )
+    .unwrap();
     // Joint 4's upper limit is -0.0698: pushing past it is an invalid edge.
     let mut q = clamp_to_limits(&NEUTRAL);
     q[3] = Q_MAX[3] - 0.01;
@@ -60,7 +74,15 @@ fn joint_limits_are_enforced() {
     // A start outside the limits is refused.
     let mut bad = clamp_to_limits(&NEUTRAL);
     bad[5] = Q_MIN[5] - 0.1;
-    assert!(matches!(PandaDomain::new(Scene::default(), bad, [0.4, 0.0, 0.4], PandaConfig::default()), Err(DomainError::InvalidStart(_))));
+    assert!(matches!(
+        PandaDomain::new(
+            Scene::default(),
+            bad,
+            [0.4, 0.0, 0.4],
+            PandaConfig::default()
+        ),
+        Err(DomainError::InvalidStart(_))
+    ));
     let c = CollisionChecker::new(&Scene::default()).check(&bad);
     assert_eq!(c.contact, Some(Contact::JointLimit { joint: 5 }));
 }
@@ -75,7 +97,9 @@ fn configurations_inside_a_board_are_invalid_and_free_ones_valid() {
     assert!(c.min_clearance > 0.0);
     // Drive the TCP into the middle board with IK (position only) and check the contact.
     let mid_board_z = shelf.scene().obstacles.iter().find_map(|o| match o {
-        Obstacle::Box { xyz, name: Some(n), .. } if n == "shelf board 1" => Some(xyz[2]),
+        Obstacle::Box {
+            xyz, name: Some(n), ..
+        } if n == "shelf board 1" => Some(xyz[2]),
         _ => None,
     });
     let (q, err) = ik_position(DVec3::new(0.55, 0.0, mid_board_z.unwrap()), &neutral, 300);
@@ -83,7 +107,10 @@ fn configurations_inside_a_board_are_invalid_and_free_ones_valid() {
     let c = checker.check(&q);
     assert!(!c.valid);
     assert!(c.min_clearance < 0.0);
-    assert!(matches!(&c.contact, Some(Contact::Environment { obstacle_name, .. }) if obstacle_name.starts_with("shelf")), "{c:?}");
+    assert!(
+        matches!(&c.contact, Some(Contact::Environment { obstacle_name, .. }) if obstacle_name.starts_with("shelf")),
+        "{c:?}"
+    );
 }
 
 #[test]
@@ -93,37 +120,101 @@ fn the_sphere_test_agrees_with_parry3d_on_random_cases() {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
     let mut checked = 0;
     for case in 0..3000 {
-        let xyz = [rng.random_range(-0.5..0.5), rng.random_range(-0.5..0.5), rng.random_range(-0.5..0.5)];
-        let rpy = [rng.random_range(-3.1..3.1), rng.random_range(-1.5..1.5), rng.random_range(-3.1..3.1)];
+        let xyz = [
+            rng.random_range(-0.5..0.5),
+            rng.random_range(-0.5..0.5),
+            rng.random_range(-0.5..0.5),
+        ];
+        let rpy = [
+            rng.random_range(-3.1..3.1),
+            rng.random_range(-1.5..1.5),
+            rng.random_range(-3.1..3.1),
+        ];
         let obstacle = match case % 3 {
-            0 => Obstacle::Box { size: [rng.random_range(0.02..0.6), rng.random_range(0.02..0.6), rng.random_range(0.02..0.6)], xyz, rpy, name: None },
-            1 => Obstacle::Cylinder { radius: rng.random_range(0.01..0.3), height: rng.random_range(0.02..0.8), xyz, rpy, name: None },
-            _ => Obstacle::Sphere { radius: rng.random_range(0.01..0.3), xyz, name: None },
+            0 => Obstacle::Box {
+                size: [
+                    rng.random_range(0.02..0.6),
+                    rng.random_range(0.02..0.6),
+                    rng.random_range(0.02..0.6),
+                ],
+                xyz,
+                rpy,
+                name: None,
+            },
+            1 => Obstacle::Cylinder {
+                radius: rng.random_range(0.01..0.3),
+                height: rng.random_range(0.02..0.8),
+                xyz,
+                rpy,
+                name: None,
+            },
+            _ => Obstacle::Sphere {
+                radius: rng.random_range(0.01..0.3),
+                xyz,
+                name: None,
+            },
         };
-        let center = DVec3::new(rng.random_range(-0.8..0.8), rng.random_range(-0.8..0.8), rng.random_range(-0.8..0.8));
+        let center = DVec3::new(
+            rng.random_range(-0.8..0.8),
+            rng.random_range(-0.8..0.8),
+            rng.random_range(-0.8..0.8),
+        );
         let radius = rng.random_range(0.01..0.12);
         // Ours: through a one-obstacle scene and a sphere distance helper.
-        let scene = Scene { obstacles: vec![obstacle.clone()] };
+        let scene = Scene {
+            obstacles: vec![obstacle.clone()],
+        };
         let ours = pachs::domain::panda::collision::sphere_clearance(&scene, center, radius)[0];
         // parry3d: the same primitive (cylinders are along y in parry, z in URDF).
         let m = pachs::domain::panda::scene::rpy_to_mat(obstacle.rpy());
         let q = glam::DQuat::from_mat3(&m);
         let rot = Rot3::from_xyzw(q.x as f32, q.y as f32, q.z as f32, q.w as f32);
         let (shape, fix): (Box<dyn Shape>, Rot3) = match &obstacle {
-            Obstacle::Box { size, .. } => (Box::new(Cuboid::new(Vec3::new(size[0] as f32, size[1] as f32, size[2] as f32) * 0.5)), Rot3::IDENTITY),
-            Obstacle::Cylinder { radius, height, .. } => (Box::new(Cylinder::new(*height as f32 * 0.5, *radius as f32)), Rot3::from_rotation_x(std::f32::consts::FRAC_PI_2)),
-            Obstacle::Sphere { radius, .. } => (Box::new(Ball::new(*radius as f32)), Rot3::IDENTITY),
+            Obstacle::Box { size, .. } => (
+                Box::new(Cuboid::new(
+                    Vec3::new(size[0] as f32, size[1] as f32, size[2] as f32) * 0.5,
+                )),
+                Rot3::IDENTITY,
+            ),
+            Obstacle::Cylinder { radius, height, .. } => (
+                Box::new(Cylinder::new(*height as f32 * 0.5, *radius as f32)),
+                Rot3::from_rotation_x(std::f32::consts::FRAC_PI_2),
+            ),
+            Obstacle::Sphere { radius, .. } => {
+                (Box::new(Ball::new(*radius as f32)), Rot3::IDENTITY)
+            }
         };
-        let pose_o = Pose::from_parts(Vec3::new(xyz[0] as f32, xyz[1] as f32, xyz[2] as f32), rot * fix);
-        let pose_s = Pose::from_translation(Vec3::new(center.x as f32, center.y as f32, center.z as f32));
-        let d = parry3d::query::distance(&pose_o, shape.as_ref(), &pose_s, &Ball::new(radius as f32)).unwrap().distance as f64;
-        let inter = parry3d::query::intersection_test(&pose_o, shape.as_ref(), &pose_s, &Ball::new(radius as f32)).unwrap().intersecting;
+        let pose_o = Pose::from_parts(
+            Vec3::new(xyz[0] as f32, xyz[1] as f32, xyz[2] as f32),
+            rot * fix,
+        );
+        let pose_s =
+            Pose::from_translation(Vec3::new(center.x as f32, center.y as f32, center.z as f32));
+        let d =
+            parry3d::query::distance(&pose_o, shape.as_ref(), &pose_s, &Ball::new(radius as f32))
+                .unwrap()
+                .distance as f64;
+        let inter = parry3d::query::intersection_test(
+            &pose_o,
+            shape.as_ref(),
+            &pose_s,
+            &Ball::new(radius as f32),
+        )
+        .unwrap()
+        .intersecting;
         if d > 1e-4 {
-            assert!((ours - d).abs() < 1e-4, "case {case}: ours {ours}, parry {d}, {obstacle:?}");
+            assert!(
+                (ours - d).abs() < 1e-4,
+                "case {case}: ours {ours}, parry {d}, {obstacle:?}"
+            );
             checked += 1;
         }
         if ours.abs() > 1e-4 {
-            assert_eq!(ours < 0.0, inter, "case {case}: ours {ours}, parry says intersecting {inter}");
+            assert_eq!(
+                ours < 0.0,
+                inter,
+                "case {case}: ours {ours}, parry says intersecting {inter}"
+            );
         }
     }
     assert!(checked > 1000);
@@ -135,12 +226,30 @@ fn scenes_round_trip_and_malformed_ones_name_the_bad_field() {
     let back = Scene::from_json(&scene.to_json()).unwrap();
     assert_eq!(back, scene);
     let cases = [
-        (r#"{"obstacles": [{"type": "pyramid", "xyz": [0, 0, 0]}]}"#, "pyramid"),
-        (r#"{"obstacles": [{"type": "box", "size": [0.1, -0.2, 0.1], "xyz": [0, 0, 0]}]}"#, "size[1]"),
-        (r#"{"obstacles": [{"type": "sphere", "radius": 0.0, "xyz": [0, 0, 0]}]}"#, "radius"),
-        (r#"{"obstacles": [{"type": "cylinder", "radius": 0.1, "xyz": [0, 0, 0]}]}"#, "height"),
-        (r#"{"obstacles": [{"type": "box", "size": [0.1, 0.1, 0.1], "xyz": [0, 0, 0], "colour": "red"}]}"#, "colour"),
-        (r#"{"obstacles": [{"type": "box", "size": [0.1, 0.1, 0.1], "xyz": [0, NaN, 0]}]}"#, "malformed"),
+        (
+            r#"{"obstacles": [{"type": "pyramid", "xyz": [0, 0, 0]}]}"#,
+            "pyramid",
+        ),
+        (
+            r#"{"obstacles": [{"type": "box", "size": [0.1, -0.2, 0.1], "xyz": [0, 0, 0]}]}"#,
+            "size[1]",
+        ),
+        (
+            r#"{"obstacles": [{"type": "sphere", "radius": 0.0, "xyz": [0, 0, 0]}]}"#,
+            "radius",
+        ),
+        (
+            r#"{"obstacles": [{"type": "cylinder", "radius": 0.1, "xyz": [0, 0, 0]}]}"#,
+            "height",
+        ),
+        (
+            r#"{"obstacles": [{"type": "box", "size": [0.1, 0.1, 0.1], "xyz": [0, 0, 0], "colour": "red"}]}"#,
+            "colour",
+        ),
+        (
+            r#"{"obstacles": [{"type": "box", "size": [0.1, 0.1, 0.1], "xyz": [0, NaN, 0]}]}"#,
+            "malformed",
+        ),
         (r#"{"obstacles": "#, "malformed"),
     ];
     for (text, needle) in cases {
@@ -148,14 +257,58 @@ fn scenes_round_trip_and_malformed_ones_name_the_bad_field() {
         assert!(e.to_string().contains(needle), "{text}: {e}");
     }
     // NaN built in code names the field.
-    let s = Scene { obstacles: vec![Obstacle::Sphere { radius: 0.1, xyz: [0.0, f64::NAN, 0.0], name: None }] };
+    let s = Scene {
+        obstacles: vec![Obstacle::Sphere {
+            radius: 0.1,
+            xyz: [0.0, f64::NAN, 0.0],
+            name: None,
+        }],
+    };
     assert!(matches!(s.validate(), Err(SceneError::BadField { field, .. }) if field == "xyz[1]"));
     // A domain refuses a bad scene, a start in collision and an unreachable goal.
-    assert!(matches!(PandaDomain::new(s, clamp_to_limits(&NEUTRAL), [0.4, 0.0, 0.4], PandaConfig::default()), Err(DomainError::InvalidConfig(_))));
-    let blocking = Scene { obstacles: vec![Obstacle::Sphere { radius: 0.2, xyz: tcp_position(&clamp_to_limits(&NEUTRAL)).to_array(), name: None }] };
-    assert!(matches!(PandaDomain::new(blocking, clamp_to_limits(&NEUTRAL), [0.4, 0.0, 0.4], PandaConfig::default()), Err(DomainError::InvalidStart(_))));
-    assert!(matches!(PandaDomain::new(Scene::default(), clamp_to_limits(&NEUTRAL), [2.0, 0.0, 0.4], PandaConfig::default()), Err(DomainError::InvalidGoal(_))));
-    assert!(matches!(PandaDomain::new(Scene::default(), clamp_to_limits(&NEUTRAL), [f64::NAN, 0.0, 0.4], PandaConfig::default()), Err(DomainError::InvalidGoal(_))));
+    assert!(matches!(
+        PandaDomain::new(
+            s,
+            clamp_to_limits(&NEUTRAL),
+            [0.4, 0.0, 0.4],
+            PandaConfig::default()
+        ),
+        Err(DomainError::InvalidConfig(_))
+    ));
+    let blocking = Scene {
+        obstacles: vec![Obstacle::Sphere {
+            radius: 0.2,
+            xyz: tcp_position(&clamp_to_limits(&NEUTRAL)).to_array(),
+            name: None,
+        }],
+    };
+    assert!(matches!(
+        PandaDomain::new(
+            blocking,
+            clamp_to_limits(&NEUTRAL),
+            [0.4, 0.0, 0.4],
+            PandaConfig::default()
+        ),
+        Err(DomainError::InvalidStart(_))
+    ));
+    assert!(matches!(
+        PandaDomain::new(
+            Scene::default(),
+            clamp_to_limits(&NEUTRAL),
+            [2.0, 0.0, 0.4],
+            PandaConfig::default()
+        ),
+        Err(DomainError::InvalidGoal(_))
+    ));
+    assert!(matches!(
+        PandaDomain::new(
+            Scene::default(),
+            clamp_to_limits(&NEUTRAL),
+            [f64::NAN, 0.0, 0.4],
+            PandaConfig::default()
+        ),
+        Err(DomainError::InvalidGoal(_))
+    ));
 }
 
 #[test]
@@ -185,8 +338,26 @@ fn epase_solves_shelf_instances_and_the_plans_replay_collision_free() {
     for inst in &set {
         let d = PandaDomain::shelf(&shelf, inst).unwrap();
         let p = Locked::new(PandaHandProposer::new(PandaConfig::default()));
-        let rep = run_algorithm(Algorithm::Epase, &AlgoParams { threads: 2, w: 5.0, ..AlgoParams::default() }, &d, &p, &Budget::edges(60_000)).unwrap();
-        eprintln!("instance {}: {:?}, {} edges, {} expansions, cost {:.3}", inst.id, rep.outcome.status(), rep.stats.edges_evaluated, rep.stats.expansions, rep.outcome.plan().cost());
+        let rep = run_algorithm(
+            Algorithm::Epase,
+            &AlgoParams {
+                threads: 2,
+                w: 5.0,
+                ..AlgoParams::default()
+            },
+            &d,
+            &p,
+            &Budget::edges(60_000),
+        )
+        .unwrap();
+        eprintln!(
+            "instance {}: {:?}, {} edges, {} expansions, cost {:.3}",
+            inst.id,
+            rep.outcome.status(),
+            rep.stats.edges_evaluated,
+            rep.stats.expansions,
+            rep.outcome.plan().cost()
+        );
         if rep.outcome.is_solved() {
             solved += 1;
             let plan = rep.outcome.plan();
@@ -208,9 +379,35 @@ fn pachs_with_the_hand_proposer_solves_shelf_instances() {
     for inst in &set {
         let d = PandaDomain::shelf(&shelf, inst).unwrap();
         let p = Locked::new(PandaHandProposer::for_domain(&d));
-        let rep = run_algorithm(Algorithm::Pachs, &AlgoParams { threads: 2, k: 8, w: 5.0, ..AlgoParams::default() }, &d, &p, &Budget::edges(60_000)).unwrap();
-        let single = run_algorithm(Algorithm::SingleRollout, &AlgoParams::default(), &d, &p, &Budget::edges(60_000)).unwrap();
-        eprintln!("instance {}: pachs {:?} {} edges {} exp; single rollout {:?}", inst.id, rep.outcome.status(), rep.stats.edges_evaluated, rep.stats.expansions, single.outcome.status());
+        let rep = run_algorithm(
+            Algorithm::Pachs,
+            &AlgoParams {
+                threads: 2,
+                k: 8,
+                w: 5.0,
+                ..AlgoParams::default()
+            },
+            &d,
+            &p,
+            &Budget::edges(60_000),
+        )
+        .unwrap();
+        let single = run_algorithm(
+            Algorithm::SingleRollout,
+            &AlgoParams::default(),
+            &d,
+            &p,
+            &Budget::edges(60_000),
+        )
+        .unwrap();
+        eprintln!(
+            "instance {}: pachs {:?} {} edges {} exp; single rollout {:?}",
+            inst.id,
+            rep.outcome.status(),
+            rep.stats.edges_evaluated,
+            rep.stats.expansions,
+            single.outcome.status()
+        );
         if rep.outcome.is_solved() {
             solved += 1;
             verify_plan(&d, rep.outcome.plan()).unwrap();
@@ -237,7 +434,8 @@ fn primitives_and_heuristic() {
     assert_eq!(d.heuristic(&inst.witness), 0.0);
     assert!(d.heuristic(&q) > 0.0);
     // It never undercuts the straight-line TCP distance.
-    let straight = ((tcp_position(&q) - DVec3::from_array(inst.goal)).length() - 0.05) * d.config().cost_per_metre;
+    let straight = ((tcp_position(&q) - DVec3::from_array(inst.goal)).length() - 0.05)
+        * d.config().cost_per_metre;
     assert!(d.heuristic(&q) >= straight - 1e-9);
 }
 
@@ -258,34 +456,78 @@ fn the_fast_validity_test_agrees_with_the_full_check() {
             invalid += 1;
         }
     }
-    assert!(valid > 100 && invalid > 100, "{valid} valid, {invalid} invalid");
+    assert!(
+        valid > 100 && invalid > 100,
+        "{valid} valid, {invalid} invalid"
+    );
 }
 
 #[test]
 fn the_panda_cli_prints_fk_and_checks() {
     let bin = env!("CARGO_BIN_EXE_pachs");
-    let out = std::process::Command::new(bin).args(["panda", "fk", "--q", "0,0,0,0,0,0,0", "--json"]).output().unwrap();
+    let out = std::process::Command::new(bin)
+        .args(["panda", "fk", "--q", "0,0,0,0,0,0,0", "--json"])
+        .output()
+        .unwrap();
     assert!(out.status.success());
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let flange = &v["flange"]["position"];
-    assert!((flange[0].as_f64().unwrap() - 0.088).abs() < 1e-9 && (flange[2].as_f64().unwrap() - 0.926).abs() < 1e-9);
+    assert!(
+        (flange[0].as_f64().unwrap() - 0.088).abs() < 1e-9
+            && (flange[2].as_f64().unwrap() - 0.926).abs() < 1e-9
+    );
     assert_eq!(v["links"].as_array().unwrap().len(), 8);
     let q = v["flange"]["quaternion_xyzw"].as_array().unwrap();
     let norm: f64 = q.iter().map(|x| x.as_f64().unwrap().powi(2)).sum();
     assert!((norm - 1.0).abs() < 1e-9);
-    let out = std::process::Command::new(bin).args(["panda", "check", "--q", "0,-1.6,0,-2.52,0,0.916,0.673", "--json"]).output().unwrap();
+    let out = std::process::Command::new(bin)
+        .args([
+            "panda",
+            "check",
+            "--q",
+            "0,-1.6,0,-2.52,0,0.916,0.673",
+            "--json",
+        ])
+        .output()
+        .unwrap();
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["valid"], true);
     assert!(v["min_clearance"].as_f64().unwrap() > 0.0);
-    let out = std::process::Command::new(bin).args(["panda", "check", "--q", "0,0,0"]).output().unwrap();
+    let out = std::process::Command::new(bin)
+        .args(["panda", "check", "--q", "0,0,0"])
+        .output()
+        .unwrap();
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("7 joint angles"));
-    let out = std::process::Command::new(bin).args(["plan", "--domain", "panda-shelf", "--instance", "0", "--algo", "pachs", "--threads", "2", "--budget-edges", "50000", "--json"]).output().unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = std::process::Command::new(bin)
+        .args([
+            "plan",
+            "--domain",
+            "panda-shelf",
+            "--instance",
+            "0",
+            "--algo",
+            "pachs",
+            "--threads",
+            "2",
+            "--budget-edges",
+            "50000",
+            "--json",
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["solved"], true);
     assert_eq!(v["plan"]["states"][0].as_array().unwrap().len(), 7);
-    let out = std::process::Command::new(bin).args(["plan", "--domain", "panda-shelf", "--goal", "3,0,0.5"]).output().unwrap();
+    let out = std::process::Command::new(bin)
+        .args(["plan", "--domain", "panda-shelf", "--goal", "3,0,0.5"])
+        .output()
+        .unwrap();
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("reach"));
 }
@@ -301,11 +543,18 @@ fn reach_most_of_each_cells_front_half_is_reachable() {
         let mut ok = 0;
         for _ in 0..n {
             // Points of the front half, 5 cm from the walls (a TCP cannot touch a board).
-            let p = DVec3::new(rng.random_range(c.lo[0] + 0.02..c.lo[0] + shelf.depth / 2.0), rng.random_range(c.lo[1] + 0.05..c.hi[1] - 0.05), rng.random_range(c.lo[2] + 0.05..c.hi[2] - 0.05));
+            let p = DVec3::new(
+                rng.random_range(c.lo[0] + 0.02..c.lo[0] + shelf.depth / 2.0),
+                rng.random_range(c.lo[1] + 0.05..c.hi[1] - 0.05),
+                rng.random_range(c.lo[2] + 0.05..c.hi[2] - 0.05),
+            );
             ok += reachable(&checker, p, 0.01, 8, &mut rng).is_some() as u32;
         }
         let frac = ok as f64 / n as f64;
-        println!("cell {ci}: {:.0}% of the front half reachable collision-free (IK, {n} samples)", 100.0 * frac);
+        println!(
+            "cell {ci}: {:.0}% of the front half reachable collision-free (IK, {n} samples)",
+            100.0 * frac
+        );
         assert!(frac > 0.5, "cell {ci}: only {frac}");
     }
 }

@@ -3,7 +3,9 @@
 use pachs::domain::pusht::geometry::{overlap, t_polygons, t_signed_distance, Pose2, AREA};
 use pachs::domain::pusht::physics::{simulate, Obstacle2, PhysicsParams};
 use pachs::domain::pusht::proposer::PushTHandProposer;
-use pachs::domain::pusht::{instance, test_set, PushTConfig, PushTDomain, PushTState, Variant, FIXED_GOAL};
+use pachs::domain::pusht::{
+    instance, test_set, PushTConfig, PushTDomain, PushTState, Variant, FIXED_GOAL,
+};
 use pachs::domain::{Domain, DomainError, MotionPrimitives};
 use pachs::experiments::{run_algorithm, AlgoParams, Algorithm};
 use pachs::policy::Locked;
@@ -16,7 +18,11 @@ const WALLS: [f64; 4] = [-0.5, -0.5, 0.5, 0.5];
 fn overlap_is_one_for_identical_poses_and_zero_far_apart() {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
     for _ in 0..200 {
-        let p = Pose2::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-10.0..10.0));
+        let p = Pose2::new(
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-10.0..10.0),
+        );
         assert_eq!(overlap(&p, &p), 1.0, "{p:?}");
         let far = Pose2::new(p.x + 0.5, p.y, rng.random_range(0.0..6.3));
         assert_eq!(overlap(&far, &p), 0.0);
@@ -46,10 +52,21 @@ fn overlap_is_exact_in_degenerate_cases() {
 fn overlap_is_symmetric_and_matches_a_raster_estimate() {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
     for case in 0..25 {
-        let a = Pose2::new(rng.random_range(-0.05..0.05), rng.random_range(-0.05..0.05), rng.random_range(0.0..6.3));
-        let b = Pose2::new(rng.random_range(-0.05..0.05), rng.random_range(-0.05..0.05), rng.random_range(0.0..6.3));
+        let a = Pose2::new(
+            rng.random_range(-0.05..0.05),
+            rng.random_range(-0.05..0.05),
+            rng.random_range(0.0..6.3),
+        );
+        let b = Pose2::new(
+            rng.random_range(-0.05..0.05),
+            rng.random_range(-0.05..0.05),
+            rng.random_range(0.0..6.3),
+        );
         let (ab, ba) = (overlap(&a, &b), overlap(&b, &a));
-        assert!((ab - ba).abs() < 1e-12, "both Ts have the same area, so the ratio is symmetric");
+        assert!(
+            (ab - ba).abs() < 1e-12,
+            "both Ts have the same area, so the ratio is symmetric"
+        );
         // Independent estimate: a 1 mm raster over the goal T's bounding box.
         let (mut inside_b, mut both) = (0u64, 0u64);
         let h = 0.0005;
@@ -68,7 +85,10 @@ fn overlap_is_symmetric_and_matches_a_raster_estimate() {
             y += h;
         }
         let raster = both as f64 / inside_b as f64;
-        assert!((ab - raster).abs() < 0.01, "case {case}: clipping {ab}, raster {raster}");
+        assert!(
+            (ab - raster).abs() < 0.01,
+            "case {case}: clipping {ab}, raster {raster}"
+        );
     }
 }
 
@@ -84,7 +104,12 @@ fn the_block_does_not_move_unless_touched() {
     let pusher = [0.0, -0.16];
     assert!(t_signed_distance(&block, pusher) > 0.02);
     let r = simulate(&p, WALLS, &[], block, [0.16, -0.1], [0.0, 0.004]);
-    assert!((r.block.x - block.x).abs() < 1e-6 && (r.block.y - block.y).abs() < 1e-6 && (r.block.yaw - block.yaw).abs() < 1e-6, "{r:?}");
+    assert!(
+        (r.block.x - block.x).abs() < 1e-6
+            && (r.block.y - block.y).abs() < 1e-6
+            && (r.block.yaw - block.yaw).abs() < 1e-6,
+        "{r:?}"
+    );
 }
 
 #[test]
@@ -98,7 +123,10 @@ fn a_straight_push_moves_the_block_forward() {
         pusher = r.pusher;
     }
     assert!(block.y > 0.07, "pushed about 8 cm: {block:?}");
-    assert!(block.x.abs() < 0.005 && block.yaw.abs() < 0.05, "a centred push does not turn it: {block:?}");
+    assert!(
+        block.x.abs() < 0.005 && block.yaw.abs() < 0.05,
+        "a centred push does not turn it: {block:?}"
+    );
     // An off-centre push under the crossbar turns it.
     let r = (0..4).fold((Pose2::new(0.0, 0.0, 0.0), [0.08, -0.02]), |(b, pu), _| {
         let r = simulate(&p, WALLS, &[], b, pu, [0.0, 0.02]);
@@ -118,19 +146,41 @@ fn transitions_are_identical_on_repeated_runs_and_across_threads() {
         let b = s0.block;
         let ang: f64 = rng.random_range(0.0..6.3);
         let p = [b.x + 0.14 * ang.cos(), b.y + 0.14 * ang.sin()];
-        states.push(PushTState { pusher: p, block: b });
+        states.push(PushTState {
+            pusher: p,
+            block: b,
+        });
     }
-    let actions: Vec<[f32; 2]> = (0..states.len()).map(|_| [rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)]).collect();
-    let reference: Vec<_> = states.iter().zip(&actions).map(|(s, a)| d.evaluate(s, a)).collect();
-    assert!(reference.iter().any(|t| t.valid && t.next.block != s0.block), "some action touches the block");
+    let actions: Vec<[f32; 2]> = (0..states.len())
+        .map(|_| [rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)])
+        .collect();
+    let reference: Vec<_> = states
+        .iter()
+        .zip(&actions)
+        .map(|(s, a)| d.evaluate(s, a))
+        .collect();
+    assert!(
+        reference
+            .iter()
+            .any(|t| t.valid && t.next.block != s0.block),
+        "some action touches the block"
+    );
     for _ in 0..2 {
-        let again: Vec<_> = states.iter().zip(&actions).map(|(s, a)| d.evaluate(s, a)).collect();
+        let again: Vec<_> = states
+            .iter()
+            .zip(&actions)
+            .map(|(s, a)| d.evaluate(s, a))
+            .collect();
         assert_eq!(again, reference);
     }
     std::thread::scope(|sc| {
         for _ in 0..4 {
             sc.spawn(|| {
-                let got: Vec<_> = states.iter().zip(&actions).map(|(s, a)| d.evaluate(s, a)).collect();
+                let got: Vec<_> = states
+                    .iter()
+                    .zip(&actions)
+                    .map(|(s, a)| d.evaluate(s, a))
+                    .collect();
                 for (g, r) in got.iter().zip(&reference) {
                     assert_eq!(g.next.block.x.to_bits(), r.next.block.x.to_bits());
                     assert_eq!(g.next.block.yaw.to_bits(), r.next.block.yaw.to_bits());
@@ -145,29 +195,90 @@ fn transitions_are_identical_on_repeated_runs_and_across_threads() {
 fn malformed_configs_and_bad_starts_are_clear_errors() {
     let base = PushTConfig::default();
     let bad = [
-        PushTConfig { max_displacement: 0.0, ..base.clone() },
-        PushTConfig { success_overlap: 1.5, ..base.clone() },
-        PushTConfig { workspace: [0.0, 0.0, 0.1, 0.1], ..base.clone() },
-        PushTConfig { obstacles: vec![Obstacle2::Disc { center: [0.1, 0.1], radius: -0.01 }], ..base.clone() },
-        PushTConfig { physics: PhysicsParams { substeps: 0, ..PhysicsParams::default() }, ..base.clone() },
+        PushTConfig {
+            max_displacement: 0.0,
+            ..base.clone()
+        },
+        PushTConfig {
+            success_overlap: 1.5,
+            ..base.clone()
+        },
+        PushTConfig {
+            workspace: [0.0, 0.0, 0.1, 0.1],
+            ..base.clone()
+        },
+        PushTConfig {
+            obstacles: vec![Obstacle2::Disc {
+                center: [0.1, 0.1],
+                radius: -0.01,
+            }],
+            ..base.clone()
+        },
+        PushTConfig {
+            physics: PhysicsParams {
+                substeps: 0,
+                ..PhysicsParams::default()
+            },
+            ..base.clone()
+        },
     ];
     for cfg in bad {
-        assert!(matches!(PushTDomain::new(cfg.clone()), Err(DomainError::InvalidConfig(_))), "{cfg:?}");
+        assert!(
+            matches!(
+                PushTDomain::new(cfg.clone()),
+                Err(DomainError::InvalidConfig(_))
+            ),
+            "{cfg:?}"
+        );
     }
     // An obstacle overlapping the start block.
     let b = base.start.block;
-    let cfg = PushTConfig { obstacles: vec![Obstacle2::Disc { center: [b.x, b.y], radius: 0.02 }], ..base.clone() };
+    let cfg = PushTConfig {
+        obstacles: vec![Obstacle2::Disc {
+            center: [b.x, b.y],
+            radius: 0.02,
+        }],
+        ..base.clone()
+    };
     let e = PushTDomain::new(cfg).unwrap_err();
-    assert!(matches!(&e, DomainError::InvalidStart(m) if m.contains("obstacle 0")), "{e:?}");
+    assert!(
+        matches!(&e, DomainError::InvalidStart(m) if m.contains("obstacle 0")),
+        "{e:?}"
+    );
     // The pusher inside the block; the block through a wall; a goal outside the workspace.
-    let cfg = PushTConfig { start: PushTState { pusher: [b.x, b.y], block: b }, ..base.clone() };
-    assert!(matches!(PushTDomain::new(cfg), Err(DomainError::InvalidStart(m)) if m.contains("inside the block")));
-    let cfg = PushTConfig { start: PushTState { pusher: [0.0, 0.2], block: Pose2::new(0.15, 0.0, 0.0) }, ..base.clone() };
-    assert!(matches!(PushTDomain::new(cfg), Err(DomainError::InvalidStart(_))));
-    let cfg = PushTConfig { goal: Pose2::new(0.5, 0.0, 0.0), ..base.clone() };
-    assert!(matches!(PushTDomain::new(cfg), Err(DomainError::InvalidGoal(_))));
+    let cfg = PushTConfig {
+        start: PushTState {
+            pusher: [b.x, b.y],
+            block: b,
+        },
+        ..base.clone()
+    };
+    assert!(
+        matches!(PushTDomain::new(cfg), Err(DomainError::InvalidStart(m)) if m.contains("inside the block"))
+    );
+    let cfg = PushTConfig {
+        start: PushTState {
+            pusher: [0.0, 0.2],
+            block: Pose2::new(0.15, 0.0, 0.0),
+        },
+        ..base.clone()
+    };
+    assert!(matches!(
+        PushTDomain::new(cfg),
+        Err(DomainError::InvalidStart(_))
+    ));
+    let cfg = PushTConfig {
+        goal: Pose2::new(0.5, 0.0, 0.0),
+        ..base.clone()
+    };
+    assert!(matches!(
+        PushTDomain::new(cfg),
+        Err(DomainError::InvalidGoal(_))
+    ));
     // Malformed JSON and unknown fields.
-    assert!(serde_json::from_str::<PushTConfig>(r#"{"obstacles": [{"type": "triangle"}]}"#).is_err());
+    assert!(
+        serde_json::from_str::<PushTConfig>(r#"{"obstacles": [{"type": "triangle"}]}"#).is_err()
+    );
     assert!(serde_json::from_str::<PushTConfig>(r#"{"max_displacment": 0.02}"#).is_err());
 }
 
@@ -188,23 +299,48 @@ fn instances_are_seeded_valid_and_the_obstacles_sit_between_block_and_goal() {
                     assert_eq!(cfg.goal, FIXED_GOAL);
                 }
             }
-            assert!((cfg.start.block.x - FIXED_GOAL.x).abs() <= 0.1 && cfg.start.block.y - FIXED_GOAL.y >= -0.1 && cfg.start.block.y - FIXED_GOAL.y <= 0.2);
+            assert!(
+                (cfg.start.block.x - FIXED_GOAL.x).abs() <= 0.1
+                    && cfg.start.block.y - FIXED_GOAL.y >= -0.1
+                    && cfg.start.block.y - FIXED_GOAL.y <= 0.2
+            );
         }
         assert!(set.windows(2).all(|w| w[0] != w[1]));
     }
-    let random_goals: Vec<_> = test_set(Variant::Random, 10).iter().map(|c| c.goal).collect();
+    let random_goals: Vec<_> = test_set(Variant::Random, 10)
+        .iter()
+        .map(|c| c.goal)
+        .collect();
     assert!(random_goals.windows(2).all(|w| w[0] != w[1]));
 }
 
 #[test]
 fn the_pusher_cannot_enter_obstacles_or_leave_the_workspace() {
     let base = PushTConfig::default();
-    let cfg = PushTConfig { obstacles: vec![Obstacle2::Box { center: [0.1, 0.2], half: [0.01, 0.05], yaw: 0.0 }], start: PushTState { pusher: [0.07, 0.2], ..base.start }, ..base.clone() };
+    let cfg = PushTConfig {
+        obstacles: vec![Obstacle2::Box {
+            center: [0.1, 0.2],
+            half: [0.01, 0.05],
+            yaw: 0.0,
+        }],
+        start: PushTState {
+            pusher: [0.07, 0.2],
+            ..base.start
+        },
+        ..base.clone()
+    };
     let d = PushTDomain::new(cfg).unwrap();
     assert!(!d.evaluate(&d.start(), &[1.0, 0.0]).valid, "into the box");
     assert!(d.evaluate(&d.start(), &[-1.0, 0.0]).valid);
-    let edge = PushTState { pusher: [0.145, 0.0], ..base.start };
-    let d = PushTDomain::new(PushTConfig { start: edge, ..base.clone() }).unwrap();
+    let edge = PushTState {
+        pusher: [0.145, 0.0],
+        ..base.start
+    };
+    let d = PushTDomain::new(PushTConfig {
+        start: edge,
+        ..base.clone()
+    })
+    .unwrap();
     assert!(!d.evaluate(&edge, &[1.0, 0.0]).valid, "through the wall");
     assert!(!d.evaluate(&edge, &[f32::NAN, 0.0]).valid);
 }
@@ -220,13 +356,22 @@ fn observation_layout_and_heuristic() {
     assert!((o[4].powi(2) + o[5].powi(2) - 1.0).abs() < 1e-6);
     assert!((o[12].powi(2) + o[13].powi(2) - 1.0).abs() < 1e-6);
     assert!(d.heuristic(&s) > 0.0);
-    let at_goal = PushTState { pusher: s.pusher, block: d.config().goal };
+    let at_goal = PushTState {
+        pusher: s.pusher,
+        block: d.config().goal,
+    };
     assert!(d.is_goal(&at_goal));
     assert_eq!(d.heuristic(&at_goal), 0.0);
     assert_eq!(d.distance_to_goal(&at_goal), 0.0);
     assert_eq!(d.primitives().len(), 8);
     // The key wraps yaw: a full turn lands in the same cell.
-    let turned = PushTState { block: Pose2 { yaw: s.block.yaw + std::f64::consts::TAU, ..s.block }, ..s };
+    let turned = PushTState {
+        block: Pose2 {
+            yaw: s.block.yaw + std::f64::consts::TAU,
+            ..s.block
+        },
+        ..s
+    };
     assert_eq!(d.state_key(&turned), d.state_key(&s));
     assert_eq!(t_polygons(&s.block).len(), 2);
 }
@@ -237,13 +382,36 @@ fn the_searches_solve_an_easy_push_and_the_plan_replays() {
     let base = PushTConfig::default();
     let g = FIXED_GOAL;
     let block = Pose2::new(g.x + 0.04, g.y + 0.02, g.yaw + 0.1);
-    let cfg = PushTConfig { start: PushTState { pusher: [g.x + 0.2, g.y + 0.1], block }, ..base };
+    let cfg = PushTConfig {
+        start: PushTState {
+            pusher: [g.x + 0.2, g.y + 0.1],
+            block,
+        },
+        ..base
+    };
     let d = PushTDomain::new(cfg.clone()).unwrap();
     assert!(!d.is_goal(&d.start()));
     let p = Locked::new(PushTHandProposer::new(&cfg));
     for algo in [Algorithm::Pachs, Algorithm::Epase] {
-        let rep = run_algorithm(algo, &AlgoParams { threads: 2, w: 5.0, ..AlgoParams::default() }, &d, &p, &Budget::edges(60_000)).unwrap();
-        assert!(rep.outcome.is_solved(), "{}: {:?} after {} edges", algo.name(), rep.outcome.status(), rep.stats.edges_evaluated);
+        let rep = run_algorithm(
+            algo,
+            &AlgoParams {
+                threads: 2,
+                w: 5.0,
+                ..AlgoParams::default()
+            },
+            &d,
+            &p,
+            &Budget::edges(60_000),
+        )
+        .unwrap();
+        assert!(
+            rep.outcome.is_solved(),
+            "{}: {:?} after {} edges",
+            algo.name(),
+            rep.outcome.status(),
+            rep.stats.edges_evaluated
+        );
         verify_plan(&d, rep.outcome.plan()).unwrap();
         assert!(d.overlap(rep.outcome.plan().last()) >= 0.9);
     }
@@ -253,24 +421,66 @@ fn the_searches_solve_an_easy_push_and_the_plan_replays() {
 fn the_pusht_cli_prints_overlap_and_plans() {
     let bin = env!("CARGO_BIN_EXE_pachs");
     let run = |args: &[&str]| std::process::Command::new(bin).args(args).output().unwrap();
-    let out = run(&["pusht", "overlap", "--pose", "-0.156,-0.1,5.235987755982989", "--json"]);
+    let out = run(&[
+        "pusht",
+        "overlap",
+        "--pose",
+        "-0.156,-0.1,5.235987755982989",
+        "--json",
+    ]);
     assert!(out.status.success());
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["overlap"], 1.0);
     assert_eq!(v["success"], true);
-    let out = run(&["pusht", "overlap", "--pose", "0,0,0", "--goal", "0.025,0,0", "--json"]);
+    let out = run(&[
+        "pusht",
+        "overlap",
+        "--pose",
+        "0,0,0",
+        "--goal",
+        "0.025,0,0",
+        "--json",
+    ]);
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert!((v["overlap"].as_f64().unwrap() - (0.175 * 0.05 + 0.025 * 0.15) / AREA).abs() < 1e-12);
     let out = run(&["pusht", "overlap", "--pose", "0,0"]);
     assert_eq!(out.status.code(), Some(2));
     for variant in ["fixed", "random", "obstacles"] {
-        let out = run(&["plan", "--domain", "pusht", "--variant", variant, "--instance", "3", "--algo", "single-rollout", "--json"]);
-        assert!(out.status.success(), "{variant}: {}", String::from_utf8_lossy(&out.stderr));
+        let out = run(&[
+            "plan",
+            "--domain",
+            "pusht",
+            "--variant",
+            variant,
+            "--instance",
+            "3",
+            "--algo",
+            "single-rollout",
+            "--json",
+        ]);
+        assert!(
+            out.status.success(),
+            "{variant}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
         let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
         assert_eq!(v["domain"], "pusht");
         assert_eq!(v["plan"]["states"][0].as_array().unwrap().len(), 5);
     }
-    let out = run(&["plan", "--domain", "pusht", "--variant", "obstacles", "--instance-seed", "12", "--algo", "pachs", "--budget-edges", "300", "--json"]);
+    let out = run(&[
+        "plan",
+        "--domain",
+        "pusht",
+        "--variant",
+        "obstacles",
+        "--instance-seed",
+        "12",
+        "--algo",
+        "pachs",
+        "--budget-edges",
+        "300",
+        "--json",
+    ]);
     assert!(out.status.success());
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert!(v["edges_evaluated"].as_u64().unwrap() <= 300);

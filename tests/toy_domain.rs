@@ -1,12 +1,22 @@
 //! The toy domain and its hand-made proposer.
 
-use pachs::domain::toy::{point_segment_distance, Disc, ToyConfig, ToyDomain, ToyProposer, ToyState};
+use pachs::domain::toy::{
+    point_segment_distance, Disc, ToyConfig, ToyDomain, ToyProposer, ToyState,
+};
 use pachs::domain::{Domain, MotionPrimitives, StateKey, SyntheticWork};
 use pachs::policy::{Locked, ProposeRequest, ProposerHandle};
 
 #[test]
 fn segments_that_graze_a_disc_are_invalid_and_clear_ones_valid() {
-    let cfg = ToyConfig { obstacles: vec![Disc { x: 5.0, y: 5.0, r: 1.0 }], start: [3.0, 5.0], ..ToyConfig::default() };
+    let cfg = ToyConfig {
+        obstacles: vec![Disc {
+            x: 5.0,
+            y: 5.0,
+            r: 1.0,
+        }],
+        start: [3.0, 5.0],
+        ..ToyConfig::default()
+    };
     let d = ToyDomain::new(cfg).unwrap();
     // Both end points are outside the disc, the segment crosses it.
     assert!(!d.segment_free([3.8, 5.0], [6.2, 5.0]));
@@ -31,16 +41,25 @@ fn leaving_the_box_is_invalid_and_actions_are_clamped() {
     assert!(!d.evaluate(&s, &[-1.0, 0.0]).valid);
     let t = d.evaluate(&ToyState { x: 5.0, y: 5.0 }, &[7.0, -3.0]);
     assert!(t.valid);
-    assert_eq!(t.next, ToyState { x: 5.5, y: 4.5 }, "clamped to [-1, 1] before scaling");
+    assert_eq!(
+        t.next,
+        ToyState { x: 5.5, y: 4.5 },
+        "clamped to [-1, 1] before scaling"
+    );
     assert!((t.cost - 0.5 * 2f64.sqrt()).abs() < 1e-12);
 }
 
 #[test]
 fn evaluation_is_pure_across_threads_even_with_synthetic_work() {
-    let cfg = ToyConfig { work: SyntheticWork { iterations: 5_000 }, ..ToyConfig::cluttered(2, 14) };
+    let cfg = ToyConfig {
+        work: SyntheticWork { iterations: 5_000 },
+        ..ToyConfig::cluttered(2, 14)
+    };
     let d = ToyDomain::new(cfg).unwrap();
     let s = d.start();
-    let actions: Vec<[f32; 2]> = (0..64).map(|i| [((i as f32) * 0.37).sin(), ((i as f32) * 0.91).cos()]).collect();
+    let actions: Vec<[f32; 2]> = (0..64)
+        .map(|i| [((i as f32) * 0.37).sin(), ((i as f32) * 0.91).cos()])
+        .collect();
     let reference: Vec<_> = actions.iter().map(|a| d.evaluate(&s, a)).collect();
     std::thread::scope(|sc| {
         for _ in 0..4 {
@@ -54,12 +73,28 @@ fn evaluation_is_pure_across_threads_even_with_synthetic_work() {
 
 #[test]
 fn state_keys_quantise_on_the_configured_lattice() {
-    let d = ToyDomain::new(ToyConfig { key_resolution: 0.5, ..ToyConfig::default() }).unwrap();
-    assert_eq!(d.state_key(&ToyState { x: 1.24, y: 0.74 }), StateKey(vec![2, 1]));
-    assert_eq!(d.state_key(&ToyState { x: 1.0, y: 0.5 }), d.state_key(&ToyState { x: 1.49, y: 0.99 }));
-    assert_ne!(d.state_key(&ToyState { x: 1.0, y: 0.5 }), d.state_key(&ToyState { x: 1.5, y: 0.5 }));
+    let d = ToyDomain::new(ToyConfig {
+        key_resolution: 0.5,
+        ..ToyConfig::default()
+    })
+    .unwrap();
+    assert_eq!(
+        d.state_key(&ToyState { x: 1.24, y: 0.74 }),
+        StateKey(vec![2, 1])
+    );
+    assert_eq!(
+        d.state_key(&ToyState { x: 1.0, y: 0.5 }),
+        d.state_key(&ToyState { x: 1.49, y: 0.99 })
+    );
+    assert_ne!(
+        d.state_key(&ToyState { x: 1.0, y: 0.5 }),
+        d.state_key(&ToyState { x: 1.5, y: 0.5 })
+    );
     assert_eq!(StateKey::quantize(&[-0.1], &[1.0]), StateKey(vec![-1]));
-    assert_eq!(StateKey::quantize(&[f64::NAN], &[1.0]), StateKey(vec![i64::MIN]));
+    assert_eq!(
+        StateKey::quantize(&[f64::NAN], &[1.0]),
+        StateKey(vec![i64::MIN])
+    );
 }
 
 #[test]
@@ -78,7 +113,15 @@ fn the_proposers_q_is_an_admissible_cost_to_go_in_open_space() {
     let mut o = Vec::new();
     let s = ToyState { x: 2.0, y: 3.0 };
     d.observe(&s, &mut o);
-    let props = p.propose(&ProposeRequest { observations: &o, batch: 1, k: 16, include_mean: true, seeds: &[5] }).unwrap();
+    let props = p
+        .propose(&ProposeRequest {
+            observations: &o,
+            batch: 1,
+            k: 16,
+            include_mean: true,
+            seeds: &[5],
+        })
+        .unwrap();
     let straight = d.distance_to_goal(&s);
     for j in 0..16 {
         let a = props.action(0, j);
@@ -86,8 +129,15 @@ fn the_proposers_q_is_an_admissible_cost_to_go_in_open_space() {
         assert!(t.valid);
         // Q(s, a) = c(a) + straight-line distance from the successor: exact in open space.
         let expect = t.cost + d.distance_to_goal(&t.next);
-        assert!((props.q(0, j) as f64 - expect).abs() < 1e-4, "Q {} vs {expect}", props.q(0, j));
-        assert!(props.q(0, j) as f64 >= straight - 1e-4, "no action beats the straight line");
+        assert!(
+            (props.q(0, j) as f64 - expect).abs() < 1e-4,
+            "Q {} vs {expect}",
+            props.q(0, j)
+        );
+        assert!(
+            props.q(0, j) as f64 >= straight - 1e-4,
+            "no action beats the straight line"
+        );
         assert!(a.iter().all(|x| (-1.0..=1.0).contains(x)));
     }
     // The mean action's Q is the straight-line cost-to-go itself.
@@ -120,8 +170,12 @@ fn instance_generators_are_deterministic_and_the_path_check_tells_apart() {
     assert_eq!(ToyConfig::cluttered(3, 14), ToyConfig::cluttered(3, 14));
     assert_ne!(ToyConfig::cluttered(3, 14), ToyConfig::cluttered(4, 14));
     assert_eq!(ToyConfig::easy(1), ToyConfig::easy(1));
-    assert!(ToyDomain::new(ToyConfig::wall_with_gap()).unwrap().has_free_path(0.25));
-    assert!(!ToyDomain::new(ToyConfig::enclosed_goal()).unwrap().has_free_path(0.1));
+    assert!(ToyDomain::new(ToyConfig::wall_with_gap())
+        .unwrap()
+        .has_free_path(0.25));
+    assert!(!ToyDomain::new(ToyConfig::enclosed_goal())
+        .unwrap()
+        .has_free_path(0.1));
     // A wall with no gap at all.
     let mut cfg = ToyConfig::wall_with_gap();
     let mut y = 7.5;
@@ -149,9 +203,17 @@ fn the_distance_field_critic_knows_about_obstacles() {
     let straight = d.distance_to_goal(&behind);
     let field = f.at([behind.x, behind.y]);
     // The way round the wall's top end (y ~ 7.9) is much longer than the straight line.
-    let detour = ((5.0f64 - 4.0).powi(2) + (7.95f64 - 2.0).powi(2)).sqrt() + ((9.0f64 - 5.0).powi(2) + (7.95f64 - 2.0).powi(2)).sqrt() - 0.3;
-    assert!(field > 2.0 * straight, "field {field} vs straight {straight}");
-    assert!(field <= detour * 1.01 && field >= detour / 1.09, "field {field} vs detour {detour}");
+    let detour = ((5.0f64 - 4.0).powi(2) + (7.95f64 - 2.0).powi(2)).sqrt()
+        + ((9.0f64 - 5.0).powi(2) + (7.95f64 - 2.0).powi(2)).sqrt()
+        - 0.3;
+    assert!(
+        field > 2.0 * straight,
+        "field {field} vs straight {straight}"
+    );
+    assert!(
+        field <= detour * 1.01 && field >= detour / 1.09,
+        "field {field} vs detour {detour}"
+    );
     // Beyond the wall, in open view of the goal, it is the straight line (to the lattice's error).
     let open = [8.0, 3.0];
     let s = ToyState { x: 8.0, y: 3.0 };
@@ -168,7 +230,10 @@ fn a_critic_that_knows_the_obstacles_cuts_the_edges_pachs_evaluates() {
     let (mut field_edges, mut blind_edges, mut epase_edges) = (0, 0, 0);
     for seed in 0..6 {
         let d = ToyDomain::new(ToyConfig::trap(seed)).unwrap();
-        let prm = AlgoParams { threads: 1, ..AlgoParams::default() };
+        let prm = AlgoParams {
+            threads: 1,
+            ..AlgoParams::default()
+        };
         let field = Locked::new(ToyProposer::with_distance_field(&d, 0.1));
         let blind = Locked::new(ToyProposer::for_domain(&d));
         let r = run_algorithm(Algorithm::Pachs, &prm, &d, &field, &Budget::edges(100_000)).unwrap();
@@ -181,6 +246,12 @@ fn a_critic_that_knows_the_obstacles_cuts_the_edges_pachs_evaluates() {
         assert!(r.outcome.is_solved());
         epase_edges += r.stats.edges_evaluated;
     }
-    assert!(field_edges * 3 < epase_edges, "field critic {field_edges} vs ePA*SE {epase_edges}");
-    assert!(field_edges * 3 < blind_edges, "field critic {field_edges} vs obstacle-blind critic {blind_edges}");
+    assert!(
+        field_edges * 3 < epase_edges,
+        "field critic {field_edges} vs ePA*SE {epase_edges}"
+    );
+    assert!(
+        field_edges * 3 < blind_edges,
+        "field critic {field_edges} vs obstacle-blind critic {blind_edges}"
+    );
 }

@@ -1,6 +1,7 @@
 //! The `pachs` command line: demo, plan, bench.
 
 use clap::{Args, Parser, Subcommand};
+use pachs::dispatch::{Dispatcher, DispatcherConfig};
 use pachs::domain::panda::kinematics::{clamp_to_limits, forward, pose_parts, NEUTRAL};
 use pachs::domain::panda::proposer::PandaHandProposer;
 use pachs::domain::panda::scene::Scene;
@@ -11,21 +12,24 @@ use pachs::domain::pusht::proposer::PushTHandProposer;
 use pachs::domain::pusht::{self, PushTConfig, PushTDomain, Variant};
 use pachs::domain::toy::{ToyConfig, ToyDomain, ToyProposer};
 use pachs::domain::{MotionPrimitives, SyntheticWork};
-use pachs::dispatch::{Dispatcher, DispatcherConfig};
+use pachs::experiments::{self, threads, AlgoParams, Algorithm};
 use pachs::policy::backend::BackendChoice;
 use pachs::policy::network::NetworkProposer;
 use pachs::policy::sac::{SacConfig, SacModel};
 use pachs::policy::weights::Layout;
-use pachs::policy::ProposerHandle;
-use serde_json::json;
-use pachs::experiments::{self, threads, AlgoParams, Algorithm};
 use pachs::policy::Locked;
+use pachs::policy::ProposerHandle;
 use pachs::search::{Budget, Cancel};
+use serde_json::json;
 use std::process::ExitCode;
 use std::time::Duration;
 
 #[derive(Parser)]
-#[command(name = "pachs", version, about = "Parallel Actor-Critic Heuristic Search: make trained robot policies plan")]
+#[command(
+    name = "pachs",
+    version,
+    about = "Parallel Actor-Critic Heuristic Search: make trained robot policies plan"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -314,13 +318,20 @@ struct PlanArgs {
 }
 
 fn toy_instance(name: &str) -> Result<ToyConfig, String> {
-    let seeded = |prefix: &str| name.strip_prefix(prefix).map(|s| s.parse::<u64>().map_err(|e| format!("bad seed in `{name}`: {e}")));
+    let seeded = |prefix: &str| {
+        name.strip_prefix(prefix).map(|s| {
+            s.parse::<u64>()
+                .map_err(|e| format!("bad seed in `{name}`: {e}"))
+        })
+    };
     Ok(match name {
         "open-field" => ToyConfig::open_field(),
         "wall" => ToyConfig::wall_with_gap(),
         "u-trap" => ToyConfig::u_trap(),
         "enclosed" => ToyConfig::enclosed_goal(),
-        _ if name.starts_with("trap:") => ToyConfig::trap(seeded("trap:").expect("prefix checked")?),
+        _ if name.starts_with("trap:") => {
+            ToyConfig::trap(seeded("trap:").expect("prefix checked")?)
+        }
         _ => {
             if let Some(s) = seeded("easy:") {
                 ToyConfig::easy(s?)
@@ -334,10 +345,16 @@ fn toy_instance(name: &str) -> Result<ToyConfig, String> {
 }
 
 fn budget_of(args: &PlanArgs) -> Result<Budget, String> {
-    let mut budget = Budget { max_edges: args.budget_edges, max_expansions: args.budget_expansions, ..Budget::default() };
+    let mut budget = Budget {
+        max_edges: args.budget_edges,
+        max_expansions: args.budget_expansions,
+        ..Budget::default()
+    };
     if let Some(t) = args.time_limit {
         if !(t.is_finite() && t >= 0.0) {
-            return Err(format!("--time-limit must be finite and non-negative, got {t}"));
+            return Err(format!(
+                "--time-limit must be finite and non-negative, got {t}"
+            ));
         }
         budget.time_limit = Some(Duration::from_secs_f64(t));
     }
@@ -358,17 +375,37 @@ fn params_of(args: &PlanArgs, default_w: f64) -> AlgoParams {
     }
 }
 
-fn run_and_print<D: MotionPrimitives>(args: &PlanArgs, domain: &D, hand: &dyn ProposerHandle, default_w: f64) -> Result<(), String> {
+fn run_and_print<D: MotionPrimitives>(
+    args: &PlanArgs,
+    domain: &D,
+    hand: &dyn ProposerHandle,
+    default_w: f64,
+) -> Result<(), String> {
     let budget = budget_of(args)?;
     let dispatcher = match &args.weights {
         Some(path) => {
-            let layout: Layout = args.layout.parse().map_err(|e: pachs::policy::weights::WeightsError| e.to_string())?;
+            let layout: Layout = args
+                .layout
+                .parse()
+                .map_err(|e: pachs::policy::weights::WeightsError| e.to_string())?;
             let backend = match &args.backend {
                 Some(b) => b.parse::<BackendChoice>().map_err(|e| e.to_string())?,
                 None => BackendChoice::from_env().map_err(|e| e.to_string())?,
             };
             let path = path.clone();
-            Some(Dispatcher::spawn(DispatcherConfig { max_batch: args.max_batch, ..DispatcherConfig::default() }, move || NetworkProposer::load(&path, layout, backend).map_err(|e| pachs::policy::PolicyError::Backend(e.to_string()))).map_err(|e| e.to_string())?)
+            Some(
+                Dispatcher::spawn(
+                    DispatcherConfig {
+                        max_batch: args.max_batch,
+                        ..DispatcherConfig::default()
+                    },
+                    move || {
+                        NetworkProposer::load(&path, layout, backend)
+                            .map_err(|e| pachs::policy::PolicyError::Backend(e.to_string()))
+                    },
+                )
+                .map_err(|e| e.to_string())?,
+            )
         }
         None => None,
     };
@@ -376,7 +413,14 @@ fn run_and_print<D: MotionPrimitives>(args: &PlanArgs, domain: &D, hand: &dyn Pr
         Some(d) => d,
         None => hand,
     };
-    let report = experiments::run_algorithm(args.algo, &params_of(args, default_w), domain, proposer, &budget).map_err(|e| e.to_string())?;
+    let report = experiments::run_algorithm(
+        args.algo,
+        &params_of(args, default_w),
+        domain,
+        proposer,
+        &budget,
+    )
+    .map_err(|e| e.to_string())?;
     if args.json {
         let mut v = experiments::report_json(domain, &report);
         v["proposer"] = json!(proposer.name());
@@ -388,42 +432,92 @@ fn run_and_print<D: MotionPrimitives>(args: &PlanArgs, domain: &D, hand: &dyn Pr
     } else {
         println!("{}", experiments::report_summary(domain, &report));
         if let Some(d) = &dispatcher {
-            println!("  proposer {}: {} submissions, mean batch {:.2}", proposer.name(), d.stats().submissions, d.stats().mean_batch());
+            println!(
+                "  proposer {}: {} submissions, mean batch {:.2}",
+                proposer.name(),
+                d.stats().submissions,
+                d.stats().mean_batch()
+            );
         }
     }
     Ok(())
 }
 
-fn inspect(weights_path: &std::path::Path, layout: &str, obs: &[f32], action: Option<&[f32]>, backend: &str, json_out: bool) -> Result<(), String> {
-    let layout: Layout = layout.parse().map_err(|e: pachs::policy::weights::WeightsError| e.to_string())?;
-    let backend: BackendChoice = backend.parse().map_err(|e: pachs::policy::PolicyError| e.to_string())?;
+fn inspect(
+    weights_path: &std::path::Path,
+    layout: &str,
+    obs: &[f32],
+    action: Option<&[f32]>,
+    backend: &str,
+    json_out: bool,
+) -> Result<(), String> {
+    let layout: Layout = layout
+        .parse()
+        .map_err(|e: pachs::policy::weights::WeightsError| e.to_string())?;
+    let backend: BackendChoice = backend
+        .parse()
+        .map_err(|e: pachs::policy::PolicyError| e.to_string())?;
     let p = NetworkProposer::load(weights_path, layout, backend).map_err(|e| e.to_string())?;
     let cfg = p.config();
     if obs.len() != cfg.obs_dim {
-        return Err(format!("--obs has {} values, the model takes {}", obs.len(), cfg.obs_dim));
+        return Err(format!(
+            "--obs has {} values, the model takes {}",
+            obs.len(),
+            cfg.obs_dim
+        ));
     }
     if let Some(a) = action {
         if a.len() != cfg.act_dim {
-            return Err(format!("--action has {} values, the model takes {}", a.len(), cfg.act_dim));
+            return Err(format!(
+                "--action has {} values, the model takes {}",
+                a.len(),
+                cfg.act_dim
+            ));
         }
     }
-    if !obs.iter().chain(action.unwrap_or(&[])).all(|v| v.is_finite()) {
+    if !obs
+        .iter()
+        .chain(action.unwrap_or(&[]))
+        .all(|v| v.is_finite())
+    {
         return Err("--obs and --action must be finite".into());
     }
     let ins = p.model().inspect(cfg, &p.device().device, obs, action);
     if json_out {
-        println!("{}", json!({"weights": weights_path.display().to_string(), "backend": p.device().name, "config": cfg, "inspection": ins}));
+        println!(
+            "{}",
+            json!({"weights": weights_path.display().to_string(), "backend": p.device().name, "config": cfg, "inspection": ins})
+        );
     } else {
-        println!("mean action {:?}, log-std {:?}, Q1 {:.6}, Q2 {:.6} at {:?}", ins.mean_action, ins.log_std, ins.q1, ins.q2, ins.action);
+        println!(
+            "mean action {:?}, log-std {:?}, Q1 {:.6}, Q2 {:.6} at {:?}",
+            ins.mean_action, ins.log_std, ins.q1, ins.q2, ins.action
+        );
     }
     Ok(())
 }
 
-fn bench_inference(json_out: bool, backend: &str, obs_dim: usize, act_dim: usize, hidden: Vec<usize>, k: usize, batches: Vec<usize>) -> Result<(), String> {
+fn bench_inference(
+    json_out: bool,
+    backend: &str,
+    obs_dim: usize,
+    act_dim: usize,
+    hidden: Vec<usize>,
+    k: usize,
+    batches: Vec<usize>,
+) -> Result<(), String> {
     use pachs::policy::{ProposeRequest, Proposer};
-    let backend: BackendChoice = backend.parse().map_err(|e: pachs::policy::PolicyError| e.to_string())?;
+    let backend: BackendChoice = backend
+        .parse()
+        .map_err(|e: pachs::policy::PolicyError| e.to_string())?;
     let dev = pachs::policy::backend::select(backend).map_err(|e| e.to_string())?;
-    let cfg = SacConfig { obs_dim, act_dim, actor_hidden: hidden.clone(), critic_hidden: hidden, ..SacConfig::default() };
+    let cfg = SacConfig {
+        obs_dim,
+        act_dim,
+        actor_hidden: hidden.clone(),
+        critic_hidden: hidden,
+        ..SacConfig::default()
+    };
     let model = SacModel::init(&cfg, &dev.device);
     let name = dev.name;
     let mut p = NetworkProposer::new(model, cfg.clone(), None, dev);
@@ -431,7 +525,13 @@ fn bench_inference(json_out: bool, backend: &str, obs_dim: usize, act_dim: usize
     for &b in &batches {
         let obs: Vec<f32> = (0..b * obs_dim).map(|i| (i as f32 * 0.013).sin()).collect();
         let seeds: Vec<u64> = (0..b as u64).collect();
-        let req = ProposeRequest { observations: &obs, batch: b, k, include_mean: true, seeds: &seeds };
+        let req = ProposeRequest {
+            observations: &obs,
+            batch: b,
+            k,
+            include_mean: true,
+            seeds: &seeds,
+        };
         p.propose(&req).map_err(|e| e.to_string())?; // warm up (and compile, on wgpu)
         let reps = (2000 / b).clamp(3, 300);
         let t0 = std::time::Instant::now();
@@ -446,14 +546,36 @@ fn bench_inference(json_out: bool, backend: &str, obs_dim: usize, act_dim: usize
     let n = 300;
     let t0 = std::time::Instant::now();
     for i in 0..n {
-        p.propose(&ProposeRequest { observations: &obs, batch: 1, k, include_mean: true, seeds: &[i] }).map_err(|e| e.to_string())?;
+        p.propose(&ProposeRequest {
+            observations: &obs,
+            batch: 1,
+            k,
+            include_mean: true,
+            seeds: &[i],
+        })
+        .map_err(|e| e.to_string())?;
     }
     let direct = t0.elapsed().as_secs_f64() / n as f64;
-    let d = Dispatcher::spawn(DispatcherConfig::default(), move || Ok(p)).map_err(|e| e.to_string())?;
-    d.propose(&ProposeRequest { observations: &obs, batch: 1, k, include_mean: true, seeds: &[0] }).map_err(|e| e.to_string())?;
+    let d =
+        Dispatcher::spawn(DispatcherConfig::default(), move || Ok(p)).map_err(|e| e.to_string())?;
+    d.propose(&ProposeRequest {
+        observations: &obs,
+        batch: 1,
+        k,
+        include_mean: true,
+        seeds: &[0],
+    })
+    .map_err(|e| e.to_string())?;
     let t0 = std::time::Instant::now();
     for i in 0..n {
-        d.propose(&ProposeRequest { observations: &obs, batch: 1, k, include_mean: true, seeds: &[i] }).map_err(|e| e.to_string())?;
+        d.propose(&ProposeRequest {
+            observations: &obs,
+            batch: 1,
+            k,
+            include_mean: true,
+            seeds: &[i],
+        })
+        .map_err(|e| e.to_string())?;
     }
     let via = t0.elapsed().as_secs_f64() / n as f64;
     // 8 clients at once: the dispatcher folds them into batches.
@@ -464,7 +586,13 @@ fn bench_inference(json_out: bool, backend: &str, obs_dim: usize, act_dim: usize
             let (d, obs) = (&d, &obs);
             s.spawn(move || {
                 for i in 0..n / 8 {
-                    let _ = d.propose(&ProposeRequest { observations: obs, batch: 1, k, include_mean: true, seeds: &[w * 1000 + i] });
+                    let _ = d.propose(&ProposeRequest {
+                        observations: obs,
+                        batch: 1,
+                        k,
+                        include_mean: true,
+                        seeds: &[w * 1000 + i],
+                    });
                 }
             });
         }
@@ -481,7 +609,13 @@ fn bench_inference(json_out: bool, backend: &str, obs_dim: usize, act_dim: usize
         println!("{}", serde_json::to_string_pretty(&out).expect("json"));
     } else {
         for r in &rows {
-            println!("{} states x {} samples: {:.3} ms, {:.0} pairs/s", r["states"], k, r["ms_per_call"].as_f64().unwrap_or(0.0), r["pairs_per_s"].as_f64().unwrap_or(0.0));
+            println!(
+                "{} states x {} samples: {:.3} ms, {:.0} pairs/s",
+                r["states"],
+                k,
+                r["ms_per_call"].as_f64().unwrap_or(0.0),
+                r["pairs_per_s"].as_f64().unwrap_or(0.0)
+            );
         }
         println!("one request: {:.1} us direct, {:.1} us through the dispatcher; 8 clients: {:.1} us per request, mean batch {:.2}", direct * 1e6, via * 1e6, eight * 1e6, st.mean_batch());
     }
@@ -491,13 +625,18 @@ fn bench_inference(json_out: bool, backend: &str, obs_dim: usize, act_dim: usize
 fn toy_domain_of(args: &PlanArgs) -> Result<ToyDomain, String> {
     let mut cfg = match &args.config {
         Some(path) => {
-            let text = std::fs::read_to_string(path).map_err(|e| format!("cannot read {}: {e}", path.display()))?;
-            serde_json::from_str(&text).map_err(|e| format!("malformed toy config {}: {e}", path.display()))?
+            let text = std::fs::read_to_string(path)
+                .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+            serde_json::from_str(&text)
+                .map_err(|e| format!("malformed toy config {}: {e}", path.display()))?
         }
         None => toy_instance(args.instance.as_deref().unwrap_or("wall"))?,
     };
     if !(args.work_ms.is_finite() && args.work_ms >= 0.0) {
-        return Err(format!("--work-ms must be finite and non-negative, got {}", args.work_ms));
+        return Err(format!(
+            "--work-ms must be finite and non-negative, got {}",
+            args.work_ms
+        ));
     }
     if args.work_ms > 0.0 {
         cfg.work = SyntheticWork::calibrate(Duration::from_secs_f64(args.work_ms / 1e3));
@@ -505,18 +644,28 @@ fn toy_domain_of(args: &PlanArgs) -> Result<ToyDomain, String> {
     ToyDomain::new(cfg).map_err(|e| e.to_string())
 }
 
-fn panda_domain(instance: Option<&str>, scene: Option<&std::path::Path>, goal: Option<&[f64]>) -> Result<PandaDomain, String> {
-    let id: u64 = instance.unwrap_or("0").parse().map_err(|e| format!("--instance for panda-shelf is a test-set index: {e}"))?;
+fn panda_domain(
+    instance: Option<&str>,
+    scene: Option<&std::path::Path>,
+    goal: Option<&[f64]>,
+) -> Result<PandaDomain, String> {
+    let id: u64 = instance
+        .unwrap_or("0")
+        .parse()
+        .map_err(|e| format!("--instance for panda-shelf is a test-set index: {e}"))?;
     let shelf_cfg = ShelfConfig::default();
     let scene = match scene {
         Some(path) => Scene::from_file(path).map_err(|e| e.to_string())?,
         None => shelf_cfg.scene(),
     };
     let goal: [f64; 3] = match goal {
-        Some(g) => g.try_into().map_err(|_| format!("--goal takes 3 values x,y,z, got {}", g.len()))?,
+        Some(g) => g
+            .try_into()
+            .map_err(|_| format!("--goal takes 3 values x,y,z, got {}", g.len()))?,
         None => shelf::instance(&shelf_cfg, &CollisionChecker::new(&shelf_cfg.scene()), id).goal,
     };
-    PandaDomain::new(scene, clamp_to_limits(&NEUTRAL), goal, Default::default()).map_err(|e| e.to_string())
+    PandaDomain::new(scene, clamp_to_limits(&NEUTRAL), goal, Default::default())
+        .map_err(|e| e.to_string())
 }
 
 fn panda_proposer(domain: &PandaDomain, critic: &str) -> Result<PandaHandProposer, String> {
@@ -531,12 +680,22 @@ fn plan(args: PlanArgs) -> Result<(), String> {
     match args.domain.as_str() {
         "toy" => {
             let domain = toy_domain_of(&args)?;
-            let proposer = Locked::new(toy_proposer(&domain, args.critic.as_deref().unwrap_or("euclidean"))?);
+            let proposer = Locked::new(toy_proposer(
+                &domain,
+                args.critic.as_deref().unwrap_or("euclidean"),
+            )?);
             run_and_print(&args, &domain, &proposer, 2.0)
         }
         "panda-shelf" => {
-            let domain = panda_domain(args.instance.as_deref(), args.scene.as_deref(), args.goal.as_deref())?;
-            let proposer = Locked::new(panda_proposer(&domain, args.critic.as_deref().unwrap_or("field"))?);
+            let domain = panda_domain(
+                args.instance.as_deref(),
+                args.scene.as_deref(),
+                args.goal.as_deref(),
+            )?;
+            let proposer = Locked::new(panda_proposer(
+                &domain,
+                args.critic.as_deref().unwrap_or("field"),
+            )?);
             run_and_print(&args, &domain, &proposer, 5.0)
         }
         "pusht" => {
@@ -544,19 +703,28 @@ fn plan(args: PlanArgs) -> Result<(), String> {
             let proposer = Locked::new(PushTHandProposer::new(domain.config()));
             run_and_print(&args, &domain, &proposer, 5.0)
         }
-        other => Err(format!("unknown domain `{other}` (available: toy, panda-shelf, pusht)")),
+        other => Err(format!(
+            "unknown domain `{other}` (available: toy, panda-shelf, pusht)"
+        )),
     }
 }
 
 fn pusht_domain(args: &PlanArgs) -> Result<PushTDomain, String> {
     let cfg: PushTConfig = match (&args.config, args.instance_seed) {
         (Some(path), _) => {
-            let text = std::fs::read_to_string(path).map_err(|e| format!("cannot read {}: {e}", path.display()))?;
-            serde_json::from_str(&text).map_err(|e| format!("malformed PushT config {}: {e}", path.display()))?
+            let text = std::fs::read_to_string(path)
+                .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+            serde_json::from_str(&text)
+                .map_err(|e| format!("malformed PushT config {}: {e}", path.display()))?
         }
         (None, Some(seed)) => pusht::instance(args.variant, (1u64 << 40) + seed),
         (None, None) => {
-            let id: u64 = args.instance.as_deref().unwrap_or("0").parse().map_err(|e| format!("--instance for pusht is a test-set index: {e}"))?;
+            let id: u64 = args
+                .instance
+                .as_deref()
+                .unwrap_or("0")
+                .parse()
+                .map_err(|e| format!("--instance for pusht is a test-set index: {e}"))?;
             pusht::instance(args.variant, id)
         }
     };
@@ -573,7 +741,13 @@ fn pose3(v: &[f64], what: &str) -> Result<Pose2, String> {
 fn pusht_cmd(which: PushtCommand) -> Result<(), String> {
     match which {
         PushtCommand::Instances { variant, n } => {
-            println!("{}", serde_json::to_string_pretty(&json!({"variant": variant, "instances": pusht::test_set(variant, n)})).map_err(|e| e.to_string())?);
+            println!(
+                "{}",
+                serde_json::to_string_pretty(
+                    &json!({"variant": variant, "instances": pusht::test_set(variant, n)})
+                )
+                .map_err(|e| e.to_string())?
+            );
             Ok(())
         }
         PushtCommand::Overlap { pose, goal, json } => {
@@ -584,7 +758,10 @@ fn pusht_cmd(which: PushtCommand) -> Result<(), String> {
             };
             let o = overlap(&p, &g);
             if json {
-                println!("{}", json!({"pose": [p.x, p.y, p.yaw], "goal": [g.x, g.y, g.yaw], "overlap": o, "success": o >= 0.9}));
+                println!(
+                    "{}",
+                    json!({"pose": [p.x, p.y, p.yaw], "goal": [g.x, g.y, g.yaw], "overlap": o, "success": o >= 0.9})
+                );
             } else {
                 println!("overlap {o:.6}");
             }
@@ -594,14 +771,21 @@ fn pusht_cmd(which: PushtCommand) -> Result<(), String> {
 }
 
 fn q7(q: &[f64]) -> Result<[f64; 7], String> {
-    q.try_into().map_err(|_| format!("--q takes 7 joint angles, got {}", q.len()))
+    q.try_into()
+        .map_err(|_| format!("--q takes 7 joint angles, got {}", q.len()))
 }
 
 fn panda_cmd(which: PandaCommand) -> Result<(), String> {
     match which {
         PandaCommand::Instances { n } => {
             let cfg = ShelfConfig::default();
-            println!("{}", serde_json::to_string_pretty(&json!({"shelf": cfg, "instances": shelf::test_set(&cfg, n)})).map_err(|e| e.to_string())?);
+            println!(
+                "{}",
+                serde_json::to_string_pretty(
+                    &json!({"shelf": cfg, "instances": shelf::test_set(&cfg, n)})
+                )
+                .map_err(|e| e.to_string())?
+            );
             Ok(())
         }
         PandaCommand::Fk { q, json } => {
@@ -614,13 +798,24 @@ fn panda_cmd(which: PandaCommand) -> Result<(), String> {
                 let (p, r) = pose_parts(t);
                 json!({"position": p, "quaternion_xyzw": r})
             };
-            let links: Vec<_> = f.links.iter().enumerate().map(|(i, t)| json!({"frame": format!("panda_link{i}"), "pose": pose(t)})).collect();
+            let links: Vec<_> = f
+                .links
+                .iter()
+                .enumerate()
+                .map(|(i, t)| json!({"frame": format!("panda_link{i}"), "pose": pose(t)}))
+                .collect();
             let out = json!({"q": q, "links": links, "flange": pose(&f.flange), "hand": pose(&f.hand), "tcp": f.tcp.translation.to_array()});
             if json {
                 println!("{out}");
             } else {
                 let t = f.tcp.translation;
-                println!("flange {:.4?}, TCP ({:.4}, {:.4}, {:.4})", f.flange.translation.to_array(), t.x, t.y, t.z);
+                println!(
+                    "flange {:.4?}, TCP ({:.4}, {:.4}, {:.4})",
+                    f.flange.translation.to_array(),
+                    t.x,
+                    t.y,
+                    t.z
+                );
             }
             Ok(())
         }
@@ -634,7 +829,10 @@ fn panda_cmd(which: PandaCommand) -> Result<(), String> {
             if json {
                 println!("{}", serde_json::to_string(&c).map_err(|e| e.to_string())?);
             } else {
-                println!("valid: {}, contact: {:?}, min clearance {:.4} m", c.valid, c.contact, c.min_clearance);
+                println!(
+                    "valid: {}, contact: {:?}, min clearance {:.4} m",
+                    c.valid, c.contact, c.min_clearance
+                );
             }
             Ok(())
         }
@@ -649,16 +847,34 @@ fn toy_proposer(domain: &ToyDomain, critic: &str) -> Result<ToyProposer, String>
     }
 }
 
-fn render(domain: &str, instance: Option<&str>, critic: Option<&str>, out: &std::path::Path, seed: u64) -> Result<(), String> {
+fn render(
+    domain: &str,
+    instance: Option<&str>,
+    critic: Option<&str>,
+    out: &std::path::Path,
+    seed: u64,
+) -> Result<(), String> {
     let svg = match domain {
         "toy" => {
-            let domain = ToyDomain::new(toy_instance(instance.unwrap_or("wall"))?).map_err(|e| e.to_string())?;
+            let domain = ToyDomain::new(toy_instance(instance.unwrap_or("wall"))?)
+                .map_err(|e| e.to_string())?;
             let proposer = Locked::new(toy_proposer(&domain, critic.unwrap_or("euclidean"))?);
-            let params = AlgoParams { threads: 1, seed, ..AlgoParams::default() };
+            let params = AlgoParams {
+                threads: 1,
+                seed,
+                ..AlgoParams::default()
+            };
             let colors = ["#d1495b", "#edae49", "#00798c"];
             let mut reports = Vec::new();
             for algo in [Algorithm::Pachs, Algorithm::Epase, Algorithm::SingleRollout] {
-                let r = experiments::run_algorithm(algo, &params, &domain, &proposer, &Budget::edges(100_000)).map_err(|e| e.to_string())?;
+                let r = experiments::run_algorithm(
+                    algo,
+                    &params,
+                    &domain,
+                    &proposer,
+                    &Budget::edges(100_000),
+                )
+                .map_err(|e| e.to_string())?;
                 println!("{}", experiments::report_summary(&domain, &r));
                 reports.push(r);
             }
@@ -666,7 +882,13 @@ fn render(domain: &str, instance: Option<&str>, critic: Option<&str>, out: &std:
                 .iter()
                 .zip(colors)
                 .map(|(r, color)| experiments::svg::Trace {
-                    label: format!("{}: {}, cost {:.2}, {} edges evaluated", r.stats.algorithm, r.outcome.status().as_str(), r.outcome.plan().cost(), r.stats.edges_evaluated),
+                    label: format!(
+                        "{}: {}, cost {:.2}, {} edges evaluated",
+                        r.stats.algorithm,
+                        r.outcome.status().as_str(),
+                        r.outcome.plan().cost(),
+                        r.stats.edges_evaluated
+                    ),
                     color,
                     plan: r.outcome.plan(),
                 })
@@ -676,23 +898,61 @@ fn render(domain: &str, instance: Option<&str>, critic: Option<&str>, out: &std:
         "panda-shelf" => {
             let domain = panda_domain(instance, None, None)?;
             let proposer = Locked::new(panda_proposer(&domain, critic.unwrap_or("field"))?);
-            let params = AlgoParams { threads: 2, seed, w: 5.0, ..AlgoParams::default() };
-            let r = experiments::run_algorithm(Algorithm::Pachs, &params, &domain, &proposer, &Budget::edges(100_000)).map_err(|e| e.to_string())?;
+            let params = AlgoParams {
+                threads: 2,
+                seed,
+                w: 5.0,
+                ..AlgoParams::default()
+            };
+            let r = experiments::run_algorithm(
+                Algorithm::Pachs,
+                &params,
+                &domain,
+                &proposer,
+                &Budget::edges(100_000),
+            )
+            .map_err(|e| e.to_string())?;
             println!("{}", experiments::report_summary(&domain, &r));
-            let title = format!("PACHS on panda-shelf instance {}: {}, cost {:.2} rad, {} edges evaluated", instance.unwrap_or("0"), r.outcome.status().as_str(), r.outcome.plan().cost(), r.stats.edges_evaluated);
+            let title = format!(
+                "PACHS on panda-shelf instance {}: {}, cost {:.2} rad, {} edges evaluated",
+                instance.unwrap_or("0"),
+                r.outcome.status().as_str(),
+                r.outcome.plan().cost(),
+                r.stats.edges_evaluated
+            );
             experiments::svg::panda_svg(&domain, r.outcome.plan(), &title)
         }
         "pusht" => {
-            let id: u64 = instance.unwrap_or("0").parse().map_err(|e| format!("--instance for pusht is a test-set index: {e}"))?;
-            let domain = PushTDomain::new(pusht::instance(Variant::Fixed, id)).map_err(|e| e.to_string())?;
+            let id: u64 = instance
+                .unwrap_or("0")
+                .parse()
+                .map_err(|e| format!("--instance for pusht is a test-set index: {e}"))?;
+            let domain =
+                PushTDomain::new(pusht::instance(Variant::Fixed, id)).map_err(|e| e.to_string())?;
             let proposer = Locked::new(PushTHandProposer::new(domain.config()));
-            let params = AlgoParams { threads: 2, seed, w: 5.0, ..AlgoParams::default() };
-            let r = experiments::run_algorithm(Algorithm::Pachs, &params, &domain, &proposer, &Budget::edges(100_000)).map_err(|e| e.to_string())?;
+            let params = AlgoParams {
+                threads: 2,
+                seed,
+                w: 5.0,
+                ..AlgoParams::default()
+            };
+            let r = experiments::run_algorithm(
+                Algorithm::Pachs,
+                &params,
+                &domain,
+                &proposer,
+                &Budget::edges(100_000),
+            )
+            .map_err(|e| e.to_string())?;
             println!("{}", experiments::report_summary(&domain, &r));
             let title = format!("PACHS on PushT (fixed goal) instance {id}: {}, {} steps, overlap {:.2}, {} edges evaluated", r.outcome.status().as_str(), r.outcome.plan().steps(), domain.overlap(r.outcome.plan().last()), r.stats.edges_evaluated);
             experiments::svg::pusht_svg(&domain, r.outcome.plan(), &title)
         }
-        other => return Err(format!("unknown domain `{other}` (available: toy, panda-shelf, pusht)")),
+        other => {
+            return Err(format!(
+                "unknown domain `{other}` (available: toy, panda-shelf, pusht)"
+            ))
+        }
     };
     std::fs::write(out, svg).map_err(|e| format!("cannot write {}: {e}", out.display()))?;
     println!("wrote {}", out.display());
@@ -712,7 +972,13 @@ fn bench_pusht(json: bool, instances: u64, budget: u64) -> Result<(), String> {
         let p = [b.x + 0.13 * a.cos(), b.y + 0.13 * a.sin()];
         let act = [(-(a.cos()) as f32), (-(a.sin()) as f32)];
         if pachs::domain::pusht::geometry::t_signed_distance(&b, p) > 0.012 {
-            near.push((pusht::PushTState { pusher: p, block: b }, act));
+            near.push((
+                pusht::PushTState {
+                    pusher: p,
+                    block: b,
+                },
+                act,
+            ));
         }
     }
     // ... pushes in contact from the first substep (the pusher 1 mm from the block) ...
@@ -722,26 +988,55 @@ fn bench_pusht(json: bool, instances: u64, budget: u64) -> Result<(), String> {
         let (mut lo, mut hi) = (0.0, 0.3);
         for _ in 0..40 {
             let mid = 0.5 * (lo + hi);
-            if pachs::domain::pusht::geometry::t_signed_distance(&b, [b.x + mid * a.cos(), b.y + mid * a.sin()]) > 0.011 {
+            if pachs::domain::pusht::geometry::t_signed_distance(
+                &b,
+                [b.x + mid * a.cos(), b.y + mid * a.sin()],
+            ) > 0.011
+            {
                 hi = mid;
             } else {
                 lo = mid;
             }
         }
         let p = [b.x + hi * a.cos(), b.y + hi * a.sin()];
-        contact.push((pusht::PushTState { pusher: p, block: b }, [(-(a.cos()) as f32), (-(a.sin()) as f32)]));
+        contact.push((
+            pusht::PushTState {
+                pusher: p,
+                block: b,
+            },
+            [(-(a.cos()) as f32), (-(a.sin()) as f32)],
+        ));
     }
     // ... and far from it (the block cannot move; no physics).
-    let far: Vec<_> = (0..2000).map(|_| (pusht::PushTState { pusher: [0.1, 0.25], block: b }, [rng.random_range(-1.0f32..1.0), rng.random_range(-1.0f32..0.0)])).collect();
+    let far: Vec<_> = (0..2000)
+        .map(|_| {
+            (
+                pusht::PushTState {
+                    pusher: [0.1, 0.25],
+                    block: b,
+                },
+                [
+                    rng.random_range(-1.0f32..1.0),
+                    rng.random_range(-1.0f32..0.0),
+                ],
+            )
+        })
+        .collect();
     let time = |set: &[(pusht::PushTState, [f32; 2])]| {
         let mut best = f64::INFINITY;
         let mut moved = 0;
         for _ in 0..3 {
             let t0 = std::time::Instant::now();
-            moved = set.iter().filter(|(s, a)| domain.evaluate(s, a).next.block != s.block).count();
+            moved = set
+                .iter()
+                .filter(|(s, a)| domain.evaluate(s, a).next.block != s.block)
+                .count();
             best = best.min(t0.elapsed().as_secs_f64());
         }
-        (1e6 * best / set.len() as f64, moved as f64 / set.len() as f64)
+        (
+            1e6 * best / set.len() as f64,
+            moved as f64 / set.len() as f64,
+        )
     };
     let (near_us, near_moved) = time(&near);
     let (contact_us, contact_moved) = time(&contact);
@@ -755,8 +1050,15 @@ fn bench_pusht(json: bool, instances: u64, budget: u64) -> Result<(), String> {
                 for cfg in pusht::test_set(variant, instances) {
                     let d = PushTDomain::new(cfg).map_err(|e| e.to_string())?;
                     let p = Locked::new(PushTHandProposer::new(d.config()));
-                    let params = AlgoParams { threads: 2, w: 5.0, horizon: 400, ..AlgoParams::default() };
-                    let r = experiments::run_algorithm(algo, &params, &d, &p, &Budget::edges(budget)).map_err(|e| e.to_string())?;
+                    let params = AlgoParams {
+                        threads: 2,
+                        w: 5.0,
+                        horizon: 400,
+                        ..AlgoParams::default()
+                    };
+                    let r =
+                        experiments::run_algorithm(algo, &params, &d, &p, &Budget::edges(budget))
+                            .map_err(|e| e.to_string())?;
                     solved += r.outcome.is_solved() as u64;
                     edges += r.stats.edges_evaluated;
                     exps += r.stats.expansions;
@@ -784,7 +1086,15 @@ fn bench_pusht(json: bool, instances: u64, budget: u64) -> Result<(), String> {
     } else {
         println!("evaluate: {contact_us:.1} us pushing from contact, {near_us:.1} us reaching the block within the step (physics), {far_us:.2} us away from it");
         for a in &algos {
-            println!("{} {}: solved {}/{}, {:.2} edges/expansion, {:.0} edges per instance", a["variant"].as_str().unwrap_or(""), a["algorithm"].as_str().unwrap_or(""), a["solved"], a["instances"], a["edges_per_expansion"].as_f64().unwrap_or(0.0), a["mean_edges_evaluated"].as_f64().unwrap_or(0.0));
+            println!(
+                "{} {}: solved {}/{}, {:.2} edges/expansion, {:.0} edges per instance",
+                a["variant"].as_str().unwrap_or(""),
+                a["algorithm"].as_str().unwrap_or(""),
+                a["solved"],
+                a["instances"],
+                a["edges_per_expansion"].as_f64().unwrap_or(0.0),
+                a["mean_edges_evaluated"].as_f64().unwrap_or(0.0)
+            );
         }
     }
     Ok(())
@@ -798,8 +1108,12 @@ fn bench_panda(json: bool, n: usize, instances: u64) -> Result<(), String> {
     let checker = domain.checker();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
     use pachs::domain::panda::kinematics::{Q_MAX, Q_MIN};
-    let qs: Vec<[f64; 7]> = (0..n.max(1)).map(|_| std::array::from_fn(|i| rng.random_range(Q_MIN[i]..Q_MAX[i]))).collect();
-    let acts: Vec<Vec<f32>> = (0..n.max(1)).map(|_| (0..7).map(|_| rng.random_range(-1.0f32..1.0)).collect()).collect();
+    let qs: Vec<[f64; 7]> = (0..n.max(1))
+        .map(|_| std::array::from_fn(|i| rng.random_range(Q_MIN[i]..Q_MAX[i])))
+        .collect();
+    let acts: Vec<Vec<f32>> = (0..n.max(1))
+        .map(|_| (0..7).map(|_| rng.random_range(-1.0f32..1.0)).collect())
+        .collect();
     let time = |f: &mut dyn FnMut() -> usize| {
         let mut best = f64::INFINITY;
         let mut count = 0;
@@ -811,22 +1125,47 @@ fn bench_panda(json: bool, n: usize, instances: u64) -> Result<(), String> {
         (best, count)
     };
     let (t_cfg, valid) = time(&mut || qs.iter().filter(|q| checker.is_valid(q)).count());
-    let (t_fk, _) = time(&mut || qs.iter().map(|q| forward(q).tcp.translation.x as usize).sum::<usize>());
+    let (t_fk, _) = time(&mut || {
+        qs.iter()
+            .map(|q| forward(q).tcp.translation.x as usize)
+            .sum::<usize>()
+    });
     // Edges from valid configurations only (a realistic search never starts an edge in collision).
     let valid_qs: Vec<&[f64; 7]> = qs.iter().filter(|q| checker.is_valid(q)).collect();
-    let (t_edge, valid_edges) = time(&mut || valid_qs.iter().zip(&acts).filter(|(q, a)| pachs::domain::Domain::evaluate(&domain, q, a).valid).count());
+    let (t_edge, valid_edges) = time(&mut || {
+        valid_qs
+            .iter()
+            .zip(&acts)
+            .filter(|(q, a)| pachs::domain::Domain::evaluate(&domain, q, a).valid)
+            .count()
+    });
     let m = valid_qs.len().max(1) as f64;
     let mut algos = Vec::new();
     if instances > 0 {
         let set = shelf::test_set(&shelf_cfg, instances);
         let bar = indicatif::ProgressBar::new(4 * instances);
-        for (label, algo, field) in [("pachs-field-critic", Algorithm::Pachs, true), ("pachs-euclidean-critic", Algorithm::Pachs, false), ("epase", Algorithm::Epase, false), ("single-rollout", Algorithm::SingleRollout, true)] {
-            let (mut solved, mut edges, mut exps, mut cost, mut time) = (0u64, 0u64, 0u64, 0.0, 0.0);
+        for (label, algo, field) in [
+            ("pachs-field-critic", Algorithm::Pachs, true),
+            ("pachs-euclidean-critic", Algorithm::Pachs, false),
+            ("epase", Algorithm::Epase, false),
+            ("single-rollout", Algorithm::SingleRollout, true),
+        ] {
+            let (mut solved, mut edges, mut exps, mut cost, mut time) =
+                (0u64, 0u64, 0u64, 0.0, 0.0);
             for inst in &set {
                 let d = PandaDomain::shelf(&shelf_cfg, inst).map_err(|e| e.to_string())?;
-                let p = Locked::new(if field { PandaHandProposer::for_domain(&d) } else { PandaHandProposer::new(d.config().clone()) });
-                let params = AlgoParams { threads: 2, w: 5.0, ..AlgoParams::default() };
-                let r = experiments::run_algorithm(algo, &params, &d, &p, &Budget::edges(100_000)).map_err(|e| e.to_string())?;
+                let p = Locked::new(if field {
+                    PandaHandProposer::for_domain(&d)
+                } else {
+                    PandaHandProposer::new(d.config().clone())
+                });
+                let params = AlgoParams {
+                    threads: 2,
+                    w: 5.0,
+                    ..AlgoParams::default()
+                };
+                let r = experiments::run_algorithm(algo, &params, &d, &p, &Budget::edges(100_000))
+                    .map_err(|e| e.to_string())?;
                 solved += r.outcome.is_solved() as u64;
                 edges += r.stats.edges_evaluated;
                 exps += r.stats.expansions;
@@ -856,7 +1195,12 @@ fn bench_panda(json: bool, n: usize, instances: u64) -> Result<(), String> {
     if json {
         println!("{}", serde_json::to_string_pretty(&out).expect("json"));
     } else {
-        println!("FK {:.2} us, configuration check {:.2} us, edge check {:.2} us", out["fk_us"].as_f64().unwrap_or(0.0), out["config_check_us"].as_f64().unwrap_or(0.0), out["edge_check_us"].as_f64().unwrap_or(0.0));
+        println!(
+            "FK {:.2} us, configuration check {:.2} us, edge check {:.2} us",
+            out["fk_us"].as_f64().unwrap_or(0.0),
+            out["config_check_us"].as_f64().unwrap_or(0.0),
+            out["edge_check_us"].as_f64().unwrap_or(0.0)
+        );
         for a in &algos {
             println!("{}: solved {}/{}, {:.2} edges/expansion, {:.0} edges per instance, {:.3} s per instance", a["algorithm"].as_str().unwrap_or(""), a["solved"], a["instances"], a["edges_per_expansion"].as_f64().unwrap_or(0.0), a["mean_edges_evaluated"].as_f64().unwrap_or(0.0), a["mean_planning_time_s"].as_f64().unwrap_or(0.0));
         }
@@ -871,28 +1215,49 @@ fn demo() -> Result<(), String> {
     println!("  proposer: the toy domain's hand-made proposer (noisy goal-directed actions, obstacle-blind Q).");
     let domain = ToyDomain::new(ToyConfig::wall_with_gap()).map_err(|e| e.to_string())?;
     let proposer = Locked::new(ToyProposer::for_domain(&domain));
-    let params = AlgoParams { threads: 2, ..AlgoParams::default() };
+    let params = AlgoParams {
+        threads: 2,
+        ..AlgoParams::default()
+    };
     for algo in [Algorithm::SingleRollout, Algorithm::Pachs, Algorithm::Epase] {
-        let report = experiments::run_algorithm(algo, &params, &domain, &proposer, &budget()).map_err(|e| e.to_string())?;
+        let report = experiments::run_algorithm(algo, &params, &domain, &proposer, &budget())
+            .map_err(|e| e.to_string())?;
         println!("  {}", experiments::report_summary(&domain, &report));
     }
     println!("\n[panda-shelf] Franka Panda, TCP into the lower shelf cell (test-set instance 1).");
     println!("  proposer: the Panda hand-made proposer (Jacobian steps down a workspace distance field; Q from that field).");
     let domain = panda_domain(Some("1"), None, None)?;
     let proposer = Locked::new(PandaHandProposer::for_domain(&domain));
-    let params = AlgoParams { threads: 2, w: 5.0, ..AlgoParams::default() };
+    let params = AlgoParams {
+        threads: 2,
+        w: 5.0,
+        ..AlgoParams::default()
+    };
     for algo in [Algorithm::SingleRollout, Algorithm::Pachs, Algorithm::Epase] {
-        let report = experiments::run_algorithm(algo, &params, &domain, &proposer, &budget()).map_err(|e| e.to_string())?;
+        let report = experiments::run_algorithm(algo, &params, &domain, &proposer, &budget())
+            .map_err(|e| e.to_string())?;
         println!("  {}", experiments::report_summary(&domain, &report));
     }
     println!("\n[pusht] push the T onto ManiSkill's fixed goal pose (test-set instance 6; success at 90% overlap), rapier2d physics.");
-    println!("  proposer: the PushT hand-made proposer (scripted contact-point pushing with noise).");
+    println!(
+        "  proposer: the PushT hand-made proposer (scripted contact-point pushing with noise)."
+    );
     let domain = PushTDomain::new(pusht::instance(Variant::Fixed, 6)).map_err(|e| e.to_string())?;
     let proposer = Locked::new(PushTHandProposer::new(domain.config()));
-    let params = AlgoParams { threads: 2, w: 5.0, horizon: 400, ..AlgoParams::default() };
+    let params = AlgoParams {
+        threads: 2,
+        w: 5.0,
+        horizon: 400,
+        ..AlgoParams::default()
+    };
     for algo in [Algorithm::SingleRollout, Algorithm::Pachs, Algorithm::Epase] {
-        let report = experiments::run_algorithm(algo, &params, &domain, &proposer, &budget()).map_err(|e| e.to_string())?;
-        println!("  {} (final overlap {:.2})", experiments::report_summary(&domain, &report), domain.overlap(report.outcome.plan().last()));
+        let report = experiments::run_algorithm(algo, &params, &domain, &proposer, &budget())
+            .map_err(|e| e.to_string())?;
+        println!(
+            "  {} (final overlap {:.2})",
+            experiments::report_summary(&domain, &report),
+            domain.overlap(report.outcome.plan().last())
+        );
     }
     println!("\n(solved plans were re-checked by replaying every edge through the domain)");
     Ok(())
@@ -903,31 +1268,98 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Demo => demo(),
         Command::Plan(args) => plan(args),
-        Command::Render { domain, instance, critic, out, seed } => render(&domain, instance.as_deref(), critic.as_deref(), &out, seed),
+        Command::Render {
+            domain,
+            instance,
+            critic,
+            out,
+            seed,
+        } => render(&domain, instance.as_deref(), critic.as_deref(), &out, seed),
         Command::Panda { which } => panda_cmd(which),
         Command::Pusht { which } => pusht_cmd(which),
-        Command::Inspect { weights, layout, obs, action, backend, json } => inspect(&weights, &layout, &obs, action.as_deref(), &backend, json),
-        Command::Bench { which: BenchCommand::Inference { json, backend, obs, act, hidden, k, batches } } => bench_inference(json, &backend, obs, act, hidden, k, batches),
-        Command::Bench { which: BenchCommand::Pusht { json, instances, budget } } => bench_pusht(json, instances, budget),
-        Command::Bench { which: BenchCommand::Panda { json, n, instances } } => bench_panda(json, n, instances),
-        Command::Bench { which: BenchCommand::Threads { json, threads, work_ms, edges, repeats, instances } } => {
-            let cfg = threads::ThreadsBenchConfig { threads, work_ms, edges, repeats, instances };
-            let steps = (cfg.threads.len() * cfg.repeats.max(1) + 2 * (Algorithm::ALL.len() + 1)) as u64;
+        Command::Inspect {
+            weights,
+            layout,
+            obs,
+            action,
+            backend,
+            json,
+        } => inspect(&weights, &layout, &obs, action.as_deref(), &backend, json),
+        Command::Bench {
+            which:
+                BenchCommand::Inference {
+                    json,
+                    backend,
+                    obs,
+                    act,
+                    hidden,
+                    k,
+                    batches,
+                },
+        } => bench_inference(json, &backend, obs, act, hidden, k, batches),
+        Command::Bench {
+            which:
+                BenchCommand::Pusht {
+                    json,
+                    instances,
+                    budget,
+                },
+        } => bench_pusht(json, instances, budget),
+        Command::Bench {
+            which: BenchCommand::Panda { json, n, instances },
+        } => bench_panda(json, n, instances),
+        Command::Bench {
+            which:
+                BenchCommand::Threads {
+                    json,
+                    threads,
+                    work_ms,
+                    edges,
+                    repeats,
+                    instances,
+                },
+        } => {
+            let cfg = threads::ThreadsBenchConfig {
+                threads,
+                work_ms,
+                edges,
+                repeats,
+                instances,
+            };
+            let steps =
+                (cfg.threads.len() * cfg.repeats.max(1) + 2 * (Algorithm::ALL.len() + 1)) as u64;
             let bar = indicatif::ProgressBar::new(steps);
-            bar.set_style(indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} {msg}").expect("valid template"));
+            bar.set_style(
+                indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} {msg}")
+                    .expect("valid template"),
+            );
             let report = threads::run(&cfg, |msg| {
                 bar.inc(1);
                 bar.set_message(msg.to_string());
             });
             bar.finish_and_clear();
             if json {
-                println!("{}", serde_json::to_string_pretty(&report).expect("report serialises"));
+                println!(
+                    "{}",
+                    serde_json::to_string_pretty(&report).expect("report serialises")
+                );
             } else {
                 for p in &report.pachs {
-                    println!("{} threads: {:.0} edges/s, parallel efficiency {:.3}", p.threads, p.edges_per_s, p.parallel_efficiency);
+                    println!(
+                        "{} threads: {:.0} edges/s, parallel efficiency {:.3}",
+                        p.threads, p.edges_per_s, p.parallel_efficiency
+                    );
                 }
                 for c in &report.comparison {
-                    println!("{} on {}: solved {}/{}, {:.2} edges/expansion, {:.0} edges/instance", c.algorithm, c.instance_set, c.solved, c.instances, c.edges_per_expansion, c.mean_edges_evaluated);
+                    println!(
+                        "{} on {}: solved {}/{}, {:.2} edges/expansion, {:.0} edges/instance",
+                        c.algorithm,
+                        c.instance_set,
+                        c.solved,
+                        c.instances,
+                        c.edges_per_expansion,
+                        c.mean_edges_evaluated
+                    );
                 }
             }
             Ok(())

@@ -79,7 +79,10 @@ pub struct ActionBounds {
 impl ActionBounds {
     /// The symmetric box `[-1, 1]^dim`, the convention of tanh-squashed actors.
     pub fn unit(dim: usize) -> Self {
-        ActionBounds { low: vec![-1.0; dim], high: vec![1.0; dim] }
+        ActionBounds {
+            low: vec![-1.0; dim],
+            high: vec![1.0; dim],
+        }
     }
 
     /// Whether every coordinate of `a` is finite and inside the bounds.
@@ -208,7 +211,9 @@ impl SyntheticWork {
     /// Measures how many iterations take `target` of CPU time on this machine (single thread,
     /// best of a few trials, so that background load biases towards *less* work, not more).
     pub fn calibrate(target: std::time::Duration) -> SyntheticWork {
-        let probe = SyntheticWork { iterations: 200_000 };
+        let probe = SyntheticWork {
+            iterations: 200_000,
+        };
         probe.run(1); // warm up
         let mut best = f64::INFINITY;
         for t in 0..5 {
@@ -217,6 +222,8 @@ impl SyntheticWork {
             best = best.min(start.elapsed().as_secs_f64());
         }
         let per_iter = best / probe.iterations as f64;
-        SyntheticWork { iterations: (target.as_secs_f64() / per_iter).round().max(1.0) as u64 }
+        SyntheticWork {
+            iterations: (target.as_secs_f64() / per_iter).round().max(1.0) as u64,
+        }
     }
 }

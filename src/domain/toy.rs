@@ -17,8 +17,10 @@
 //! `Q(s, a) = |step| + max(0, |goal - (s + step)| - goal_radius)`, an admissible estimate of the
 //! cost-to-go (it ignores obstacles).
 
-use super::{ActionBounds, Domain, DomainError, Goal, MotionPrimitives, StateKey, SyntheticWork, Transition};
-use crate::policy::{PolicyError, ProposeRequest, Proposals, Proposer};
+use super::{
+    ActionBounds, Domain, DomainError, Goal, MotionPrimitives, StateKey, SyntheticWork, Transition,
+};
+use crate::policy::{PolicyError, Proposals, ProposeRequest, Proposer};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
@@ -101,7 +103,12 @@ impl ToyConfig {
             obstacles.push(Disc { x: 5.0, y, r: 0.4 });
             y += 0.5;
         }
-        ToyConfig { obstacles, start: [1.0, 2.0], goal: [9.0, 2.0], ..ToyConfig::default() }
+        ToyConfig {
+            obstacles,
+            start: [1.0, 2.0],
+            goal: [9.0, 2.0],
+            ..ToyConfig::default()
+        }
     }
 
     /// A U-shaped trap of discs opening away from the goal, between start and goal: the
@@ -121,7 +128,12 @@ impl ToyConfig {
             obstacles.push(Disc { x, y: 7.5, r: 0.35 });
             x += 0.5;
         }
-        ToyConfig { obstacles, start: [4.0, 5.0], goal: [9.0, 5.0], ..ToyConfig::default() }
+        ToyConfig {
+            obstacles,
+            start: [4.0, 5.0],
+            goal: [9.0, 5.0],
+            ..ToyConfig::default()
+        }
     }
 
     /// A random U-shaped trap of discs with the start inside it and the goal behind its back:
@@ -135,18 +147,38 @@ impl ToyConfig {
         let mut obstacles = Vec::new();
         let mut y = cy - half;
         while y <= cy + half + 1e-9 {
-            obstacles.push(Disc { x: back_x, y, r: 0.35 });
+            obstacles.push(Disc {
+                x: back_x,
+                y,
+                r: 0.35,
+            });
             y += 0.5;
         }
         let mut x = back_x - depth;
         while x < back_x {
-            obstacles.push(Disc { x, y: cy - half, r: 0.35 });
-            obstacles.push(Disc { x, y: cy + half, r: 0.35 });
+            obstacles.push(Disc {
+                x,
+                y: cy - half,
+                r: 0.35,
+            });
+            obstacles.push(Disc {
+                x,
+                y: cy + half,
+                r: 0.35,
+            });
             x += 0.5;
         }
-        let start = [back_x - depth * 0.5, cy + rng.random_range(-0.4..0.4) * half];
+        let start = [
+            back_x - depth * 0.5,
+            cy + rng.random_range(-0.4..0.4) * half,
+        ];
         let goal = [rng.random_range(8.0..9.5), rng.random_range(1.0..9.0)];
-        ToyConfig { obstacles, start, goal, ..ToyConfig::default() }
+        ToyConfig {
+            obstacles,
+            start,
+            goal,
+            ..ToyConfig::default()
+        }
     }
 
     /// The goal enclosed by a ring of overlapping discs: no path exists.
@@ -156,10 +188,19 @@ impl ToyConfig {
         let obstacles = (0..n)
             .map(|i| {
                 let t = i as f64 / n as f64 * std::f64::consts::TAU;
-                Disc { x: cx + ring * t.cos(), y: cy + ring * t.sin(), r: 0.35 }
+                Disc {
+                    x: cx + ring * t.cos(),
+                    y: cy + ring * t.sin(),
+                    r: 0.35,
+                }
             })
             .collect();
-        ToyConfig { obstacles, start: [1.0, 1.0], goal: [cx, cy], ..ToyConfig::default() }
+        ToyConfig {
+            obstacles,
+            start: [1.0, 1.0],
+            goal: [cx, cy],
+            ..ToyConfig::default()
+        }
     }
 
     /// Random discs that keep a clearance of `0.3 + r` from the straight start-goal segment, so
@@ -173,7 +214,11 @@ impl ToyConfig {
         };
         let (s, g) = (cfg.start, cfg.goal);
         while cfg.obstacles.len() < 12 {
-            let d = Disc { x: rng.random_range(0.0..10.0), y: rng.random_range(0.0..10.0), r: rng.random_range(0.2..0.8) };
+            let d = Disc {
+                x: rng.random_range(0.0..10.0),
+                y: rng.random_range(0.0..10.0),
+                r: rng.random_range(0.2..0.8),
+            };
             if point_segment_distance([d.x, d.y], s, g) > d.r + 0.3 {
                 cfg.obstacles.push(d);
             }
@@ -192,8 +237,13 @@ impl ToyConfig {
                 ..ToyConfig::default()
             };
             while cfg.obstacles.len() < n {
-                let d = Disc { x: rng.random_range(2.0..8.0), y: rng.random_range(0.0..10.0), r: rng.random_range(0.3..1.0) };
-                let clear = |p: [f64; 2]| ((p[0] - d.x).powi(2) + (p[1] - d.y).powi(2)).sqrt() > d.r + 0.5;
+                let d = Disc {
+                    x: rng.random_range(2.0..8.0),
+                    y: rng.random_range(0.0..10.0),
+                    r: rng.random_range(0.3..1.0),
+                };
+                let clear =
+                    |p: [f64; 2]| ((p[0] - d.x).powi(2) + (p[1] - d.y).powi(2)).sqrt() > d.r + 0.5;
                 if clear(cfg.start) && clear(cfg.goal) {
                     cfg.obstacles.push(d);
                 }
@@ -212,7 +262,11 @@ pub fn point_segment_distance(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
     let (abx, aby) = (b[0] - a[0], b[1] - a[1]);
     let (apx, apy) = (p[0] - a[0], p[1] - a[1]);
     let len2 = abx * abx + aby * aby;
-    let t = if len2 > 0.0 { ((apx * abx + apy * aby) / len2).clamp(0.0, 1.0) } else { 0.0 };
+    let t = if len2 > 0.0 {
+        ((apx * abx + apy * aby) / len2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
     let (dx, dy) = (apx - t * abx, apy - t * aby);
     (dx * dx + dy * dy).sqrt()
 }
@@ -234,7 +288,9 @@ impl ToyDomain {
             if v.is_finite() && v > 0.0 {
                 Ok(())
             } else {
-                Err(DomainError::InvalidConfig(format!("{name} must be finite and positive, got {v}")))
+                Err(DomainError::InvalidConfig(format!(
+                    "{name} must be finite and positive, got {v}"
+                )))
             }
         };
         pos("width", cfg.width)?;
@@ -244,16 +300,24 @@ impl ToyDomain {
         pos("key_resolution", cfg.key_resolution)?;
         for (i, d) in cfg.obstacles.iter().enumerate() {
             if !(d.x.is_finite() && d.y.is_finite() && d.r.is_finite() && d.r > 0.0) {
-                return Err(DomainError::InvalidConfig(format!("obstacle {i} is malformed: {d:?}")));
+                return Err(DomainError::InvalidConfig(format!(
+                    "obstacle {i} is malformed: {d:?}"
+                )));
             }
         }
         let dom = ToyDomain { cfg };
         let g = dom.cfg.goal;
         if !dom.inside_box(g[0], g[1]) {
-            return Err(DomainError::InvalidGoal(format!("goal ({}, {}) is outside the box", g[0], g[1])));
+            return Err(DomainError::InvalidGoal(format!(
+                "goal ({}, {}) is outside the box",
+                g[0], g[1]
+            )));
         }
         if let Some(i) = dom.colliding_disc(g[0], g[1]) {
-            return Err(DomainError::InvalidGoal(format!("goal ({}, {}) is inside obstacle {i}", g[0], g[1])));
+            return Err(DomainError::InvalidGoal(format!(
+                "goal ({}, {}) is inside obstacle {i}",
+                g[0], g[1]
+            )));
         }
         dom.check_start(&dom.start())?;
         Ok(dom)
@@ -265,18 +329,28 @@ impl ToyDomain {
     }
 
     fn inside_box(&self, x: f64, y: f64) -> bool {
-        x.is_finite() && y.is_finite() && (0.0..=self.cfg.width).contains(&x) && (0.0..=self.cfg.height).contains(&y)
+        x.is_finite()
+            && y.is_finite()
+            && (0.0..=self.cfg.width).contains(&x)
+            && (0.0..=self.cfg.height).contains(&y)
     }
 
     fn colliding_disc(&self, x: f64, y: f64) -> Option<usize> {
-        self.cfg.obstacles.iter().position(|d| ((x - d.x).powi(2) + (y - d.y).powi(2)).sqrt() <= d.r)
+        self.cfg
+            .obstacles
+            .iter()
+            .position(|d| ((x - d.x).powi(2) + (y - d.y).powi(2)).sqrt() <= d.r)
     }
 
     /// Whether the straight segment `a`-`b` is inside the box and touches no disc.
     pub fn segment_free(&self, a: [f64; 2], b: [f64; 2]) -> bool {
         self.inside_box(a[0], a[1])
             && self.inside_box(b[0], b[1])
-            && self.cfg.obstacles.iter().all(|d| point_segment_distance([d.x, d.y], a, b) > d.r)
+            && self
+                .cfg
+                .obstacles
+                .iter()
+                .all(|d| point_segment_distance([d.x, d.y], a, b) > d.r)
     }
 
     /// Whether a collision-free path from start to goal exists on an 8-connected lattice of
@@ -292,7 +366,9 @@ impl ToyDomain {
         let (s, g) = (self.cfg.start, self.cfg.goal);
         for i in 0..nx {
             for j in 0..ny {
-                if self.segment_free(s, p(i, j)) && ((p(i, j)[0] - s[0]).abs() <= cell && (p(i, j)[1] - s[1]).abs() <= cell) {
+                if self.segment_free(s, p(i, j))
+                    && ((p(i, j)[0] - s[0]).abs() <= cell && (p(i, j)[1] - s[1]).abs() <= cell)
+                {
                     seen[idx(i, j)] = true;
                     queue.push_back((i, j));
                 }
@@ -307,7 +383,8 @@ impl ToyDomain {
             for di in -1..=1 {
                 for dj in -1..=1 {
                     let (a, b) = (i + di, j + dj);
-                    if (di, dj) == (0, 0) || a < 0 || b < 0 || a >= nx || b >= ny || seen[idx(a, b)] {
+                    if (di, dj) == (0, 0) || a < 0 || b < 0 || a >= nx || b >= ny || seen[idx(a, b)]
+                    {
                         continue;
                     }
                     if self.segment_free(here, p(a, b)) {
@@ -329,15 +406,24 @@ impl Domain for ToyDomain {
     }
 
     fn start(&self) -> ToyState {
-        ToyState { x: self.cfg.start[0], y: self.cfg.start[1] }
+        ToyState {
+            x: self.cfg.start[0],
+            y: self.cfg.start[1],
+        }
     }
 
     fn check_start(&self, s: &ToyState) -> Result<(), DomainError> {
         if !self.inside_box(s.x, s.y) {
-            return Err(DomainError::InvalidStart(format!("({}, {}) is outside the box", s.x, s.y)));
+            return Err(DomainError::InvalidStart(format!(
+                "({}, {}) is outside the box",
+                s.x, s.y
+            )));
         }
         if let Some(i) = self.colliding_disc(s.x, s.y) {
-            return Err(DomainError::InvalidStart(format!("({}, {}) collides with obstacle {i}", s.x, s.y)));
+            return Err(DomainError::InvalidStart(format!(
+                "({}, {}) collides with obstacle {i}",
+                s.x, s.y
+            )));
         }
         Ok(())
     }
@@ -349,7 +435,14 @@ impl Domain for ToyDomain {
     fn observe(&self, s: &ToyState, out: &mut Vec<f32>) {
         let g = self.cfg.goal;
         out.clear();
-        out.extend_from_slice(&[s.x as f32, s.y as f32, g[0] as f32, g[1] as f32, (g[0] - s.x) as f32, (g[1] - s.y) as f32]);
+        out.extend_from_slice(&[
+            s.x as f32,
+            s.y as f32,
+            g[0] as f32,
+            g[1] as f32,
+            (g[0] - s.x) as f32,
+            (g[1] - s.y) as f32,
+        ]);
     }
 
     fn action_dim(&self) -> usize {
@@ -361,20 +454,33 @@ impl Domain for ToyDomain {
     }
 
     fn evaluate(&self, s: &ToyState, a: &[f32]) -> Transition<ToyState> {
-        let invalid = Transition { next: *s, cost: 0.0, valid: false };
+        let invalid = Transition {
+            next: *s,
+            cost: 0.0,
+            valid: false,
+        };
         if a.len() != 2 || !a.iter().all(|v| v.is_finite()) {
             return invalid;
         }
         let ax = (a[0] as f64).clamp(-1.0, 1.0) * self.cfg.max_step;
         let ay = (a[1] as f64).clamp(-1.0, 1.0) * self.cfg.max_step;
-        let next = ToyState { x: s.x + ax, y: s.y + ay };
+        let next = ToyState {
+            x: s.x + ax,
+            y: s.y + ay,
+        };
         if self.cfg.work.iterations > 0 {
-            self.cfg.work.run(next.x.to_bits() ^ next.y.to_bits().rotate_left(17));
+            self.cfg
+                .work
+                .run(next.x.to_bits() ^ next.y.to_bits().rotate_left(17));
         }
         if !self.segment_free([s.x, s.y], [next.x, next.y]) {
             return invalid;
         }
-        Transition { next, cost: (ax * ax + ay * ay).sqrt(), valid: true }
+        Transition {
+            next,
+            cost: (ax * ax + ay * ay).sqrt(),
+            valid: true,
+        }
     }
 
     fn is_goal(&self, s: &ToyState) -> bool {
@@ -396,7 +502,11 @@ impl Domain for ToyDomain {
     }
 
     fn goal(&self) -> Goal {
-        Goal { kind: "disc".into(), target: self.cfg.goal.to_vec(), tolerance: self.cfg.goal_radius }
+        Goal {
+            kind: "disc".into(),
+            target: self.cfg.goal.to_vec(),
+            tolerance: self.cfg.goal_radius,
+        }
     }
 }
 
@@ -481,7 +591,11 @@ const OCTILE_STRETCH: f64 = 1.082_392_200_292_394; // sqrt(4 - 2 sqrt 2)
 impl DistanceField {
     /// Computes the field of `domain` on a lattice of spacing `cell` (> 0).
     pub fn new(domain: &ToyDomain, cell: f64) -> Self {
-        let cell = if cell.is_finite() && cell > 0.0 { cell } else { 0.1 };
+        let cell = if cell.is_finite() && cell > 0.0 {
+            cell
+        } else {
+            0.1
+        };
         let nx = (domain.cfg.width / cell).floor() as i64 + 1;
         let ny = (domain.cfg.height / cell).floor() as i64 + 1;
         let n = (nx * ny) as usize;
@@ -532,14 +646,23 @@ impl DistanceField {
                 }
             }
         }
-        DistanceField { domain: domain.clone(), cell, nx, ny, dist }
+        DistanceField {
+            domain: domain.clone(),
+            cell,
+            nx,
+            ny,
+            dist,
+        }
     }
 
     /// The distance-to-goal estimate at point `q`: through the best lattice node within 1.5
     /// cells that `q` sees. Points that see none (inside an obstacle, outside the box) get the
     /// straight-line distance plus a penalty of twice the box's perimeter half.
     pub fn at(&self, q: [f64; 2]) -> f64 {
-        let (ci, cj) = ((q[0] / self.cell).round() as i64, (q[1] / self.cell).round() as i64);
+        let (ci, cj) = (
+            (q[0] / self.cell).round() as i64,
+            (q[1] / self.cell).round() as i64,
+        );
         let mut best = f64::INFINITY;
         for i in (ci - 1)..=(ci + 1) {
             for j in (cj - 1)..=(cj + 1) {
@@ -558,7 +681,9 @@ impl DistanceField {
             }
         }
         let g = self.domain.cfg.goal;
-        let straight = (((q[0] - g[0]).powi(2) + (q[1] - g[1]).powi(2)).sqrt() - self.domain.cfg.goal_radius).max(0.0);
+        let straight = (((q[0] - g[0]).powi(2) + (q[1] - g[1]).powi(2)).sqrt()
+            - self.domain.cfg.goal_radius)
+            .max(0.0);
         if best.is_finite() {
             (best / OCTILE_STRETCH).max(straight)
         } else {
@@ -584,12 +709,18 @@ impl ToyProposer {
     /// Like [`ToyProposer::for_domain`], with the obstacle-aware [`DistanceField`] critic on a
     /// lattice of spacing `cell`.
     pub fn with_distance_field(domain: &ToyDomain, cell: f64) -> Self {
-        ToyProposer { critic: ToyCritic::DistanceField(std::sync::Arc::new(DistanceField::new(domain, cell))), ..ToyProposer::for_domain(domain) }
+        ToyProposer {
+            critic: ToyCritic::DistanceField(std::sync::Arc::new(DistanceField::new(domain, cell))),
+            ..ToyProposer::for_domain(domain)
+        }
     }
 
     /// `Q(s, a)` from an observation `o` (`[x, y, gx, gy, dx, dy]`).
     fn q_of(&self, o: &[f32], a: [f64; 2]) -> f64 {
-        let (sx, sy) = (a[0].clamp(-1.0, 1.0) * self.max_step, a[1].clamp(-1.0, 1.0) * self.max_step);
+        let (sx, sy) = (
+            a[0].clamp(-1.0, 1.0) * self.max_step,
+            a[1].clamp(-1.0, 1.0) * self.max_step,
+        );
         let step = (sx * sx + sy * sy).sqrt();
         match &self.critic {
             ToyCritic::Euclidean => {
@@ -597,7 +728,9 @@ impl ToyProposer {
                 let rest = ((dx - sx).powi(2) + (dy - sy).powi(2)).sqrt() - self.goal_radius;
                 step + rest.max(0.0)
             }
-            ToyCritic::DistanceField(field) => step + field.at([o[0] as f64 + sx, o[1] as f64 + sy]),
+            ToyCritic::DistanceField(field) => {
+                step + field.at([o[0] as f64 + sx, o[1] as f64 + sy])
+            }
         }
     }
 }
@@ -636,17 +769,33 @@ impl Proposer for ToyProposer {
                     } else {
                         heading + normal.sample(&mut rng)
                     };
-                    (t, rng.random_range(self.min_magnitude.clamp(0.0, 1.0)..=1.0) * mean_mag.max(0.2))
+                    (
+                        t,
+                        rng.random_range(self.min_magnitude.clamp(0.0, 1.0)..=1.0)
+                            * mean_mag.max(0.2),
+                    )
                 };
                 let a = [m * t.cos(), m * t.sin()];
                 actions.extend_from_slice(&[a[0] as f32, a[1] as f32]);
                 q.push(self.q_of(o, a) as f32);
             }
         }
-        Ok(Proposals { batch: req.batch, k: req.k, action_dim: 2, actions, q })
+        Ok(Proposals {
+            batch: req.batch,
+            k: req.k,
+            action_dim: 2,
+            actions,
+            q,
+        })
     }
 
-    fn q_values(&mut self, observations: &[f32], batch: usize, actions: &[f32], n: usize) -> Result<Vec<f32>, PolicyError> {
+    fn q_values(
+        &mut self,
+        observations: &[f32],
+        batch: usize,
+        actions: &[f32],
+        n: usize,
+    ) -> Result<Vec<f32>, PolicyError> {
         let mut out = Vec::with_capacity(batch * n);
         for i in 0..batch {
             let o = &observations[i * 6..(i + 1) * 6];

@@ -9,7 +9,9 @@ use crate::policy::ProposerHandle;
 use crate::search::beam::{BeamConfig, BeamSearch};
 use crate::search::epase::{Epase, EpaseConfig};
 use crate::search::pachs::{Pachs, PachsConfig};
-use crate::search::rollout::{ParallelRollout, ParallelRolloutConfig, SingleRollout, SingleRolloutConfig};
+use crate::search::rollout::{
+    ParallelRollout, ParallelRolloutConfig, SingleRollout, SingleRolloutConfig,
+};
 use crate::search::{Budget, SearchError, SearchReport};
 use serde::{Deserialize, Serialize};
 use serde_json::json;
@@ -32,7 +34,13 @@ pub enum Algorithm {
 
 impl Algorithm {
     /// Every algorithm, in a fixed order.
-    pub const ALL: [Algorithm; 5] = [Algorithm::Pachs, Algorithm::Epase, Algorithm::SingleRollout, Algorithm::ParallelRollout, Algorithm::Beam];
+    pub const ALL: [Algorithm; 5] = [
+        Algorithm::Pachs,
+        Algorithm::Epase,
+        Algorithm::SingleRollout,
+        Algorithm::ParallelRollout,
+        Algorithm::Beam,
+    ];
 
     /// The CLI name.
     pub fn name(&self) -> &'static str {
@@ -81,24 +89,69 @@ pub struct AlgoParams {
 impl Default for AlgoParams {
     fn default() -> Self {
         let p = PachsConfig::default();
-        AlgoParams { threads: p.threads, k: p.k, w: p.w, seed: p.seed, include_mean: p.include_mean, beam_width: 8, horizon: 200, max_rollouts: Some(64) }
+        AlgoParams {
+            threads: p.threads,
+            k: p.k,
+            w: p.w,
+            seed: p.seed,
+            include_mean: p.include_mean,
+            beam_width: 8,
+            horizon: 200,
+            max_rollouts: Some(64),
+        }
     }
 }
 
 /// Runs `algo` on `domain`.
-pub fn run_algorithm<D: MotionPrimitives>(algo: Algorithm, params: &AlgoParams, domain: &D, proposer: &dyn ProposerHandle, budget: &Budget) -> Result<SearchReport<D::State>, SearchError> {
+pub fn run_algorithm<D: MotionPrimitives>(
+    algo: Algorithm,
+    params: &AlgoParams,
+    domain: &D,
+    proposer: &dyn ProposerHandle,
+    budget: &Budget,
+) -> Result<SearchReport<D::State>, SearchError> {
     let p = params;
     match algo {
-        Algorithm::Pachs => Pachs::new(PachsConfig { threads: p.threads, k: p.k, w: p.w, seed: p.seed, include_mean: p.include_mean })?.plan(domain, proposer, budget),
-        Algorithm::Epase => Epase::new(EpaseConfig { threads: p.threads, w: p.w })?.plan(domain, budget),
-        Algorithm::SingleRollout => SingleRollout::new(SingleRolloutConfig { horizon: p.horizon })?.plan(domain, proposer, budget),
-        Algorithm::ParallelRollout => ParallelRollout::new(ParallelRolloutConfig { threads: p.threads, horizon: p.horizon, max_rollouts: p.max_rollouts, seed: p.seed })?.plan(domain, proposer, budget),
-        Algorithm::Beam => BeamSearch::new(BeamConfig { width: p.beam_width, k: p.k, horizon: p.horizon, threads: p.threads, seed: p.seed, include_mean: p.include_mean, g_weight: 0.0 })?.plan(domain, proposer, budget),
+        Algorithm::Pachs => Pachs::new(PachsConfig {
+            threads: p.threads,
+            k: p.k,
+            w: p.w,
+            seed: p.seed,
+            include_mean: p.include_mean,
+        })?
+        .plan(domain, proposer, budget),
+        Algorithm::Epase => Epase::new(EpaseConfig {
+            threads: p.threads,
+            w: p.w,
+        })?
+        .plan(domain, budget),
+        Algorithm::SingleRollout => SingleRollout::new(SingleRolloutConfig { horizon: p.horizon })?
+            .plan(domain, proposer, budget),
+        Algorithm::ParallelRollout => ParallelRollout::new(ParallelRolloutConfig {
+            threads: p.threads,
+            horizon: p.horizon,
+            max_rollouts: p.max_rollouts,
+            seed: p.seed,
+        })?
+        .plan(domain, proposer, budget),
+        Algorithm::Beam => BeamSearch::new(BeamConfig {
+            width: p.beam_width,
+            k: p.k,
+            horizon: p.horizon,
+            threads: p.threads,
+            seed: p.seed,
+            include_mean: p.include_mean,
+            g_weight: 0.0,
+        })?
+        .plan(domain, proposer, budget),
     }
 }
 
 /// The JSON object `pachs plan --json` prints for one search.
-pub fn report_json<D: crate::domain::Domain>(domain: &D, report: &SearchReport<D::State>) -> serde_json::Value {
+pub fn report_json<D: crate::domain::Domain>(
+    domain: &D,
+    report: &SearchReport<D::State>,
+) -> serde_json::Value {
     let plan = report.outcome.plan();
     let s = &report.stats;
     json!({
@@ -126,7 +179,10 @@ pub fn report_json<D: crate::domain::Domain>(domain: &D, report: &SearchReport<D
 }
 
 /// A short human summary of one search.
-pub fn report_summary<D: crate::domain::Domain>(domain: &D, report: &SearchReport<D::State>) -> String {
+pub fn report_summary<D: crate::domain::Domain>(
+    domain: &D,
+    report: &SearchReport<D::State>,
+) -> String {
     let plan = report.outcome.plan();
     let s = &report.stats;
     format!(

@@ -21,23 +21,72 @@ pub fn toy_svg(domain: &ToyDomain, traces: &[Trace<'_>], px: f64) -> String {
     let legend_h = 22.0 * traces.len() as f64 + 10.0;
     let y = |v: f64| h - v * px; // y up
     let mut s = String::new();
-    let _ = writeln!(s, r#"<svg xmlns="http://www.w3.org/2000/svg" width="{}" height="{}" viewBox="0 0 {} {}" font-family="sans-serif" font-size="13">"#, w, h + legend_h, w, h + legend_h);
-    let _ = writeln!(s, r##"<rect x="0" y="0" width="{w}" height="{h}" fill="#fbfbf8" stroke="#333" stroke-width="2"/>"##);
+    let _ = writeln!(
+        s,
+        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{}" height="{}" viewBox="0 0 {} {}" font-family="sans-serif" font-size="13">"#,
+        w,
+        h + legend_h,
+        w,
+        h + legend_h
+    );
+    let _ = writeln!(
+        s,
+        r##"<rect x="0" y="0" width="{w}" height="{h}" fill="#fbfbf8" stroke="#333" stroke-width="2"/>"##
+    );
     for d in &c.obstacles {
-        let _ = writeln!(s, r##"<circle cx="{:.2}" cy="{:.2}" r="{:.2}" fill="#8a8a8a"/>"##, d.x * px, y(d.y), d.r * px);
+        let _ = writeln!(
+            s,
+            r##"<circle cx="{:.2}" cy="{:.2}" r="{:.2}" fill="#8a8a8a"/>"##,
+            d.x * px,
+            y(d.y),
+            d.r * px
+        );
     }
-    let _ = writeln!(s, r##"<circle cx="{:.2}" cy="{:.2}" r="{:.2}" fill="#7bd389" fill-opacity="0.5" stroke="#2f8f46" stroke-width="2"/>"##, c.goal[0] * px, y(c.goal[1]), c.goal_radius * px);
+    let _ = writeln!(
+        s,
+        r##"<circle cx="{:.2}" cy="{:.2}" r="{:.2}" fill="#7bd389" fill-opacity="0.5" stroke="#2f8f46" stroke-width="2"/>"##,
+        c.goal[0] * px,
+        y(c.goal[1]),
+        c.goal_radius * px
+    );
     for t in traces {
-        let pts: Vec<String> = t.plan.states.iter().map(|st| format!("{:.2},{:.2}", st.x * px, y(st.y))).collect();
-        let _ = writeln!(s, r#"<polyline points="{}" fill="none" stroke="{}" stroke-width="3" stroke-linejoin="round" stroke-opacity="0.85"/>"#, pts.join(" "), t.color);
+        let pts: Vec<String> = t
+            .plan
+            .states
+            .iter()
+            .map(|st| format!("{:.2},{:.2}", st.x * px, y(st.y)))
+            .collect();
+        let _ = writeln!(
+            s,
+            r#"<polyline points="{}" fill="none" stroke="{}" stroke-width="3" stroke-linejoin="round" stroke-opacity="0.85"/>"#,
+            pts.join(" "),
+            t.color
+        );
         if let Some(last) = t.plan.states.last() {
-            let _ = writeln!(s, r#"<circle cx="{:.2}" cy="{:.2}" r="4" fill="{}"/>"#, last.x * px, y(last.y), t.color);
+            let _ = writeln!(
+                s,
+                r#"<circle cx="{:.2}" cy="{:.2}" r="4" fill="{}"/>"#,
+                last.x * px,
+                y(last.y),
+                t.color
+            );
         }
     }
-    let _ = writeln!(s, r##"<circle cx="{:.2}" cy="{:.2}" r="6" fill="#1f4e9c"/>"##, c.start[0] * px, y(c.start[1]));
+    let _ = writeln!(
+        s,
+        r##"<circle cx="{:.2}" cy="{:.2}" r="6" fill="#1f4e9c"/>"##,
+        c.start[0] * px,
+        y(c.start[1])
+    );
     for (i, t) in traces.iter().enumerate() {
         let ly = h + 20.0 + 22.0 * i as f64;
-        let _ = writeln!(s, r#"<line x1="10" y1="{:.1}" x2="40" y2="{:.1}" stroke="{}" stroke-width="3"/>"#, ly - 4.0, ly - 4.0, t.color);
+        let _ = writeln!(
+            s,
+            r#"<line x1="10" y1="{:.1}" x2="40" y2="{:.1}" stroke="{}" stroke-width="3"/>"#,
+            ly - 4.0,
+            ly - 4.0,
+            t.color
+        );
         let _ = writeln!(s, r#"<text x="48" y="{ly:.1}">{}</text>"#, escape(&t.label));
     }
     s.push_str("</svg>\n");
@@ -45,13 +94,19 @@ pub fn toy_svg(domain: &ToyDomain, traces: &[Trace<'_>], px: f64) -> String {
 }
 
 fn escape(t: &str) -> String {
-    t.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;")
+    t.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
 }
 
 /// Three orthographic views (top: x-y, front: y-z, side: x-z) of a Panda plan: the scene's
 /// obstacles, the arm's link chain at evenly spaced steps fading in over time, the TCP path and
 /// the goal.
-pub fn panda_svg(domain: &crate::domain::panda::PandaDomain, plan: &Plan<[f64; 7]>, title: &str) -> String {
+pub fn panda_svg(
+    domain: &crate::domain::panda::PandaDomain,
+    plan: &Plan<[f64; 7]>,
+    title: &str,
+) -> String {
     use crate::domain::panda::kinematics::forward;
     use crate::domain::panda::scene::Obstacle;
     use glam::DVec3;
@@ -73,21 +128,46 @@ pub fn panda_svg(domain: &crate::domain::panda::PandaDomain, plan: &Plan<[f64; 7
         })
         .collect();
     let n = plan.states.len();
-    let shown: Vec<usize> = if n <= 8 { (0..n).collect() } else { (0..8).map(|i| i * (n - 1) / 7).collect() };
+    let shown: Vec<usize> = if n <= 8 {
+        (0..n).collect()
+    } else {
+        (0..8).map(|i| i * (n - 1) / 7).collect()
+    };
     let mut s = String::new();
     let widths: Vec<f64> = views.iter().map(|v| (v.3[1] - v.3[0]) * px).collect();
-    let height = views.iter().map(|v| (v.3[3] - v.3[2]) * px).fold(0.0, f64::max);
+    let height = views
+        .iter()
+        .map(|v| (v.3[3] - v.3[2]) * px)
+        .fold(0.0, f64::max);
     let total_w: f64 = widths.iter().sum::<f64>() + 20.0 * (views.len() as f64 + 1.0);
-    let _ = writeln!(s, r#"<svg xmlns="http://www.w3.org/2000/svg" width="{:.0}" height="{:.0}" font-family="sans-serif" font-size="13">"#, total_w, height + 90.0);
+    let _ = writeln!(
+        s,
+        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{:.0}" height="{:.0}" font-family="sans-serif" font-size="13">"#,
+        total_w,
+        height + 90.0
+    );
     let _ = writeln!(s, r#"<text x="20" y="20">{}</text>"#, escape(title));
     let mut x0 = 20.0;
     let goal = domain.goal_position();
     for (vi, (name, a, b, r)) in views.iter().enumerate() {
         let h = (r[3] - r[2]) * px;
         let map = |p: DVec3| (x0 + (p[*a] - r[0]) * px, 35.0 + h - (p[*b] - r[2]) * px);
-        let _ = writeln!(s, r##"<rect x="{x0:.1}" y="35" width="{:.1}" height="{h:.1}" fill="#fbfbf8" stroke="#333"/>"##, widths[vi]);
-        let _ = writeln!(s, r#"<text x="{:.1}" y="{:.1}">{name}</text>"#, x0 + 4.0, 35.0 + h + 16.0);
-        let _ = writeln!(s, r#"<svg x="{x0:.1}" y="35" width="{:.1}" height="{h:.1}" overflow="hidden"><g transform="translate({:.1},-35)">"#, widths[vi], -x0);
+        let _ = writeln!(
+            s,
+            r##"<rect x="{x0:.1}" y="35" width="{:.1}" height="{h:.1}" fill="#fbfbf8" stroke="#333"/>"##,
+            widths[vi]
+        );
+        let _ = writeln!(
+            s,
+            r#"<text x="{:.1}" y="{:.1}">{name}</text>"#,
+            x0 + 4.0,
+            35.0 + h + 16.0
+        );
+        let _ = writeln!(
+            s,
+            r#"<svg x="{x0:.1}" y="35" width="{:.1}" height="{h:.1}" overflow="hidden"><g transform="translate({:.1},-35)">"#,
+            widths[vi], -x0
+        );
         for o in &domain.scene().obstacles {
             if o.name() == Some("table") && *a == 0 && *b == 1 {
                 continue; // the table would cover the whole top view
@@ -96,52 +176,108 @@ pub fn panda_svg(domain: &crate::domain::panda::PandaDomain, plan: &Plan<[f64; 7
             match o {
                 Obstacle::Sphere { radius, .. } => {
                     let (cx, cy) = map(pose.translation);
-                    let _ = writeln!(s, r##"<circle cx="{cx:.1}" cy="{cy:.1}" r="{:.1}" fill="#9a9a9a" fill-opacity="0.6"/>"##, radius * px);
+                    let _ = writeln!(
+                        s,
+                        r##"<circle cx="{cx:.1}" cy="{cy:.1}" r="{:.1}" fill="#9a9a9a" fill-opacity="0.6"/>"##,
+                        radius * px
+                    );
                 }
                 Obstacle::Cylinder { radius, height, .. } if *a == 0 && *b == 1 => {
                     let (cx, cy) = map(pose.translation);
                     let _ = (height,);
-                    let _ = writeln!(s, r##"<circle cx="{cx:.1}" cy="{cy:.1}" r="{:.1}" fill="#6d5a44" fill-opacity="0.8"/>"##, radius * px);
+                    let _ = writeln!(
+                        s,
+                        r##"<circle cx="{cx:.1}" cy="{cy:.1}" r="{:.1}" fill="#6d5a44" fill-opacity="0.8"/>"##,
+                        radius * px
+                    );
                 }
                 _ => {
                     // Project the 8 corners of the bounding box and draw their hull's box.
                     let half = match o {
                         Obstacle::Box { size, .. } => DVec3::from_array(*size) * 0.5,
-                        Obstacle::Cylinder { radius, height, .. } => DVec3::new(*radius, *radius, height / 2.0),
+                        Obstacle::Cylinder { radius, height, .. } => {
+                            DVec3::new(*radius, *radius, height / 2.0)
+                        }
                         Obstacle::Sphere { radius, .. } => DVec3::splat(*radius),
                     };
-                    let (mut lo, mut hi) = ((f64::INFINITY, f64::INFINITY), (f64::NEG_INFINITY, f64::NEG_INFINITY));
+                    let (mut lo, mut hi) = (
+                        (f64::INFINITY, f64::INFINITY),
+                        (f64::NEG_INFINITY, f64::NEG_INFINITY),
+                    );
                     for c in 0..8 {
-                        let corner = DVec3::new(if c & 1 == 0 { -half.x } else { half.x }, if c & 2 == 0 { -half.y } else { half.y }, if c & 4 == 0 { -half.z } else { half.z });
+                        let corner = DVec3::new(
+                            if c & 1 == 0 { -half.x } else { half.x },
+                            if c & 2 == 0 { -half.y } else { half.y },
+                            if c & 4 == 0 { -half.z } else { half.z },
+                        );
                         let (u, v) = map(pose.transform_point3(corner));
                         lo = (lo.0.min(u), lo.1.min(v));
                         hi = (hi.0.max(u), hi.1.max(v));
                     }
-                    let fill = if o.name() == Some("table") { "#d9cbb3" } else { "#8b6f4e" };
-                    let _ = writeln!(s, r#"<rect x="{:.1}" y="{:.1}" width="{:.1}" height="{:.1}" fill="{fill}" fill-opacity="0.55"/>"#, lo.0, lo.1, (hi.0 - lo.0).max(1.0), (hi.1 - lo.1).max(1.0));
+                    let fill = if o.name() == Some("table") {
+                        "#d9cbb3"
+                    } else {
+                        "#8b6f4e"
+                    };
+                    let _ = writeln!(
+                        s,
+                        r#"<rect x="{:.1}" y="{:.1}" width="{:.1}" height="{:.1}" fill="{fill}" fill-opacity="0.55"/>"#,
+                        lo.0,
+                        lo.1,
+                        (hi.0 - lo.0).max(1.0),
+                        (hi.1 - lo.1).max(1.0)
+                    );
                 }
             }
         }
         for (k, &i) in shown.iter().enumerate() {
             let op = 0.2 + 0.8 * (k as f64 + 1.0) / shown.len() as f64;
-            let pts: Vec<String> = chains[i].iter().map(|p| map(*p)).map(|(u, v)| format!("{u:.1},{v:.1}")).collect();
-            let _ = writeln!(s, r##"<polyline points="{}" fill="none" stroke="#1f4e9c" stroke-width="4" stroke-linejoin="round" stroke-opacity="{op:.2}"/>"##, pts.join(" "));
+            let pts: Vec<String> = chains[i]
+                .iter()
+                .map(|p| map(*p))
+                .map(|(u, v)| format!("{u:.1},{v:.1}"))
+                .collect();
+            let _ = writeln!(
+                s,
+                r##"<polyline points="{}" fill="none" stroke="#1f4e9c" stroke-width="4" stroke-linejoin="round" stroke-opacity="{op:.2}"/>"##,
+                pts.join(" ")
+            );
         }
-        let tcp: Vec<String> = chains.iter().map(|c| map(*c.last().expect("chain"))).map(|(u, v)| format!("{u:.1},{v:.1}")).collect();
-        let _ = writeln!(s, r##"<polyline points="{}" fill="none" stroke="#d1495b" stroke-width="2"/>"##, tcp.join(" "));
+        let tcp: Vec<String> = chains
+            .iter()
+            .map(|c| map(*c.last().expect("chain")))
+            .map(|(u, v)| format!("{u:.1},{v:.1}"))
+            .collect();
+        let _ = writeln!(
+            s,
+            r##"<polyline points="{}" fill="none" stroke="#d1495b" stroke-width="2"/>"##,
+            tcp.join(" ")
+        );
         let (gx, gy) = map(goal);
-        let _ = writeln!(s, r##"<circle cx="{gx:.1}" cy="{gy:.1}" r="{:.1}" fill="#7bd389" fill-opacity="0.6" stroke="#2f8f46"/>"##, domain.config().goal_tolerance * px);
+        let _ = writeln!(
+            s,
+            r##"<circle cx="{gx:.1}" cy="{gy:.1}" r="{:.1}" fill="#7bd389" fill-opacity="0.6" stroke="#2f8f46"/>"##,
+            domain.config().goal_tolerance * px
+        );
         s.push_str("</g></svg>\n");
         x0 += widths[vi] + 20.0;
     }
-    let _ = writeln!(s, r##"<text x="20" y="{:.0}">arm (blue, darker = later), TCP path (red), goal tolerance (green), shelf (brown), table (tan)</text>"##, height + 80.0);
+    let _ = writeln!(
+        s,
+        r##"<text x="20" y="{:.0}">arm (blue, darker = later), TCP path (red), goal tolerance (green), shelf (brown), table (tan)</text>"##,
+        height + 80.0
+    );
     s.push_str("</svg>\n");
     s
 }
 
 /// A PushT plan from above: the workspace, obstacles, the goal T outlined, the block's poses
 /// fading in over time, and the pusher's path.
-pub fn pusht_svg(domain: &crate::domain::pusht::PushTDomain, plan: &Plan<crate::domain::pusht::PushTState>, title: &str) -> String {
+pub fn pusht_svg(
+    domain: &crate::domain::pusht::PushTDomain,
+    plan: &Plan<crate::domain::pusht::PushTState>,
+    title: &str,
+) -> String {
     use crate::domain::pusht::geometry::t_polygons;
     use crate::domain::pusht::physics::Obstacle2;
     let c = domain.config();
@@ -149,49 +285,113 @@ pub fn pusht_svg(domain: &crate::domain::pusht::PushTDomain, plan: &Plan<crate::
     let px = 1100.0;
     let (w, h) = ((ws[2] - ws[0]) * px, (ws[3] - ws[1]) * px);
     let map = |p: [f64; 2]| ((p[0] - ws[0]) * px, 30.0 + h - (p[1] - ws[1]) * px);
-    let poly = |pts: &[[f64; 2]]| pts.iter().map(|p| map(*p)).map(|(x, y)| format!("{x:.1},{y:.1}")).collect::<Vec<_>>().join(" ");
+    let poly = |pts: &[[f64; 2]]| {
+        pts.iter()
+            .map(|p| map(*p))
+            .map(|(x, y)| format!("{x:.1},{y:.1}"))
+            .collect::<Vec<_>>()
+            .join(" ")
+    };
     let mut s = String::new();
-    let _ = writeln!(s, r#"<svg xmlns="http://www.w3.org/2000/svg" width="{:.0}" height="{:.0}" font-family="sans-serif" font-size="13">"#, w + 20.0, h + 70.0);
-    let _ = writeln!(s, r#"<text x="10" y="20" font-size="12">{}</text>"#, escape(title));
-    let _ = writeln!(s, r##"<rect x="0" y="30" width="{w:.1}" height="{h:.1}" fill="#fbfbf8" stroke="#333" stroke-width="2"/>"##);
+    let _ = writeln!(
+        s,
+        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{:.0}" height="{:.0}" font-family="sans-serif" font-size="13">"#,
+        w + 20.0,
+        h + 70.0
+    );
+    let _ = writeln!(
+        s,
+        r#"<text x="10" y="20" font-size="12">{}</text>"#,
+        escape(title)
+    );
+    let _ = writeln!(
+        s,
+        r##"<rect x="0" y="30" width="{w:.1}" height="{h:.1}" fill="#fbfbf8" stroke="#333" stroke-width="2"/>"##
+    );
     for o in &c.obstacles {
         match *o {
             Obstacle2::Disc { center, radius } => {
                 let (x, y) = map(center);
-                let _ = writeln!(s, r##"<circle cx="{x:.1}" cy="{y:.1}" r="{:.1}" fill="#8a8a8a"/>"##, radius * px);
+                let _ = writeln!(
+                    s,
+                    r##"<circle cx="{x:.1}" cy="{y:.1}" r="{:.1}" fill="#8a8a8a"/>"##,
+                    radius * px
+                );
             }
             Obstacle2::Box { center, half, yaw } => {
                 let p = crate::domain::pusht::geometry::Pose2::new(center[0], center[1], yaw);
-                let corners = [[-half[0], -half[1]], [half[0], -half[1]], [half[0], half[1]], [-half[0], half[1]]].map(|q| p.apply(q));
-                let _ = writeln!(s, r##"<polygon points="{}" fill="#8a8a8a"/>"##, poly(&corners));
+                let corners = [
+                    [-half[0], -half[1]],
+                    [half[0], -half[1]],
+                    [half[0], half[1]],
+                    [-half[0], half[1]],
+                ]
+                .map(|q| p.apply(q));
+                let _ = writeln!(
+                    s,
+                    r##"<polygon points="{}" fill="#8a8a8a"/>"##,
+                    poly(&corners)
+                );
             }
         }
     }
     let n = plan.states.len();
-    let shown: Vec<usize> = if n <= 12 { (0..n).collect() } else { (0..12).map(|i| i * (n - 1) / 11).collect() };
+    let shown: Vec<usize> = if n <= 12 {
+        (0..n).collect()
+    } else {
+        (0..12).map(|i| i * (n - 1) / 11).collect()
+    };
     for (k, &i) in shown.iter().enumerate() {
         let last = k + 1 == shown.len();
         let op = 0.15 + 0.6 * (k as f64 + 1.0) / shown.len() as f64;
         for r in t_polygons(&plan.states[i].block) {
             if k == 0 {
-                let _ = writeln!(s, r##"<polygon points="{}" fill="#9aa9c4" fill-opacity="0.5" stroke="#1f4e9c" stroke-width="1"/>"##, poly(&r));
+                let _ = writeln!(
+                    s,
+                    r##"<polygon points="{}" fill="#9aa9c4" fill-opacity="0.5" stroke="#1f4e9c" stroke-width="1"/>"##,
+                    poly(&r)
+                );
             } else if last {
-                let _ = writeln!(s, r##"<polygon points="{}" fill="#1f4e9c" fill-opacity="0.8" stroke="#1f4e9c" stroke-width="1"/>"##, poly(&r));
+                let _ = writeln!(
+                    s,
+                    r##"<polygon points="{}" fill="#1f4e9c" fill-opacity="0.8" stroke="#1f4e9c" stroke-width="1"/>"##,
+                    poly(&r)
+                );
             } else {
-                let _ = writeln!(s, r##"<polygon points="{}" fill="none" stroke="#1f4e9c" stroke-opacity="{op:.2}" stroke-width="1.5"/>"##, poly(&r));
+                let _ = writeln!(
+                    s,
+                    r##"<polygon points="{}" fill="none" stroke="#1f4e9c" stroke-opacity="{op:.2}" stroke-width="1.5"/>"##,
+                    poly(&r)
+                );
             }
         }
     }
     for r in t_polygons(&c.goal) {
-        let _ = writeln!(s, r##"<polygon points="{}" fill="none" stroke="#2f8f46" stroke-width="3" stroke-dasharray="6 3"/>"##, poly(&r));
+        let _ = writeln!(
+            s,
+            r##"<polygon points="{}" fill="none" stroke="#2f8f46" stroke-width="3" stroke-dasharray="6 3"/>"##,
+            poly(&r)
+        );
     }
     let path: Vec<[f64; 2]> = plan.states.iter().map(|st| st.pusher).collect();
-    let _ = writeln!(s, r##"<polyline points="{}" fill="none" stroke="#d1495b" stroke-width="2"/>"##, poly(&path));
+    let _ = writeln!(
+        s,
+        r##"<polyline points="{}" fill="none" stroke="#d1495b" stroke-width="2"/>"##,
+        poly(&path)
+    );
     if let Some(first) = path.first() {
         let (x, y) = map(*first);
-        let _ = writeln!(s, r##"<circle cx="{x:.1}" cy="{y:.1}" r="{:.1}" fill="#d1495b"/>"##, c.physics.pusher_radius * px);
+        let _ = writeln!(
+            s,
+            r##"<circle cx="{x:.1}" cy="{y:.1}" r="{:.1}" fill="#d1495b"/>"##,
+            c.physics.pusher_radius * px
+        );
     }
-    let _ = writeln!(s, r##"<text x="10" y="{:.0}" font-size="11">block: start (pale), outlines over time, end (solid); goal (green, dashed); pusher path (red, dot = start); obstacles (grey)</text>"##, h + 55.0);
+    let _ = writeln!(
+        s,
+        r##"<text x="10" y="{:.0}" font-size="11">block: start (pale), outlines over time, end (solid); goal (green, dashed); pusher path (red, dot = start); obstacles (grey)</text>"##,
+        h + 55.0
+    );
     s.push_str("</svg>\n");
     s
 }

@@ -32,7 +32,13 @@ pub struct ThreadsBenchConfig {
 
 impl Default for ThreadsBenchConfig {
     fn default() -> Self {
-        ThreadsBenchConfig { threads: vec![1, 2, 4], work_ms: 1.0, edges: 400, repeats: 3, instances: 20 }
+        ThreadsBenchConfig {
+            threads: vec![1, 2, 4],
+            work_ms: 1.0,
+            edges: 400,
+            repeats: 3,
+            instances: 20,
+        }
     }
 }
 
@@ -104,62 +110,127 @@ pub fn run(cfg: &ThreadsBenchConfig, mut progress: impl FnMut(&str)) -> ThreadsB
     for &t in &cfg.threads {
         let (mut best, mut best_lock) = (0.0f64, 0.0);
         for r in 0..cfg.repeats.max(1) {
-            let params = AlgoParams { threads: t, seed: r as u64, ..AlgoParams::default() };
-            let rep = run_algorithm(Algorithm::Pachs, &params, &domain, &proposer, &Budget::edges(cfg.edges)).expect("bench search runs");
+            let params = AlgoParams {
+                threads: t,
+                seed: r as u64,
+                ..AlgoParams::default()
+            };
+            let rep = run_algorithm(
+                Algorithm::Pachs,
+                &params,
+                &domain,
+                &proposer,
+                &Budget::edges(cfg.edges),
+            )
+            .expect("bench search runs");
             let eps = rep.stats.edges_per_second();
             if eps > best {
                 best = eps;
                 best_lock = rep.stats.lock_wait_s / (rep.stats.wall_time_s * t as f64).max(1e-12);
             }
-            progress(&format!("pachs, {t} threads, run {}: {:.0} edges/s", r + 1, eps));
+            progress(&format!(
+                "pachs, {t} threads, run {}: {:.0} edges/s",
+                r + 1,
+                eps
+            ));
         }
-        points.push(ThreadPoint { threads: t, edges_per_s: best, parallel_efficiency: 0.0, lock_wait_fraction: best_lock });
+        points.push(ThreadPoint {
+            threads: t,
+            edges_per_s: best,
+            parallel_efficiency: 0.0,
+            lock_wait_fraction: best_lock,
+        });
     }
-    if let Some(one) = points.iter().find(|p| p.threads == 1).map(|p| p.edges_per_s) {
+    if let Some(one) = points
+        .iter()
+        .find(|p| p.threads == 1)
+        .map(|p| p.edges_per_s)
+    {
         for p in &mut points {
             p.parallel_efficiency = p.edges_per_s / (p.threads as f64 * one);
         }
     }
 
     let mut comparison = Vec::new();
-    for (group, make) in [("cluttered", ToyConfig::cluttered as fn(u64, usize) -> ToyConfig), ("traps", |s, _| ToyConfig::trap(s))] {
-    let instances: Vec<ToyDomain> = (0..cfg.instances).map(|s| ToyDomain::new(make(s, 14)).expect("generated instances are valid")).collect();
-    let mut variants: Vec<(String, Algorithm, bool)> = Algorithm::ALL.iter().map(|a| (a.name().to_string(), *a, false)).collect();
-    variants.insert(1, ("pachs-field-critic".into(), Algorithm::Pachs, true));
-    for (label, algo, field) in variants {
-        let (mut solved, mut edges, mut exps, mut cost) = (0usize, 0u64, 0u64, 0.0);
-        for d in &instances {
-            let p = Locked::new(if field { ToyProposer::with_distance_field(d, 0.1) } else { ToyProposer::for_domain(d) });
-            let params = AlgoParams { threads: 1, ..AlgoParams::default() };
-            let rep = run_algorithm(algo, &params, d, &p, &Budget::edges(50_000)).expect("comparison search runs");
-            edges += rep.stats.edges_evaluated;
-            exps += rep.stats.expansions;
-            if rep.outcome.is_solved() {
-                solved += 1;
-                cost += rep.outcome.plan().cost();
+    for (group, make) in [
+        (
+            "cluttered",
+            ToyConfig::cluttered as fn(u64, usize) -> ToyConfig,
+        ),
+        ("traps", |s, _| ToyConfig::trap(s)),
+    ] {
+        let instances: Vec<ToyDomain> = (0..cfg.instances)
+            .map(|s| ToyDomain::new(make(s, 14)).expect("generated instances are valid"))
+            .collect();
+        let mut variants: Vec<(String, Algorithm, bool)> = Algorithm::ALL
+            .iter()
+            .map(|a| (a.name().to_string(), *a, false))
+            .collect();
+        variants.insert(1, ("pachs-field-critic".into(), Algorithm::Pachs, true));
+        for (label, algo, field) in variants {
+            let (mut solved, mut edges, mut exps, mut cost) = (0usize, 0u64, 0u64, 0.0);
+            for d in &instances {
+                let p = Locked::new(if field {
+                    ToyProposer::with_distance_field(d, 0.1)
+                } else {
+                    ToyProposer::for_domain(d)
+                });
+                let params = AlgoParams {
+                    threads: 1,
+                    ..AlgoParams::default()
+                };
+                let rep = run_algorithm(algo, &params, d, &p, &Budget::edges(50_000))
+                    .expect("comparison search runs");
+                edges += rep.stats.edges_evaluated;
+                exps += rep.stats.expansions;
+                if rep.outcome.is_solved() {
+                    solved += 1;
+                    cost += rep.outcome.plan().cost();
+                }
             }
+            let n = instances.len().max(1) as f64;
+            comparison.push(AlgoSummary {
+                instance_set: group.to_string(),
+                algorithm: label.clone(),
+                solved,
+                instances: instances.len(),
+                edges_per_expansion: if exps > 0 {
+                    edges as f64 / exps as f64
+                } else {
+                    0.0
+                },
+                mean_edges_evaluated: edges as f64 / n,
+                mean_expansions: exps as f64 / n,
+                mean_cost_solved: if solved > 0 {
+                    cost / solved as f64
+                } else {
+                    f64::NAN
+                },
+            });
+            progress(&format!(
+                "{label} on {} {group} instances: {solved} solved",
+                instances.len()
+            ));
         }
-        let n = instances.len().max(1) as f64;
-        comparison.push(AlgoSummary {
-            instance_set: group.to_string(),
-            algorithm: label.clone(),
-            solved,
-            instances: instances.len(),
-            edges_per_expansion: if exps > 0 { edges as f64 / exps as f64 } else { 0.0 },
-            mean_edges_evaluated: edges as f64 / n,
-            mean_expansions: exps as f64 / n,
-            mean_cost_solved: if solved > 0 { cost / solved as f64 } else { f64::NAN },
-        });
-        progress(&format!("{label} on {} {group} instances: {solved} solved", instances.len()));
-    }
     }
     let epe = |name: &str| {
-        let (e, x) = comparison.iter().filter(|c| c.algorithm == name).fold((0.0, 0.0), |(e, x), c| (e + c.mean_edges_evaluated, x + c.mean_expansions));
-        if x > 0.0 { e / x } else { f64::NAN }
+        let (e, x) = comparison
+            .iter()
+            .filter(|c| c.algorithm == name)
+            .fold((0.0, 0.0), |(e, x), c| {
+                (e + c.mean_edges_evaluated, x + c.mean_expansions)
+            });
+        if x > 0.0 {
+            e / x
+        } else {
+            f64::NAN
+        }
     };
     ThreadsBenchReport {
         config: cfg.clone(),
-        available_cores: std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1),
+        available_cores: std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1),
         work_iterations: work.iterations,
         pachs: points,
         epase_over_pachs_edges_per_expansion: epe("epase") / epe("pachs"),

@@ -28,7 +28,9 @@ impl std::str::FromStr for BackendChoice {
             "auto" => Ok(BackendChoice::Auto),
             "wgpu" => Ok(BackendChoice::Wgpu),
             "cpu" | "flex" => Ok(BackendChoice::Cpu),
-            other => Err(PolicyError::Backend(format!("unknown backend `{other}` (auto, wgpu, cpu)"))),
+            other => Err(PolicyError::Backend(format!(
+                "unknown backend `{other}` (auto, wgpu, cpu)"
+            ))),
         }
     }
 }
@@ -61,27 +63,46 @@ fn try_wgpu() -> Result<Device, PolicyError> {
         let _ = super::sac::to_vec(t * 2.0);
         device
     });
-    r.map_err(|p| PolicyError::Backend(format!("no usable wgpu adapter: {}", crate::search::panic_message_pub(p.as_ref()))))
+    r.map_err(|p| {
+        PolicyError::Backend(format!(
+            "no usable wgpu adapter: {}",
+            crate::search::panic_message_pub(p.as_ref())
+        ))
+    })
 }
 
 #[cfg(not(feature = "wgpu"))]
 fn try_wgpu() -> Result<Device, PolicyError> {
-    Err(PolicyError::Backend("this build has no wgpu backend (build with `--features wgpu`)".into()))
+    Err(PolicyError::Backend(
+        "this build has no wgpu backend (build with `--features wgpu`)".into(),
+    ))
 }
 
 /// Resolves `choice` to a device. `Auto` logs its decision to stderr.
 pub fn select(choice: BackendChoice) -> Result<SelectedDevice, PolicyError> {
     match choice {
-        BackendChoice::Cpu => Ok(SelectedDevice { device: Device::flex(), name: "cpu (flex)" }),
-        BackendChoice::Wgpu => Ok(SelectedDevice { device: try_wgpu()?, name: "wgpu" }),
+        BackendChoice::Cpu => Ok(SelectedDevice {
+            device: Device::flex(),
+            name: "cpu (flex)",
+        }),
+        BackendChoice::Wgpu => Ok(SelectedDevice {
+            device: try_wgpu()?,
+            name: "wgpu",
+        }),
         BackendChoice::Auto => match try_wgpu() {
             Ok(device) => {
                 eprintln!("pachs: backend auto -> wgpu");
-                Ok(SelectedDevice { device, name: "wgpu" })
+                Ok(SelectedDevice {
+                    device,
+                    name: "wgpu",
+                })
             }
             Err(e) => {
                 eprintln!("pachs: backend auto -> cpu (flex) ({e})");
-                Ok(SelectedDevice { device: Device::flex(), name: "cpu (flex)" })
+                Ok(SelectedDevice {
+                    device: Device::flex(),
+                    name: "cpu (flex)",
+                })
             }
         },
     }

@@ -12,10 +12,10 @@
 //! Sampling is seeded per observation ([`ProposeRequest::seeds`]), so the proposals for a state
 //! do not depend on which thread asked or how requests were batched.
 
-pub mod sac;
-pub mod weights;
 pub mod backend;
 pub mod network;
+pub mod sac;
+pub mod weights;
 
 use std::sync::Mutex;
 
@@ -76,7 +76,12 @@ impl Proposals {
     }
 
     /// Checks that the buffers match the declared shape.
-    pub fn check_shape(&self, batch: usize, k: usize, action_dim: usize) -> Result<(), PolicyError> {
+    pub fn check_shape(
+        &self,
+        batch: usize,
+        k: usize,
+        action_dim: usize,
+    ) -> Result<(), PolicyError> {
         if self.batch != batch || self.k != k || self.action_dim != action_dim {
             return Err(PolicyError::Shape(format!(
                 "asked for batch {batch} x k {k} x action {action_dim}, got {} x {} x {}",
@@ -173,7 +178,12 @@ impl<P: Proposer> Locked<P> {
         let name = proposer.name().to_string();
         let obs_dim = proposer.observation_dim();
         let act_dim = proposer.action_dim();
-        Locked { inner: Mutex::new(proposer), name, obs_dim, act_dim }
+        Locked {
+            inner: Mutex::new(proposer),
+            name,
+            obs_dim,
+            act_dim,
+        }
     }
 
     /// Unwraps the proposer.
@@ -224,7 +234,11 @@ impl<P: Proposer> ProposerHandle for Locked<P> {
         }
         let q = self.with(|p| p.q_values(observations, batch, actions, n))?;
         if q.len() != batch * n {
-            return Err(PolicyError::Shape(format!("q_values returned {} values, expected {}", q.len(), batch * n)));
+            return Err(PolicyError::Shape(format!(
+                "q_values returned {} values, expected {}",
+                q.len(),
+                batch * n
+            )));
         }
         Ok(q)
     }

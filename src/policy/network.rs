@@ -3,7 +3,7 @@
 use super::backend::{select, BackendChoice, SelectedDevice};
 use super::sac::{SacConfig, SacModel};
 use super::weights::{self, Layout, ModelCard, QSign, WeightsError};
-use super::{PolicyError, ProposeRequest, Proposals, Proposer};
+use super::{PolicyError, Proposals, ProposeRequest, Proposer};
 use std::path::Path;
 
 /// Batch sizes observations are padded up to on backends that compile a kernel per shape
@@ -25,13 +25,21 @@ pub struct NetworkProposer {
 
 impl std::fmt::Debug for NetworkProposer {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("NetworkProposer").field("name", &self.name).field("cfg", &self.cfg).finish()
+        f.debug_struct("NetworkProposer")
+            .field("name", &self.name)
+            .field("cfg", &self.cfg)
+            .finish()
     }
 }
 
 impl NetworkProposer {
     /// Wraps a model. Without a card the critic is taken as trained on negated costs (scale 1).
-    pub fn new(model: SacModel, cfg: SacConfig, card: Option<&ModelCard>, device: SelectedDevice) -> Self {
+    pub fn new(
+        model: SacModel,
+        cfg: SacConfig,
+        card: Option<&ModelCard>,
+        device: SelectedDevice,
+    ) -> Self {
         let pad = device.name == "wgpu";
         NetworkProposer {
             model,
@@ -46,9 +54,17 @@ impl NetworkProposer {
     }
 
     /// Loads `weights` (and the card beside it, if there is one) on the chosen backend.
-    pub fn load(weights_path: &Path, layout: Layout, backend: BackendChoice) -> Result<Self, WeightsError> {
+    pub fn load(
+        weights_path: &Path,
+        layout: Layout,
+        backend: BackendChoice,
+    ) -> Result<Self, WeightsError> {
         let card_path = ModelCard::path_for(weights_path);
-        let card = if card_path.exists() { Some(ModelCard::load(&card_path)?) } else { None };
+        let card = if card_path.exists() {
+            Some(ModelCard::load(&card_path)?)
+        } else {
+            None
+        };
         let device = select(backend).map_err(|e| WeightsError::Card(format!("backend: {e}")))?;
         let (model, cfg) = weights::load(weights_path, layout, card.as_ref(), &device.device)?;
         Ok(NetworkProposer::new(model, cfg, card.as_ref(), device))
@@ -70,7 +86,14 @@ impl NetworkProposer {
     fn normalise(&self, obs: &[f32]) -> Vec<f32> {
         match &self.obs_norm {
             None => obs.to_vec(),
-            Some(n) => obs.chunks(self.cfg.obs_dim).flat_map(|o| o.iter().zip(n.mean.iter().zip(&n.std)).map(|(v, (m, s))| (v - m) / s)).collect(),
+            Some(n) => obs
+                .chunks(self.cfg.obs_dim)
+                .flat_map(|o| {
+                    o.iter()
+                        .zip(n.mean.iter().zip(&n.std))
+                        .map(|(v, (m, s))| (v - m) / s)
+                })
+                .collect(),
         }
     }
 
@@ -85,7 +108,11 @@ impl NetworkProposer {
         if !self.pad {
             return batch;
         }
-        BUCKETS.iter().copied().find(|b| *b >= batch).unwrap_or(batch)
+        BUCKETS
+            .iter()
+            .copied()
+            .find(|b| *b >= batch)
+            .unwrap_or(batch)
     }
 }
 
@@ -108,15 +135,38 @@ impl Proposer for NetworkProposer {
         obs.resize(b * self.cfg.obs_dim, 0.0);
         let mut seeds = req.seeds.to_vec();
         seeds.resize(b, 0);
-        let padded = ProposeRequest { observations: &obs, batch: b, k: req.k, include_mean: req.include_mean, seeds: &seeds };
+        let padded = ProposeRequest {
+            observations: &obs,
+            batch: b,
+            k: req.k,
+            include_mean: req.include_mean,
+            seeds: &seeds,
+        };
         let out = self.model.propose(&self.cfg, &self.device.device, &padded);
         let n = req.batch * req.k;
         let actions = out.actions[..n * self.cfg.act_dim].to_vec();
         let q = out.q_min[..n].iter().map(|q| self.cost(*q)).collect();
-        Ok(Proposals { batch: req.batch, k: req.k, action_dim: self.cfg.act_dim, actions, q })
+        Ok(Proposals {
+            batch: req.batch,
+            k: req.k,
+            action_dim: self.cfg.act_dim,
+            actions,
+            q,
+        })
     }
-    fn q_values(&mut self, observations: &[f32], batch: usize, actions: &[f32], n: usize) -> Result<Vec<f32>, PolicyError> {
+    fn q_values(
+        &mut self,
+        observations: &[f32],
+        batch: usize,
+        actions: &[f32],
+        n: usize,
+    ) -> Result<Vec<f32>, PolicyError> {
         let obs = self.normalise(observations);
-        Ok(self.model.q_min(&self.cfg, &self.device.device, &obs, batch, actions, n).into_iter().map(|q| self.cost(q)).collect())
+        Ok(self
+            .model
+            .q_min(&self.cfg, &self.device.device, &obs, batch, actions, n)
+            .into_iter()
+            .map(|q| self.cost(q))
+            .collect())
     }
 }

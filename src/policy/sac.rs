@@ -46,7 +46,15 @@ pub struct SacConfig {
 
 impl Default for SacConfig {
     fn default() -> Self {
-        SacConfig { obs_dim: 0, act_dim: 0, actor_hidden: vec![256, 256, 256], critic_hidden: vec![256, 256, 256], critic_layer_norm: false, log_std_min: -5.0, log_std_max: 2.0 }
+        SacConfig {
+            obs_dim: 0,
+            act_dim: 0,
+            actor_hidden: vec![256, 256, 256],
+            critic_hidden: vec![256, 256, 256],
+            critic_layer_norm: false,
+            log_std_min: -5.0,
+            log_std_max: 2.0,
+        }
     }
 }
 
@@ -110,7 +118,12 @@ impl Actor {
     }
 
     /// `(mean, log_std)` of the pre-tanh Gaussian, each `[B, act]`.
-    pub fn forward(&self, obs: Tensor<2>, log_std_min: f32, log_std_max: f32) -> (Tensor<2>, Tensor<2>) {
+    pub fn forward(
+        &self,
+        obs: Tensor<2>,
+        log_std_min: f32,
+        log_std_max: f32,
+    ) -> (Tensor<2>, Tensor<2>) {
         let mut x = obs;
         for l in &self.hidden {
             x = relu(l.forward(x));
@@ -131,8 +144,19 @@ impl Actor {
 impl QNet {
     fn init(cfg: &SacConfig, device: &Device) -> Self {
         let (hidden, d) = mlp(cfg.obs_dim + cfg.act_dim, &cfg.critic_hidden, device);
-        let norms = if cfg.critic_layer_norm { cfg.critic_hidden.iter().map(|h| LayerNormConfig::new(*h).init(device)).collect() } else { Vec::new() };
-        QNet { hidden, norms, out: LinearConfig::new(d, 1).init(device) }
+        let norms = if cfg.critic_layer_norm {
+            cfg.critic_hidden
+                .iter()
+                .map(|h| LayerNormConfig::new(*h).init(device))
+                .collect()
+        } else {
+            Vec::new()
+        };
+        QNet {
+            hidden,
+            norms,
+            out: LinearConfig::new(d, 1).init(device),
+        }
     }
 
     /// `Q(obs, act)` for `x = concat(obs, act)` `[N, obs + act]`, as `[N, 1]`.
@@ -161,17 +185,34 @@ pub struct BatchOutput {
 impl SacModel {
     /// A randomly initialised model (Burn's default initialisers) on `device`.
     pub fn init(cfg: &SacConfig, device: &Device) -> Self {
-        SacModel { actor: Actor::init(cfg, device), qf1: QNet::init(cfg, device), qf2: QNet::init(cfg, device) }
+        SacModel {
+            actor: Actor::init(cfg, device),
+            qf1: QNet::init(cfg, device),
+            qf2: QNet::init(cfg, device),
+        }
     }
 
     /// `K` actions per observation and `min(Q1, Q2)` for each, in one batched forward.
     /// `req.observations` is `[B][obs_dim]` row-major; `req.seeds` one per observation; with
     /// `req.include_mean` the first action of each observation is the mean action.
-    pub fn propose(&self, cfg: &SacConfig, device: &Device, req: &crate::policy::ProposeRequest<'_>) -> BatchOutput {
-        let (obs, batch, k, include_mean, seeds) = (req.observations, req.batch, req.k, req.include_mean, req.seeds);
+    pub fn propose(
+        &self,
+        cfg: &SacConfig,
+        device: &Device,
+        req: &crate::policy::ProposeRequest<'_>,
+    ) -> BatchOutput {
+        let (obs, batch, k, include_mean, seeds) = (
+            req.observations,
+            req.batch,
+            req.k,
+            req.include_mean,
+            req.seeds,
+        );
         let (od, ad) = (cfg.obs_dim, cfg.act_dim);
         let obs_t = Tensor::<2>::from_data(TensorData::new(obs.to_vec(), [batch, od]), device);
-        let (mean, log_std) = self.actor.forward(obs_t.clone(), cfg.log_std_min, cfg.log_std_max);
+        let (mean, log_std) = self
+            .actor
+            .forward(obs_t.clone(), cfg.log_std_min, cfg.log_std_max);
         // Row i * k + j of the expanded batch is sample j of observation i.
         let idx: Vec<i64> = (0..batch * k).map(|r| (r / k) as i64).collect();
         let idx = Tensor::<1, Int>::from_data(TensorData::new(idx, [batch * k]), device);
@@ -192,27 +233,52 @@ impl SacModel {
         let actions = self.actor.squash(mean_k + std_k * eps);
         let x = Tensor::cat(vec![obs_t.select(0, idx), actions.clone()], 1);
         let q = self.qf1.forward(x.clone()).min_pair(self.qf2.forward(x));
-        BatchOutput { actions: to_vec(actions), q_min: to_vec(q) }
+        BatchOutput {
+            actions: to_vec(actions),
+            q_min: to_vec(q),
+        }
     }
 
     /// `min(Q1, Q2)` (trainer's sign) for given actions: `obs` `[B][obs]`, `actions` `[B][n][act]`.
-    pub fn q_min(&self, cfg: &SacConfig, device: &Device, obs: &[f32], batch: usize, actions: &[f32], n: usize) -> Vec<f32> {
-        let obs_t = Tensor::<2>::from_data(TensorData::new(obs.to_vec(), [batch, cfg.obs_dim]), device);
+    pub fn q_min(
+        &self,
+        cfg: &SacConfig,
+        device: &Device,
+        obs: &[f32],
+        batch: usize,
+        actions: &[f32],
+        n: usize,
+    ) -> Vec<f32> {
+        let obs_t =
+            Tensor::<2>::from_data(TensorData::new(obs.to_vec(), [batch, cfg.obs_dim]), device);
         let idx: Vec<i64> = (0..batch * n).map(|r| (r / n) as i64).collect();
         let idx = Tensor::<1, Int>::from_data(TensorData::new(idx, [batch * n]), device);
-        let act = Tensor::<2>::from_data(TensorData::new(actions.to_vec(), [batch * n, cfg.act_dim]), device);
+        let act = Tensor::<2>::from_data(
+            TensorData::new(actions.to_vec(), [batch * n, cfg.act_dim]),
+            device,
+        );
         let x = Tensor::cat(vec![obs_t.select(0, idx), act], 1);
         to_vec(self.qf1.forward(x.clone()).min_pair(self.qf2.forward(x)))
     }
 
     /// The actor's mean action and log-std, and `Q1`, `Q2` of `action` (or of the mean action),
     /// for one observation: what `pachs inspect` prints.
-    pub fn inspect(&self, cfg: &SacConfig, device: &Device, obs: &[f32], action: Option<&[f32]>) -> Inspection {
+    pub fn inspect(
+        &self,
+        cfg: &SacConfig,
+        device: &Device,
+        obs: &[f32],
+        action: Option<&[f32]>,
+    ) -> Inspection {
         let obs_t = Tensor::<2>::from_data(TensorData::new(obs.to_vec(), [1, cfg.obs_dim]), device);
-        let (mean, log_std) = self.actor.forward(obs_t.clone(), cfg.log_std_min, cfg.log_std_max);
+        let (mean, log_std) = self
+            .actor
+            .forward(obs_t.clone(), cfg.log_std_min, cfg.log_std_max);
         let mean_action = self.actor.squash(mean.clone());
         let act = match action {
-            Some(a) => Tensor::<2>::from_data(TensorData::new(a.to_vec(), [1, cfg.act_dim]), device),
+            Some(a) => {
+                Tensor::<2>::from_data(TensorData::new(a.to_vec(), [1, cfg.act_dim]), device)
+            }
             None => mean_action.clone(),
         };
         let x = Tensor::cat(vec![obs_t, act.clone()], 1);
@@ -246,5 +312,8 @@ pub struct Inspection {
 
 /// A tensor's values as `f32`, row-major.
 pub fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-    t.into_data().convert::<f32>().try_to_vec::<f32>().expect("f32 tensor data")
+    t.into_data()
+        .convert::<f32>()
+        .try_to_vec::<f32>()
+        .expect("f32 tensor data")
 }

@@ -189,8 +189,12 @@ impl ModelCard {
 
     /// Reads and checks a card.
     pub fn load(path: &Path) -> Result<ModelCard, WeightsError> {
-        let text = std::fs::read_to_string(path).map_err(|e| WeightsError::Io { path: path.display().to_string(), reason: e.to_string() })?;
-        let card: ModelCard = serde_json::from_str(&text).map_err(|e| WeightsError::Card(format!("{}: {e}", path.display())))?;
+        let text = std::fs::read_to_string(path).map_err(|e| WeightsError::Io {
+            path: path.display().to_string(),
+            reason: e.to_string(),
+        })?;
+        let card: ModelCard = serde_json::from_str(&text)
+            .map_err(|e| WeightsError::Card(format!("{}: {e}", path.display())))?;
         card.check()?;
         Ok(card)
     }
@@ -198,27 +202,51 @@ impl ModelCard {
     /// Writes the card.
     pub fn save(&self, path: &Path) -> Result<(), WeightsError> {
         let text = serde_json::to_string_pretty(self).expect("cards serialise");
-        std::fs::write(path, text).map_err(|e| WeightsError::Io { path: path.display().to_string(), reason: e.to_string() })
+        std::fs::write(path, text).map_err(|e| WeightsError::Io {
+            path: path.display().to_string(),
+            reason: e.to_string(),
+        })
     }
 
     /// Internal consistency (dimensions, scales, normalisation).
     pub fn check(&self) -> Result<(), WeightsError> {
         let s = &self.sac;
         if s.obs_dim == 0 || s.act_dim == 0 {
-            return Err(WeightsError::Card(format!("obs_dim {} and act_dim {} must be positive", s.obs_dim, s.act_dim)));
+            return Err(WeightsError::Card(format!(
+                "obs_dim {} and act_dim {} must be positive",
+                s.obs_dim, s.act_dim
+            )));
         }
         if !(self.q_scale.is_finite() && self.q_scale > 0.0) {
-            return Err(WeightsError::Card(format!("q_scale must be positive and finite, got {}", self.q_scale)));
+            return Err(WeightsError::Card(format!(
+                "q_scale must be positive and finite, got {}",
+                self.q_scale
+            )));
         }
-        if !(s.log_std_min.is_finite() && s.log_std_max.is_finite() && s.log_std_min < s.log_std_max) {
-            return Err(WeightsError::Card(format!("log-std bounds [{}, {}] are not an interval", s.log_std_min, s.log_std_max)));
+        if !(s.log_std_min.is_finite()
+            && s.log_std_max.is_finite()
+            && s.log_std_min < s.log_std_max)
+        {
+            return Err(WeightsError::Card(format!(
+                "log-std bounds [{}, {}] are not an interval",
+                s.log_std_min, s.log_std_max
+            )));
         }
         if let Some(n) = &self.obs_norm {
             if n.mean.len() != s.obs_dim || n.std.len() != s.obs_dim {
-                return Err(WeightsError::Card(format!("obs_norm has {} means and {} stds for obs_dim {}", n.mean.len(), n.std.len(), s.obs_dim)));
+                return Err(WeightsError::Card(format!(
+                    "obs_norm has {} means and {} stds for obs_dim {}",
+                    n.mean.len(),
+                    n.std.len(),
+                    s.obs_dim
+                )));
             }
-            if !n.std.iter().all(|v| v.is_finite() && *v > 0.0) || !n.mean.iter().all(|v| v.is_finite()) {
-                return Err(WeightsError::Card("obs_norm values must be finite, stds positive".into()));
+            if !n.std.iter().all(|v| v.is_finite() && *v > 0.0)
+                || !n.mean.iter().all(|v| v.is_finite())
+            {
+                return Err(WeightsError::Card(
+                    "obs_norm values must be finite, stds positive".into(),
+                ));
             }
         }
         Ok(())
@@ -233,13 +261,27 @@ struct Tensors {
 
 impl Tensors {
     fn parse(bytes: &[u8]) -> Result<Tensors, WeightsError> {
-        let st = SafeTensors::deserialize(bytes).map_err(|e| WeightsError::Malformed(format!("{e:?}")))?;
+        let st = SafeTensors::deserialize(bytes)
+            .map_err(|e| WeightsError::Malformed(format!("{e:?}")))?;
         let mut map = BTreeMap::new();
         for (key, view) in st.tensors() {
             let values: Vec<f32> = match view.dtype() {
-                Dtype::F32 => view.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect(),
-                Dtype::F64 => view.data().chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes")) as f32).collect(),
-                other => return Err(WeightsError::Dtype { key, dtype: format!("{other:?}") }),
+                Dtype::F32 => view
+                    .data()
+                    .chunks_exact(4)
+                    .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                    .collect(),
+                Dtype::F64 => view
+                    .data()
+                    .chunks_exact(8)
+                    .map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes")) as f32)
+                    .collect(),
+                other => {
+                    return Err(WeightsError::Dtype {
+                        key,
+                        dtype: format!("{other:?}"),
+                    })
+                }
             };
             let bad = values.iter().filter(|v| !v.is_finite()).count();
             if bad > 0 {
@@ -247,7 +289,10 @@ impl Tensors {
             }
             map.insert(key, (view.shape().to_vec(), values));
         }
-        Ok(Tensors { map, used: BTreeSet::new() })
+        Ok(Tensors {
+            map,
+            used: BTreeSet::new(),
+        })
     }
 
     fn has(&self, key: &str) -> bool {
@@ -255,17 +300,30 @@ impl Tensors {
     }
 
     fn take(&mut self, key: &str) -> Result<(Vec<usize>, Vec<f32>), WeightsError> {
-        let v = self.map.get(key).cloned().ok_or_else(|| WeightsError::Missing(key.into()))?;
+        let v = self
+            .map
+            .get(key)
+            .cloned()
+            .ok_or_else(|| WeightsError::Missing(key.into()))?;
         self.used.insert(key.into());
         Ok(v)
     }
 
     fn shape_of(&self, key: &str) -> Result<Vec<usize>, WeightsError> {
-        self.map.get(key).map(|v| v.0.clone()).ok_or_else(|| WeightsError::Missing(key.into()))
+        self.map
+            .get(key)
+            .map(|v| v.0.clone())
+            .ok_or_else(|| WeightsError::Missing(key.into()))
     }
 
     /// A Linear from `key.weight` `[out, in]` and `key.bias` `[out]`, with `input` checked.
-    fn linear(&mut self, key: &str, input: usize, output: Option<usize>, device: &Device) -> Result<Linear, WeightsError> {
+    fn linear(
+        &mut self,
+        key: &str,
+        input: usize,
+        output: Option<usize>,
+        device: &Device,
+    ) -> Result<Linear, WeightsError> {
         let wk = format!("{key}.weight");
         let (shape, w) = self.take(&wk)?;
         if shape.len() != 2 || shape[1] != input || output.is_some_and(|o| o != shape[0]) {
@@ -273,13 +331,21 @@ impl Tensors {
                 Some(o) => format!("[{o}, {input}]"),
                 None => format!("[_, {input}]"),
             };
-            return Err(WeightsError::Shape { key: wk, found: shape, expected });
+            return Err(WeightsError::Shape {
+                key: wk,
+                found: shape,
+                expected,
+            });
         }
         let out = shape[0];
         let bk = format!("{key}.bias");
         let (bshape, b) = self.take(&bk)?;
         if bshape != [out] {
-            return Err(WeightsError::Shape { key: bk, found: bshape, expected: format!("[{out}]") });
+            return Err(WeightsError::Shape {
+                key: bk,
+                found: bshape,
+                expected: format!("[{out}]"),
+            });
         }
         // PyTorch [out, in] -> Burn [in, out].
         let mut t = vec![0.0f32; input * out];
@@ -289,20 +355,41 @@ impl Tensors {
             }
         }
         let mut lin = LinearConfig::new(input, out).init(device);
-        lin.weight = Param::from_tensor(Tensor::from_data(TensorData::new(t, [input, out]), device));
-        lin.bias = Some(Param::from_tensor(Tensor::from_data(TensorData::new(b, [out]), device)));
+        lin.weight =
+            Param::from_tensor(Tensor::from_data(TensorData::new(t, [input, out]), device));
+        lin.bias = Some(Param::from_tensor(Tensor::from_data(
+            TensorData::new(b, [out]),
+            device,
+        )));
         Ok(lin)
     }
 
-    fn vector(&mut self, key: &str, n: usize, device: &Device) -> Result<Param<Tensor<1>>, WeightsError> {
+    fn vector(
+        &mut self,
+        key: &str,
+        n: usize,
+        device: &Device,
+    ) -> Result<Param<Tensor<1>>, WeightsError> {
         let (shape, v) = self.take(key)?;
         if shape != [n] {
-            return Err(WeightsError::Shape { key: key.into(), found: shape, expected: format!("[{n}]") });
+            return Err(WeightsError::Shape {
+                key: key.into(),
+                found: shape,
+                expected: format!("[{n}]"),
+            });
         }
-        Ok(Param::from_tensor(Tensor::from_data(TensorData::new(v, [n]), device)))
+        Ok(Param::from_tensor(Tensor::from_data(
+            TensorData::new(v, [n]),
+            device,
+        )))
     }
 
-    fn layer_norm(&mut self, key: &str, n: usize, device: &Device) -> Result<LayerNorm, WeightsError> {
+    fn layer_norm(
+        &mut self,
+        key: &str,
+        n: usize,
+        device: &Device,
+    ) -> Result<LayerNorm, WeightsError> {
         let mut ln = LayerNormConfig::new(n).init(device);
         ln.gamma = self.vector(&format!("{key}.weight"), n, device)?;
         ln.beta = Some(self.vector(&format!("{key}.bias"), n, device)?);
@@ -324,7 +411,13 @@ fn hidden_sizes(t: &Tensors, key: impl Fn(usize) -> String, stop_at_last: bool) 
     sizes
 }
 
-fn load_qnet(t: &mut Tensors, layout: Layout, q: &str, cfg: &SacConfig, device: &Device) -> Result<QNet, WeightsError> {
+fn load_qnet(
+    t: &mut Tensors,
+    layout: Layout,
+    q: &str,
+    cfg: &SacConfig,
+    device: &Device,
+) -> Result<QNet, WeightsError> {
     let mut d = cfg.obs_dim + cfg.act_dim;
     let mut hidden = Vec::new();
     let mut norms = Vec::new();
@@ -335,48 +428,95 @@ fn load_qnet(t: &mut Tensors, layout: Layout, q: &str, cfg: &SacConfig, device: 
         }
         d = h;
     }
-    let out = t.linear(&layout.q_layer(q, cfg.critic_hidden.len()), d, Some(1), device)?;
+    let out = t.linear(
+        &layout.q_layer(q, cfg.critic_hidden.len()),
+        d,
+        Some(1),
+        device,
+    )?;
     Ok(QNet { hidden, norms, out })
 }
 
 /// Loads a model from safetensors `bytes` in `layout`. With a `card`, the tensors must agree
 /// with it; without one, the shapes are inferred (the log-std bounds default to [-5, 2]).
-pub fn load_from_bytes(bytes: &[u8], layout: Layout, card: Option<&ModelCard>, device: &Device) -> Result<(SacModel, SacConfig), WeightsError> {
+pub fn load_from_bytes(
+    bytes: &[u8],
+    layout: Layout,
+    card: Option<&ModelCard>,
+    device: &Device,
+) -> Result<(SacModel, SacConfig), WeightsError> {
     let mut t = Tensors::parse(bytes)?;
     // Shapes from the tensors.
     let actor_hidden = hidden_sizes(&t, |i| layout.actor_hidden(i), false);
     let critic_hidden = hidden_sizes(&t, |i| layout.q_layer("qf1", i), true);
     let first = t.shape_of(&format!("{}.weight", layout.actor_hidden(0)))?;
     let obs_dim = first.get(1).copied().unwrap_or(0);
-    let act_dim = t.shape_of("actor.fc_mean.weight")?.first().copied().unwrap_or(0);
+    let act_dim = t
+        .shape_of("actor.fc_mean.weight")?
+        .first()
+        .copied()
+        .unwrap_or(0);
     let critic_layer_norm = t.has(&format!("{}.weight", layout.q_norm("qf1", 0)));
-    let inferred = SacConfig { obs_dim, act_dim, actor_hidden, critic_hidden, critic_layer_norm, ..SacConfig::default() };
+    let inferred = SacConfig {
+        obs_dim,
+        act_dim,
+        actor_hidden,
+        critic_hidden,
+        critic_layer_norm,
+        ..SacConfig::default()
+    };
     let cfg = match card {
         Some(c) => {
             c.check()?;
             let s = &c.sac;
-            let disagree = |what: &str, card: String, tensors: String| Err(WeightsError::Card(format!("{what}: the card says {card}, the tensors say {tensors}")));
+            let disagree = |what: &str, card: String, tensors: String| {
+                Err(WeightsError::Card(format!(
+                    "{what}: the card says {card}, the tensors say {tensors}"
+                )))
+            };
             if s.obs_dim != inferred.obs_dim {
-                return disagree("obs_dim", s.obs_dim.to_string(), inferred.obs_dim.to_string());
+                return disagree(
+                    "obs_dim",
+                    s.obs_dim.to_string(),
+                    inferred.obs_dim.to_string(),
+                );
             }
             if s.act_dim != inferred.act_dim {
-                return disagree("act_dim", s.act_dim.to_string(), inferred.act_dim.to_string());
+                return disagree(
+                    "act_dim",
+                    s.act_dim.to_string(),
+                    inferred.act_dim.to_string(),
+                );
             }
             if s.actor_hidden != inferred.actor_hidden {
-                return disagree("actor_hidden", format!("{:?}", s.actor_hidden), format!("{:?}", inferred.actor_hidden));
+                return disagree(
+                    "actor_hidden",
+                    format!("{:?}", s.actor_hidden),
+                    format!("{:?}", inferred.actor_hidden),
+                );
             }
             if s.critic_hidden != inferred.critic_hidden {
-                return disagree("critic_hidden", format!("{:?}", s.critic_hidden), format!("{:?}", inferred.critic_hidden));
+                return disagree(
+                    "critic_hidden",
+                    format!("{:?}", s.critic_hidden),
+                    format!("{:?}", inferred.critic_hidden),
+                );
             }
             if s.critic_layer_norm != inferred.critic_layer_norm {
-                return disagree("critic_layer_norm", s.critic_layer_norm.to_string(), inferred.critic_layer_norm.to_string());
+                return disagree(
+                    "critic_layer_norm",
+                    s.critic_layer_norm.to_string(),
+                    inferred.critic_layer_norm.to_string(),
+                );
             }
             s.clone()
         }
         None => inferred,
     };
     if cfg.obs_dim == 0 || cfg.act_dim == 0 || cfg.critic_hidden.is_empty() {
-        return Err(WeightsError::Malformed("no usable actor/critic layers found (wrong --layout?)".into()));
+        return Err(WeightsError::Malformed(
+            "no usable actor/critic layers found (wrong --layout?)".into(),
+        ));
     }
     let mut hidden = Vec::new();
     let mut d = cfg.obs_dim;
@@ -393,7 +533,12 @@ pub fn load_from_bytes(bytes: &[u8], layout: Layout, card: Option<&ModelCard>, d
     };
     let qf1 = load_qnet(&mut t, layout, "qf1", &cfg, device)?;
     let qf2 = load_qnet(&mut t, layout, "qf2", &cfg, device)?;
-    let extra: Vec<String> = t.map.keys().filter(|k| !t.used.contains(*k)).cloned().collect();
+    let extra: Vec<String> = t
+        .map
+        .keys()
+        .filter(|k| !t.used.contains(*k))
+        .cloned()
+        .collect();
     if !extra.is_empty() {
         return Err(WeightsError::Extra(extra));
     }
@@ -401,8 +546,16 @@ pub fn load_from_bytes(bytes: &[u8], layout: Layout, card: Option<&ModelCard>, d
 }
 
 /// Loads `path` (and its card, if `card` is true) in `layout`.
-pub fn load(path: &Path, layout: Layout, card: Option<&ModelCard>, device: &Device) -> Result<(SacModel, SacConfig), WeightsError> {
-    let bytes = std::fs::read(path).map_err(|e| WeightsError::Io { path: path.display().to_string(), reason: e.to_string() })?;
+pub fn load(
+    path: &Path,
+    layout: Layout,
+    card: Option<&ModelCard>,
+    device: &Device,
+) -> Result<(SacModel, SacConfig), WeightsError> {
+    let bytes = std::fs::read(path).map_err(|e| WeightsError::Io {
+        path: path.display().to_string(),
+        reason: e.to_string(),
+    })?;
     load_from_bytes(&bytes, layout, card, device)
 }
 
@@ -415,14 +568,30 @@ fn linear_tensors(out: &mut Vec<(String, Vec<usize>, Vec<u8>)>, key: &str, l: &L
             pt[j * input + i] = w[i * o + j];
         }
     }
-    out.push((format!("{key}.weight"), vec![o, input], pt.iter().flat_map(|v| v.to_le_bytes()).collect()));
-    let b = l.bias.as_ref().map(|b| super::sac::to_vec(b.val())).unwrap_or_else(|| vec![0.0; o]);
-    out.push((format!("{key}.bias"), vec![o], b.iter().flat_map(|v| v.to_le_bytes()).collect()));
+    out.push((
+        format!("{key}.weight"),
+        vec![o, input],
+        pt.iter().flat_map(|v| v.to_le_bytes()).collect(),
+    ));
+    let b = l
+        .bias
+        .as_ref()
+        .map(|b| super::sac::to_vec(b.val()))
+        .unwrap_or_else(|| vec![0.0; o]);
+    out.push((
+        format!("{key}.bias"),
+        vec![o],
+        b.iter().flat_map(|v| v.to_le_bytes()).collect(),
+    ));
 }
 
 fn vector_tensor(out: &mut Vec<(String, Vec<usize>, Vec<u8>)>, key: &str, v: &Param<Tensor<1>>) {
     let v = super::sac::to_vec(v.val());
-    out.push((key.to_string(), vec![v.len()], v.iter().flat_map(|x| x.to_le_bytes()).collect()));
+    out.push((
+        key.to_string(),
+        vec![v.len()],
+        v.iter().flat_map(|x| x.to_le_bytes()).collect(),
+    ));
 }
 
 /// Serialises `model` in our layout (safetensors bytes).
@@ -433,7 +602,11 @@ pub fn to_bytes(model: &SacModel) -> Vec<u8> {
     }
     linear_tensors(&mut tensors, "actor.fc_mean", &model.actor.mean);
     linear_tensors(&mut tensors, "actor.fc_logstd", &model.actor.log_std);
-    vector_tensor(&mut tensors, "actor.action_scale", &model.actor.action_scale);
+    vector_tensor(
+        &mut tensors,
+        "actor.action_scale",
+        &model.actor.action_scale,
+    );
     vector_tensor(&mut tensors, "actor.action_bias", &model.actor.action_bias);
     for (q, net) in [("qf1", &model.qf1), ("qf2", &model.qf2)] {
         for (i, l) in net.hidden.iter().enumerate() {
@@ -445,13 +618,28 @@ pub fn to_bytes(model: &SacModel) -> Vec<u8> {
                 vector_tensor(&mut tensors, &format!("{q}.ln{}.bias", i + 1), b);
             }
         }
-        linear_tensors(&mut tensors, &format!("{q}.fc{}", net.hidden.len() + 1), &net.out);
+        linear_tensors(
+            &mut tensors,
+            &format!("{q}.fc{}", net.hidden.len() + 1),
+            &net.out,
+        );
     }
-    let views: Vec<(String, TensorView<'_>)> = tensors.iter().map(|(k, s, b)| (k.clone(), TensorView::new(Dtype::F32, s.clone(), b).expect("consistent view"))).collect();
+    let views: Vec<(String, TensorView<'_>)> = tensors
+        .iter()
+        .map(|(k, s, b)| {
+            (
+                k.clone(),
+                TensorView::new(Dtype::F32, s.clone(), b).expect("consistent view"),
+            )
+        })
+        .collect();
     safetensors::tensor::serialize(views, None).expect("serialisable tensors")
 }
 
 /// Saves `model` in our layout to `path` (overwriting).
 pub fn save(model: &SacModel, path: &Path) -> Result<(), WeightsError> {
-    std::fs::write(path, to_bytes(model)).map_err(|e| WeightsError::Io { path: path.display().to_string(), reason: e.to_string() })
+    std::fs::write(path, to_bytes(model)).map_err(|e| WeightsError::Io {
+        path: path.display().to_string(),
+        reason: e.to_string(),
+    })
 }

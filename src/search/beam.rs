@@ -9,7 +9,10 @@
 //! the budget. If the edge budget cannot cover a whole layer, the best-ranked candidates of the
 //! layer are evaluated up to the budget.
 
-use super::{check_dims, check_positive, check_weight, mix_seed, panic_message, verify_plan, Budget, Limits, Outcome, Plan, SearchError, SearchReport, Stats, Status};
+use super::{
+    check_dims, check_positive, check_weight, mix_seed, panic_message, verify_plan, Budget, Limits,
+    Outcome, Plan, SearchError, SearchReport, Stats, Status,
+};
 use crate::domain::{Domain, StateKey};
 use crate::policy::{ProposeRequest, ProposerHandle};
 use serde::{Deserialize, Serialize};
@@ -41,7 +44,15 @@ pub struct BeamConfig {
 
 impl Default for BeamConfig {
     fn default() -> Self {
-        BeamConfig { width: 8, k: 8, horizon: 200, threads: 4, seed: 0, include_mean: true, g_weight: 0.0 }
+        BeamConfig {
+            width: 8,
+            k: 8,
+            horizon: 200,
+            threads: 4,
+            seed: 0,
+            include_mean: true,
+            g_weight: 0.0,
+        }
     }
 }
 
@@ -58,7 +69,11 @@ struct BeamNode<S> {
 }
 
 fn path<S: Clone>(nodes: &[BeamNode<S>], mut id: usize) -> Plan<S> {
-    let mut plan = Plan { states: vec![], actions: vec![], costs: vec![] };
+    let mut plan = Plan {
+        states: vec![],
+        actions: vec![],
+        costs: vec![],
+    };
     loop {
         let n = &nodes[id];
         plan.states.push(n.state.clone());
@@ -89,16 +104,32 @@ impl BeamSearch {
     }
 
     /// Runs the beam search from the domain's start.
-    pub fn plan<D: Domain>(&self, domain: &D, proposer: &dyn ProposerHandle, budget: &Budget) -> Result<SearchReport<D::State>, SearchError> {
+    pub fn plan<D: Domain>(
+        &self,
+        domain: &D,
+        proposer: &dyn ProposerHandle,
+        budget: &Budget,
+    ) -> Result<SearchReport<D::State>, SearchError> {
         check_dims(domain, proposer)?;
         let start = domain.start();
         domain.check_start(&start)?;
         let cfg = &self.config;
         let limits = Limits::new(budget);
-        let mut stats = Stats { algorithm: "beam".into(), threads: cfg.threads, ..Stats::default() };
-        let mut nodes = vec![BeamNode { state: start.clone(), g: 0.0, parent: None }];
+        let mut stats = Stats {
+            algorithm: "beam".into(),
+            threads: cfg.threads,
+            ..Stats::default()
+        };
+        let mut nodes = vec![BeamNode {
+            state: start.clone(),
+            g: 0.0,
+            parent: None,
+        }];
         if domain.is_goal(&start) {
-            return Ok(SearchReport { outcome: Outcome::Solved(Plan::at(start)), stats });
+            return Ok(SearchReport {
+                outcome: Outcome::Solved(Plan::at(start)),
+                stats,
+            });
         }
         let mut seen: HashSet<StateKey> = HashSet::from([domain.state_key(&start)]);
         let mut beam = vec![0usize];
@@ -112,7 +143,9 @@ impl BeamSearch {
                 status = st;
                 break;
             }
-            if !limits.expansions_left(stats.expansions + beam.len() as u64 - 1) || !limits.edges_left(stats.edges_evaluated) {
+            if !limits.expansions_left(stats.expansions + beam.len() as u64 - 1)
+                || !limits.edges_left(stats.edges_evaluated)
+            {
                 status = Status::BudgetExhausted;
                 break;
             }
@@ -123,8 +156,17 @@ impl BeamSearch {
                 domain.observe(&nodes[id].state, &mut one);
                 obs.extend_from_slice(&one);
             }
-            let seeds: Vec<u64> = beam.iter().map(|&id| mix_seed(cfg.seed, (layer as u64) << 32 | id as u64)).collect();
-            let req = ProposeRequest { observations: &obs, batch: beam.len(), k: cfg.k, include_mean: cfg.include_mean, seeds: &seeds };
+            let seeds: Vec<u64> = beam
+                .iter()
+                .map(|&id| mix_seed(cfg.seed, (layer as u64) << 32 | id as u64))
+                .collect();
+            let req = ProposeRequest {
+                observations: &obs,
+                batch: beam.len(),
+                k: cfg.k,
+                include_mean: cfg.include_mean,
+                seeds: &seeds,
+            };
             let t0 = Instant::now();
             let props = proposer.propose(&req);
             stats.proposer_time_s += t0.elapsed().as_secs_f64();
@@ -174,7 +216,11 @@ impl BeamSearch {
                 }
                 let g = nodes[parent].g + t.cost;
                 let d = domain.distance_to_goal(&t.next);
-                nodes.push(BeamNode { state: t.next, g, parent: Some((parent, action, t.cost)) });
+                nodes.push(BeamNode {
+                    state: t.next,
+                    g,
+                    parent: Some((parent, action, t.cost)),
+                });
                 let id = nodes.len() - 1;
                 if d < best_d {
                     (best, best_d) = (id, d);
@@ -217,7 +263,12 @@ impl BeamSearch {
 
 type Evaluated<S> = Option<crate::domain::Transition<S>>;
 
-fn evaluate_all<D: Domain>(domain: &D, nodes: &[BeamNode<D::State>], cands: &[(f64, usize, Vec<f32>)], threads: usize) -> Result<Vec<Evaluated<D::State>>, SearchError> {
+fn evaluate_all<D: Domain>(
+    domain: &D,
+    nodes: &[BeamNode<D::State>],
+    cands: &[(f64, usize, Vec<f32>)],
+    threads: usize,
+) -> Result<Vec<Evaluated<D::State>>, SearchError> {
     let eval = |c: &(f64, usize, Vec<f32>)| {
         let t = domain.evaluate(&nodes[c.1].state, &c.2);
         (t.valid && t.cost.is_finite() && t.cost >= 0.0).then_some(t)
@@ -225,14 +276,28 @@ fn evaluate_all<D: Domain>(domain: &D, nodes: &[BeamNode<D::State>], cands: &[(f
     let threads = threads.min(cands.len()).max(1);
     let chunk = cands.len().div_ceil(threads).max(1);
     let parts: Vec<_> = std::thread::scope(|s| {
-        let hs: Vec<_> = cands.chunks(chunk).map(|part| s.spawn(move || catch_unwind(AssertUnwindSafe(|| part.iter().map(eval).collect::<Vec<_>>())))).collect();
+        let hs: Vec<_> = cands
+            .chunks(chunk)
+            .map(|part| {
+                s.spawn(move || {
+                    catch_unwind(AssertUnwindSafe(|| {
+                        part.iter().map(eval).collect::<Vec<_>>()
+                    }))
+                })
+            })
+            .collect();
         hs.into_iter().map(|h| h.join()).collect()
     });
     let mut out = Vec::with_capacity(cands.len());
     for p in parts {
         match p {
             Ok(Ok(v)) => out.extend(v),
-            Ok(Err(payload)) | Err(payload) => return Err(SearchError::WorkerPanicked(format!("in edge evaluation: {}", panic_message(payload.as_ref())))),
+            Ok(Err(payload)) | Err(payload) => {
+                return Err(SearchError::WorkerPanicked(format!(
+                    "in edge evaluation: {}",
+                    panic_message(payload.as_ref())
+                )))
+            }
         }
     }
     Ok(out)

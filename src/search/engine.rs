@@ -25,7 +25,9 @@
 //! [`SearchError::WorkerPanicked`] once every worker has been joined.
 
 use super::open::{Arrival, EdgeKind, NodeId, OpenList, SearchGraph};
-use super::{panic_message, verify_plan, Budget, Limits, Outcome, SearchError, SearchReport, Stats, Status};
+use super::{
+    panic_message, verify_plan, Budget, Limits, Outcome, SearchError, SearchReport, Stats, Status,
+};
 use crate::domain::Domain;
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::{Condvar, Mutex, MutexGuard, PoisonError};
@@ -36,7 +38,13 @@ pub trait EdgeGenerator<D: Domain>: Sync {
     /// The actions to try from `state` (node `node`, expanded as the `expansion`-th expansion of
     /// this search), each with its heuristic value `h(s, a)` (finite, non-negative). Non-finite
     /// proposals must be dropped here and counted in `stats.nan_proposals_dropped`.
-    fn generate(&self, domain: &D, state: &D::State, node: NodeId, stats: &mut Stats) -> Result<Vec<(Vec<f32>, f64)>, SearchError>;
+    fn generate(
+        &self,
+        domain: &D,
+        state: &D::State,
+        node: NodeId,
+        stats: &mut Stats,
+    ) -> Result<Vec<(Vec<f32>, f64)>, SearchError>;
 
     /// The heuristic of a successor `next`, reached by an edge of heuristic value `edge_h` and
     /// cost `cost`.
@@ -67,8 +75,18 @@ struct Shared<S> {
 }
 
 enum Work<S> {
-    Expand { node: NodeId, state: S, g: f64 },
-    Evaluate { node: NodeId, state: S, g: f64, action: Vec<f32>, h: f64 },
+    Expand {
+        node: NodeId,
+        state: S,
+        g: f64,
+    },
+    Evaluate {
+        node: NodeId,
+        state: S,
+        g: f64,
+        action: Vec<f32>,
+        h: f64,
+    },
 }
 
 fn lock<'a, T>(m: &'a Mutex<T>, wait: &mut f64) -> MutexGuard<'a, T> {
@@ -82,28 +100,54 @@ fn lock<'a, T>(m: &'a Mutex<T>, wait: &mut f64) -> MutexGuard<'a, T> {
 
 /// Runs the edge-based search. Preconditions (checked by the callers): `threads >= 1`, `w`
 /// finite and non-negative, the start state valid.
-pub(crate) fn run<D: Domain, G: EdgeGenerator<D>>(domain: &D, generator: &G, params: &EngineParams, budget: &Budget) -> Result<SearchReport<D::State>, SearchError> {
+pub(crate) fn run<D: Domain, G: EdgeGenerator<D>>(
+    domain: &D,
+    generator: &G,
+    params: &EngineParams,
+    budget: &Budget,
+) -> Result<SearchReport<D::State>, SearchError> {
     let limits = Limits::new(budget);
     let start = domain.start();
     domain.check_start(&start)?;
-    let mut stats = Stats { algorithm: params.algorithm.to_string(), threads: params.threads, ..Stats::default() };
+    let mut stats = Stats {
+        algorithm: params.algorithm.to_string(),
+        threads: params.threads,
+        ..Stats::default()
+    };
 
     if domain.is_goal(&start) {
         stats.wall_time_s = limits.start.elapsed().as_secs_f64();
-        return Ok(SearchReport { outcome: Outcome::Solved(super::Plan::at(start)), stats });
+        return Ok(SearchReport {
+            outcome: Outcome::Solved(super::Plan::at(start)),
+            stats,
+        });
     }
 
-    let graph = SearchGraph::new(start.clone(), domain.state_key(&start), domain.distance_to_goal(&start));
+    let graph = SearchGraph::new(
+        start.clone(),
+        domain.state_key(&start),
+        domain.distance_to_goal(&start),
+    );
     let mut open = OpenList::new();
     open.push(0.0, 0, EdgeKind::Expansion);
-    let shared = Mutex::new(Shared { open, graph, busy: 0, edges_reserved: 0, expansions_reserved: 0, stop: None });
+    let shared = Mutex::new(Shared {
+        open,
+        graph,
+        busy: 0,
+        edges_reserved: 0,
+        expansions_reserved: 0,
+        stop: None,
+    });
     let cv = Condvar::new();
 
     let worker_stats: Vec<Result<Stats, String>> = std::thread::scope(|scope| {
         let handles: Vec<_> = (0..params.threads)
             .map(|_| scope.spawn(|| worker(domain, generator, params, &limits, &shared, &cv)))
             .collect();
-        handles.into_iter().map(|h| h.join().map_err(|p| panic_message(p.as_ref()))).collect()
+        handles
+            .into_iter()
+            .map(|h| h.join().map_err(|p| panic_message(p.as_ref())))
+            .collect()
     });
 
     let mut engine_panic = None;
@@ -137,7 +181,8 @@ pub(crate) fn run<D: Domain, G: EdgeGenerator<D>>(domain: &D, generator: &G, par
 /// found the goal (it may have been descheduled mid-edge for the whole search) still makes the
 /// search an error, since the domain or proposer is broken.
 fn set_stop<S>(sh: &mut Shared<S>, stop: Stop, cv: &Condvar) {
-    let error_over_non_error = matches!(stop, Stop::Error(_)) && !matches!(sh.stop, Some(Stop::Error(_)));
+    let error_over_non_error =
+        matches!(stop, Stop::Error(_)) && !matches!(sh.stop, Some(Stop::Error(_)));
     if sh.stop.is_none() || error_over_non_error {
         sh.stop = Some(stop);
     }
@@ -175,7 +220,10 @@ fn worker<D: Domain, G: EdgeGenerator<D>>(
                     wait = wait.min(d.saturating_duration_since(Instant::now()));
                 }
                 let t0 = Instant::now();
-                sh = cv.wait_timeout(sh, wait).unwrap_or_else(PoisonError::into_inner).0;
+                sh = cv
+                    .wait_timeout(sh, wait)
+                    .unwrap_or_else(PoisonError::into_inner)
+                    .0;
                 local.lock_wait_s += t0.elapsed().as_secs_f64();
                 continue;
             };
@@ -196,7 +244,11 @@ fn worker<D: Domain, G: EdgeGenerator<D>>(
                     // CLOSED on expansion: no other worker expands this state again.
                     let n = sh.graph.node_mut(node);
                     n.closed = true;
-                    break Some(Work::Expand { node, state: n.state.clone(), g: n.g });
+                    break Some(Work::Expand {
+                        node,
+                        state: n.state.clone(),
+                        g: n.g,
+                    });
                 }
                 EdgeKind::Evaluation { .. } => {
                     if !limits.edges_left(sh.edges_reserved) {
@@ -204,11 +256,19 @@ fn worker<D: Domain, G: EdgeGenerator<D>>(
                         break None;
                     }
                     let edge = sh.open.pop().expect("peeked edge is present");
-                    let EdgeKind::Evaluation { action, h } = edge.kind else { unreachable!() };
+                    let EdgeKind::Evaluation { action, h } = edge.kind else {
+                        unreachable!()
+                    };
                     sh.edges_reserved += 1;
                     sh.busy += 1;
                     let n = sh.graph.node(node);
-                    break Some(Work::Evaluate { node, state: n.state.clone(), g: n.g, action, h });
+                    break Some(Work::Evaluate {
+                        node,
+                        state: n.state.clone(),
+                        g: n.g,
+                        action,
+                        h,
+                    });
                 }
             }
         };
@@ -219,7 +279,9 @@ fn worker<D: Domain, G: EdgeGenerator<D>>(
             // ---- 2. expansion edge: generate actions with no lock held; push them ----------
             Work::Expand { node, state, g } => {
                 local.expansions += 1;
-                let result = catch_unwind(AssertUnwindSafe(|| generator.generate(domain, &state, node, &mut local)));
+                let result = catch_unwind(AssertUnwindSafe(|| {
+                    generator.generate(domain, &state, node, &mut local)
+                }));
                 let mut sh = lock(shared, &mut local.lock_wait_s);
                 sh.busy -= 1;
                 match result {
@@ -232,14 +294,27 @@ fn worker<D: Domain, G: EdgeGenerator<D>>(
                         cv.notify_all();
                     }
                     Ok(Err(e)) => set_stop(&mut sh, Stop::Error(e), cv),
-                    Err(p) => set_stop(&mut sh, Stop::Error(SearchError::WorkerPanicked(format!("in action generation: {}", panic_message(p.as_ref())))), cv),
+                    Err(p) => set_stop(
+                        &mut sh,
+                        Stop::Error(SearchError::WorkerPanicked(format!(
+                            "in action generation: {}",
+                            panic_message(p.as_ref())
+                        ))),
+                        cv,
+                    ),
                 }
                 if sh.busy == 0 {
                     cv.notify_all();
                 }
             }
             // ---- 3. evaluation edge: evaluate with no lock held; relax the successor -------
-            Work::Evaluate { node, state, g, action, h } => {
+            Work::Evaluate {
+                node,
+                state,
+                g,
+                action,
+                h,
+            } => {
                 let t0 = Instant::now();
                 let result = catch_unwind(AssertUnwindSafe(|| {
                     let t = domain.evaluate(&state, &action);
@@ -258,16 +333,35 @@ fn worker<D: Domain, G: EdgeGenerator<D>>(
                 let mut sh = lock(shared, &mut local.lock_wait_s);
                 sh.busy -= 1;
                 match result {
-                    Err(p) => set_stop(&mut sh, Stop::Error(SearchError::WorkerPanicked(format!("in edge evaluation: {}", panic_message(p.as_ref())))), cv),
+                    Err(p) => set_stop(
+                        &mut sh,
+                        Stop::Error(SearchError::WorkerPanicked(format!(
+                            "in edge evaluation: {}",
+                            panic_message(p.as_ref())
+                        ))),
+                        cv,
+                    ),
                     Ok(None) => local.invalid_edges += 1,
                     Ok(Some((t, key, goal, dist, h_next))) => {
                         let g_next = g + t.cost;
                         if sh.stop.is_none() {
-                            match sh.graph.relax(Arrival { key, state: t.next, g: g_next, parent: node, action, cost: t.cost, distance_to_goal: dist }) {
+                            match sh.graph.relax(Arrival {
+                                key,
+                                state: t.next,
+                                g: g_next,
+                                parent: node,
+                                action,
+                                cost: t.cost,
+                                distance_to_goal: dist,
+                            }) {
                                 Some(id) if goal => set_stop(&mut sh, Stop::Goal(id), cv),
                                 Some(id) => {
                                     let f = g_next + params.w * h_next;
-                                    sh.open.push(if f.is_nan() { f64::INFINITY } else { f }, id, EdgeKind::Expansion);
+                                    sh.open.push(
+                                        if f.is_nan() { f64::INFINITY } else { f },
+                                        id,
+                                        EdgeKind::Expansion,
+                                    );
                                     cv.notify_all();
                                 }
                                 None => local.duplicate_successors += 1,

@@ -47,17 +47,31 @@ impl Epase {
     }
 
     /// Plans on `domain` from its start state.
-    pub fn plan<D: MotionPrimitives>(&self, domain: &D, budget: &Budget) -> Result<SearchReport<D::State>, SearchError> {
+    pub fn plan<D: MotionPrimitives>(
+        &self,
+        domain: &D,
+        budget: &Budget,
+    ) -> Result<SearchReport<D::State>, SearchError> {
         let primitives = domain.primitives();
         if primitives.is_empty() {
-            return Err(SearchError::InvalidParameter { name: "primitives", reason: "the domain offers no motion primitives".into() });
+            return Err(SearchError::InvalidParameter {
+                name: "primitives",
+                reason: "the domain offers no motion primitives".into(),
+            });
         }
         let bounds = domain.action_bounds();
         if let Some(p) = primitives.iter().find(|p| !bounds.contains(p)) {
-            return Err(SearchError::InvalidParameter { name: "primitives", reason: format!("primitive {p:?} is outside the action bounds") });
+            return Err(SearchError::InvalidParameter {
+                name: "primitives",
+                reason: format!("primitive {p:?} is outside the action bounds"),
+            });
         }
         let generator = PrimitiveGenerator { primitives };
-        let params = EngineParams { threads: self.config.threads, w: self.config.w, algorithm: "epase" };
+        let params = EngineParams {
+            threads: self.config.threads,
+            w: self.config.w,
+            algorithm: "epase",
+        };
         engine::run(domain, &generator, &params, budget)
     }
 }
@@ -67,13 +81,23 @@ struct PrimitiveGenerator {
 }
 
 impl<D: MotionPrimitives> EdgeGenerator<D> for PrimitiveGenerator {
-    fn generate(&self, domain: &D, state: &D::State, _node: NodeId, stats: &mut Stats) -> Result<Vec<(Vec<f32>, f64)>, SearchError> {
+    fn generate(
+        &self,
+        domain: &D,
+        state: &D::State,
+        _node: NodeId,
+        stats: &mut Stats,
+    ) -> Result<Vec<(Vec<f32>, f64)>, SearchError> {
         let h = domain.heuristic(state);
         if !h.is_finite() {
             stats.nan_proposals_dropped += self.primitives.len() as u64;
             return Ok(Vec::new());
         }
-        Ok(self.primitives.iter().map(|p| (p.clone(), h.max(0.0))).collect())
+        Ok(self
+            .primitives
+            .iter()
+            .map(|p| (p.clone(), h.max(0.0)))
+            .collect())
     }
 
     fn successor_h(&self, domain: &D, next: &D::State, _edge_h: f64, _cost: f64) -> f64 {

@@ -70,7 +70,10 @@ impl Budget {
     }
     /// At most `n` edge evaluations.
     pub fn edges(n: u64) -> Self {
-        Budget { max_edges: Some(n), ..Budget::default() }
+        Budget {
+            max_edges: Some(n),
+            ..Budget::default()
+        }
     }
     /// Sets the edge limit.
     pub fn with_edges(mut self, n: u64) -> Self {
@@ -139,7 +142,11 @@ pub struct Plan<S> {
 impl<S> Plan<S> {
     /// The plan that stays at `start`.
     pub fn at(start: S) -> Self {
-        Plan { states: vec![start], actions: Vec::new(), costs: Vec::new() }
+        Plan {
+            states: vec![start],
+            actions: Vec::new(),
+            costs: Vec::new(),
+        }
     }
     /// Total cost (sum of edge costs).
     pub fn cost(&self) -> f64 {
@@ -151,7 +158,9 @@ impl<S> Plan<S> {
     }
     /// The last state.
     pub fn last(&self) -> &S {
-        self.states.last().expect("a plan always holds its start state")
+        self.states
+            .last()
+            .expect("a plan always holds its start state")
     }
 }
 
@@ -326,14 +335,20 @@ pub enum SearchError {
 /// and that the replayed final state satisfies the goal test. Returns the replayed cost.
 pub fn verify_plan<D: Domain>(domain: &D, plan: &Plan<D::State>) -> Result<f64, SearchError> {
     if plan.states.len() != plan.actions.len() + 1 || plan.costs.len() != plan.actions.len() {
-        return Err(SearchError::ReplayMismatch { step: 0, reason: "plan buffers have inconsistent lengths".into() });
+        return Err(SearchError::ReplayMismatch {
+            step: 0,
+            reason: "plan buffers have inconsistent lengths".into(),
+        });
     }
     let mut state = plan.states[0].clone();
     let mut total = 0.0;
     for (i, action) in plan.actions.iter().enumerate() {
         let t = domain.evaluate(&state, action);
         if !t.valid {
-            return Err(SearchError::ReplayMismatch { step: i, reason: "edge is invalid on replay".into() });
+            return Err(SearchError::ReplayMismatch {
+                step: i,
+                reason: "edge is invalid on replay".into(),
+            });
         }
         if domain.state_key(&t.next) != domain.state_key(&plan.states[i + 1]) {
             return Err(SearchError::ReplayMismatch {
@@ -349,14 +364,20 @@ pub fn verify_plan<D: Domain>(domain: &D, plan: &Plan<D::State>) -> Result<f64, 
         if (t.cost - plan.costs[i]).abs() > tol {
             return Err(SearchError::ReplayMismatch {
                 step: i,
-                reason: format!("replayed cost {} differs from recorded {}", t.cost, plan.costs[i]),
+                reason: format!(
+                    "replayed cost {} differs from recorded {}",
+                    t.cost, plan.costs[i]
+                ),
             });
         }
         total += t.cost;
         state = t.next;
     }
     if !domain.is_goal(&state) {
-        return Err(SearchError::ReplayMismatch { step: plan.actions.len(), reason: "replayed plan does not reach the goal".into() });
+        return Err(SearchError::ReplayMismatch {
+            step: plan.actions.len(),
+            reason: "replayed plan does not reach the goal".into(),
+        });
     }
     Ok(total)
 }
@@ -406,7 +427,10 @@ impl Limits {
 /// Validates the search weight `w`.
 pub(crate) fn check_weight(w: f64) -> Result<(), SearchError> {
     if !w.is_finite() || w < 0.0 {
-        return Err(SearchError::InvalidParameter { name: "w", reason: format!("must be finite and non-negative, got {w}") });
+        return Err(SearchError::InvalidParameter {
+            name: "w",
+            reason: format!("must be finite and non-negative, got {w}"),
+        });
     }
     Ok(())
 }
@@ -414,13 +438,19 @@ pub(crate) fn check_weight(w: f64) -> Result<(), SearchError> {
 /// Validates a count parameter that must be at least 1.
 pub(crate) fn check_positive(name: &'static str, v: usize) -> Result<(), SearchError> {
     if v == 0 {
-        return Err(SearchError::InvalidParameter { name, reason: "must be at least 1".into() });
+        return Err(SearchError::InvalidParameter {
+            name,
+            reason: "must be at least 1".into(),
+        });
     }
     Ok(())
 }
 
 /// Checks that proposer and domain agree on dimensions.
-pub(crate) fn check_dims<D: Domain>(domain: &D, proposer: &dyn crate::policy::ProposerHandle) -> Result<(), SearchError> {
+pub(crate) fn check_dims<D: Domain>(
+    domain: &D,
+    proposer: &dyn crate::policy::ProposerHandle,
+) -> Result<(), SearchError> {
     if proposer.observation_dim() != domain.observation_dim() {
         return Err(SearchError::Mismatch(format!(
             "proposer `{}` expects observations of {} values, domain `{}` gives {}",
@@ -461,7 +491,9 @@ pub(crate) fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
 
 /// Mixes a search seed with a counter into a sampling seed (splitmix64).
 pub(crate) fn mix_seed(seed: u64, n: u64) -> u64 {
-    let mut z = seed ^ n.wrapping_mul(0x9E37_79B9_7F4A_7C15).wrapping_add(0x632B_E59B_D9B4_E019);
+    let mut z = seed
+        ^ n.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+            .wrapping_add(0x632B_E59B_D9B4_E019);
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
     z ^ (z >> 31)

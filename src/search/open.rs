@@ -57,7 +57,10 @@ impl PartialOrd for Edge {
 impl Ord for Edge {
     /// Reversed, so that [`BinaryHeap`] (a max-heap) pops the lowest `(f, seq)` first.
     fn cmp(&self, other: &Self) -> Ordering {
-        other.f.total_cmp(&self.f).then_with(|| other.seq.cmp(&self.seq))
+        other
+            .f
+            .total_cmp(&self.f)
+            .then_with(|| other.seq.cmp(&self.seq))
     }
 }
 
@@ -151,7 +154,17 @@ impl<S: Clone> SearchGraph<S> {
     pub fn new(start: S, key: StateKey, distance_to_goal: f64) -> Self {
         let mut index = HashMap::new();
         index.insert(key, 0);
-        SearchGraph { nodes: vec![Node { state: start, g: 0.0, parent: None, closed: false, distance_to_goal }], index, best: 0 }
+        SearchGraph {
+            nodes: vec![Node {
+                state: start,
+                g: 0.0,
+                parent: None,
+                closed: false,
+                distance_to_goal,
+            }],
+            index,
+            best: 0,
+        }
     }
     /// The node `id`.
     pub fn node(&self, id: NodeId) -> &Node<S> {
@@ -180,7 +193,9 @@ impl<S: Clone> SearchGraph<S> {
 
     fn consider_best(&mut self, id: NodeId) {
         let (n, b) = (&self.nodes[id], &self.nodes[self.best]);
-        if n.distance_to_goal < b.distance_to_goal || (n.distance_to_goal == b.distance_to_goal && n.g < b.g) {
+        if n.distance_to_goal < b.distance_to_goal
+            || (n.distance_to_goal == b.distance_to_goal && n.g < b.g)
+        {
             self.best = id;
         }
     }
@@ -189,7 +204,15 @@ impl<S: Clone> SearchGraph<S> {
     /// cost-from-start `r.g`. Returns the node id if this created the node or improved its g
     /// (the caller then pushes its expansion edge), `None` if the node is closed or not improved.
     pub fn relax(&mut self, r: Arrival<S>) -> Option<NodeId> {
-        let Arrival { key, state, g, parent, action, cost, distance_to_goal } = r;
+        let Arrival {
+            key,
+            state,
+            g,
+            parent,
+            action,
+            cost,
+            distance_to_goal,
+        } = r;
         match self.index.get(&key).copied() {
             Some(id) => {
                 let n = &mut self.nodes[id];
@@ -205,7 +228,13 @@ impl<S: Clone> SearchGraph<S> {
             }
             None => {
                 let id = self.nodes.len();
-                self.nodes.push(Node { state, g, parent: Some((parent, action, cost)), closed: false, distance_to_goal });
+                self.nodes.push(Node {
+                    state,
+                    g,
+                    parent: Some((parent, action, cost)),
+                    closed: false,
+                    distance_to_goal,
+                });
                 self.index.insert(key, id);
                 self.consider_best(id);
                 Some(id)
@@ -236,7 +265,11 @@ impl<S: Clone> SearchGraph<S> {
         states.reverse();
         actions.reverse();
         costs.reverse();
-        Plan { states, actions, costs }
+        Plan {
+            states,
+            actions,
+            costs,
+        }
     }
 }
 
@@ -261,12 +294,58 @@ mod tests {
     fn relax_improves_open_nodes_only() {
         let k = |i| StateKey(vec![i]);
         let mut g = SearchGraph::new(0u32, k(0), 5.0);
-        assert_eq!(g.relax(Arrival { key: k(1), state: 1, g: 2.0, parent: 0, action: vec![], cost: 2.0, distance_to_goal: 3.0 }), Some(1));
-        assert_eq!(g.relax(Arrival { key: k(1), state: 11, g: 3.0, parent: 0, action: vec![], cost: 3.0, distance_to_goal: 3.0 }), None, "worse g is ignored");
-        assert_eq!(g.relax(Arrival { key: k(1), state: 12, g: 1.0, parent: 0, action: vec![], cost: 1.0, distance_to_goal: 3.0 }), Some(1));
+        assert_eq!(
+            g.relax(Arrival {
+                key: k(1),
+                state: 1,
+                g: 2.0,
+                parent: 0,
+                action: vec![],
+                cost: 2.0,
+                distance_to_goal: 3.0
+            }),
+            Some(1)
+        );
+        assert_eq!(
+            g.relax(Arrival {
+                key: k(1),
+                state: 11,
+                g: 3.0,
+                parent: 0,
+                action: vec![],
+                cost: 3.0,
+                distance_to_goal: 3.0
+            }),
+            None,
+            "worse g is ignored"
+        );
+        assert_eq!(
+            g.relax(Arrival {
+                key: k(1),
+                state: 12,
+                g: 1.0,
+                parent: 0,
+                action: vec![],
+                cost: 1.0,
+                distance_to_goal: 3.0
+            }),
+            Some(1)
+        );
         assert_eq!(g.node(1).state, 12);
         g.node_mut(1).closed = true;
-        assert_eq!(g.relax(Arrival { key: k(1), state: 13, g: 0.5, parent: 0, action: vec![], cost: 0.5, distance_to_goal: 3.0 }), None, "closed nodes are never reopened");
+        assert_eq!(
+            g.relax(Arrival {
+                key: k(1),
+                state: 13,
+                g: 0.5,
+                parent: 0,
+                action: vec![],
+                cost: 0.5,
+                distance_to_goal: 3.0
+            }),
+            None,
+            "closed nodes are never reopened"
+        );
         assert_eq!(g.best(), 1);
         let p = g.path(1);
         assert_eq!(p.states, vec![0, 12]);

@@ -19,7 +19,9 @@
 
 use super::engine::{self, EdgeGenerator, EngineParams};
 use super::open::NodeId;
-use super::{check_dims, check_positive, check_weight, mix_seed, Budget, SearchError, SearchReport, Stats};
+use super::{
+    check_dims, check_positive, check_weight, mix_seed, Budget, SearchError, SearchReport, Stats,
+};
 use crate::domain::Domain;
 use crate::policy::{ProposeRequest, ProposerHandle};
 use serde::{Deserialize, Serialize};
@@ -43,7 +45,13 @@ pub struct PachsConfig {
 
 impl Default for PachsConfig {
     fn default() -> Self {
-        PachsConfig { threads: 4, k: 8, w: 2.0, seed: 0, include_mean: true }
+        PachsConfig {
+            threads: 4,
+            k: 8,
+            w: 2.0,
+            seed: 0,
+            include_mean: true,
+        }
     }
 }
 
@@ -79,10 +87,24 @@ impl Pachs {
     /// Errors: a proposer whose dimensions do not match the domain, an invalid start state, a
     /// proposer failure, a panic in a worker. Running out of budget is an [`super::Outcome`],
     /// not an error.
-    pub fn plan<D: Domain>(&self, domain: &D, proposer: &dyn ProposerHandle, budget: &Budget) -> Result<SearchReport<D::State>, SearchError> {
+    pub fn plan<D: Domain>(
+        &self,
+        domain: &D,
+        proposer: &dyn ProposerHandle,
+        budget: &Budget,
+    ) -> Result<SearchReport<D::State>, SearchError> {
         check_dims(domain, proposer)?;
-        let generator = PachsGenerator { proposer, k: self.config.k, include_mean: self.config.include_mean, seed: self.config.seed };
-        let params = EngineParams { threads: self.config.threads, w: self.config.w, algorithm: "pachs" };
+        let generator = PachsGenerator {
+            proposer,
+            k: self.config.k,
+            include_mean: self.config.include_mean,
+            seed: self.config.seed,
+        };
+        let params = EngineParams {
+            threads: self.config.threads,
+            w: self.config.w,
+            algorithm: "pachs",
+        };
         engine::run(domain, &generator, &params, budget)
     }
 }
@@ -95,13 +117,25 @@ struct PachsGenerator<'a> {
 }
 
 impl<D: Domain> EdgeGenerator<D> for PachsGenerator<'_> {
-    fn generate(&self, domain: &D, state: &D::State, node: NodeId, stats: &mut Stats) -> Result<Vec<(Vec<f32>, f64)>, SearchError> {
+    fn generate(
+        &self,
+        domain: &D,
+        state: &D::State,
+        node: NodeId,
+        stats: &mut Stats,
+    ) -> Result<Vec<(Vec<f32>, f64)>, SearchError> {
         // Algorithm 1: "ask the proposer (actor + critic) for K actions and their Q-values".
         let mut obs = Vec::with_capacity(domain.observation_dim());
         domain.observe(state, &mut obs);
         // The seed depends on the node (its creation order), not on the thread that expands it.
         let seeds = [mix_seed(self.seed, node as u64)];
-        let req = ProposeRequest { observations: &obs, batch: 1, k: self.k, include_mean: self.include_mean, seeds: &seeds };
+        let req = ProposeRequest {
+            observations: &obs,
+            batch: 1,
+            k: self.k,
+            include_mean: self.include_mean,
+            seeds: &seeds,
+        };
         let t0 = Instant::now();
         let proposals = self.proposer.propose(&req);
         stats.proposer_time_s += t0.elapsed().as_secs_f64();

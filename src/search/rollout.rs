@@ -5,7 +5,10 @@
 //! for [`ParallelRollout`]), evaluates it, and stops the rollout on the goal, on an invalid edge,
 //! on a non-finite proposal, or at the horizon. Each step counts as one expansion and one edge.
 
-use super::{check_dims, check_positive, mix_seed, panic_message, verify_plan, Budget, Limits, Outcome, Plan, SearchError, SearchReport, Stats, Status};
+use super::{
+    check_dims, check_positive, mix_seed, panic_message, verify_plan, Budget, Limits, Outcome,
+    Plan, SearchError, SearchReport, Stats, Status,
+};
 use crate::domain::Domain;
 use crate::policy::{ProposeRequest, ProposerHandle};
 use serde::{Deserialize, Serialize};
@@ -21,11 +24,24 @@ enum RolloutEnd {
 }
 
 /// Asks for one action from `state`; `None` when the proposal is not finite.
-fn one_action<D: Domain>(domain: &D, proposer: &dyn ProposerHandle, state: &D::State, mean: bool, seed: u64, stats: &mut Stats) -> Result<Option<Vec<f32>>, SearchError> {
+fn one_action<D: Domain>(
+    domain: &D,
+    proposer: &dyn ProposerHandle,
+    state: &D::State,
+    mean: bool,
+    seed: u64,
+    stats: &mut Stats,
+) -> Result<Option<Vec<f32>>, SearchError> {
     let mut obs = Vec::with_capacity(domain.observation_dim());
     domain.observe(state, &mut obs);
     let seeds = [seed];
-    let req = ProposeRequest { observations: &obs, batch: 1, k: 1, include_mean: mean, seeds: &seeds };
+    let req = ProposeRequest {
+        observations: &obs,
+        batch: 1,
+        k: 1,
+        include_mean: mean,
+        seeds: &seeds,
+    };
     let t0 = Instant::now();
     let p = proposer.propose(&req);
     stats.proposer_time_s += t0.elapsed().as_secs_f64();
@@ -75,12 +91,25 @@ fn rollout<D: Domain>(
             return Ok((RolloutEnd::Stopped(st), plan));
         }
         let state = plan.last().clone();
-        let Some(action) = one_action(domain, proposer, &state, mean, mix_seed(seed, step as u64), stats)? else {
+        let Some(action) = one_action(
+            domain,
+            proposer,
+            &state,
+            mean,
+            mix_seed(seed, step as u64),
+            stats,
+        )?
+        else {
             return Ok((RolloutEnd::Failed, plan));
         };
         let t0 = Instant::now();
-        let t = catch_unwind(AssertUnwindSafe(|| domain.evaluate(&state, &action)))
-            .map_err(|p| SearchError::WorkerPanicked(format!("in edge evaluation: {}", panic_message(p.as_ref()))))?;
+        let t =
+            catch_unwind(AssertUnwindSafe(|| domain.evaluate(&state, &action))).map_err(|p| {
+                SearchError::WorkerPanicked(format!(
+                    "in edge evaluation: {}",
+                    panic_message(p.as_ref())
+                ))
+            })?;
         stats.evaluation_time_s += t0.elapsed().as_secs_f64();
         stats.edges_evaluated += 1;
         if !t.valid || !t.cost.is_finite() || t.cost < 0.0 {
@@ -127,26 +156,46 @@ impl SingleRollout {
     /// Rolls the mean action out from the domain's start. Without a solution the outcome is
     /// [`Outcome::NoSolution`] (the rollout failed or hit the horizon) or a budget status,
     /// carrying the rollout's prefix that ends closest to the goal.
-    pub fn plan<D: Domain>(&self, domain: &D, proposer: &dyn ProposerHandle, budget: &Budget) -> Result<SearchReport<D::State>, SearchError> {
+    pub fn plan<D: Domain>(
+        &self,
+        domain: &D,
+        proposer: &dyn ProposerHandle,
+        budget: &Budget,
+    ) -> Result<SearchReport<D::State>, SearchError> {
         check_dims(domain, proposer)?;
         domain.check_start(&domain.start())?;
         let limits = Limits::new(budget);
-        let mut stats = Stats { algorithm: "single-rollout".into(), threads: 1, ..Stats::default() };
+        let mut stats = Stats {
+            algorithm: "single-rollout".into(),
+            threads: 1,
+            ..Stats::default()
+        };
         if domain.is_goal(&domain.start()) {
-            return Ok(SearchReport { outcome: Outcome::Solved(Plan::at(domain.start())), stats });
+            return Ok(SearchReport {
+                outcome: Outcome::Solved(Plan::at(domain.start())),
+                stats,
+            });
         }
         let mut used = (0u64, 0u64);
-        let (end, plan) = rollout(domain, proposer, self.config.horizon, true, 0, &mut stats, || {
-            if let Some(st) = limits.external_stop() {
-                return Some(st);
-            }
-            if !limits.edges_left(used.0) || !limits.expansions_left(used.1) {
-                return Some(Status::BudgetExhausted);
-            }
-            used.0 += 1;
-            used.1 += 1;
-            None
-        })?;
+        let (end, plan) = rollout(
+            domain,
+            proposer,
+            self.config.horizon,
+            true,
+            0,
+            &mut stats,
+            || {
+                if let Some(st) = limits.external_stop() {
+                    return Some(st);
+                }
+                if !limits.edges_left(used.0) || !limits.expansions_left(used.1) {
+                    return Some(Status::BudgetExhausted);
+                }
+                used.0 += 1;
+                used.1 += 1;
+                None
+            },
+        )?;
         stats.wall_time_s = limits.start.elapsed().as_secs_f64();
         let outcome = match end {
             RolloutEnd::Goal => {
@@ -176,7 +225,12 @@ pub struct ParallelRolloutConfig {
 
 impl Default for ParallelRolloutConfig {
     fn default() -> Self {
-        ParallelRolloutConfig { threads: 4, horizon: 200, max_rollouts: Some(64), seed: 0 }
+        ParallelRolloutConfig {
+            threads: 4,
+            horizon: 200,
+            max_rollouts: Some(64),
+            seed: 0,
+        }
     }
 }
 
@@ -203,7 +257,10 @@ impl ParallelRollout {
         check_positive("threads", config.threads)?;
         check_positive("horizon", config.horizon)?;
         if config.max_rollouts == Some(0) {
-            return Err(SearchError::InvalidParameter { name: "max_rollouts", reason: "must be at least 1 (or unset)".into() });
+            return Err(SearchError::InvalidParameter {
+                name: "max_rollouts",
+                reason: "must be at least 1 (or unset)".into(),
+            });
         }
         Ok(ParallelRollout { config })
     }
@@ -212,18 +269,46 @@ impl ParallelRollout {
     ///
     /// Errors: also [`SearchError::InvalidParameter`] when neither `max_rollouts` nor the budget
     /// bounds the run.
-    pub fn plan<D: Domain>(&self, domain: &D, proposer: &dyn ProposerHandle, budget: &Budget) -> Result<SearchReport<D::State>, SearchError> {
+    pub fn plan<D: Domain>(
+        &self,
+        domain: &D,
+        proposer: &dyn ProposerHandle,
+        budget: &Budget,
+    ) -> Result<SearchReport<D::State>, SearchError> {
         check_dims(domain, proposer)?;
         domain.check_start(&domain.start())?;
-        if self.config.max_rollouts.is_none() && budget.max_edges.is_none() && budget.max_expansions.is_none() && budget.time_limit.is_none() && budget.cancel.is_none() {
-            return Err(SearchError::InvalidParameter { name: "max_rollouts", reason: "unset with an unbounded budget: the search would never end".into() });
+        if self.config.max_rollouts.is_none()
+            && budget.max_edges.is_none()
+            && budget.max_expansions.is_none()
+            && budget.time_limit.is_none()
+            && budget.cancel.is_none()
+        {
+            return Err(SearchError::InvalidParameter {
+                name: "max_rollouts",
+                reason: "unset with an unbounded budget: the search would never end".into(),
+            });
         }
         let limits = Limits::new(budget);
-        let mut stats = Stats { algorithm: "parallel-rollout".into(), threads: self.config.threads, ..Stats::default() };
+        let mut stats = Stats {
+            algorithm: "parallel-rollout".into(),
+            threads: self.config.threads,
+            ..Stats::default()
+        };
         if domain.is_goal(&domain.start()) {
-            return Ok(SearchReport { outcome: Outcome::Solved(Plan::at(domain.start())), stats });
+            return Ok(SearchReport {
+                outcome: Outcome::Solved(Plan::at(domain.start())),
+                stats,
+            });
         }
-        let shared = Mutex::new(RolloutShared { next_rollout: 0, edges: 0, expansions: 0, stop: None, solution: None, best: None, error: None });
+        let shared = Mutex::new(RolloutShared {
+            next_rollout: 0,
+            edges: 0,
+            expansions: 0,
+            stop: None,
+            solution: None,
+            best: None,
+            error: None,
+        });
         let cfg = &self.config;
         let worker = || {
             let mut local = Stats::default();
@@ -239,22 +324,31 @@ impl ParallelRollout {
                     sh.next_rollout += 1;
                     sh.next_rollout - 1
                 };
-                let result = rollout(domain, proposer, cfg.horizon, false, mix_seed(cfg.seed, index), &mut local, || {
-                    let mut sh = shared.lock().unwrap_or_else(PoisonError::into_inner);
-                    if let Some(st) = sh.stop {
-                        return Some(st);
-                    }
-                    let stop = limits.external_stop().or_else(|| {
-                        (!limits.edges_left(sh.edges) || !limits.expansions_left(sh.expansions)).then_some(Status::BudgetExhausted)
-                    });
-                    if let Some(st) = stop {
-                        sh.stop = Some(st);
-                        return Some(st);
-                    }
-                    sh.edges += 1;
-                    sh.expansions += 1;
-                    None
-                });
+                let result = rollout(
+                    domain,
+                    proposer,
+                    cfg.horizon,
+                    false,
+                    mix_seed(cfg.seed, index),
+                    &mut local,
+                    || {
+                        let mut sh = shared.lock().unwrap_or_else(PoisonError::into_inner);
+                        if let Some(st) = sh.stop {
+                            return Some(st);
+                        }
+                        let stop = limits.external_stop().or_else(|| {
+                            (!limits.edges_left(sh.edges) || !limits.expansions_left(sh.expansions))
+                                .then_some(Status::BudgetExhausted)
+                        });
+                        if let Some(st) = stop {
+                            sh.stop = Some(st);
+                            return Some(st);
+                        }
+                        sh.edges += 1;
+                        sh.expansions += 1;
+                        None
+                    },
+                );
                 let mut sh = shared.lock().unwrap_or_else(PoisonError::into_inner);
                 match result {
                     Err(e) => {
@@ -298,7 +392,10 @@ impl ParallelRollout {
             verify_plan(domain, &plan)?;
             Outcome::Solved(plan)
         } else {
-            let plan = sh.best.map(|(_, p)| p).unwrap_or_else(|| Plan::at(domain.start()));
+            let plan = sh
+                .best
+                .map(|(_, p)| p)
+                .unwrap_or_else(|| Plan::at(domain.start()));
             Outcome::new(sh.stop.unwrap_or(Status::NoSolution), plan)
         };
         Ok(SearchReport { outcome, stats })

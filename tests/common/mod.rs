@@ -2,8 +2,10 @@
 #![allow(dead_code)]
 
 use pachs::domain::toy::{ToyConfig, ToyDomain, ToyProposer};
-use pachs::domain::{ActionBounds, Domain, DomainError, Goal, MotionPrimitives, StateKey, Transition};
-use pachs::policy::{Locked, PolicyError, ProposeRequest, Proposals, Proposer};
+use pachs::domain::{
+    ActionBounds, Domain, DomainError, Goal, MotionPrimitives, StateKey, Transition,
+};
+use pachs::policy::{Locked, PolicyError, Proposals, ProposeRequest, Proposer};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 
@@ -59,7 +61,13 @@ impl Proposer for NanProposer {
         }
         Ok(p)
     }
-    fn q_values(&mut self, o: &[f32], b: usize, a: &[f32], n: usize) -> Result<Vec<f32>, PolicyError> {
+    fn q_values(
+        &mut self,
+        o: &[f32],
+        b: usize,
+        a: &[f32],
+        n: usize,
+    ) -> Result<Vec<f32>, PolicyError> {
         self.inner.q_values(o, b, a, n)
     }
 }
@@ -78,9 +86,21 @@ impl Proposer for ShortProposer {
         2
     }
     fn propose(&mut self, req: &ProposeRequest<'_>) -> Result<Proposals, PolicyError> {
-        Ok(Proposals { batch: req.batch, k: req.k, action_dim: 2, actions: vec![0.5; 2], q: vec![1.0] })
+        Ok(Proposals {
+            batch: req.batch,
+            k: req.k,
+            action_dim: 2,
+            actions: vec![0.5; 2],
+            q: vec![1.0],
+        })
     }
-    fn q_values(&mut self, _: &[f32], b: usize, _: &[f32], n: usize) -> Result<Vec<f32>, PolicyError> {
+    fn q_values(
+        &mut self,
+        _: &[f32],
+        b: usize,
+        _: &[f32],
+        n: usize,
+    ) -> Result<Vec<f32>, PolicyError> {
         Ok(vec![0.0; b * n])
     }
 }
@@ -109,7 +129,13 @@ impl Proposer for PanickingProposer {
         }
         self.inner.propose(req)
     }
-    fn q_values(&mut self, o: &[f32], b: usize, a: &[f32], n: usize) -> Result<Vec<f32>, PolicyError> {
+    fn q_values(
+        &mut self,
+        o: &[f32],
+        b: usize,
+        a: &[f32],
+        n: usize,
+    ) -> Result<Vec<f32>, PolicyError> {
         self.inner.q_values(o, b, a, n)
     }
 }
@@ -125,7 +151,12 @@ pub struct Wrapped {
 
 impl Wrapped {
     pub fn new(inner: ToyDomain) -> Self {
-        Wrapped { inner, start: None, panic_at: None, calls: AtomicU64::new(0) }
+        Wrapped {
+            inner,
+            start: None,
+            panic_at: None,
+            calls: AtomicU64::new(0),
+        }
     }
 }
 

@@ -1,6 +1,6 @@
 //! Collision checking of the arm (its sphere model) against a scene and against itself.
 
-use super::kinematics::{forward, first_limit_violation, Frames, DOF};
+use super::kinematics::{first_limit_violation, forward, Frames, DOF};
 use super::scene::{Prepared, Scene};
 use super::spheres::{Sphere, ARM_SPHERES, BODIES, BODY_NAMES};
 use glam::DVec3;
@@ -76,7 +76,16 @@ impl CollisionChecker {
     /// Prepares `scene` (already validated) for queries.
     pub fn new(scene: &Scene) -> Self {
         let obstacles = scene.obstacles.iter().map(Prepared::new).collect();
-        let obstacle_names = scene.obstacles.iter().enumerate().map(|(i, o)| o.name().map(str::to_string).unwrap_or_else(|| format!("{} {i}", o.kind()))).collect();
+        let obstacle_names = scene
+            .obstacles
+            .iter()
+            .enumerate()
+            .map(|(i, o)| {
+                o.name()
+                    .map(str::to_string)
+                    .unwrap_or_else(|| format!("{} {i}", o.kind()))
+            })
+            .collect();
         let spheres: Vec<Sphere> = ARM_SPHERES.to_vec();
         let mut self_pairs = Vec::new();
         for (a, sa) in spheres.iter().enumerate() {
@@ -92,11 +101,23 @@ impl CollisionChecker {
         let first_moving = spheres.iter().position(|s| s.link > 0).unwrap_or(0);
         let bodies = (0..BODIES)
             .map(|b| {
-                let start = spheres.iter().position(|s| s.link == b).unwrap_or(spheres.len());
-                let end = spheres.iter().rposition(|s| s.link == b).map_or(start, |e| e + 1);
+                let start = spheres
+                    .iter()
+                    .position(|s| s.link == b)
+                    .unwrap_or(spheres.len());
+                let end = spheres
+                    .iter()
+                    .rposition(|s| s.link == b)
+                    .map_or(start, |e| e + 1);
                 let n = (end - start).max(1) as f64;
-                let c = spheres[start..end].iter().fold(DVec3::ZERO, |acc, s| acc + DVec3::from_array(s.center)) / n;
-                let r = spheres[start..end].iter().map(|s| (DVec3::from_array(s.center) - c).length() + s.radius).fold(0.0, f64::max);
+                let c = spheres[start..end]
+                    .iter()
+                    .fold(DVec3::ZERO, |acc, s| acc + DVec3::from_array(s.center))
+                    / n;
+                let r = spheres[start..end]
+                    .iter()
+                    .map(|s| (DVec3::from_array(s.center) - c).length() + s.radius)
+                    .fold(0.0, f64::max);
                 (start..end, c, r)
             })
             .collect();
@@ -108,12 +129,29 @@ impl CollisionChecker {
                 }
             }
         }
-        CollisionChecker { obstacles, obstacle_names, self_pairs, spheres, first_moving, bodies, body_pairs }
+        CollisionChecker {
+            obstacles,
+            obstacle_names,
+            self_pairs,
+            spheres,
+            first_moving,
+            bodies,
+            body_pairs,
+        }
     }
 
     /// The arm spheres in the base frame for `frames`: (centre, radius, link).
     pub fn world_spheres(&self, frames: &Frames) -> Vec<(DVec3, f64, usize)> {
-        self.spheres.iter().map(|s| (body_pose(frames, s.link).transform_point3(DVec3::from_array(s.center)), s.radius, s.link)).collect()
+        self.spheres
+            .iter()
+            .map(|s| {
+                (
+                    body_pose(frames, s.link).transform_point3(DVec3::from_array(s.center)),
+                    s.radius,
+                    s.link,
+                )
+            })
+            .collect()
     }
 
     /// Number of sphere pairs checked for self-collision.
@@ -170,7 +208,12 @@ impl CollisionChecker {
     /// The full check: validity, the first contact, and clearances.
     pub fn check(&self, q: &[f64; DOF]) -> ConfigCheck {
         if let Some(joint) = first_limit_violation(q) {
-            return ConfigCheck { valid: false, contact: Some(Contact::JointLimit { joint }), min_clearance: f64::NAN, min_self_clearance: f64::NAN };
+            return ConfigCheck {
+                valid: false,
+                contact: Some(Contact::JointLimit { joint }),
+                min_clearance: f64::NAN,
+                min_self_clearance: f64::NAN,
+            };
         }
         let frames = forward(q);
         let world = self.world_spheres(&frames);
@@ -181,7 +224,11 @@ impl CollisionChecker {
                 let d = o.signed_distance(c) - r;
                 min_clearance = min_clearance.min(d);
                 if d < 0.0 && contact.is_none() {
-                    contact = Some(Contact::Environment { link: BODY_NAMES[link].into(), obstacle: oi, obstacle_name: self.obstacle_names[oi].clone() });
+                    contact = Some(Contact::Environment {
+                        link: BODY_NAMES[link].into(),
+                        obstacle: oi,
+                        obstacle_name: self.obstacle_names[oi].clone(),
+                    });
                 }
             }
         }
@@ -191,17 +238,29 @@ impl CollisionChecker {
             let d = (a.0 - b.0).length() - a.1 - b.1;
             min_self = min_self.min(d);
             if d < 0.0 && contact.is_none() {
-                contact = Some(Contact::SelfCollision { link_a: BODY_NAMES[a.2].into(), link_b: BODY_NAMES[b.2].into() });
+                contact = Some(Contact::SelfCollision {
+                    link_a: BODY_NAMES[a.2].into(),
+                    link_b: BODY_NAMES[b.2].into(),
+                });
             }
         }
-        ConfigCheck { valid: contact.is_none(), contact, min_clearance, min_self_clearance: min_self }
+        ConfigCheck {
+            valid: contact.is_none(),
+            contact,
+            min_clearance,
+            min_self_clearance: min_self,
+        }
     }
 }
 
 /// Signed clearance between the sphere `(center, radius)` and every obstacle of `scene`
 /// (negative: penetration), in scene order. The primitive the arm checks are made of.
 pub fn sphere_clearance(scene: &Scene, center: DVec3, radius: f64) -> Vec<f64> {
-    scene.obstacles.iter().map(|o| Prepared::new(o).signed_distance(center) - radius).collect()
+    scene
+        .obstacles
+        .iter()
+        .map(|o| Prepared::new(o).signed_distance(center) - radius)
+        .collect()
 }
 
 /// The pose of body `link` (0..=7 links, 8 hand).
@@ -231,7 +290,16 @@ mod tests {
         let n = 2000;
         let overlaps = |q: &[f64; DOF]| {
             let f = forward(q);
-            let w: Vec<_> = spheres.iter().map(|s| (body_pose(&f, s.link).transform_point3(DVec3::from_array(s.center)), s.radius, s.link)).collect();
+            let w: Vec<_> = spheres
+                .iter()
+                .map(|s| {
+                    (
+                        body_pose(&f, s.link).transform_point3(DVec3::from_array(s.center)),
+                        s.radius,
+                        s.link,
+                    )
+                })
+                .collect();
             let mut m = [[false; BODIES]; BODIES];
             for a in 0..w.len() {
                 for b in a + 1..w.len() {
@@ -257,14 +325,25 @@ mod tests {
             for j in i + 2..BODIES {
                 let frac = counts[i][j] as f64 / n as f64;
                 if frac > 0.0 || neutral[i][j] {
-                    println!("links {i}-{j}: overlap in {:.1}% of random configurations, at neutral: {}", 100.0 * frac, neutral[i][j]);
+                    println!(
+                        "links {i}-{j}: overlap in {:.1}% of random configurations, at neutral: {}",
+                        100.0 * frac,
+                        neutral[i][j]
+                    );
                 }
                 if SELF_COLLISION_SKIP.contains(&(i, j)) {
-                    assert!(neutral[i][j] || frac > 0.5, "pair {i}-{j} is skipped without reason");
+                    assert!(
+                        neutral[i][j] || frac > 0.5,
+                        "pair {i}-{j} is skipped without reason"
+                    );
                 }
             }
         }
         let c = CollisionChecker::new(&Scene::default());
-        assert!(c.is_valid(&clamp_to_limits(&NEUTRAL)), "{:?}", c.check(&clamp_to_limits(&NEUTRAL)));
+        assert!(
+            c.is_valid(&clamp_to_limits(&NEUTRAL)),
+            "{:?}",
+            c.check(&clamp_to_limits(&NEUTRAL))
+        );
     }
 }

@@ -36,11 +36,20 @@ impl VoxelHeuristic {
     /// Builds the grid over the box `[lo, hi]` with voxels of `cell` metres; a voxel is occupied
     /// when its centre is closer than `inflation` to an obstacle (so corridors narrower than
     /// the hand are closed).
-    pub fn new(scene: &Scene, goal: DVec3, lo: DVec3, hi: DVec3, cell: f64, inflation: f64) -> Self {
+    pub fn new(
+        scene: &Scene,
+        goal: DVec3,
+        lo: DVec3,
+        hi: DVec3,
+        cell: f64,
+        inflation: f64,
+    ) -> Self {
         let dims = [0, 1, 2].map(|i| (((hi[i] - lo[i]) / cell).ceil() as usize).max(1));
         let n = dims[0] * dims[1] * dims[2];
         let prepared: Vec<Prepared> = scene.obstacles.iter().map(Prepared::new).collect();
-        let center = |i: usize, j: usize, k: usize| lo + DVec3::new(i as f64 + 0.5, j as f64 + 0.5, k as f64 + 0.5) * cell;
+        let center = |i: usize, j: usize, k: usize| {
+            lo + DVec3::new(i as f64 + 0.5, j as f64 + 0.5, k as f64 + 0.5) * cell
+        };
         let idx = |i: usize, j: usize, k: usize| (i * dims[1] + j) * dims[2] + k;
         let mut free = vec![true; n];
         for i in 0..dims[0] {
@@ -62,12 +71,19 @@ impl VoxelHeuristic {
                 for dj in -1..=1 {
                     for dk in -1..=1 {
                         let (a, b, c) = (gi + di, gj + dj, gk + dk);
-                        if a < 0 || b < 0 || c < 0 || a as usize >= dims[0] || b as usize >= dims[1] || c as usize >= dims[2] {
+                        if a < 0
+                            || b < 0
+                            || c < 0
+                            || a as usize >= dims[0]
+                            || b as usize >= dims[1]
+                            || c as usize >= dims[2]
+                        {
                             continue;
                         }
                         let id = idx(a as usize, b as usize, c as usize);
                         if free[id] || (di, dj, dk) == (0, 0, 0) {
-                            let d = (center(a as usize, b as usize, c as usize) - goal).length() as f32;
+                            let d =
+                                (center(a as usize, b as usize, c as usize) - goal).length() as f32;
                             if d < dist[id] {
                                 dist[id] = d;
                                 heap.push(Item(d, id));
@@ -80,7 +96,14 @@ impl VoxelHeuristic {
         let steps: Vec<(i64, i64, i64, f32)> = (-1..=1)
             .flat_map(|a| (-1..=1).flat_map(move |b| (-1..=1).map(move |c| (a, b, c))))
             .filter(|&(a, b, c)| (a, b, c) != (0, 0, 0))
-            .map(|(a, b, c)| (a, b, c, (cell * (((a * a + b * b + c * c) as f64).sqrt())) as f32))
+            .map(|(a, b, c)| {
+                (
+                    a,
+                    b,
+                    c,
+                    (cell * (((a * a + b * b + c * c) as f64).sqrt())) as f32,
+                )
+            })
             .collect();
         while let Some(Item(d, id)) = heap.pop() {
             if d > dist[id] {
@@ -90,7 +113,13 @@ impl VoxelHeuristic {
             let (j, k) = (rest / dims[2], rest % dims[2]);
             for &(a, b, c, w) in &steps {
                 let (x, y, z) = (i as i64 + a, j as i64 + b, k as i64 + c);
-                if x < 0 || y < 0 || z < 0 || x as usize >= dims[0] || y as usize >= dims[1] || z as usize >= dims[2] {
+                if x < 0
+                    || y < 0
+                    || z < 0
+                    || x as usize >= dims[0]
+                    || y as usize >= dims[1]
+                    || z as usize >= dims[2]
+                {
                     continue;
                 }
                 let nid = idx(x as usize, y as usize, z as usize);
@@ -104,7 +133,13 @@ impl VoxelHeuristic {
                 }
             }
         }
-        VoxelHeuristic { lo, cell, dims, dist, goal }
+        VoxelHeuristic {
+            lo,
+            cell,
+            dims,
+            dist,
+            goal,
+        }
     }
 
     /// Distance (metres) from point `p` to the goal through free voxels; the straight-line
@@ -133,7 +168,13 @@ impl VoxelHeuristic {
         }
         let (mut i, mut j, mut k) = (v.x as i64, v.y as i64, v.z as i64);
         let at = |i: i64, j: i64, k: i64| -> f32 {
-            if i < 0 || j < 0 || k < 0 || i as usize >= self.dims[0] || j as usize >= self.dims[1] || k as usize >= self.dims[2] {
+            if i < 0
+                || j < 0
+                || k < 0
+                || i as usize >= self.dims[0]
+                || j as usize >= self.dims[1]
+                || k as usize >= self.dims[2]
+            {
                 return f32::INFINITY;
             }
             self.dist[(i as usize * self.dims[1] + j as usize) * self.dims[2] + k as usize]
@@ -158,8 +199,11 @@ impl VoxelHeuristic {
             }
             (i, j, k) = (best.1, best.2, best.3);
         }
-        let target = self.lo + DVec3::new(i as f64 + 0.5, j as f64 + 0.5, k as f64 + 0.5) * self.cell;
-        if (target - self.goal).length() <= 1.5 * self.cell || (p - self.goal).length() <= (target - p).length() {
+        let target =
+            self.lo + DVec3::new(i as f64 + 0.5, j as f64 + 0.5, k as f64 + 0.5) * self.cell;
+        if (target - self.goal).length() <= 1.5 * self.cell
+            || (p - self.goal).length() <= (target - p).length()
+        {
             self.goal
         } else {
             target

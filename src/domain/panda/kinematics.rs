@@ -25,7 +25,9 @@ use glam::{DAffine3, DMat3, DQuat, DVec3};
 pub const DOF: usize = 7;
 
 /// Lower joint limits, radians (franka_description).
-pub const Q_MIN: [f64; DOF] = [-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973];
+pub const Q_MIN: [f64; DOF] = [
+    -2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973,
+];
 /// Upper joint limits, radians (franka_description).
 pub const Q_MAX: [f64; DOF] = [2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973];
 
@@ -54,7 +56,9 @@ pub fn clamp_to_limits(q: &[f64; DOF]) -> [f64; DOF] {
 
 /// Whether every joint is finite and inside its limits.
 pub fn within_limits(q: &[f64; DOF]) -> bool {
-    q.iter().enumerate().all(|(i, v)| v.is_finite() && *v >= Q_MIN[i] && *v <= Q_MAX[i])
+    q.iter()
+        .enumerate()
+        .all(|(i, v)| v.is_finite() && *v >= Q_MIN[i] && *v <= Q_MAX[i])
 }
 
 /// The first joint outside its limits, if any.
@@ -67,9 +71,21 @@ pub fn first_limit_violation(q: &[f64; DOF]) -> Option<usize> {
 fn dh(a: f64, d: f64, alpha: f64, theta: f64) -> DAffine3 {
     let (st, ct) = theta.sin_cos();
     // alpha is 0 or +-pi/2 here: exact cosines and sines avoid 6e-17 noise in the frames.
-    let (sa, ca) = if alpha == 0.0 { (0.0, 1.0) } else if alpha > 0.0 && (alpha - std::f64::consts::FRAC_PI_2).abs() < 1e-12 { (1.0, 0.0) } else if alpha < 0.0 && (alpha + std::f64::consts::FRAC_PI_2).abs() < 1e-12 { (-1.0, 0.0) } else { alpha.sin_cos() };
+    let (sa, ca) = if alpha == 0.0 {
+        (0.0, 1.0)
+    } else if alpha > 0.0 && (alpha - std::f64::consts::FRAC_PI_2).abs() < 1e-12 {
+        (1.0, 0.0)
+    } else if alpha < 0.0 && (alpha + std::f64::consts::FRAC_PI_2).abs() < 1e-12 {
+        (-1.0, 0.0)
+    } else {
+        alpha.sin_cos()
+    };
     DAffine3 {
-        matrix3: glam::DMat3::from_cols(DVec3::new(ct, st * ca, st * sa), DVec3::new(-st, ct * ca, ct * sa), DVec3::new(0.0, -sa, ca)),
+        matrix3: glam::DMat3::from_cols(
+            DVec3::new(ct, st * ca, st * sa),
+            DVec3::new(-st, ct * ca, ct * sa),
+            DVec3::new(0.0, -sa, ca),
+        ),
         translation: DVec3::new(a, -sa * d, ca * d),
     }
 }
@@ -99,7 +115,12 @@ pub fn forward(q: &[f64; DOF]) -> Frames {
     let flange = t * DAffine3::from_translation(DVec3::new(0.0, 0.0, FLANGE_D));
     let hand = flange * DAffine3::from_rotation_z(-std::f64::consts::FRAC_PI_4);
     let tcp = hand * DAffine3::from_translation(DVec3::new(0.0, 0.0, TCP_D));
-    Frames { links, flange, hand, tcp }
+    Frames {
+        links,
+        flange,
+        hand,
+        tcp,
+    }
 }
 
 /// The TCP position for configuration `q`.

@@ -62,7 +62,15 @@ pub struct PandaConfig {
 
 impl Default for PandaConfig {
     fn default() -> Self {
-        PandaConfig { max_step: 0.05, check_resolution: 0.01, key_resolution: 0.025, goal_tolerance: 0.05, cost_per_metre: 4.0, voxel: 0.04, voxel_inflation: 0.03 }
+        PandaConfig {
+            max_step: 0.05,
+            check_resolution: 0.01,
+            key_resolution: 0.025,
+            goal_tolerance: 0.05,
+            cost_per_metre: 4.0,
+            voxel: 0.04,
+            voxel_inflation: 0.03,
+        }
     }
 }
 
@@ -83,9 +91,24 @@ impl PandaDomain {
     /// Errors: a malformed scene or config ([`DomainError::InvalidConfig`]), a start outside the
     /// limits or in collision ([`DomainError::InvalidStart`]), a goal that is not finite or
     /// farther from the shoulder than the arm can reach ([`DomainError::InvalidGoal`]).
-    pub fn new(scene: Scene, start: [f64; DOF], goal: [f64; 3], cfg: PandaConfig) -> Result<Self, DomainError> {
-        scene.validate().map_err(|e| DomainError::InvalidConfig(e.to_string()))?;
-        let pos = |name: &str, v: f64| if v.is_finite() && v > 0.0 { Ok(()) } else { Err(DomainError::InvalidConfig(format!("{name} must be finite and positive, got {v}"))) };
+    pub fn new(
+        scene: Scene,
+        start: [f64; DOF],
+        goal: [f64; 3],
+        cfg: PandaConfig,
+    ) -> Result<Self, DomainError> {
+        scene
+            .validate()
+            .map_err(|e| DomainError::InvalidConfig(e.to_string()))?;
+        let pos = |name: &str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(DomainError::InvalidConfig(format!(
+                    "{name} must be finite and positive, got {v}"
+                )))
+            }
+        };
         pos("max_step", cfg.max_step)?;
         pos("check_resolution", cfg.check_resolution)?;
         pos("key_resolution", cfg.key_resolution)?;
@@ -93,28 +116,57 @@ impl PandaDomain {
         pos("cost_per_metre", cfg.cost_per_metre)?;
         pos("voxel", cfg.voxel)?;
         if !(cfg.voxel_inflation.is_finite() && cfg.voxel_inflation >= 0.0) {
-            return Err(DomainError::InvalidConfig(format!("voxel_inflation must be finite and non-negative, got {}", cfg.voxel_inflation)));
+            return Err(DomainError::InvalidConfig(format!(
+                "voxel_inflation must be finite and non-negative, got {}",
+                cfg.voxel_inflation
+            )));
         }
         if !goal.iter().all(|v| v.is_finite()) {
-            return Err(DomainError::InvalidGoal(format!("goal {goal:?} is not finite")));
+            return Err(DomainError::InvalidGoal(format!(
+                "goal {goal:?} is not finite"
+            )));
         }
         let g = DVec3::from_array(goal);
         // Shoulder at (0, 0, 0.333); the Panda's reach from it is 0.855 m (Franka datasheet),
         // plus the TCP offset beyond the flange.
         let reach = 0.855 + kinematics::TCP_D;
         if (g - DVec3::new(0.0, 0.0, 0.333)).length() > reach + cfg.goal_tolerance {
-            return Err(DomainError::InvalidGoal(format!("goal {goal:?} is beyond the arm's reach ({reach:.3} m from the shoulder)")));
+            return Err(DomainError::InvalidGoal(format!(
+                "goal {goal:?} is beyond the arm's reach ({reach:.3} m from the shoulder)"
+            )));
         }
         let checker = CollisionChecker::new(&scene);
-        let heuristic = std::sync::Arc::new(VoxelHeuristic::new(&scene, g, DVec3::new(-1.1, -1.1, -0.1), DVec3::new(1.1, 1.1, 1.4), cfg.voxel, cfg.voxel_inflation));
-        let dom = PandaDomain { cfg, scene, checker, start, goal: g, heuristic };
+        let heuristic = std::sync::Arc::new(VoxelHeuristic::new(
+            &scene,
+            g,
+            DVec3::new(-1.1, -1.1, -0.1),
+            DVec3::new(1.1, 1.1, 1.4),
+            cfg.voxel,
+            cfg.voxel_inflation,
+        ));
+        let dom = PandaDomain {
+            cfg,
+            scene,
+            checker,
+            start,
+            goal: g,
+            heuristic,
+        };
         dom.check_start(&start)?;
         Ok(dom)
     }
 
     /// The domain of a shelf instance with the default parameters.
-    pub fn shelf(shelf: &shelf::ShelfConfig, instance: &shelf::ShelfInstance) -> Result<Self, DomainError> {
-        PandaDomain::new(shelf.scene(), instance.start, instance.goal, PandaConfig::default())
+    pub fn shelf(
+        shelf: &shelf::ShelfConfig,
+        instance: &shelf::ShelfInstance,
+    ) -> Result<Self, DomainError> {
+        PandaDomain::new(
+            shelf.scene(),
+            instance.start,
+            instance.goal,
+            PandaConfig::default(),
+        )
     }
 
     /// The parameters.
@@ -167,11 +219,19 @@ impl Domain for PandaDomain {
 
     fn check_start(&self, q: &[f64; DOF]) -> Result<(), DomainError> {
         if let Some(j) = first_limit_violation(q) {
-            return Err(DomainError::InvalidStart(format!("joint {} = {} is outside [{}, {}]", j + 1, q[j], Q_MIN[j], Q_MAX[j])));
+            return Err(DomainError::InvalidStart(format!(
+                "joint {} = {} is outside [{}, {}]",
+                j + 1,
+                q[j],
+                Q_MIN[j],
+                Q_MAX[j]
+            )));
         }
         let c = self.checker.check(q);
         if let Some(contact) = c.contact {
-            return Err(DomainError::InvalidStart(format!("start configuration is in collision: {contact:?}")));
+            return Err(DomainError::InvalidStart(format!(
+                "start configuration is in collision: {contact:?}"
+            )));
         }
         Ok(())
     }
@@ -185,7 +245,20 @@ impl Domain for PandaDomain {
         let d = self.goal - tcp;
         out.clear();
         out.extend(q.iter().map(|v| *v as f32));
-        out.extend([tcp.x, tcp.y, tcp.z, self.goal.x, self.goal.y, self.goal.z, d.x, d.y, d.z].map(|v| v as f32));
+        out.extend(
+            [
+                tcp.x,
+                tcp.y,
+                tcp.z,
+                self.goal.x,
+                self.goal.y,
+                self.goal.z,
+                d.x,
+                d.y,
+                d.z,
+            ]
+            .map(|v| v as f32),
+        );
     }
 
     fn action_dim(&self) -> usize {
@@ -197,16 +270,28 @@ impl Domain for PandaDomain {
     }
 
     fn evaluate(&self, q: &[f64; DOF], a: &[f32]) -> Transition<[f64; DOF]> {
-        let invalid = Transition { next: *q, cost: 0.0, valid: false };
+        let invalid = Transition {
+            next: *q,
+            cost: 0.0,
+            valid: false,
+        };
         if a.len() != DOF || !a.iter().all(|v| v.is_finite()) {
             return invalid;
         }
-        let next: [f64; DOF] = std::array::from_fn(|i| q[i] + (a[i] as f64).clamp(-1.0, 1.0) * self.cfg.max_step);
+        let next: [f64; DOF] =
+            std::array::from_fn(|i| q[i] + (a[i] as f64).clamp(-1.0, 1.0) * self.cfg.max_step);
         if !self.segment_valid(q, &next) {
             return invalid;
         }
-        let cost = (0..DOF).map(|i| (next[i] - q[i]).powi(2)).sum::<f64>().sqrt();
-        Transition { next, cost, valid: true }
+        let cost = (0..DOF)
+            .map(|i| (next[i] - q[i]).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        Transition {
+            next,
+            cost,
+            valid: true,
+        }
     }
 
     fn is_goal(&self, q: &[f64; DOF]) -> bool {
@@ -226,7 +311,11 @@ impl Domain for PandaDomain {
     }
 
     fn goal(&self) -> Goal {
-        Goal { kind: "tcp-position".into(), target: self.goal.to_array().to_vec(), tolerance: self.cfg.goal_tolerance }
+        Goal {
+            kind: "tcp-position".into(),
+            target: self.goal.to_array().to_vec(),
+            tolerance: self.cfg.goal_tolerance,
+        }
     }
 }
 
@@ -244,6 +333,7 @@ impl MotionPrimitives for PandaDomain {
 
     /// The voxel BFS distance from the TCP to the goal, minus the tolerance, in cost units.
     fn heuristic(&self, q: &[f64; DOF]) -> f64 {
-        (self.heuristic.distance(tcp_position(q)) - self.cfg.goal_tolerance).max(0.0) * self.cfg.cost_per_metre
+        (self.heuristic.distance(tcp_position(q)) - self.cfg.goal_tolerance).max(0.0)
+            * self.cfg.cost_per_metre
     }
 }

@@ -14,7 +14,7 @@
 
 use super::kinematics::{position_jacobian, tcp_position, DOF};
 use super::{PandaConfig, OBSERVATION_DIM};
-use crate::policy::{PolicyError, ProposeRequest, Proposals, Proposer};
+use crate::policy::{PolicyError, Proposals, ProposeRequest, Proposer};
 use glam::{DMat3, DVec3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -36,12 +36,20 @@ pub struct PandaHandProposer {
 impl PandaHandProposer {
     /// A proposer matched to `config` with noise 0.5 and a quarter of the samples uniform.
     pub fn new(config: PandaConfig) -> Self {
-        PandaHandProposer { config, noise: 0.5, uniform_fraction: 0.25, field: None }
+        PandaHandProposer {
+            config,
+            noise: 0.5,
+            uniform_fraction: 0.25,
+            field: None,
+        }
     }
 
     /// The obstacle-aware proposer of `domain` (its parameters and its voxel field).
     pub fn for_domain(domain: &super::PandaDomain) -> Self {
-        PandaHandProposer { field: Some(domain.voxel_heuristic()), ..PandaHandProposer::new(domain.config().clone()) }
+        PandaHandProposer {
+            field: Some(domain.voxel_heuristic()),
+            ..PandaHandProposer::new(domain.config().clone())
+        }
     }
 
     fn distance(&self, p: DVec3, goal: DVec3) -> f64 {
@@ -73,14 +81,23 @@ impl PandaHandProposer {
         let dq: [f64; DOF] = std::array::from_fn(|i| j[i].dot(y));
         let max = dq.iter().fold(0.0f64, |m, v| m.max(v.abs()));
         // Do not overshoot: a step of at most the joint motion DLS asks for.
-        let scale = if max > 0.0 { (max / self.config.max_step).min(1.0) / max } else { 0.0 };
+        let scale = if max > 0.0 {
+            (max / self.config.max_step).min(1.0) / max
+        } else {
+            0.0
+        };
         std::array::from_fn(|i| dq[i] * scale)
     }
 
     fn q_of(&self, q: &[f64; DOF], goal: DVec3, a: &[f64; DOF]) -> f64 {
-        let next: [f64; DOF] = std::array::from_fn(|i| q[i] + a[i].clamp(-1.0, 1.0) * self.config.max_step);
-        let step = (0..DOF).map(|i| (next[i] - q[i]).powi(2)).sum::<f64>().sqrt();
-        step + self.config.cost_per_metre * (self.distance(tcp_position(&next), goal) - self.config.goal_tolerance).max(0.0)
+        let next: [f64; DOF] =
+            std::array::from_fn(|i| q[i] + a[i].clamp(-1.0, 1.0) * self.config.max_step);
+        let step = (0..DOF)
+            .map(|i| (next[i] - q[i]).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        step + self.config.cost_per_metre
+            * (self.distance(tcp_position(&next), goal) - self.config.goal_tolerance).max(0.0)
     }
 }
 
@@ -95,11 +112,13 @@ impl Proposer for PandaHandProposer {
         DOF
     }
     fn propose(&mut self, req: &ProposeRequest<'_>) -> Result<Proposals, PolicyError> {
-        let normal = Normal::new(0.0, self.noise.max(0.0)).map_err(|e| PolicyError::Backend(format!("bad noise: {e}")))?;
+        let normal = Normal::new(0.0, self.noise.max(0.0))
+            .map_err(|e| PolicyError::Backend(format!("bad noise: {e}")))?;
         let mut actions = Vec::with_capacity(req.batch * req.k * DOF);
         let mut qs = Vec::with_capacity(req.batch * req.k);
         for b in 0..req.batch {
-            let (q, goal) = Self::split(&req.observations[b * OBSERVATION_DIM..(b + 1) * OBSERVATION_DIM]);
+            let (q, goal) =
+                Self::split(&req.observations[b * OBSERVATION_DIM..(b + 1) * OBSERVATION_DIM]);
             let mean = self.mean_action(&q, goal);
             let mut rng = ChaCha8Rng::seed_from_u64(req.seeds[b]);
             for j in 0..req.k {
@@ -114,12 +133,25 @@ impl Proposer for PandaHandProposer {
                 qs.push(self.q_of(&q, goal, &a) as f32);
             }
         }
-        Ok(Proposals { batch: req.batch, k: req.k, action_dim: DOF, actions, q: qs })
+        Ok(Proposals {
+            batch: req.batch,
+            k: req.k,
+            action_dim: DOF,
+            actions,
+            q: qs,
+        })
     }
-    fn q_values(&mut self, observations: &[f32], batch: usize, actions: &[f32], n: usize) -> Result<Vec<f32>, PolicyError> {
+    fn q_values(
+        &mut self,
+        observations: &[f32],
+        batch: usize,
+        actions: &[f32],
+        n: usize,
+    ) -> Result<Vec<f32>, PolicyError> {
         let mut out = Vec::with_capacity(batch * n);
         for b in 0..batch {
-            let (q, goal) = Self::split(&observations[b * OBSERVATION_DIM..(b + 1) * OBSERVATION_DIM]);
+            let (q, goal) =
+                Self::split(&observations[b * OBSERVATION_DIM..(b + 1) * OBSERVATION_DIM]);
             for j in 0..n {
                 let a: [f64; DOF] = std::array::from_fn(|i| actions[(b * n + j) * DOF + i] as f64);
                 out.push(self.q_of(&q, goal, &a) as f32);

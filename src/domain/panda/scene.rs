@@ -105,13 +105,17 @@ impl Obstacle {
     /// The optional name.
     pub fn name(&self) -> Option<&str> {
         match self {
-            Obstacle::Box { name, .. } | Obstacle::Cylinder { name, .. } | Obstacle::Sphere { name, .. } => name.as_deref(),
+            Obstacle::Box { name, .. }
+            | Obstacle::Cylinder { name, .. }
+            | Obstacle::Sphere { name, .. } => name.as_deref(),
         }
     }
     /// Centre.
     pub fn xyz(&self) -> [f64; 3] {
         match self {
-            Obstacle::Box { xyz, .. } | Obstacle::Cylinder { xyz, .. } | Obstacle::Sphere { xyz, .. } => *xyz,
+            Obstacle::Box { xyz, .. }
+            | Obstacle::Cylinder { xyz, .. }
+            | Obstacle::Sphere { xyz, .. } => *xyz,
         }
     }
     /// Orientation (zero for spheres).
@@ -128,8 +132,24 @@ impl Obstacle {
 
     fn validate(&self, index: usize) -> Result<(), SceneError> {
         let kind = self.kind();
-        let bad = |field: String, reason: String| Err(SceneError::BadField { index, kind, field, reason });
-        let positive = |field: &str, v: f64| if v.is_finite() && v > 0.0 { Ok(()) } else { bad(field.to_string(), format!("must be positive and finite, got {v}")) };
+        let bad = |field: String, reason: String| {
+            Err(SceneError::BadField {
+                index,
+                kind,
+                field,
+                reason,
+            })
+        };
+        let positive = |field: &str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                bad(
+                    field.to_string(),
+                    format!("must be positive and finite, got {v}"),
+                )
+            }
+        };
         for (i, v) in self.xyz().iter().enumerate() {
             if !v.is_finite() {
                 return bad(format!("xyz[{i}]"), format!("must be finite, got {v}"));
@@ -159,13 +179,15 @@ impl Obstacle {
 impl Scene {
     /// Parses and validates a scene from JSON.
     pub fn from_json(text: &str) -> Result<Scene, SceneError> {
-        let scene: Scene = serde_json::from_str(text).map_err(|e| SceneError::Parse(e.to_string()))?;
+        let scene: Scene =
+            serde_json::from_str(text).map_err(|e| SceneError::Parse(e.to_string()))?;
         scene.validate()?;
         Ok(scene)
     }
     /// Reads, parses and validates a scene file.
     pub fn from_file(path: &std::path::Path) -> Result<Scene, SceneError> {
-        let text = std::fs::read_to_string(path).map_err(|e| SceneError::Parse(format!("cannot read {}: {e}", path.display())))?;
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| SceneError::Parse(format!("cannot read {}: {e}", path.display())))?;
         Scene::from_json(&text)
     }
     /// The scene as JSON.
@@ -174,7 +196,10 @@ impl Scene {
     }
     /// Checks every obstacle's fields (positive finite sizes, finite poses).
     pub fn validate(&self) -> Result<(), SceneError> {
-        self.obstacles.iter().enumerate().try_for_each(|(i, o)| o.validate(i))
+        self.obstacles
+            .iter()
+            .enumerate()
+            .try_for_each(|(i, o)| o.validate(i))
     }
 }
 
@@ -196,11 +221,19 @@ impl Prepared {
     pub fn new(o: &Obstacle) -> Prepared {
         let pose = o.pose();
         let shape = match o {
-            Obstacle::Box { size, .. } => PreparedShape::Box { half: DVec3::from_array(*size) * 0.5 },
-            Obstacle::Cylinder { radius, height, .. } => PreparedShape::Cylinder { radius: *radius, half_height: height * 0.5 },
+            Obstacle::Box { size, .. } => PreparedShape::Box {
+                half: DVec3::from_array(*size) * 0.5,
+            },
+            Obstacle::Cylinder { radius, height, .. } => PreparedShape::Cylinder {
+                radius: *radius,
+                half_height: height * 0.5,
+            },
             Obstacle::Sphere { radius, .. } => PreparedShape::Sphere { radius: *radius },
         };
-        Prepared { inv: pose.inverse(), shape }
+        Prepared {
+            inv: pose.inverse(),
+            shape,
+        }
     }
 
     /// Signed distance from point `p` (base frame) to the obstacle's surface (negative inside).
@@ -212,7 +245,10 @@ impl Prepared {
                 let q = l.abs() - half;
                 q.max(DVec3::ZERO).length() + q.max_element().min(0.0)
             }
-            PreparedShape::Cylinder { radius, half_height } => {
+            PreparedShape::Cylinder {
+                radius,
+                half_height,
+            } => {
                 let dr = (l.x * l.x + l.y * l.y).sqrt() - radius;
                 let dz = l.z.abs() - half_height;
                 let outside = (dr.max(0.0).powi(2) + dz.max(0.0).powi(2)).sqrt();

@@ -7,8 +7,8 @@
 //! (`cargo test --test panda -- --nocapture reach` prints the fraction measured by IK).
 //! Everything is a parameter, so other shelves are a config away.
 
-use super::kinematics::{clamp_to_limits, ik_position, Q_MAX, Q_MIN, NEUTRAL, DOF};
 use super::collision::CollisionChecker;
+use super::kinematics::{clamp_to_limits, ik_position, DOF, NEUTRAL, Q_MAX, Q_MIN};
 use super::scene::{Obstacle, Scene};
 use glam::DVec3;
 use rand::{Rng, SeedableRng};
@@ -43,7 +43,18 @@ pub struct ShelfConfig {
 
 impl Default for ShelfConfig {
     fn default() -> Self {
-        ShelfConfig { front_x: 0.4, center_y: 0.0, base_z: 0.0, depth: 0.5, width: 1.0, height: 1.0, pole_radius: 0.02, boards: 3, board_thickness: 0.02, table: true }
+        ShelfConfig {
+            front_x: 0.4,
+            center_y: 0.0,
+            base_z: 0.0,
+            depth: 0.5,
+            width: 1.0,
+            height: 1.0,
+            pole_radius: 0.02,
+            boards: 3,
+            board_thickness: 0.02,
+            table: true,
+        }
     }
 }
 
@@ -67,17 +78,41 @@ impl ShelfConfig {
     pub fn scene(&self) -> Scene {
         let mut obstacles = Vec::new();
         if self.table {
-            obstacles.push(Obstacle::Box { size: [2.0, 2.4, 0.1], xyz: [0.4, 0.0, self.base_z - 0.05], rpy: [0.0; 3], name: Some("table".into()) });
+            obstacles.push(Obstacle::Box {
+                size: [2.0, 2.4, 0.1],
+                xyz: [0.4, 0.0, self.base_z - 0.05],
+                rpy: [0.0; 3],
+                name: Some("table".into()),
+            });
         }
-        let (x0, x1) = (self.front_x + self.pole_radius, self.front_x + self.depth - self.pole_radius);
-        let (y0, y1) = (self.center_y - self.width / 2.0 + self.pole_radius, self.center_y + self.width / 2.0 - self.pole_radius);
-        for (i, (x, y)) in [(x0, y0), (x0, y1), (x1, y0), (x1, y1)].into_iter().enumerate() {
-            obstacles.push(Obstacle::Cylinder { radius: self.pole_radius, height: self.height, xyz: [x, y, self.base_z + self.height / 2.0], rpy: [0.0; 3], name: Some(format!("shelf pole {i}")) });
+        let (x0, x1) = (
+            self.front_x + self.pole_radius,
+            self.front_x + self.depth - self.pole_radius,
+        );
+        let (y0, y1) = (
+            self.center_y - self.width / 2.0 + self.pole_radius,
+            self.center_y + self.width / 2.0 - self.pole_radius,
+        );
+        for (i, (x, y)) in [(x0, y0), (x0, y1), (x1, y0), (x1, y1)]
+            .into_iter()
+            .enumerate()
+        {
+            obstacles.push(Obstacle::Cylinder {
+                radius: self.pole_radius,
+                height: self.height,
+                xyz: [x, y, self.base_z + self.height / 2.0],
+                rpy: [0.0; 3],
+                name: Some(format!("shelf pole {i}")),
+            });
         }
         for i in 0..self.boards.max(2) {
             obstacles.push(Obstacle::Box {
                 size: [self.depth, self.width, self.board_thickness],
-                xyz: [self.front_x + self.depth / 2.0, self.center_y, self.board_z(i)],
+                xyz: [
+                    self.front_x + self.depth / 2.0,
+                    self.center_y,
+                    self.board_z(i),
+                ],
                 rpy: [0.0; 3],
                 name: Some(format!("shelf board {i}")),
             });
@@ -90,8 +125,16 @@ impl ShelfConfig {
         let t = self.board_thickness / 2.0;
         (0..self.boards.max(2) - 1)
             .map(|i| Cell {
-                lo: [self.front_x, self.center_y - self.width / 2.0 + 2.0 * self.pole_radius, self.board_z(i) + t],
-                hi: [self.front_x + self.depth, self.center_y + self.width / 2.0 - 2.0 * self.pole_radius, self.board_z(i + 1) - t],
+                lo: [
+                    self.front_x,
+                    self.center_y - self.width / 2.0 + 2.0 * self.pole_radius,
+                    self.board_z(i) + t,
+                ],
+                hi: [
+                    self.front_x + self.depth,
+                    self.center_y + self.width / 2.0 - 2.0 * self.pole_radius,
+                    self.board_z(i + 1) - t,
+                ],
             })
             .collect()
     }
@@ -118,10 +161,20 @@ pub const GOAL_MARGIN: f64 = 0.08;
 
 /// Finds a collision-free configuration reaching `goal` (within `tol`) by damped least squares
 /// from the neutral configuration and from `tries` random seeds drawn from `rng`.
-pub fn reachable(checker: &CollisionChecker, goal: DVec3, tol: f64, tries: usize, rng: &mut ChaCha8Rng) -> Option<[f64; DOF]> {
+pub fn reachable(
+    checker: &CollisionChecker,
+    goal: DVec3,
+    tol: f64,
+    tries: usize,
+    rng: &mut ChaCha8Rng,
+) -> Option<[f64; DOF]> {
     let neutral = clamp_to_limits(&NEUTRAL);
     for t in 0..=tries {
-        let seed: [f64; DOF] = if t == 0 { neutral } else { std::array::from_fn(|i| rng.random_range(Q_MIN[i]..Q_MAX[i])) };
+        let seed: [f64; DOF] = if t == 0 {
+            neutral
+        } else {
+            std::array::from_fn(|i| rng.random_range(Q_MIN[i]..Q_MAX[i]))
+        };
         let (q, err) = ik_position(goal, &seed, 300);
         if err <= tol && checker.is_valid(&q) {
             return Some(q);
@@ -144,7 +197,13 @@ pub fn instance(shelf: &ShelfConfig, checker: &CollisionChecker, id: u64) -> She
             rng.random_range(c.lo[2] + GOAL_MARGIN..c.hi[2] - GOAL_MARGIN),
         ];
         if let Some(witness) = reachable(checker, DVec3::from_array(goal), 0.01, 8, &mut rng) {
-            return ShelfInstance { id, start: clamp_to_limits(&NEUTRAL), goal, cell, witness };
+            return ShelfInstance {
+                id,
+                start: clamp_to_limits(&NEUTRAL),
+                goal,
+                cell,
+                witness,
+            };
         }
     }
 }

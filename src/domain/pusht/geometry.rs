@@ -25,7 +25,10 @@ pub const ORIGIN_OFFSET: f64 = 0.0375;
 /// The two rectangles of the T in the block frame: (centre, half extents).
 pub const RECTS: [([f64; 2], [f64; 2]); 2] = [
     ([0.0, ORIGIN_OFFSET], [CROSSBAR[0] / 2.0, CROSSBAR[1] / 2.0]),
-    ([0.0, ORIGIN_OFFSET - CROSSBAR[1] / 2.0 - STEM[1] / 2.0], [STEM[0] / 2.0, STEM[1] / 2.0]),
+    (
+        [0.0, ORIGIN_OFFSET - CROSSBAR[1] / 2.0 - STEM[1] / 2.0],
+        [STEM[0] / 2.0, STEM[1] / 2.0],
+    ),
 ];
 
 /// Area of the T.
@@ -61,7 +64,11 @@ impl Pose2 {
     /// `other` expressed in this pose's frame.
     pub fn relative(&self, other: &Pose2) -> Pose2 {
         let p = self.inverse_apply([other.x, other.y]);
-        Pose2 { x: p[0], y: p[1], yaw: wrap_angle(other.yaw - self.yaw) }
+        Pose2 {
+            x: p[0],
+            y: p[1],
+            yaw: wrap_angle(other.yaw - self.yaw),
+        }
     }
 }
 
@@ -80,12 +87,21 @@ pub fn wrap_angle(a: f64) -> f64 {
 /// Corners (counter-clockwise) of a rectangle `(centre, half)` of the block frame, placed by
 /// `pose`.
 pub fn rect_corners(pose: &Pose2, center: [f64; 2], half: [f64; 2]) -> [[f64; 2]; 4] {
-    [[-half[0], -half[1]], [half[0], -half[1]], [half[0], half[1]], [-half[0], half[1]]].map(|c| pose.apply([center[0] + c[0], center[1] + c[1]]))
+    [
+        [-half[0], -half[1]],
+        [half[0], -half[1]],
+        [half[0], half[1]],
+        [-half[0], half[1]],
+    ]
+    .map(|c| pose.apply([center[0] + c[0], center[1] + c[1]]))
 }
 
 /// The T's two rectangles at `pose`, as corner lists.
 pub fn t_polygons(pose: &Pose2) -> [[[f64; 2]; 4]; 2] {
-    [rect_corners(pose, RECTS[0].0, RECTS[0].1), rect_corners(pose, RECTS[1].0, RECTS[1].1)]
+    [
+        rect_corners(pose, RECTS[0].0, RECTS[0].1),
+        rect_corners(pose, RECTS[1].0, RECTS[1].1),
+    ]
 }
 
 /// Shoelace area of a polygon (positive when counter-clockwise).
@@ -106,11 +122,22 @@ pub fn polygon_area(p: &[[f64; 2]]) -> f64 {
 fn clip_to_box(poly: &[[f64; 2]], lo: [f64; 2], hi: [f64; 2]) -> Vec<[f64; 2]> {
     let mut out: Vec<[f64; 2]> = poly.to_vec();
     // (axis, bound, keep >= bound?)
-    for (axis, bound, keep_above) in [(0, lo[0], true), (0, hi[0], false), (1, lo[1], true), (1, hi[1], false)] {
+    for (axis, bound, keep_above) in [
+        (0, lo[0], true),
+        (0, hi[0], false),
+        (1, lo[1], true),
+        (1, hi[1], false),
+    ] {
         if out.is_empty() {
             break;
         }
-        let inside = |p: &[f64; 2]| if keep_above { p[axis] >= bound } else { p[axis] <= bound };
+        let inside = |p: &[f64; 2]| {
+            if keep_above {
+                p[axis] >= bound
+            } else {
+                p[axis] <= bound
+            }
+        };
         let input = std::mem::take(&mut out);
         let n = input.len();
         for i in 0..n {
@@ -139,7 +166,10 @@ fn clip_to_box(poly: &[[f64; 2]], lo: [f64; 2], hi: [f64; 2]) -> Vec<[f64; 2]> {
 pub fn intersection_area(block: &Pose2, goal: &Pose2) -> f64 {
     // Work in the goal frame, where the goal's rectangles are axis-aligned boxes.
     let rel = goal.relative(block);
-    let rel = Pose2 { yaw: if rel.yaw == 0.0 { 0.0 } else { rel.yaw }, ..rel };
+    let rel = Pose2 {
+        yaw: if rel.yaw == 0.0 { 0.0 } else { rel.yaw },
+        ..rel
+    };
     let mut total = 0.0;
     for (bc, bh) in RECTS {
         let poly = rect_corners(&rel, bc, bh);
@@ -161,7 +191,10 @@ pub fn intersection_area(block: &Pose2, goal: &Pose2) -> f64 {
 /// poses give exactly 1.0).
 fn goal_area() -> f64 {
     let id = Pose2::new(0.0, 0.0, 0.0);
-    RECTS.iter().map(|(c, h)| polygon_area(&rect_corners(&id, *c, *h)).abs()).sum()
+    RECTS
+        .iter()
+        .map(|(c, h)| polygon_area(&rect_corners(&id, *c, *h)).abs())
+        .sum()
 }
 
 /// `area(block T ∩ goal T) / area(goal T)`, in `[0, 1]`.
@@ -184,5 +217,9 @@ pub fn t_signed_distance(pose: &Pose2, p: [f64; 2]) -> f64 {
 
 /// How far the T at `pose` extends from its origin in direction `u` (unit vector, world).
 pub fn support(pose: &Pose2, u: [f64; 2]) -> f64 {
-    t_polygons(pose).iter().flatten().map(|c| (c[0] - pose.x) * u[0] + (c[1] - pose.y) * u[1]).fold(f64::NEG_INFINITY, f64::max)
+    t_polygons(pose)
+        .iter()
+        .flatten()
+        .map(|c| (c[0] - pose.x) * u[0] + (c[1] - pose.y) * u[1])
+        .fold(f64::NEG_INFINITY, f64::max)
 }

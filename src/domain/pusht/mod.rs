@@ -69,7 +69,9 @@ impl std::str::FromStr for Variant {
             "fixed" => Ok(Variant::Fixed),
             "random" => Ok(Variant::Random),
             "obstacles" => Ok(Variant::Obstacles),
-            _ => Err(format!("unknown PushT variant `{s}` (fixed, random, obstacles)")),
+            _ => Err(format!(
+                "unknown PushT variant `{s}` (fixed, random, obstacles)"
+            )),
         }
     }
 }
@@ -106,7 +108,10 @@ impl Default for PushTConfig {
     fn default() -> Self {
         PushTConfig {
             workspace: [-0.46, -0.42, 0.16, 0.32],
-            start: PushTState { pusher: [0.05, 0.2], block: Pose2::new(-0.156, 0.0, 0.0) },
+            start: PushTState {
+                pusher: [0.05, 0.2],
+                block: Pose2::new(-0.156, 0.0, 0.0),
+            },
             goal: FIXED_GOAL,
             obstacles: Vec::new(),
             max_displacement: 0.02,
@@ -127,7 +132,12 @@ pub struct PushTDomain {
 }
 
 fn block_inside(ws: &[f64; 4], b: &Pose2, margin: f64) -> bool {
-    t_polygons(b).iter().flatten().all(|c| c[0] >= ws[0] + margin && c[0] <= ws[2] - margin && c[1] >= ws[1] + margin && c[1] <= ws[3] - margin)
+    t_polygons(b).iter().flatten().all(|c| {
+        c[0] >= ws[0] + margin
+            && c[0] <= ws[2] - margin
+            && c[1] >= ws[1] + margin
+            && c[1] <= ws[3] - margin
+    })
 }
 
 /// The smallest signed distance from the obstacle to the block's T (sampled on the T's
@@ -164,10 +174,20 @@ impl PushTDomain {
     /// ([`DomainError::InvalidGoal`]).
     pub fn new(cfg: PushTConfig) -> Result<Self, DomainError> {
         let bad = |m: String| Err(DomainError::InvalidConfig(m));
-        let pos = |name: &str, v: f64| if v.is_finite() && v > 0.0 { Ok(()) } else { Err(DomainError::InvalidConfig(format!("{name} must be finite and positive, got {v}"))) };
+        let pos = |name: &str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(DomainError::InvalidConfig(format!(
+                    "{name} must be finite and positive, got {v}"
+                )))
+            }
+        };
         let ws = cfg.workspace;
         if !ws.iter().all(|v| v.is_finite()) || ws[2] - ws[0] < 0.3 || ws[3] - ws[1] < 0.3 {
-            return bad(format!("workspace {ws:?} must be finite and at least 0.3 m on each side"));
+            return bad(format!(
+                "workspace {ws:?} must be finite and at least 0.3 m on each side"
+            ));
         }
         pos("max_displacement", cfg.max_displacement)?;
         pos("penetration_tolerance", cfg.penetration_tolerance)?;
@@ -176,19 +196,35 @@ impl PushTDomain {
         pos("rotation_radius", cfg.rotation_radius)?;
         pos("physics.dt", cfg.physics.dt)?;
         pos("physics.pusher_radius", cfg.physics.pusher_radius)?;
-        if !(cfg.physics.friction.is_finite() && cfg.physics.friction >= 0.0 && cfg.physics.contact_margin.is_finite() && cfg.physics.contact_margin >= 0.0) {
-            return bad("physics.friction and physics.contact_margin must be finite and non-negative".into());
+        if !(cfg.physics.friction.is_finite()
+            && cfg.physics.friction >= 0.0
+            && cfg.physics.contact_margin.is_finite()
+            && cfg.physics.contact_margin >= 0.0)
+        {
+            return bad(
+                "physics.friction and physics.contact_margin must be finite and non-negative"
+                    .into(),
+            );
         }
         if cfg.physics.substeps == 0 {
             return bad("physics.substeps must be at least 1".into());
         }
         if !(cfg.success_overlap > 0.0 && cfg.success_overlap <= 1.0) {
-            return bad(format!("success_overlap must be in (0, 1], got {}", cfg.success_overlap));
+            return bad(format!(
+                "success_overlap must be in (0, 1], got {}",
+                cfg.success_overlap
+            ));
         }
         for (i, o) in cfg.obstacles.iter().enumerate() {
             let ok = match *o {
-                Obstacle2::Box { center, half, yaw } => center.iter().chain(&half).all(|v| v.is_finite()) && half.iter().all(|h| *h > 0.0) && yaw.is_finite(),
-                Obstacle2::Disc { center, radius } => center.iter().all(|v| v.is_finite()) && radius.is_finite() && radius > 0.0,
+                Obstacle2::Box { center, half, yaw } => {
+                    center.iter().chain(&half).all(|v| v.is_finite())
+                        && half.iter().all(|h| *h > 0.0)
+                        && yaw.is_finite()
+                }
+                Obstacle2::Disc { center, radius } => {
+                    center.iter().all(|v| v.is_finite()) && radius.is_finite() && radius > 0.0
+                }
             };
             if !ok {
                 return bad(format!("obstacle {i} is malformed: {o:?}"));
@@ -196,7 +232,9 @@ impl PushTDomain {
         }
         let g = cfg.goal;
         if ![g.x, g.y, g.yaw].iter().all(|v| v.is_finite()) || !block_inside(&ws, &g, 0.0) {
-            return Err(DomainError::InvalidGoal(format!("goal pose {g:?} does not fit in the workspace {ws:?}")));
+            return Err(DomainError::InvalidGoal(format!(
+                "goal pose {g:?} does not fit in the workspace {ws:?}"
+            )));
         }
         let dom = PushTDomain { cfg };
         dom.check_start(&dom.cfg.start)?;
@@ -217,13 +255,20 @@ impl PushTDomain {
     /// yaw error.
     pub fn pose_distance(&self, b: &Pose2) -> f64 {
         let g = self.cfg.goal;
-        ((b.x - g.x).powi(2) + (b.y - g.y).powi(2)).sqrt() + self.cfg.rotation_radius * wrap_angle(b.yaw - g.yaw).abs()
+        ((b.x - g.x).powi(2) + (b.y - g.y).powi(2)).sqrt()
+            + self.cfg.rotation_radius * wrap_angle(b.yaw - g.yaw).abs()
     }
 
     fn pusher_free(&self, p: [f64; 2]) -> bool {
         let r = self.cfg.physics.pusher_radius;
         let ws = self.cfg.workspace;
-        p[0].is_finite() && p[1].is_finite() && p[0] >= ws[0] + r && p[0] <= ws[2] - r && p[1] >= ws[1] + r && p[1] <= ws[3] - r && self.cfg.obstacles.iter().all(|o| o.signed_distance(p) >= r)
+        p[0].is_finite()
+            && p[1].is_finite()
+            && p[0] >= ws[0] + r
+            && p[0] <= ws[2] - r
+            && p[1] >= ws[1] + r
+            && p[1] <= ws[3] - r
+            && self.cfg.obstacles.iter().all(|o| o.signed_distance(p) >= r)
     }
 }
 
@@ -240,20 +285,41 @@ impl Domain for PushTDomain {
 
     fn check_start(&self, s: &PushTState) -> Result<(), DomainError> {
         let b = s.block;
-        if ![b.x, b.y, b.yaw, s.pusher[0], s.pusher[1]].iter().all(|v| v.is_finite()) {
-            return Err(DomainError::InvalidStart(format!("start {s:?} is not finite")));
+        if ![b.x, b.y, b.yaw, s.pusher[0], s.pusher[1]]
+            .iter()
+            .all(|v| v.is_finite())
+        {
+            return Err(DomainError::InvalidStart(format!(
+                "start {s:?} is not finite"
+            )));
         }
         if !block_inside(&self.cfg.workspace, &b, 0.0) {
-            return Err(DomainError::InvalidStart(format!("the block at {b:?} leaves the workspace {:?}", self.cfg.workspace)));
+            return Err(DomainError::InvalidStart(format!(
+                "the block at {b:?} leaves the workspace {:?}",
+                self.cfg.workspace
+            )));
         }
-        if let Some(i) = self.cfg.obstacles.iter().position(|o| obstacle_to_t(o, &b) < 0.0) {
-            return Err(DomainError::InvalidStart(format!("obstacle {i} overlaps the block at the start")));
+        if let Some(i) = self
+            .cfg
+            .obstacles
+            .iter()
+            .position(|o| obstacle_to_t(o, &b) < 0.0)
+        {
+            return Err(DomainError::InvalidStart(format!(
+                "obstacle {i} overlaps the block at the start"
+            )));
         }
         if !self.pusher_free(s.pusher) {
-            return Err(DomainError::InvalidStart(format!("the pusher at {:?} is outside the workspace or inside an obstacle", s.pusher)));
+            return Err(DomainError::InvalidStart(format!(
+                "the pusher at {:?} is outside the workspace or inside an obstacle",
+                s.pusher
+            )));
         }
         if t_signed_distance(&b, s.pusher) < self.cfg.physics.pusher_radius {
-            return Err(DomainError::InvalidStart(format!("the pusher at {:?} is inside the block", s.pusher)));
+            return Err(DomainError::InvalidStart(format!(
+                "the pusher at {:?} is inside the block",
+                s.pusher
+            )));
         }
         Ok(())
     }
@@ -266,7 +332,25 @@ impl Domain for PushTDomain {
         let (b, g) = (s.block, self.cfg.goal);
         let rel = g.relative(&b);
         out.clear();
-        out.extend([s.pusher[0], s.pusher[1], b.x, b.y, b.yaw.cos(), b.yaw.sin(), g.x, g.y, g.yaw.cos(), g.yaw.sin(), rel.x, rel.y, rel.yaw.cos(), rel.yaw.sin()].map(|v| v as f32));
+        out.extend(
+            [
+                s.pusher[0],
+                s.pusher[1],
+                b.x,
+                b.y,
+                b.yaw.cos(),
+                b.yaw.sin(),
+                g.x,
+                g.y,
+                g.yaw.cos(),
+                g.yaw.sin(),
+                rel.x,
+                rel.y,
+                rel.yaw.cos(),
+                rel.yaw.sin(),
+            ]
+            .map(|v| v as f32),
+        );
     }
 
     fn action_dim(&self) -> usize {
@@ -278,12 +362,19 @@ impl Domain for PushTDomain {
     }
 
     fn evaluate(&self, s: &PushTState, a: &[f32]) -> Transition<PushTState> {
-        let invalid = Transition { next: *s, cost: 0.0, valid: false };
+        let invalid = Transition {
+            next: *s,
+            cost: 0.0,
+            valid: false,
+        };
         if a.len() != 2 || !a.iter().all(|v| v.is_finite()) {
             return invalid;
         }
         let m = self.cfg.max_displacement;
-        let d = [(a[0] as f64).clamp(-1.0, 1.0) * m, (a[1] as f64).clamp(-1.0, 1.0) * m];
+        let d = [
+            (a[0] as f64).clamp(-1.0, 1.0) * m,
+            (a[1] as f64).clamp(-1.0, 1.0) * m,
+        ];
         // The pusher's path must stay in the workspace and out of the obstacles (checked every
         // 2 mm: kinematic bodies get no contact from fixed ones).
         let len = (d[0] * d[0] + d[1] * d[1]).sqrt();
@@ -294,12 +385,33 @@ impl Domain for PushTDomain {
                 return invalid;
             }
         }
-        let r = simulate(&self.cfg.physics, self.cfg.workspace, &self.cfg.obstacles, s.block, s.pusher, d);
-        if r.max_penetration > self.cfg.penetration_tolerance || ![r.block.x, r.block.y, r.block.yaw].iter().all(|v| v.is_finite()) {
+        let r = simulate(
+            &self.cfg.physics,
+            self.cfg.workspace,
+            &self.cfg.obstacles,
+            s.block,
+            s.pusher,
+            d,
+        );
+        if r.max_penetration > self.cfg.penetration_tolerance
+            || ![r.block.x, r.block.y, r.block.yaw]
+                .iter()
+                .all(|v| v.is_finite())
+        {
             return invalid;
         }
-        let next = PushTState { pusher: r.pusher, block: Pose2 { yaw: wrap_angle(r.block.yaw), ..r.block } };
-        Transition { next, cost: 1.0 + len / m, valid: true }
+        let next = PushTState {
+            pusher: r.pusher,
+            block: Pose2 {
+                yaw: wrap_angle(r.block.yaw),
+                ..r.block
+            },
+        };
+        Transition {
+            next,
+            cost: 1.0 + len / m,
+            valid: true,
+        }
     }
 
     fn is_goal(&self, s: &PushTState) -> bool {
@@ -317,7 +429,10 @@ impl Domain for PushTDomain {
     fn state_key(&self, s: &PushTState) -> StateKey {
         let (r, y) = (self.cfg.key_resolution, self.cfg.yaw_resolution);
         let yaw = s.block.yaw.rem_euclid(std::f64::consts::TAU);
-        StateKey::quantize(&[s.pusher[0], s.pusher[1], s.block.x, s.block.y, yaw], &[r, r, r, r, y])
+        StateKey::quantize(
+            &[s.pusher[0], s.pusher[1], s.block.x, s.block.y, yaw],
+            &[r, r, r, r, y],
+        )
     }
 
     fn state_to_vec(&self, s: &PushTState) -> Vec<f64> {
@@ -325,7 +440,11 @@ impl Domain for PushTDomain {
     }
 
     fn goal(&self) -> Goal {
-        Goal { kind: "block-pose".into(), target: vec![self.cfg.goal.x, self.cfg.goal.y, self.cfg.goal.yaw], tolerance: self.cfg.success_overlap }
+        Goal {
+            kind: "block-pose".into(),
+            target: vec![self.cfg.goal.x, self.cfg.goal.y, self.cfg.goal.yaw],
+            tolerance: self.cfg.success_overlap,
+        }
     }
 }
 
@@ -333,7 +452,16 @@ impl MotionPrimitives for PushTDomain {
     /// Eight full-length pusher moves: the axis directions and the diagonals.
     fn primitives(&self) -> Vec<Vec<f32>> {
         let d = std::f32::consts::FRAC_1_SQRT_2;
-        vec![vec![1.0, 0.0], vec![-1.0, 0.0], vec![0.0, 1.0], vec![0.0, -1.0], vec![d, d], vec![d, -d], vec![-d, d], vec![-d, -d]]
+        vec![
+            vec![1.0, 0.0],
+            vec![-1.0, 0.0],
+            vec![0.0, 1.0],
+            vec![0.0, -1.0],
+            vec![d, d],
+            vec![d, -d],
+            vec![-d, d],
+            vec![-d, -d],
+        ]
     }
 
     /// Pose distance to the goal plus the pusher's distance to the block, in steps
@@ -343,7 +471,8 @@ impl MotionPrimitives for PushTDomain {
             return 0.0;
         }
         let m = self.cfg.max_displacement;
-        let to_block = (t_signed_distance(&s.block, s.pusher) - self.cfg.physics.pusher_radius).max(0.0);
+        let to_block =
+            (t_signed_distance(&s.block, s.pusher) - self.cfg.physics.pusher_radius).max(0.0);
         2.0 * self.pose_distance(&s.block) / m + to_block / m
     }
 }
@@ -369,13 +498,21 @@ pub fn instance(variant: Variant, id: u64) -> PushTConfig {
     let base = PushTConfig::default();
     let ws = base.workspace;
     loop {
-        let block = Pose2::new(FIXED_GOAL.x + rng.random_range(-0.1..0.1), FIXED_GOAL.y + rng.random_range(-0.1..0.2), rng.random_range(0.0..std::f64::consts::TAU));
+        let block = Pose2::new(
+            FIXED_GOAL.x + rng.random_range(-0.1..0.1),
+            FIXED_GOAL.y + rng.random_range(-0.1..0.2),
+            rng.random_range(0.0..std::f64::consts::TAU),
+        );
         if !block_inside(&ws, &block, 0.01) {
             continue;
         }
         let goal = match variant {
             Variant::Random => loop {
-                let g = Pose2::new(rng.random_range(ws[0]..ws[2]), rng.random_range(ws[1]..ws[3]), rng.random_range(0.0..std::f64::consts::TAU));
+                let g = Pose2::new(
+                    rng.random_range(ws[0]..ws[2]),
+                    rng.random_range(ws[1]..ws[3]),
+                    rng.random_range(0.0..std::f64::consts::TAU),
+                );
                 if block_inside(&ws, &g, 0.02) {
                     break g;
                 }
@@ -383,7 +520,10 @@ pub fn instance(variant: Variant, id: u64) -> PushTConfig {
             _ => FIXED_GOAL,
         };
         let pusher = loop {
-            let p = [rng.random_range(ws[0] + 0.02..ws[2] - 0.02), rng.random_range(ws[1] + 0.02..ws[3] - 0.02)];
+            let p = [
+                rng.random_range(ws[0] + 0.02..ws[2] - 0.02),
+                rng.random_range(ws[1] + 0.02..ws[3] - 0.02),
+            ];
             if t_signed_distance(&block, p) > PUSHER_START_CLEARANCE + base.physics.pusher_radius {
                 break p;
             }
@@ -398,16 +538,29 @@ pub fn instance(variant: Variant, id: u64) -> PushTConfig {
                 let (dx, dy) = (goal.x - block.x, goal.y - block.y);
                 let len = (dx * dx + dy * dy).sqrt().max(1e-9);
                 let side = rng.random_range(-0.08..0.08);
-                let center = [block.x + t * dx - dy / len * side, block.y + t * dy + dx / len * side];
+                let center = [
+                    block.x + t * dx - dy / len * side,
+                    block.y + t * dy + dx / len * side,
+                ];
                 let o = if rng.random_bool(0.5) {
-                    Obstacle2::Disc { center, radius: rng.random_range(0.015..0.035) }
+                    Obstacle2::Disc {
+                        center,
+                        radius: rng.random_range(0.015..0.035),
+                    }
                 } else {
-                    Obstacle2::Box { center, half: [rng.random_range(0.01..0.03), rng.random_range(0.01..0.04)], yaw: rng.random_range(0.0..std::f64::consts::PI) }
+                    Obstacle2::Box {
+                        center,
+                        half: [rng.random_range(0.01..0.03), rng.random_range(0.01..0.04)],
+                        yaw: rng.random_range(0.0..std::f64::consts::PI),
+                    }
                 };
                 let clear_start = obstacle_to_t(&o, &block) > 0.02;
                 let clear_goal = obstacle_to_t(&o, &goal) > 0.01;
                 let clear_pusher = o.signed_distance(pusher) > base.physics.pusher_radius + 0.01;
-                let center_inside = center[0] > ws[0] + 0.03 && center[0] < ws[2] - 0.03 && center[1] > ws[1] + 0.03 && center[1] < ws[3] - 0.03;
+                let center_inside = center[0] > ws[0] + 0.03
+                    && center[0] < ws[2] - 0.03
+                    && center[1] > ws[1] + 0.03
+                    && center[1] < ws[3] - 0.03;
                 if clear_start && clear_goal && clear_pusher && center_inside {
                     obstacles.push(o);
                 }
@@ -416,7 +569,12 @@ pub fn instance(variant: Variant, id: u64) -> PushTConfig {
                 continue;
             }
         }
-        let cfg = PushTConfig { start: PushTState { pusher, block }, goal, obstacles, ..base.clone() };
+        let cfg = PushTConfig {
+            start: PushTState { pusher, block },
+            goal,
+            obstacles,
+            ..base.clone()
+        };
         if PushTDomain::new(cfg.clone()).is_ok() {
             return cfg;
         }

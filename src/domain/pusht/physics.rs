@@ -44,7 +44,9 @@ impl Obstacle2 {
     /// Signed distance from point `p` to the obstacle (negative inside).
     pub fn signed_distance(&self, p: [f64; 2]) -> f64 {
         match *self {
-            Obstacle2::Disc { center, radius } => ((p[0] - center[0]).powi(2) + (p[1] - center[1]).powi(2)).sqrt() - radius,
+            Obstacle2::Disc { center, radius } => {
+                ((p[0] - center[0]).powi(2) + (p[1] - center[1]).powi(2)).sqrt() - radius
+            }
             Obstacle2::Box { center, half, yaw } => {
                 let l = Pose2::new(center[0], center[1], yaw).inverse_apply(p);
                 let q = [l[0].abs() - half[0], l[1].abs() - half[1]];
@@ -72,7 +74,13 @@ pub struct PhysicsParams {
 
 impl Default for PhysicsParams {
     fn default() -> Self {
-        PhysicsParams { substeps: 10, dt: 0.01, pusher_radius: 0.01, friction: 0.5, contact_margin: 0.005 }
+        PhysicsParams {
+            substeps: 10,
+            dt: 0.01,
+            pusher_radius: 0.01,
+            friction: 0.5,
+            contact_margin: 0.005,
+        }
     }
 }
 
@@ -94,7 +102,11 @@ pub struct SimResult {
 fn point_segment(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> [f64; 2] {
     let (abx, aby) = (b[0] - a[0], b[1] - a[1]);
     let len2 = abx * abx + aby * aby;
-    let t = if len2 > 0.0 { (((p[0] - a[0]) * abx + (p[1] - a[1]) * aby) / len2).clamp(0.0, 1.0) } else { 0.0 };
+    let t = if len2 > 0.0 {
+        (((p[0] - a[0]) * abx + (p[1] - a[1]) * aby) / len2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
     [a[0] + t * abx, a[1] + t * aby]
 }
 
@@ -106,45 +118,94 @@ pub fn segment_to_t(block: &Pose2, a: [f64; 2], b: [f64; 2]) -> f64 {
     let mut d = t_signed_distance(block, point_segment([block.x, block.y], a, b));
     for i in 0..=n {
         let t = i as f64 / n as f64;
-        d = d.min(t_signed_distance(block, [a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])]));
+        d = d.min(t_signed_distance(
+            block,
+            [a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])],
+        ));
     }
     d
 }
 
 /// Simulates moving the pusher from `pusher` by `disp` against the block at `block`.
 /// `walls` is the workspace `[xmin, ymin, xmax, ymax]`.
-pub fn simulate(p: &PhysicsParams, walls: [f64; 4], obstacles: &[Obstacle2], block: Pose2, pusher: [f64; 2], disp: [f64; 2]) -> SimResult {
+pub fn simulate(
+    p: &PhysicsParams,
+    walls: [f64; 4],
+    obstacles: &[Obstacle2],
+    block: Pose2,
+    pusher: [f64; 2],
+    disp: [f64; 2],
+) -> SimResult {
     let target = [pusher[0] + disp[0], pusher[1] + disp[1]];
     if segment_to_t(&block, pusher, target) > p.pusher_radius + p.contact_margin {
-        return SimResult { block, pusher: target, max_penetration: 0.0, simulated: false };
+        return SimResult {
+            block,
+            pusher: target,
+            max_penetration: 0.0,
+            simulated: false,
+        };
     }
     let mut world = PhysicsWorld::new();
     world.gravity = Vector::new(0.0, 0.0);
     world.integration_parameters.dt = p.dt as f32;
     // The block: dynamic, two cuboids (density 1: mass properties from the areas).
-    let body = world.insert_body(RigidBodyBuilder::dynamic().translation(Vector::new(block.x as f32, block.y as f32)).rotation(block.yaw as f32).can_sleep(false));
+    let body = world.insert_body(
+        RigidBodyBuilder::dynamic()
+            .translation(Vector::new(block.x as f32, block.y as f32))
+            .rotation(block.yaw as f32)
+            .can_sleep(false),
+    );
     for (c, h) in RECTS {
-        world.insert_collider(ColliderBuilder::cuboid(h[0] as f32, h[1] as f32).translation(Vector::new(c[0] as f32, c[1] as f32)).density(1.0).friction(p.friction as f32), Some(body));
+        world.insert_collider(
+            ColliderBuilder::cuboid(h[0] as f32, h[1] as f32)
+                .translation(Vector::new(c[0] as f32, c[1] as f32))
+                .density(1.0)
+                .friction(p.friction as f32),
+            Some(body),
+        );
     }
     // The pusher: kinematic disc.
-    let tip = world.insert_body(RigidBodyBuilder::kinematic_position_based().translation(Vector::new(pusher[0] as f32, pusher[1] as f32)));
-    world.insert_collider(ColliderBuilder::ball(p.pusher_radius as f32).friction(p.friction as f32), Some(tip));
+    let tip = world.insert_body(
+        RigidBodyBuilder::kinematic_position_based()
+            .translation(Vector::new(pusher[0] as f32, pusher[1] as f32)),
+    );
+    world.insert_collider(
+        ColliderBuilder::ball(p.pusher_radius as f32).friction(p.friction as f32),
+        Some(tip),
+    );
     // Walls (thick boxes just outside the workspace) and obstacles.
     let [x0, y0, x1, y1] = walls;
     let t = 0.1;
-    for (cx, cy, hx, hy) in [((x0 + x1) / 2.0, y0 - t, (x1 - x0) / 2.0 + 2.0 * t, t), ((x0 + x1) / 2.0, y1 + t, (x1 - x0) / 2.0 + 2.0 * t, t), (x0 - t, (y0 + y1) / 2.0, t, (y1 - y0) / 2.0 + 2.0 * t), (x1 + t, (y0 + y1) / 2.0, t, (y1 - y0) / 2.0 + 2.0 * t)] {
-        world.insert_collider(ColliderBuilder::cuboid(hx as f32, hy as f32).translation(Vector::new(cx as f32, cy as f32)), None);
+    for (cx, cy, hx, hy) in [
+        ((x0 + x1) / 2.0, y0 - t, (x1 - x0) / 2.0 + 2.0 * t, t),
+        ((x0 + x1) / 2.0, y1 + t, (x1 - x0) / 2.0 + 2.0 * t, t),
+        (x0 - t, (y0 + y1) / 2.0, t, (y1 - y0) / 2.0 + 2.0 * t),
+        (x1 + t, (y0 + y1) / 2.0, t, (y1 - y0) / 2.0 + 2.0 * t),
+    ] {
+        world.insert_collider(
+            ColliderBuilder::cuboid(hx as f32, hy as f32)
+                .translation(Vector::new(cx as f32, cy as f32)),
+            None,
+        );
     }
     for o in obstacles {
         let c = match *o {
-            Obstacle2::Box { center, half, yaw } => ColliderBuilder::cuboid(half[0] as f32, half[1] as f32).translation(Vector::new(center[0] as f32, center[1] as f32)).rotation(yaw as f32),
-            Obstacle2::Disc { center, radius } => ColliderBuilder::ball(radius as f32).translation(Vector::new(center[0] as f32, center[1] as f32)),
+            Obstacle2::Box { center, half, yaw } => {
+                ColliderBuilder::cuboid(half[0] as f32, half[1] as f32)
+                    .translation(Vector::new(center[0] as f32, center[1] as f32))
+                    .rotation(yaw as f32)
+            }
+            Obstacle2::Disc { center, radius } => ColliderBuilder::ball(radius as f32)
+                .translation(Vector::new(center[0] as f32, center[1] as f32)),
         };
         world.insert_collider(c, None);
     }
     for k in 1..=p.substeps {
         let f = k as f64 / p.substeps as f64;
-        world.bodies[tip].set_next_kinematic_translation(Vector::new((pusher[0] + f * disp[0]) as f32, (pusher[1] + f * disp[1]) as f32));
+        world.bodies[tip].set_next_kinematic_translation(Vector::new(
+            (pusher[0] + f * disp[0]) as f32,
+            (pusher[1] + f * disp[1]) as f32,
+        ));
         world.step();
         let b = &mut world.bodies[body];
         b.set_linvel(Vector::new(0.0, 0.0), false);
@@ -163,5 +224,10 @@ pub fn simulate(p: &PhysicsParams, walls: [f64; 4], obstacles: &[Obstacle2], blo
     let tr = b.translation();
     let out = Pose2::new(tr.x as f64, tr.y as f64, b.rotation().angle() as f64);
     let tp = world.bodies[tip].translation();
-    SimResult { block: out, pusher: [tp.x as f64, tp.y as f64], max_penetration, simulated: true }
+    SimResult {
+        block: out,
+        pusher: [tp.x as f64, tp.y as f64],
+        max_penetration,
+        simulated: true,
+    }
 }

@@ -11,7 +11,7 @@
 
 use super::geometry::{support, t_signed_distance, wrap_angle, Pose2};
 use super::{PushTConfig, OBSERVATION_DIM};
-use crate::policy::{PolicyError, ProposeRequest, Proposals, Proposer};
+use crate::policy::{PolicyError, Proposals, ProposeRequest, Proposer};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
@@ -34,12 +34,22 @@ pub struct PushTHandProposer {
 impl PushTHandProposer {
     /// A proposer matched to `cfg`.
     pub fn new(cfg: &PushTConfig) -> Self {
-        PushTHandProposer { max_displacement: cfg.max_displacement, pusher_radius: cfg.physics.pusher_radius, rotation_radius: cfg.rotation_radius, angle_noise: 0.5, uniform_fraction: 0.25 }
+        PushTHandProposer {
+            max_displacement: cfg.max_displacement,
+            pusher_radius: cfg.physics.pusher_radius,
+            rotation_radius: cfg.rotation_radius,
+            angle_noise: 0.5,
+            uniform_fraction: 0.25,
+        }
     }
 
     fn parse(o: &[f32]) -> ([f64; 2], Pose2, Pose2) {
         let f = |i: usize| o[i] as f64;
-        ([f(0), f(1)], Pose2::new(f(2), f(3), f(5).atan2(f(4))), Pose2::new(f(6), f(7), f(9).atan2(f(8))))
+        (
+            [f(0), f(1)],
+            Pose2::new(f(2), f(3), f(5).atan2(f(4))),
+            Pose2::new(f(6), f(7), f(9).atan2(f(8))),
+        )
     }
 
     /// The push: its direction `u`, its lateral offset from the block origin (along
@@ -65,10 +75,19 @@ impl PushTHandProposer {
         for _ in 0..6 {
             let mut along = -0.25;
             while along < 0.25 {
-                let p = [block.x + u[0] * along + perp[0] * lateral, block.y + u[1] * along + perp[1] * lateral];
+                let p = [
+                    block.x + u[0] * along + perp[0] * lateral,
+                    block.y + u[1] * along + perp[1] * lateral,
+                ];
                 if t_signed_distance(block, p) < self.pusher_radius + 0.003 {
                     let back = along - 0.002;
-                    return ([block.x + u[0] * back + perp[0] * lateral, block.y + u[1] * back + perp[1] * lateral], u);
+                    return (
+                        [
+                            block.x + u[0] * back + perp[0] * lateral,
+                            block.y + u[1] * back + perp[1] * lateral,
+                        ],
+                        u,
+                    );
                 }
                 along += 0.002;
             }
@@ -82,7 +101,12 @@ impl PushTHandProposer {
     pub fn mean_action(&self, pusher: [f64; 2], block: &Pose2, goal: &Pose2) -> [f64; 2] {
         let (contact, u) = self.plan_push(block, goal);
         let perp = [-u[1], u[0]];
-        let rel = |p: [f64; 2]| [(p[0] - block.x) * u[0] + (p[1] - block.y) * u[1], (p[0] - block.x) * perp[0] + (p[1] - block.y) * perp[1]];
+        let rel = |p: [f64; 2]| {
+            [
+                (p[0] - block.x) * u[0] + (p[1] - block.y) * u[1],
+                (p[0] - block.x) * perp[0] + (p[1] - block.y) * perp[1],
+            ]
+        };
         let (pc, pp) = (rel(contact), rel(pusher));
         let m = self.max_displacement;
         // On the push line, behind the contact (or pushing already): push, correcting sideways.
@@ -100,7 +124,10 @@ impl PushTHandProposer {
         let step = m.min(gap);
         let clear = (1..=4).all(|k| {
             let t = step * k as f64 / 4.0;
-            t_signed_distance(block, [pusher[0] + straight[0] * t, pusher[1] + straight[1] * t]) > self.pusher_radius + 0.004
+            t_signed_distance(
+                block,
+                [pusher[0] + straight[0] * t, pusher[1] + straight[1] * t],
+            ) > self.pusher_radius + 0.004
         });
         let dir = if clear {
             straight
@@ -124,9 +151,15 @@ impl PushTHandProposer {
         let (contact, u) = self.plan_push(block, goal);
         let gap = ((contact[0] - next[0]).powi(2) + (contact[1] - next[1]).powi(2)).sqrt();
         // A push from the contact point along u is progress: credit what it moves the block.
-        let at_contact = ((contact[0] - pusher[0]).powi(2) + (contact[1] - pusher[1]).powi(2)).sqrt() < 0.01;
-        let progress = if at_contact { (d[0] * u[0] + d[1] * u[1]).max(0.0) } else { 0.0 };
-        let pose = ((goal.x - block.x).powi(2) + (goal.y - block.y).powi(2)).sqrt() + self.rotation_radius * wrap_angle(goal.yaw - block.yaw).abs();
+        let at_contact =
+            ((contact[0] - pusher[0]).powi(2) + (contact[1] - pusher[1]).powi(2)).sqrt() < 0.01;
+        let progress = if at_contact {
+            (d[0] * u[0] + d[1] * u[1]).max(0.0)
+        } else {
+            0.0
+        };
+        let pose = ((goal.x - block.x).powi(2) + (goal.y - block.y).powi(2)).sqrt()
+            + self.rotation_radius * wrap_angle(goal.yaw - block.yaw).abs();
         1.0 + len / m + (2.0 * (pose - progress).max(0.0) + gap) / m
     }
 }
@@ -142,20 +175,28 @@ impl Proposer for PushTHandProposer {
         2
     }
     fn propose(&mut self, req: &ProposeRequest<'_>) -> Result<Proposals, PolicyError> {
-        let normal = Normal::new(0.0, self.angle_noise.max(0.0)).map_err(|e| PolicyError::Backend(format!("bad angle noise: {e}")))?;
+        let normal = Normal::new(0.0, self.angle_noise.max(0.0))
+            .map_err(|e| PolicyError::Backend(format!("bad angle noise: {e}")))?;
         let mut actions = Vec::with_capacity(req.batch * req.k * 2);
         let mut qs = Vec::with_capacity(req.batch * req.k);
         for i in 0..req.batch {
-            let (pusher, block, goal) = Self::parse(&req.observations[i * OBSERVATION_DIM..(i + 1) * OBSERVATION_DIM]);
+            let (pusher, block, goal) =
+                Self::parse(&req.observations[i * OBSERVATION_DIM..(i + 1) * OBSERVATION_DIM]);
             let mean = self.mean_action(pusher, &block, &goal);
             let heading = mean[1].atan2(mean[0]);
-            let mag = (mean[0] * mean[0] + mean[1] * mean[1]).sqrt().clamp(0.25, 1.0);
+            let mag = (mean[0] * mean[0] + mean[1] * mean[1])
+                .sqrt()
+                .clamp(0.25, 1.0);
             let mut rng = ChaCha8Rng::seed_from_u64(req.seeds[i]);
             for j in 0..req.k {
                 let a = if j == 0 && req.include_mean {
                     mean
                 } else {
-                    let t = if rng.random::<f64>() < self.uniform_fraction { rng.random_range(-std::f64::consts::PI..std::f64::consts::PI) } else { heading + normal.sample(&mut rng) };
+                    let t = if rng.random::<f64>() < self.uniform_fraction {
+                        rng.random_range(-std::f64::consts::PI..std::f64::consts::PI)
+                    } else {
+                        heading + normal.sample(&mut rng)
+                    };
                     let m = rng.random_range(0.5..=1.0) * mag;
                     [m * t.cos(), m * t.sin()]
                 };
@@ -163,14 +204,30 @@ impl Proposer for PushTHandProposer {
                 qs.push(self.q_of(pusher, &block, &goal, a) as f32);
             }
         }
-        Ok(Proposals { batch: req.batch, k: req.k, action_dim: 2, actions, q: qs })
+        Ok(Proposals {
+            batch: req.batch,
+            k: req.k,
+            action_dim: 2,
+            actions,
+            q: qs,
+        })
     }
-    fn q_values(&mut self, observations: &[f32], batch: usize, actions: &[f32], n: usize) -> Result<Vec<f32>, PolicyError> {
+    fn q_values(
+        &mut self,
+        observations: &[f32],
+        batch: usize,
+        actions: &[f32],
+        n: usize,
+    ) -> Result<Vec<f32>, PolicyError> {
         let mut out = Vec::with_capacity(batch * n);
         for i in 0..batch {
-            let (pusher, block, goal) = Self::parse(&observations[i * OBSERVATION_DIM..(i + 1) * OBSERVATION_DIM]);
+            let (pusher, block, goal) =
+                Self::parse(&observations[i * OBSERVATION_DIM..(i + 1) * OBSERVATION_DIM]);
             for j in 0..n {
-                let a = [actions[(i * n + j) * 2] as f64, actions[(i * n + j) * 2 + 1] as f64];
+                let a = [
+                    actions[(i * n + j) * 2] as f64,
+                    actions[(i * n + j) * 2 + 1] as f64,
+                ];
                 out.push(self.q_of(pusher, &block, &goal, a) as f32);
             }
         }
