@@ -674,21 +674,7 @@ fn proposer_failures_reach_every_waiting_worker() {
         })
     })
     .unwrap();
-    let req = |x: f32| {
-        ProposeRequest {
-            observations: &[0.0, 0.0],
-            batch: 1,
-            k: 1,
-            include_mean: false,
-            seeds: &[0],
-        }
-        .clone()
-        .observations
-        .to_vec()
-        .into_iter()
-        .map(move |v| v + x)
-        .collect::<Vec<_>>()
-    };
+    let req = |x: f32| vec![x, 0.0];
     let call = |obs: &[f32]| {
         d.propose(&ProposeRequest {
             observations: obs,

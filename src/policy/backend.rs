@@ -66,7 +66,7 @@ fn try_wgpu() -> Result<Device, PolicyError> {
     r.map_err(|p| {
         PolicyError::Backend(format!(
             "no usable wgpu adapter: {}",
-            crate::search::panic_message_pub(p.as_ref())
+            crate::search::panic_message(p.as_ref())
         ))
     })
 }

@@ -219,7 +219,7 @@ impl SacModel {
         let mean_k = mean.select(0, idx.clone());
         let std_k = log_std.exp().select(0, idx.clone());
         let mut eps = Vec::with_capacity(batch * k * ad);
-        for (i, seed) in seeds.iter().enumerate().take(batch) {
+        for seed in seeds.iter().take(batch) {
             let mut rng = ChaCha8Rng::seed_from_u64(*seed);
             for j in 0..k {
                 for _ in 0..ad {
@@ -227,16 +227,22 @@ impl SacModel {
                     eps.push(if include_mean && j == 0 { 0.0 } else { e });
                 }
             }
-            let _ = i;
         }
         let eps = Tensor::<2>::from_data(TensorData::new(eps, [batch * k, ad]), device);
         let actions = self.actor.squash(mean_k + std_k * eps);
         let x = Tensor::cat(vec![obs_t.select(0, idx), actions.clone()], 1);
         let q = self.qf1.forward(x.clone()).min_pair(self.qf2.forward(x));
-        BatchOutput {
-            actions: to_vec(actions),
-            q_min: to_vec(q),
+        // One readback per batch: actions and Q side by side, split on the host.
+        let both = to_vec(Tensor::cat(vec![actions, q], 1));
+        let mut out = BatchOutput {
+            actions: Vec::with_capacity(batch * k * ad),
+            q_min: Vec::with_capacity(batch * k),
+        };
+        for row in both.chunks_exact(ad + 1) {
+            out.actions.extend_from_slice(&row[..ad]);
+            out.q_min.push(row[ad]);
         }
+        out
     }
 
     /// `min(Q1, Q2)` (trainer's sign) for given actions: `obs` `[B][obs]`, `actions` `[B][n][act]`.

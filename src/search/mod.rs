@@ -472,12 +472,6 @@ pub(crate) fn check_dims<D: Domain>(
     Ok(())
 }
 
-/// Turns a panic payload into a message (for other modules of the crate).
-#[allow(dead_code)]
-pub(crate) fn panic_message_pub(payload: &(dyn std::any::Any + Send)) -> String {
-    panic_message(payload)
-}
-
 /// Turns a panic payload into a message.
 pub(crate) fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
     if let Some(s) = payload.downcast_ref::<&str>() {
