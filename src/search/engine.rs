@@ -176,14 +176,20 @@ pub(crate) fn run<D: Domain, G: EdgeGenerator<D>>(
     Ok(SearchReport { outcome, stats })
 }
 
-/// Records why the search stops. The first reason wins, except that an error (a panic or a
-/// proposer failure) always wins over a goal or a budget: a worker that panics after another
-/// found the goal (it may have been descheduled mid-edge for the whole search) still makes the
-/// search an error, since the domain or proposer is broken.
+/// Records why the search stops. The most serious reason wins, the first among equals: a worker
+/// panic, then any other error (a proposer failure, which may be the panic's consequence on
+/// another worker), then a goal, budget or cancel. A worker that panics after another found the
+/// goal (it may have been descheduled mid-edge for the whole search) still makes the search an
+/// error, since the domain or proposer is broken.
 fn set_stop<S>(sh: &mut Shared<S>, stop: Stop, cv: &Condvar) {
-    let error_over_non_error =
-        matches!(stop, Stop::Error(_)) && !matches!(sh.stop, Some(Stop::Error(_)));
-    if sh.stop.is_none() || error_over_non_error {
+    fn rank(s: &Stop) -> u8 {
+        match s {
+            Stop::Error(SearchError::WorkerPanicked(_)) => 3,
+            Stop::Error(_) => 2,
+            _ => 1,
+        }
+    }
+    if sh.stop.as_ref().is_none_or(|cur| rank(&stop) > rank(cur)) {
         sh.stop = Some(stop);
     }
     cv.notify_all();
