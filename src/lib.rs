@@ -43,6 +43,7 @@ pub mod domain;
 pub mod experiments;
 pub mod policy;
 pub mod search;
+pub mod train;
 
 pub use domain::{Domain, MotionPrimitives, StateKey, Transition};
 pub use policy::{Proposer, ProposerHandle};

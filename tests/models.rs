@@ -292,6 +292,7 @@ fn save_then_load_gives_the_same_outputs_and_sampling_is_seeded() {
         q_sign: QSign::NegatedCost,
         q_scale: 1.0,
         obs_norm: None,
+        potential: None,
         provenance: BTreeMap::new(),
     };
     card.save(&ModelCard::path_for(&path)).unwrap();
@@ -440,6 +441,7 @@ fn bad_weight_files_are_each_a_clear_error() {
         q_sign: QSign::NegatedCost,
         q_scale: 1.0,
         obs_norm: None,
+        potential: None,
         provenance: BTreeMap::new(),
     };
     assert!(weights::load_from_bytes(&bytes, Layout::Pachs, Some(&card), &dev).is_ok());

@@ -92,6 +92,63 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Train a SAC model (Burn, autodiff) on a domain; writes model.safetensors + card, log.csv,
+    /// curves.svg and a resumable checkpoint under --out.
+    Train {
+        /// Domain: toy, panda-shelf or pusht (PushT trains on the fixed goal).
+        #[arg(long)]
+        domain: String,
+        /// Output directory.
+        #[arg(long)]
+        out: std::path::PathBuf,
+        /// Base name of the outputs (NAME.safetensors, NAME.json, NAME_log.csv, NAME_curves.svg,
+        /// NAME.checkpoint/).
+        #[arg(long, default_value = "model")]
+        name: String,
+        /// Training config JSON (fields not given keep the domain's defaults).
+        #[arg(long)]
+        config: Option<std::path::PathBuf>,
+        /// Seed (overrides the config's).
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Environment transitions (overrides the config's).
+        #[arg(long)]
+        steps: Option<u64>,
+        /// Continue from --out/checkpoint when it exists.
+        #[arg(long)]
+        resume: bool,
+        /// Backend: cpu (default) or wgpu.
+        #[arg(long, default_value = "cpu")]
+        backend: String,
+        /// Print the config the run would use and exit.
+        #[arg(long)]
+        print_config: bool,
+    },
+    /// Evaluate a model: the actor's single rollout (mean action) on the fixed test instances,
+    /// and the critic's Spearman correlation with realised costs.
+    Eval {
+        /// Weights (with the model card beside them).
+        #[arg(long)]
+        weights: std::path::PathBuf,
+        /// Domain: toy, panda-shelf or pusht.
+        #[arg(long)]
+        domain: String,
+        /// PushT variant: fixed, random, obstacles.
+        #[arg(long, default_value = "fixed")]
+        variant: String,
+        /// Test instances.
+        #[arg(long, default_value_t = 100)]
+        episodes: usize,
+        /// Rollout horizon (default: the training episode limit from the card, else 200).
+        #[arg(long)]
+        horizon: Option<usize>,
+        /// Backend: auto, wgpu, cpu.
+        #[arg(long, default_value = "cpu")]
+        backend: String,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
     /// Benchmarks that print JSON.
     Bench {
         #[command(subcommand)]
@@ -1263,6 +1320,173 @@ fn demo() -> Result<(), String> {
     Ok(())
 }
 
+#[allow(clippy::too_many_arguments)]
+fn train_cmd(
+    domain: &str,
+    out: &std::path::Path,
+    name: &str,
+    config: Option<&std::path::Path>,
+    seed: Option<u64>,
+    steps: Option<u64>,
+    resume: bool,
+    backend: &str,
+    print_config: bool,
+) -> Result<(), String> {
+    use pachs::train::{self, tasks, TrainConfig, TrainOptions};
+    let mut cfg = TrainConfig::for_task(domain).map_err(|e| e.to_string())?;
+    if let Some(path) = config {
+        let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        // Fields in the file override the domain's defaults.
+        let mut base = serde_json::to_value(&cfg).expect("config serialises");
+        let over: serde_json::Value =
+            serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
+        let (Some(b), Some(o)) = (base.as_object_mut(), over.as_object()) else {
+            return Err(format!("{}: expected a JSON object", path.display()));
+        };
+        for (k, v) in o {
+            b.insert(k.clone(), v.clone());
+        }
+        cfg = serde_json::from_value(base).map_err(|e| format!("{}: {e}", path.display()))?;
+    }
+    if let Some(s) = seed {
+        cfg.seed = s;
+    }
+    if let Some(s) = steps {
+        cfg.total_steps = s;
+    }
+    cfg.check().map_err(|e| e.to_string())?;
+    if print_config {
+        println!("{}", serde_json::to_string_pretty(&cfg).expect("config serialises"));
+        return Ok(());
+    }
+    let backend: BackendChoice = backend
+        .parse()
+        .map_err(|e: pachs::policy::PolicyError| e.to_string())?;
+    let dev = pachs::policy::backend::select(backend).map_err(|e| e.to_string())?;
+    eprintln!("training {domain} on {}", dev.name);
+    let mut provenance = std::collections::BTreeMap::new();
+    provenance.insert(
+        "command".into(),
+        json!(std::env::args().collect::<Vec<_>>().join(" ")),
+    );
+    provenance.insert("machine".into(), json!(machine_description()));
+    provenance.insert("pachs_version".into(), json!(env!("CARGO_PKG_VERSION")));
+    let opts = TrainOptions {
+        out: out.to_path_buf(),
+        name: name.to_string(),
+        resume,
+        progress: true,
+        device: dev.device.clone(),
+        device_name: dev.name.to_string(),
+        provenance,
+    };
+    let summary = match domain {
+        "toy" => train::train(&tasks::ToyTask, &cfg, &opts),
+        "panda-shelf" => train::train(&tasks::PandaShelfTask::default(), &cfg, &opts),
+        "pusht" => train::train(
+            &tasks::PushTTask {
+                variant: Variant::Fixed,
+            },
+            &cfg,
+            &opts,
+        ),
+        other => return Err(format!("unknown domain `{other}`")),
+    }
+    .map_err(|e| e.to_string())?;
+    println!(
+        "{}",
+        serde_json::to_string_pretty(&json!({
+            "steps": summary.steps,
+            "updates": summary.updates,
+            "episodes": summary.episodes,
+            "wall_s": summary.wall_s,
+            "updates_per_s": summary.updates_per_s,
+            "weights": summary.weights,
+            "eval": summary.eval,
+        }))
+        .expect("summary serialises")
+    );
+    Ok(())
+}
+
+/// CPU model and core count, for model cards.
+fn machine_description() -> String {
+    let cpu = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|t| {
+            t.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split(':').nth(1))
+                .map(|s| s.trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown CPU".into());
+    let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
+    format!("{cpu}, {cores} cores")
+}
+
+fn eval_cmd(
+    weights_path: &std::path::Path,
+    domain: &str,
+    variant: &str,
+    episodes: usize,
+    horizon: Option<usize>,
+    backend: &str,
+    json_out: bool,
+) -> Result<(), String> {
+    use pachs::train::{eval, tasks, tasks::Task};
+    if episodes == 0 {
+        return Err("--episodes must be positive".into());
+    }
+    let backend: BackendChoice = backend
+        .parse()
+        .map_err(|e: pachs::policy::PolicyError| e.to_string())?;
+    let p = NetworkProposer::load(weights_path, Layout::Pachs, backend).map_err(|e| e.to_string())?;
+    let card = pachs::policy::weights::ModelCard::load(
+        &pachs::policy::weights::ModelCard::path_for(weights_path),
+    )
+    .map_err(|e| e.to_string())?;
+    if card.domain != domain {
+        return Err(format!(
+            "the model was trained on `{}`, not `{domain}`",
+            card.domain
+        ));
+    }
+    let horizon = horizon.unwrap_or_else(|| {
+        card.provenance
+            .get("config")
+            .and_then(|c| c.get("max_episode_steps"))
+            .and_then(|v| v.as_u64())
+            .map_or(200, |v| v as usize)
+    });
+    let report = match domain {
+        "toy" => eval::evaluate(&tasks::ToyTask.test_set(episodes), p, horizon),
+        "panda-shelf" => eval::evaluate(
+            &tasks::PandaShelfTask::default().test_set(episodes),
+            p,
+            horizon,
+        ),
+        "pusht" => {
+            let variant: Variant = variant.parse()?;
+            eval::evaluate(&tasks::PushTTask { variant }.test_set(episodes), p, horizon)
+        }
+        other => return Err(format!("unknown domain `{other}`")),
+    };
+    if json_out {
+        println!("{}", serde_json::to_string_pretty(&report).expect("report"));
+    } else {
+        println!(
+            "{domain}: single rollout solved {}/{} ({:.0}%), mean cost {}; critic Spearman {} over {} states",
+            report.successes,
+            report.episodes,
+            100.0 * report.success_rate,
+            report.mean_cost_solved.map_or("-".into(), |c| format!("{c:.3}")),
+            report.spearman.map_or("-".into(), |s| format!("{s:.3}")),
+            report.spearman_states
+        );
+    }
+    Ok(())
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
@@ -1277,6 +1501,36 @@ fn main() -> ExitCode {
         } => render(&domain, instance.as_deref(), critic.as_deref(), &out, seed),
         Command::Panda { which } => panda_cmd(which),
         Command::Pusht { which } => pusht_cmd(which),
+        Command::Train {
+            domain,
+            out,
+            name,
+            config,
+            seed,
+            steps,
+            resume,
+            backend,
+            print_config,
+        } => train_cmd(
+            &domain,
+            &out,
+            &name,
+            config.as_deref(),
+            seed,
+            steps,
+            resume,
+            &backend,
+            print_config,
+        ),
+        Command::Eval {
+            weights,
+            domain,
+            variant,
+            episodes,
+            horizon,
+            backend,
+            json,
+        } => eval_cmd(&weights, &domain, &variant, episodes, horizon, &backend, json),
         Command::Inspect {
             weights,
             layout,

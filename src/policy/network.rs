@@ -18,6 +18,7 @@ pub struct NetworkProposer {
     q_sign: QSign,
     q_scale: f32,
     obs_norm: Option<super::weights::ObsNorm>,
+    potential: Option<super::weights::Potential>,
     device: SelectedDevice,
     pad: bool,
     name: String,
@@ -47,6 +48,7 @@ impl NetworkProposer {
             q_sign: card.map_or(QSign::NegatedCost, |c| c.q_sign),
             q_scale: card.map_or(1.0, |c| c.q_scale),
             obs_norm: card.and_then(|c| c.obs_norm.clone()),
+            potential: card.and_then(|c| c.potential.clone()),
             name: format!("sac on {}", device.name),
             device,
             pad,
@@ -97,10 +99,16 @@ impl NetworkProposer {
         }
     }
 
-    fn cost(&self, q: f32) -> f32 {
-        match self.q_sign {
+    /// Cost-to-go from the network's `min(Q1, Q2)` at the raw observation `obs`: sign and scale
+    /// of the card, plus the shaping potential the critic was trained with.
+    fn cost(&self, q: f32, obs: &[f32]) -> f32 {
+        let c = match self.q_sign {
             QSign::NegatedCost => -q * self.q_scale,
             QSign::Cost => q * self.q_scale,
+        };
+        match &self.potential {
+            None => c,
+            Some(p) => c - p.phi(obs),
         }
     }
 
@@ -145,7 +153,15 @@ impl Proposer for NetworkProposer {
         let out = self.model.propose(&self.cfg, &self.device.device, &padded);
         let n = req.batch * req.k;
         let actions = out.actions[..n * self.cfg.act_dim].to_vec();
-        let q = out.q_min[..n].iter().map(|q| self.cost(*q)).collect();
+        let od = self.cfg.obs_dim;
+        let q = out.q_min[..n]
+            .iter()
+            .enumerate()
+            .map(|(r, q)| {
+                let i = r / req.k;
+                self.cost(*q, &req.observations[i * od..(i + 1) * od])
+            })
+            .collect();
         Ok(Proposals {
             batch: req.batch,
             k: req.k,
@@ -166,7 +182,12 @@ impl Proposer for NetworkProposer {
             .model
             .q_min(&self.cfg, &self.device.device, &obs, batch, actions, n)
             .into_iter()
-            .map(|q| self.cost(q))
+            .enumerate()
+            .map(|(r, q)| {
+                let i = r / n;
+                let od = self.cfg.obs_dim;
+                self.cost(q, &observations[i * od..(i + 1) * od])
+            })
             .collect())
     }
 }

@@ -152,6 +152,91 @@ pub struct ObsNorm {
     pub std: Vec<f32>,
 }
 
+/// One term of a shaping potential, computed from the raw (unnormalised) observation.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum PotentialTerm {
+    /// `weight * |obs[indices]|` (Euclidean norm).
+    Norm {
+        /// Observation indices.
+        indices: Vec<usize>,
+        /// Weight (cost units per unit of the norm).
+        weight: f32,
+    },
+    /// `weight * |obs[a] - obs[b]|`.
+    NormDiff {
+        /// First indices.
+        a: Vec<usize>,
+        /// Second indices (as many as `a`).
+        b: Vec<usize>,
+        /// Weight.
+        weight: f32,
+    },
+    /// `weight * |atan2(obs[sin], obs[cos])|` (an angle error given as cos and sin).
+    Angle {
+        /// Index of the cosine.
+        cos: usize,
+        /// Index of the sine.
+        sin: usize,
+        /// Weight.
+        weight: f32,
+    },
+}
+
+/// A shaping potential `Phi(obs) = -sum(terms)` (non-positive, zero at the goal): training on
+/// `r + gamma * Phi(s') - Phi(s)` keeps the optimal policy (Ng et al., 1999) and shifts Q by
+/// `-Phi(s)`, which the proposer adds back.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Potential {
+    /// The terms.
+    pub terms: Vec<PotentialTerm>,
+}
+
+impl Potential {
+    /// `Phi(obs)` for one raw observation.
+    pub fn phi(&self, obs: &[f32]) -> f32 {
+        let norm = |v: &mut dyn Iterator<Item = f32>| v.map(|x| x * x).sum::<f32>().sqrt();
+        -self
+            .terms
+            .iter()
+            .map(|t| match t {
+                PotentialTerm::Norm { indices, weight } => {
+                    weight * norm(&mut indices.iter().map(|i| obs[*i]))
+                }
+                PotentialTerm::NormDiff { a, b, weight } => {
+                    weight * norm(&mut a.iter().zip(b).map(|(i, j)| obs[*i] - obs[*j]))
+                }
+                PotentialTerm::Angle { cos, sin, weight } => {
+                    weight * obs[*sin].atan2(obs[*cos]).abs()
+                }
+            })
+            .sum::<f32>()
+    }
+
+    /// Every index below `obs_dim`, every weight finite and non-negative.
+    pub fn check(&self, obs_dim: usize) -> Result<(), String> {
+        for t in &self.terms {
+            let (idx, w): (Vec<usize>, f32) = match t {
+                PotentialTerm::Norm { indices, weight } => (indices.clone(), *weight),
+                PotentialTerm::NormDiff { a, b, weight } => {
+                    if a.len() != b.len() {
+                        return Err(format!("norm_diff term with {} and {} indices", a.len(), b.len()));
+                    }
+                    (a.iter().chain(b).copied().collect(), *weight)
+                }
+                PotentialTerm::Angle { cos, sin, weight } => (vec![*cos, *sin], *weight),
+            };
+            if let Some(i) = idx.iter().find(|i| **i >= obs_dim) {
+                return Err(format!("potential index {i} is outside the observation (length {obs_dim})"));
+            }
+            if !(w.is_finite() && w >= 0.0) {
+                return Err(format!("potential weight {w} must be finite and non-negative"));
+            }
+        }
+        Ok(())
+    }
+}
+
 /// The JSON model card that sits beside a weights file (`model.safetensors` →
 /// `model.json`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -172,6 +257,10 @@ pub struct ModelCard {
     /// Observation normalisation, if the trainer used one.
     #[serde(default)]
     pub obs_norm: Option<ObsNorm>,
+    /// Potential-based shaping the critic was trained with, if any: the network's Q is then
+    /// `Q - Phi(obs)`, and the cost-to-go is recovered as `-(Q * q_scale) - Phi(obs)`.
+    #[serde(default)]
+    pub potential: Option<Potential>,
     /// Where the weights come from (trainer, run, steps, machine, evaluation): free-form.
     #[serde(default)]
     pub provenance: BTreeMap<String, serde_json::Value>,
@@ -231,6 +320,9 @@ impl ModelCard {
                 "log-std bounds [{}, {}] are not an interval",
                 s.log_std_min, s.log_std_max
             )));
+        }
+        if let Some(p) = &self.potential {
+            p.check(s.obs_dim).map_err(WeightsError::Card)?;
         }
         if let Some(n) = &self.obs_norm {
             if n.mean.len() != s.obs_dim || n.std.len() != s.obs_dim {

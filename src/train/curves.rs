@@ -1,0 +1,122 @@
+//! The training log as CSV, and its plot (return and success rate against steps) as SVG.
+
+use super::LogRow;
+use plotters::prelude::*;
+use std::path::Path;
+
+const HEADER: &str = "step,updates,episodes,wall_s,episodes_per_s,updates_per_s,recent_return,recent_success,q_loss,actor_loss,alpha,entropy";
+
+/// Writes the whole log (rewritten each time: it is small).
+pub fn write_csv(path: &Path, rows: &[LogRow]) -> std::io::Result<()> {
+    let mut s = String::from(HEADER);
+    s.push('\n');
+    for r in rows {
+        s.push_str(&format!(
+            "{},{},{},{:.1},{:.3},{:.2},{:.4},{:.4},{:.6},{:.6},{:.6},{:.4}\n",
+            r.step,
+            r.updates,
+            r.episodes,
+            r.wall_s,
+            r.episodes_per_s,
+            r.updates_per_s,
+            r.recent_return,
+            r.recent_success,
+            r.q_loss,
+            r.actor_loss,
+            r.alpha,
+            r.entropy
+        ));
+    }
+    std::fs::write(path, s)
+}
+
+/// Reads a log written by [`write_csv`].
+pub fn read_csv(path: &Path) -> std::io::Result<Vec<LogRow>> {
+    let text = std::fs::read_to_string(path)?;
+    let bad = |m: String| std::io::Error::new(std::io::ErrorKind::InvalidData, m);
+    let mut lines = text.lines();
+    if lines.next() != Some(HEADER) {
+        return Err(bad(format!("{}: not a training log", path.display())));
+    }
+    lines
+        .filter(|l| !l.is_empty())
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            if f.len() != 12 {
+                return Err(bad(format!("bad log line `{l}`")));
+            }
+            let n = |i: usize| -> Result<f64, std::io::Error> {
+                f[i].parse::<f64>()
+                    .map_err(|e| bad(format!("bad field `{}`: {e}", f[i])))
+            };
+            Ok(LogRow {
+                step: n(0)? as u64,
+                updates: n(1)? as u64,
+                episodes: n(2)? as u64,
+                wall_s: n(3)?,
+                episodes_per_s: n(4)?,
+                updates_per_s: n(5)?,
+                recent_return: n(6)?,
+                recent_success: n(7)?,
+                q_loss: n(8)?,
+                actor_loss: n(9)?,
+                alpha: n(10)?,
+                entropy: n(11)?,
+            })
+        })
+        .collect()
+}
+
+/// Two panels: the mean return of the last 100 episodes, and their success rate, against steps.
+pub fn plot(path: &Path, rows: &[LogRow], title: &str) -> std::io::Result<()> {
+    let err = |e: String| std::io::Error::other(e);
+    let root = SVGBackend::new(path, (900, 420)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
+    let (left, right) = root.split_horizontally(450);
+    let max_step = rows.iter().map(|r| r.step).max().unwrap_or(1).max(1) as f64;
+    let returns: Vec<(f64, f64)> = rows
+        .iter()
+        .filter(|r| r.episodes > 0)
+        .map(|r| (r.step as f64, r.recent_return))
+        .collect();
+    let (lo, hi) = returns.iter().fold((f64::MAX, f64::MIN), |(lo, hi), p| {
+        (lo.min(p.1), hi.max(p.1))
+    });
+    let (lo, hi) = if lo <= hi { (lo, hi + 1e-6) } else { (-1.0, 0.0) };
+    let pad = 0.05 * (hi - lo);
+    let mut c = ChartBuilder::on(&left)
+        .caption(format!("{title}: return (last 100 episodes)"), ("sans-serif", 16))
+        .margin(10)
+        .x_label_area_size(35)
+        .y_label_area_size(50)
+        .build_cartesian_2d(0.0..max_step, (lo - pad)..(hi + pad))
+        .map_err(|e| err(e.to_string()))?;
+    c.configure_mesh()
+        .x_desc("environment steps")
+        .y_desc("return (-cost)")
+        .draw()
+        .map_err(|e| err(e.to_string()))?;
+    c.draw_series(LineSeries::new(returns, &BLUE))
+        .map_err(|e| err(e.to_string()))?;
+    let mut c = ChartBuilder::on(&right)
+        .caption(format!("{title}: success rate (last 100 episodes)"), ("sans-serif", 16))
+        .margin(10)
+        .x_label_area_size(35)
+        .y_label_area_size(50)
+        .build_cartesian_2d(0.0..max_step, 0.0..1.0)
+        .map_err(|e| err(e.to_string()))?;
+    c.configure_mesh()
+        .x_desc("environment steps")
+        .y_desc("success")
+        .draw()
+        .map_err(|e| err(e.to_string()))?;
+    c.draw_series(LineSeries::new(
+        rows.iter()
+            .filter(|r| r.episodes > 0)
+            .map(|r| (r.step as f64, r.recent_success)),
+        &RED,
+    ))
+    .map_err(|e| err(e.to_string()))?;
+    root.present().map_err(|e| err(e.to_string()))?;
+    Ok(())
+}

@@ -1,0 +1,430 @@
+//! The SAC update (Haarnoja et al. 2018, with CleanRL's choices): twin Q networks regressed on
+//! `r + gamma * (1 - terminal) * (min(Q1', Q2')(s', a') - alpha * log pi(a'|s'))` with Polyak
+//! averaged target critics, the actor trained on `alpha * log pi(a|s) - min(Q1, Q2)(s, a)` by
+//! the reparameterisation trick, and the temperature tuned towards a target entropy.
+//!
+//! The networks are the inference ones of [`crate::policy::sac`], on an autodiff device
+//! (`device.autodiff()`); the target critics and the acting snapshot live on the plain device.
+
+use crate::policy::sac::{to_vec, Actor, QNet, SacConfig, SacModel};
+use crate::train::replay::Batch;
+use burn::module::Module;
+use burn::nn::Linear;
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::{Device, Tensor, TensorData};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+use serde::{Deserialize, Serialize};
+
+/// SAC hyper-parameters.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct SacHyper {
+    /// Discount.
+    pub gamma: f32,
+    /// Polyak factor of the target critics.
+    pub tau: f32,
+    /// Actor learning rate (Adam).
+    pub actor_lr: f64,
+    /// Critic learning rate (Adam).
+    pub critic_lr: f64,
+    /// Temperature learning rate (Adam on `log alpha`).
+    pub alpha_lr: f32,
+    /// Initial temperature.
+    pub init_alpha: f32,
+    /// Target entropy (`None`: `-act_dim`).
+    pub target_entropy: Option<f32>,
+    /// Minibatch size.
+    pub batch_size: usize,
+}
+
+impl Default for SacHyper {
+    fn default() -> Self {
+        SacHyper {
+            gamma: 0.99,
+            tau: 0.005,
+            actor_lr: 3e-4,
+            critic_lr: 1e-3,
+            alpha_lr: 1e-3,
+            init_alpha: 0.2,
+            target_entropy: None,
+            batch_size: 256,
+        }
+    }
+}
+
+/// Losses and temperature of one update.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct UpdateInfo {
+    /// Mean squared TD error of Q1 and Q2 (their mean).
+    pub q_loss: f32,
+    /// Actor loss.
+    pub actor_loss: f32,
+    /// Temperature after the update.
+    pub alpha: f32,
+    /// Entropy estimate `-mean log pi`.
+    pub entropy: f32,
+}
+
+/// A tiny Adam for the scalar `log alpha`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct ScalarAdam {
+    m: f32,
+    v: f32,
+    t: u32,
+}
+
+impl ScalarAdam {
+    fn step(&mut self, x: f32, grad: f32, lr: f32) -> f32 {
+        let (b1, b2) = (0.9f32, 0.999f32);
+        self.t += 1;
+        self.m = b1 * self.m + (1.0 - b1) * grad;
+        self.v = b2 * self.v + (1.0 - b2) * grad * grad;
+        let mh = self.m / (1.0 - b1.powi(self.t as i32));
+        let vh = self.v / (1.0 - b2.powi(self.t as i32));
+        x - lr * mh / (vh.sqrt() + 1e-8)
+    }
+}
+
+/// The learner's scalar state (what a checkpoint needs besides the networks).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LearnerState {
+    /// `log alpha`.
+    pub log_alpha: f32,
+    /// Its optimiser.
+    pub alpha_adam: ScalarAdam,
+    /// Updates done.
+    pub updates: u64,
+    /// Seed of the reparameterisation noise, and how many words of it were used.
+    pub noise_seed: u64,
+    /// Word position of the noise generator.
+    pub noise_word_pos: u128,
+}
+
+/// Networks, targets and optimisers.
+pub struct Learner {
+    /// Shapes.
+    pub cfg: SacConfig,
+    /// Hyper-parameters.
+    pub hp: SacHyper,
+    ad: Device,
+    plain: Device,
+    actor: Option<Actor>,
+    qf1: Option<QNet>,
+    qf2: Option<QNet>,
+    target1: QNet,
+    target2: QNet,
+    opt_actor: ModuleOptimizer,
+    opt_q1: ModuleOptimizer,
+    opt_q2: ModuleOptimizer,
+    state: LearnerState,
+    noise: ChaCha8Rng,
+}
+
+fn freeze_buffers(mut actor: Actor) -> Actor {
+    actor.action_scale = actor.action_scale.set_require_grad(false);
+    actor.action_bias = actor.action_bias.set_require_grad(false);
+    actor
+}
+
+fn polyak_linear(target: Linear, online: &Linear, tau: f32) -> Linear {
+    let w = online.weight.val();
+    let b = online.bias.as_ref().map(|b| b.val());
+    Linear {
+        weight: target.weight.map(|t| t * (1.0 - tau) + w * tau),
+        bias: match (target.bias, b) {
+            (Some(t), Some(b)) => Some(t.map(|t| t * (1.0 - tau) + b * tau)),
+            (t, _) => t,
+        },
+    }
+}
+
+fn polyak(target: QNet, online: &QNet, tau: f32) -> QNet {
+    let hidden = target
+        .hidden
+        .into_iter()
+        .zip(&online.hidden)
+        .map(|(t, o)| polyak_linear(t, o, tau))
+        .collect();
+    let norms = target
+        .norms
+        .into_iter()
+        .zip(&online.norms)
+        .map(|(mut t, o)| {
+            let g = o.gamma.val();
+            t.gamma = t.gamma.map(|x| x * (1.0 - tau) + g * tau);
+            if let (Some(tb), Some(ob)) = (t.beta.take(), o.beta.as_ref()) {
+                let b = ob.val();
+                t.beta = Some(tb.map(|x| x * (1.0 - tau) + b * tau));
+            }
+            t
+        })
+        .collect();
+    QNet {
+        hidden,
+        norms,
+        out: polyak_linear(target.out, &online.out, tau),
+    }
+}
+
+/// `(tanh-squashed action, log pi)` for pre-tanh Gaussian `(mean, log_std)` and noise `eps`.
+fn sample_with_logp(
+    actor: &Actor,
+    mean: Tensor<2>,
+    log_std: Tensor<2>,
+    eps: Tensor<2>,
+) -> (Tensor<2>, Tensor<2>) {
+    let ad = mean.dims()[1];
+    let u = mean + log_std.clone().exp() * eps.clone();
+    let y = u.tanh();
+    let scale = actor.action_scale.val().reshape([1, ad]);
+    let bias = actor.action_bias.val().reshape([1, ad]);
+    let action = y.clone() * scale.clone() + bias;
+    let half_log_2pi = 0.5 * (2.0 * std::f32::consts::PI).ln();
+    let gauss = (eps.powf_scalar(2.0) * -0.5 - log_std - half_log_2pi).sum_dim(1);
+    let jac = ((y.powf_scalar(2.0).neg() + 1.0) * scale + 1e-6)
+        .log()
+        .sum_dim(1);
+    (action, gauss - jac)
+}
+
+impl Learner {
+    /// Fresh networks (Burn's initialisers, the device's generator seeded with `seed`) on
+    /// `device` (plain; autodiff is added here).
+    pub fn new(cfg: SacConfig, hp: SacHyper, device: &Device, seed: u64) -> Self {
+        device.seed(seed);
+        let model = SacModel::init(&cfg, &device.clone().autodiff());
+        Learner::from_model(cfg, hp, device, model, None, seed)
+    }
+
+    /// Continues from a model on `device.autodiff()` (load it there: its parameters are then
+    /// gradient-tracking leaves), and target critics on `device` when a checkpoint has them.
+    pub fn from_model(
+        cfg: SacConfig,
+        hp: SacHyper,
+        device: &Device,
+        model: SacModel,
+        targets: Option<(QNet, QNet)>,
+        seed: u64,
+    ) -> Self {
+        let ad = device.clone().autodiff();
+        let (target1, target2) = match targets {
+            Some((a, b)) => (a.valid(), b.valid()),
+            None => (model.qf1.valid(), model.qf2.valid()),
+        };
+        let adam = |lr_eps: f64| AdamConfig::new().with_epsilon(lr_eps as f32).init();
+        Learner {
+            state: LearnerState {
+                log_alpha: hp.init_alpha.ln(),
+                alpha_adam: ScalarAdam::default(),
+                updates: 0,
+                noise_seed: seed,
+                noise_word_pos: 0,
+            },
+            noise: ChaCha8Rng::seed_from_u64(seed),
+            cfg,
+            hp,
+            plain: device.clone(),
+            actor: Some(freeze_buffers(model.actor)),
+            qf1: Some(model.qf1),
+            qf2: Some(model.qf2),
+            target1,
+            target2,
+            ad,
+            opt_actor: adam(1e-8),
+            opt_q1: adam(1e-8),
+            opt_q2: adam(1e-8),
+        }
+    }
+
+    /// Restores the scalar state of a checkpoint.
+    pub fn restore_state(&mut self, state: LearnerState) {
+        self.noise = ChaCha8Rng::seed_from_u64(state.noise_seed);
+        self.noise.set_word_pos(state.noise_word_pos);
+        self.state = state;
+    }
+
+    /// The scalar state (for checkpoints).
+    pub fn state(&self) -> LearnerState {
+        LearnerState {
+            noise_word_pos: self.noise.get_word_pos(),
+            ..self.state.clone()
+        }
+    }
+
+    /// The current temperature.
+    pub fn alpha(&self) -> f32 {
+        self.state.log_alpha.exp()
+    }
+
+    /// Updates done.
+    pub fn updates(&self) -> u64 {
+        self.state.updates
+    }
+
+    /// The current networks on the plain device (for acting, evaluation and saving).
+    pub fn snapshot(&self) -> SacModel {
+        SacModel {
+            actor: self.actor.as_ref().expect("actor").valid(),
+            qf1: self.qf1.as_ref().expect("qf1").valid(),
+            qf2: self.qf2.as_ref().expect("qf2").valid(),
+        }
+    }
+
+    /// The target critics (plain device), paired with the actor for saving.
+    pub fn target_snapshot(&self) -> SacModel {
+        SacModel {
+            actor: self.actor.as_ref().expect("actor").valid(),
+            qf1: self.target1.clone(),
+            qf2: self.target2.clone(),
+        }
+    }
+
+    /// The actor's acting snapshot (plain device).
+    pub fn actor_snapshot(&self) -> Actor {
+        self.actor.as_ref().expect("actor").valid()
+    }
+
+    fn noise(&mut self, n: usize) -> Vec<f32> {
+        (0..n)
+            .map(|_| StandardNormal.sample(&mut self.noise))
+            .collect()
+    }
+
+    fn t2(&self, data: &[f32], rows: usize, cols: usize, device: &Device) -> Tensor<2> {
+        Tensor::from_data(TensorData::new(data.to_vec(), [rows, cols]), device)
+    }
+
+    /// Mean squared TD error of both critics on `batch` against the current targets, without
+    /// updating anything (for monitoring and tests).
+    pub fn td_error(&mut self, batch: &Batch) -> f32 {
+        let y = self.td_target(batch);
+        let (n, od, ad) = (batch.len, self.cfg.obs_dim, self.cfg.act_dim);
+        let x = Tensor::cat(
+            vec![
+                self.t2(&batch.obs, n, od, &self.plain),
+                self.t2(&batch.action, n, ad, &self.plain),
+            ],
+            1,
+        );
+        let snap = self.snapshot();
+        let y = Tensor::<2>::from_data(TensorData::new(y, [n, 1]), &self.plain);
+        let l1 = (snap.qf1.forward(x.clone()) - y.clone()).powf_scalar(2.0).mean();
+        let l2 = (snap.qf2.forward(x) - y).powf_scalar(2.0).mean();
+        0.5 * (to_vec(l1)[0] + to_vec(l2)[0])
+    }
+
+    /// `r + gamma (1 - terminal) (min Q'(s', a') - alpha log pi(a'|s'))`, on the plain device.
+    fn td_target(&mut self, batch: &Batch) -> Vec<f32> {
+        let (n, od, ad) = (batch.len, self.cfg.obs_dim, self.cfg.act_dim);
+        let actor = self.actor_snapshot();
+        let next = self.t2(&batch.next_obs, n, od, &self.plain);
+        let (mean, log_std) = actor.forward(next.clone(), self.cfg.log_std_min, self.cfg.log_std_max);
+        let eps = self.noise(n * ad);
+        let eps = self.t2(&eps, n, ad, &self.plain);
+        let (a2, logp2) = sample_with_logp(&actor, mean, log_std, eps);
+        let x = Tensor::cat(vec![next, a2], 1);
+        let q = self
+            .target1
+            .forward(x.clone())
+            .min_pair(self.target2.forward(x))
+            - logp2 * self.alpha();
+        let q = to_vec(q);
+        (0..n)
+            .map(|i| batch.reward[i] + self.hp.gamma * (1.0 - batch.terminal[i]) * q[i])
+            .collect()
+    }
+
+    /// One SAC update on `batch`.
+    pub fn update(&mut self, batch: &Batch) -> UpdateInfo {
+        let (n, od, ad) = (batch.len, self.cfg.obs_dim, self.cfg.act_dim);
+        // Critics.
+        let y = self.td_target(batch);
+        let dev = self.ad.clone();
+        let obs = self.t2(&batch.obs, n, od, &dev);
+        let act = self.t2(&batch.action, n, ad, &dev);
+        let y = self.t2(&y, n, 1, &dev);
+        let x = Tensor::cat(vec![obs.clone(), act], 1);
+        let (qf1, qf2) = (self.qf1.take().expect("qf1"), self.qf2.take().expect("qf2"));
+        let l1 = (qf1.forward(x.clone()) - y.clone()).powf_scalar(2.0).mean();
+        let l2 = (qf2.forward(x) - y).powf_scalar(2.0).mean();
+        let loss = l1 + l2;
+        let q_loss = 0.5 * to_vec(loss.clone().detach())[0];
+        let mut grads = loss.backward();
+        let g1 = GradientsParams::from_module(&mut grads, &qf1);
+        let g2 = GradientsParams::from_module(&mut grads, &qf2);
+        let qf1 = self.opt_q1.step(self.hp.critic_lr, qf1, g1);
+        let qf2 = self.opt_q2.step(self.hp.critic_lr, qf2, g2);
+
+        // Actor (gradients flow through the updated critics into the action; only the actor's
+        // are applied).
+        let actor = self.actor.take().expect("actor");
+        let (mean, log_std) = actor.forward(obs.clone(), self.cfg.log_std_min, self.cfg.log_std_max);
+        let eps = self.noise(n * ad);
+        let eps = self.t2(&eps, n, ad, &dev);
+        let (a_pi, logp) = sample_with_logp(&actor, mean, log_std, eps);
+        let x = Tensor::cat(vec![obs, a_pi], 1);
+        let q_pi = qf1.forward(x.clone()).min_pair(qf2.forward(x));
+        let alpha = self.alpha();
+        let actor_loss = (logp.clone() * alpha - q_pi).mean();
+        let actor_loss_v = to_vec(actor_loss.clone().detach())[0];
+        let mut grads = actor_loss.backward();
+        let ga = GradientsParams::from_module(&mut grads, &actor);
+        let actor = self.opt_actor.step(self.hp.actor_lr, actor, ga);
+        let logp = to_vec(logp.detach());
+        let mean_logp = logp.iter().sum::<f32>() / n as f32;
+
+        // Temperature: d/d(log alpha) of -log_alpha * (log pi + target_entropy).
+        let target_entropy = self.hp.target_entropy.unwrap_or(-(ad as f32));
+        let grad = -(mean_logp + target_entropy);
+        self.state.log_alpha = self
+            .state
+            .alpha_adam
+            .step(self.state.log_alpha, grad, self.hp.alpha_lr);
+
+        // Targets.
+        let (o1, o2) = (qf1.valid(), qf2.valid());
+        let tau = self.hp.tau;
+        let t1 = std::mem::replace(&mut self.target1, o1.clone());
+        let t2 = std::mem::replace(&mut self.target2, o2.clone());
+        self.target1 = polyak(t1, &o1, tau);
+        self.target2 = polyak(t2, &o2, tau);
+
+        self.actor = Some(actor);
+        self.qf1 = Some(qf1);
+        self.qf2 = Some(qf2);
+        self.state.updates += 1;
+        UpdateInfo {
+            q_loss,
+            actor_loss: actor_loss_v,
+            alpha: self.alpha(),
+            entropy: -mean_logp,
+        }
+    }
+}
+
+/// Samples one action per observation from `actor` (plain device), with host noise from `rng`:
+/// `tanh(mean + std * eps) * scale + bias`, or the mean action when `deterministic`.
+pub fn act(
+    actor: &Actor,
+    cfg: &SacConfig,
+    device: &Device,
+    obs: &[f32],
+    rng: &mut ChaCha8Rng,
+    deterministic: bool,
+) -> Vec<f32> {
+    let n = obs.len() / cfg.obs_dim;
+    let x = Tensor::<2>::from_data(TensorData::new(obs.to_vec(), [n, cfg.obs_dim]), device);
+    let (mean, log_std) = actor.forward(x, cfg.log_std_min, cfg.log_std_max);
+    let u = if deterministic {
+        mean
+    } else {
+        let eps: Vec<f32> = (0..n * cfg.act_dim)
+            .map(|_| StandardNormal.sample(rng))
+            .collect();
+        let eps = Tensor::<2>::from_data(TensorData::new(eps, [n, cfg.act_dim]), device);
+        mean + log_std.exp() * eps
+    };
+    to_vec(actor.squash(u))
+}

@@ -1,0 +1,782 @@
+//! SAC training in Burn (autodiff), so the shipped models are made by this crate, reproducibly.
+//!
+//! * [`learner`]: the SAC update (twin Q with Polyak targets, automatic entropy tuning);
+//! * [`replay`]: the replay buffer;
+//! * [`tasks`]: what is trained on (instance distributions, held-out test sets, shaping);
+//! * [`curves`]: the CSV log and the SVG plot of return and success against steps;
+//! * [`eval`]: single-rollout success on the test set and the critic's rank correlation with
+//!   realised costs.
+//!
+//! ## Rewards that keep the critic a heuristic
+//!
+//! The reward is the negated step cost the search accumulates in `g` (the domain's
+//! [`Transition::cost`](crate::domain::Transition)), the episode terminates at the goal, and an
+//! invalid edge (collision, leaving the workspace) terminates it with `collision_cost`. The only
+//! shaping is potential-based, `r + gamma * Phi(s') - Phi(s)` with `Phi(terminal) = 0`, which
+//! keeps the optimal policy and makes the critic learn `Q - Phi(s)`; the model card records the
+//! potential, the reward scale (`q_scale = 1 / reward_scale`) and the sign, and
+//! [`NetworkProposer`](crate::policy::network::NetworkProposer) turns the network's output back
+//! into a cost-to-go: `-(Q * q_scale) - Phi(obs)`. Q is discounted (`gamma` in the card), so it
+//! approximates the realised cost from below on long horizons.
+
+pub mod curves;
+pub mod eval;
+pub mod learner;
+pub mod replay;
+pub mod tasks;
+
+use crate::domain::Domain;
+use crate::policy::sac::{SacConfig, SacModel};
+use crate::policy::weights::{self, Layout, ModelCard, ObsNorm, Potential, QSign};
+use burn::tensor::Device;
+use learner::{act, Learner, LearnerState, SacHyper, UpdateInfo};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use replay::{ReplayBuffer, Transition};
+use serde::{Deserialize, Serialize};
+use std::collections::VecDeque;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+use tasks::Task;
+
+/// Everything a training run depends on (written into the model card).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Seed of everything (network initialisation is Burn's and not seeded by this).
+    pub seed: u64,
+    /// Environment transitions in total.
+    pub total_steps: u64,
+    /// Environments stepped together (one batched actor call per vector step).
+    pub num_envs: usize,
+    /// Threads stepping them.
+    pub env_threads: usize,
+    /// Transitions of uniformly random actions before learning starts.
+    pub learning_starts: u64,
+    /// Gradient updates per environment transition (the update-to-data ratio).
+    pub updates_per_step: f64,
+    /// Replay capacity.
+    pub buffer_size: usize,
+    /// Episode time limit (a truncation, not a termination).
+    pub max_episode_steps: usize,
+    /// Rewards are multiplied by this (the card's `q_scale` is its inverse).
+    pub reward_scale: f32,
+    /// Cost of an invalid edge (the state stays where it was).
+    pub collision_cost: f64,
+    /// Whether to shape with the task's potential.
+    pub shaping: bool,
+    /// Actor hidden sizes.
+    pub actor_hidden: Vec<usize>,
+    /// Critic hidden sizes.
+    pub critic_hidden: Vec<usize>,
+    /// SAC hyper-parameters.
+    pub sac: SacHyper,
+    /// A CSV row every this many transitions.
+    pub log_every: u64,
+    /// A resumable checkpoint every this many transitions (0: only at the end).
+    pub checkpoint_every: u64,
+    /// Test instances evaluated at the end (0: none).
+    pub eval_episodes: usize,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig {
+            seed: 1,
+            total_steps: 100_000,
+            num_envs: 8,
+            env_threads: 2,
+            learning_starts: 5_000,
+            updates_per_step: 0.5,
+            buffer_size: 300_000,
+            max_episode_steps: 100,
+            reward_scale: 1.0,
+            collision_cost: 1.0,
+            shaping: true,
+            actor_hidden: vec![256, 256],
+            critic_hidden: vec![256, 256],
+            sac: SacHyper::default(),
+            log_every: 5_000,
+            checkpoint_every: 50_000,
+            eval_episodes: 100,
+        }
+    }
+}
+
+impl TrainConfig {
+    /// The defaults of a task (`toy`, `panda-shelf`, `pusht`): the shipped runs use these.
+    pub fn for_task(task: &str) -> Result<TrainConfig, TrainError> {
+        let base = TrainConfig::default();
+        Ok(match task {
+            "toy" => TrainConfig {
+                total_steps: 4_000,
+                num_envs: 4,
+                learning_starts: 500,
+                updates_per_step: 0.25,
+                buffer_size: 20_000,
+                max_episode_steps: 40,
+                actor_hidden: vec![64, 64],
+                critic_hidden: vec![64, 64],
+                sac: SacHyper {
+                    batch_size: 64,
+                    ..SacHyper::default()
+                },
+                log_every: 500,
+                checkpoint_every: 0,
+                eval_episodes: 50,
+                ..base
+            },
+            "panda-shelf" => TrainConfig {
+                total_steps: 500_000,
+                max_episode_steps: 100,
+                collision_cost: 1.0,
+                updates_per_step: 0.5,
+                ..base
+            },
+            "pusht" => TrainConfig {
+                total_steps: 500_000,
+                max_episode_steps: 200,
+                reward_scale: 0.1,
+                collision_cost: 5.0,
+                updates_per_step: 0.5,
+                ..base
+            },
+            other => return Err(TrainError::Config(format!("unknown task `{other}`"))),
+        })
+    }
+
+    /// Rejects values that cannot train.
+    pub fn check(&self) -> Result<(), TrainError> {
+        let bad = |m: &str| Err(TrainError::Config(m.into()));
+        if self.total_steps == 0 {
+            return bad("total_steps must be positive");
+        }
+        if self.num_envs == 0 || self.env_threads == 0 {
+            return bad("num_envs and env_threads must be positive");
+        }
+        if self.max_episode_steps == 0 {
+            return bad("max_episode_steps must be positive");
+        }
+        if !(self.updates_per_step.is_finite() && self.updates_per_step >= 0.0) {
+            return bad("updates_per_step must be finite and non-negative");
+        }
+        if self.buffer_size < self.sac.batch_size || self.sac.batch_size == 0 {
+            return bad("buffer_size must hold at least one batch, and batch_size be positive");
+        }
+        if !(self.reward_scale.is_finite() && self.reward_scale > 0.0) {
+            return bad("reward_scale must be positive");
+        }
+        if !(self.collision_cost.is_finite() && self.collision_cost >= 0.0) {
+            return bad("collision_cost must be finite and non-negative");
+        }
+        let s = &self.sac;
+        if !(0.0..1.0).contains(&s.gamma) || !(s.tau > 0.0 && s.tau <= 1.0) {
+            return bad("gamma must be in [0, 1) and tau in (0, 1]");
+        }
+        if !(s.init_alpha > 0.0 && s.actor_lr > 0.0 && s.critic_lr > 0.0 && s.alpha_lr >= 0.0) {
+            return bad("learning rates and the initial temperature must be positive");
+        }
+        if self.actor_hidden.is_empty()
+            || self.critic_hidden.is_empty()
+            || self.actor_hidden.contains(&0)
+            || self.critic_hidden.contains(&0)
+        {
+            return bad("hidden sizes must be non-empty and positive");
+        }
+        Ok(())
+    }
+}
+
+/// Why training could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    /// A bad configuration.
+    #[error("training config: {0}")]
+    Config(String),
+    /// Files.
+    #[error("{0}")]
+    Io(String),
+    /// Weights.
+    #[error(transparent)]
+    Weights(#[from] weights::WeightsError),
+    /// The learner produced non-finite values.
+    #[error("training diverged: {0}")]
+    Diverged(String),
+}
+
+fn io<E: std::fmt::Display>(what: &Path) -> impl FnOnce(E) -> TrainError + '_ {
+    move |e| TrainError::Io(format!("{}: {e}", what.display()))
+}
+
+/// One environment of the vector.
+struct Env<D: Domain> {
+    domain: D,
+    state: D::State,
+    raw_obs: Vec<f32>,
+    steps: usize,
+    cost: f64,
+    rng: ChaCha8Rng,
+}
+
+/// What one environment step reports.
+struct StepOut {
+    transition: Transition,
+    done: Option<(bool, f64, usize)>,
+}
+
+struct Shaper<'a> {
+    potential: Option<&'a Potential>,
+    norm: Option<&'a ObsNorm>,
+    gamma: f32,
+    reward_scale: f32,
+    collision_cost: f64,
+    max_steps: usize,
+}
+
+impl Shaper<'_> {
+    fn phi(&self, raw: &[f32]) -> f32 {
+        self.potential.map_or(0.0, |p| p.phi(raw))
+    }
+    fn normalise(&self, raw: &[f32]) -> Vec<f32> {
+        match self.norm {
+            None => raw.to_vec(),
+            Some(n) => raw
+                .iter()
+                .zip(n.mean.iter().zip(&n.std))
+                .map(|(v, (m, s))| (v - m) / s)
+                .collect(),
+        }
+    }
+}
+
+impl<D: Domain> Env<D> {
+    fn new<T: Task<D = D>>(task: &T, mut rng: ChaCha8Rng) -> Self {
+        let domain = task.sample(&mut rng);
+        let state = domain.start();
+        let mut raw_obs = Vec::new();
+        domain.observe(&state, &mut raw_obs);
+        Env {
+            domain,
+            state,
+            raw_obs,
+            steps: 0,
+            cost: 0.0,
+            rng,
+        }
+    }
+
+    fn step<T: Task<D = D>>(&mut self, task: &T, action: &[f32], sh: &Shaper<'_>) -> StepOut {
+        let t = self.domain.evaluate(&self.state, action);
+        let phi_s = sh.phi(&self.raw_obs);
+        let obs = sh.normalise(&self.raw_obs);
+        let (cost, terminal, success, next_raw) = if t.valid {
+            let mut next_raw = Vec::new();
+            self.domain.observe(&t.next, &mut next_raw);
+            let goal = self.domain.is_goal(&t.next);
+            self.state = t.next;
+            (t.cost, goal, goal, next_raw)
+        } else {
+            // An invalid edge is not taken: the state stays, at a penalty. (Terminating instead
+            // would let a policy end a hopeless episode more cheaply than by wandering.)
+            (sh.collision_cost, false, false, self.raw_obs.clone())
+        };
+        let phi_next = if terminal { 0.0 } else { sh.phi(&next_raw) };
+        let reward = (-(cost as f32) + sh.gamma * phi_next - phi_s) * sh.reward_scale;
+        self.steps += 1;
+        self.cost += cost;
+        let transition = Transition {
+            obs,
+            action: action.to_vec(),
+            reward,
+            next_obs: sh.normalise(&next_raw),
+            terminal: if terminal { 1.0 } else { 0.0 },
+        };
+        self.raw_obs = next_raw;
+        let done = if terminal || self.steps >= sh.max_steps {
+            let report = (success, self.cost, self.steps);
+            // The next episode: a new instance from this env's generator.
+            *self = Env::new(task, self.rng.clone());
+            Some(report)
+        } else {
+            None
+        };
+        StepOut { transition, done }
+    }
+}
+
+/// One CSV row of the training log.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LogRow {
+    /// Transitions so far.
+    pub step: u64,
+    /// Gradient updates so far.
+    pub updates: u64,
+    /// Episodes finished so far.
+    pub episodes: u64,
+    /// Wall time, seconds (this process; a resumed run adds to the checkpoint's).
+    pub wall_s: f64,
+    /// Episodes per second over the last interval.
+    pub episodes_per_s: f64,
+    /// Updates per second over the last interval.
+    pub updates_per_s: f64,
+    /// Mean return (negated unshaped cost) of the last 100 episodes.
+    pub recent_return: f64,
+    /// Success rate of the last 100 episodes.
+    pub recent_success: f64,
+    /// Mean critic loss over the interval.
+    pub q_loss: f64,
+    /// Mean actor loss over the interval.
+    pub actor_loss: f64,
+    /// Temperature.
+    pub alpha: f64,
+    /// Policy entropy estimate.
+    pub entropy: f64,
+}
+
+/// The trainer's own counters (a checkpoint's `trainer.json`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Progress {
+    /// Transitions so far.
+    pub step: u64,
+    /// Episodes so far.
+    pub episodes: u64,
+    /// Wall seconds spent so far (over all resumed segments).
+    pub wall_s: f64,
+    /// Fractional update credit carried over.
+    pub update_credit: f64,
+    /// Learner state.
+    pub learner: LearnerState,
+    /// Acting-noise generator word position.
+    pub act_word_pos: u128,
+    /// The config the run started with.
+    pub config: TrainConfig,
+}
+
+/// The outcome of a run.
+#[derive(Clone, Debug, Serialize)]
+pub struct TrainSummary {
+    /// Transitions.
+    pub steps: u64,
+    /// Updates.
+    pub updates: u64,
+    /// Episodes.
+    pub episodes: u64,
+    /// Wall seconds (all segments).
+    pub wall_s: f64,
+    /// Updates per second over the whole run (this segment).
+    pub updates_per_s: f64,
+    /// The log.
+    pub log: Vec<LogRow>,
+    /// Where the weights are.
+    pub weights: PathBuf,
+    /// The evaluation, if one was run.
+    pub eval: Option<eval::EvalReport>,
+}
+
+/// Options of [`train`] that are not part of the run's identity.
+#[derive(Clone, Debug)]
+pub struct TrainOptions {
+    /// Output directory: `{name}.safetensors` (+ card `{name}.json`), `{name}_log.csv`,
+    /// `{name}_curves.svg`, and the checkpoint directory `{name}.checkpoint/`.
+    pub out: PathBuf,
+    /// Base name of the outputs.
+    pub name: String,
+    /// Resume from `out/checkpoint` if it exists.
+    pub resume: bool,
+    /// Show the progress bar.
+    pub progress: bool,
+    /// The device (plain; autodiff is added).
+    pub device: Device,
+    /// Its name for the card.
+    pub device_name: String,
+    /// Extra provenance for the card (command line, machine).
+    pub provenance: std::collections::BTreeMap<String, serde_json::Value>,
+}
+
+/// Where a run's weights go.
+pub fn model_path(out: &Path, name: &str) -> PathBuf {
+    out.join(format!("{name}.safetensors"))
+}
+
+fn card_for<T: Task>(
+    task: &T,
+    cfg: &TrainConfig,
+    sac: &SacConfig,
+) -> ModelCard {
+    let (layout, version) = task.observation_layout();
+    ModelCard {
+        domain: task.name().into(),
+        observation_layout: layout,
+        observation_version: version,
+        sac: sac.clone(),
+        q_sign: QSign::NegatedCost,
+        q_scale: 1.0 / cfg.reward_scale,
+        obs_norm: task.obs_norm(),
+        potential: if cfg.shaping { task.potential() } else { None },
+        provenance: Default::default(),
+    }
+}
+
+/// Trains a SAC model on `task`, writing the model (and its card), the log, the curves and
+/// checkpoints under `opts.out`.
+pub fn train<T: Task>(
+    task: &T,
+    cfg: &TrainConfig,
+    opts: &TrainOptions,
+) -> Result<TrainSummary, TrainError> {
+    cfg.check()?;
+    std::fs::create_dir_all(&opts.out).map_err(io(&opts.out))?;
+    let probe = task.sample(&mut ChaCha8Rng::seed_from_u64(cfg.seed));
+    let (od, ad) = (probe.observation_dim(), probe.action_dim());
+    drop(probe);
+    let sac = SacConfig {
+        obs_dim: od,
+        act_dim: ad,
+        actor_hidden: cfg.actor_hidden.clone(),
+        critic_hidden: cfg.critic_hidden.clone(),
+        ..SacConfig::default()
+    };
+    let card = card_for(task, cfg, &sac);
+    card.check()?;
+    let ckpt = opts.out.join(format!("{}.checkpoint", opts.name));
+    let log_path = opts.out.join(format!("{}_log.csv", opts.name));
+
+    // Fresh or resumed state.
+    let mut learner;
+    let mut buffer;
+    let mut progress;
+    let mut log: Vec<LogRow> = Vec::new();
+    let mut act_rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0xAC7);
+    if opts.resume && ckpt.join("trainer.json").exists() {
+        let text = std::fs::read_to_string(ckpt.join("trainer.json")).map_err(io(&ckpt))?;
+        progress = serde_json::from_str::<Progress>(&text)
+            .map_err(|e| TrainError::Io(format!("checkpoint: {e}")))?;
+        if &progress.config != cfg {
+            return Err(TrainError::Config(
+                "the checkpoint was made with a different config; resume with the same one".into(),
+            ));
+        }
+        let (model, _) = weights::load(
+            &ckpt.join("online.safetensors"),
+            Layout::Pachs,
+            Some(&card),
+            &opts.device.clone().autodiff(),
+        )?;
+        let (targets, _) = weights::load(&ckpt.join("target.safetensors"), Layout::Pachs, Some(&card), &opts.device)?;
+        learner = Learner::from_model(
+            sac.clone(),
+            cfg.sac.clone(),
+            &opts.device,
+            model,
+            Some((targets.qf1, targets.qf2)),
+            cfg.seed,
+        );
+        learner.restore_state(progress.learner.clone());
+        buffer = ReplayBuffer::load(&ckpt.join("replay.bin"), od, ad).map_err(io(&ckpt))?;
+        act_rng.set_word_pos(progress.act_word_pos);
+        log = curves::read_csv(&log_path).unwrap_or_default();
+        log.retain(|r| r.step <= progress.step);
+    } else {
+        learner = Learner::new(sac.clone(), cfg.sac.clone(), &opts.device, cfg.seed);
+        buffer = ReplayBuffer::new(od, ad, cfg.buffer_size);
+        progress = Progress {
+            step: 0,
+            episodes: 0,
+            wall_s: 0.0,
+            update_credit: 0.0,
+            learner: learner.state(),
+            act_word_pos: 0,
+            config: cfg.clone(),
+        };
+    }
+    let wall_before = progress.wall_s;
+
+    // Environments: each with its own generator, derived from the seed, the env index and the
+    // step the (possibly resumed) run starts at.
+    let mut envs: Vec<Env<T::D>> = (0..cfg.num_envs)
+        .map(|i| {
+            let s = cfg.seed ^ ((i as u64 + 1) << 32) ^ progress.step.wrapping_mul(0x9E37_79B9);
+            Env::new(task, ChaCha8Rng::seed_from_u64(s))
+        })
+        .collect();
+    let potential = card.potential.clone();
+    let norm = card.obs_norm.clone();
+    let shaper = Shaper {
+        potential: potential.as_ref(),
+        norm: norm.as_ref(),
+        gamma: cfg.sac.gamma,
+        reward_scale: cfg.reward_scale,
+        collision_cost: cfg.collision_cost,
+        max_steps: cfg.max_episode_steps,
+    };
+
+    let bar = if opts.progress {
+        let b = indicatif::ProgressBar::new(cfg.total_steps);
+        b.set_style(
+            indicatif::ProgressStyle::with_template(
+                "{spinner} train {prefix} [{bar:30}] {pos}/{len} steps {msg} (eta {eta})",
+            )
+            .expect("template")
+            .progress_chars("=> "),
+        );
+        b.set_prefix(task.name());
+        b.set_position(progress.step);
+        b
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
+
+    let start = Instant::now();
+    let mut recent: VecDeque<(bool, f64)> = VecDeque::new();
+    let mut interval: Vec<UpdateInfo> = Vec::new();
+    let (mut last_t, mut last_ep, mut last_up) = (0.0f64, progress.episodes, learner.updates());
+    let mut segment_updates = 0u64;
+    let mut next_log = (progress.step / cfg.log_every + 1) * cfg.log_every;
+    let mut next_ckpt = if cfg.checkpoint_every > 0 {
+        (progress.step / cfg.checkpoint_every + 1) * cfg.checkpoint_every
+    } else {
+        u64::MAX
+    };
+    let mut sample_rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x5A3);
+    sample_rng.set_word_pos(learner.updates() as u128 * 4096);
+    let mut obs_batch = Vec::with_capacity(cfg.num_envs * od);
+
+    while progress.step < cfg.total_steps {
+        // Actions for the whole vector in one actor call (random before learning starts).
+        let actions: Vec<f32> = if progress.step < cfg.learning_starts {
+            (0..cfg.num_envs * ad)
+                .map(|_| act_rng.random_range(-1.0f32..1.0))
+                .collect()
+        } else {
+            obs_batch.clear();
+            for e in &envs {
+                obs_batch.extend(shaper.normalise(&e.raw_obs));
+            }
+            let actor = learner.actor_snapshot();
+            act(&actor, &sac, &opts.device, &obs_batch, &mut act_rng, false)
+        };
+        if actions.iter().any(|v| !v.is_finite()) {
+            return Err(TrainError::Diverged(format!(
+                "non-finite action at step {}",
+                progress.step
+            )));
+        }
+        // Step the environments on `env_threads` threads (each env owns its generator, so the
+        // result does not depend on the thread count).
+        let chunk = cfg.num_envs.div_ceil(cfg.env_threads);
+        let outs: Vec<StepOut> = if cfg.env_threads == 1 {
+            envs.iter_mut()
+                .enumerate()
+                .map(|(i, e)| e.step(task, &actions[i * ad..(i + 1) * ad], &shaper))
+                .collect()
+        } else {
+            std::thread::scope(|s| {
+                let handles: Vec<_> = envs
+                    .chunks_mut(chunk)
+                    .enumerate()
+                    .map(|(c, part)| {
+                        let actions = &actions;
+                        let shaper = &shaper;
+                        s.spawn(move || {
+                            part.iter_mut()
+                                .enumerate()
+                                .map(|(j, e)| {
+                                    let i = c * chunk + j;
+                                    e.step(task, &actions[i * ad..(i + 1) * ad], shaper)
+                                })
+                                .collect::<Vec<_>>()
+                        })
+                    })
+                    .collect();
+                handles
+                    .into_iter()
+                    .flat_map(|h| h.join().expect("environment thread panicked"))
+                    .collect()
+            })
+        };
+        for o in outs {
+            buffer.push(&o.transition);
+            if let Some((success, cost, _)) = o.done {
+                progress.episodes += 1;
+                recent.push_back((success, -cost));
+                if recent.len() > 100 {
+                    recent.pop_front();
+                }
+            }
+        }
+        progress.step += cfg.num_envs as u64;
+        bar.set_position(progress.step.min(cfg.total_steps));
+
+        // Updates.
+        if progress.step >= cfg.learning_starts && buffer.len() >= cfg.sac.batch_size {
+            progress.update_credit += cfg.num_envs as f64 * cfg.updates_per_step;
+            while progress.update_credit >= 1.0 {
+                progress.update_credit -= 1.0;
+                let batch = buffer.sample(cfg.sac.batch_size, &mut sample_rng);
+                let info = learner.update(&batch);
+                if !(info.q_loss.is_finite() && info.actor_loss.is_finite()) {
+                    return Err(TrainError::Diverged(format!(
+                        "non-finite loss at update {}",
+                        learner.updates()
+                    )));
+                }
+                interval.push(info);
+                segment_updates += 1;
+            }
+        }
+
+        if progress.step >= next_log || progress.step >= cfg.total_steps {
+            next_log += cfg.log_every;
+            let t = start.elapsed().as_secs_f64();
+            let dt = (t - last_t).max(1e-9);
+            let mean = |f: &dyn Fn(&UpdateInfo) -> f32| {
+                if interval.is_empty() {
+                    f64::NAN
+                } else {
+                    interval.iter().map(|i| f(i) as f64).sum::<f64>() / interval.len() as f64
+                }
+            };
+            let n = recent.len().max(1) as f64;
+            let row = LogRow {
+                step: progress.step,
+                updates: learner.updates(),
+                episodes: progress.episodes,
+                wall_s: wall_before + t,
+                episodes_per_s: (progress.episodes - last_ep) as f64 / dt,
+                updates_per_s: (learner.updates() - last_up) as f64 / dt,
+                recent_return: recent.iter().map(|r| r.1).sum::<f64>() / n,
+                recent_success: recent.iter().filter(|r| r.0).count() as f64 / n,
+                q_loss: mean(&|i| i.q_loss),
+                actor_loss: mean(&|i| i.actor_loss),
+                alpha: learner.alpha() as f64,
+                entropy: mean(&|i| i.entropy),
+            };
+            bar.set_message(format!(
+                "{:.1} ep/s, {:.0} upd/s, return {:.2}, success {:.0}%",
+                row.episodes_per_s,
+                row.updates_per_s,
+                row.recent_return,
+                100.0 * row.recent_success
+            ));
+            log.push(row);
+            curves::write_csv(&log_path, &log).map_err(io(&log_path))?;
+            interval.clear();
+            (last_t, last_ep, last_up) = (t, progress.episodes, learner.updates());
+        }
+        if progress.step >= next_ckpt {
+            next_ckpt += cfg.checkpoint_every;
+            progress.wall_s = wall_before + start.elapsed().as_secs_f64();
+            progress.learner = learner.state();
+            progress.act_word_pos = act_rng.get_word_pos();
+            save_checkpoint(&ckpt, &learner, &buffer, &progress)?;
+        }
+    }
+    bar.finish_and_clear();
+    progress.wall_s = wall_before + start.elapsed().as_secs_f64();
+    progress.learner = learner.state();
+    progress.act_word_pos = act_rng.get_word_pos();
+    if cfg.checkpoint_every > 0 {
+        save_checkpoint(&ckpt, &learner, &buffer, &progress)?;
+    }
+
+    // The model, evaluated, with its card.
+    let model = learner.snapshot();
+    let path = model_path(&opts.out, &opts.name);
+    weights::save(&model, &path)?;
+    let mut card = card;
+    let eval = if cfg.eval_episodes > 0 {
+        let proposer = crate::policy::network::NetworkProposer::new(
+            model,
+            sac.clone(),
+            Some(&card),
+            crate::policy::backend::SelectedDevice {
+                device: opts.device.clone(),
+                name: "cpu (flex)",
+            },
+        );
+        let domains = task.test_set(cfg.eval_episodes);
+        Some(eval::evaluate(&domains, proposer, cfg.max_episode_steps))
+    } else {
+        None
+    };
+    let secs = start.elapsed().as_secs_f64();
+    let mut prov = opts.provenance.clone();
+    prov.insert("trainer".into(), "pachs train (SAC, src/train)".into());
+    prov.insert("config".into(), serde_json::to_value(cfg).expect("config"));
+    prov.insert("steps".into(), progress.step.into());
+    prov.insert("updates".into(), learner.updates().into());
+    prov.insert("episodes".into(), progress.episodes.into());
+    prov.insert("wall_s".into(), (progress.wall_s.round()).into());
+    prov.insert("device".into(), opts.device_name.clone().into());
+    prov.insert(
+        "reward".into(),
+        "negated domain step cost, termination at the goal, an invalid edge keeps the state at a penalty of collision_cost, potential-based shaping (see potential); no hindsight relabelling".into(),
+    );
+    prov.insert("gamma".into(), (cfg.sac.gamma as f64).into());
+    if let Some(e) = &eval {
+        prov.insert("evaluation".into(), serde_json::to_value(e).expect("eval"));
+    }
+    if let Some(last) = log.last() {
+        prov.insert("final_log_row".into(), serde_json::to_value(last).expect("row"));
+    }
+    card.provenance = prov;
+    card.save(&ModelCard::path_for(&path))?;
+    let svg = opts.out.join(format!("{}_curves.svg", opts.name));
+    curves::plot(&svg, &log, task.name()).map_err(io(&svg))?;
+    Ok(TrainSummary {
+        steps: progress.step,
+        updates: learner.updates(),
+        episodes: progress.episodes,
+        wall_s: progress.wall_s,
+        updates_per_s: segment_updates as f64 / secs.max(1e-9),
+        log,
+        weights: path,
+        eval,
+    })
+}
+
+/// `n` transitions of uniformly random actions on `task`, with the rewards and observations the
+/// trainer would store (its shaping, normalisation and termination rules): a fixed data set for
+/// measuring a critic's TD error.
+pub fn random_transitions<T: Task>(task: &T, cfg: &TrainConfig, n: usize, seed: u64) -> ReplayBuffer {
+    let potential = if cfg.shaping { task.potential() } else { None };
+    let norm = task.obs_norm();
+    let shaper = Shaper {
+        potential: potential.as_ref(),
+        norm: norm.as_ref(),
+        gamma: cfg.sac.gamma,
+        reward_scale: cfg.reward_scale,
+        collision_cost: cfg.collision_cost,
+        max_steps: cfg.max_episode_steps,
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut env = Env::new(task, ChaCha8Rng::seed_from_u64(seed ^ 0xE));
+    let (od, ad) = (env.domain.observation_dim(), env.domain.action_dim());
+    let mut buffer = ReplayBuffer::new(od, ad, n.max(1));
+    for _ in 0..n {
+        let a: Vec<f32> = (0..ad).map(|_| rng.random_range(-1.0f32..1.0)).collect();
+        buffer.push(&env.step(task, &a, &shaper).transition);
+    }
+    buffer
+}
+
+fn save_checkpoint(
+    dir: &Path,
+    learner: &Learner,
+    buffer: &ReplayBuffer,
+    progress: &Progress,
+) -> Result<(), TrainError> {
+    std::fs::create_dir_all(dir).map_err(io(dir))?;
+    weights::save(&learner.snapshot(), &dir.join("online.safetensors"))?;
+    weights::save(&learner.target_snapshot(), &dir.join("target.safetensors"))?;
+    buffer.save(&dir.join("replay.bin")).map_err(io(dir))?;
+    let text = serde_json::to_string_pretty(progress).expect("progress");
+    std::fs::write(dir.join("trainer.json"), text).map_err(io(dir))
+}
+
+/// Loads a model with its card for evaluation.
+pub fn load_model(path: &Path, device: &Device) -> Result<(SacModel, SacConfig, ModelCard), TrainError> {
+    let card = ModelCard::load(&ModelCard::path_for(path))?;
+    let (m, c) = weights::load(path, Layout::Pachs, Some(&card), device)?;
+    Ok((m, c, card))
+}

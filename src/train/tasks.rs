@@ -1,0 +1,200 @@
+//! What the trainer trains on: a distribution of domain instances per task, the fixed test set
+//! the evaluation uses, and the task's shaping potential and observation normalisation.
+//!
+//! Training instances are drawn from id ranges disjoint from the test sets' (`TRAIN_ID_BASE`
+//! and up), so the evaluation is on held-out instances of the same distribution.
+
+use crate::domain::panda::{self, shelf, PandaDomain};
+use crate::domain::pusht::{self, PushTDomain, Variant};
+use crate::domain::toy::{ToyConfig, ToyDomain};
+use crate::domain::Domain;
+use crate::policy::weights::{ObsNorm, Potential, PotentialTerm};
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+
+/// First instance id used for training (test sets use ids `0..n`).
+pub const TRAIN_ID_BASE: u64 = 1 << 40;
+
+/// A task: how to draw training instances and the held-out test instances.
+pub trait Task: Sync {
+    /// The domain.
+    type D: Domain;
+    /// Name (the domain's).
+    fn name(&self) -> &'static str;
+    /// Observation layout name and version (copied into the model card).
+    fn observation_layout(&self) -> (String, u32);
+    /// A training instance.
+    fn sample(&self, rng: &mut ChaCha8Rng) -> Self::D;
+    /// The first `n` test instances.
+    fn test_set(&self, n: usize) -> Vec<Self::D>;
+    /// The shaping potential (computed from the raw observation).
+    fn potential(&self) -> Option<Potential>;
+    /// Fixed observation normalisation.
+    fn obs_norm(&self) -> Option<ObsNorm>;
+}
+
+/// The toy domain without obstacles: random start in the left part, random goal in the right.
+#[derive(Clone, Debug, Default)]
+pub struct ToyTask;
+
+impl ToyTask {
+    fn instance(rng: &mut ChaCha8Rng) -> ToyDomain {
+        let cfg = ToyConfig {
+            start: [rng.random_range(0.5..4.0), rng.random_range(0.5..9.5)],
+            goal: [rng.random_range(6.0..9.5), rng.random_range(0.5..9.5)],
+            ..ToyConfig::default()
+        };
+        ToyDomain::new(cfg).expect("open-field toy instances are valid")
+    }
+}
+
+impl Task for ToyTask {
+    type D = ToyDomain;
+    fn name(&self) -> &'static str {
+        "toy"
+    }
+    fn observation_layout(&self) -> (String, u32) {
+        ("toy".into(), 1)
+    }
+    fn sample(&self, rng: &mut ChaCha8Rng) -> ToyDomain {
+        ToyTask::instance(rng)
+    }
+    fn test_set(&self, n: usize) -> Vec<ToyDomain> {
+        use rand::SeedableRng;
+        (0..n as u64)
+            .map(|i| ToyTask::instance(&mut ChaCha8Rng::seed_from_u64(0x70E5 ^ i)))
+            .collect()
+    }
+    fn potential(&self) -> Option<Potential> {
+        // Straight-line distance to the goal (observation 4..6 is goal - position): the exact
+        // cost-to-go in an empty box.
+        Some(Potential {
+            terms: vec![PotentialTerm::Norm {
+                indices: vec![4, 5],
+                weight: 1.0,
+            }],
+        })
+    }
+    fn obs_norm(&self) -> Option<ObsNorm> {
+        Some(ObsNorm {
+            mean: vec![5.0, 5.0, 5.0, 5.0, 0.0, 0.0],
+            std: vec![3.0; 6],
+        })
+    }
+}
+
+/// The Panda shelf with random goals in the cells (the test set's distribution).
+#[derive(Clone, Debug)]
+pub struct PandaShelfTask {
+    /// The shelf.
+    pub shelf: shelf::ShelfConfig,
+    checker: panda::collision::CollisionChecker,
+}
+
+impl Default for PandaShelfTask {
+    fn default() -> Self {
+        let shelf = shelf::ShelfConfig::default();
+        let checker = panda::collision::CollisionChecker::new(&shelf.scene());
+        PandaShelfTask { shelf, checker }
+    }
+}
+
+impl Task for PandaShelfTask {
+    type D = PandaDomain;
+    fn name(&self) -> &'static str {
+        "panda-shelf"
+    }
+    fn observation_layout(&self) -> (String, u32) {
+        ("panda-shelf".into(), panda::OBSERVATION_VERSION)
+    }
+    fn sample(&self, rng: &mut ChaCha8Rng) -> PandaDomain {
+        let id = TRAIN_ID_BASE + rng.random_range(0..1u64 << 32);
+        let inst = shelf::instance(&self.shelf, &self.checker, id);
+        PandaDomain::shelf(&self.shelf, &inst).expect("shelf instances are valid")
+    }
+    fn test_set(&self, n: usize) -> Vec<PandaDomain> {
+        shelf::test_set(&self.shelf, n as u64)
+            .iter()
+            .map(|i| PandaDomain::shelf(&self.shelf, i).expect("shelf instances are valid"))
+            .collect()
+    }
+    fn potential(&self) -> Option<Potential> {
+        // TCP distance to the goal (observation 13..16 is goal - TCP) times the domain's
+        // metre-to-radian factor (`PandaConfig::cost_per_metre`).
+        Some(Potential {
+            terms: vec![PotentialTerm::Norm {
+                indices: vec![13, 14, 15],
+                weight: panda::PandaConfig::default().cost_per_metre as f32,
+            }],
+        })
+    }
+    fn obs_norm(&self) -> Option<ObsNorm> {
+        None
+    }
+}
+
+/// PushT with one variant's instance distribution (the shipped model: `Fixed`).
+#[derive(Clone, Debug)]
+pub struct PushTTask {
+    /// The variant.
+    pub variant: Variant,
+}
+
+impl Task for PushTTask {
+    type D = PushTDomain;
+    fn name(&self) -> &'static str {
+        "pusht"
+    }
+    fn observation_layout(&self) -> (String, u32) {
+        ("pusht".into(), pusht::OBSERVATION_VERSION)
+    }
+    fn sample(&self, rng: &mut ChaCha8Rng) -> PushTDomain {
+        let id = TRAIN_ID_BASE + rng.random_range(0..1u64 << 32);
+        PushTDomain::new(pusht::instance(self.variant, id)).expect("instances are valid")
+    }
+    fn test_set(&self, n: usize) -> Vec<PushTDomain> {
+        pusht::test_set(self.variant, n as u64)
+            .into_iter()
+            .map(|c| PushTDomain::new(c).expect("instances are valid"))
+            .collect()
+    }
+    fn potential(&self) -> Option<Potential> {
+        // In steps (one full push = 2 cm costs 2): the block's distance to the goal pose weighted
+        // 2 per push-length (as the ePA*SE heuristic), its yaw error at the T's size (0.1 m/rad),
+        // and the pusher's distance to the block centre at 1 per push-length.
+        let per_m = 1.0 / PushTDomain::new(pusht::PushTConfig::default())
+            .expect("default")
+            .config()
+            .max_displacement as f32;
+        Some(Potential {
+            terms: vec![
+                PotentialTerm::Norm {
+                    indices: vec![10, 11],
+                    weight: 2.0 * per_m,
+                },
+                PotentialTerm::Angle {
+                    cos: 12,
+                    sin: 13,
+                    weight: 2.0 * per_m * 0.1,
+                },
+                PotentialTerm::NormDiff {
+                    a: vec![0, 1],
+                    b: vec![2, 3],
+                    weight: per_m,
+                },
+            ],
+        })
+    }
+    fn obs_norm(&self) -> Option<ObsNorm> {
+        // Positions (metres) around the workspace centre at 0.1 m; cos/sin as they are.
+        let (cx, cy) = (-0.15f32, -0.05f32);
+        Some(ObsNorm {
+            mean: vec![
+                cx, cy, cx, cy, 0.0, 0.0, cx, cy, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+            ],
+            std: vec![
+                0.1, 0.1, 0.1, 0.1, 1.0, 1.0, 0.1, 0.1, 1.0, 1.0, 0.1, 0.1, 1.0, 1.0,
+            ],
+        })
+    }
+}

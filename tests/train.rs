@@ -1,0 +1,294 @@
+//! The SAC trainer: a short run on the toy domain must learn, runs are reproducible and
+//! resumable, and bad configs are refused.
+
+use burn::tensor::Device;
+use pachs::policy::backend::SelectedDevice;
+use pachs::policy::network::NetworkProposer;
+use pachs::policy::sac::{SacConfig, SacModel};
+use pachs::policy::weights::{ModelCard, Potential, PotentialTerm};
+use pachs::train::learner::{Learner, SacHyper};
+use pachs::train::replay::{ReplayBuffer, Transition};
+use pachs::train::tasks::{Task, ToyTask};
+use pachs::train::{self, eval, TrainConfig, TrainError, TrainOptions};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use std::path::PathBuf;
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("pachs-train-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn opts(out: PathBuf, resume: bool) -> TrainOptions {
+    TrainOptions {
+        out,
+        name: "toy".into(),
+        resume,
+        progress: false,
+        device: Device::flex(),
+        device_name: "cpu (flex)".into(),
+        provenance: Default::default(),
+    }
+}
+
+fn cpu() -> SelectedDevice {
+    SelectedDevice {
+        device: Device::flex(),
+        name: "cpu (flex)",
+    }
+}
+
+#[test]
+fn a_few_hundred_updates_lower_the_td_error_on_held_out_transitions() {
+    let cfg = TrainConfig::for_task("toy").unwrap();
+    let data = train::random_transitions(&ToyTask, &cfg, 4000, 11);
+    let held_out = train::random_transitions(&ToyTask, &cfg, 512, 12).sample(512, &mut ChaCha8Rng::seed_from_u64(3));
+    let sac = SacConfig {
+        obs_dim: 6,
+        act_dim: 2,
+        actor_hidden: vec![64, 64],
+        critic_hidden: vec![64, 64],
+        ..SacConfig::default()
+    };
+    let mut learner = Learner::new(sac, SacHyper { batch_size: 64, ..SacHyper::default() }, &Device::flex(), 5);
+    let before = learner.td_error(&held_out);
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    for _ in 0..400 {
+        let info = learner.update(&data.sample(64, &mut rng));
+        assert!(info.q_loss.is_finite() && info.actor_loss.is_finite());
+    }
+    let after = learner.td_error(&held_out);
+    assert!(
+        after < 0.5 * before,
+        "TD error on held-out transitions went from {before} to {after}"
+    );
+    assert_eq!(learner.updates(), 400);
+    // The temperature moved towards the target entropy (it starts at 0.2).
+    assert!((learner.alpha() - 0.2).abs() > 1e-3);
+}
+
+#[test]
+fn a_short_toy_run_raises_the_single_rollout_success_rate() {
+    let cfg = TrainConfig::for_task("toy").unwrap();
+    let test = ToyTask.test_set(cfg.eval_episodes);
+    // The untrained model, as the trainer initialises it.
+    let sac = SacConfig {
+        obs_dim: 6,
+        act_dim: 2,
+        actor_hidden: cfg.actor_hidden.clone(),
+        critic_hidden: cfg.critic_hidden.clone(),
+        ..SacConfig::default()
+    };
+    let fresh = Learner::new(sac.clone(), cfg.sac.clone(), &Device::flex(), cfg.seed).snapshot();
+    let card = ModelCard {
+        domain: "toy".into(),
+        observation_layout: "toy".into(),
+        observation_version: 1,
+        sac: sac.clone(),
+        q_sign: pachs::policy::weights::QSign::NegatedCost,
+        q_scale: 1.0,
+        obs_norm: ToyTask.obs_norm(),
+        potential: ToyTask.potential(),
+        provenance: Default::default(),
+    };
+    let before = eval::evaluate(&test, NetworkProposer::new(fresh, sac, Some(&card), cpu()), cfg.max_episode_steps);
+
+    let out = tmp("learns");
+    let summary = train::train(&ToyTask, &cfg, &opts(out.clone(), false)).unwrap();
+    let after = summary.eval.clone().unwrap();
+    assert!(
+        after.success_rate >= before.success_rate + 0.2,
+        "single-rollout success {} before training, {} after",
+        before.success_rate,
+        after.success_rate
+    );
+    // The critic ranks states by their realised cost-to-go.
+    assert!(after.spearman.unwrap() > 0.5, "{after:?}");
+    // The run wrote what it says: weights with a card that loads, the log and the plot.
+    assert_eq!(summary.steps, cfg.total_steps);
+    let card = ModelCard::load(&out.join("toy.json")).unwrap();
+    assert_eq!(card.domain, "toy");
+    assert_eq!(card.provenance["steps"], serde_json::json!(cfg.total_steps));
+    let log = train::curves::read_csv(&out.join("toy_log.csv")).unwrap();
+    assert_eq!(log.len(), summary.log.len());
+    assert!(log.len() >= 5);
+    let svg = std::fs::read_to_string(out.join("toy_curves.svg")).unwrap();
+    assert!(svg.contains("<svg") && svg.contains("polyline"));
+    // The evaluation command's function agrees with the trainer's own evaluation.
+    let p = NetworkProposer::load(&out.join("toy.safetensors"), pachs::policy::weights::Layout::Pachs, pachs::policy::backend::BackendChoice::Cpu).unwrap();
+    let again = eval::evaluate(&test, p, cfg.max_episode_steps);
+    assert_eq!(again.successes, after.successes);
+}
+
+#[test]
+fn runs_are_reproducible_and_resumable() {
+    let cfg = TrainConfig {
+        total_steps: 1200,
+        learning_starts: 400,
+        log_every: 200,
+        checkpoint_every: 600,
+        eval_episodes: 0,
+        ..TrainConfig::for_task("toy").unwrap()
+    };
+    let (a, b) = (tmp("repro-a"), tmp("repro-b"));
+    let sa = train::train(&ToyTask, &cfg, &opts(a.clone(), false)).unwrap();
+    train::train(&ToyTask, &cfg, &opts(b.clone(), false)).unwrap();
+    let read = |d: &PathBuf| std::fs::read(d.join("toy.safetensors")).unwrap();
+    assert_eq!(read(&a), read(&b), "same seed, same weights");
+
+    // Resume: the checkpoint of the finished run continues to a longer one only with the same
+    // config; a longer total is a different config, so resuming takes the checkpoint's.
+    let longer = TrainConfig {
+        total_steps: 1800,
+        ..cfg.clone()
+    };
+    match train::train(&ToyTask, &longer, &opts(a.clone(), true)) {
+        Err(TrainError::Config(m)) => assert!(m.contains("different config"), "{m}"),
+        other => panic!("expected a config error, got {other:?}"),
+    }
+    // An interrupted run (checkpoint at 600 of 1200) resumes to the end.
+    let c = tmp("resume");
+    let half = TrainConfig {
+        total_steps: 600,
+        ..cfg.clone()
+    };
+    train::train(&ToyTask, &half, &opts(c.clone(), false)).unwrap();
+    // Make the checkpoint look like the 1200-step run's (the same run, stopped at 600).
+    let ck = c.join("toy.checkpoint/trainer.json");
+    let mut progress: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&ck).unwrap()).unwrap();
+    progress["config"]["total_steps"] = serde_json::json!(1200);
+    std::fs::write(&ck, progress.to_string()).unwrap();
+    let s = train::train(&ToyTask, &cfg, &opts(c.clone(), true)).unwrap();
+    assert_eq!(s.steps, 1200);
+    assert_eq!(s.updates, sa.updates, "updates continue from the checkpoint's count");
+    let log = train::curves::read_csv(&c.join("toy_log.csv")).unwrap();
+    assert_eq!(log.first().unwrap().step, 200);
+    assert_eq!(log.last().unwrap().step, 1200);
+    assert!(log.windows(2).all(|w| w[0].step < w[1].step), "the log continues in order");
+}
+
+#[test]
+fn bad_training_configs_are_refused_before_anything_is_written() {
+    let base = TrainConfig::for_task("toy").unwrap();
+    let cases: Vec<(TrainConfig, &str)> = vec![
+        (TrainConfig { total_steps: 0, ..base.clone() }, "total_steps"),
+        (TrainConfig { num_envs: 0, ..base.clone() }, "num_envs"),
+        (TrainConfig { buffer_size: 10, ..base.clone() }, "buffer_size"),
+        (TrainConfig { reward_scale: f32::NAN, ..base.clone() }, "reward_scale"),
+        (TrainConfig { updates_per_step: -1.0, ..base.clone() }, "updates_per_step"),
+        (TrainConfig { actor_hidden: vec![], ..base.clone() }, "hidden"),
+        (
+            TrainConfig {
+                sac: SacHyper { gamma: 1.0, ..base.sac.clone() },
+                ..base.clone()
+            },
+            "gamma",
+        ),
+    ];
+    for (cfg, what) in cases {
+        let out = tmp("bad");
+        match train::train(&ToyTask, &cfg, &opts(out.clone(), false)) {
+            Err(TrainError::Config(m)) => assert!(m.contains(what), "{what}: {m}"),
+            other => panic!("{what}: expected a config error, got {other:?}"),
+        }
+        assert_eq!(std::fs::read_dir(&out).unwrap().count(), 0, "{what}: nothing written");
+    }
+    assert!(matches!(TrainConfig::for_task("chess"), Err(TrainError::Config(_))));
+}
+
+#[test]
+fn replay_buffer_round_trips_and_rejects_truncated_files() {
+    let mut b = ReplayBuffer::new(3, 2, 4);
+    for i in 0..6 {
+        let v = i as f32;
+        b.push(&Transition {
+            obs: vec![v, v + 0.1, v + 0.2],
+            action: vec![-v, v],
+            reward: -v,
+            next_obs: vec![v + 1.0; 3],
+            terminal: (i % 2) as f32,
+        });
+    }
+    assert_eq!(b.len(), 4);
+    // A ring: the two oldest were overwritten.
+    assert_eq!(b.get(0).reward, -2.0);
+    assert_eq!(b.get(3).reward, -5.0);
+    let dir = tmp("replay");
+    let p = dir.join("r.bin");
+    b.save(&p).unwrap();
+    let c = ReplayBuffer::load(&p, 3, 2).unwrap();
+    for i in 0..4 {
+        assert_eq!(b.get(i), c.get(i));
+    }
+    assert!(ReplayBuffer::load(&p, 4, 2).is_err(), "dimension mismatch");
+    let bytes = std::fs::read(&p).unwrap();
+    std::fs::write(&p, &bytes[..bytes.len() - 3]).unwrap();
+    assert!(ReplayBuffer::load(&p, 3, 2).is_err(), "truncated");
+}
+
+#[test]
+fn spearman_is_rank_correlation() {
+    let x = [1.0, 2.0, 3.0, 4.0, 5.0];
+    assert!((eval::spearman(&x, &[10.0, 20.0, 30.0, 40.0, 1e6]).unwrap() - 1.0).abs() < 1e-12);
+    assert!((eval::spearman(&x, &[5.0, 4.0, 3.0, 2.0, 1.0]).unwrap() + 1.0).abs() < 1e-12);
+    // Hand-computed with ties: ranks of y = [1.5, 1.5, 3, 4, 5].
+    let r = eval::spearman(&x, &[1.0, 1.0, 2.0, 3.0, 4.0]).unwrap();
+    assert!((r - 0.974_679_434_480_896).abs() < 1e-9, "{r}");
+    assert_eq!(eval::spearman(&x, &[1.0; 5]), None);
+    assert_eq!(eval::spearman(&x[..2], &[1.0, 2.0]), None);
+}
+
+#[test]
+fn the_proposer_adds_the_shaping_potential_back() {
+    let p = Potential {
+        terms: vec![
+            PotentialTerm::Norm { indices: vec![0, 1], weight: 2.0 },
+            PotentialTerm::Angle { cos: 2, sin: 3, weight: 1.0 },
+            PotentialTerm::NormDiff { a: vec![0], b: vec![1], weight: 0.5 },
+        ],
+    };
+    let obs = [3.0f32, 4.0, 0.0, 1.0];
+    // -(2 * 5 + pi/2 + 0.5 * 1)
+    let expect = -(10.0 + std::f32::consts::FRAC_PI_2 + 0.5);
+    assert!((p.phi(&obs) - expect).abs() < 1e-5);
+    assert!(p.check(4).is_ok());
+    assert!(p.check(3).unwrap_err().contains("outside"));
+
+    let sac = SacConfig {
+        obs_dim: 4,
+        act_dim: 2,
+        actor_hidden: vec![8],
+        critic_hidden: vec![8],
+        ..SacConfig::default()
+    };
+    let model = SacModel::init(&sac, &Device::flex());
+    let card = |potential: Option<Potential>| ModelCard {
+        domain: "toy".into(),
+        observation_layout: "toy".into(),
+        observation_version: 1,
+        sac: sac.clone(),
+        q_sign: pachs::policy::weights::QSign::NegatedCost,
+        q_scale: 2.0,
+        obs_norm: None,
+        potential,
+        provenance: Default::default(),
+    };
+    use pachs::policy::Proposer;
+    let mut plain = NetworkProposer::new(model.clone(), sac.clone(), Some(&card(None)), cpu());
+    let mut shaped = NetworkProposer::new(model, sac.clone(), Some(&card(Some(p.clone()))), cpu());
+    let act = [0.3f32, -0.2];
+    let a = plain.q_values(&obs, 1, &act, 1).unwrap()[0];
+    let b = shaped.q_values(&obs, 1, &act, 1).unwrap()[0];
+    assert!((b - (a - expect)).abs() < 1e-5, "{a} {b}");
+    // A card whose potential reads past the observation is refused.
+    let mut bad = card(Some(Potential {
+        terms: vec![PotentialTerm::Norm { indices: vec![9], weight: 1.0 }],
+    }));
+    assert!(bad.check().is_err());
+    bad.potential = Some(Potential {
+        terms: vec![PotentialTerm::Norm { indices: vec![0], weight: -1.0 }],
+    });
+    assert!(bad.check().is_err());
+}
