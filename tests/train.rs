@@ -292,3 +292,55 @@ fn the_proposer_adds_the_shaping_potential_back() {
     });
     assert!(bad.check().is_err());
 }
+
+#[cfg(feature = "wgpu")]
+#[test]
+fn one_sac_update_agrees_on_wgpu_and_cpu() {
+    use pachs::policy::backend::{select, BackendChoice};
+    use pachs::policy::weights::{self, Layout};
+    let sac = SacConfig {
+        obs_dim: 6,
+        act_dim: 2,
+        actor_hidden: vec![32],
+        critic_hidden: vec![32],
+        ..SacConfig::default()
+    };
+    let gpu = match select(BackendChoice::Wgpu) {
+        Ok(g) => g,
+        Err(e) if std::env::var("PACHS_REQUIRE_WGPU").is_err() => {
+            eprintln!("skipping the wgpu training comparison: {e} (set PACHS_REQUIRE_WGPU=1 to make this a failure)");
+            return;
+        }
+        Err(e) => panic!("no wgpu adapter: {e} (install mesa-vulkan-drivers for lavapipe)"),
+    };
+    let bytes = weights::to_bytes(&SacModel::init(&sac, &Device::flex()));
+    let cfg = TrainConfig::for_task("toy").unwrap();
+    let data = train::random_transitions(&ToyTask, &cfg, 256, 21);
+    let batch = data.sample(32, &mut ChaCha8Rng::seed_from_u64(2));
+    let hp = SacHyper {
+        batch_size: 32,
+        ..SacHyper::default()
+    };
+    let run = |device: &Device| {
+        let (model, _) =
+            weights::load_from_bytes(&bytes, Layout::Pachs, None, &device.clone().autodiff())
+                .unwrap();
+        let mut l = Learner::from_model(sac.clone(), hp.clone(), device, model, None, 9);
+        let info = l.update(&batch);
+        (info, weights::to_bytes(&l.snapshot()))
+    };
+    let (ic, wc) = run(&Device::flex());
+    let (ig, wg) = run(&gpu.device);
+    assert!((ic.q_loss - ig.q_loss).abs() < 1e-4 * (1.0 + ic.q_loss.abs()), "{ic:?} {ig:?}");
+    assert!((ic.actor_loss - ig.actor_loss).abs() < 1e-4 * (1.0 + ic.actor_loss.abs()));
+    // The updated weights agree too.
+    let read = |b: &[u8]| weights::load_from_bytes(b, Layout::Pachs, None, &Device::flex()).unwrap().0;
+    let (mc, mg) = (read(&wc), read(&wg));
+    let obs: Vec<f32> = (0..6).map(|i| (i as f32 * 0.3).sin()).collect();
+    let a = mc.inspect(&sac, &Device::flex(), &obs, None);
+    let b = mg.inspect(&sac, &Device::flex(), &obs, None);
+    for (x, y) in a.mean_action.iter().zip(&b.mean_action) {
+        assert!((x - y).abs() < 1e-4, "{a:?} {b:?}");
+    }
+    assert!((a.q1 - b.q1).abs() < 1e-4 && (a.q2 - b.q2).abs() < 1e-4, "{a:?} {b:?}");
+}

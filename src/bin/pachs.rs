@@ -1265,8 +1265,66 @@ fn bench_panda(json: bool, n: usize, instances: u64) -> Result<(), String> {
     Ok(())
 }
 
+/// The shipped weights `weights/NAME.safetensors` (from the working directory, else the source
+/// tree the binary was built from).
+fn shipped_weights(name: &str) -> Option<std::path::PathBuf> {
+    let rel = std::path::Path::new("weights").join(format!("{name}.safetensors"));
+    let here = rel.clone();
+    let src = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(&rel);
+    [here, src].into_iter().find(|p| p.exists())
+}
+
+/// A dispatcher thread owning the network proposer of `path` (CPU backend unless
+/// `PACHS_BACKEND` says otherwise).
+fn network_dispatcher(path: &std::path::Path) -> Result<Dispatcher, String> {
+    let backend = BackendChoice::from_env().map_err(|e| e.to_string())?;
+    let path = path.to_path_buf();
+    Dispatcher::spawn(DispatcherConfig::default(), move || {
+        NetworkProposer::load(&path, Layout::Pachs, backend)
+            .map_err(|e| pachs::policy::PolicyError::Backend(e.to_string()))
+    })
+    .map_err(|e| e.to_string())
+}
+
+fn demo_runs<D: MotionPrimitives>(
+    domain: &D,
+    hand: &dyn ProposerHandle,
+    weights: Option<&std::path::Path>,
+    params: &AlgoParams,
+    extra: &dyn Fn(&D::State) -> String,
+) -> Result<(), String> {
+    let budget = || Budget::edges(50_000).with_time_limit(Duration::from_secs(30));
+    let network = weights.map(network_dispatcher).transpose()?;
+    let mut runs: Vec<(&str, Algorithm, &dyn ProposerHandle)> = Vec::new();
+    if let Some(n) = &network {
+        runs.push(("trained SAC", Algorithm::SingleRollout, n));
+        runs.push(("trained SAC", Algorithm::Pachs, n));
+    }
+    runs.push(("hand-made", Algorithm::SingleRollout, hand));
+    runs.push(("hand-made", Algorithm::Pachs, hand));
+    runs.push(("primitives", Algorithm::Epase, hand));
+    for (label, algo, proposer) in runs {
+        let report = experiments::run_algorithm(algo, params, domain, proposer, &budget())
+            .map_err(|e| e.to_string())?;
+        println!(
+            "  [{label}] {}{}",
+            experiments::report_summary(domain, &report),
+            extra(report.outcome.plan().last())
+        );
+    }
+    if let (Some(n), Some(w)) = (&network, weights) {
+        println!(
+            "  (trained model {}: {} batched submissions, mean batch {:.2})",
+            w.display(),
+            n.stats().submissions,
+            n.stats().mean_batch()
+        );
+    }
+    Ok(())
+}
+
 fn demo() -> Result<(), String> {
-    println!("pachs demo: one instance of every domain, best proposer available (no trained weights are shipped yet).");
+    println!("pachs demo: one instance of every domain; the shipped SAC models where there are some, hand-made proposers and ePA*SE for comparison.");
     let budget = || Budget::edges(50_000).with_time_limit(Duration::from_secs(30));
     println!("\n[toy] point mass among discs, instance `wall` (a wall with a gap; the straight line is blocked).");
     println!("  proposer: the toy domain's hand-made proposer (noisy goal-directed actions, obstacle-blind Q).");
@@ -1281,41 +1339,39 @@ fn demo() -> Result<(), String> {
             .map_err(|e| e.to_string())?;
         println!("  {}", experiments::report_summary(&domain, &report));
     }
-    println!("\n[panda-shelf] Franka Panda, TCP into the lower shelf cell (test-set instance 1).");
-    println!("  proposer: the Panda hand-made proposer (Jacobian steps down a workspace distance field; Q from that field).");
+
+    println!("\n[panda-shelf] Franka Panda, TCP into a shelf cell (test-set instance 1).");
+    let weights = shipped_weights("panda_shelf");
+    if weights.is_none() {
+        println!("  (weights/panda_shelf.safetensors not found: hand-made proposer only)");
+    }
     let domain = panda_domain(Some("1"), None, None)?;
-    let proposer = Locked::new(PandaHandProposer::for_domain(&domain));
+    let hand = Locked::new(PandaHandProposer::for_domain(&domain));
     let params = AlgoParams {
         threads: 2,
         w: 5.0,
+        horizon: 100,
         ..AlgoParams::default()
     };
-    for algo in [Algorithm::SingleRollout, Algorithm::Pachs, Algorithm::Epase] {
-        let report = experiments::run_algorithm(algo, &params, &domain, &proposer, &budget())
-            .map_err(|e| e.to_string())?;
-        println!("  {}", experiments::report_summary(&domain, &report));
-    }
+    demo_runs(&domain, &hand, weights.as_deref(), &params, &|_| String::new())?;
+
     println!("\n[pusht] push the T onto ManiSkill's fixed goal pose (test-set instance 6; success at 90% overlap), rapier2d physics.");
-    println!(
-        "  proposer: the PushT hand-made proposer (scripted contact-point pushing with noise)."
-    );
+    let weights = shipped_weights("pusht");
+    if weights.is_none() {
+        println!("  (weights/pusht.safetensors not found: hand-made proposer only)");
+    }
     let domain = PushTDomain::new(pusht::instance(Variant::Fixed, 6)).map_err(|e| e.to_string())?;
-    let proposer = Locked::new(PushTHandProposer::new(domain.config()));
+    let hand = Locked::new(PushTHandProposer::new(domain.config()));
     let params = AlgoParams {
         threads: 2,
         w: 5.0,
         horizon: 400,
         ..AlgoParams::default()
     };
-    for algo in [Algorithm::SingleRollout, Algorithm::Pachs, Algorithm::Epase] {
-        let report = experiments::run_algorithm(algo, &params, &domain, &proposer, &budget())
-            .map_err(|e| e.to_string())?;
-        println!(
-            "  {} (final overlap {:.2})",
-            experiments::report_summary(&domain, &report),
-            domain.overlap(report.outcome.plan().last())
-        );
-    }
+    let d2 = domain.clone();
+    demo_runs(&domain, &hand, weights.as_deref(), &params, &move |s| {
+        format!(" (final overlap {:.2})", d2.overlap(s))
+    })?;
     println!("\n(solved plans were re-checked by replaying every edge through the domain)");
     Ok(())
 }
