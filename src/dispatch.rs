@@ -21,7 +21,6 @@
 
 use crate::policy::{PolicyError, Proposals, ProposeRequest, Proposer, ProposerHandle};
 use crossbeam_channel::{bounded, unbounded, Receiver, RecvTimeoutError, Sender};
-use serde::Serialize;
 use std::collections::BTreeMap;
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::{Arc, Mutex, PoisonError};
@@ -47,35 +46,8 @@ impl Default for DispatcherConfig {
     }
 }
 
-/// What the dispatcher did.
-#[derive(Clone, Debug, Default, PartialEq, Serialize)]
-pub struct DispatchStats {
-    /// Batched proposer calls.
-    pub submissions: u64,
-    /// Requests answered.
-    pub requests: u64,
-    /// Observations answered.
-    pub observations: u64,
-    /// Histogram: requests per submission -> count.
-    pub batch_histogram: BTreeMap<usize, u64>,
-    /// Summed time from a request's arrival to its answer, seconds.
-    pub queue_latency_s: f64,
-    /// Longest such time, seconds.
-    pub max_queue_latency_s: f64,
-    /// Time inside the proposer, seconds.
-    pub proposer_time_s: f64,
-}
-
-impl DispatchStats {
-    /// Mean requests per submission.
-    pub fn mean_batch(&self) -> f64 {
-        if self.submissions == 0 {
-            0.0
-        } else {
-            self.requests as f64 / self.submissions as f64
-        }
-    }
-}
+/// What the dispatcher did (the policy layer's [`BatchStats`]).
+pub type DispatchStats = crate::policy::BatchStats;
 
 type ProposeReply = Result<Proposals, PolicyError>;
 
@@ -203,6 +175,9 @@ impl Drop for Dispatcher {
 }
 
 impl ProposerHandle for Dispatcher {
+    fn batch_stats(&self) -> Option<crate::policy::BatchStats> {
+        Some(self.stats())
+    }
     fn name(&self) -> String {
         format!("{} (dispatched)", self.name)
     }

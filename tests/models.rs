@@ -768,6 +768,25 @@ fn pachs_plans_through_the_dispatcher_with_a_network_proposer() {
     }
     let st = d.stats();
     assert!(st.requests > 0 && st.submissions > 0);
+    // The search's own stats carry the dispatcher's work during the search: one request per
+    // proposer call (this dispatcher has no other client).
+    let b = rep.stats.batching.as_ref().expect("batching stats in the search's Stats");
+    assert_eq!(b.requests, rep.stats.proposer_calls);
+    assert_eq!(b.batch_histogram.values().sum::<u64>(), b.submissions);
+    assert_eq!(b.requests, st.requests);
+    // A second search on the same dispatcher counts only its own requests.
+    let rep2 = Pachs::new(PachsConfig {
+        threads: 2,
+        k: 8,
+        ..PachsConfig::default()
+    })
+    .unwrap()
+    .plan(&domain, &d, &Budget::edges(200))
+    .unwrap();
+    assert_eq!(
+        rep2.stats.batching.as_ref().unwrap().requests,
+        rep2.stats.proposer_calls
+    );
     eprintln!(
         "PACHS, 8 threads, untrained network: {:?}, mean batch {:.2}",
         rep.outcome.status(),

@@ -17,6 +17,7 @@ pub mod network;
 pub mod sac;
 pub mod weights;
 
+use std::collections::BTreeMap;
 use std::sync::Mutex;
 
 /// Why a proposer could not answer.
@@ -143,8 +144,65 @@ pub trait Proposer: Send {
     ) -> Result<Vec<f32>, PolicyError>;
 }
 
+/// What a batching proposer (the dispatcher) did: submissions, the batch-size histogram and
+/// queue latency.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct BatchStats {
+    /// Batched proposer calls.
+    pub submissions: u64,
+    /// Requests answered.
+    pub requests: u64,
+    /// Observations answered.
+    pub observations: u64,
+    /// Histogram: requests per submission -> count.
+    pub batch_histogram: BTreeMap<usize, u64>,
+    /// Summed time from a request's arrival to its answer, seconds.
+    pub queue_latency_s: f64,
+    /// Longest such time, seconds.
+    pub max_queue_latency_s: f64,
+    /// Time inside the proposer, seconds.
+    pub proposer_time_s: f64,
+}
+
+impl BatchStats {
+    /// What happened between `earlier` (a snapshot of the same counters) and `self`. The
+    /// longest queue latency cannot be differenced and is the later snapshot's.
+    pub fn since(&self, earlier: &BatchStats) -> BatchStats {
+        let mut hist = self.batch_histogram.clone();
+        for (k, v) in &earlier.batch_histogram {
+            if let Some(c) = hist.get_mut(k) {
+                *c = c.saturating_sub(*v);
+            }
+        }
+        hist.retain(|_, v| *v > 0);
+        BatchStats {
+            submissions: self.submissions.saturating_sub(earlier.submissions),
+            requests: self.requests.saturating_sub(earlier.requests),
+            observations: self.observations.saturating_sub(earlier.observations),
+            batch_histogram: hist,
+            queue_latency_s: (self.queue_latency_s - earlier.queue_latency_s).max(0.0),
+            max_queue_latency_s: self.max_queue_latency_s,
+            proposer_time_s: (self.proposer_time_s - earlier.proposer_time_s).max(0.0),
+        }
+    }
+
+    /// Mean requests per submission.
+    pub fn mean_batch(&self) -> f64 {
+        if self.submissions == 0 {
+            0.0
+        } else {
+            self.requests as f64 / self.submissions as f64
+        }
+    }
+}
+
 /// A shareable way to reach a proposer from many search threads.
 pub trait ProposerHandle: Send + Sync {
+    /// Cumulative batching statistics, for handles that batch requests (the dispatcher); the
+    /// searches record the difference over their run in `Stats::batching`.
+    fn batch_stats(&self) -> Option<BatchStats> {
+        None
+    }
     /// A short name for reports.
     fn name(&self) -> String;
     /// Observation length the proposer expects.

@@ -250,6 +250,11 @@ pub struct Stats {
     pub evaluation_time_s: f64,
     /// Rollouts started (rollout baselines only).
     pub rollouts: u64,
+    /// What the batching dispatcher did for this search (batch-size histogram, queue latency),
+    /// when the proposer is one (`ProposerHandle::batch_stats`); counted from the search's start
+    /// to its end, so other clients of the same dispatcher in that time are included.
+    #[serde(default)]
+    pub batching: Option<crate::policy::BatchStats>,
 }
 
 impl Stats {
@@ -328,6 +333,19 @@ pub enum SearchError {
         /// How it disagreed.
         reason: String,
     },
+}
+
+/// Runs `f` and records the proposer's batching statistics over it into the report's stats.
+pub(crate) fn with_batching<S>(
+    proposer: &dyn crate::policy::ProposerHandle,
+    f: impl FnOnce() -> Result<SearchReport<S>, SearchError>,
+) -> Result<SearchReport<S>, SearchError> {
+    let before = proposer.batch_stats();
+    let mut report = f()?;
+    if let (Some(b), Some(a)) = (before, proposer.batch_stats()) {
+        report.stats.batching = Some(a.since(&b));
+    }
+    Ok(report)
 }
 
 /// Replays `plan` through `domain.evaluate` from its first state and checks that every edge is

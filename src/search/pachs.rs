@@ -93,6 +93,15 @@ impl Pachs {
         proposer: &dyn ProposerHandle,
         budget: &Budget,
     ) -> Result<SearchReport<D::State>, SearchError> {
+        super::with_batching(proposer, || self.plan_unbatched(domain, proposer, budget))
+    }
+
+    fn plan_unbatched<D: Domain>(
+        &self,
+        domain: &D,
+        proposer: &dyn ProposerHandle,
+        budget: &Budget,
+    ) -> Result<SearchReport<D::State>, SearchError> {
         check_dims(domain, proposer)?;
         let generator = PachsGenerator {
             proposer,

@@ -162,6 +162,15 @@ impl SingleRollout {
         proposer: &dyn ProposerHandle,
         budget: &Budget,
     ) -> Result<SearchReport<D::State>, SearchError> {
+        super::with_batching(proposer, || self.plan_unbatched(domain, proposer, budget))
+    }
+
+    fn plan_unbatched<D: Domain>(
+        &self,
+        domain: &D,
+        proposer: &dyn ProposerHandle,
+        budget: &Budget,
+    ) -> Result<SearchReport<D::State>, SearchError> {
         check_dims(domain, proposer)?;
         domain.check_start(&domain.start())?;
         let limits = Limits::new(budget);
@@ -270,6 +279,15 @@ impl ParallelRollout {
     /// Errors: also [`SearchError::InvalidParameter`] when neither `max_rollouts` nor the budget
     /// bounds the run.
     pub fn plan<D: Domain>(
+        &self,
+        domain: &D,
+        proposer: &dyn ProposerHandle,
+        budget: &Budget,
+    ) -> Result<SearchReport<D::State>, SearchError> {
+        super::with_batching(proposer, || self.plan_unbatched(domain, proposer, budget))
+    }
+
+    fn plan_unbatched<D: Domain>(
         &self,
         domain: &D,
         proposer: &dyn ProposerHandle,
