@@ -18,6 +18,12 @@
 //! [`NetworkProposer`](crate::policy::network::NetworkProposer) turns the network's output back
 //! into a cost-to-go: `-(Q * q_scale) - Phi(obs)`. Q is discounted (`gamma` in the card), so it
 //! approximates the realised cost from below on long horizons.
+//!
+//! A discounted cost-minimiser may prefer never reaching the goal: never finishing costs at most
+//! `c / (1 - gamma)` for a per-step cost `c`, and nothing at all where the step cost vanishes with
+//! the action (the Panda's joint-space length). So the Panda run adds a time cost
+//! (`step_cost` per step, recorded in the card: its critic estimates cost plus that), and the
+//! PushT run, whose pushes take 50-150 steps of cost 1-2, uses `gamma = 0.995`.
 
 pub mod curves;
 pub mod eval;
@@ -63,6 +69,10 @@ pub struct TrainConfig {
     pub reward_scale: f32,
     /// Cost of an invalid edge (the state stays where it was).
     pub collision_cost: f64,
+    /// A time cost added to every step's cost. Without one, a domain whose step cost vanishes
+    /// with the action (the Panda's joint-space length) makes standing still forever the
+    /// cheapest discounted policy; the critic then estimates the cost plus this per step.
+    pub step_cost: f64,
     /// Whether to shape with the task's potential.
     pub shaping: bool,
     /// Actor hidden sizes.
@@ -92,6 +102,7 @@ impl Default for TrainConfig {
             max_episode_steps: 100,
             reward_scale: 1.0,
             collision_cost: 1.0,
+            step_cost: 0.0,
             shaping: true,
             actor_hidden: vec![256, 256],
             critic_hidden: vec![256, 256],
@@ -130,6 +141,7 @@ impl TrainConfig {
                 total_steps: 500_000,
                 max_episode_steps: 100,
                 collision_cost: 1.0,
+                step_cost: 0.05,
                 updates_per_step: 0.5,
                 ..base
             },
@@ -139,6 +151,12 @@ impl TrainConfig {
                 reward_scale: 0.1,
                 collision_cost: 5.0,
                 updates_per_step: 0.5,
+                // Pushes take 50-150 steps at a cost of 1-2 each: with gamma 0.99 never
+                // finishing (100 per unit of step cost) would cost about as much as finishing.
+                sac: SacHyper {
+                    gamma: 0.995,
+                    ..SacHyper::default()
+                },
                 ..base
             },
             other => return Err(TrainError::Config(format!("unknown task `{other}`"))),
@@ -168,6 +186,9 @@ impl TrainConfig {
         }
         if !(self.collision_cost.is_finite() && self.collision_cost >= 0.0) {
             return bad("collision_cost must be finite and non-negative");
+        }
+        if !(self.step_cost.is_finite() && self.step_cost >= 0.0) {
+            return bad("step_cost must be finite and non-negative");
         }
         let s = &self.sac;
         if !(0.0..1.0).contains(&s.gamma) || !(s.tau > 0.0 && s.tau <= 1.0) {
@@ -230,6 +251,7 @@ struct Shaper<'a> {
     gamma: f32,
     reward_scale: f32,
     collision_cost: f64,
+    step_cost: f64,
     max_steps: usize,
 }
 
@@ -280,6 +302,7 @@ impl<D: Domain> Env<D> {
             // would let a policy end a hopeless episode more cheaply than by wandering.)
             (sh.collision_cost, false, false, self.raw_obs.clone())
         };
+        let cost = cost + sh.step_cost;
         let phi_next = if terminal { 0.0 } else { sh.phi(&next_raw) };
         let reward = (-(cost as f32) + sh.gamma * phi_next - phi_s) * sh.reward_scale;
         self.steps += 1;
@@ -507,6 +530,7 @@ pub fn train<T: Task>(
         gamma: cfg.sac.gamma,
         reward_scale: cfg.reward_scale,
         collision_cost: cfg.collision_cost,
+        step_cost: cfg.step_cost,
         max_steps: cfg.max_episode_steps,
     };
 
@@ -710,7 +734,7 @@ pub fn train<T: Task>(
     prov.insert("device".into(), opts.device_name.clone().into());
     prov.insert(
         "reward".into(),
-        "negated domain step cost, termination at the goal, an invalid edge keeps the state at a penalty of collision_cost, potential-based shaping (see potential); no hindsight relabelling".into(),
+        "negated domain step cost, termination at the goal, an invalid edge keeps the state at a penalty of collision_cost, plus step_cost per step (so Q estimates the discounted sum of cost + step_cost), potential-based shaping (see potential); no hindsight relabelling".into(),
     );
     prov.insert("gamma".into(), (cfg.sac.gamma as f64).into());
     if let Some(e) = &eval {
@@ -747,6 +771,7 @@ pub fn random_transitions<T: Task>(task: &T, cfg: &TrainConfig, n: usize, seed: 
         gamma: cfg.sac.gamma,
         reward_scale: cfg.reward_scale,
         collision_cost: cfg.collision_cost,
+        step_cost: cfg.step_cost,
         max_steps: cfg.max_episode_steps,
     };
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
