@@ -205,10 +205,23 @@ fn train_and_eval_commands_work_end_to_end_and_refuse_bad_input() {
     std::fs::write(&cfg, r#"{"eval_episodes": 5, "log_every": 250}"#).unwrap();
     let d = dir.to_str().unwrap();
     let out = pachs(&[
-        "train", "--domain", "toy", "--out", d, "--name", "t", "--steps", "1500", "--config",
+        "train",
+        "--domain",
+        "toy",
+        "--out",
+        d,
+        "--name",
+        "t",
+        "--steps",
+        "1500",
+        "--config",
         cfg.to_str().unwrap(),
     ]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["steps"], 1500);
     assert_eq!(v["eval"]["episodes"], 5);
@@ -217,16 +230,43 @@ fn train_and_eval_commands_work_end_to_end_and_refuse_bad_input() {
     }
     let card: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("t.json")).unwrap()).unwrap();
-    assert_eq!(card["provenance"]["config"]["log_every"], 250, "the config file was applied");
+    assert_eq!(
+        card["provenance"]["config"]["log_every"], 250,
+        "the config file was applied"
+    );
     let w = dir.join("t.safetensors");
     let w = w.to_str().unwrap();
-    let out = pachs(&["eval", "--weights", w, "--domain", "toy", "--episodes", "5", "--json"]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = pachs(&[
+        "eval",
+        "--weights",
+        w,
+        "--domain",
+        "toy",
+        "--episodes",
+        "5",
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let e: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(e["episodes"], 5);
-    assert_eq!(e["successes"], v["eval"]["successes"], "eval agrees with the trainer's");
+    assert_eq!(
+        e["successes"], v["eval"]["successes"],
+        "eval agrees with the trainer's"
+    );
     // Bad input: a model from another domain, zero episodes, unknown domain, bad config.
-    let out = pachs(&["eval", "--weights", w, "--domain", "pusht", "--episodes", "2"]);
+    let out = pachs(&[
+        "eval",
+        "--weights",
+        w,
+        "--domain",
+        "pusht",
+        "--episodes",
+        "2",
+    ]);
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("trained on `toy`"));
     let out = pachs(&["eval", "--weights", w, "--domain", "toy", "--episodes", "0"]);
@@ -235,11 +275,27 @@ fn train_and_eval_commands_work_end_to_end_and_refuse_bad_input() {
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("unknown task"));
     std::fs::write(&cfg, r#"{"total_steps": 0}"#).unwrap();
-    let out = pachs(&["train", "--domain", "toy", "--out", d, "--config", cfg.to_str().unwrap()]);
+    let out = pachs(&[
+        "train",
+        "--domain",
+        "toy",
+        "--out",
+        d,
+        "--config",
+        cfg.to_str().unwrap(),
+    ]);
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("total_steps"));
     std::fs::write(&cfg, r#"{"total_stepz": 10}"#).unwrap();
-    let out = pachs(&["train", "--domain", "toy", "--out", d, "--config", cfg.to_str().unwrap()]);
+    let out = pachs(&[
+        "train",
+        "--domain",
+        "toy",
+        "--out",
+        d,
+        "--config",
+        cfg.to_str().unwrap(),
+    ]);
     assert_eq!(out.status.code(), Some(2), "unknown fields are refused");
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -770,7 +770,11 @@ fn pachs_plans_through_the_dispatcher_with_a_network_proposer() {
     assert!(st.requests > 0 && st.submissions > 0);
     // The search's own stats carry the dispatcher's work during the search: one request per
     // proposer call (this dispatcher has no other client).
-    let b = rep.stats.batching.as_ref().expect("batching stats in the search's Stats");
+    let b = rep
+        .stats
+        .batching
+        .as_ref()
+        .expect("batching stats in the search's Stats");
     assert_eq!(b.requests, rep.stats.proposer_calls);
     assert_eq!(b.batch_histogram.values().sum::<u64>(), b.submissions);
     assert_eq!(b.requests, st.requests);

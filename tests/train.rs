@@ -44,7 +44,8 @@ fn cpu() -> SelectedDevice {
 fn a_few_hundred_updates_lower_the_td_error_on_held_out_transitions() {
     let cfg = TrainConfig::for_task("toy").unwrap();
     let data = train::random_transitions(&ToyTask, &cfg, 4000, 11);
-    let held_out = train::random_transitions(&ToyTask, &cfg, 512, 12).sample(512, &mut ChaCha8Rng::seed_from_u64(3));
+    let held_out = train::random_transitions(&ToyTask, &cfg, 512, 12)
+        .sample(512, &mut ChaCha8Rng::seed_from_u64(3));
     let sac = SacConfig {
         obs_dim: 6,
         act_dim: 2,
@@ -52,7 +53,15 @@ fn a_few_hundred_updates_lower_the_td_error_on_held_out_transitions() {
         critic_hidden: vec![64, 64],
         ..SacConfig::default()
     };
-    let mut learner = Learner::new(sac, SacHyper { batch_size: 64, ..SacHyper::default() }, &Device::flex(), 5);
+    let mut learner = Learner::new(
+        sac,
+        SacHyper {
+            batch_size: 64,
+            ..SacHyper::default()
+        },
+        &Device::flex(),
+        5,
+    );
     let before = learner.td_error(&held_out);
     let mut rng = ChaCha8Rng::seed_from_u64(4);
     for _ in 0..400 {
@@ -93,7 +102,11 @@ fn a_short_toy_run_raises_the_single_rollout_success_rate() {
         potential: ToyTask.potential(),
         provenance: Default::default(),
     };
-    let before = eval::evaluate(&test, NetworkProposer::new(fresh, sac, Some(&card), cpu()), cfg.max_episode_steps);
+    let before = eval::evaluate(
+        &test,
+        NetworkProposer::new(fresh, sac, Some(&card), cpu()),
+        cfg.max_episode_steps,
+    );
 
     let out = tmp("learns");
     let summary = train::train(&ToyTask, &cfg, &opts(out.clone(), false)).unwrap();
@@ -117,7 +130,12 @@ fn a_short_toy_run_raises_the_single_rollout_success_rate() {
     let svg = std::fs::read_to_string(out.join("toy_curves.svg")).unwrap();
     assert!(svg.contains("<svg") && svg.contains("polyline"));
     // The evaluation command's function agrees with the trainer's own evaluation.
-    let p = NetworkProposer::load(&out.join("toy.safetensors"), pachs::policy::weights::Layout::Pachs, pachs::policy::backend::BackendChoice::Cpu).unwrap();
+    let p = NetworkProposer::load(
+        &out.join("toy.safetensors"),
+        pachs::policy::weights::Layout::Pachs,
+        pachs::policy::backend::BackendChoice::Cpu,
+    )
+    .unwrap();
     let again = eval::evaluate(&test, p, cfg.max_episode_steps);
     assert_eq!(again.successes, after.successes);
 }
@@ -157,31 +175,77 @@ fn runs_are_reproducible_and_resumable() {
     train::train(&ToyTask, &half, &opts(c.clone(), false)).unwrap();
     // Make the checkpoint look like the 1200-step run's (the same run, stopped at 600).
     let ck = c.join("toy.checkpoint/trainer.json");
-    let mut progress: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&ck).unwrap()).unwrap();
+    let mut progress: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&ck).unwrap()).unwrap();
     progress["config"]["total_steps"] = serde_json::json!(1200);
     std::fs::write(&ck, progress.to_string()).unwrap();
     let s = train::train(&ToyTask, &cfg, &opts(c.clone(), true)).unwrap();
     assert_eq!(s.steps, 1200);
-    assert_eq!(s.updates, sa.updates, "updates continue from the checkpoint's count");
+    assert_eq!(
+        s.updates, sa.updates,
+        "updates continue from the checkpoint's count"
+    );
     let log = train::curves::read_csv(&c.join("toy_log.csv")).unwrap();
     assert_eq!(log.first().unwrap().step, 200);
     assert_eq!(log.last().unwrap().step, 1200);
-    assert!(log.windows(2).all(|w| w[0].step < w[1].step), "the log continues in order");
+    assert!(
+        log.windows(2).all(|w| w[0].step < w[1].step),
+        "the log continues in order"
+    );
 }
 
 #[test]
 fn bad_training_configs_are_refused_before_anything_is_written() {
     let base = TrainConfig::for_task("toy").unwrap();
     let cases: Vec<(TrainConfig, &str)> = vec![
-        (TrainConfig { total_steps: 0, ..base.clone() }, "total_steps"),
-        (TrainConfig { num_envs: 0, ..base.clone() }, "num_envs"),
-        (TrainConfig { buffer_size: 10, ..base.clone() }, "buffer_size"),
-        (TrainConfig { reward_scale: f32::NAN, ..base.clone() }, "reward_scale"),
-        (TrainConfig { updates_per_step: -1.0, ..base.clone() }, "updates_per_step"),
-        (TrainConfig { actor_hidden: vec![], ..base.clone() }, "hidden"),
         (
             TrainConfig {
-                sac: SacHyper { gamma: 1.0, ..base.sac.clone() },
+                total_steps: 0,
+                ..base.clone()
+            },
+            "total_steps",
+        ),
+        (
+            TrainConfig {
+                num_envs: 0,
+                ..base.clone()
+            },
+            "num_envs",
+        ),
+        (
+            TrainConfig {
+                buffer_size: 10,
+                ..base.clone()
+            },
+            "buffer_size",
+        ),
+        (
+            TrainConfig {
+                reward_scale: f32::NAN,
+                ..base.clone()
+            },
+            "reward_scale",
+        ),
+        (
+            TrainConfig {
+                updates_per_step: -1.0,
+                ..base.clone()
+            },
+            "updates_per_step",
+        ),
+        (
+            TrainConfig {
+                actor_hidden: vec![],
+                ..base.clone()
+            },
+            "hidden",
+        ),
+        (
+            TrainConfig {
+                sac: SacHyper {
+                    gamma: 1.0,
+                    ..base.sac.clone()
+                },
                 ..base.clone()
             },
             "gamma",
@@ -193,9 +257,16 @@ fn bad_training_configs_are_refused_before_anything_is_written() {
             Err(TrainError::Config(m)) => assert!(m.contains(what), "{what}: {m}"),
             other => panic!("{what}: expected a config error, got {other:?}"),
         }
-        assert_eq!(std::fs::read_dir(&out).unwrap().count(), 0, "{what}: nothing written");
+        assert_eq!(
+            std::fs::read_dir(&out).unwrap().count(),
+            0,
+            "{what}: nothing written"
+        );
     }
-    assert!(matches!(TrainConfig::for_task("chess"), Err(TrainError::Config(_))));
+    assert!(matches!(
+        TrainConfig::for_task("chess"),
+        Err(TrainError::Config(_))
+    ));
 }
 
 #[test]
@@ -244,9 +315,20 @@ fn spearman_is_rank_correlation() {
 fn the_proposer_adds_the_shaping_potential_back() {
     let p = Potential {
         terms: vec![
-            PotentialTerm::Norm { indices: vec![0, 1], weight: 2.0 },
-            PotentialTerm::Angle { cos: 2, sin: 3, weight: 1.0 },
-            PotentialTerm::NormDiff { a: vec![0], b: vec![1], weight: 0.5 },
+            PotentialTerm::Norm {
+                indices: vec![0, 1],
+                weight: 2.0,
+            },
+            PotentialTerm::Angle {
+                cos: 2,
+                sin: 3,
+                weight: 1.0,
+            },
+            PotentialTerm::NormDiff {
+                a: vec![0],
+                b: vec![1],
+                weight: 0.5,
+            },
         ],
     };
     let obs = [3.0f32, 4.0, 0.0, 1.0];
@@ -284,11 +366,17 @@ fn the_proposer_adds_the_shaping_potential_back() {
     assert!((b - (a - expect)).abs() < 1e-5, "{a} {b}");
     // A card whose potential reads past the observation is refused.
     let mut bad = card(Some(Potential {
-        terms: vec![PotentialTerm::Norm { indices: vec![9], weight: 1.0 }],
+        terms: vec![PotentialTerm::Norm {
+            indices: vec![9],
+            weight: 1.0,
+        }],
     }));
     assert!(bad.check().is_err());
     bad.potential = Some(Potential {
-        terms: vec![PotentialTerm::Norm { indices: vec![0], weight: -1.0 }],
+        terms: vec![PotentialTerm::Norm {
+            indices: vec![0],
+            weight: -1.0,
+        }],
     });
     assert!(bad.check().is_err());
 }
@@ -331,10 +419,17 @@ fn one_sac_update_agrees_on_wgpu_and_cpu() {
     };
     let (ic, wc) = run(&Device::flex());
     let (ig, wg) = run(&gpu.device);
-    assert!((ic.q_loss - ig.q_loss).abs() < 1e-4 * (1.0 + ic.q_loss.abs()), "{ic:?} {ig:?}");
+    assert!(
+        (ic.q_loss - ig.q_loss).abs() < 1e-4 * (1.0 + ic.q_loss.abs()),
+        "{ic:?} {ig:?}"
+    );
     assert!((ic.actor_loss - ig.actor_loss).abs() < 1e-4 * (1.0 + ic.actor_loss.abs()));
     // The updated weights agree too.
-    let read = |b: &[u8]| weights::load_from_bytes(b, Layout::Pachs, None, &Device::flex()).unwrap().0;
+    let read = |b: &[u8]| {
+        weights::load_from_bytes(b, Layout::Pachs, None, &Device::flex())
+            .unwrap()
+            .0
+    };
     let (mc, mg) = (read(&wc), read(&wg));
     let obs: Vec<f32> = (0..6).map(|i| (i as f32 * 0.3).sin()).collect();
     let a = mc.inspect(&sac, &Device::flex(), &obs, None);
@@ -342,5 +437,8 @@ fn one_sac_update_agrees_on_wgpu_and_cpu() {
     for (x, y) in a.mean_action.iter().zip(&b.mean_action) {
         assert!((x - y).abs() < 1e-4, "{a:?} {b:?}");
     }
-    assert!((a.q1 - b.q1).abs() < 1e-4 && (a.q2 - b.q2).abs() < 1e-4, "{a:?} {b:?}");
+    assert!(
+        (a.q1 - b.q1).abs() < 1e-4 && (a.q2 - b.q2).abs() < 1e-4,
+        "{a:?} {b:?}"
+    );
 }

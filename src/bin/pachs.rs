@@ -1353,7 +1353,9 @@ fn demo() -> Result<(), String> {
         horizon: 100,
         ..AlgoParams::default()
     };
-    demo_runs(&domain, &hand, weights.as_deref(), &params, &|_| String::new())?;
+    demo_runs(&domain, &hand, weights.as_deref(), &params, &|_| {
+        String::new()
+    })?;
 
     println!("\n[pusht] push the T onto ManiSkill's fixed goal pose (test-set instance 6; success at 90% overlap), rapier2d physics.");
     let weights = shipped_weights("pusht");
@@ -1412,7 +1414,10 @@ fn train_cmd(
     }
     cfg.check().map_err(|e| e.to_string())?;
     if print_config {
-        println!("{}", serde_json::to_string_pretty(&cfg).expect("config serialises"));
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&cfg).expect("config serialises")
+        );
         return Ok(());
     }
     let backend: BackendChoice = backend
@@ -1496,7 +1501,8 @@ fn eval_cmd(
     let backend: BackendChoice = backend
         .parse()
         .map_err(|e: pachs::policy::PolicyError| e.to_string())?;
-    let p = NetworkProposer::load(weights_path, Layout::Pachs, backend).map_err(|e| e.to_string())?;
+    let p =
+        NetworkProposer::load(weights_path, Layout::Pachs, backend).map_err(|e| e.to_string())?;
     let card = pachs::policy::weights::ModelCard::load(
         &pachs::policy::weights::ModelCard::path_for(weights_path),
     )
@@ -1586,7 +1592,9 @@ fn main() -> ExitCode {
             horizon,
             backend,
             json,
-        } => eval_cmd(&weights, &domain, &variant, episodes, horizon, &backend, json),
+        } => eval_cmd(
+            &weights, &domain, &variant, episodes, horizon, &backend, json,
+        ),
         Command::Inspect {
             weights,
             layout,

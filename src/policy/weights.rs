@@ -220,17 +220,25 @@ impl Potential {
                 PotentialTerm::Norm { indices, weight } => (indices.clone(), *weight),
                 PotentialTerm::NormDiff { a, b, weight } => {
                     if a.len() != b.len() {
-                        return Err(format!("norm_diff term with {} and {} indices", a.len(), b.len()));
+                        return Err(format!(
+                            "norm_diff term with {} and {} indices",
+                            a.len(),
+                            b.len()
+                        ));
                     }
                     (a.iter().chain(b).copied().collect(), *weight)
                 }
                 PotentialTerm::Angle { cos, sin, weight } => (vec![*cos, *sin], *weight),
             };
             if let Some(i) = idx.iter().find(|i| **i >= obs_dim) {
-                return Err(format!("potential index {i} is outside the observation (length {obs_dim})"));
+                return Err(format!(
+                    "potential index {i} is outside the observation (length {obs_dim})"
+                ));
             }
             if !(w.is_finite() && w >= 0.0) {
-                return Err(format!("potential weight {w} must be finite and non-negative"));
+                return Err(format!(
+                    "potential weight {w} must be finite and non-negative"
+                ));
             }
         }
         Ok(())

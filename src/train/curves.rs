@@ -82,10 +82,17 @@ pub fn plot(path: &Path, rows: &[LogRow], title: &str) -> std::io::Result<()> {
     let (lo, hi) = returns.iter().fold((f64::MAX, f64::MIN), |(lo, hi), p| {
         (lo.min(p.1), hi.max(p.1))
     });
-    let (lo, hi) = if lo <= hi { (lo, hi + 1e-6) } else { (-1.0, 0.0) };
+    let (lo, hi) = if lo <= hi {
+        (lo, hi + 1e-6)
+    } else {
+        (-1.0, 0.0)
+    };
     let pad = 0.05 * (hi - lo);
     let mut c = ChartBuilder::on(&left)
-        .caption(format!("{title}: return (last 100 episodes)"), ("sans-serif", 16))
+        .caption(
+            format!("{title}: return (last 100 episodes)"),
+            ("sans-serif", 16),
+        )
         .margin(10)
         .x_label_area_size(35)
         .y_label_area_size(50)
@@ -99,7 +106,10 @@ pub fn plot(path: &Path, rows: &[LogRow], title: &str) -> std::io::Result<()> {
     c.draw_series(LineSeries::new(returns, &BLUE))
         .map_err(|e| err(e.to_string()))?;
     let mut c = ChartBuilder::on(&right)
-        .caption(format!("{title}: success rate (last 100 episodes)"), ("sans-serif", 16))
+        .caption(
+            format!("{title}: success rate (last 100 episodes)"),
+            ("sans-serif", 16),
+        )
         .margin(10)
         .x_label_area_size(35)
         .y_label_area_size(50)

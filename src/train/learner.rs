@@ -310,7 +310,9 @@ impl Learner {
         );
         let snap = self.snapshot();
         let y = Tensor::<2>::from_data(TensorData::new(y, [n, 1]), &self.plain);
-        let l1 = (snap.qf1.forward(x.clone()) - y.clone()).powf_scalar(2.0).mean();
+        let l1 = (snap.qf1.forward(x.clone()) - y.clone())
+            .powf_scalar(2.0)
+            .mean();
         let l2 = (snap.qf2.forward(x) - y).powf_scalar(2.0).mean();
         0.5 * (to_vec(l1)[0] + to_vec(l2)[0])
     }
@@ -320,7 +322,8 @@ impl Learner {
         let (n, od, ad) = (batch.len, self.cfg.obs_dim, self.cfg.act_dim);
         let actor = self.actor_snapshot();
         let next = self.t2(&batch.next_obs, n, od, &self.plain);
-        let (mean, log_std) = actor.forward(next.clone(), self.cfg.log_std_min, self.cfg.log_std_max);
+        let (mean, log_std) =
+            actor.forward(next.clone(), self.cfg.log_std_min, self.cfg.log_std_max);
         let eps = self.noise(n * ad);
         let eps = self.t2(&eps, n, ad, &self.plain);
         let (a2, logp2) = sample_with_logp(&actor, mean, log_std, eps);
@@ -360,7 +363,8 @@ impl Learner {
         // Actor (gradients flow through the updated critics into the action; only the actor's
         // are applied).
         let actor = self.actor.take().expect("actor");
-        let (mean, log_std) = actor.forward(obs.clone(), self.cfg.log_std_min, self.cfg.log_std_max);
+        let (mean, log_std) =
+            actor.forward(obs.clone(), self.cfg.log_std_min, self.cfg.log_std_max);
         let eps = self.noise(n * ad);
         let eps = self.t2(&eps, n, ad, &dev);
         let (a_pi, logp) = sample_with_logp(&actor, mean, log_std, eps);
@@ -378,10 +382,10 @@ impl Learner {
         // Temperature: d/d(log alpha) of -log_alpha * (log pi + target_entropy).
         let target_entropy = self.hp.target_entropy.unwrap_or(-(ad as f32));
         let grad = -(mean_logp + target_entropy);
-        self.state.log_alpha = self
-            .state
-            .alpha_adam
-            .step(self.state.log_alpha, grad, self.hp.alpha_lr);
+        self.state.log_alpha =
+            self.state
+                .alpha_adam
+                .step(self.state.log_alpha, grad, self.hp.alpha_lr);
 
         // Targets.
         let (o1, o2) = (qf1.valid(), qf2.valid());

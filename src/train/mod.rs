@@ -421,11 +421,7 @@ pub fn model_path(out: &Path, name: &str) -> PathBuf {
     out.join(format!("{name}.safetensors"))
 }
 
-fn card_for<T: Task>(
-    task: &T,
-    cfg: &TrainConfig,
-    sac: &SacConfig,
-) -> ModelCard {
+fn card_for<T: Task>(task: &T, cfg: &TrainConfig, sac: &SacConfig) -> ModelCard {
     let (layout, version) = task.observation_layout();
     ModelCard {
         domain: task.name().into(),
@@ -485,7 +481,12 @@ pub fn train<T: Task>(
             Some(&card),
             &opts.device.clone().autodiff(),
         )?;
-        let (targets, _) = weights::load(&ckpt.join("target.safetensors"), Layout::Pachs, Some(&card), &opts.device)?;
+        let (targets, _) = weights::load(
+            &ckpt.join("target.safetensors"),
+            Layout::Pachs,
+            Some(&card),
+            &opts.device,
+        )?;
         learner = Learner::from_model(
             sac.clone(),
             cfg.sac.clone(),
@@ -741,7 +742,10 @@ pub fn train<T: Task>(
         prov.insert("evaluation".into(), serde_json::to_value(e).expect("eval"));
     }
     if let Some(last) = log.last() {
-        prov.insert("final_log_row".into(), serde_json::to_value(last).expect("row"));
+        prov.insert(
+            "final_log_row".into(),
+            serde_json::to_value(last).expect("row"),
+        );
     }
     card.provenance = prov;
     card.save(&ModelCard::path_for(&path))?;
@@ -762,7 +766,12 @@ pub fn train<T: Task>(
 /// `n` transitions of uniformly random actions on `task`, with the rewards and observations the
 /// trainer would store (its shaping, normalisation and termination rules): a fixed data set for
 /// measuring a critic's TD error.
-pub fn random_transitions<T: Task>(task: &T, cfg: &TrainConfig, n: usize, seed: u64) -> ReplayBuffer {
+pub fn random_transitions<T: Task>(
+    task: &T,
+    cfg: &TrainConfig,
+    n: usize,
+    seed: u64,
+) -> ReplayBuffer {
     let potential = if cfg.shaping { task.potential() } else { None };
     let norm = task.obs_norm();
     let shaper = Shaper {
@@ -800,7 +809,10 @@ fn save_checkpoint(
 }
 
 /// Loads a model with its card for evaluation.
-pub fn load_model(path: &Path, device: &Device) -> Result<(SacModel, SacConfig, ModelCard), TrainError> {
+pub fn load_model(
+    path: &Path,
+    device: &Device,
+) -> Result<(SacModel, SacConfig, ModelCard), TrainError> {
     let card = ModelCard::load(&ModelCard::path_for(path))?;
     let (m, c) = weights::load(path, Layout::Pachs, Some(&card), device)?;
     Ok((m, c, card))

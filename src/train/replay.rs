@@ -147,7 +147,13 @@ impl ReplayBuffer {
     pub fn save(&self, path: &Path) -> std::io::Result<()> {
         let mut f = std::io::BufWriter::new(std::fs::File::create(path)?);
         f.write_all(b"PACHSRB1")?;
-        for v in [self.obs_dim, self.act_dim, self.capacity, self.len, self.next] {
+        for v in [
+            self.obs_dim,
+            self.act_dim,
+            self.capacity,
+            self.len,
+            self.next,
+        ] {
             f.write_all(&(v as u64).to_le_bytes())?;
         }
         for arr in [

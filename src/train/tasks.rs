@@ -162,10 +162,11 @@ impl Task for PushTTask {
         // In steps (one full push = 2 cm costs 2): the block's distance to the goal pose weighted
         // 2 per push-length (as the ePA*SE heuristic), its yaw error at the T's size (0.1 m/rad),
         // and the pusher's distance to the block centre at 1 per push-length.
-        let per_m = 1.0 / PushTDomain::new(pusht::PushTConfig::default())
-            .expect("default")
-            .config()
-            .max_displacement as f32;
+        let per_m = 1.0
+            / PushTDomain::new(pusht::PushTConfig::default())
+                .expect("default")
+                .config()
+                .max_displacement as f32;
         Some(Potential {
             terms: vec![
                 PotentialTerm::Norm {
