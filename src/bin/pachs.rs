@@ -214,6 +214,22 @@ enum PandaCommand {
 
 #[derive(Subcommand)]
 enum BenchCommand {
+    /// SAC updates per second on the CPU backend (the shipped runs' shapes: Panda observation
+    /// and action sizes, 256-256 networks, batch 256).
+    Train {
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+        /// Timed updates per configuration.
+        #[arg(long, default_value_t = 200)]
+        updates: usize,
+        /// Batch sizes.
+        #[arg(long, value_delimiter = ',', default_value = "64,256")]
+        batches: Vec<usize>,
+        /// Hidden width (two layers).
+        #[arg(long, default_value_t = 256)]
+        hidden: usize,
+    },
     /// Actor + twin-critic forward throughput ((state, action) pairs per second) by batch size,
     /// and the dispatcher's overhead against calling the networks directly.
     Inference {
@@ -1447,6 +1463,7 @@ fn train_cmd(
         "pusht" => train::train(
             &tasks::PushTTask {
                 variant: Variant::Fixed,
+                near_goal: cfg.curriculum,
             },
             &cfg,
             &opts,
@@ -1529,7 +1546,7 @@ fn eval_cmd(
         ),
         "pusht" => {
             let variant: Variant = variant.parse()?;
-            eval::evaluate(&tasks::PushTTask { variant }.test_set(episodes), p, horizon)
+            eval::evaluate(&tasks::PushTTask::new(variant).test_set(episodes), p, horizon)
         }
         other => return Err(format!("unknown domain `{other}`")),
     };
@@ -1545,6 +1562,66 @@ fn eval_cmd(
             report.spearman.map_or("-".into(), |s| format!("{s:.3}")),
             report.spearman_states
         );
+    }
+    Ok(())
+}
+
+fn bench_train(json_out: bool, updates: usize, batches: &[usize], hidden: usize) -> Result<(), String> {
+    use pachs::train::learner::{Learner, SacHyper};
+    use pachs::train::{random_transitions, tasks::PandaShelfTask, TrainConfig};
+    if updates == 0 || batches.contains(&0) || hidden == 0 {
+        return Err("--updates, --batches and --hidden must be positive".into());
+    }
+    let cfg = TrainConfig::for_task("panda-shelf").map_err(|e| e.to_string())?;
+    let data = random_transitions(&PandaShelfTask::default(), &cfg, 4096, 1);
+    let mut rows = Vec::new();
+    for &b in batches {
+        let sac = SacConfig {
+            obs_dim: 16,
+            act_dim: 7,
+            actor_hidden: vec![hidden; 2],
+            critic_hidden: vec![hidden; 2],
+            ..SacConfig::default()
+        };
+        let hp = SacHyper {
+            batch_size: b,
+            ..SacHyper::default()
+        };
+        let device = burn::tensor::Device::flex();
+        let mut learner = Learner::new(sac, hp, &device, 1);
+        let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(2);
+        let batches: Vec<_> = (0..updates + 10).map(|_| data.sample(b, &mut rng)).collect();
+        for batch in &batches[..10] {
+            learner.update(batch);
+        }
+        let t = std::time::Instant::now();
+        for batch in &batches[10..] {
+            learner.update(batch);
+        }
+        let secs = t.elapsed().as_secs_f64();
+        rows.push(json!({
+            "batch": b,
+            "hidden": [hidden, hidden],
+            "updates": updates,
+            "updates_per_s": updates as f64 / secs,
+            "ms_per_update": 1e3 * secs / updates as f64,
+        }));
+    }
+    let report = json!({
+        "backend": "cpu (flex)",
+        "machine": machine_description(),
+        "what": "one SAC update = TD target (actor + 2 target critics), twin-critic step, actor step through the critics, temperature step, Polyak update",
+        "rows": rows,
+    });
+    if json_out {
+        println!("{}", serde_json::to_string_pretty(&report).expect("report"));
+    } else {
+        for r in report["rows"].as_array().expect("rows") {
+            println!(
+                "batch {}: {:.1} updates/s ({:.2} ms per update)",
+                r["batch"], r["updates_per_s"].as_f64().unwrap_or(0.0), r["ms_per_update"].as_f64().unwrap_or(0.0)
+            );
+        }
     }
     Ok(())
 }
@@ -1603,6 +1680,15 @@ fn main() -> ExitCode {
             backend,
             json,
         } => inspect(&weights, &layout, &obs, action.as_deref(), &backend, json),
+        Command::Bench {
+            which:
+                BenchCommand::Train {
+                    json,
+                    updates,
+                    batches,
+                    hidden,
+                },
+        } => bench_train(json, updates, &batches, hidden),
         Command::Bench {
             which:
                 BenchCommand::Inference {

@@ -75,6 +75,8 @@ pub struct TrainConfig {
     pub step_cost: f64,
     /// Whether to shape with the task's potential.
     pub shaping: bool,
+    /// Fraction of training episodes started near the goal (PushT only; 0: none).
+    pub curriculum: f64,
     /// Actor hidden sizes.
     pub actor_hidden: Vec<usize>,
     /// Critic hidden sizes.
@@ -104,6 +106,7 @@ impl Default for TrainConfig {
             collision_cost: 1.0,
             step_cost: 0.0,
             shaping: true,
+            curriculum: 0.0,
             actor_hidden: vec![256, 256],
             critic_hidden: vec![256, 256],
             sac: SacHyper::default(),
@@ -151,6 +154,9 @@ impl TrainConfig {
                 reward_scale: 0.1,
                 collision_cost: 5.0,
                 updates_per_step: 0.5,
+                // Without it the first run (70k steps) settled on barely moving: half of the
+                // training episodes start near the goal.
+                curriculum: 0.5,
                 // Pushes take 50-150 steps at a cost of 1-2 each: with gamma 0.99 never
                 // finishing (100 per unit of step cost) would cost about as much as finishing.
                 sac: SacHyper {
@@ -186,6 +192,9 @@ impl TrainConfig {
         }
         if !(self.collision_cost.is_finite() && self.collision_cost >= 0.0) {
             return bad("collision_cost must be finite and non-negative");
+        }
+        if !(0.0..=1.0).contains(&self.curriculum) {
+            return bad("curriculum must be in [0, 1]");
         }
         if !(self.step_cost.is_finite() && self.step_cost >= 0.0) {
             return bad("step_cost must be finite and non-negative");

@@ -138,6 +138,19 @@ impl Task for PandaShelfTask {
 pub struct PushTTask {
     /// The variant.
     pub variant: Variant,
+    /// Fraction of training episodes whose block starts near the goal pose (a reverse
+    /// curriculum: the last pushes are learnt first); the test set is never changed.
+    pub near_goal: f64,
+}
+
+impl PushTTask {
+    /// The variant's own distribution, no curriculum.
+    pub fn new(variant: Variant) -> Self {
+        PushTTask {
+            variant,
+            near_goal: 0.0,
+        }
+    }
 }
 
 impl Task for PushTTask {
@@ -150,7 +163,27 @@ impl Task for PushTTask {
     }
     fn sample(&self, rng: &mut ChaCha8Rng) -> PushTDomain {
         let id = TRAIN_ID_BASE + rng.random_range(0..1u64 << 32);
-        PushTDomain::new(pusht::instance(self.variant, id)).expect("instances are valid")
+        let cfg = pusht::instance(self.variant, id);
+        if self.near_goal > 0.0 && rng.random_bool(self.near_goal.min(1.0)) {
+            // The goal pose moved by up to 8 cm and 0.8 rad (scaled by a uniform factor), the
+            // pusher where the instance put it; redrawn until the start is valid and not solved.
+            for _ in 0..100 {
+                let f = rng.random_range(0.2..1.0);
+                let g = cfg.goal;
+                let mut c = cfg.clone();
+                c.start.block = pusht::geometry::Pose2::new(
+                    g.x + f * rng.random_range(-0.08..0.08),
+                    g.y + f * rng.random_range(-0.08..0.08),
+                    g.yaw + f * rng.random_range(-0.8..0.8),
+                );
+                if let Ok(d) = PushTDomain::new(c) {
+                    if !d.is_goal(&d.start()) {
+                        return d;
+                    }
+                }
+            }
+        }
+        PushTDomain::new(cfg).expect("instances are valid")
     }
     fn test_set(&self, n: usize) -> Vec<PushTDomain> {
         pusht::test_set(self.variant, n as u64)
