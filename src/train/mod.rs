@@ -77,6 +77,9 @@ pub struct TrainConfig {
     pub shaping: bool,
     /// Fraction of training episodes started near the goal (PushT only; 0: none).
     pub curriculum: f64,
+    /// Hindsight relabelling: relabelled copies per transition ("future" goals; 0: off; only
+    /// for tasks with a goal in the observation).
+    pub her_k: usize,
     /// Actor hidden sizes.
     pub actor_hidden: Vec<usize>,
     /// Critic hidden sizes.
@@ -107,6 +110,7 @@ impl Default for TrainConfig {
             step_cost: 0.0,
             shaping: true,
             curriculum: 0.0,
+            her_k: 0,
             actor_hidden: vec![256, 256],
             critic_hidden: vec![256, 256],
             sac: SacHyper::default(),
@@ -145,6 +149,10 @@ impl TrainConfig {
                 max_episode_steps: 100,
                 collision_cost: 1.0,
                 step_cost: 0.05,
+                // Hindsight relabelling: the first run without it reached 7% success in 150k
+                // steps; on the toy domain it takes a short run from 58% to 94%.
+                her_k: 4,
+                buffer_size: 1_000_000,
                 updates_per_step: 0.5,
                 ..base
             },
@@ -246,11 +254,16 @@ struct Env<D: Domain> {
     steps: usize,
     cost: f64,
     rng: ChaCha8Rng,
+    /// This episode so far (raw observation, action, cost, raw next observation, edge valid),
+    /// kept only when hindsight relabelling is on.
+    episode: Vec<(Vec<f32>, Vec<f32>, f64, Vec<f32>, bool)>,
 }
 
 /// What one environment step reports.
 struct StepOut {
     transition: Transition,
+    /// Hindsight-relabelled transitions of the episode that just ended.
+    relabelled: Vec<Transition>,
     done: Option<(bool, f64, usize)>,
 }
 
@@ -262,6 +275,7 @@ struct Shaper<'a> {
     collision_cost: f64,
     step_cost: f64,
     max_steps: usize,
+    her_k: usize,
 }
 
 impl Shaper<'_> {
@@ -293,7 +307,45 @@ impl<D: Domain> Env<D> {
             steps: 0,
             cost: 0.0,
             rng,
+            episode: Vec::new(),
         }
+    }
+
+    /// `k` relabelled copies of every step of the finished episode ("future" strategy: the goal
+    /// is what a later step of the same episode achieved), with reward and termination
+    /// recomputed for that goal by the same rules.
+    fn relabel<T: Task<D = D>>(&mut self, task: &T, sh: &Shaper<'_>) -> Vec<Transition> {
+        let ep = std::mem::take(&mut self.episode);
+        let mut out = Vec::new();
+        if sh.her_k == 0 || task.achieved_goal(&self.raw_obs).is_none() {
+            return out;
+        }
+        for t in 0..ep.len() {
+            for _ in 0..sh.her_k {
+                let f = self.rng.random_range(t..ep.len());
+                let Some(goal) = task.achieved_goal(&ep[f].3) else {
+                    continue;
+                };
+                let (raw, action, cost, next, valid) = &ep[t];
+                let obs = task.with_goal(raw, &goal);
+                let next_obs = task.with_goal(next, &goal);
+                let reached = *valid
+                    && task
+                        .achieved_goal(next)
+                        .is_some_and(|a| task.goal_reached(&a, &goal));
+                let phi_next = if reached { 0.0 } else { sh.phi(&next_obs) };
+                let reward =
+                    (-(*cost as f32) + sh.gamma * phi_next - sh.phi(&obs)) * sh.reward_scale;
+                out.push(Transition {
+                    obs: sh.normalise(&obs),
+                    action: action.clone(),
+                    reward,
+                    next_obs: sh.normalise(&next_obs),
+                    terminal: if reached { 1.0 } else { 0.0 },
+                });
+            }
+        }
+        out
     }
 
     fn step<T: Task<D = D>>(&mut self, task: &T, action: &[f32], sh: &Shaper<'_>) -> StepOut {
@@ -323,16 +375,31 @@ impl<D: Domain> Env<D> {
             next_obs: sh.normalise(&next_raw),
             terminal: if terminal { 1.0 } else { 0.0 },
         };
+        if sh.her_k > 0 {
+            self.episode.push((
+                self.raw_obs.clone(),
+                action.to_vec(),
+                cost,
+                next_raw.clone(),
+                t.valid,
+            ));
+        }
         self.raw_obs = next_raw;
+        let mut relabelled = Vec::new();
         let done = if terminal || self.steps >= sh.max_steps {
             let report = (success, self.cost, self.steps);
+            relabelled = self.relabel(task, sh);
             // The next episode: a new instance from this env's generator.
             *self = Env::new(task, self.rng.clone());
             Some(report)
         } else {
             None
         };
-        StepOut { transition, done }
+        StepOut {
+            transition,
+            relabelled,
+            done,
+        }
     }
 }
 
@@ -542,6 +609,7 @@ pub fn train<T: Task>(
         collision_cost: cfg.collision_cost,
         step_cost: cfg.step_cost,
         max_steps: cfg.max_episode_steps,
+        her_k: cfg.her_k,
     };
 
     let bar = if opts.progress {
@@ -630,6 +698,9 @@ pub fn train<T: Task>(
         };
         for o in outs {
             buffer.push(&o.transition);
+            for r in &o.relabelled {
+                buffer.push(r);
+            }
             if let Some((success, cost, _)) = o.done {
                 progress.episodes += 1;
                 recent.push_back((success, -cost));
@@ -744,7 +815,7 @@ pub fn train<T: Task>(
     prov.insert("device".into(), opts.device_name.clone().into());
     prov.insert(
         "reward".into(),
-        "negated domain step cost, termination at the goal, an invalid edge keeps the state at a penalty of collision_cost, plus step_cost per step (so Q estimates the discounted sum of cost + step_cost), potential-based shaping (see potential); no hindsight relabelling".into(),
+        "negated domain step cost, termination at the goal, an invalid edge keeps the state at a penalty of collision_cost, plus step_cost per step (so Q estimates the discounted sum of cost + step_cost), potential-based shaping (see potential); hindsight relabelling with her_k future goals per transition when her_k > 0 (rewards, terminations and potential recomputed for the relabelled goal)".into(),
     );
     prov.insert("gamma".into(), (cfg.sac.gamma as f64).into());
     if let Some(e) = &eval {
@@ -773,8 +844,8 @@ pub fn train<T: Task>(
 }
 
 /// `n` transitions of uniformly random actions on `task`, with the rewards and observations the
-/// trainer would store (its shaping, normalisation and termination rules): a fixed data set for
-/// measuring a critic's TD error.
+/// trainer would store (its shaping, normalisation, termination and hindsight rules, so with
+/// `her_k > 0` up to `n * (1 + her_k)` transitions): a fixed data set for measuring a critic.
 pub fn random_transitions<T: Task>(
     task: &T,
     cfg: &TrainConfig,
@@ -791,14 +862,19 @@ pub fn random_transitions<T: Task>(
         collision_cost: cfg.collision_cost,
         step_cost: cfg.step_cost,
         max_steps: cfg.max_episode_steps,
+        her_k: cfg.her_k,
     };
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut env = Env::new(task, ChaCha8Rng::seed_from_u64(seed ^ 0xE));
     let (od, ad) = (env.domain.observation_dim(), env.domain.action_dim());
-    let mut buffer = ReplayBuffer::new(od, ad, n.max(1));
+    let mut buffer = ReplayBuffer::new(od, ad, (n * (1 + cfg.her_k)).max(1));
     for _ in 0..n {
         let a: Vec<f32> = (0..ad).map(|_| rng.random_range(-1.0f32..1.0)).collect();
-        buffer.push(&env.step(task, &a, &shaper).transition);
+        let out = env.step(task, &a, &shaper);
+        buffer.push(&out.transition);
+        for r in &out.relabelled {
+            buffer.push(r);
+        }
     }
     buffer
 }

@@ -31,6 +31,38 @@ pub trait Task: Sync {
     fn potential(&self) -> Option<Potential>;
     /// Fixed observation normalisation.
     fn obs_norm(&self) -> Option<ObsNorm>;
+    /// For hindsight relabelling: the goal a raw observation achieves (`None`: the task has no
+    /// relabelable goal).
+    fn achieved_goal(&self, _raw_obs: &[f32]) -> Option<Vec<f32>> {
+        None
+    }
+    /// The raw observation with its goal replaced by `goal`.
+    fn with_goal(&self, raw_obs: &[f32], _goal: &[f32]) -> Vec<f32> {
+        raw_obs.to_vec()
+    }
+    /// Whether `achieved` satisfies `goal`.
+    fn goal_reached(&self, _achieved: &[f32], _goal: &[f32]) -> bool {
+        false
+    }
+}
+
+/// Observation layouts `[.., position (at p), goal (at g), goal - position (at d), ..]`.
+fn relabel_goal(raw: &[f32], goal: &[f32], p: usize, g: usize, d: usize) -> Vec<f32> {
+    let mut o = raw.to_vec();
+    for i in 0..goal.len() {
+        o[g + i] = goal[i];
+        o[d + i] = goal[i] - raw[p + i];
+    }
+    o
+}
+
+fn within(a: &[f32], b: &[f32], tol: f64) -> bool {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| ((x - y) as f64).powi(2))
+        .sum::<f64>()
+        .sqrt()
+        <= tol
 }
 
 /// The toy domain without obstacles: random start in the left part, random goal in the right.
@@ -81,6 +113,15 @@ impl Task for ToyTask {
             std: vec![3.0; 6],
         })
     }
+    fn achieved_goal(&self, raw: &[f32]) -> Option<Vec<f32>> {
+        Some(raw[0..2].to_vec())
+    }
+    fn with_goal(&self, raw: &[f32], goal: &[f32]) -> Vec<f32> {
+        relabel_goal(raw, goal, 0, 2, 4)
+    }
+    fn goal_reached(&self, a: &[f32], g: &[f32]) -> bool {
+        within(a, g, ToyConfig::default().goal_radius)
+    }
 }
 
 /// The Panda shelf with random goals in the cells (the test set's distribution).
@@ -130,6 +171,16 @@ impl Task for PandaShelfTask {
     }
     fn obs_norm(&self) -> Option<ObsNorm> {
         None
+    }
+    // Observation layout v1: joints 0..7, TCP 7..10, goal 10..13, goal - TCP 13..16.
+    fn achieved_goal(&self, raw: &[f32]) -> Option<Vec<f32>> {
+        Some(raw[7..10].to_vec())
+    }
+    fn with_goal(&self, raw: &[f32], goal: &[f32]) -> Vec<f32> {
+        relabel_goal(raw, goal, 7, 10, 13)
+    }
+    fn goal_reached(&self, a: &[f32], g: &[f32]) -> bool {
+        within(a, g, panda::PandaConfig::default().goal_tolerance)
     }
 }
 
