@@ -214,6 +214,34 @@ enum PandaCommand {
 
 #[derive(Subcommand)]
 enum BenchCommand {
+    /// A trained model on a domain's test instances: its single rollout, beam search, PACHS with
+    /// its critic, PACHS with the critic off (w = 0), and ePA*SE for reference.
+    Trained {
+        /// Domain: panda-shelf or pusht.
+        #[arg(long)]
+        domain: String,
+        /// Weights (default: the shipped model of the domain).
+        #[arg(long)]
+        weights: Option<std::path::PathBuf>,
+        /// PushT variant.
+        #[arg(long, default_value = "fixed")]
+        variant: String,
+        /// Test instances.
+        #[arg(long, default_value_t = 100)]
+        instances: usize,
+        /// Edge budget per search.
+        #[arg(long, default_value_t = 20_000)]
+        budget: u64,
+        /// Heuristic weight of PACHS.
+        #[arg(long, default_value_t = 5.0)]
+        w: f64,
+        /// Worker threads.
+        #[arg(long, default_value_t = 2)]
+        threads: usize,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
     /// SAC updates per second on the CPU backend (the shipped runs' shapes: Panda observation
     /// and action sizes, 256-256 networks, batch 256).
     Train {
@@ -1566,6 +1594,116 @@ fn eval_cmd(
     Ok(())
 }
 
+#[allow(clippy::too_many_arguments)]
+fn bench_trained(
+    domain: &str,
+    weights: Option<&std::path::Path>,
+    variant: &str,
+    instances: usize,
+    budget: u64,
+    w: f64,
+    threads: usize,
+    json_out: bool,
+) -> Result<(), String> {
+    use pachs::train::tasks::{self, Task};
+    if instances == 0 || budget == 0 || threads == 0 {
+        return Err("--instances, --budget and --threads must be positive".into());
+    }
+    let (name, horizon) = match domain {
+        "panda-shelf" => ("panda_shelf", 100),
+        "pusht" => ("pusht", 200),
+        other => return Err(format!("unknown domain `{other}` (panda-shelf, pusht)")),
+    };
+    let path = match weights {
+        Some(p) => p.to_path_buf(),
+        None => shipped_weights(name).ok_or(format!("weights/{name}.safetensors not found"))?,
+    };
+    let dispatcher = network_dispatcher(&path)?;
+    let rows = match domain {
+        "panda-shelf" => {
+            let set = tasks::PandaShelfTask::default().test_set(instances);
+            trained_rows(&set, &dispatcher, budget, w, threads, horizon)?
+        }
+        _ => {
+            let v: Variant = variant.parse()?;
+            let set = tasks::PushTTask::new(v).test_set(instances);
+            trained_rows(&set, &dispatcher, budget, w, threads, horizon)?
+        }
+    };
+    let report = json!({
+        "domain": domain,
+        "variant": variant,
+        "weights": path.display().to_string(),
+        "instances": instances,
+        "edge_budget": budget,
+        "w": w,
+        "threads": threads,
+        "machine": machine_description(),
+        "algorithms": rows,
+        "dispatch_mean_batch": dispatcher.stats().mean_batch(),
+    });
+    if json_out {
+        println!("{}", serde_json::to_string_pretty(&report).expect("report"));
+    } else {
+        for r in report["algorithms"].as_array().expect("rows") {
+            println!(
+                "{:<22} solved {:>3}/{}  edges/expansion {:>5.2}  mean edges {:>8.0}  mean time {:.3} s",
+                r["algorithm"].as_str().unwrap_or(""),
+                r["solved"],
+                instances,
+                r["edges_per_expansion"].as_f64().unwrap_or(0.0),
+                r["mean_edges_evaluated"].as_f64().unwrap_or(0.0),
+                r["mean_planning_time_s"].as_f64().unwrap_or(0.0)
+            );
+        }
+    }
+    Ok(())
+}
+
+fn trained_rows<D: MotionPrimitives>(
+    set: &[D],
+    network: &Dispatcher,
+    budget: u64,
+    w: f64,
+    threads: usize,
+    horizon: usize,
+) -> Result<Vec<serde_json::Value>, String> {
+    let runs: [(&str, Algorithm, f64); 5] = [
+        ("single-rollout", Algorithm::SingleRollout, w),
+        ("beam", Algorithm::Beam, w),
+        ("pachs", Algorithm::Pachs, w),
+        ("pachs-critic-off", Algorithm::Pachs, 0.0),
+        ("epase", Algorithm::Epase, w),
+    ];
+    let bar = indicatif::ProgressBar::new((runs.len() * set.len()) as u64);
+    let mut rows = Vec::new();
+    for (label, algo, weight) in runs {
+        let params = AlgoParams {
+            threads,
+            w: weight,
+            horizon,
+            ..AlgoParams::default()
+        };
+        let (mut solved, mut edges, mut exps, mut cost, mut time) = (0u64, 0u64, 0u64, 0.0, 0.0);
+        for d in set {
+            let r = experiments::run_algorithm(algo, &params, d, network, &Budget::edges(budget))
+                .map_err(|e| e.to_string())?;
+            solved += r.outcome.is_solved() as u64;
+            edges += r.stats.edges_evaluated;
+            exps += r.stats.expansions;
+            time += r.stats.wall_time_s;
+            if r.outcome.is_solved() {
+                cost += r.outcome.plan().cost();
+            }
+            bar.inc(1);
+        }
+        let n = set.len() as f64;
+        rows.push(json!({"algorithm": label, "w": weight, "solved": solved, "edges_per_expansion": edges as f64 / exps.max(1) as f64, "mean_edges_evaluated": edges as f64 / n, "mean_planning_time_s": time / n, "mean_cost_solved": if solved > 0 { cost / solved as f64 } else { f64::NAN }}));
+    }
+    bar.finish_and_clear();
+    Ok(rows)
+}
+
 fn bench_train(json_out: bool, updates: usize, batches: &[usize], hidden: usize) -> Result<(), String> {
     use pachs::train::learner::{Learner, SacHyper};
     use pachs::train::{random_transitions, tasks::PandaShelfTask, TrainConfig};
@@ -1680,6 +1818,28 @@ fn main() -> ExitCode {
             backend,
             json,
         } => inspect(&weights, &layout, &obs, action.as_deref(), &backend, json),
+        Command::Bench {
+            which:
+                BenchCommand::Trained {
+                    domain,
+                    weights,
+                    variant,
+                    instances,
+                    budget,
+                    w,
+                    threads,
+                    json,
+                },
+        } => bench_trained(
+            &domain,
+            weights.as_deref(),
+            &variant,
+            instances,
+            budget,
+            w,
+            threads,
+            json,
+        ),
         Command::Bench {
             which:
                 BenchCommand::Train {
