@@ -162,8 +162,7 @@ impl TrainConfig {
                 reward_scale: 0.1,
                 collision_cost: 5.0,
                 updates_per_step: 0.5,
-                // Without it the first run (70k steps) settled on barely moving: half of the
-                // training episodes start near the goal.
+                // Half of the training episodes start near the goal (a reverse curriculum).
                 curriculum: 0.5,
                 // Pushes take 50-150 steps at a cost of 1-2 each: with gamma 0.99 never
                 // finishing (100 per unit of step cost) would cost about as much as finishing.

@@ -243,9 +243,11 @@ impl Task for PushTTask {
             .collect()
     }
     fn potential(&self) -> Option<Potential> {
-        // In steps (one full push = 2 cm costs 2): the block's distance to the goal pose weighted
-        // 2 per push-length (as the ePA*SE heuristic), its yaw error at the T's size (0.1 m/rad),
-        // and the pusher's distance to the block centre at 1 per push-length.
+        // In cost units (a full 2 cm push costs 2): the block's distance to the goal at 4 per
+        // push-length, its yaw error at the T's size (0.1 m/rad), and the pusher's distance to the
+        // block centre at 2 per push-length, so that moving the pusher towards the block or the
+        // block towards the goal pays for the step's travel. (At half these weights, the first
+        // shaped run learnt to stand still: approaching gained exactly what travelling cost.)
         let per_m = 1.0
             / PushTDomain::new(pusht::PushTConfig::default())
                 .expect("default")
@@ -255,17 +257,17 @@ impl Task for PushTTask {
             terms: vec![
                 PotentialTerm::Norm {
                     indices: vec![10, 11],
-                    weight: 2.0 * per_m,
+                    weight: 4.0 * per_m,
                 },
                 PotentialTerm::Angle {
                     cos: 12,
                     sin: 13,
-                    weight: 2.0 * per_m * 0.1,
+                    weight: 4.0 * per_m * 0.1,
                 },
                 PotentialTerm::NormDiff {
                     a: vec![0, 1],
                     b: vec![2, 3],
-                    weight: per_m,
+                    weight: 2.0 * per_m,
                 },
             ],
         })
