@@ -124,6 +124,18 @@ enum Command {
         #[arg(long)]
         print_config: bool,
     },
+    /// Redraw a training log's curves (return and success against steps) as SVG.
+    Curves {
+        /// The CSV log `pachs train` wrote.
+        #[arg(long)]
+        log: std::path::PathBuf,
+        /// Output SVG.
+        #[arg(long)]
+        out: std::path::PathBuf,
+        /// Title (the domain).
+        #[arg(long, default_value = "training")]
+        title: String,
+    },
     /// Evaluate a model: the actor's single rollout (mean action) on the fixed test instances,
     /// and the critic's Spearman correlation with realised costs.
     Eval {
@@ -257,6 +269,9 @@ enum BenchCommand {
         /// Hidden width (two layers).
         #[arg(long, default_value_t = 256)]
         hidden: usize,
+        /// Backend: cpu (flex), ndarray (with `--features ndarray`), wgpu.
+        #[arg(long, default_value = "cpu")]
+        backend: String,
     },
     /// Actor + twin-critic forward throughput ((state, action) pairs per second) by batch size,
     /// and the dispatcher's overhead against calling the networks directly.
@@ -1704,7 +1719,17 @@ fn trained_rows<D: MotionPrimitives>(
     Ok(rows)
 }
 
-fn bench_train(json_out: bool, updates: usize, batches: &[usize], hidden: usize) -> Result<(), String> {
+fn bench_train(
+    json_out: bool,
+    updates: usize,
+    batches: &[usize],
+    hidden: usize,
+    backend: &str,
+) -> Result<(), String> {
+    let backend: BackendChoice = backend
+        .parse()
+        .map_err(|e: pachs::policy::PolicyError| e.to_string())?;
+    let dev = pachs::policy::backend::select(backend).map_err(|e| e.to_string())?;
     use pachs::train::learner::{Learner, SacHyper};
     use pachs::train::{random_transitions, tasks::PandaShelfTask, TrainConfig};
     if updates == 0 || batches.contains(&0) || hidden == 0 {
@@ -1725,8 +1750,7 @@ fn bench_train(json_out: bool, updates: usize, batches: &[usize], hidden: usize)
             batch_size: b,
             ..SacHyper::default()
         };
-        let device = burn::tensor::Device::flex();
-        let mut learner = Learner::new(sac, hp, &device, 1);
+        let mut learner = Learner::new(sac, hp, &dev.device, 1);
         let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(2);
         let batches: Vec<_> = (0..updates + 10).map(|_| data.sample(b, &mut rng)).collect();
         for batch in &batches[..10] {
@@ -1746,7 +1770,7 @@ fn bench_train(json_out: bool, updates: usize, batches: &[usize], hidden: usize)
         }));
     }
     let report = json!({
-        "backend": "cpu (flex)",
+        "backend": dev.name,
         "machine": machine_description(),
         "what": "one SAC update = TD target (actor + 2 target critics), twin-critic step, actor step through the critics, temperature step, Polyak update",
         "rows": rows,
@@ -1799,6 +1823,9 @@ fn main() -> ExitCode {
             &backend,
             print_config,
         ),
+        Command::Curves { log, out, title } => pachs::train::curves::read_csv(&log)
+            .and_then(|rows| pachs::train::curves::plot(&out, &rows, &title))
+            .map_err(|e| e.to_string()),
         Command::Eval {
             weights,
             domain,
@@ -1847,8 +1874,9 @@ fn main() -> ExitCode {
                     updates,
                     batches,
                     hidden,
+                    backend,
                 },
-        } => bench_train(json, updates, &batches, hidden),
+        } => bench_train(json, updates, &batches, hidden, &backend),
         Command::Bench {
             which:
                 BenchCommand::Inference {

@@ -19,6 +19,9 @@ pub enum BackendChoice {
     Wgpu,
     /// Burn's flex CPU backend.
     Cpu,
+    /// Burn's (deprecated) ndarray CPU backend, for comparison benches; needs the crate's
+    /// `ndarray` feature.
+    Ndarray,
 }
 
 impl std::str::FromStr for BackendChoice {
@@ -28,8 +31,9 @@ impl std::str::FromStr for BackendChoice {
             "auto" => Ok(BackendChoice::Auto),
             "wgpu" => Ok(BackendChoice::Wgpu),
             "cpu" | "flex" => Ok(BackendChoice::Cpu),
+            "ndarray" => Ok(BackendChoice::Ndarray),
             other => Err(PolicyError::Backend(format!(
-                "unknown backend `{other}` (auto, wgpu, cpu)"
+                "unknown backend `{other}` (auto, wgpu, cpu, ndarray)"
             ))),
         }
     }
@@ -89,6 +93,15 @@ pub fn select(choice: BackendChoice) -> Result<SelectedDevice, PolicyError> {
             device: try_wgpu()?,
             name: "wgpu",
         }),
+        #[cfg(feature = "ndarray")]
+        BackendChoice::Ndarray => Ok(SelectedDevice {
+            device: Device::ndarray(),
+            name: "cpu (ndarray)",
+        }),
+        #[cfg(not(feature = "ndarray"))]
+        BackendChoice::Ndarray => Err(PolicyError::Backend(
+            "this build has no ndarray backend (build with `--features ndarray`)".into(),
+        )),
         BackendChoice::Auto => match try_wgpu() {
             Ok(device) => {
                 eprintln!("pachs: backend auto -> wgpu");

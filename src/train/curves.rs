@@ -99,6 +99,8 @@ pub fn plot(path: &Path, rows: &[LogRow], title: &str) -> std::io::Result<()> {
         .build_cartesian_2d(0.0..max_step, (lo - pad)..(hi + pad))
         .map_err(|e| err(e.to_string()))?;
     c.configure_mesh()
+        .x_labels(6)
+        .x_label_formatter(&|x| format!("{:.0}k", x / 1000.0))
         .x_desc("environment steps")
         .y_desc("return (-cost)")
         .draw()
@@ -116,6 +118,8 @@ pub fn plot(path: &Path, rows: &[LogRow], title: &str) -> std::io::Result<()> {
         .build_cartesian_2d(0.0..max_step, 0.0..1.0)
         .map_err(|e| err(e.to_string()))?;
     c.configure_mesh()
+        .x_labels(6)
+        .x_label_formatter(&|x| format!("{:.0}k", x / 1000.0))
         .x_desc("environment steps")
         .y_desc("success")
         .draw()
