@@ -93,7 +93,10 @@ pub fn select(choice: BackendChoice) -> Result<SelectedDevice, PolicyError> {
             device: try_wgpu()?,
             name: "wgpu",
         }),
+        // Deprecated in Burn 0.22 (flex replaces it): kept only to measure the two against each
+        // other.
         #[cfg(feature = "ndarray")]
+        #[allow(deprecated)]
         BackendChoice::Ndarray => Ok(SelectedDevice {
             device: Device::ndarray(),
             name: "cpu (ndarray)",
