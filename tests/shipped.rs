@@ -51,7 +51,10 @@ fn shipped_cards_describe_their_domains() {
     assert_eq!(card.domain, "panda-shelf");
     assert_eq!(card.sac.obs_dim, d.observation_dim());
     assert_eq!(card.sac.act_dim, d.action_dim());
-    assert_eq!(card.observation_version, pachs::domain::panda::OBSERVATION_VERSION);
+    assert_eq!(
+        card.observation_version,
+        pachs::domain::panda::OBSERVATION_VERSION
+    );
     assert!(card.potential.is_some());
     drop(p);
     let pusht = PushTTask::new(pachs::domain::pusht::Variant::Fixed);
@@ -60,10 +63,25 @@ fn shipped_cards_describe_their_domains() {
     assert_eq!(card.domain, "pusht");
     assert_eq!(card.sac.obs_dim, d.observation_dim());
     assert_eq!(card.sac.act_dim, d.action_dim());
-    assert_eq!(card.observation_version, pachs::domain::pusht::OBSERVATION_VERSION);
+    assert_eq!(
+        card.observation_version,
+        pachs::domain::pusht::OBSERVATION_VERSION
+    );
     for c in [load("panda_shelf").1, card] {
-        for key in ["config", "steps", "updates", "wall_s", "machine", "command", "evaluation"] {
-            assert!(c.provenance.contains_key(key), "{}: provenance lacks {key}", c.domain);
+        for key in [
+            "config",
+            "steps",
+            "updates",
+            "wall_s",
+            "machine",
+            "command",
+            "evaluation",
+        ] {
+            assert!(
+                c.provenance.contains_key(key),
+                "{}: provenance lacks {key}",
+                c.domain
+            );
         }
     }
 }
@@ -114,5 +132,8 @@ fn pachs_with_the_shipped_panda_model_solves_what_its_rollout_solves_and_more() 
     }
     eprintln!("first 6 test instances: single rollout {by_rollout}, PACHS {by_pachs}");
     assert!(by_pachs >= by_rollout);
-    assert!(by_pachs >= 3, "PACHS with the trained model solved {by_pachs} of 6");
+    assert!(
+        by_pachs >= 3,
+        "PACHS with the trained model solved {by_pachs} of 6"
+    );
 }

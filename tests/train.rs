@@ -453,7 +453,11 @@ fn hindsight_relabelling_rewrites_goals_consistently() {
     let a = train::random_transitions(&ToyTask, &plain, 3000, 7);
     let b = train::random_transitions(&ToyTask, &her, 3000, 7);
     assert_eq!(a.len(), 3000);
-    assert!(b.len() > 3000 * 4, "relabelled copies of every step: {}", b.len());
+    assert!(
+        b.len() > 3000 * 4,
+        "relabelled copies of every step: {}",
+        b.len()
+    );
     let norm = ToyTask.obs_norm().unwrap();
     let raw = |o: &[f32]| -> Vec<f32> {
         o.iter()
@@ -461,7 +465,11 @@ fn hindsight_relabelling_rewrites_goals_consistently() {
             .map(|(v, (m, s))| v * s + m)
             .collect()
     };
-    let terminals = |buf: &ReplayBuffer| (0..buf.len()).filter(|i| buf.get(*i).terminal == 1.0).count();
+    let terminals = |buf: &ReplayBuffer| {
+        (0..buf.len())
+            .filter(|i| buf.get(*i).terminal == 1.0)
+            .count()
+    };
     assert!(
         terminals(&b) > 10 * terminals(&a).max(1),
         "relabelled goals are reached far more often: {} vs {}",
@@ -472,12 +480,18 @@ fn hindsight_relabelling_rewrites_goals_consistently() {
         let t = b.get(i);
         for o in [raw(&t.obs), raw(&t.next_obs)] {
             // goal - position is consistent with the (possibly relabelled) goal.
-            assert!((o[4] - (o[2] - o[0])).abs() < 1e-3 && (o[5] - (o[3] - o[1])).abs() < 1e-3, "{o:?}");
+            assert!(
+                (o[4] - (o[2] - o[0])).abs() < 1e-3 && (o[5] - (o[3] - o[1])).abs() < 1e-3,
+                "{o:?}"
+            );
         }
         if t.terminal == 1.0 {
             let o = raw(&t.next_obs);
             let d = ((o[0] - o[2]).powi(2) + (o[1] - o[3]).powi(2)).sqrt();
-            assert!(d <= 0.3 + 1e-3, "a terminal transition ends at its goal: {d}");
+            assert!(
+                d <= 0.3 + 1e-3,
+                "a terminal transition ends at its goal: {d}"
+            );
         }
     }
 }

@@ -1589,7 +1589,11 @@ fn eval_cmd(
         ),
         "pusht" => {
             let variant: Variant = variant.parse()?;
-            eval::evaluate(&tasks::PushTTask::new(variant).test_set(episodes), p, horizon)
+            eval::evaluate(
+                &tasks::PushTTask::new(variant).test_set(episodes),
+                p,
+                horizon,
+            )
         }
         other => return Err(format!("unknown domain `{other}`")),
     };
@@ -1752,7 +1756,9 @@ fn bench_train(
         };
         let mut learner = Learner::new(sac, hp, &dev.device, 1);
         let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(2);
-        let batches: Vec<_> = (0..updates + 10).map(|_| data.sample(b, &mut rng)).collect();
+        let batches: Vec<_> = (0..updates + 10)
+            .map(|_| data.sample(b, &mut rng))
+            .collect();
         for batch in &batches[..10] {
             learner.update(batch);
         }
@@ -1781,7 +1787,9 @@ fn bench_train(
         for r in report["rows"].as_array().expect("rows") {
             println!(
                 "batch {}: {:.1} updates/s ({:.2} ms per update)",
-                r["batch"], r["updates_per_s"].as_f64().unwrap_or(0.0), r["ms_per_update"].as_f64().unwrap_or(0.0)
+                r["batch"],
+                r["updates_per_s"].as_f64().unwrap_or(0.0),
+                r["ms_per_update"].as_f64().unwrap_or(0.0)
             );
         }
     }
