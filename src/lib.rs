@@ -12,7 +12,8 @@
 //! [`policy`] (where actions and cost-to-go estimates come from: hand-made proposers, and the
 //! Burn SAC actor and twin critic with their weights and backends), [`dispatch`] (the thread
 //! that owns a proposer and folds many workers' requests into batched calls), [`search`] (the
-//! algorithms, which know only the [`domain::Domain`] and [`policy::ProposerHandle`] traits).
+//! algorithms, which know only the [`domain::Domain`] and [`policy::ProposerHandle`] traits), and
+//! [`train`] (SAC in Burn with autodiff, which made the models shipped in `weights/`).
 //!
 //! ## Example
 //!

@@ -213,7 +213,8 @@ impl Learner {
             Some((a, b)) => (a.valid(), b.valid()),
             None => (model.qf1.valid(), model.qf2.valid()),
         };
-        let adam = |lr_eps: f64| AdamConfig::new().with_epsilon(lr_eps as f32).init();
+        // PyTorch's Adam epsilon (Burn's default is 1e-5).
+        let adam = || AdamConfig::new().with_epsilon(1e-8).init();
         Learner {
             state: LearnerState {
                 log_alpha: hp.init_alpha.ln(),
@@ -232,9 +233,9 @@ impl Learner {
             target1,
             target2,
             ad,
-            opt_actor: adam(1e-8),
-            opt_q1: adam(1e-8),
-            opt_q2: adam(1e-8),
+            opt_actor: adam(),
+            opt_q1: adam(),
+            opt_q2: adam(),
         }
     }
 
