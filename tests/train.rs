@@ -156,16 +156,31 @@ fn runs_are_reproducible_and_resumable() {
     let read = |d: &PathBuf| std::fs::read(d.join("toy.safetensors")).unwrap();
     assert_eq!(read(&a), read(&b), "same seed, same weights");
 
-    // Resume: the checkpoint of the finished run continues to a longer one only with the same
-    // config; a longer total is a different config, so resuming takes the checkpoint's.
+    // Resume: a finished run continues to a longer one; a config that changes the learning is
+    // refused, and so is a total the checkpoint has already reached.
+    let other = TrainConfig {
+        total_steps: 1800,
+        updates_per_step: 0.5,
+        ..cfg.clone()
+    };
+    match train::train(&ToyTask, &other, &opts(a.clone(), true)) {
+        Err(TrainError::Config(m)) => assert!(m.contains("different config"), "{m}"),
+        other => panic!("expected a config error, got {other:?}"),
+    }
+    match train::train(&ToyTask, &cfg, &opts(a.clone(), true)) {
+        Err(TrainError::Config(m)) => assert!(m.contains("larger total_steps"), "{m}"),
+        other => panic!("expected a config error, got {other:?}"),
+    }
     let longer = TrainConfig {
         total_steps: 1800,
         ..cfg.clone()
     };
-    match train::train(&ToyTask, &longer, &opts(a.clone(), true)) {
-        Err(TrainError::Config(m)) => assert!(m.contains("different config"), "{m}"),
-        other => panic!("expected a config error, got {other:?}"),
-    }
+    let s = train::train(&ToyTask, &longer, &opts(a.clone(), true)).unwrap();
+    assert_eq!(s.steps, 1800);
+    assert!(s.updates > sa.updates, "{} then {}", sa.updates, s.updates);
+    let log = train::curves::read_csv(&a.join("toy_log.csv")).unwrap();
+    assert_eq!(log.last().unwrap().step, 1800);
+    assert!(log.windows(2).all(|w| w[0].step < w[1].step));
     // An interrupted run (checkpoint at 600 of 1200) resumes to the end.
     let c = tmp("resume");
     let half = TrainConfig {
@@ -173,12 +188,6 @@ fn runs_are_reproducible_and_resumable() {
         ..cfg.clone()
     };
     train::train(&ToyTask, &half, &opts(c.clone(), false)).unwrap();
-    // Make the checkpoint look like the 1200-step run's (the same run, stopped at 600).
-    let ck = c.join("toy.checkpoint/trainer.json");
-    let mut progress: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&ck).unwrap()).unwrap();
-    progress["config"]["total_steps"] = serde_json::json!(1200);
-    std::fs::write(&ck, progress.to_string()).unwrap();
     let s = train::train(&ToyTask, &cfg, &opts(c.clone(), true)).unwrap();
     assert_eq!(s.steps, 1200);
     assert_eq!(

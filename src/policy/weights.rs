@@ -694,6 +694,85 @@ fn vector_tensor(out: &mut Vec<(String, Vec<usize>, Vec<u8>)>, key: &str, v: &Pa
     ));
 }
 
+/// A model of shapes `cfg` initialised from `seed` alone, as Burn's `Linear` initialises
+/// (weights and biases uniform in `±1/sqrt(fan_in)`; LayerNorm 1 and 0; action scale 1, bias 0)
+/// but from our own generator: Burn's initialiser RNG is process-global, so two models created
+/// on different threads at once would otherwise interleave its draws.
+pub fn seeded_model(cfg: &SacConfig, device: &Device, seed: u64) -> SacModel {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0x5EED_1417);
+    let mut tensors: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::new();
+    let bytes = |v: Vec<f32>| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
+    let mut linear = |tensors: &mut Vec<(String, Vec<usize>, Vec<u8>)>,
+                      key: String,
+                      fan_in: usize,
+                      fan_out: usize| {
+        let k = (1.0 / fan_in as f64).sqrt() as f32;
+        let w: Vec<f32> = (0..fan_in * fan_out)
+            .map(|_| rng.random_range(-k..=k))
+            .collect();
+        let b: Vec<f32> = (0..fan_out).map(|_| rng.random_range(-k..=k)).collect();
+        tensors.push((format!("{key}.weight"), vec![fan_out, fan_in], bytes(w)));
+        tensors.push((format!("{key}.bias"), vec![fan_out], bytes(b)));
+    };
+    let mut d = cfg.obs_dim;
+    for (i, h) in cfg.actor_hidden.iter().enumerate() {
+        linear(&mut tensors, format!("actor.fc{}", i + 1), d, *h);
+        d = *h;
+    }
+    linear(&mut tensors, "actor.fc_mean".into(), d, cfg.act_dim);
+    linear(&mut tensors, "actor.fc_logstd".into(), d, cfg.act_dim);
+    tensors.push((
+        "actor.action_scale".into(),
+        vec![cfg.act_dim],
+        bytes(vec![1.0; cfg.act_dim]),
+    ));
+    tensors.push((
+        "actor.action_bias".into(),
+        vec![cfg.act_dim],
+        bytes(vec![0.0; cfg.act_dim]),
+    ));
+    for q in ["qf1", "qf2"] {
+        let mut d = cfg.obs_dim + cfg.act_dim;
+        for (i, h) in cfg.critic_hidden.iter().enumerate() {
+            linear(&mut tensors, format!("{q}.fc{}", i + 1), d, *h);
+            if cfg.critic_layer_norm {
+                tensors.push((
+                    format!("{q}.ln{}.weight", i + 1),
+                    vec![*h],
+                    bytes(vec![1.0; *h]),
+                ));
+                tensors.push((
+                    format!("{q}.ln{}.bias", i + 1),
+                    vec![*h],
+                    bytes(vec![0.0; *h]),
+                ));
+            }
+            d = *h;
+        }
+        linear(
+            &mut tensors,
+            format!("{q}.fc{}", cfg.critic_hidden.len() + 1),
+            d,
+            1,
+        );
+    }
+    let views: Vec<(String, TensorView<'_>)> = tensors
+        .iter()
+        .map(|(k, s, b)| {
+            (
+                k.clone(),
+                TensorView::new(Dtype::F32, s.clone(), b).expect("consistent view"),
+            )
+        })
+        .collect();
+    let file = safetensors::tensor::serialize(views, None).expect("serialisable tensors");
+    let (model, loaded) = load_from_bytes(&file, Layout::Pachs, None, device)
+        .expect("a seeded model has the layout the loader reads");
+    debug_assert_eq!(loaded.critic_layer_norm, cfg.critic_layer_norm);
+    model
+}
+
 /// Serialises `model` in our layout (safetensors bytes).
 pub fn to_bytes(model: &SacModel) -> Vec<u8> {
     let mut tensors = Vec::new();

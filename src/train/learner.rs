@@ -190,11 +190,10 @@ fn sample_with_logp(
 }
 
 impl Learner {
-    /// Fresh networks (Burn's initialisers, the device's generator seeded with `seed`) on
-    /// `device` (plain; autodiff is added here).
+    /// Fresh networks (Burn's default initialisation, drawn from `seed`:
+    /// [`crate::policy::weights::seeded_model`]) on `device` (plain; autodiff is added here).
     pub fn new(cfg: SacConfig, hp: SacHyper, device: &Device, seed: u64) -> Self {
-        device.seed(seed);
-        let model = SacModel::init(&cfg, &device.clone().autodiff());
+        let model = crate::policy::weights::seeded_model(&cfg, &device.clone().autodiff(), seed);
         Learner::from_model(cfg, hp, device, model, None, seed)
     }
 

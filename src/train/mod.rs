@@ -545,11 +545,28 @@ pub fn train<T: Task>(
         let text = std::fs::read_to_string(ckpt.join("trainer.json")).map_err(io(&ckpt))?;
         progress = serde_json::from_str::<Progress>(&text)
             .map_err(|e| TrainError::Io(format!("checkpoint: {e}")))?;
-        if &progress.config != cfg {
+        // A resumed run may go on for longer (and log, checkpoint, evaluate or use threads
+        // differently); everything that shapes the learning must be the same.
+        let same = |c: &TrainConfig| TrainConfig {
+            total_steps: 0,
+            log_every: 0,
+            checkpoint_every: 0,
+            eval_episodes: 0,
+            env_threads: 0,
+            ..c.clone()
+        };
+        if same(&progress.config) != same(cfg) {
             return Err(TrainError::Config(
-                "the checkpoint was made with a different config; resume with the same one".into(),
+                "the checkpoint was made with a different config (only total_steps, log_every, checkpoint_every, eval_episodes and env_threads may change on resume)".into(),
             ));
         }
+        if progress.step >= cfg.total_steps {
+            return Err(TrainError::Config(format!(
+                "the checkpoint is at step {} already; give a larger total_steps to continue",
+                progress.step
+            )));
+        }
+        progress.config = cfg.clone();
         let (model, _) = weights::load(
             &ckpt.join("online.safetensors"),
             Layout::Pachs,
