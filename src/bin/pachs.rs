@@ -1075,6 +1075,53 @@ fn render(
     Ok(())
 }
 
+/// What a bench accumulates over a set of searches with one algorithm.
+#[derive(Default)]
+struct Tally {
+    instances: u64,
+    solved: u64,
+    edges: u64,
+    expansions: u64,
+    cost_solved: f64,
+    time_s: f64,
+}
+
+impl Tally {
+    fn add<S>(&mut self, r: &pachs::SearchReport<S>) {
+        self.instances += 1;
+        self.solved += r.outcome.is_solved() as u64;
+        self.edges += r.stats.edges_evaluated;
+        self.expansions += r.stats.expansions;
+        self.time_s += r.stats.wall_time_s;
+        if r.outcome.is_solved() {
+            self.cost_solved += r.outcome.plan().cost();
+        }
+    }
+
+    /// `solved`, `instances`, `edges_per_expansion`, `mean_edges_evaluated`,
+    /// `mean_planning_time_s`, `mean_cost_solved` (null when nothing was solved).
+    fn json(&self) -> serde_json::Value {
+        let n = self.instances.max(1) as f64;
+        json!({
+            "solved": self.solved,
+            "instances": self.instances,
+            "edges_per_expansion": self.edges as f64 / self.expansions.max(1) as f64,
+            "mean_edges_evaluated": self.edges as f64 / n,
+            "mean_planning_time_s": self.time_s / n,
+            "mean_cost_solved": (self.solved > 0).then(|| self.cost_solved / self.solved as f64),
+        })
+    }
+}
+
+/// `tally.json()` with extra fields in front.
+fn tally_row(extra: serde_json::Value, tally: &Tally) -> serde_json::Value {
+    let mut row = extra;
+    if let (Some(r), serde_json::Value::Object(t)) = (row.as_object_mut(), tally.json()) {
+        r.extend(t);
+    }
+    row
+}
+
 fn bench_pusht(json: bool, instances: u64, budget: u64) -> Result<(), String> {
     use pachs::domain::Domain;
     use rand::{Rng, SeedableRng};
@@ -1162,7 +1209,7 @@ fn bench_pusht(json: bool, instances: u64, budget: u64) -> Result<(), String> {
         let bar = indicatif::ProgressBar::new(3 * 3 * instances);
         for variant in [Variant::Fixed, Variant::Random, Variant::Obstacles] {
             for algo in [Algorithm::Pachs, Algorithm::Epase, Algorithm::SingleRollout] {
-                let (mut solved, mut edges, mut exps, mut time_s) = (0u64, 0u64, 0u64, 0.0);
+                let mut tally = Tally::default();
                 for cfg in pusht::test_set(variant, instances) {
                     let d = PushTDomain::new(cfg).map_err(|e| e.to_string())?;
                     let p = Locked::new(PushTHandProposer::new(d.config()));
@@ -1175,13 +1222,13 @@ fn bench_pusht(json: bool, instances: u64, budget: u64) -> Result<(), String> {
                     let r =
                         experiments::run_algorithm(algo, &params, &d, &p, &Budget::edges(budget))
                             .map_err(|e| e.to_string())?;
-                    solved += r.outcome.is_solved() as u64;
-                    edges += r.stats.edges_evaluated;
-                    exps += r.stats.expansions;
-                    time_s += r.stats.wall_time_s;
+                    tally.add(&r);
                     bar.inc(1);
                 }
-                algos.push(json!({"variant": variant, "algorithm": algo.name(), "solved": solved, "instances": instances, "edges_per_expansion": edges as f64 / exps.max(1) as f64, "mean_edges_evaluated": edges as f64 / instances as f64, "mean_planning_time_s": time_s / instances as f64}));
+                algos.push(tally_row(
+                    json!({"variant": variant, "algorithm": algo.name()}),
+                    &tally,
+                ));
             }
         }
         bar.finish_and_clear();
@@ -1266,8 +1313,7 @@ fn bench_panda(json: bool, n: usize, instances: u64) -> Result<(), String> {
             ("epase", Algorithm::Epase, false),
             ("single-rollout", Algorithm::SingleRollout, true),
         ] {
-            let (mut solved, mut edges, mut exps, mut cost, mut time) =
-                (0u64, 0u64, 0u64, 0.0, 0.0);
+            let mut tally = Tally::default();
             for inst in &set {
                 let d = PandaDomain::shelf(&shelf_cfg, inst).map_err(|e| e.to_string())?;
                 let p = Locked::new(if field {
@@ -1282,16 +1328,10 @@ fn bench_panda(json: bool, n: usize, instances: u64) -> Result<(), String> {
                 };
                 let r = experiments::run_algorithm(algo, &params, &d, &p, &Budget::edges(100_000))
                     .map_err(|e| e.to_string())?;
-                solved += r.outcome.is_solved() as u64;
-                edges += r.stats.edges_evaluated;
-                exps += r.stats.expansions;
-                time += r.stats.wall_time_s;
-                if r.outcome.is_solved() {
-                    cost += r.outcome.plan().cost();
-                }
+                tally.add(&r);
                 bar.inc(1);
             }
-            algos.push(json!({"algorithm": label, "solved": solved, "instances": instances, "edges_per_expansion": edges as f64 / exps.max(1) as f64, "mean_edges_evaluated": edges as f64 / instances as f64, "mean_planning_time_s": time / instances as f64, "mean_cost_solved": if solved > 0 { cost / solved as f64 } else { f64::NAN }}));
+            algos.push(tally_row(json!({"algorithm": label}), &tally));
         }
         bar.finish_and_clear();
     }
@@ -1703,21 +1743,14 @@ fn trained_rows<D: MotionPrimitives>(
             horizon,
             ..AlgoParams::default()
         };
-        let (mut solved, mut edges, mut exps, mut cost, mut time) = (0u64, 0u64, 0u64, 0.0, 0.0);
+        let mut tally = Tally::default();
         for d in set {
             let r = experiments::run_algorithm(algo, &params, d, network, &Budget::edges(budget))
                 .map_err(|e| e.to_string())?;
-            solved += r.outcome.is_solved() as u64;
-            edges += r.stats.edges_evaluated;
-            exps += r.stats.expansions;
-            time += r.stats.wall_time_s;
-            if r.outcome.is_solved() {
-                cost += r.outcome.plan().cost();
-            }
+            tally.add(&r);
             bar.inc(1);
         }
-        let n = set.len() as f64;
-        rows.push(json!({"algorithm": label, "w": weight, "solved": solved, "edges_per_expansion": edges as f64 / exps.max(1) as f64, "mean_edges_evaluated": edges as f64 / n, "mean_planning_time_s": time / n, "mean_cost_solved": if solved > 0 { cost / solved as f64 } else { f64::NAN }}));
+        rows.push(tally_row(json!({"algorithm": label, "w": weight}), &tally));
     }
     bar.finish_and_clear();
     Ok(rows)
