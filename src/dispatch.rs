@@ -46,7 +46,7 @@ impl Default for DispatcherConfig {
     }
 }
 
-/// What the dispatcher did (the policy layer's [`BatchStats`]).
+/// What the dispatcher did (the policy layer's [`BatchStats`](crate::policy::BatchStats)).
 pub type DispatchStats = crate::policy::BatchStats;
 
 type ProposeReply = Result<Proposals, PolicyError>;

@@ -73,7 +73,8 @@ enum Command {
     },
     /// Print a model's mean action, log-std, and Q1/Q2 for an observation (and an action).
     Inspect {
-        /// Weights (safetensors; a model card beside it is used when present).
+        /// Weights: safetensors or a PyTorch `.pt` (a model card beside it is used when
+        /// present). The observation is normalised as the card or the checkpoint says.
         #[arg(long)]
         weights: std::path::PathBuf,
         /// Key layout: pachs, cleanrl, maniskill.
@@ -598,13 +599,20 @@ fn inspect(
     {
         return Err("--obs and --action must be finite".into());
     }
-    let ins = p.model().inspect(cfg, &p.device().device, obs, action);
+    // The networks see the normalised observation, as in planning (and as ManiSkill's
+    // `actor(obs_rms.normalize(obs))`).
+    let input = p.network_input(obs);
+    let ins = p.model().inspect(cfg, &p.device().device, &input, action);
     if json_out {
         println!(
             "{}",
-            json!({"weights": weights_path.display().to_string(), "backend": p.device().name, "config": cfg, "inspection": ins})
+            json!({"weights": weights_path.display().to_string(), "backend": p.device().name, "config": cfg,
+                   "obs_normalised": p.obs_norm().is_some(), "network_input": input, "inspection": ins})
         );
     } else {
+        if p.obs_norm().is_some() {
+            println!("observation normalised to {input:?}");
+        }
         println!(
             "mean action {:?}, log-std {:?}, Q1 {:.6}, Q2 {:.6} at {:?}",
             ins.mean_action, ins.log_std, ins.q1, ins.q2, ins.action

@@ -55,7 +55,8 @@ impl NetworkProposer {
         }
     }
 
-    /// Loads `weights` (and the card beside it, if there is one) on the chosen backend.
+    /// Loads `weights` (safetensors or a PyTorch `.pt`; the card beside it, if there is one) on
+    /// the chosen backend.
     pub fn load(
         weights_path: &Path,
         layout: Layout,
@@ -68,8 +69,23 @@ impl NetworkProposer {
             None
         };
         let device = select(backend).map_err(|e| WeightsError::Card(format!("backend: {e}")))?;
-        let (model, cfg) = weights::load(weights_path, layout, card.as_ref(), &device.device)?;
-        Ok(NetworkProposer::new(model, cfg, card.as_ref(), device))
+        let c = weights::load_checkpoint(weights_path, layout, card.as_ref(), &device.device)?;
+        let mut p = NetworkProposer::new(c.model, c.cfg, card.as_ref(), device);
+        if p.obs_norm.is_none() {
+            p.obs_norm = c.obs_norm; // the checkpoint's own (ManiSkill's obs_rms)
+        }
+        Ok(p)
+    }
+
+    /// The observation normalisation applied before the networks (the card's, or the
+    /// checkpoint's own), if any.
+    pub fn obs_norm(&self) -> Option<&super::weights::ObsNorm> {
+        self.obs_norm.as_ref()
+    }
+
+    /// `obs` (one or more observations, concatenated) as the networks see it: normalised.
+    pub fn network_input(&self, obs: &[f32]) -> Vec<f32> {
+        self.normalise(obs)
     }
 
     /// The network shapes.

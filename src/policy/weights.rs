@@ -12,11 +12,24 @@
 //! * critics: `qf1.fc1` .. `qf1.fcN` (hidden), `qf1.fc{N+1}` (output), optional LayerNorms
 //!   `qf1.ln1` .. `qf1.lnN` (`.weight`, `.bias`); the same for `qf2`.
 //!
-//! `cleanrl` is the same layout. `maniskill` maps ManiSkill's SAC baseline (older layout):
-//! actor `actor.backbone.{0,2,4,..}`, `actor.fc_mean`, `actor.fc_logstd`, buffers as above;
-//! critics `qf1.net.{0,2,4,..}` with the output layer last.
+//! `cleanrl` is the same layout. `maniskill` maps ManiSkill's SAC baseline
+//! (`examples/baselines/sac/sac.py`), both of its layouts: the older one saves
+//! `{actor, qf1, qf2, log_alpha}` with `Sequential` keys (`actor.backbone.{0,2,..}`,
+//! `qf1.net.{0,2,..}`), the newer one `{actor, qfs: [q0, q1], log_alpha, obs_rms}` with a
+//! LayerNorm after each hidden Linear of the Q nets (`qfs.0.net.{0,1,3,4,..}`) and a running
+//! observation normalisation, which is returned with the model ([`load_checkpoint`]) and
+//! applied by the proposer. Layers are found by walking a `Sequential` in index order, so a
+//! `Dropout` between them (no tensors) is fine; a state projection, or more than two Q
+//! networks, is refused ([`WeightsError::Unsupported`]).
 //!
-//! A CleanRL `.cleanrl_model` holds the tuple `(actor, qf1, qf2)` of state dicts; convert it
+//! ## Files
+//!
+//! Safetensors and PyTorch `torch.save` files are told apart by content ([`sniff`]). PyTorch
+//! files are read with Burn's `pytorch-reader` (the reader inside burn-store), which needs a
+//! dict at the root: nested dicts and lists flatten with dots (`qfs.0.net.0.weight`), which is
+//! how ManiSkill's checkpoints and a dict of CleanRL state dicts load directly. A CleanRL
+//! `.cleanrl_model` holds the tuple `(actor, qf1, qf2)` instead; the loader refuses it and says
+//! to convert it, either to a dict ([`CLEANRL_TUPLE_CONVERSION`]) or to one safetensors file
 //! with two lines of Python:
 //!
 //! ```python
@@ -24,9 +37,13 @@
 //! a, q1, q2 = torch.load("run.cleanrl_model"); st.save_file({**{"actor."+k: v for k, v in a.items()}, **{"qf1."+k: v for k, v in q1.items()}, **{"qf2."+k: v for k, v in q2.items()}}, "model.safetensors")
 //! ```
 //!
+//! (`scripts/make_pt_fixtures.py` runs both conversions on a real `torch.save` file; the tests
+//! load the results and compare with PyTorch's outputs.)
+//!
 //! Everything is checked on load, each failure a [`WeightsError`] naming the problem:
-//! truncated or malformed files, missing and extra keys, dtypes other than f32/f64, shapes that
-//! do not chain, NaN or infinite values, and a model card that disagrees with the tensors.
+//! truncated or malformed files, missing and extra keys, dtypes other than f32/f64 (f16 and
+//! bf16 included), shapes that do not chain, NaN or infinite values, and a model card that
+//! disagrees with the tensors (or with the file's `obs_rms`).
 
 use super::sac::{Actor, QNet, SacConfig, SacModel};
 use burn::module::Param;
@@ -89,6 +106,10 @@ pub enum WeightsError {
     /// An unknown layout name.
     #[error("unknown layout `{0}` (pachs, cleanrl, maniskill)")]
     Layout(String),
+    /// A checkpoint this loader understands but cannot map onto the SAC model (a tuple at the
+    /// root, more than two Q networks, a state projection, ...); the message says what to do.
+    #[error("unsupported checkpoint: {0}")]
+    Unsupported(String),
 }
 
 /// Key naming of a checkpoint.
@@ -99,7 +120,8 @@ pub enum Layout {
     Pachs,
     /// CleanRL `sac_continuous_action.py`, converted to one safetensors file.
     Cleanrl,
-    /// ManiSkill's SAC baseline (Sequential keys), converted to one safetensors file.
+    /// ManiSkill's SAC baseline (Sequential keys, either layout; see the module docs), as its
+    /// own `.pt` checkpoint or converted to one safetensors file.
     Maniskill,
 }
 
@@ -115,22 +137,14 @@ impl std::str::FromStr for Layout {
     }
 }
 
-impl Layout {
-    fn actor_hidden(&self, i: usize) -> String {
-        match self {
-            Layout::Maniskill => format!("actor.backbone.{}", 2 * i),
-            _ => format!("actor.fc{}", i + 1),
-        }
-    }
-    fn q_layer(&self, q: &str, i: usize) -> String {
-        match self {
-            Layout::Maniskill => format!("{q}.net.{}", 2 * i),
-            _ => format!("{q}.fc{}", i + 1),
-        }
-    }
-    fn q_norm(&self, q: &str, i: usize) -> String {
-        format!("{q}.ln{}", i + 1)
-    }
+fn actor_layer(i: usize) -> String {
+    format!("actor.fc{}", i + 1)
+}
+fn q_layer(q: &str, i: usize) -> String {
+    format!("{q}.fc{}", i + 1)
+}
+fn q_norm(q: &str, i: usize) -> String {
+    format!("{q}.ln{}", i + 1)
 }
 
 /// How to turn the critic's output into the search's cost-to-go.
@@ -353,46 +367,260 @@ impl ModelCard {
     }
 }
 
-/// Reads a weights file's tensors as `f32` with their shapes, checking dtypes and values.
+/// A checkpoint's tensors as `f32` with their shapes, by key.
+type Raw = BTreeMap<String, (Vec<usize>, Vec<f32>)>;
+
+/// Adds one tensor to `raw`, refusing NaN and infinite values.
+fn insert_checked(
+    raw: &mut Raw,
+    key: String,
+    shape: Vec<usize>,
+    values: Vec<f32>,
+) -> Result<(), WeightsError> {
+    let bad = values.iter().filter(|v| !v.is_finite()).count();
+    if bad > 0 {
+        return Err(WeightsError::NonFinite { key, count: bad });
+    }
+    raw.insert(key, (shape, values));
+    Ok(())
+}
+
+fn f32s(bytes: &[u8]) -> Vec<f32> {
+    bytes
+        .chunks_exact(4)
+        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect()
+}
+
+fn f64s_as_f32(bytes: &[u8]) -> Vec<f32> {
+    bytes
+        .chunks_exact(8)
+        .map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes")) as f32)
+        .collect()
+}
+
+/// The tensors of a safetensors file.
+fn parse_safetensors(bytes: &[u8]) -> Result<Raw, WeightsError> {
+    let st =
+        SafeTensors::deserialize(bytes).map_err(|e| WeightsError::Malformed(format!("{e:?}")))?;
+    let mut raw = Raw::new();
+    for (key, view) in st.tensors() {
+        let values = match view.dtype() {
+            Dtype::F32 => f32s(view.data()),
+            Dtype::F64 => f64s_as_f32(view.data()),
+            other => {
+                return Err(WeightsError::Dtype {
+                    key,
+                    dtype: format!("{other:?}"),
+                })
+            }
+        };
+        insert_checked(&mut raw, key, view.shape().to_vec(), values)?;
+    }
+    Ok(raw)
+}
+
+/// The two-line conversion of a CleanRL `.cleanrl_model` (a tuple at the root) to a `.pt`
+/// with a dict at the root, which this loader reads.
+pub const CLEANRL_TUPLE_CONVERSION: &str = "python -c \"import sys, torch; \
+torch.save(dict(zip(['actor', 'qf1', 'qf2'], torch.load(sys.argv[1]))), sys.argv[2])\" \
+run.cleanrl_model model.pt";
+
+/// The tensors of a PyTorch checkpoint (`torch.save` of a dict; nested dicts and lists
+/// flatten with dots: `qfs.0.net.0.weight`), read with Burn's `pytorch-reader`, plus the
+/// `obs_rms.epsilon` float when the checkpoint has one.
+fn parse_pytorch(path: &Path) -> Result<(Raw, Option<f64>), WeightsError> {
+    use pytorch_reader::{DType, PickleValue, PytorchError, PytorchReader};
+    let convert = |e: PytorchError| match e {
+        PytorchError::InvalidFormat(m) if m.contains("found tuple") => WeightsError::Unsupported(
+            format!(
+                "{m}. A CleanRL `.cleanrl_model` holds the tuple (actor, qf1, qf2); \
+                 convert it to a dict first: {CLEANRL_TUPLE_CONVERSION}"
+            ),
+        ),
+        PytorchError::Io(e) if e.kind() == std::io::ErrorKind::NotFound => WeightsError::Io {
+            path: path.display().to_string(),
+            reason: e.to_string(),
+        },
+        other => WeightsError::Malformed(format!("PyTorch file {}: {other}", path.display())),
+    };
+    let reader = PytorchReader::new(path).map_err(convert)?;
+    let mut raw = Raw::new();
+    let mut tensors: Vec<_> = reader.tensors().iter().collect();
+    tensors.sort_by(|a, b| a.0.cmp(b.0));
+    for (key, t) in tensors {
+        let bytes = t.read().map_err(|e| {
+            WeightsError::Malformed(format!("PyTorch file {}: {e}", path.display()))
+        })?;
+        let values = match t.dtype() {
+            DType::F32 => f32s(&bytes),
+            DType::F64 => f64s_as_f32(&bytes),
+            other => {
+                return Err(WeightsError::Dtype {
+                    key: key.clone(),
+                    dtype: format!("{other:?}"),
+                })
+            }
+        };
+        insert_checked(&mut raw, key.clone(), t.shape().to_vec(), values)?;
+    }
+    let epsilon = if raw.contains_key("obs_rms.mean") {
+        match PytorchReader::read_pickle_data(path, Some("obs_rms")).map_err(convert)? {
+            PickleValue::Dict(d) => match d.get("epsilon") {
+                Some(PickleValue::Float(e)) => Some(*e),
+                Some(PickleValue::Int(e)) => Some(*e as f64),
+                _ => None,
+            },
+            _ => None,
+        }
+    } else {
+        None
+    };
+    Ok((raw, epsilon))
+}
+
+/// Renames a ManiSkill checkpoint's keys to ours and takes out its observation normalisation.
+///
+/// ManiSkill's SAC baseline has written two layouts (`examples/baselines/sac/sac.py`):
+/// the older `{actor, qf1, qf2, log_alpha}` with `Sequential` keys `net.0, net.2, ..`, and the
+/// newer `{actor, qfs: [q0, q1], log_alpha, obs_rms}` whose Q nets interleave `LayerNorm`s
+/// (`Linear, LayerNorm, ReLU` per hidden layer: `net.0, net.1, net.3, net.4, ..`; a `Dropout`
+/// shifts the indices but has no tensors). Both are read the same way: the layers of a
+/// `Sequential` are walked in index order, a 2-D `weight` starting a Linear and a 1-D one a
+/// LayerNorm after the Linear before it. `obs_rms` (`mean`, `var`, `epsilon`) becomes our
+/// `(obs - mean) / sqrt(var + epsilon)`; `log_alpha` is dropped.
+fn canonicalise_maniskill(
+    raw: Raw,
+    epsilon: Option<f64>,
+) -> Result<(Raw, Option<ObsNorm>), WeightsError> {
+    let mut raw = raw;
+    // The `qfs` list of the newer layout: exactly two critics.
+    let qfs: BTreeSet<usize> = raw
+        .keys()
+        .filter_map(|k| k.strip_prefix("qfs.")?.split('.').next()?.parse().ok())
+        .collect();
+    if !qfs.is_empty() {
+        if qfs != BTreeSet::from([0, 1]) {
+            return Err(WeightsError::Unsupported(format!(
+                "the checkpoint's `qfs` holds Q networks {qfs:?} (ManiSkill `num_q` = {}); \
+                 pachs's critic is a twin Q (num_q = 2)",
+                qfs.len()
+            )));
+        }
+        if raw.keys().any(|k| k.starts_with("qf1.") || k.starts_with("qf2.")) {
+            return Err(WeightsError::Malformed(
+                "both `qfs` and `qf1`/`qf2` tensors present".into(),
+            ));
+        }
+        raw = raw
+            .into_iter()
+            .map(|(k, v)| {
+                let k = if let Some(r) = k.strip_prefix("qfs.0.") {
+                    format!("qf1.{r}")
+                } else if let Some(r) = k.strip_prefix("qfs.1.") {
+                    format!("qf2.{r}")
+                } else {
+                    k
+                };
+                (k, v)
+            })
+            .collect();
+    }
+    if let Some(k) = raw.keys().find(|k| k.contains(".state_projection.")) {
+        return Err(WeightsError::Unsupported(format!(
+            "`{k}`: a state projection (ManiSkill `*_state_projection_dim`) is not supported"
+        )));
+    }
+    raw.remove("log_alpha");
+    // Observation normalisation.
+    let obs_norm = match (raw.remove("obs_rms.mean"), raw.remove("obs_rms.var")) {
+        (None, None) => None,
+        (Some((ms, mean)), Some((vs, var))) => {
+            if ms.len() != 1 || vs != ms {
+                return Err(WeightsError::Shape {
+                    key: "obs_rms.var".into(),
+                    found: vs,
+                    expected: format!("{ms:?} (the shape of obs_rms.mean, 1-D)"),
+                });
+            }
+            let eps = epsilon.ok_or_else(|| WeightsError::Missing("obs_rms.epsilon".into()))?;
+            let std: Vec<f32> = var
+                .iter()
+                .map(|v| (*v as f64 + eps).sqrt() as f32)
+                .collect();
+            Some(ObsNorm { mean, std })
+        }
+        (Some(_), None) => return Err(WeightsError::Missing("obs_rms.var".into())),
+        (None, Some(_)) => return Err(WeightsError::Missing("obs_rms.mean".into())),
+    };
+    for (from, to, is_q) in [
+        ("actor.backbone", "actor", false),
+        ("qf1.net", "qf1", true),
+        ("qf2.net", "qf2", true),
+    ] {
+        raw = rename_sequential(raw, from, to, is_q)?;
+    }
+    Ok((raw, obs_norm))
+}
+
+/// Renames `from.N.{weight,bias}` (a `Sequential`) to `to.fcK` / `to.lnK`, in index order.
+fn rename_sequential(raw: Raw, from: &str, to: &str, is_q: bool) -> Result<Raw, WeightsError> {
+    let prefix = format!("{from}.");
+    let index = |k: &str| -> Option<usize> { k.strip_prefix(&prefix)?.split('.').next()?.parse().ok() };
+    let indices: BTreeSet<usize> = raw.keys().filter_map(|k| index(k)).collect();
+    let mut names: BTreeMap<usize, String> = BTreeMap::new();
+    let mut linears = 0;
+    let mut last_was_linear = false;
+    for i in &indices {
+        let wk = format!("{prefix}{i}.weight");
+        let rank = raw.get(&wk).map(|(s, _)| s.len());
+        match rank {
+            Some(2) => {
+                linears += 1;
+                names.insert(*i, format!("{to}.fc{linears}"));
+                last_was_linear = true;
+            }
+            Some(1) if is_q && last_was_linear => {
+                names.insert(*i, format!("{to}.ln{linears}"));
+                last_was_linear = false;
+            }
+            Some(1) => {
+                return Err(WeightsError::Unsupported(format!(
+                    "`{wk}`: a normalisation layer where the layout has none (only after a \
+                     Q network's Linear)"
+                )))
+            }
+            _ => {
+                return Err(WeightsError::Malformed(format!(
+                    "`{prefix}{i}.*`: expected a Linear or LayerNorm with a `weight`"
+                )))
+            }
+        }
+    }
+    Ok(raw
+        .into_iter()
+        .map(|(k, v)| match index(&k).and_then(|i| names.get(&i).map(|n| (i, n))) {
+            Some((i, n)) => {
+                let rest = &k[prefix.len() + i.to_string().len()..];
+                (format!("{n}{rest}"), v)
+            }
+            None => (k, v),
+        })
+        .collect())
+}
+
+/// A checkpoint's tensors, with the keys the loader has used.
 struct Tensors {
-    map: BTreeMap<String, (Vec<usize>, Vec<f32>)>,
+    map: Raw,
     used: BTreeSet<String>,
 }
 
 impl Tensors {
-    fn parse(bytes: &[u8]) -> Result<Tensors, WeightsError> {
-        let st = SafeTensors::deserialize(bytes)
-            .map_err(|e| WeightsError::Malformed(format!("{e:?}")))?;
-        let mut map = BTreeMap::new();
-        for (key, view) in st.tensors() {
-            let values: Vec<f32> = match view.dtype() {
-                Dtype::F32 => view
-                    .data()
-                    .chunks_exact(4)
-                    .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-                    .collect(),
-                Dtype::F64 => view
-                    .data()
-                    .chunks_exact(8)
-                    .map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes")) as f32)
-                    .collect(),
-                other => {
-                    return Err(WeightsError::Dtype {
-                        key,
-                        dtype: format!("{other:?}"),
-                    })
-                }
-            };
-            let bad = values.iter().filter(|v| !v.is_finite()).count();
-            if bad > 0 {
-                return Err(WeightsError::NonFinite { key, count: bad });
-            }
-            map.insert(key, (view.shape().to_vec(), values));
-        }
-        Ok(Tensors {
+    fn new(map: Raw) -> Tensors {
+        Tensors {
             map,
             used: BTreeSet::new(),
-        })
+        }
     }
 
     fn has(&self, key: &str) -> bool {
@@ -513,7 +741,6 @@ fn hidden_sizes(t: &Tensors, key: impl Fn(usize) -> String, stop_at_last: bool) 
 
 fn load_qnet(
     t: &mut Tensors,
-    layout: Layout,
     q: &str,
     cfg: &SacConfig,
     device: &Device,
@@ -522,14 +749,14 @@ fn load_qnet(
     let mut hidden = Vec::new();
     let mut norms = Vec::new();
     for (i, &h) in cfg.critic_hidden.iter().enumerate() {
-        hidden.push(t.linear(&layout.q_layer(q, i), d, Some(h), device)?);
+        hidden.push(t.linear(&q_layer(q, i), d, Some(h), device)?);
         if cfg.critic_layer_norm {
-            norms.push(t.layer_norm(&layout.q_norm(q, i), h, device)?);
+            norms.push(t.layer_norm(&q_norm(q, i), h, device)?);
         }
         d = h;
     }
     let out = t.linear(
-        &layout.q_layer(q, cfg.critic_hidden.len()),
+        &q_layer(q, cfg.critic_hidden.len()),
         d,
         Some(1),
         device,
@@ -537,26 +764,163 @@ fn load_qnet(
     Ok(QNet { hidden, norms, out })
 }
 
+/// How a checkpoint file is stored.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Format {
+    /// One safetensors file.
+    Safetensors,
+    /// A PyTorch `torch.save` file (`.pt`, `.pth`).
+    Pytorch,
+}
+
+/// A loaded checkpoint: the model, its shapes, and the observation normalisation the file
+/// itself carries (ManiSkill's `obs_rms`), if any.
+#[derive(Debug)]
+pub struct Checkpoint {
+    /// The networks.
+    pub model: SacModel,
+    /// Their shapes and constants.
+    pub cfg: SacConfig,
+    /// The file's own observation normalisation (a model card may carry one too).
+    pub obs_norm: Option<ObsNorm>,
+    /// How the file was stored.
+    pub format: Format,
+}
+
+/// Tells safetensors from PyTorch files by their first bytes: safetensors starts with an
+/// 8-byte header length and then the JSON header's `{`; `torch.save` writes a ZIP archive
+/// (`PK\x03\x04`), or, before PyTorch 1.6, a pickle stream (`\x80`) or a TAR archive.
+pub fn sniff(bytes: &[u8]) -> Option<Format> {
+    if bytes.len() >= 9 && bytes[8] == b'{' {
+        Some(Format::Safetensors)
+    } else if bytes.starts_with(b"PK\x03\x04")
+        || bytes.first() == Some(&0x80)
+        || bytes.get(257..262) == Some(b"ustar".as_slice())
+    {
+        Some(Format::Pytorch)
+    } else {
+        None
+    }
+}
+
+/// Maps a checkpoint's keys in `layout` onto ours.
+fn canonicalise(
+    raw: Raw,
+    layout: Layout,
+    epsilon: Option<f64>,
+) -> Result<(Raw, Option<ObsNorm>), WeightsError> {
+    match layout {
+        Layout::Pachs | Layout::Cleanrl => Ok((raw, None)),
+        Layout::Maniskill => canonicalise_maniskill(raw, epsilon),
+    }
+}
+
 /// Loads a model from safetensors `bytes` in `layout`. With a `card`, the tensors must agree
 /// with it; without one, the shapes are inferred (the log-std bounds default to [-5, 2]).
+/// An observation normalisation in the file (ManiSkill's `obs_rms`) is refused here: use
+/// [`load_checkpoint`], which returns it.
 pub fn load_from_bytes(
     bytes: &[u8],
     layout: Layout,
     card: Option<&ModelCard>,
     device: &Device,
 ) -> Result<(SacModel, SacConfig), WeightsError> {
-    let mut t = Tensors::parse(bytes)?;
+    let (raw, norm) = canonicalise(parse_safetensors(bytes)?, layout, None)?;
+    if norm.is_some() {
+        return Err(WeightsError::Unsupported(
+            "the file carries an observation normalisation: load it with load_checkpoint".into(),
+        ));
+    }
+    build(raw, card, device)
+}
+
+/// Loads a checkpoint file, safetensors or PyTorch (told apart by content, see [`sniff`]), in
+/// `layout`, checked against `card` when given. Where both the file and the card carry an
+/// observation normalisation, they must agree (within 1e-5).
+pub fn load_checkpoint(
+    path: &Path,
+    layout: Layout,
+    card: Option<&ModelCard>,
+    device: &Device,
+) -> Result<Checkpoint, WeightsError> {
+    let io = |e: std::io::Error| WeightsError::Io {
+        path: path.display().to_string(),
+        reason: e.to_string(),
+    };
+    let mut head = Vec::with_capacity(512);
+    {
+        use std::io::Read;
+        std::fs::File::open(path)
+            .map_err(io)?
+            .take(512)
+            .read_to_end(&mut head)
+            .map_err(io)?;
+    }
+    let format = sniff(&head).ok_or_else(|| {
+        WeightsError::Malformed(format!(
+            "{} is neither a safetensors file nor a PyTorch checkpoint",
+            path.display()
+        ))
+    })?;
+    let (raw, epsilon) = match format {
+        Format::Safetensors => (parse_safetensors(&std::fs::read(path).map_err(io)?)?, None),
+        Format::Pytorch => parse_pytorch(path)?,
+    };
+    let (raw, obs_norm) = canonicalise(raw, layout, epsilon)?;
+    if let (Some(file), Some(card_norm)) = (&obs_norm, card.and_then(|c| c.obs_norm.as_ref())) {
+        let close = |a: &[f32], b: &[f32]| {
+            a.len() == b.len() && a.iter().zip(b).all(|(x, y)| (x - y).abs() <= 1e-5)
+        };
+        if !close(&file.mean, &card_norm.mean) || !close(&file.std, &card_norm.std) {
+            return Err(WeightsError::Card(
+                "obs_norm disagrees with the checkpoint's obs_rms".into(),
+            ));
+        }
+    }
+    if let Some(n) = &obs_norm {
+        if !n.std.iter().all(|s| *s > 0.0 && s.is_finite()) {
+            return Err(WeightsError::Malformed(
+                "obs_rms gives a non-positive standard deviation".into(),
+            ));
+        }
+    }
+    let (model, cfg) = build(raw, card, device)?;
+    if let Some(n) = &obs_norm {
+        if n.mean.len() != cfg.obs_dim {
+            return Err(WeightsError::Shape {
+                key: "obs_rms.mean".into(),
+                found: vec![n.mean.len()],
+                expected: format!("[{}] (the observation size)", cfg.obs_dim),
+            });
+        }
+    }
+    Ok(Checkpoint {
+        model,
+        cfg,
+        obs_norm,
+        format,
+    })
+}
+
+/// Builds the model from tensors in our key layout.
+fn build(
+    raw: Raw,
+    card: Option<&ModelCard>,
+    device: &Device,
+) -> Result<(SacModel, SacConfig), WeightsError> {
+    let mut t = Tensors::new(raw);
     // Shapes from the tensors.
-    let actor_hidden = hidden_sizes(&t, |i| layout.actor_hidden(i), false);
-    let critic_hidden = hidden_sizes(&t, |i| layout.q_layer("qf1", i), true);
-    let first = t.shape_of(&format!("{}.weight", layout.actor_hidden(0)))?;
+    let actor_hidden = hidden_sizes(&t, actor_layer, false);
+    let critic_hidden = hidden_sizes(&t, |i| q_layer("qf1", i), true);
+    let first = t.shape_of(&format!("{}.weight", actor_layer(0)))?;
     let obs_dim = first.get(1).copied().unwrap_or(0);
     let act_dim = t
         .shape_of("actor.fc_mean.weight")?
         .first()
         .copied()
         .unwrap_or(0);
-    let critic_layer_norm = t.has(&format!("{}.weight", layout.q_norm("qf1", 0)));
+    let critic_layer_norm = t.has(&format!("{}.weight", q_norm("qf1", 0)));
     let inferred = SacConfig {
         obs_dim,
         act_dim,
@@ -621,7 +985,7 @@ pub fn load_from_bytes(
     let mut hidden = Vec::new();
     let mut d = cfg.obs_dim;
     for (i, &h) in cfg.actor_hidden.iter().enumerate() {
-        hidden.push(t.linear(&layout.actor_hidden(i), d, Some(h), &device.clone())?);
+        hidden.push(t.linear(&actor_layer(i), d, Some(h), &device.clone())?);
         d = h;
     }
     let actor = Actor {
@@ -631,8 +995,8 @@ pub fn load_from_bytes(
         action_scale: t.vector("actor.action_scale", cfg.act_dim, device)?,
         action_bias: t.vector("actor.action_bias", cfg.act_dim, device)?,
     };
-    let qf1 = load_qnet(&mut t, layout, "qf1", &cfg, device)?;
-    let qf2 = load_qnet(&mut t, layout, "qf2", &cfg, device)?;
+    let qf1 = load_qnet(&mut t, "qf1", &cfg, device)?;
+    let qf2 = load_qnet(&mut t, "qf2", &cfg, device)?;
     let extra: Vec<String> = t
         .map
         .keys()
@@ -645,18 +1009,24 @@ pub fn load_from_bytes(
     Ok((SacModel { actor, qf1, qf2 }, cfg))
 }
 
-/// Loads `path` (and its card, if `card` is true) in `layout`.
+/// Loads `path` (safetensors or PyTorch) in `layout`, checked against `card` when given. A
+/// file that carries its own observation normalisation is refused here (it would be lost):
+/// use [`load_checkpoint`].
 pub fn load(
     path: &Path,
     layout: Layout,
     card: Option<&ModelCard>,
     device: &Device,
 ) -> Result<(SacModel, SacConfig), WeightsError> {
-    let bytes = std::fs::read(path).map_err(|e| WeightsError::Io {
-        path: path.display().to_string(),
-        reason: e.to_string(),
-    })?;
-    load_from_bytes(&bytes, layout, card, device)
+    let c = load_checkpoint(path, layout, card, device)?;
+    if c.obs_norm.is_some() && card.and_then(|c| c.obs_norm.as_ref()).is_none() {
+        return Err(WeightsError::Unsupported(
+            "the file carries an observation normalisation (obs_rms): load it with \
+             load_checkpoint, which returns it"
+                .into(),
+        ));
+    }
+    Ok((c.model, c.cfg))
 }
 
 fn linear_tensors(out: &mut Vec<(String, Vec<usize>, Vec<u8>)>, key: &str, l: &Linear) {

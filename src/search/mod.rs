@@ -11,7 +11,7 @@
 //! plan is reported as [`Outcome::Solved`] only after [`verify_plan`] has replayed its edges
 //! through the domain.
 //!
-//! This module knows the [`Domain`] and [`ProposerHandle`] traits only: no network library, no
+//! This module knows the [`Domain`] and [`ProposerHandle`](crate::policy::ProposerHandle) traits only: no network library, no
 //! physics engine.
 
 pub mod beam;
