@@ -1,5 +1,13 @@
 //! The `pachs` command line: demo, plan, bench.
 
+/// mimalloc keeps freed memory for reuse; glibc's malloc hands large blocks (the networks'
+/// activations, megabytes at a few hundred states) back to the OS, and the next forward then
+/// page-faults them in again: with it, a 16384x256x256 matmul on flex took twice as long
+/// (`cargo run --release --example flexprobe`). A library cannot pick the allocator, so
+/// embedders should do the same (README, "CPU speed").
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 use clap::{Args, Parser, Subcommand};
 use pachs::dispatch::{Dispatcher, DispatcherConfig};
 use pachs::domain::panda::kinematics::{clamp_to_limits, forward, pose_parts, NEUTRAL};
