@@ -5,6 +5,7 @@
 /// page-faults them in again: with it, a 16384x256x256 matmul on flex took twice as long
 /// (`cargo run --release --example flexprobe`). A library cannot pick the allocator, so
 /// embedders should do the same (README, "CPU speed").
+#[cfg(feature = "mimalloc")]
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
