@@ -95,11 +95,15 @@ fn dispatcher(c: &mut Criterion) {
     let mut g = c.benchmark_group("dispatcher");
     g.sample_size(30).measurement_time(Duration::from_secs(3));
     let mut direct = proposer(BackendChoice::Cpu).expect("flex is always there");
-    g.bench_function("direct", |b| b.iter(|| direct.propose(&req).expect("direct")));
+    g.bench_function("direct", |b| {
+        b.iter(|| direct.propose(&req).expect("direct"))
+    });
     let via = proposer(BackendChoice::Cpu).expect("flex is always there");
     let d = Dispatcher::spawn(DispatcherConfig::default(), move || Ok(via)).expect("spawn");
     d.propose(&req).expect("warm-up");
-    g.bench_function("dispatched", |b| b.iter(|| d.propose(&req).expect("dispatched")));
+    g.bench_function("dispatched", |b| {
+        b.iter(|| d.propose(&req).expect("dispatched"))
+    });
     g.finish();
 }
 

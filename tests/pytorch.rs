@@ -173,9 +173,8 @@ fn plain_load_refuses_to_drop_the_checkpoints_normalisation() {
 #[test]
 fn a_card_that_disagrees_with_obs_rms_is_refused() {
     let dev = Device::flex();
-    let c =
-        weights::load_checkpoint(&fixture("maniskill_new.pt"), Layout::Maniskill, None, &dev)
-            .unwrap();
+    let c = weights::load_checkpoint(&fixture("maniskill_new.pt"), Layout::Maniskill, None, &dev)
+        .unwrap();
     let norm = c.obs_norm.clone().unwrap();
     let card = |obs_norm: ObsNorm| ModelCard {
         domain: "toy".into(),

@@ -432,12 +432,12 @@ run.cleanrl_model model.pt";
 fn parse_pytorch(path: &Path) -> Result<(Raw, Option<f64>), WeightsError> {
     use pytorch_reader::{DType, PickleValue, PytorchError, PytorchReader};
     let convert = |e: PytorchError| match e {
-        PytorchError::InvalidFormat(m) if m.contains("found tuple") => WeightsError::Unsupported(
-            format!(
+        PytorchError::InvalidFormat(m) if m.contains("found tuple") => {
+            WeightsError::Unsupported(format!(
                 "{m}. A CleanRL `.cleanrl_model` holds the tuple (actor, qf1, qf2); \
                  convert it to a dict first: {CLEANRL_TUPLE_CONVERSION}"
-            ),
-        ),
+            ))
+        }
         PytorchError::Io(e) if e.kind() == std::io::ErrorKind::NotFound => WeightsError::Io {
             path: path.display().to_string(),
             reason: e.to_string(),
@@ -507,7 +507,10 @@ fn canonicalise_maniskill(
                 qfs.len()
             )));
         }
-        if raw.keys().any(|k| k.starts_with("qf1.") || k.starts_with("qf2.")) {
+        if raw
+            .keys()
+            .any(|k| k.starts_with("qf1.") || k.starts_with("qf2."))
+        {
             return Err(WeightsError::Malformed(
                 "both `qfs` and `qf1`/`qf2` tensors present".into(),
             ));
@@ -566,7 +569,8 @@ fn canonicalise_maniskill(
 /// Renames `from.N.{weight,bias}` (a `Sequential`) to `to.fcK` / `to.lnK`, in index order.
 fn rename_sequential(raw: Raw, from: &str, to: &str, is_q: bool) -> Result<Raw, WeightsError> {
     let prefix = format!("{from}.");
-    let index = |k: &str| -> Option<usize> { k.strip_prefix(&prefix)?.split('.').next()?.parse().ok() };
+    let index =
+        |k: &str| -> Option<usize> { k.strip_prefix(&prefix)?.split('.').next()?.parse().ok() };
     let indices: BTreeSet<usize> = raw.keys().filter_map(|k| index(k)).collect();
     let mut names: BTreeMap<usize, String> = BTreeMap::new();
     let mut linears = 0;
@@ -599,13 +603,15 @@ fn rename_sequential(raw: Raw, from: &str, to: &str, is_q: bool) -> Result<Raw, 
     }
     Ok(raw
         .into_iter()
-        .map(|(k, v)| match index(&k).and_then(|i| names.get(&i).map(|n| (i, n))) {
-            Some((i, n)) => {
-                let rest = &k[prefix.len() + i.to_string().len()..];
-                (format!("{n}{rest}"), v)
-            }
-            None => (k, v),
-        })
+        .map(
+            |(k, v)| match index(&k).and_then(|i| names.get(&i).map(|n| (i, n))) {
+                Some((i, n)) => {
+                    let rest = &k[prefix.len() + i.to_string().len()..];
+                    (format!("{n}{rest}"), v)
+                }
+                None => (k, v),
+            },
+        )
         .collect())
 }
 
@@ -755,12 +761,7 @@ fn load_qnet(
         }
         d = h;
     }
-    let out = t.linear(
-        &q_layer(q, cfg.critic_hidden.len()),
-        d,
-        Some(1),
-        device,
-    )?;
+    let out = t.linear(&q_layer(q, cfg.critic_hidden.len()), d, Some(1), device)?;
     Ok(QNet { hidden, norms, out })
 }
 

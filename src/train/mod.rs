@@ -207,7 +207,7 @@ impl TrainConfig {
             return bad("step_cost must be finite and non-negative");
         }
         let s = &self.sac;
-        if !(0.0..1.0).contains(&s.gamma) || !(s.tau > 0.0 && s.tau <= 1.0) {
+        if !((0.0..1.0).contains(&s.gamma) && s.tau > 0.0 && s.tau <= 1.0) {
             return bad("gamma must be in [0, 1) and tau in (0, 1]");
         }
         if !(s.init_alpha > 0.0 && s.actor_lr > 0.0 && s.critic_lr > 0.0 && s.alpha_lr >= 0.0) {
@@ -255,8 +255,12 @@ struct Env<D: Domain> {
     rng: ChaCha8Rng,
     /// This episode so far (raw observation, action, cost, raw next observation, edge valid),
     /// kept only when hindsight relabelling is on.
-    episode: Vec<(Vec<f32>, Vec<f32>, f64, Vec<f32>, bool)>,
+    episode: Vec<EpisodeStep>,
 }
+
+/// One step of an episode kept for hindsight relabelling: raw observation, action, cost, raw
+/// next observation, edge valid.
+type EpisodeStep = (Vec<f32>, Vec<f32>, f64, Vec<f32>, bool);
 
 /// What one environment step reports.
 struct StepOut {
@@ -654,11 +658,10 @@ pub fn train<T: Task>(
     let (mut last_t, mut last_ep, mut last_up) = (0.0f64, progress.episodes, learner.updates());
     let mut segment_updates = 0u64;
     let mut next_log = (progress.step / cfg.log_every + 1) * cfg.log_every;
-    let mut next_ckpt = if cfg.checkpoint_every > 0 {
-        (progress.step / cfg.checkpoint_every + 1) * cfg.checkpoint_every
-    } else {
-        u64::MAX
-    };
+    let mut next_ckpt = progress
+        .step
+        .checked_div(cfg.checkpoint_every)
+        .map_or(u64::MAX, |n| (n + 1) * cfg.checkpoint_every);
     let mut sample_rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x5A3);
     sample_rng.set_word_pos(progress.sample_word_pos);
     let mut obs_batch = Vec::with_capacity(cfg.num_envs * od);
