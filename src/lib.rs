@@ -10,8 +10,9 @@
 //! The crate is layered (see `DESIGN.md`): [`domain`] (what a state is, how an edge is
 //! evaluated: the toy domain, Panda-Shelf on parry-checked spheres, PushT on rapier2d),
 //! [`policy`] (where actions and cost-to-go estimates come from: hand-made proposers, and the
-//! Burn SAC actor and twin critic with their weights and backends), [`dispatch`] (the thread
-//! that owns a proposer and folds many workers' requests into batched calls), [`search`] (the
+//! Burn SAC actor and twin critic with their weights, from safetensors or PyTorch checkpoints,
+//! and backends), [`dispatch`] (the thread that owns a proposer and folds many workers'
+//! requests into batched calls), [`search`] (the
 //! algorithms, which know only the [`domain::Domain`] and [`policy::ProposerHandle`] traits), and
 //! [`train`] (SAC in Burn with autodiff, which made the models shipped in `weights/`).
 //!
