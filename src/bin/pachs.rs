@@ -1097,6 +1097,8 @@ fn render(
 struct Tally {
     instances: u64,
     solved: u64,
+    /// Indices (in the order searched) of the solved instances.
+    solved_instances: Vec<u64>,
     edges: u64,
     expansions: u64,
     cost_solved: f64,
@@ -1105,6 +1107,9 @@ struct Tally {
 
 impl Tally {
     fn add<S>(&mut self, r: &pachs::SearchReport<S>) {
+        if r.outcome.is_solved() {
+            self.solved_instances.push(self.instances);
+        }
         self.instances += 1;
         self.solved += r.outcome.is_solved() as u64;
         self.edges += r.stats.edges_evaluated;
@@ -1116,11 +1121,13 @@ impl Tally {
     }
 
     /// `solved`, `instances`, `edges_per_expansion`, `mean_edges_evaluated`,
-    /// `mean_planning_time_s`, `mean_cost_solved` (null when nothing was solved).
+    /// `mean_planning_time_s`, `mean_cost_solved` (null when nothing was solved),
+    /// `solved_instances`.
     fn json(&self) -> serde_json::Value {
         let n = self.instances.max(1) as f64;
         json!({
             "solved": self.solved,
+            "solved_instances": self.solved_instances,
             "instances": self.instances,
             "edges_per_expansion": self.edges as f64 / self.expansions.max(1) as f64,
             "mean_edges_evaluated": self.edges as f64 / n,
