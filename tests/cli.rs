@@ -136,6 +136,19 @@ fn bad_input_is_a_clear_error_with_exit_code_2() {
             &["plan", "--config", "/nonexistent/toy.json"],
             "cannot read",
         ),
+        (
+            &[
+                "bench",
+                "trained",
+                "--domain",
+                "panda-shelf",
+                "--instances",
+                "1",
+                "--std-scale",
+                "0",
+            ],
+            "std scale",
+        ),
     ];
     for (args, needle) in cases {
         let out = pachs(args);

@@ -972,3 +972,61 @@ fn the_cli_inspects_weights_and_plans_with_them() {
     );
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn the_std_scale_widens_the_samples_and_keeps_the_mean() {
+    let cfg = SacConfig {
+        obs_dim: 4,
+        act_dim: 3,
+        actor_hidden: vec![16, 16],
+        critic_hidden: vec![16, 16],
+        ..SacConfig::default()
+    };
+    let model = weights::seeded_model(&cfg, &Device::flex(), 3);
+    let bytes = weights::to_bytes(&model);
+    let load = || weights::load_from_bytes(&bytes, Layout::Pachs, None, &Device::flex()).unwrap();
+    let (m1, c1) = load();
+    let (m4, c4) = load();
+    let mut narrow = NetworkProposer::new(m1, c1, None, cpu());
+    let mut wide = NetworkProposer::new(m4, c4, None, cpu())
+        .with_std_scale(4.0)
+        .unwrap();
+    assert_eq!(wide.std_scale(), 4.0);
+    let obs = [0.3f32, -0.2, 0.5, 0.1];
+    let k = 64;
+    let req = ProposeRequest {
+        observations: &obs,
+        batch: 1,
+        k,
+        include_mean: true,
+        seeds: &[11],
+    };
+    let (a, b) = (narrow.propose(&req).unwrap(), wide.propose(&req).unwrap());
+    // The mean action is the same; the samples around it spread wider (the mean distance of
+    // the samples from the mean action).
+    assert_eq!(a.action(0, 0), b.action(0, 0));
+    let spread = |p: &Proposals| {
+        let m = p.action(0, 0).to_vec();
+        (1..k)
+            .map(|j| {
+                p.action(0, j)
+                    .iter()
+                    .zip(&m)
+                    .map(|(x, y)| (x - y).powi(2))
+                    .sum::<f32>()
+                    .sqrt()
+            })
+            .sum::<f32>()
+            / (k - 1) as f32
+    };
+    let (sa, sb) = (spread(&a), spread(&b));
+    assert!(sb > 1.5 * sa, "spread {sa} at scale 1, {sb} at scale 4");
+    // Out-of-range scales are refused, by name.
+    for bad in [0.0f32, -1.0, f32::NAN, f32::INFINITY] {
+        let (m, c) = load();
+        let e = NetworkProposer::new(m, c, None, cpu())
+            .with_std_scale(bad)
+            .unwrap_err();
+        assert!(matches!(e, PolicyError::InvalidOption(_)), "{bad}: {e}");
+    }
+}

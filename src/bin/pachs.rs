@@ -260,6 +260,9 @@ enum BenchCommand {
         /// Worker threads.
         #[arg(long, default_value_t = 2)]
         threads: usize,
+        /// Multiplier of the actor's sampling standard deviation (1 = the policy's own).
+        #[arg(long, default_value_t = 1.0)]
+        std_scale: f32,
         /// Print JSON.
         #[arg(long)]
         json: bool,
@@ -441,6 +444,10 @@ struct PlanArgs {
     /// Most observations per batched network call of the dispatcher.
     #[arg(long, default_value_t = 256)]
     max_batch: usize,
+    /// With --weights: multiplier of the actor's sampling standard deviation (1 = the policy's
+    /// own; wider proposals help the search, see the README).
+    #[arg(long, default_value_t = 1.0)]
+    std_scale: f32,
 }
 
 fn toy_instance(name: &str) -> Result<ToyConfig, String> {
@@ -519,6 +526,7 @@ fn run_and_print<D: MotionPrimitives>(
                 None => BackendChoice::from_env().map_err(|e| e.to_string())?,
             };
             let path = path.clone();
+            let std_scale = args.std_scale;
             Some(
                 Dispatcher::spawn(
                     DispatcherConfig {
@@ -527,7 +535,8 @@ fn run_and_print<D: MotionPrimitives>(
                     },
                     move || {
                         NetworkProposer::load(&path, layout, backend)
-                            .map_err(|e| pachs::policy::PolicyError::Backend(e.to_string()))
+                            .map_err(|e| pachs::policy::PolicyError::Backend(e.to_string()))?
+                            .with_std_scale(std_scale)
                     },
                 )
                 .map_err(|e| e.to_string())?,
@@ -1399,12 +1408,13 @@ fn shipped_weights(name: &str) -> Option<std::path::PathBuf> {
 
 /// A dispatcher thread owning the network proposer of `path` (CPU backend unless
 /// `PACHS_BACKEND` says otherwise).
-fn network_dispatcher(path: &std::path::Path) -> Result<Dispatcher, String> {
+fn network_dispatcher(path: &std::path::Path, std_scale: f32) -> Result<Dispatcher, String> {
     let backend = BackendChoice::from_env().map_err(|e| e.to_string())?;
     let path = path.to_path_buf();
     Dispatcher::spawn(DispatcherConfig::default(), move || {
         NetworkProposer::load(&path, Layout::Pachs, backend)
-            .map_err(|e| pachs::policy::PolicyError::Backend(e.to_string()))
+            .map_err(|e| pachs::policy::PolicyError::Backend(e.to_string()))?
+            .with_std_scale(std_scale)
     })
     .map_err(|e| e.to_string())
 }
@@ -1417,7 +1427,7 @@ fn demo_runs<D: MotionPrimitives>(
     extra: &dyn Fn(&D::State) -> String,
 ) -> Result<(), String> {
     let budget = || Budget::edges(50_000).with_time_limit(Duration::from_secs(30));
-    let network = weights.map(network_dispatcher).transpose()?;
+    let network = weights.map(|w| network_dispatcher(w, 1.0)).transpose()?;
     let mut runs: Vec<(&str, Algorithm, &dyn ProposerHandle)> = Vec::new();
     if let Some(n) = &network {
         runs.push(("trained SAC", Algorithm::SingleRollout, n));
@@ -1686,6 +1696,7 @@ fn bench_trained(
     budget: u64,
     w: f64,
     threads: usize,
+    std_scale: f32,
     json_out: bool,
 ) -> Result<(), String> {
     use pachs::train::tasks::{self, Task};
@@ -1701,7 +1712,7 @@ fn bench_trained(
         Some(p) => p.to_path_buf(),
         None => shipped_weights(name).ok_or(format!("weights/{name}.safetensors not found"))?,
     };
-    let dispatcher = network_dispatcher(&path)?;
+    let dispatcher = network_dispatcher(&path, std_scale)?;
     let rows = match domain {
         "panda-shelf" => {
             let set = tasks::PandaShelfTask::default().test_set(instances);
@@ -1721,6 +1732,7 @@ fn bench_trained(
         "edge_budget": budget,
         "w": w,
         "threads": threads,
+        "std_scale": std_scale,
         "machine": machine_description(),
         "algorithms": rows,
         "dispatch_mean_batch": dispatcher.stats().mean_batch(),
@@ -1920,6 +1932,7 @@ fn main() -> ExitCode {
                     budget,
                     w,
                     threads,
+                    std_scale,
                     json,
                 },
         } => bench_trained(
@@ -1930,6 +1943,7 @@ fn main() -> ExitCode {
             budget,
             w,
             threads,
+            std_scale,
             json,
         ),
         Command::Bench {

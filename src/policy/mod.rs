@@ -32,6 +32,9 @@ pub enum PolicyError {
     /// The proposer panicked or its thread is gone.
     #[error("proposer unavailable: {0}")]
     Unavailable(String),
+    /// A proposer option out of its range.
+    #[error("invalid proposer option: {0}")]
+    InvalidOption(String),
 }
 
 /// A batch request: `batch` observations of `obs_dim` values each, row-major.

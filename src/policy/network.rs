@@ -22,6 +22,7 @@ pub struct NetworkProposer {
     device: SelectedDevice,
     pad: bool,
     name: String,
+    std_scale: f32,
 }
 
 impl std::fmt::Debug for NetworkProposer {
@@ -52,7 +53,28 @@ impl NetworkProposer {
             name: format!("sac on {}", device.name),
             device,
             pad,
+            std_scale: 1.0,
         }
+    }
+
+    /// Multiplies the sampling distribution's standard deviation by `scale` (1 = the policy's
+    /// own spread, the default). A trained SAC actor is nearly deterministic; a search gains
+    /// from wider proposals: on Panda-Shelf with the shipped model, 10 raised beam search from
+    /// 71 to 78 and PACHS from 68 to 73 solved test instances of 100 (20k edges; README). The
+    /// mean action (`include_mean`) is unchanged. `scale` must be finite and positive.
+    pub fn with_std_scale(mut self, scale: f32) -> Result<Self, PolicyError> {
+        if !(scale.is_finite() && scale > 0.0) {
+            return Err(PolicyError::InvalidOption(format!(
+                "std scale must be finite and positive, got {scale}"
+            )));
+        }
+        self.std_scale = scale;
+        Ok(self)
+    }
+
+    /// The sampling spread multiplier ([`NetworkProposer::with_std_scale`]).
+    pub fn std_scale(&self) -> f32 {
+        self.std_scale
     }
 
     /// Loads `weights` (safetensors or a PyTorch `.pt`; the card beside it, if there is one) on
@@ -166,7 +188,9 @@ impl Proposer for NetworkProposer {
             include_mean: req.include_mean,
             seeds: &seeds,
         };
-        let out = self.model.propose(&self.cfg, &self.device.device, &padded);
+        let out = self
+            .model
+            .propose(&self.cfg, &self.device.device, &padded, self.std_scale);
         let n = req.batch * req.k;
         let actions = out.actions[..n * self.cfg.act_dim].to_vec();
         let od = self.cfg.obs_dim;

@@ -195,11 +195,15 @@ impl SacModel {
     /// `K` actions per observation and `min(Q1, Q2)` for each, in one batched forward.
     /// `req.observations` is `[B][obs_dim]` row-major; `req.seeds` one per observation; with
     /// `req.include_mean` the first action of each observation is the mean action.
+    /// `K` squashed samples per observation (the mean first when asked) and `min(Q1, Q2)` of
+    /// each; the Gaussian's standard deviation is multiplied by `std_scale` (1 = the policy's
+    /// own spread; larger explores more).
     pub fn propose(
         &self,
         cfg: &SacConfig,
         device: &Device,
         req: &crate::policy::ProposeRequest<'_>,
+        std_scale: f32,
     ) -> BatchOutput {
         let (obs, batch, k, include_mean, seeds) = (
             req.observations,
@@ -217,7 +221,7 @@ impl SacModel {
         let idx: Vec<i64> = (0..batch * k).map(|r| (r / k) as i64).collect();
         let idx = Tensor::<1, Int>::from_data(TensorData::new(idx, [batch * k]), device);
         let mean_k = mean.select(0, idx.clone());
-        let std_k = log_std.exp().select(0, idx.clone());
+        let std_k = (log_std.exp() * std_scale).select(0, idx.clone());
         let mut eps = Vec::with_capacity(batch * k * ad);
         for seed in seeds.iter().take(batch) {
             let mut rng = ChaCha8Rng::seed_from_u64(*seed);
