@@ -3,7 +3,7 @@
 /// mimalloc keeps freed memory for reuse; glibc's malloc hands large blocks (the networks'
 /// activations, megabytes at a few hundred states) back to the OS, and the next forward then
 /// page-faults them in again: with it, a 16384x256x256 matmul on flex took twice as long
-/// (`cargo run --release --example flexprobe`). A library cannot pick the allocator, so
+/// (`cargo run --release --example matmul_probe`). A library cannot pick the allocator, so
 /// embedders should do the same (README, "CPU speed").
 #[cfg(feature = "mimalloc")]
 #[global_allocator]
@@ -261,7 +261,7 @@ enum BenchCommand {
         #[arg(long, default_value_t = 2)]
         threads: usize,
         /// Multiplier of the actor's sampling standard deviation (1 = the policy's own).
-        #[arg(long, default_value_t = 1.0)]
+        #[arg(long, default_value_t = 1.0, allow_hyphen_values = true)]
         std_scale: f32,
         /// Print JSON.
         #[arg(long)]
@@ -446,7 +446,7 @@ struct PlanArgs {
     max_batch: usize,
     /// With --weights: multiplier of the actor's sampling standard deviation (1 = the policy's
     /// own; wider proposals help the search, see the README).
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = 1.0, allow_hyphen_values = true)]
     std_scale: f32,
 }
 

@@ -194,10 +194,9 @@ impl SacModel {
 
     /// `K` actions per observation and `min(Q1, Q2)` for each, in one batched forward.
     /// `req.observations` is `[B][obs_dim]` row-major; `req.seeds` one per observation; with
-    /// `req.include_mean` the first action of each observation is the mean action.
-    /// `K` squashed samples per observation (the mean first when asked) and `min(Q1, Q2)` of
-    /// each; the Gaussian's standard deviation is multiplied by `std_scale` (1 = the policy's
-    /// own spread; larger explores more).
+    /// `req.include_mean` the first action of each observation is the mean action. The
+    /// Gaussian's standard deviation is multiplied by `std_scale` (1 = the policy's own spread;
+    /// larger explores more; the mean action is unaffected).
     pub fn propose(
         &self,
         cfg: &SacConfig,
