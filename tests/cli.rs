@@ -149,6 +149,18 @@ fn bad_input_is_a_clear_error_with_exit_code_2() {
             ],
             "std scale",
         ),
+        (
+            &[
+                "plan",
+                "--domain",
+                "panda-shelf",
+                "--weights",
+                "weights/panda_shelf.safetensors",
+                "--std-scale",
+                "-1",
+            ],
+            "std scale",
+        ),
     ];
     for (args, needle) in cases {
         let out = pachs(args);
