@@ -24,18 +24,16 @@ fn reference(file: &str) -> serde_json::Value {
     v["files"][file].clone()
 }
 
-fn rows(v: &serde_json::Value) -> Vec<Vec<f32>> {
+fn floats(v: &serde_json::Value) -> Vec<f32> {
     v.as_array()
         .unwrap()
         .iter()
-        .map(|r| {
-            r.as_array()
-                .unwrap()
-                .iter()
-                .map(|x| x.as_f64().unwrap() as f32)
-                .collect()
-        })
+        .map(|x| x.as_f64().unwrap() as f32)
         .collect()
+}
+
+fn rows(v: &serde_json::Value) -> Vec<Vec<f32>> {
+    v.as_array().unwrap().iter().map(floats).collect()
 }
 
 fn close(a: f32, b: f32) -> bool {
@@ -55,18 +53,7 @@ fn check_against_pytorch(file: &str, layout: Layout, expect_norm: bool, expect_l
     let r = reference(file);
     let (obs, act) = (rows(&r["obs"]), rows(&r["action"]));
     let (mean, log_std) = (rows(&r["mean_action"]), rows(&r["log_std"]));
-    let q1: Vec<f32> = r["q1"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|x| x.as_f64().unwrap() as f32)
-        .collect();
-    let q2: Vec<f32> = r["q2"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|x| x.as_f64().unwrap() as f32)
-        .collect();
+    let (q1, q2) = (floats(&r["q1"]), floats(&r["q2"]));
     for i in 0..obs.len() {
         let input: Vec<f32> = match &c.obs_norm {
             None => obs[i].clone(),
