@@ -2,7 +2,7 @@
 
 /// mimalloc keeps freed memory for reuse; glibc's malloc hands large blocks (the networks'
 /// activations, megabytes at a few hundred states) back to the OS, and the next forward then
-/// page-faults them in again: with it, a 16384x256x256 matmul on flex took twice as long
+/// page-faults them in again: under glibc, a 16384x256x256 matmul on flex took twice as long
 /// (`cargo run --release --example matmul_probe`). A library cannot pick the allocator, so
 /// embedders should do the same (README, "CPU speed").
 #[cfg(feature = "mimalloc")]
