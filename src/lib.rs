@@ -27,7 +27,7 @@
 //!
 //! let domain = ToyDomain::new(ToyConfig::wall_with_gap())?;
 //! let proposer = Locked::new(ToyProposer::for_domain(&domain));
-//! let planner = Pachs::new(PachsConfig { threads: 2, k: 8, w: 2.0, seed: 7, include_mean: true })?;
+//! let planner = Pachs::new(PachsConfig { threads: 2, k: 8, w: 2.0, seed: 7, ..PachsConfig::default() })?;
 //! let report = planner.plan(&domain, &proposer, &Budget::edges(20_000))?;
 //!
 //! assert!(report.outcome.is_solved());

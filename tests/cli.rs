@@ -324,3 +324,49 @@ fn train_and_eval_commands_work_end_to_end_and_refuse_bad_input() {
     assert_eq!(out.status.code(), Some(2), "unknown fields are refused");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn demos_collects_a_loadable_file_and_refuses_bad_arguments() {
+    let dir = std::env::temp_dir().join(format!("pachs-cli-demos-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("toy.demos");
+    let f = file.to_str().unwrap();
+    let out = pachs(&[
+        "demos",
+        "--domain",
+        "toy",
+        "--instances",
+        "4",
+        "--budget",
+        "5000",
+        "--threads",
+        "1",
+        "--out",
+        f,
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let d = pachs::train::demos::Demos::load(&file).unwrap();
+    assert_eq!(v["transitions"].as_u64().unwrap() as usize, d.len());
+    assert_eq!(v["report"]["instances"], 4);
+    assert!(d.len() > 0 && d.domain == "toy");
+    // A bad budget, an unknown domain, a weights file that is not one: exit 2, no file.
+    let bad = dir.join("bad.demos");
+    let b = bad.to_str().unwrap();
+    for args in [
+        vec!["demos", "--domain", "toy", "--budget", "0", "--out", b],
+        vec!["demos", "--domain", "chess", "--out", b],
+        vec!["demos", "--domain", "toy", "--proposer", f, "--out", b],
+        vec!["demos", "--domain", "toy", "--w", "-1", "--out", b],
+    ] {
+        let out = pachs(&args);
+        assert_eq!(out.status.code(), Some(2), "{args:?}");
+        assert!(!bad.exists(), "{args:?} wrote a file");
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -293,6 +293,7 @@ fn save_then_load_gives_the_same_outputs_and_sampling_is_seeded() {
         q_scale: 1.0,
         obs_norm: None,
         potential: None,
+        search: None,
         provenance: BTreeMap::new(),
     };
     card.save(&ModelCard::path_for(&path)).unwrap();
@@ -442,6 +443,7 @@ fn bad_weight_files_are_each_a_clear_error() {
         q_scale: 1.0,
         obs_norm: None,
         potential: None,
+        search: None,
         provenance: BTreeMap::new(),
     };
     assert!(weights::load_from_bytes(&bytes, Layout::Pachs, Some(&card), &dev).is_ok());

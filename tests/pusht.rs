@@ -31,6 +31,110 @@ fn overlap_is_one_for_identical_poses_and_zero_far_apart() {
 }
 
 #[test]
+fn the_block_frame_is_maniskills() {
+    // ManiSkill PushT-v1, `create_tee` (mani_skill/envs/tasks/tabletop/push_t.py): com_y =
+    // 0.0375; the crossbar box (half 0.1 x 0.025) at (0, -com_y), the stem box (half 0.025 x
+    // (3/4) 0.1) at (0, 4 * 0.025 - com_y). At yaw 0 the stem points to +y.
+    let com_y = 0.0375;
+    let crossbar = ([0.0, -com_y], [0.1, 0.025]);
+    let stem = ([0.0, 4.0 * 0.025 - com_y], [0.025, 0.75 * 0.1]);
+    for (ours, theirs) in pachs::domain::pusht::geometry::RECTS
+        .iter()
+        .zip([crossbar, stem])
+    {
+        for i in 0..2 {
+            assert!(
+                (ours.0[i] - theirs.0[i]).abs() < 1e-12,
+                "{ours:?} vs {theirs:?}"
+            );
+            assert!(
+                (ours.1[i] - theirs.1[i]).abs() < 1e-12,
+                "{ours:?} vs {theirs:?}"
+            );
+        }
+    }
+    let at0 = Pose2::new(0.0, 0.0, 0.0);
+    let tip = [0.0, 0.0625 + 0.075]; // the stem's tip, 0.1375 above the centre of mass
+    let eps = 1e-4;
+    assert!(t_signed_distance(&at0, [tip[0], tip[1] - eps]) < 0.0);
+    assert!(t_signed_distance(&at0, [tip[0], tip[1] + eps]) > 0.0);
+    // The crossbar's lower edge at y = -0.0625; nothing of the T below it (the old frame's stem).
+    assert!(t_signed_distance(&at0, [0.0, -0.0625 + eps]) < 0.0);
+    assert!(t_signed_distance(&at0, [0.0, -0.0625 - eps]) > 0.0);
+    assert!(t_signed_distance(&at0, [0.0, -0.12]) > 0.05);
+    // The crossbar's ends at x = +-0.1, y = -0.0375.
+    assert!(t_signed_distance(&at0, [0.1 - eps, -0.0375]) < 0.0);
+    assert!(t_signed_distance(&at0, [-0.1 + eps, -0.0375]) < 0.0);
+    // The fixed goal, ManiSkill's (-0.156, -0.1) at yaw 5 pi / 3: the stem's tip in the world is
+    // (-0.156 + 0.1375 sin(pi / 3), -0.1 + 0.1375 cos(pi / 3)) = (-0.036922, -0.03125).
+    assert_eq!(
+        (FIXED_GOAL.x, FIXED_GOAL.y, FIXED_GOAL.yaw),
+        (-0.156, -0.1, 5.0 * std::f64::consts::PI / 3.0)
+    );
+    let w = FIXED_GOAL.apply(tip);
+    assert!(
+        (w[0] - (-0.036_921_5)).abs() < 1e-6 && (w[1] - (-0.03125)).abs() < 1e-9,
+        "{w:?}"
+    );
+    let inside = FIXED_GOAL.apply([0.0, 0.1375 - eps]);
+    let outside = FIXED_GOAL.apply([0.0, 0.1375 + eps]);
+    assert!(t_signed_distance(&FIXED_GOAL, inside) < 0.0);
+    assert!(t_signed_distance(&FIXED_GOAL, outside) > 0.0);
+    // The crossbar's centre at the goal: com_y behind the centre of mass along the T's axis.
+    let c = FIXED_GOAL.apply([0.0, -com_y]);
+    let (s, co) = FIXED_GOAL.yaw.sin_cos();
+    assert!((c[0] - (-0.156 + s * com_y)).abs() < 1e-12);
+    assert!((c[1] - (-0.1 - co * com_y)).abs() < 1e-12);
+    // A pose turned by half a turn (the old frame's reading of the same numbers) covers
+    // little of the goal: the two conventions name different placements.
+    let flipped = Pose2::new(
+        FIXED_GOAL.x,
+        FIXED_GOAL.y,
+        FIXED_GOAL.yaw + std::f64::consts::PI,
+    );
+    assert!(overlap(&flipped, &FIXED_GOAL) < 0.5);
+}
+
+#[test]
+fn a_model_of_the_old_frame_is_refused_with_the_reason() {
+    use pachs::policy::weights::ModelCard;
+    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/weights/pusht.json"))
+        .unwrap();
+    let mut card: ModelCard = serde_json::from_str(&text).unwrap();
+    card.observation_version = 1;
+    let e = card
+        .check_for(
+            "pusht",
+            ("pusht", pachs::domain::pusht::OBSERVATION_VERSION),
+        )
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("half a turn") && e.contains("v1"), "{e}");
+    card.observation_version = pachs::domain::pusht::OBSERVATION_VERSION;
+    card.check_for("pusht", ("pusht", 2)).unwrap();
+    assert!(card.check_for("panda-shelf", ("panda-shelf", 1)).is_err());
+    // Through the CLI: a copy of the shipped weights with a v1 card is refused, exit 2.
+    let dir = std::env::temp_dir().join(format!("pachs-pusht-v1-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let w = dir.join("old.safetensors");
+    std::fs::copy(
+        concat!(env!("CARGO_MANIFEST_DIR"), "/weights/pusht.safetensors"),
+        &w,
+    )
+    .unwrap();
+    card.observation_version = 1;
+    card.save(&ModelCard::path_for(&w)).unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_pachs"))
+        .args(["plan", "--domain", "pusht", "--instance", "0", "--weights"])
+        .arg(&w)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("half a turn"));
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
 fn overlap_is_exact_in_degenerate_cases() {
     let g = Pose2::new(0.0, 0.0, 0.0);
     // Shifted along x by exactly the crossbar's length: only edges touch.
@@ -40,8 +144,9 @@ fn overlap_is_exact_in_degenerate_cases() {
     let o = overlap(&Pose2::new(0.025, 0.0, 0.0), &g);
     let expect = (0.175 * 0.05 + 0.025 * 0.15) / AREA;
     assert!((o - expect).abs() < 1e-12, "{o} vs {expect}");
-    // Shifted down by the crossbar's width: the crossbar lands on the stem's top (0.05 x 0.05).
-    let o = overlap(&Pose2::new(0.0, -0.05, 0.0), &g);
+    // Shifted up by the crossbar's width: the crossbar lands on the stem's foot (0.05 x 0.05)
+    // and the stem keeps 0.10 of its length.
+    let o = overlap(&Pose2::new(0.0, 0.05, 0.0), &g);
     let expect = (0.05 * 0.05 + 0.05 * 0.10) / AREA;
     assert!((o - expect).abs() < 1e-12, "{o} vs {expect}");
     // A full turn is the same pose.
@@ -116,7 +221,7 @@ fn the_block_does_not_move_unless_touched() {
 fn a_straight_push_moves_the_block_forward() {
     let p = PhysicsParams::default();
     let mut block = Pose2::new(0.0, 0.0, 0.0);
-    let mut pusher = [0.0, -0.16]; // under the stem, pushing up the T's axis
+    let mut pusher = [0.0, -0.085]; // under the crossbar, pushing up the T's axis
     for _ in 0..6 {
         let r = simulate(&p, WALLS, &[], block, pusher, [0.0, 0.02]);
         block = r.block;
@@ -127,8 +232,8 @@ fn a_straight_push_moves_the_block_forward() {
         block.x.abs() < 0.005 && block.yaw.abs() < 0.05,
         "a centred push does not turn it: {block:?}"
     );
-    // An off-centre push under the crossbar turns it.
-    let r = (0..4).fold((Pose2::new(0.0, 0.0, 0.0), [0.08, -0.02]), |(b, pu), _| {
+    // An off-centre push under the crossbar's end turns it.
+    let r = (0..4).fold((Pose2::new(0.0, 0.0, 0.0), [0.08, -0.095]), |(b, pu), _| {
         let r = simulate(&p, WALLS, &[], b, pu, [0.0, 0.02]);
         (r.block, r.pusher)
     });

@@ -172,6 +172,7 @@ fn a_card_that_disagrees_with_obs_rms_is_refused() {
         q_scale: 1.0,
         obs_norm: Some(obs_norm),
         potential: None,
+        search: None,
         provenance: BTreeMap::new(),
     };
     // The same normalisation: accepted.

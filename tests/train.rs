@@ -100,6 +100,7 @@ fn a_short_toy_run_raises_the_single_rollout_success_rate() {
         q_scale: 1.0,
         obs_norm: ToyTask.obs_norm(),
         potential: ToyTask.potential(),
+        search: None,
         provenance: Default::default(),
     };
     let before = eval::evaluate(
@@ -364,6 +365,7 @@ fn the_proposer_adds_the_shaping_potential_back() {
         q_scale: 2.0,
         obs_norm: None,
         potential,
+        search: None,
         provenance: Default::default(),
     };
     use pachs::policy::Proposer;

@@ -25,7 +25,7 @@ use pachs::experiments::{self, threads, AlgoParams, Algorithm};
 use pachs::policy::backend::BackendChoice;
 use pachs::policy::network::NetworkProposer;
 use pachs::policy::sac::{SacConfig, SacModel};
-use pachs::policy::weights::Layout;
+use pachs::policy::weights::{Layout, SearchDefaults};
 use pachs::policy::Locked;
 use pachs::policy::ProposerHandle;
 use pachs::search::{Budget, Cancel};
@@ -102,6 +102,45 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Collect demonstrations: PACHS on training instances (never test ids) with the hand-made
+    /// proposer or a trained model; every solved plan, replayed, into a `pachs-demos` file that
+    /// `pachs train` takes (config field `demos`).
+    Demos {
+        /// Domain: toy, panda-shelf or pusht.
+        #[arg(long)]
+        domain: String,
+        /// `hand` (the domain's hand-made proposer, with its obstacle-aware field) or a weights
+        /// file (safetensors with its card).
+        #[arg(long, default_value = "hand")]
+        proposer: String,
+        /// PushT variant of the training instances (fixed, random, obstacles).
+        #[arg(long, default_value = "fixed")]
+        variant: String,
+        /// Training instances to search.
+        #[arg(long, default_value_t = 200)]
+        instances: usize,
+        /// Edge budget per search.
+        #[arg(long, default_value_t = 100_000)]
+        budget: u64,
+        /// Seed of the instance draw.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// PACHS threads.
+        #[arg(long, default_value_t = 2)]
+        threads: usize,
+        /// PACHS K.
+        #[arg(long, default_value_t = 8)]
+        k: usize,
+        /// PACHS w.
+        #[arg(long, default_value_t = 5.0, allow_hyphen_values = true)]
+        w: f64,
+        /// Output file (written only when everything succeeded).
+        #[arg(long)]
+        out: std::path::PathBuf,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
     /// Train a SAC model (Burn, autodiff) on a domain; writes model.safetensors + card, log.csv,
     /// curves.svg and a resumable checkpoint under --out.
     Train {
@@ -127,6 +166,7 @@ enum Command {
         /// Continue from --out/checkpoint when it exists.
         #[arg(long)]
         resume: bool,
+
         /// Backend: cpu (default) or wgpu.
         #[arg(long, default_value = "cpu")]
         backend: String,
@@ -236,8 +276,9 @@ enum PandaCommand {
 
 #[derive(Subcommand)]
 enum BenchCommand {
-    /// A trained model on a domain's test instances: its single rollout, beam search, PACHS with
-    /// its critic, PACHS with the critic off (w = 0), and ePA*SE for reference.
+    /// A trained model on a domain's test instances: its single rollout, parallel rollouts,
+    /// beam search, PACHS with its critic, PACHS with the critic off (w = 0), and ePA*SE for
+    /// reference, every one to the same edge budget.
     Trained {
         /// Domain: panda-shelf or pusht.
         #[arg(long)]
@@ -251,18 +292,28 @@ enum BenchCommand {
         /// Test instances.
         #[arg(long, default_value_t = 100)]
         instances: usize,
-        /// Edge budget per search.
-        #[arg(long, default_value_t = 20_000)]
+        /// Edge budget per search (every algorithm).
+        #[arg(long, default_value_t = 100_000)]
         budget: u64,
-        /// Heuristic weight of PACHS.
-        #[arg(long, default_value_t = 5.0)]
-        w: f64,
+        /// Heuristic weight of PACHS (default: the card's `search.w`, else 5).
+        #[arg(long, allow_hyphen_values = true)]
+        w: Option<f64>,
         /// Worker threads.
         #[arg(long, default_value_t = 2)]
         threads: usize,
-        /// Multiplier of the actor's sampling standard deviation (1 = the policy's own).
-        #[arg(long, default_value_t = 1.0, allow_hyphen_values = true)]
-        std_scale: f32,
+        /// Multiplier of the actor's sampling standard deviation (default: the card's, else 1).
+        #[arg(long, allow_hyphen_values = true)]
+        std_scale: Option<f32>,
+        /// PACHS step cost added to g (default: the card's, else 0).
+        #[arg(long, allow_hyphen_values = true)]
+        step_cost: Option<f64>,
+        /// PACHS progressive-widening rounds (default: the card's, else 0).
+        #[arg(long)]
+        widen: Option<u32>,
+        /// Comma-separated subset of: single-rollout, parallel-rollout, beam, pachs,
+        /// pachs-critic-off, epase (default: all).
+        #[arg(long)]
+        algos: Option<String>,
         /// Print JSON.
         #[arg(long)]
         json: bool,
@@ -417,9 +468,16 @@ struct PlanArgs {
     /// Horizon of rollouts and beam layers.
     #[arg(long, default_value_t = AlgoParams::default().horizon)]
     horizon: usize,
-    /// Most rollouts of parallel-rollout (0: until the budget ends).
-    #[arg(long, default_value_t = 64)]
+    /// Most rollouts of parallel-rollout (0: until the budget ends, like every other algorithm).
+    #[arg(long, default_value_t = 0)]
     max_rollouts: u64,
+    /// PACHS: cost added to every edge in g, the critic's training step cost (default: the
+    /// model card's `search.step_cost`, else 0).
+    #[arg(long, allow_hyphen_values = true)]
+    step_cost: Option<f64>,
+    /// PACHS: progressive-widening rounds per state (default: the model card's, else 0).
+    #[arg(long)]
+    widen: Option<u32>,
     /// Most edges evaluated.
     #[arg(long)]
     budget_edges: Option<u64>,
@@ -445,9 +503,10 @@ struct PlanArgs {
     #[arg(long, default_value_t = 256)]
     max_batch: usize,
     /// With --weights: multiplier of the actor's sampling standard deviation (1 = the policy's
-    /// own; wider proposals help the search, see the README).
-    #[arg(long, default_value_t = 1.0, allow_hyphen_values = true)]
-    std_scale: f32,
+    /// own; wider proposals help the search, see the README). Default: the model card's
+    /// `search.std_scale`, else 1.
+    #[arg(long, allow_hyphen_values = true)]
+    std_scale: Option<f32>,
 }
 
 fn toy_instance(name: &str) -> Result<ToyConfig, String> {
@@ -495,16 +554,30 @@ fn budget_of(args: &PlanArgs) -> Result<Budget, String> {
     Ok(budget)
 }
 
+/// The search settings of a model card beside `weights`, if it has any (the defaults that
+/// `plan` and `bench trained` apply when a flag does not say otherwise).
+fn card_search(weights: Option<&std::path::Path>) -> SearchDefaults {
+    weights
+        .map(pachs::policy::weights::ModelCard::path_for)
+        .filter(|p| p.exists())
+        .and_then(|p| pachs::policy::weights::ModelCard::load(&p).ok())
+        .and_then(|c| c.search)
+        .unwrap_or_default()
+}
+
 fn params_of(args: &PlanArgs, default_w: f64) -> AlgoParams {
+    let card = card_search(args.weights.as_deref());
     AlgoParams {
         threads: args.threads,
         k: args.k,
-        w: args.w.unwrap_or(default_w),
+        w: args.w.or(card.w).unwrap_or(default_w),
         seed: args.seed,
         include_mean: !args.no_mean,
         beam_width: args.beam_width,
         horizon: args.horizon,
         max_rollouts: (args.max_rollouts > 0).then_some(args.max_rollouts),
+        step_cost: args.step_cost.unwrap_or(card.step_cost),
+        widen: args.widen.unwrap_or(card.widen),
     }
 }
 
@@ -517,6 +590,7 @@ fn run_and_print<D: MotionPrimitives>(
     let budget = budget_of(args)?;
     let dispatcher = match &args.weights {
         Some(path) => {
+            check_model_for(path, domain.name())?;
             let layout: Layout = args
                 .layout
                 .parse()
@@ -526,7 +600,7 @@ fn run_and_print<D: MotionPrimitives>(
                 None => BackendChoice::from_env().map_err(|e| e.to_string())?,
             };
             let path = path.clone();
-            let std_scale = args.std_scale;
+            let std_scale = args.std_scale.unwrap_or(card_search(Some(&path)).std_scale);
             Some(
                 Dispatcher::spawn(
                     DispatcherConfig {
@@ -1112,6 +1186,8 @@ struct Tally {
     expansions: u64,
     cost_solved: f64,
     time_s: f64,
+    /// Planning time of every search, seconds.
+    times: Vec<f64>,
 }
 
 impl Tally {
@@ -1124,6 +1200,7 @@ impl Tally {
         self.edges += r.stats.edges_evaluated;
         self.expansions += r.stats.expansions;
         self.time_s += r.stats.wall_time_s;
+        self.times.push(r.stats.wall_time_s);
         if r.outcome.is_solved() {
             self.cost_solved += r.outcome.plan().cost();
         }
@@ -1141,8 +1218,24 @@ impl Tally {
             "edges_per_expansion": self.edges as f64 / self.expansions.max(1) as f64,
             "mean_edges_evaluated": self.edges as f64 / n,
             "mean_planning_time_s": self.time_s / n,
+            "median_planning_time_s": median(&self.times),
             "mean_cost_solved": (self.solved > 0).then(|| self.cost_solved / self.solved as f64),
         })
+    }
+}
+
+/// The median of `v` (0 when empty).
+fn median(v: &[f64]) -> f64 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    let m = s.len() / 2;
+    if s.len() % 2 == 1 {
+        s[m]
+    } else {
+        0.5 * (s[m - 1] + s[m])
     }
 }
 
@@ -1406,6 +1499,27 @@ fn shipped_weights(name: &str) -> Option<std::path::PathBuf> {
     [here, src].into_iter().find(|p| p.exists())
 }
 
+/// The observation layout this build's `domain` gives (name, version).
+fn domain_layout(domain: &str) -> Option<(&'static str, u32)> {
+    match domain {
+        "toy" => Some(("toy", 1)),
+        "panda-shelf" => Some(("panda-shelf", pachs::domain::panda::OBSERVATION_VERSION)),
+        "pusht" => Some(("pusht", pachs::domain::pusht::OBSERVATION_VERSION)),
+        _ => None,
+    }
+}
+
+/// Refuses a model whose card (when it has one) is of another domain or observation layout.
+fn check_model_for(path: &std::path::Path, domain: &str) -> Result<(), String> {
+    let card_path = pachs::policy::weights::ModelCard::path_for(path);
+    let (Some(layout), true) = (domain_layout(domain), card_path.exists()) else {
+        return Ok(());
+    };
+    let card = pachs::policy::weights::ModelCard::load(&card_path).map_err(|e| e.to_string())?;
+    card.check_for(domain, layout)
+        .map_err(|e| format!("{}: {e}", path.display()))
+}
+
 /// A dispatcher thread owning the network proposer of `path` (CPU backend unless
 /// `PACHS_BACKEND` says otherwise).
 fn network_dispatcher(path: &std::path::Path, std_scale: f32) -> Result<Dispatcher, String> {
@@ -1427,7 +1541,12 @@ fn demo_runs<D: MotionPrimitives>(
     extra: &dyn Fn(&D::State) -> String,
 ) -> Result<(), String> {
     let budget = || Budget::edges(50_000).with_time_limit(Duration::from_secs(30));
-    let network = weights.map(|w| network_dispatcher(w, 1.0)).transpose()?;
+    if let Some(w) = weights {
+        check_model_for(w, domain.name())?;
+    }
+    let network = weights
+        .map(|w| network_dispatcher(w, card_search(Some(w)).std_scale))
+        .transpose()?;
     let mut runs: Vec<(&str, Algorithm, &dyn ProposerHandle)> = Vec::new();
     if let Some(n) = &network {
         runs.push(("trained SAC", Algorithm::SingleRollout, n));
@@ -1512,6 +1631,159 @@ fn demo() -> Result<(), String> {
 }
 
 #[allow(clippy::too_many_arguments)]
+/// `pachs demos` options.
+struct DemosArgs {
+    domain: String,
+    proposer: String,
+    variant: String,
+    instances: usize,
+    budget: u64,
+    seed: u64,
+    threads: usize,
+    k: usize,
+    w: f64,
+    out: std::path::PathBuf,
+    json: bool,
+}
+
+fn demos_cmd(a: &DemosArgs) -> Result<(), String> {
+    use pachs::train::{collect_demos, demos::Demos, tasks, DemoProposer};
+    if a.instances == 0 || a.budget == 0 {
+        return Err("--instances and --budget must be positive".into());
+    }
+    let pachs_cfg = pachs::search::pachs::PachsConfig {
+        threads: a.threads,
+        k: a.k,
+        w: a.w,
+        ..pachs::search::pachs::PachsConfig::default()
+    };
+    pachs_cfg.validate().map_err(|e| e.to_string())?;
+    let network = if a.proposer == "hand" {
+        None
+    } else {
+        check_model_for(std::path::Path::new(&a.proposer), &a.domain)?;
+        Some(network_dispatcher(
+            std::path::Path::new(&a.proposer),
+            card_search(Some(std::path::Path::new(&a.proposer))).std_scale,
+        )?)
+    };
+    let bar = indicatif::ProgressBar::new(a.instances as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{spinner} demos [{bar:30}] {pos}/{len} (eta {eta})",
+        )
+        .expect("template")
+        .progress_chars("=> "),
+    );
+    fn run<T: tasks::Task>(
+        task: &T,
+        a: &DemosArgs,
+        cfg: &pachs::search::pachs::PachsConfig,
+        network: Option<&Dispatcher>,
+        hand: &dyn Fn(&T::D) -> Result<Box<dyn ProposerHandle>, String>,
+        bar: &indicatif::ProgressBar,
+    ) -> Result<(Demos, pachs::train::CollectReport), String> {
+        use pachs::domain::Domain;
+        let probe =
+            task.sample(&mut <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(0));
+        let source = if network.is_some() {
+            format!(
+                "pachs demos: PACHS with {} on {} training instances, seed {}",
+                a.proposer, a.instances, a.seed
+            )
+        } else {
+            format!(
+                "pachs demos: PACHS with the hand-made proposer on {} training instances, seed {}",
+                a.instances, a.seed
+            )
+        };
+        let mut d = Demos::new(
+            task.name(),
+            task.observation_layout(),
+            probe.observation_dim(),
+            probe.action_dim(),
+            &source,
+        );
+        let proposer = match network {
+            Some(n) => DemoProposer::Shared(n),
+            None => DemoProposer::PerInstance(hand),
+        };
+        let r = collect_demos(
+            task,
+            proposer,
+            cfg,
+            a.budget,
+            a.instances,
+            a.seed,
+            &mut d,
+            Some(bar),
+        )
+        .map_err(|e| e.to_string())?;
+        Ok((d, r))
+    }
+    let (demos, report) = match a.domain.as_str() {
+        "toy" => run(
+            &tasks::ToyTask,
+            a,
+            &pachs_cfg,
+            network.as_ref(),
+            &|d: &pachs::domain::toy::ToyDomain| {
+                Ok(Box::new(Locked::new(toy_proposer(d, "euclidean")?)) as Box<dyn ProposerHandle>)
+            },
+            &bar,
+        )?,
+        "panda-shelf" => run(
+            &tasks::PandaShelfTask::default(),
+            a,
+            &pachs_cfg,
+            network.as_ref(),
+            &|d: &PandaDomain| {
+                Ok(Box::new(Locked::new(panda_proposer(d, "field")?)) as Box<dyn ProposerHandle>)
+            },
+            &bar,
+        )?,
+        "pusht" => run(
+            &tasks::PushTTask::new(a.variant.parse()?),
+            a,
+            &pachs_cfg,
+            network.as_ref(),
+            &|d: &PushTDomain| {
+                Ok(Box::new(Locked::new(PushTHandProposer::new(d.config())))
+                    as Box<dyn ProposerHandle>)
+            },
+            &bar,
+        )?,
+        other => {
+            return Err(format!(
+                "unknown domain `{other}` (toy, panda-shelf, pusht)"
+            ))
+        }
+    };
+    bar.finish_and_clear();
+    demos.save(&a.out).map_err(|e| e.to_string())?;
+    let out = json!({
+        "domain": a.domain,
+        "proposer": a.proposer,
+        "out": a.out.display().to_string(),
+        "report": report,
+        "episodes": demos.episodes(),
+        "transitions": demos.len(),
+    });
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&out).expect("json"));
+    } else {
+        println!(
+            "solved {}/{} training instances, {} transitions in {} ({:.1} s)",
+            report.solved,
+            report.instances,
+            demos.len(),
+            a.out.display(),
+            report.wall_s
+        );
+    }
+    Ok(())
+}
+
 fn train_cmd(
     domain: &str,
     out: &std::path::Path,
@@ -1579,8 +1851,14 @@ fn train_cmd(
         "panda-shelf" => train::train(&tasks::PandaShelfTask::default(), &cfg, &opts),
         "pusht" => train::train(
             &tasks::PushTTask {
-                variant: Variant::Fixed,
+                // `mixed`: half of the training instances with the fixed goal, half random.
+                variant: if cfg.variant == "mixed" {
+                    Variant::Fixed
+                } else {
+                    cfg.variant.parse()?
+                },
                 near_goal: cfg.curriculum,
+                random_share: if cfg.variant == "mixed" { 0.5 } else { 0.0 },
             },
             &cfg,
             &opts,
@@ -1635,8 +1913,10 @@ fn eval_cmd(
     let backend: BackendChoice = backend
         .parse()
         .map_err(|e: pachs::policy::PolicyError| e.to_string())?;
-    let p =
-        NetworkProposer::load(weights_path, Layout::Pachs, backend).map_err(|e| e.to_string())?;
+    let p = {
+        check_model_for(weights_path, domain)?;
+        NetworkProposer::load(weights_path, Layout::Pachs, backend).map_err(|e| e.to_string())?
+    };
     let card = pachs::policy::weights::ModelCard::load(
         &pachs::policy::weights::ModelCard::path_for(weights_path),
     )
@@ -1688,67 +1968,109 @@ fn eval_cmd(
 }
 
 #[allow(clippy::too_many_arguments)]
-fn bench_trained(
-    domain: &str,
-    weights: Option<&std::path::Path>,
-    variant: &str,
+/// `pachs bench trained` options.
+struct TrainedBench {
+    domain: String,
+    weights: Option<std::path::PathBuf>,
+    variant: String,
     instances: usize,
     budget: u64,
-    w: f64,
+    w: Option<f64>,
     threads: usize,
-    std_scale: f32,
-    json_out: bool,
-) -> Result<(), String> {
+    std_scale: Option<f32>,
+    step_cost: Option<f64>,
+    widen: Option<u32>,
+    algos: Option<String>,
+    json: bool,
+}
+
+/// The rows of `bench trained`: label, algorithm, whether the critic is on.
+const TRAINED_RUNS: [(&str, Algorithm, bool); 6] = [
+    ("single-rollout", Algorithm::SingleRollout, true),
+    ("parallel-rollout", Algorithm::ParallelRollout, true),
+    ("beam", Algorithm::Beam, true),
+    ("pachs", Algorithm::Pachs, true),
+    ("pachs-critic-off", Algorithm::Pachs, false),
+    ("epase", Algorithm::Epase, true),
+];
+
+fn bench_trained(b: &TrainedBench) -> Result<(), String> {
     use pachs::train::tasks::{self, Task};
-    if instances == 0 || budget == 0 || threads == 0 {
+    if b.instances == 0 || b.budget == 0 || b.threads == 0 {
         return Err("--instances, --budget and --threads must be positive".into());
     }
-    let (name, horizon) = match domain {
+    let (name, horizon) = match b.domain.as_str() {
         "panda-shelf" => ("panda_shelf", 100),
         "pusht" => ("pusht", 200),
         other => return Err(format!("unknown domain `{other}` (panda-shelf, pusht)")),
     };
-    let path = match weights {
-        Some(p) => p.to_path_buf(),
+    let path = match &b.weights {
+        Some(p) => p.clone(),
         None => shipped_weights(name).ok_or(format!("weights/{name}.safetensors not found"))?,
     };
+    let runs: Vec<(&str, Algorithm, bool)> = match &b.algos {
+        None => TRAINED_RUNS.to_vec(),
+        Some(list) => list
+            .split(',')
+            .map(|a| {
+                TRAINED_RUNS
+                    .iter()
+                    .find(|r| r.0 == a.trim())
+                    .copied()
+                    .ok_or(format!("unknown algorithm `{a}` in --algos"))
+            })
+            .collect::<Result<_, _>>()?,
+    };
+    check_model_for(&path, &b.domain)?;
+    let card = card_search(Some(&path));
+    let std_scale = b.std_scale.unwrap_or(card.std_scale);
+    let params = AlgoParams {
+        threads: b.threads,
+        w: b.w.or(card.w).unwrap_or(5.0),
+        horizon,
+        step_cost: b.step_cost.unwrap_or(card.step_cost),
+        widen: b.widen.unwrap_or(card.widen),
+        ..AlgoParams::default()
+    };
     let dispatcher = network_dispatcher(&path, std_scale)?;
-    let rows = match domain {
+    let rows = match b.domain.as_str() {
         "panda-shelf" => {
-            let set = tasks::PandaShelfTask::default().test_set(instances);
-            trained_rows(&set, &dispatcher, budget, w, threads, horizon)?
+            let set = tasks::PandaShelfTask::default().test_set(b.instances);
+            trained_rows(&set, &dispatcher, b.budget, &params, &runs)?
         }
         _ => {
-            let v: Variant = variant.parse()?;
-            let set = tasks::PushTTask::new(v).test_set(instances);
-            trained_rows(&set, &dispatcher, budget, w, threads, horizon)?
+            let v: Variant = b.variant.parse()?;
+            let set = tasks::PushTTask::new(v).test_set(b.instances);
+            trained_rows(&set, &dispatcher, b.budget, &params, &runs)?
         }
     };
     let report = json!({
-        "domain": domain,
-        "variant": variant,
+        "domain": b.domain,
+        "variant": b.variant,
         "weights": path.display().to_string(),
-        "instances": instances,
-        "edge_budget": budget,
-        "w": w,
-        "threads": threads,
+        "instances": b.instances,
+        "edge_budget": b.budget,
+        "w": params.w,
+        "threads": b.threads,
         "std_scale": std_scale,
+        "step_cost": params.step_cost,
+        "widen": params.widen,
         "machine": machine_description(),
         "algorithms": rows,
         "dispatch_mean_batch": dispatcher.stats().mean_batch(),
     });
-    if json_out {
+    if b.json {
         println!("{}", serde_json::to_string_pretty(&report).expect("report"));
     } else {
         for r in report["algorithms"].as_array().expect("rows") {
             println!(
-                "{:<22} solved {:>3}/{}  edges/expansion {:>5.2}  mean edges {:>8.0}  mean time {:.3} s",
+                "{:<22} solved {:>3}/{}  edges/expansion {:>5.2}  mean edges {:>8.0}  median time {:.3} s",
                 r["algorithm"].as_str().unwrap_or(""),
                 r["solved"],
-                instances,
+                b.instances,
                 r["edges_per_expansion"].as_f64().unwrap_or(0.0),
                 r["mean_edges_evaluated"].as_f64().unwrap_or(0.0),
-                r["mean_planning_time_s"].as_f64().unwrap_or(0.0)
+                r["median_planning_time_s"].as_f64().unwrap_or(0.0)
             );
         }
     }
@@ -1759,34 +2081,51 @@ fn trained_rows<D: MotionPrimitives>(
     set: &[D],
     network: &Dispatcher,
     budget: u64,
-    w: f64,
-    threads: usize,
-    horizon: usize,
+    base: &AlgoParams,
+    runs: &[(&str, Algorithm, bool)],
 ) -> Result<Vec<serde_json::Value>, String> {
-    let runs: [(&str, Algorithm, f64); 5] = [
-        ("single-rollout", Algorithm::SingleRollout, w),
-        ("beam", Algorithm::Beam, w),
-        ("pachs", Algorithm::Pachs, w),
-        ("pachs-critic-off", Algorithm::Pachs, 0.0),
-        ("epase", Algorithm::Epase, w),
-    ];
     let bar = indicatif::ProgressBar::new((runs.len() * set.len()) as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{spinner} bench trained {msg} [{bar:30}] {pos}/{len} (eta {eta})",
+        )
+        .expect("template")
+        .progress_chars("=> "),
+    );
     let mut rows = Vec::new();
-    for (label, algo, weight) in runs {
+    for &(label, algo, critic) in runs {
+        bar.set_message(label.to_string());
         let params = AlgoParams {
-            threads,
-            w: weight,
-            horizon,
-            ..AlgoParams::default()
+            w: if critic { base.w } else { 0.0 },
+            ..base.clone()
         };
         let mut tally = Tally::default();
+        let (mut critic, mut realised) = (Vec::new(), Vec::new());
         for d in set {
             let r = experiments::run_algorithm(algo, &params, d, network, &Budget::edges(budget))
                 .map_err(|e| e.to_string())?;
+            if r.outcome.is_solved() {
+                if let Some((q, rest)) =
+                    pachs::train::eval::critic_along(d, r.outcome.plan(), network)
+                {
+                    critic.extend(q);
+                    realised.extend(rest);
+                }
+            }
             tally.add(&r);
             bar.inc(1);
         }
-        rows.push(tally_row(json!({"algorithm": label, "w": weight}), &tally));
+        rows.push(tally_row(
+            json!({
+                "algorithm": label,
+                "w": params.w,
+                // The critic against the realised cost-to-go on the states of this algorithm's
+                // solutions (the action each takes).
+                "critic_spearman": pachs::train::eval::spearman(&critic, &realised),
+                "critic_spearman_states": critic.len(),
+            }),
+            &tally,
+        ));
     }
     bar.finish_and_clear();
     Ok(rows)
@@ -1900,6 +2239,31 @@ fn main() -> ExitCode {
             &backend,
             print_config,
         ),
+        Command::Demos {
+            domain,
+            proposer,
+            variant,
+            instances,
+            budget,
+            seed,
+            threads,
+            k,
+            w,
+            out,
+            json,
+        } => demos_cmd(&DemosArgs {
+            domain,
+            proposer,
+            variant,
+            instances,
+            budget,
+            seed,
+            threads,
+            k,
+            w,
+            out,
+            json,
+        }),
         Command::Curves { log, out, title } => pachs::train::curves::read_csv(&log)
             .and_then(|rows| pachs::train::curves::plot(&out, &rows, &title))
             .map_err(|e| e.to_string()),
@@ -1933,19 +2297,25 @@ fn main() -> ExitCode {
                     w,
                     threads,
                     std_scale,
+                    step_cost,
+                    widen,
+                    algos,
                     json,
                 },
-        } => bench_trained(
-            &domain,
-            weights.as_deref(),
-            &variant,
+        } => bench_trained(&TrainedBench {
+            domain,
+            weights,
+            variant,
             instances,
             budget,
             w,
             threads,
             std_scale,
+            step_cost,
+            widen,
+            algos,
             json,
-        ),
+        }),
         Command::Bench {
             which:
                 BenchCommand::Train {

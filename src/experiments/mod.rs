@@ -82,8 +82,13 @@ pub struct AlgoParams {
     pub beam_width: usize,
     /// Horizon of rollouts and beam layers.
     pub horizon: usize,
-    /// Most rollouts of the parallel-rollout baseline (`None`: until the budget ends).
+    /// Most rollouts of the parallel-rollout baseline (`None`: until the budget ends, so every
+    /// algorithm of a comparison runs to the same budget).
     pub max_rollouts: Option<u64>,
+    /// Per-edge cost added to `g` (PACHS): the critic's training step cost.
+    pub step_cost: f64,
+    /// Progressive-widening rounds per state (PACHS).
+    pub widen: u32,
 }
 
 impl Default for AlgoParams {
@@ -97,7 +102,9 @@ impl Default for AlgoParams {
             include_mean: p.include_mean,
             beam_width: 8,
             horizon: 200,
-            max_rollouts: Some(64),
+            max_rollouts: None,
+            step_cost: p.step_cost,
+            widen: p.widen,
         }
     }
 }
@@ -118,6 +125,8 @@ pub fn run_algorithm<D: MotionPrimitives>(
             w: p.w,
             seed: p.seed,
             include_mean: p.include_mean,
+            step_cost: p.step_cost,
+            widen: p.widen,
         })?
         .plan(domain, proposer, budget),
         Algorithm::Epase => Epase::new(EpaseConfig {

@@ -283,6 +283,10 @@ pub struct ModelCard {
     /// `Q - Phi(obs)`, and the cost-to-go is recovered as `-(Q * q_scale) - Phi(obs)`.
     #[serde(default)]
     pub potential: Option<Potential>,
+    /// The search settings that suit this model (proposal spread, the critic's step cost),
+    /// which `pachs plan` and `pachs bench trained` apply unless told otherwise.
+    #[serde(default)]
+    pub search: Option<SearchDefaults>,
     /// Where the weights come from (trainer, run, steps, machine, evaluation): free-form.
     #[serde(default)]
     pub provenance: BTreeMap<String, serde_json::Value>,
@@ -292,10 +296,85 @@ fn one() -> f32 {
     1.0
 }
 
+/// Search settings chosen for a model and written in its card (see [`ModelCard::search`]).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SearchDefaults {
+    /// Multiplier of the actor's sampling standard deviation
+    /// ([`crate::policy::network::NetworkProposer::with_std_scale`]).
+    pub std_scale: f32,
+    /// The per-step time cost the critic was trained with, added to every edge's cost in `g`
+    /// ([`crate::search::pachs::PachsConfig::step_cost`]).
+    pub step_cost: f64,
+    /// Heuristic weight `w` (`None`: the command's default).
+    pub w: Option<f64>,
+    /// Progressive-widening rounds ([`crate::search::pachs::PachsConfig::widen`]).
+    pub widen: u32,
+}
+
+impl Default for SearchDefaults {
+    fn default() -> Self {
+        SearchDefaults {
+            std_scale: 1.0,
+            step_cost: 0.0,
+            w: None,
+            widen: 0,
+        }
+    }
+}
+
+impl SearchDefaults {
+    /// Rejects values the search cannot use.
+    pub fn check(&self) -> Result<(), String> {
+        if !(self.std_scale.is_finite() && self.std_scale > 0.0) {
+            return Err(format!(
+                "search.std_scale must be finite and positive, got {}",
+                self.std_scale
+            ));
+        }
+        if !(self.step_cost.is_finite() && self.step_cost >= 0.0) {
+            return Err(format!(
+                "search.step_cost must be finite and non-negative, got {}",
+                self.step_cost
+            ));
+        }
+        if let Some(w) = self.w {
+            if !(w.is_finite() && w >= 0.0) {
+                return Err(format!("search.w must be finite and non-negative, got {w}"));
+            }
+        }
+        Ok(())
+    }
+}
+
 impl ModelCard {
     /// The card path beside a weights path.
     pub fn path_for(weights: &Path) -> std::path::PathBuf {
         weights.with_extension("json")
+    }
+
+    /// Fails unless the card is of `domain` with observation layout `layout` (name, version):
+    /// a model of another observation layout reads its inputs differently, so its actions and
+    /// values mean nothing there.
+    pub fn check_for(&self, domain: &str, layout: (&str, u32)) -> Result<(), WeightsError> {
+        if self.domain != domain || self.observation_layout != layout.0 {
+            return Err(WeightsError::Card(format!(
+                "the model is for domain `{}` (observation layout `{}`), not `{domain}`",
+                self.domain, self.observation_layout
+            )));
+        }
+        if self.observation_version != layout.1 {
+            let why = if domain == "pusht" && self.observation_version == 1 {
+                ": layout v1 had the T block turned by half a turn against ManiSkill's frame (v2), so its poses name other placements; retrain on v2"
+            } else {
+                ""
+            };
+            return Err(WeightsError::Card(format!(
+                "the model was trained on observation layout `{}` v{}, this build's `{domain}` gives v{}{why}",
+                self.observation_layout, self.observation_version, layout.1
+            )));
+        }
+        Ok(())
     }
 
     /// Reads and checks a card.
@@ -345,6 +424,9 @@ impl ModelCard {
         }
         if let Some(p) = &self.potential {
             p.check(s.obs_dim).map_err(WeightsError::Card)?;
+        }
+        if let Some(d) = &self.search {
+            d.check().map_err(WeightsError::Card)?;
         }
         if let Some(n) = &self.obs_norm {
             if n.mean.len() != s.obs_dim || n.std.len() != s.obs_dim {

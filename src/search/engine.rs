@@ -35,19 +35,21 @@ use std::time::{Duration, Instant};
 
 /// Where the actions of an expansion and their heuristic values come from.
 pub trait EdgeGenerator<D: Domain>: Sync {
-    /// The actions to try from `state` (node `node`, expanded as the `expansion`-th expansion of
-    /// this search), each with its heuristic value `h(s, a)` (finite, non-negative). Non-finite
-    /// proposals must be dropped here and counted in `stats.nan_proposals_dropped`.
+    /// The actions to try from `state` (node `node`; `round` is 0 for its first expansion and
+    /// counts its progressive-widening re-expansions, so a sampling generator draws fresh
+    /// actions each round), each with its heuristic value `h(s, a)` (finite, non-negative).
+    /// Non-finite proposals must be dropped here and counted in `stats.nan_proposals_dropped`.
     fn generate(
         &self,
         domain: &D,
         state: &D::State,
         node: NodeId,
+        round: u32,
         stats: &mut Stats,
     ) -> Result<Vec<(Vec<f32>, f64)>, SearchError>;
 
     /// The heuristic of a successor `next`, reached by an edge of heuristic value `edge_h` and
-    /// cost `cost`.
+    /// cost `cost` (the domain's cost plus the search's per-edge `step_cost`).
     fn successor_h(&self, domain: &D, next: &D::State, edge_h: f64, cost: f64) -> f64;
 }
 
@@ -57,6 +59,12 @@ pub(crate) struct EngineParams {
     pub threads: usize,
     pub w: f64,
     pub algorithm: &'static str,
+    /// Added to every edge's cost in `g` (not in the plan's costs): the per-step time cost a
+    /// critic was trained with, so that `g` and `Q` count the same thing.
+    pub step_cost: f64,
+    /// Re-expansions allowed per node when all edges of its latest expansion were invalid or
+    /// landed in known cells (progressive widening; 0: off).
+    pub widen: u32,
 }
 
 enum Stop {
@@ -79,6 +87,7 @@ enum Work<S> {
         node: NodeId,
         state: S,
         g: f64,
+        round: u32,
     },
     Evaluate {
         node: NodeId,
@@ -178,7 +187,8 @@ pub(crate) fn run<D: Domain, G: EdgeGenerator<D>>(
 
 /// Records why the search stops. The most serious reason wins, the first among equals: a worker
 /// panic, then any other error (a proposer failure, which may be the panic's consequence on
-/// another worker), then a goal, budget or cancel. A worker that panics after another found the
+/// another worker), then a goal, then a budget, time or cancel stop (an edge reserved within the
+/// budget may still be under evaluation when the budget runs out: a goal it reaches wins). A worker that panics after another found the
 /// goal (it may have been descheduled mid-edge for the whole search) still makes the search an
 /// error, since the domain or proposer is broken.
 fn set_stop<S>(sh: &mut Shared<S>, stop: Stop, cv: &Condvar) {
@@ -186,7 +196,8 @@ fn set_stop<S>(sh: &mut Shared<S>, stop: Stop, cv: &Condvar) {
         match s {
             Stop::Error(SearchError::WorkerPanicked(_)) => 3,
             Stop::Error(_) => 2,
-            _ => 1,
+            Stop::Goal(_) => 1,
+            Stop::Status(_) => 0,
         }
     }
     if sh.stop.as_ref().is_none_or(|cur| rank(&stop) > rank(cur)) {
@@ -236,7 +247,8 @@ fn worker<D: Domain, G: EdgeGenerator<D>>(
             let node = top.node;
             match top.kind {
                 EdgeKind::Expansion => {
-                    if sh.graph.node(node).closed {
+                    let n = sh.graph.node(node);
+                    if n.closed && !n.widening.reopened {
                         sh.open.pop(); // stale: the node was expanded through a better edge
                         continue;
                     }
@@ -247,13 +259,16 @@ fn worker<D: Domain, G: EdgeGenerator<D>>(
                     sh.open.pop();
                     sh.expansions_reserved += 1;
                     sh.busy += 1;
-                    // CLOSED on expansion: no other worker expands this state again.
+                    // CLOSED on expansion: no other worker expands this state again (unless
+                    // progressive widening reopens it for another round).
                     let n = sh.graph.node_mut(node);
                     n.closed = true;
+                    n.widening.reopened = false;
                     break Some(Work::Expand {
                         node,
                         state: n.state.clone(),
                         g: n.g,
+                        round: n.widening.round,
                     });
                 }
                 EdgeKind::Evaluation { .. } => {
@@ -283,16 +298,27 @@ fn worker<D: Domain, G: EdgeGenerator<D>>(
 
         match work {
             // ---- 2. expansion edge: generate actions with no lock held; push them ----------
-            Work::Expand { node, state, g } => {
+            Work::Expand {
+                node,
+                state,
+                g,
+                round,
+            } => {
                 local.expansions += 1;
                 let result = catch_unwind(AssertUnwindSafe(|| {
-                    generator.generate(domain, &state, node, &mut local)
+                    generator.generate(domain, &state, node, round, &mut local)
                 }));
                 let mut sh = lock(shared, &mut local.lock_wait_s);
                 sh.busy -= 1;
                 match result {
                     Ok(Ok(actions)) => {
                         local.edges_generated += actions.len() as u64;
+                        let wd = &mut sh.graph.node_mut(node).widening;
+                        wd.pending = actions.len() as u32;
+                        wd.fresh = 0;
+                        if actions.is_empty() {
+                            maybe_widen(&mut sh, node, params, &mut local);
+                        }
                         for (action, h) in actions {
                             let f = g + params.w * h;
                             sh.open.push(f, node, EdgeKind::Evaluation { action, h });
@@ -328,7 +354,8 @@ fn worker<D: Domain, G: EdgeGenerator<D>>(
                         let key = domain.state_key(&t.next);
                         let goal = domain.is_goal(&t.next);
                         let dist = domain.distance_to_goal(&t.next);
-                        let h_next = generator.successor_h(domain, &t.next, h, t.cost);
+                        let h_next =
+                            generator.successor_h(domain, &t.next, h, t.cost + params.step_cost);
                         Some((t, key, goal, dist, h_next))
                     } else {
                         None
@@ -347,30 +374,42 @@ fn worker<D: Domain, G: EdgeGenerator<D>>(
                         ))),
                         cv,
                     ),
-                    Ok(None) => local.invalid_edges += 1,
+                    Ok(None) => {
+                        local.invalid_edges += 1;
+                        edge_done(&mut sh, node, false, params, &mut local, cv);
+                    }
                     Ok(Some((t, key, goal, dist, h_next))) => {
-                        let g_next = g + t.cost;
-                        if sh.stop.is_none() {
-                            match sh.graph.relax(Arrival {
-                                key,
-                                state: t.next,
-                                g: g_next,
-                                parent: node,
-                                action,
-                                cost: t.cost,
-                                distance_to_goal: dist,
-                            }) {
-                                Some(id) if goal => set_stop(&mut sh, Stop::Goal(id), cv),
+                        let g_next = g + t.cost + params.step_cost;
+                        let arrival = Arrival {
+                            key,
+                            state: t.next,
+                            g: g_next,
+                            parent: node,
+                            action,
+                            cost: t.cost,
+                            distance_to_goal: dist,
+                        };
+                        // The goal test comes first: a goal state is never dropped as a
+                        // duplicate, and an edge reserved within the budget that reaches the
+                        // goal wins over a budget, time or cancel stop raised meanwhile.
+                        let may_finish = matches!(sh.stop, None | Some(Stop::Status(_)));
+                        if goal && may_finish {
+                            let id = sh.graph.add_goal(arrival);
+                            set_stop(&mut sh, Stop::Goal(id), cv);
+                        } else if sh.stop.is_none() {
+                            match sh.graph.relax(arrival) {
                                 Some(id) => {
                                     let f = g_next + params.w * h_next;
-                                    sh.open.push(
-                                        if f.is_nan() { f64::INFINITY } else { f },
-                                        id,
-                                        EdgeKind::Expansion,
-                                    );
+                                    let f = if f.is_nan() { f64::INFINITY } else { f };
+                                    sh.graph.node_mut(id).h = h_next;
+                                    sh.open.push(f, id, EdgeKind::Expansion);
+                                    edge_done(&mut sh, node, true, params, &mut local, cv);
                                     cv.notify_all();
                                 }
-                                None => local.duplicate_successors += 1,
+                                None => {
+                                    local.duplicate_successors += 1;
+                                    edge_done(&mut sh, node, false, params, &mut local, cv);
+                                }
                             }
                         }
                     }
@@ -381,4 +420,50 @@ fn worker<D: Domain, G: EdgeGenerator<D>>(
             }
         }
     }
+}
+
+/// Bookkeeping after one evaluation edge of `node`'s latest expansion: counts whether it created
+/// or improved a successor, and widens when the round is over with nothing new.
+fn edge_done<S: Clone>(
+    sh: &mut Shared<S>,
+    node: NodeId,
+    fresh: bool,
+    params: &EngineParams,
+    local: &mut Stats,
+    cv: &Condvar,
+) {
+    let wd = &mut sh.graph.node_mut(node).widening;
+    wd.pending = wd.pending.saturating_sub(1);
+    wd.fresh += u32::from(fresh);
+    if wd.pending == 0 && wd.fresh == 0 && maybe_widen(sh, node, params, local) {
+        cv.notify_all();
+    }
+}
+
+/// Progressive widening: when a node's latest expansion produced nothing new (every edge
+/// invalid or landing in a known cell), and it has rounds left, its expansion edge goes back
+/// into OPEN with the priority it first had, for a fresh set of actions. Returns whether it did.
+fn maybe_widen<S: Clone>(
+    sh: &mut Shared<S>,
+    node: NodeId,
+    params: &EngineParams,
+    local: &mut Stats,
+) -> bool {
+    if sh.stop.is_some() {
+        return false;
+    }
+    let n = sh.graph.node_mut(node);
+    if n.widening.round >= params.widen || n.widening.reopened {
+        return false;
+    }
+    n.widening.round += 1;
+    n.widening.reopened = true;
+    let f = n.g + params.w * n.h;
+    local.reexpansions += 1;
+    sh.open.push(
+        if f.is_nan() { f64::INFINITY } else { f },
+        node,
+        EdgeKind::Expansion,
+    );
+    true
 }

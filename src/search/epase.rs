@@ -71,6 +71,8 @@ impl Epase {
             threads: self.config.threads,
             w: self.config.w,
             algorithm: "epase",
+            step_cost: 0.0,
+            widen: 0,
         };
         engine::run(domain, &generator, &params, budget)
     }
@@ -86,6 +88,7 @@ impl<D: MotionPrimitives> EdgeGenerator<D> for PrimitiveGenerator {
         domain: &D,
         state: &D::State,
         _node: NodeId,
+        _round: u32,
         stats: &mut Stats,
     ) -> Result<Vec<(Vec<f32>, f64)>, SearchError> {
         let h = domain.heuristic(state);

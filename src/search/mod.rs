@@ -250,6 +250,9 @@ pub struct Stats {
     pub evaluation_time_s: f64,
     /// Rollouts started (rollout baselines only).
     pub rollouts: u64,
+    /// Progressive-widening re-expansions (PACHS with `widen > 0`).
+    #[serde(default)]
+    pub reexpansions: u64,
     /// What the batching dispatcher did for this search (batch-size histogram, queue latency),
     /// when the proposer is one (`ProposerHandle::batch_stats`); counted from the search's start
     /// to its end, so other clients of the same dispatcher in that time are included.
@@ -288,6 +291,7 @@ impl Stats {
         self.proposer_time_s += other.proposer_time_s;
         self.evaluation_time_s += other.evaluation_time_s;
         self.rollouts += other.rollouts;
+        self.reexpansions += other.reexpansions;
     }
 }
 
@@ -501,8 +505,9 @@ pub(crate) fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
     }
 }
 
-/// Mixes a search seed with a counter into a sampling seed (splitmix64).
-pub(crate) fn mix_seed(seed: u64, n: u64) -> u64 {
+/// Mixes a seed with a counter into a new seed (splitmix64): the searches' per-node sampling
+/// seeds, and the trainer's per-round instance seeds.
+pub fn mix_seed(seed: u64, n: u64) -> u64 {
     let mut z = seed
         ^ n.wrapping_mul(0x9E37_79B9_7F4A_7C15)
             .wrapping_add(0x632B_E59B_D9B4_E019);

@@ -120,6 +120,24 @@ pub struct Node<S> {
     pub closed: bool,
     /// The domain's distance to goal, for choosing the best partial plan.
     pub distance_to_goal: f64,
+    /// The heuristic its expansion edge was pushed with (for a re-expansion).
+    pub h: f64,
+    /// Progressive widening: evaluation edges of its latest expansion still unevaluated, how
+    /// many of those created or improved a successor, and how many times it was re-expanded.
+    pub widening: Widening,
+}
+
+/// The progressive-widening counters of a node (see [`Node::widening`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Widening {
+    /// Evaluation edges of the latest expansion not yet evaluated.
+    pub pending: u32,
+    /// Of the latest expansion's evaluated edges, those that created or improved a successor.
+    pub fresh: u32,
+    /// Expansions done beyond the first.
+    pub round: u32,
+    /// Whether an expansion edge for another round is in OPEN.
+    pub reopened: bool,
 }
 
 /// A successor reached by an evaluated edge, as [`SearchGraph::relax`] takes it.
@@ -161,6 +179,8 @@ impl<S: Clone> SearchGraph<S> {
                 parent: None,
                 closed: false,
                 distance_to_goal,
+                h: 0.0,
+                widening: Widening::default(),
             }],
             index,
             best: 0,
@@ -234,12 +254,37 @@ impl<S: Clone> SearchGraph<S> {
                     parent: Some((parent, action, cost)),
                     closed: false,
                     distance_to_goal,
+                    h: 0.0,
+                    widening: Widening::default(),
                 });
                 self.index.insert(key, id);
                 self.consider_best(id);
                 Some(id)
             }
         }
+    }
+
+    /// Records a successor that satisfies the goal: like [`SearchGraph::relax`], but when the
+    /// successor's cell is already known and closed (or not improved), the goal state is kept
+    /// as a node of its own outside the key index instead of being dropped as a duplicate, so
+    /// the goal test always wins over duplicate detection. Returns the goal node.
+    pub fn add_goal(&mut self, r: Arrival<S>) -> NodeId {
+        let detached = Node {
+            state: r.state.clone(),
+            g: r.g,
+            parent: Some((r.parent, r.action.clone(), r.cost)),
+            closed: true,
+            distance_to_goal: r.distance_to_goal,
+            h: 0.0,
+            widening: Widening::default(),
+        };
+        if let Some(id) = self.relax(r) {
+            return id;
+        }
+        let id = self.nodes.len();
+        self.nodes.push(detached);
+        self.consider_best(id);
+        id
     }
 
     /// The plan from the start to node `id`, following parents.

@@ -41,6 +41,13 @@ pub struct PachsConfig {
     pub seed: u64,
     /// Whether the actor's mean (greedy) action is always among the `K`.
     pub include_mean: bool,
+    /// A cost added to every edge in `g` (finite, non-negative): the per-step time cost the
+    /// critic was trained with (the model card's `search.step_cost`), so that `g` and `w * Q`
+    /// add the same quantity. The plan's reported costs stay the domain's.
+    pub step_cost: f64,
+    /// Progressive widening: how many times a state may be expanded again, with fresh samples,
+    /// when every edge of its latest expansion was invalid or landed in an already known cell.
+    pub widen: u32,
 }
 
 impl Default for PachsConfig {
@@ -51,6 +58,8 @@ impl Default for PachsConfig {
             w: 2.0,
             seed: 0,
             include_mean: true,
+            step_cost: 0.0,
+            widen: 0,
         }
     }
 }
@@ -60,6 +69,12 @@ impl PachsConfig {
     pub fn validate(&self) -> Result<(), SearchError> {
         check_positive("threads", self.threads)?;
         check_positive("k", self.k)?;
+        if !(self.step_cost.is_finite() && self.step_cost >= 0.0) {
+            return Err(SearchError::InvalidParameter {
+                name: "step_cost",
+                reason: format!("must be finite and non-negative, got {}", self.step_cost),
+            });
+        }
         check_weight(self.w)
     }
 }
@@ -113,6 +128,8 @@ impl Pachs {
             threads: self.config.threads,
             w: self.config.w,
             algorithm: "pachs",
+            step_cost: self.config.step_cost,
+            widen: self.config.widen,
         };
         engine::run(domain, &generator, &params, budget)
     }
@@ -131,13 +148,19 @@ impl<D: Domain> EdgeGenerator<D> for PachsGenerator<'_> {
         domain: &D,
         state: &D::State,
         node: NodeId,
+        round: u32,
         stats: &mut Stats,
     ) -> Result<Vec<(Vec<f32>, f64)>, SearchError> {
         // Algorithm 1: "ask the proposer (actor + critic) for K actions and their Q-values".
         let mut obs = Vec::with_capacity(domain.observation_dim());
         domain.observe(state, &mut obs);
-        // The seed depends on the node (its creation order), not on the thread that expands it.
-        let seeds = [mix_seed(self.seed, node as u64)];
+        // The seed depends on the node (its creation order) and the widening round, not on the
+        // thread that expands it.
+        let mut seed = mix_seed(self.seed, node as u64);
+        if round > 0 {
+            seed = mix_seed(seed, round as u64);
+        }
+        let seeds = [seed];
         let req = ProposeRequest {
             observations: &obs,
             batch: 1,

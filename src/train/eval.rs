@@ -69,6 +69,36 @@ pub fn spearman(x: &[f64], y: &[f64]) -> Option<f64> {
     Some(cov / (vx * vy).sqrt())
 }
 
+/// The critic's cost-to-go of every state of `plan` for the action the plan takes there, and the
+/// realised cost from that state to the plan's end: the pairs a Spearman correlation of the
+/// critic as a heuristic is computed on. `None` if the proposer cannot score them.
+pub fn critic_along<D: Domain>(
+    domain: &D,
+    plan: &crate::search::Plan<D::State>,
+    proposer: &dyn ProposerHandle,
+) -> Option<(Vec<f64>, Vec<f64>)> {
+    let n = plan.actions.len();
+    if n == 0 {
+        return Some((Vec::new(), Vec::new()));
+    }
+    let mut obs = Vec::new();
+    let mut all_obs = Vec::with_capacity(n * domain.observation_dim());
+    for s in &plan.states[..n] {
+        domain.observe(s, &mut obs);
+        all_obs.extend_from_slice(&obs);
+    }
+    let acts: Vec<f32> = plan.actions.iter().flatten().copied().collect();
+    // One Q value per state: `n` observations, one action each.
+    let q = proposer.q_values(&all_obs, n, &acts, 1).ok()?;
+    let mut to_go = 0.0;
+    let mut rest = vec![0.0; n];
+    for t in (0..n).rev() {
+        to_go += plan.costs[t];
+        rest[t] = to_go;
+    }
+    Some((q.iter().map(|v| *v as f64).collect(), rest))
+}
+
 /// Rolls the mean action out on every domain (at most `horizon` steps) and measures the critic.
 pub fn evaluate<D: Domain>(domains: &[D], proposer: NetworkProposer, horizon: usize) -> EvalReport {
     let handle = Locked::new(proposer);
@@ -78,7 +108,6 @@ pub fn evaluate<D: Domain>(domains: &[D], proposer: NetworkProposer, horizon: us
     .expect("positive horizon");
     let (mut successes, mut costs) = (0usize, Vec::new());
     let (mut critic, mut realised) = (Vec::new(), Vec::new());
-    let mut obs = Vec::new();
     for d in domains {
         let Ok(report) = rollout.plan(d, &handle, &Budget::unlimited()) else {
             continue;
@@ -89,25 +118,10 @@ pub fn evaluate<D: Domain>(domains: &[D], proposer: NetworkProposer, horizon: us
         successes += 1;
         let plan = report.outcome.plan();
         costs.push(plan.cost());
-        let n = plan.actions.len();
-        let mut all_obs = Vec::with_capacity(n * d.observation_dim());
-        for s in &plan.states[..n] {
-            d.observe(s, &mut obs);
-            all_obs.extend_from_slice(&obs);
+        if let Some((q, rest)) = critic_along(d, plan, &handle) {
+            critic.extend(q);
+            realised.extend(rest);
         }
-        let acts: Vec<f32> = plan.actions.iter().flatten().copied().collect();
-        // One Q value per state: `n` observations, one action each.
-        let Ok(q) = handle.q_values(&all_obs, n, &acts, 1) else {
-            continue;
-        };
-        let mut to_go = 0.0;
-        let mut rest = vec![0.0; n];
-        for t in (0..n).rev() {
-            to_go += plan.costs[t];
-            rest[t] = to_go;
-        }
-        critic.extend(q.iter().map(|v| *v as f64));
-        realised.extend(rest);
     }
     EvalReport {
         episodes: domains.len(),

@@ -8,7 +8,7 @@
 
 use crate::policy::sac::{to_vec, Actor, QNet, SacConfig, SacModel};
 use crate::train::replay::Batch;
-use burn::module::Module;
+use burn::module::{Module, ModuleMapper, ModuleVisitor, Param, ParamId};
 use burn::nn::Linear;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor, TensorData};
@@ -16,6 +16,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
+use std::path::Path;
 
 /// SAC hyper-parameters.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -37,6 +38,13 @@ pub struct SacHyper {
     pub target_entropy: Option<f32>,
     /// Minibatch size.
     pub batch_size: usize,
+    /// Gradient clipping by norm, applied by Adam to each parameter tensor's gradient (Burn's
+    /// `GradientClipping::Norm`), for all three networks (`None`: off).
+    pub grad_clip: Option<f32>,
+    /// Weight of a behaviour-cloning term on the actor: the mean squared difference between the
+    /// actor's squashed mean action and the demonstrated action, over the demonstration rows of
+    /// a minibatch ([`Batch::demo`]; 0: off).
+    pub bc_weight: f32,
 }
 
 impl Default for SacHyper {
@@ -50,6 +58,8 @@ impl Default for SacHyper {
             init_alpha: 0.2,
             target_entropy: None,
             batch_size: 256,
+            grad_clip: None,
+            bc_weight: 0.0,
         }
     }
 }
@@ -168,6 +178,46 @@ fn polyak(target: QNet, online: &QNet, tau: f32) -> QNet {
     }
 }
 
+/// The parameter ids of the three networks, in visiting order (what the optimiser records are
+/// keyed by).
+#[derive(Serialize, Deserialize)]
+struct ParamIds {
+    actor: Vec<u64>,
+    qf1: Vec<u64>,
+    qf2: Vec<u64>,
+}
+
+struct CollectIds(Vec<u64>);
+impl ModuleVisitor for CollectIds {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        self.0.push(param.id.val());
+    }
+}
+
+struct AssignIds<'a> {
+    ids: &'a [u64],
+    next: usize,
+}
+impl ModuleMapper for AssignIds<'_> {
+    fn map_float<const D: usize>(&mut self, mut param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        if let Some(id) = self.ids.get(self.next) {
+            param.id = ParamId::from(*id);
+        }
+        self.next += 1;
+        param
+    }
+}
+
+fn ids_of<M: Module>(m: &M) -> Vec<u64> {
+    let mut v = CollectIds(Vec::new());
+    m.visit(&mut v);
+    v.0
+}
+
+fn set_ids<M: Module>(m: M, ids: &[u64]) -> M {
+    m.map(&mut AssignIds { ids, next: 0 })
+}
+
 /// `(tanh-squashed action, log pi)` for pre-tanh Gaussian `(mean, log_std)` and noise `eps`.
 fn sample_with_logp(
     actor: &Actor,
@@ -213,7 +263,15 @@ impl Learner {
             None => (model.qf1.valid(), model.qf2.valid()),
         };
         // PyTorch's Adam epsilon (Burn's default is 1e-5).
-        let adam = || AdamConfig::new().with_epsilon(1e-8).init();
+        let clip = hp
+            .grad_clip
+            .map(burn::optim::grad_clipping::GradientClippingConfig::Norm);
+        let adam = || {
+            AdamConfig::new()
+                .with_epsilon(1e-8)
+                .with_grad_clipping(clip.clone())
+                .init()
+        };
         Learner {
             state: LearnerState {
                 log_alpha: hp.init_alpha.ln(),
@@ -236,6 +294,74 @@ impl Learner {
             opt_q1: adam(),
             opt_q2: adam(),
         }
+    }
+
+    /// Writes the three Adam optimisers' moments (burnpack files `opt_actor.bpk`, `opt_qf1.bpk`,
+    /// `opt_qf2.bpk`) and the networks' parameter ids they are keyed by (`param_ids.json`) into
+    /// `dir`, so that [`Learner::load_optimizers`] continues exactly where this learner is.
+    pub fn save_optimizers(&self, dir: &Path) -> Result<(), String> {
+        let ids = ParamIds {
+            actor: ids_of(self.actor.as_ref().expect("actor")),
+            qf1: ids_of(self.qf1.as_ref().expect("qf1")),
+            qf2: ids_of(self.qf2.as_ref().expect("qf2")),
+        };
+        std::fs::write(
+            dir.join("param_ids.json"),
+            serde_json::to_string(&ids).expect("ids"),
+        )
+        .map_err(|e| format!("{}: {e}", dir.display()))?;
+        for (name, opt) in [
+            ("opt_actor.bpk", &self.opt_actor),
+            ("opt_qf1.bpk", &self.opt_q1),
+            ("opt_qf2.bpk", &self.opt_q2),
+        ] {
+            opt.save(dir.join(name))
+                .map_err(|e| format!("{}: {e:?}", dir.join(name).display()))?;
+        }
+        Ok(())
+    }
+
+    /// Restores what [`Learner::save_optimizers`] wrote: the networks take back the saved
+    /// parameter ids and the optimisers their moments. An error leaves the learner unchanged.
+    pub fn load_optimizers(&mut self, dir: &Path) -> Result<(), String> {
+        let text = std::fs::read_to_string(dir.join("param_ids.json"))
+            .map_err(|e| format!("{}: {e}", dir.join("param_ids.json").display()))?;
+        let ids: ParamIds =
+            serde_json::from_str(&text).map_err(|e| format!("param_ids.json: {e}"))?;
+        let counts = (
+            ids_of(self.actor.as_ref().expect("actor")).len(),
+            ids_of(self.qf1.as_ref().expect("qf1")).len(),
+            ids_of(self.qf2.as_ref().expect("qf2")).len(),
+        );
+        if counts != (ids.actor.len(), ids.qf1.len(), ids.qf2.len()) {
+            return Err(format!(
+                "param_ids.json lists {}/{}/{} parameters, the networks have {}/{}/{}",
+                ids.actor.len(),
+                ids.qf1.len(),
+                ids.qf2.len(),
+                counts.0,
+                counts.1,
+                counts.2
+            ));
+        }
+        let load = |name: &str| {
+            burn::optim::OptimizerRecord::load(dir.join(name))
+                .map_err(|e| format!("{}: {e:?}", dir.join(name).display()))
+        };
+        let (ra, r1, r2) = (
+            load("opt_actor.bpk")?,
+            load("opt_qf1.bpk")?,
+            load("opt_qf2.bpk")?,
+        );
+        self.actor = self.actor.take().map(|m| set_ids(m, &ids.actor));
+        self.qf1 = self.qf1.take().map(|m| set_ids(m, &ids.qf1));
+        self.qf2 = self.qf2.take().map(|m| set_ids(m, &ids.qf2));
+        // `load_record` keeps the optimiser's own settings (epsilon, clipping).
+        let take = |o: &mut ModuleOptimizer| std::mem::replace(o, AdamConfig::new().init());
+        self.opt_actor = take(&mut self.opt_actor).load_record(ra);
+        self.opt_q1 = take(&mut self.opt_q1).load_record(r1);
+        self.opt_q2 = take(&mut self.opt_q2).load_record(r2);
+        Ok(())
     }
 
     /// Restores the scalar state of a checkpoint.
@@ -365,13 +491,22 @@ impl Learner {
         let actor = self.actor.take().expect("actor");
         let (mean, log_std) =
             actor.forward(obs.clone(), self.cfg.log_std_min, self.cfg.log_std_max);
+        let mean_pre = mean.clone();
         let eps = self.noise(n * ad);
         let eps = self.t2(&eps, n, ad, &dev);
         let (a_pi, logp) = sample_with_logp(&actor, mean, log_std, eps);
         let x = Tensor::cat(vec![obs, a_pi], 1);
         let q_pi = qf1.forward(x.clone()).min_pair(qf2.forward(x));
         let alpha = self.alpha();
-        let actor_loss = (logp.clone() * alpha - q_pi).mean();
+        let mut actor_loss = (logp.clone() * alpha - q_pi).mean();
+        let nd = batch.demo.min(n);
+        if nd > 0 && self.hp.bc_weight > 0.0 {
+            // Behaviour cloning on the demonstration rows (they come first in the batch).
+            let demo_act = self.t2(&batch.action[..nd * ad], nd, ad, &dev);
+            let mean_act = actor.squash(mean_pre.slice([0..nd, 0..ad]));
+            let bc = (mean_act - demo_act).powf_scalar(2.0).sum_dim(1).mean();
+            actor_loss = actor_loss + bc * self.hp.bc_weight;
+        }
         let actor_loss_v = to_vec(actor_loss.clone().detach())[0];
         let mut grads = actor_loss.backward();
         let ga = GradientsParams::from_module(&mut grads, &actor);

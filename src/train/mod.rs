@@ -26,6 +26,7 @@
 //! PushT run, whose pushes take 50-150 steps of cost 1-2, uses `gamma = 0.995`.
 
 pub mod curves;
+pub mod demos;
 pub mod eval;
 pub mod learner;
 pub mod replay;
@@ -38,7 +39,7 @@ use burn::tensor::Device;
 use learner::{act, Learner, LearnerState, SacHyper, UpdateInfo};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use replay::{ReplayBuffer, Transition};
+use replay::{Batch, ReplayBuffer, Transition};
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
@@ -77,6 +78,9 @@ pub struct TrainConfig {
     pub shaping: bool,
     /// Fraction of training episodes started near the goal (PushT only; 0: none).
     pub curriculum: f64,
+    /// PushT only: the variant whose instances are trained on: `fixed`, `random`, or `mixed`
+    /// (half each; the goal is in the observation, so one model serves both).
+    pub variant: String,
     /// Hindsight relabelling: relabelled copies per transition ("future" goals; 0: off; only
     /// for tasks with a goal in the observation).
     pub her_k: usize,
@@ -84,6 +88,10 @@ pub struct TrainConfig {
     pub actor_hidden: Vec<usize>,
     /// Critic hidden sizes.
     pub critic_hidden: Vec<usize>,
+    /// LayerNorm after every hidden layer of the critics (as in RLPD and ManiSkill's SAC: it
+    /// keeps the critic from extrapolating wildly on actions the data does not cover, which
+    /// demonstrations make likely).
+    pub critic_layer_norm: bool,
     /// SAC hyper-parameters.
     pub sac: SacHyper,
     /// A CSV row every this many transitions.
@@ -92,6 +100,54 @@ pub struct TrainConfig {
     pub checkpoint_every: u64,
     /// Test instances evaluated at the end (0: none).
     pub eval_episodes: usize,
+    /// Warm start: a model (safetensors with its card, of this task and these shapes) the
+    /// networks start from; the target critics start as its critics. `None`: fresh networks.
+    pub init: Option<PathBuf>,
+    /// Demonstration files (`pachs-demos`, [`demos`]) loaded into the demonstration buffer at
+    /// the start (e.g. the hand-made proposer's PACHS solutions: `pachs demos`).
+    pub demos: Vec<PathBuf>,
+    /// Capacity of the demonstration buffer (a ring: the oldest go first).
+    pub demo_capacity: usize,
+    /// Fraction of every minibatch drawn from the demonstration buffer once it holds any
+    /// (RLPD's symmetric sampling: 0.5); the rest comes from the online replay.
+    pub demo_ratio: f64,
+    /// Search distillation: PACHS with the current networks on training instances every so
+    /// often, its solutions into the demonstration buffer.
+    pub distill: DistillConfig,
+}
+
+/// Search-distilled training: every `every` transitions, PACHS with the current networks plans
+/// on `instances` fresh training instances (never test ids), and every solved plan, replayed
+/// through its domain, goes into the demonstration buffer (and into `{name}_distilled.demos`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DistillConfig {
+    /// Transitions between two rounds (0: off).
+    pub every: u64,
+    /// Training instances searched per round.
+    pub instances: usize,
+    /// Edge budget of each search.
+    pub budget_edges: u64,
+    /// PACHS settings of the searches (threads, K, w, step cost, widening).
+    pub pachs: crate::search::pachs::PachsConfig,
+    /// Sampling spread of the proposals ([`crate::policy::network::NetworkProposer::with_std_scale`]).
+    pub std_scale: f32,
+}
+
+impl Default for DistillConfig {
+    fn default() -> Self {
+        DistillConfig {
+            every: 0,
+            instances: 16,
+            budget_edges: 20_000,
+            pachs: crate::search::pachs::PachsConfig {
+                threads: 1,
+                w: 5.0,
+                ..Default::default()
+            },
+            std_scale: 1.0,
+        }
+    }
 }
 
 impl Default for TrainConfig {
@@ -110,13 +166,20 @@ impl Default for TrainConfig {
             step_cost: 0.0,
             shaping: true,
             curriculum: 0.0,
+            variant: "fixed".into(),
             her_k: 0,
             actor_hidden: vec![256, 256],
             critic_hidden: vec![256, 256],
+            critic_layer_norm: false,
             sac: SacHyper::default(),
             log_every: 5_000,
             checkpoint_every: 50_000,
             eval_episodes: 100,
+            init: None,
+            demos: Vec::new(),
+            demo_capacity: 200_000,
+            demo_ratio: 0.5,
+            distill: DistillConfig::default(),
         }
     }
 }
@@ -206,6 +269,34 @@ impl TrainConfig {
         if !(self.step_cost.is_finite() && self.step_cost >= 0.0) {
             return bad("step_cost must be finite and non-negative");
         }
+        if !["fixed", "random", "mixed"].contains(&self.variant.as_str()) {
+            return bad("variant must be fixed, random or mixed");
+        }
+        if !(0.0..=1.0).contains(&self.demo_ratio) || self.demo_capacity == 0 {
+            return bad("demo_ratio must be in [0, 1] and demo_capacity positive");
+        }
+        if !(self.sac.bc_weight.is_finite() && self.sac.bc_weight >= 0.0) {
+            return bad("sac.bc_weight must be finite and non-negative");
+        }
+        if self
+            .sac
+            .grad_clip
+            .is_some_and(|c| !(c.is_finite() && c > 0.0))
+        {
+            return bad("sac.grad_clip must be finite and positive");
+        }
+        if self.distill.every > 0 {
+            let d = &self.distill;
+            if d.instances == 0 || d.budget_edges == 0 {
+                return bad("distill.instances and distill.budget_edges must be positive");
+            }
+            if !(d.std_scale.is_finite() && d.std_scale > 0.0) {
+                return bad("distill.std_scale must be finite and positive");
+            }
+            d.pachs
+                .validate()
+                .map_err(|e| TrainError::Config(format!("distill.pachs: {e}")))?;
+        }
         let s = &self.sac;
         if !((0.0..1.0).contains(&s.gamma) && s.tau > 0.0 && s.tau <= 1.0) {
             return bad("gamma must be in [0, 1) and tau in (0, 1]");
@@ -239,6 +330,12 @@ pub enum TrainError {
     /// The learner produced non-finite values.
     #[error("training diverged: {0}")]
     Diverged(String),
+    /// A demonstration file.
+    #[error(transparent)]
+    Demos(#[from] demos::DemoError),
+    /// A search during distillation or demonstration collection failed.
+    #[error("search: {0}")]
+    Search(String),
 }
 
 fn io<E: std::fmt::Display>(what: &Path) -> impl FnOnce(E) -> TrainError + '_ {
@@ -256,6 +353,42 @@ struct Env<D: Domain> {
     /// This episode so far (raw observation, action, cost, raw next observation, edge valid),
     /// kept only when hindsight relabelling is on.
     episode: Vec<EpisodeStep>,
+    /// The generator as it was when this episode's instance was drawn, and the actions taken
+    /// since: a checkpoint stores both, and a resumed run redraws the instance and replays the
+    /// actions, so it continues exactly where the interrupted one was.
+    episode_rng: RngState,
+    actions: Vec<Vec<f32>>,
+}
+
+/// A ChaCha8 generator's full state (seed, stream, word position).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RngState {
+    seed: [u8; 32],
+    stream: u64,
+    word_pos: u128,
+}
+
+impl RngState {
+    fn of(rng: &ChaCha8Rng) -> Self {
+        RngState {
+            seed: rng.get_seed(),
+            stream: rng.get_stream(),
+            word_pos: rng.get_word_pos(),
+        }
+    }
+    fn rng(&self) -> ChaCha8Rng {
+        let mut r = ChaCha8Rng::from_seed(self.seed);
+        r.set_stream(self.stream);
+        r.set_word_pos(self.word_pos);
+        r
+    }
+}
+
+/// One environment's place in its episode, as a checkpoint stores it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EnvCheckpoint {
+    episode_rng: RngState,
+    actions: Vec<Vec<f32>>,
 }
 
 /// One step of an episode kept for hindsight relabelling: raw observation, action, cost, raw
@@ -282,6 +415,22 @@ struct Shaper<'a> {
 }
 
 impl Shaper<'_> {
+    /// A demonstration step as the learner stores it: the same reward rules as an online
+    /// valid step (step cost, potential, termination at the goal, scale).
+    fn demo_transition(&self, d: &demos::Demos, i: usize) -> Transition {
+        let (obs, action, cost, next, terminal) = d.step(i);
+        let cost = cost as f64 + self.step_cost;
+        let phi_next = if terminal { 0.0 } else { self.phi(next) };
+        let reward = (-(cost as f32) + self.gamma * phi_next - self.phi(obs)) * self.reward_scale;
+        Transition {
+            obs: self.normalise(obs),
+            action: action.to_vec(),
+            reward,
+            next_obs: self.normalise(next),
+            terminal: if terminal { 1.0 } else { 0.0 },
+        }
+    }
+
     fn phi(&self, raw: &[f32]) -> f32 {
         self.potential.map_or(0.0, |p| p.phi(raw))
     }
@@ -299,6 +448,7 @@ impl Shaper<'_> {
 
 impl<D: Domain> Env<D> {
     fn new<T: Task<D = D>>(task: &T, mut rng: ChaCha8Rng) -> Self {
+        let episode_rng = RngState::of(&rng);
         let domain = task.sample(&mut rng);
         let state = domain.start();
         let mut raw_obs = Vec::new();
@@ -311,6 +461,25 @@ impl<D: Domain> Env<D> {
             cost: 0.0,
             rng,
             episode: Vec::new(),
+            episode_rng,
+            actions: Vec::new(),
+        }
+    }
+
+    /// The environment of a checkpoint: the episode's instance redrawn, its actions replayed.
+    fn restore<T: Task<D = D>>(task: &T, c: &EnvCheckpoint, sh: &Shaper<'_>) -> Self {
+        let mut env = Env::new(task, c.episode_rng.rng());
+        for a in &c.actions {
+            let out = env.step(task, a, sh);
+            debug_assert!(out.done.is_none(), "a checkpointed episode is unfinished");
+        }
+        env
+    }
+
+    fn checkpoint(&self) -> EnvCheckpoint {
+        EnvCheckpoint {
+            episode_rng: self.episode_rng.clone(),
+            actions: self.actions.clone(),
         }
     }
 
@@ -371,6 +540,7 @@ impl<D: Domain> Env<D> {
         let reward = (-(cost as f32) + sh.gamma * phi_next - phi_s) * sh.reward_scale;
         self.steps += 1;
         self.cost += cost;
+        self.actions.push(action.to_vec());
         let transition = Transition {
             obs,
             action: action.to_vec(),
@@ -453,6 +623,16 @@ pub struct Progress {
     /// Minibatch-sampling generator word position.
     #[serde(default)]
     pub sample_word_pos: u128,
+    /// Search-distillation rounds done.
+    #[serde(default)]
+    pub distill_rounds: u64,
+    /// Every environment's place in its episode (`None` in checkpoints of older versions,
+    /// whose resumed runs start fresh episodes).
+    #[serde(default)]
+    pub envs: Option<Vec<EnvCheckpoint>>,
+    /// Outcomes of the last 100 episodes (success, return), for the log.
+    #[serde(default)]
+    pub recent: Vec<(bool, f64)>,
     /// The config the run started with.
     pub config: TrainConfig,
 }
@@ -514,6 +694,13 @@ fn card_for<T: Task>(task: &T, cfg: &TrainConfig, sac: &SacConfig) -> ModelCard 
         q_scale: 1.0 / cfg.reward_scale,
         obs_norm: task.obs_norm(),
         potential: if cfg.shaping { task.potential() } else { None },
+        // A distilled model is written with the search settings it was distilled with.
+        search: (cfg.distill.every > 0).then(|| weights::SearchDefaults {
+            std_scale: cfg.distill.std_scale,
+            step_cost: cfg.distill.pachs.step_cost,
+            w: Some(cfg.distill.pachs.w),
+            widen: cfg.distill.pachs.widen,
+        }),
         provenance: Default::default(),
     }
 }
@@ -535,6 +722,7 @@ pub fn train<T: Task>(
         act_dim: ad,
         actor_hidden: cfg.actor_hidden.clone(),
         critic_hidden: cfg.critic_hidden.clone(),
+        critic_layer_norm: cfg.critic_layer_norm,
         ..SacConfig::default()
     };
     let card = card_for(task, cfg, &sac);
@@ -595,12 +783,28 @@ pub fn train<T: Task>(
             cfg.seed,
         );
         learner.restore_state(progress.learner.clone());
+        if ckpt.join("param_ids.json").exists() {
+            learner.load_optimizers(&ckpt).map_err(TrainError::Io)?;
+        }
         buffer = ReplayBuffer::load(&ckpt.join("replay.bin"), od, ad).map_err(io(&ckpt))?;
         act_rng.set_word_pos(progress.act_word_pos);
         log = curves::read_csv(&log_path).unwrap_or_default();
         log.retain(|r| r.step <= progress.step);
     } else {
-        learner = Learner::new(sac.clone(), cfg.sac.clone(), &opts.device, cfg.seed);
+        learner = match &cfg.init {
+            None => Learner::new(sac.clone(), cfg.sac.clone(), &opts.device, cfg.seed),
+            Some(path) => {
+                let model = load_init(path, &card, &opts.device.clone().autodiff())?;
+                Learner::from_model(
+                    sac.clone(),
+                    cfg.sac.clone(),
+                    &opts.device,
+                    model,
+                    None,
+                    cfg.seed,
+                )
+            }
+        };
         buffer = ReplayBuffer::new(od, ad, cfg.buffer_size);
         progress = Progress {
             step: 0,
@@ -610,19 +814,14 @@ pub fn train<T: Task>(
             learner: learner.state(),
             act_word_pos: 0,
             sample_word_pos: 0,
+            distill_rounds: 0,
+            envs: None,
+            recent: Vec::new(),
             config: cfg.clone(),
         };
     }
     let wall_before = progress.wall_s;
 
-    // Environments: each with its own generator, derived from the seed, the env index and the
-    // step the (possibly resumed) run starts at.
-    let mut envs: Vec<Env<T::D>> = (0..cfg.num_envs)
-        .map(|i| {
-            let s = cfg.seed ^ ((i as u64 + 1) << 32) ^ progress.step.wrapping_mul(0x9E37_79B9);
-            Env::new(task, ChaCha8Rng::seed_from_u64(s))
-        })
-        .collect();
     let potential = card.potential.clone();
     let norm = card.obs_norm.clone();
     let shaper = Shaper {
@@ -634,6 +833,55 @@ pub fn train<T: Task>(
         step_cost: cfg.step_cost,
         max_steps: cfg.max_episode_steps,
         her_k: cfg.her_k,
+    };
+    // Environments: each with its own generator, derived from the seed and the env index; a
+    // resumed run puts each back where the checkpoint left it (older checkpoints: fresh
+    // episodes from generators that also depend on the step).
+    let mut envs: Vec<Env<T::D>> = match progress.envs.take() {
+        Some(saved) if saved.len() == cfg.num_envs => saved
+            .iter()
+            .map(|c| Env::restore(task, c, &shaper))
+            .collect(),
+        _ => (0..cfg.num_envs)
+            .map(|i| {
+                let s = cfg.seed ^ ((i as u64 + 1) << 32) ^ progress.step.wrapping_mul(0x9E37_79B9);
+                Env::new(task, ChaCha8Rng::seed_from_u64(s))
+            })
+            .collect(),
+    };
+
+    // Demonstrations: the files named in the config (or, on resume, the checkpoint's buffer),
+    // and the search-distilled ones of this run so far.
+    let distilled_path = opts.out.join(format!("{}_distilled.demos", opts.name));
+    let distill_log = opts.out.join(format!("{}_distill.jsonl", opts.name));
+    let mut demo_buf = ReplayBuffer::new(od, ad, cfg.demo_capacity);
+    let mut distilled = demos::Demos::new(
+        task.name(),
+        task.observation_layout(),
+        od,
+        ad,
+        "pachs train: search distillation (PACHS with the networks of the run)",
+    );
+    let resumed_demos = opts.resume && ckpt.join("demos.bin").exists() && progress.step > 0;
+    if resumed_demos {
+        demo_buf = ReplayBuffer::load(&ckpt.join("demos.bin"), od, ad).map_err(io(&ckpt))?;
+        if distilled_path.exists() {
+            distilled = demos::Demos::load(&distilled_path)?;
+        }
+    } else {
+        for path in &cfg.demos {
+            let d = demos::Demos::load(path)?;
+            let (l, v) = task.observation_layout();
+            d.check_matches(task.name(), (&l, v))?;
+            for i in 0..d.len() {
+                demo_buf.push(&shaper.demo_transition(&d, i));
+            }
+        }
+    }
+    let mut next_distill = if cfg.distill.every > 0 {
+        (progress.step / cfg.distill.every + 1) * cfg.distill.every
+    } else {
+        u64::MAX
     };
 
     let bar = if opts.progress {
@@ -653,7 +901,7 @@ pub fn train<T: Task>(
     };
 
     let start = Instant::now();
-    let mut recent: VecDeque<(bool, f64)> = VecDeque::new();
+    let mut recent: VecDeque<(bool, f64)> = std::mem::take(&mut progress.recent).into();
     let mut interval: Vec<UpdateInfo> = Vec::new();
     let (mut last_t, mut last_ep, mut last_up) = (0.0f64, progress.episodes, learner.updates());
     let mut segment_updates = 0u64;
@@ -740,7 +988,15 @@ pub fn train<T: Task>(
             progress.update_credit += cfg.num_envs as f64 * cfg.updates_per_step;
             while progress.update_credit >= 1.0 {
                 progress.update_credit -= 1.0;
-                let batch = buffer.sample(cfg.sac.batch_size, &mut sample_rng);
+                let bs = cfg.sac.batch_size;
+                let batch = if demo_buf.is_empty() || cfg.demo_ratio == 0.0 {
+                    buffer.sample(bs, &mut sample_rng)
+                } else {
+                    // RLPD: a fixed share of every minibatch from the demonstrations.
+                    let nd = ((bs as f64 * cfg.demo_ratio).round() as usize).min(bs);
+                    let d = demo_buf.sample(nd, &mut sample_rng);
+                    Batch::concat(d, buffer.sample(bs - nd, &mut sample_rng))
+                };
                 let info = learner.update(&batch);
                 if !(info.q_loss.is_finite() && info.actor_loss.is_finite()) {
                     return Err(TrainError::Diverged(format!(
@@ -791,13 +1047,75 @@ pub fn train<T: Task>(
             interval.clear();
             (last_t, last_ep, last_up) = (t, progress.episodes, learner.updates());
         }
+        if progress.step >= next_distill && progress.step >= cfg.learning_starts {
+            next_distill += cfg.distill.every;
+            let t0 = Instant::now();
+            let before = distilled.len();
+            let round = progress.distill_rounds;
+            progress.distill_rounds += 1;
+            let handle = crate::policy::Locked::new(
+                crate::policy::network::NetworkProposer::new(
+                    learner.snapshot(),
+                    sac.clone(),
+                    Some(&card),
+                    crate::policy::backend::SelectedDevice {
+                        device: opts.device.clone(),
+                        name: "cpu (flex)",
+                    },
+                )
+                .with_std_scale(cfg.distill.std_scale)
+                .map_err(|e| TrainError::Config(e.to_string()))?,
+            );
+            let r = collect_demos(
+                task,
+                DemoProposer::Shared(&handle),
+                &cfg.distill.pachs,
+                cfg.distill.budget_edges,
+                cfg.distill.instances,
+                distill_seed(cfg.seed, round),
+                &mut distilled,
+                None,
+            )?;
+            for i in before..distilled.len() {
+                demo_buf.push(&shaper.demo_transition(&distilled, i));
+            }
+            if distilled.len() > before {
+                distilled.save(&distilled_path)?;
+            }
+            let row = serde_json::json!({
+                "round": round,
+                "step": progress.step,
+                "instances": r.instances,
+                "solved": r.solved,
+                "transitions_added": distilled.len() - before,
+                "demo_buffer": demo_buf.len(),
+                "mean_edges_evaluated": r.edges_evaluated as f64 / r.instances.max(1) as f64,
+                "wall_s": t0.elapsed().as_secs_f64(),
+            });
+            use std::io::Write as _;
+            std::fs::OpenOptions::new()
+                .create(true)
+                .append(true)
+                .open(&distill_log)
+                .and_then(|mut f| writeln!(f, "{row}"))
+                .map_err(io(&distill_log))?;
+            bar.println(format!(
+                "distill round {round} at step {}: PACHS solved {}/{} training instances, {} demo transitions",
+                progress.step,
+                r.solved,
+                r.instances,
+                demo_buf.len()
+            ));
+        }
         if progress.step >= next_ckpt {
             next_ckpt += cfg.checkpoint_every;
             progress.wall_s = wall_before + start.elapsed().as_secs_f64();
             progress.learner = learner.state();
             progress.act_word_pos = act_rng.get_word_pos();
             progress.sample_word_pos = sample_rng.get_word_pos();
-            save_checkpoint(&ckpt, &learner, &buffer, &progress)?;
+            progress.envs = Some(envs.iter().map(Env::checkpoint).collect());
+            progress.recent = recent.iter().copied().collect();
+            save_checkpoint(&ckpt, &learner, &buffer, &demo_buf, &progress)?;
         }
     }
     bar.finish_and_clear();
@@ -805,8 +1123,10 @@ pub fn train<T: Task>(
     progress.learner = learner.state();
     progress.act_word_pos = act_rng.get_word_pos();
     progress.sample_word_pos = sample_rng.get_word_pos();
+    progress.envs = Some(envs.iter().map(Env::checkpoint).collect());
+    progress.recent = recent.iter().copied().collect();
     if cfg.checkpoint_every > 0 {
-        save_checkpoint(&ckpt, &learner, &buffer, &progress)?;
+        save_checkpoint(&ckpt, &learner, &buffer, &demo_buf, &progress)?;
     }
 
     // The model, evaluated, with its card.
@@ -908,14 +1228,116 @@ fn save_checkpoint(
     dir: &Path,
     learner: &Learner,
     buffer: &ReplayBuffer,
+    demo_buf: &ReplayBuffer,
     progress: &Progress,
 ) -> Result<(), TrainError> {
     std::fs::create_dir_all(dir).map_err(io(dir))?;
     weights::save(&learner.snapshot(), &dir.join("online.safetensors"))?;
     weights::save(&learner.target_snapshot(), &dir.join("target.safetensors"))?;
+    learner.save_optimizers(dir).map_err(TrainError::Io)?;
     buffer.save(&dir.join("replay.bin")).map_err(io(dir))?;
+    demo_buf.save(&dir.join("demos.bin")).map_err(io(dir))?;
     let text = serde_json::to_string_pretty(progress).expect("progress");
     std::fs::write(dir.join("trainer.json"), text).map_err(io(dir))
+}
+
+/// The networks of a warm start: `path`'s card must be of the run's task, shapes, reward scale,
+/// potential and observation normalisation (the critic's values mean the same thing).
+fn load_init(path: &Path, card: &ModelCard, device: &Device) -> Result<SacModel, TrainError> {
+    let init = ModelCard::load(&ModelCard::path_for(path))?;
+    let same_shapes = init.sac.obs_dim == card.sac.obs_dim
+        && init.sac.act_dim == card.sac.act_dim
+        && init.sac.actor_hidden == card.sac.actor_hidden
+        && init.sac.critic_hidden == card.sac.critic_hidden
+        && init.sac.critic_layer_norm == card.sac.critic_layer_norm;
+    if init.domain != card.domain
+        || init.observation_layout != card.observation_layout
+        || init.observation_version != card.observation_version
+        || !same_shapes
+        || init.q_scale != card.q_scale
+        || init.potential != card.potential
+        || init.obs_norm != card.obs_norm
+    {
+        return Err(TrainError::Config(format!(
+            "init model {} does not match this run (domain, observation layout, network shapes, q_scale, potential and obs_norm must agree)",
+            path.display()
+        )));
+    }
+    let (m, _) = weights::load(path, Layout::Pachs, Some(&init), device)?;
+    Ok(m)
+}
+
+/// The seed of distillation round `round`'s training instances.
+fn distill_seed(seed: u64, round: u64) -> u64 {
+    crate::search::mix_seed(seed ^ 0xD157_111E, round)
+}
+
+/// Where a demonstration search gets its actions.
+pub enum DemoProposer<'a, D> {
+    /// One proposer for every instance (a network).
+    Shared(&'a dyn crate::policy::ProposerHandle),
+    /// A proposer made for each instance (a hand-made proposer with the instance's field).
+    PerInstance(&'a dyn Fn(&D) -> Result<Box<dyn crate::policy::ProposerHandle>, String>),
+}
+
+/// What [`collect_demos`] did.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct CollectReport {
+    /// Training instances searched.
+    pub instances: usize,
+    /// Solved (their plans were added).
+    pub solved: usize,
+    /// Transitions added.
+    pub transitions: usize,
+    /// Edges evaluated over all searches.
+    pub edges_evaluated: u64,
+    /// Wall seconds.
+    pub wall_s: f64,
+}
+
+/// Runs PACHS on `instances` training instances of `task` (drawn from `seed`; never test ids)
+/// and appends every solved plan, replayed through its domain, to `out`.
+#[allow(clippy::too_many_arguments)]
+pub fn collect_demos<T: Task>(
+    task: &T,
+    proposer: DemoProposer<'_, T::D>,
+    pachs: &crate::search::pachs::PachsConfig,
+    budget_edges: u64,
+    instances: usize,
+    seed: u64,
+    out: &mut demos::Demos,
+    bar: Option<&indicatif::ProgressBar>,
+) -> Result<CollectReport, TrainError> {
+    let planner = crate::search::pachs::Pachs::new(pachs.clone())
+        .map_err(|e| TrainError::Config(e.to_string()))?;
+    let t0 = Instant::now();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut r = CollectReport {
+        instances,
+        ..CollectReport::default()
+    };
+    for _ in 0..instances {
+        let domain = task.sample(&mut rng);
+        let budget = crate::search::Budget::edges(budget_edges);
+        let report = match &proposer {
+            DemoProposer::Shared(p) => planner.plan(&domain, *p, &budget),
+            DemoProposer::PerInstance(make) => {
+                let p = make(&domain).map_err(TrainError::Search)?;
+                planner.plan(&domain, p.as_ref(), &budget)
+            }
+        }
+        .map_err(|e| TrainError::Search(e.to_string()))?;
+        r.edges_evaluated += report.stats.edges_evaluated;
+        if report.outcome.is_solved() {
+            r.solved += 1;
+            r.transitions += out.push_plan(&domain, report.outcome.plan())?;
+        }
+        if let Some(b) = bar {
+            b.inc(1);
+        }
+    }
+    r.wall_s = t0.elapsed().as_secs_f64();
+    Ok(r)
 }
 
 /// Loads a model with its card for evaluation.

@@ -37,6 +37,23 @@ pub struct Batch {
     pub next_obs: Vec<f32>,
     /// `[len]`.
     pub terminal: Vec<f32>,
+    /// How many of the first rows are demonstrations (the behaviour-cloning term's rows).
+    pub demo: usize,
+}
+
+impl Batch {
+    /// `demo` (its rows counted as demonstrations) followed by `online`.
+    pub fn concat(demo: Batch, online: Batch) -> Batch {
+        let mut b = demo;
+        b.demo = b.len;
+        b.len += online.len;
+        b.obs.extend(online.obs);
+        b.action.extend(online.action);
+        b.reward.extend(online.reward);
+        b.next_obs.extend(online.next_obs);
+        b.terminal.extend(online.terminal);
+        b
+    }
 }
 
 /// The buffer.
@@ -130,6 +147,7 @@ impl ReplayBuffer {
             reward: Vec::with_capacity(n),
             next_obs: Vec::with_capacity(n * o),
             terminal: Vec::with_capacity(n),
+            demo: 0,
         };
         for _ in 0..n {
             let j = rng.random_range(0..self.len);

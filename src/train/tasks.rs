@@ -192,6 +192,9 @@ pub struct PushTTask {
     /// Fraction of training episodes whose block starts near the goal pose (a reverse
     /// curriculum: the last pushes are learnt first); the test set is never changed.
     pub near_goal: f64,
+    /// Fraction of training instances drawn from the `random` variant instead (random goal
+    /// poses; 0: only `variant`'s). One model then serves the fixed and the random goal.
+    pub random_share: f64,
 }
 
 impl PushTTask {
@@ -200,6 +203,7 @@ impl PushTTask {
         PushTTask {
             variant,
             near_goal: 0.0,
+            random_share: 0.0,
         }
     }
 }
@@ -214,7 +218,12 @@ impl Task for PushTTask {
     }
     fn sample(&self, rng: &mut ChaCha8Rng) -> PushTDomain {
         let id = TRAIN_ID_BASE + rng.random_range(0..1u64 << 32);
-        let cfg = pusht::instance(self.variant, id);
+        let variant = if self.random_share > 0.0 && rng.random_bool(self.random_share.min(1.0)) {
+            Variant::Random
+        } else {
+            self.variant
+        };
+        let cfg = pusht::instance(variant, id);
         if self.near_goal > 0.0 && rng.random_bool(self.near_goal.min(1.0)) {
             // The goal pose moved by up to 8 cm and 0.8 rad (scaled by a uniform factor), the
             // pusher where the instance put it; redrawn until the start is valid and not solved.

@@ -1,10 +1,15 @@
 //! The T block's geometry and the exact overlap of two T poses.
 //!
 //! Geometry of ManiSkill's PushT-v1 task, in metres: a crossbar 0.20 x 0.05 and a stem
-//! 0.05 x 0.15, the stem centred under the crossbar. The block frame's origin is on the T's
-//! axis, 0.0375 m from the crossbar's centre towards the stem. Our convention (stated, since the
-//! task's yaw is measured in it): at yaw 0 the crossbar lies along x and the stem points to -y,
-//! so the crossbar's centre is at (0, 0.0375) and the stem's at (0, -0.0625) in the block frame.
+//! 0.05 x 0.15, the stem centred on the crossbar. The block frame is ManiSkill's: its origin is
+//! the T's centre of mass, on the T's axis 0.0375 m from the crossbar's centre towards the stem,
+//! and at yaw 0 the crossbar lies along x and the stem points to **+y**. ManiSkill's
+//! `create_tee` (mani_skill/envs/tasks/tabletop/push_t.py) places the crossbar box at
+//! `(0, -com_y)` and the stem box at `(0, 4 * 0.025 - com_y)` with `com_y = 0.0375`, so the
+//! crossbar's centre is at (0, -0.0375) and the stem's at (0, +0.0625); the stem's tip is at
+//! (0, 0.1375). Yaws (the block's, the goal's 5 pi / 3) are measured in this frame, so a pose
+//! names the same placement here as in ManiSkill. (Layout version 1 of the observation used the
+//! T turned by half a turn; models of that frame are refused.)
 //!
 //! Overlap is `area(block T ∩ goal T) / area(goal T)`, computed by clipping: the block's two
 //! rectangles are expressed in the goal's frame (where the goal's rectangles are axis-aligned)
@@ -19,14 +24,19 @@ use serde::{Deserialize, Serialize};
 pub const CROSSBAR: [f64; 2] = [0.20, 0.05];
 /// Stem width (x) and length (y).
 pub const STEM: [f64; 2] = [0.05, 0.15];
-/// Distance from the crossbar's centre to the block origin, towards the stem.
+/// Distance from the crossbar's centre to the block origin (the centre of mass), towards the
+/// stem (ManiSkill's `com_y`).
 pub const ORIGIN_OFFSET: f64 = 0.0375;
 
-/// The two rectangles of the T in the block frame: (centre, half extents).
+/// The two rectangles of the T in the block frame, (centre, half extents): the crossbar below
+/// the origin, the stem above it (ManiSkill's `create_tee`).
 pub const RECTS: [([f64; 2], [f64; 2]); 2] = [
-    ([0.0, ORIGIN_OFFSET], [CROSSBAR[0] / 2.0, CROSSBAR[1] / 2.0]),
     (
-        [0.0, ORIGIN_OFFSET - CROSSBAR[1] / 2.0 - STEM[1] / 2.0],
+        [0.0, -ORIGIN_OFFSET],
+        [CROSSBAR[0] / 2.0, CROSSBAR[1] / 2.0],
+    ),
+    (
+        [0.0, -ORIGIN_OFFSET + CROSSBAR[1] / 2.0 + STEM[1] / 2.0],
         [STEM[0] / 2.0, STEM[1] / 2.0],
     ),
 ];

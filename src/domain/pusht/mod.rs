@@ -13,7 +13,9 @@
 //! * Goal: overlap of the block's T with the goal's T of at least `success_overlap` (0.90).
 //! * State key: `(pusher x, pusher y, block x, block y, block yaw)` quantised by
 //!   `key_resolution` (metres) and `yaw_resolution` (radians; yaw taken modulo 2 pi).
-//! * Observation (14 values; the contract with the models, layout version 1):
+//! * Block frame: ManiSkill PushT-v1's (see [`geometry`]): at yaw 0 the stem points to +y.
+//! * Observation (14 values; the contract with the models, layout version 2; version 1 had the
+//!   T turned by half a turn, and its models are refused):
 //!   `[pusher_x, pusher_y, block_x, block_y, cos(block_yaw), sin(block_yaw), goal_x, goal_y,
 //!   cos(goal_yaw), sin(goal_yaw), rel_x, rel_y, cos(rel_yaw), sin(rel_yaw)]` where `rel` is the
 //!   block's pose in the goal's frame. Obstacles are not observed.
@@ -34,8 +36,9 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-/// Version of the observation layout.
-pub const OBSERVATION_VERSION: u32 = 1;
+/// Version of the observation layout (2: ManiSkill's block frame; 1 had the T turned by half a
+/// turn).
+pub const OBSERVATION_VERSION: u32 = 2;
 /// Length of the observation.
 pub const OBSERVATION_DIM: usize = 14;
 /// ManiSkill PushT-v1's fixed goal: origin at (-0.156, -0.1), yaw 5 pi / 3.

@@ -1,0 +1,466 @@
+//! Search-distilled training: demonstration files (format, typed errors, nothing written on a
+//! refused save), the behaviour-cloning term, warm starts, distillation rounds during a run, and
+//! a resumed run that equals an uninterrupted one bit for bit (networks, target critics, Adam
+//! moments, replay and demonstration buffers, environments mid-episode).
+
+use burn::tensor::Device;
+use pachs::domain::toy::{ToyConfig, ToyDomain, ToyProposer};
+use pachs::policy::sac::SacConfig;
+use pachs::policy::Locked;
+use pachs::search::pachs::{Pachs, PachsConfig};
+use pachs::train::demos::{DemoError, Demos};
+use pachs::train::learner::{act, Learner, SacHyper};
+use pachs::train::replay::Batch;
+use pachs::train::tasks::{Task, ToyTask};
+use pachs::train::{self, DistillConfig, TrainConfig, TrainError, TrainOptions};
+use pachs::Budget;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use std::path::{Path, PathBuf};
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("pachs-distill-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn opts(out: &Path, resume: bool) -> TrainOptions {
+    TrainOptions {
+        out: out.to_path_buf(),
+        name: "toy".into(),
+        resume,
+        progress: false,
+        device: Device::flex(),
+        device_name: "cpu (flex)".into(),
+        provenance: Default::default(),
+    }
+}
+
+/// The toy task's demonstrations: PACHS with the hand-made proposer on `n` training instances.
+fn toy_demos(n: usize) -> Demos {
+    let mut d = Demos::new("toy", ToyTask.observation_layout(), 6, 2, "test");
+    let make = |dom: &ToyDomain| {
+        Ok(Box::new(Locked::new(ToyProposer::for_domain(dom))) as Box<dyn pachs::ProposerHandle>)
+    };
+    let r = train::collect_demos(
+        &ToyTask,
+        train::DemoProposer::PerInstance(&make),
+        &PachsConfig {
+            threads: 1,
+            ..PachsConfig::default()
+        },
+        5_000,
+        n,
+        7,
+        &mut d,
+        None,
+    )
+    .unwrap();
+    assert_eq!(r.instances, n);
+    assert!(r.solved > 0, "the hand proposer solves open toy instances");
+    assert_eq!(r.transitions, d.len());
+    d
+}
+
+#[test]
+fn a_solved_plan_becomes_replayed_demonstration_steps() {
+    let dom = ToyDomain::new(ToyConfig::open_field()).unwrap();
+    let proposer = Locked::new(ToyProposer::for_domain(&dom));
+    let rep = Pachs::new(PachsConfig {
+        threads: 1,
+        ..PachsConfig::default()
+    })
+    .unwrap()
+    .plan(&dom, &proposer, &Budget::edges(20_000))
+    .unwrap();
+    assert!(rep.outcome.is_solved());
+    let plan = rep.outcome.plan();
+    let mut d = Demos::new("toy", ToyTask.observation_layout(), 6, 2, "test");
+    assert_eq!(d.push_plan(&dom, plan).unwrap(), plan.steps());
+    assert_eq!(d.push_plan(&dom, plan).unwrap(), plan.steps());
+    assert_eq!(d.len(), 2 * plan.steps());
+    assert_eq!(d.episodes(), 2);
+    let n = plan.steps();
+    // Only the last step of each plan reaches the goal; observations chain.
+    for i in 0..n {
+        let (o, a, c, o2, term) = d.step(i);
+        assert_eq!(term, i + 1 == n);
+        assert_eq!(a, plan.actions[i].as_slice());
+        assert!((c as f64 - plan.costs[i]).abs() < 1e-6);
+        if i + 1 < n {
+            assert_eq!(o2, d.step(i + 1).0);
+        }
+        assert_eq!(o.len(), 6);
+    }
+    // A partial (unsolved) plan is refused.
+    let mut partial = plan.clone();
+    partial.states.pop();
+    partial.actions.pop();
+    partial.costs.pop();
+    assert!(matches!(
+        d.push_plan(&dom, &partial),
+        Err(DemoError::Shape(_))
+    ));
+    assert_eq!(d.len(), 2 * n, "a refused plan adds nothing");
+}
+
+#[test]
+fn demonstration_files_round_trip_and_bad_files_are_typed_errors() {
+    let dir = tmp("files");
+    let d = toy_demos(4);
+    let path = dir.join("toy.demos");
+    d.save(&path).unwrap();
+    let back = Demos::load(&path).unwrap();
+    assert_eq!(back, d);
+    back.check_matches("toy", ("toy", 1)).unwrap();
+    assert!(matches!(
+        back.check_matches("pusht", ("pusht", 2)),
+        Err(DemoError::Mismatch { .. })
+    ));
+    assert!(matches!(
+        back.check_matches("toy", ("toy", 2)),
+        Err(DemoError::Mismatch { .. })
+    ));
+
+    let bytes = std::fs::read(&path).unwrap();
+    for cut in [0, 7, 100, bytes.len() / 2, bytes.len() - 1] {
+        assert!(
+            matches!(Demos::from_bytes(&bytes[..cut]), Err(DemoError::Format(_))),
+            "truncated at {cut}"
+        );
+    }
+    assert!(matches!(
+        Demos::from_bytes(b"not a safetensors file at all"),
+        Err(DemoError::Format(_))
+    ));
+    // A model file is safetensors but not demonstrations.
+    let model = pachs::policy::weights::to_bytes(&pachs::policy::weights::seeded_model(
+        &SacConfig {
+            obs_dim: 6,
+            act_dim: 2,
+            actor_hidden: vec![8],
+            critic_hidden: vec![8],
+            ..SacConfig::default()
+        },
+        &Device::flex(),
+        1,
+    ));
+    assert!(matches!(
+        Demos::from_bytes(&model),
+        Err(DemoError::Format(_))
+    ));
+    assert!(matches!(
+        Demos::load(&dir.join("missing.demos")),
+        Err(DemoError::Io { .. })
+    ));
+
+    // NaN, inconsistent shapes and negative costs are refused before anything is written.
+    let mut bad = d.clone();
+    bad.next_obs[3] = f32::NAN;
+    let nan_path = dir.join("nan.demos");
+    assert_eq!(
+        bad.save(&nan_path),
+        Err(DemoError::NonFinite {
+            tensor: "next_obs",
+            index: 3
+        })
+    );
+    assert!(!nan_path.exists());
+    let mut short = d.clone();
+    short.action.pop();
+    assert!(matches!(short.save(&nan_path), Err(DemoError::Shape(_))));
+    let mut neg = d.clone();
+    neg.cost[0] = -1.0;
+    assert!(matches!(neg.save(&nan_path), Err(DemoError::Shape(_))));
+    assert!(!nan_path.exists());
+    assert!(
+        std::fs::read_dir(&dir).unwrap().count() == 1,
+        "only the good file"
+    );
+}
+
+#[test]
+fn the_behaviour_cloning_term_pulls_the_actor_towards_demonstrated_actions() {
+    let sac = SacConfig {
+        obs_dim: 6,
+        act_dim: 2,
+        actor_hidden: vec![32, 32],
+        critic_hidden: vec![32, 32],
+        ..SacConfig::default()
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let n = 64;
+    let obs: Vec<f32> = (0..n * 6).map(|_| rng.random_range(-1.0..1.0)).collect();
+    let target = [0.8f32, -0.6];
+    let batch = Batch {
+        len: n,
+        obs: obs.clone(),
+        action: (0..n).flat_map(|_| target).collect(),
+        reward: vec![0.0; n],
+        next_obs: obs.clone(),
+        terminal: vec![0.0; n],
+        demo: n,
+    };
+    let error_after = |bc_weight: f32| {
+        let hp = SacHyper {
+            batch_size: n,
+            actor_lr: 1e-3,
+            bc_weight,
+            ..SacHyper::default()
+        };
+        let mut l = Learner::new(sac.clone(), hp, &Device::flex(), 3);
+        for _ in 0..150 {
+            l.update(&batch);
+        }
+        let a = act(
+            &l.actor_snapshot(),
+            &sac,
+            &Device::flex(),
+            &obs,
+            &mut ChaCha8Rng::seed_from_u64(0),
+            true,
+        );
+        a.chunks(2)
+            .map(|p| (p[0] - target[0]).powi(2) + (p[1] - target[1]).powi(2))
+            .sum::<f32>()
+            / n as f32
+    };
+    let (without, with) = (error_after(0.0), error_after(5.0));
+    assert!(
+        with < 0.25 * without && with < 0.05,
+        "squared error to the demonstrated action: {with} with BC, {without} without"
+    );
+}
+
+fn distill_cfg() -> TrainConfig {
+    TrainConfig {
+        total_steps: 1200,
+        checkpoint_every: 600,
+        eval_episodes: 0,
+        her_k: 2,
+        log_every: 300,
+        sac: SacHyper {
+            batch_size: 64,
+            bc_weight: 1.0,
+            grad_clip: Some(5.0),
+            ..SacHyper::default()
+        },
+        distill: DistillConfig {
+            every: 400,
+            instances: 3,
+            budget_edges: 2_000,
+            pachs: PachsConfig {
+                threads: 1,
+                w: 2.0,
+                ..PachsConfig::default()
+            },
+            std_scale: 2.0,
+        },
+        ..TrainConfig::for_task("toy").unwrap()
+    }
+}
+
+#[test]
+fn a_resumed_run_with_demonstrations_and_distillation_equals_an_uninterrupted_one() {
+    let dir = tmp("resume");
+    let demo_path = dir.join("hand.demos");
+    toy_demos(6).save(&demo_path).unwrap();
+    let cfg = TrainConfig {
+        demos: vec![demo_path.clone()],
+        ..distill_cfg()
+    };
+
+    let a = dir.join("a");
+    let sa = train::train(&ToyTask, &cfg, &opts(&a, false)).unwrap();
+    assert_eq!(sa.steps, 1200);
+    // Distillation every 400 steps, the first round once learning has started (step 500), each
+    // row logged.
+    let rows: Vec<serde_json::Value> = std::fs::read_to_string(a.join("toy_distill.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(
+        rows.iter()
+            .map(|r| r["step"].as_u64().unwrap())
+            .collect::<Vec<_>>(),
+        vec![500, 800, 1200]
+    );
+    assert!(rows[0]["demo_buffer"].as_u64().unwrap() > 0);
+    let ck = a.join("toy.checkpoint");
+    for f in [
+        "param_ids.json",
+        "opt_actor.bpk",
+        "opt_qf1.bpk",
+        "opt_qf2.bpk",
+        "demos.bin",
+    ] {
+        assert!(ck.join(f).exists(), "checkpoint has {f}");
+    }
+    // The card carries the search settings the model was distilled with.
+    let card = pachs::policy::weights::ModelCard::load(&a.join("toy.json")).unwrap();
+    let search = card.search.expect("search defaults in the card");
+    assert_eq!(search.std_scale, 2.0);
+    assert_eq!(search.w, Some(2.0));
+
+    // Interrupted at 600 (its checkpoint), resumed to 1200.
+    let b = dir.join("b");
+    let half = TrainConfig {
+        total_steps: 600,
+        ..cfg.clone()
+    };
+    train::train(&ToyTask, &half, &opts(&b, false)).unwrap();
+    let sb = train::train(&ToyTask, &cfg, &opts(&b, true)).unwrap();
+    assert_eq!(
+        (sb.steps, sb.updates, sb.episodes),
+        (sa.steps, sa.updates, sa.episodes)
+    );
+    for f in ["toy.safetensors", "toy.checkpoint/target.safetensors"] {
+        assert!(
+            std::fs::read(a.join(f)).unwrap() == std::fs::read(b.join(f)).unwrap(),
+            "{f} differs between the resumed and the uninterrupted run"
+        );
+    }
+    assert_eq!(
+        Demos::load(&a.join("toy_distilled.demos")).unwrap(),
+        Demos::load(&b.join("toy_distilled.demos")).unwrap()
+    );
+    let ta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(ck.join("trainer.json")).unwrap()).unwrap();
+    let tb: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(b.join("toy.checkpoint/trainer.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(ta["learner"], tb["learner"]);
+    assert_eq!(ta["envs"], tb["envs"]);
+}
+
+#[test]
+fn the_adam_moments_matter_on_resume() {
+    // The same resume with the optimiser files removed (as older checkpoints were) does not
+    // reproduce the uninterrupted run: the moments are what the files restore.
+    let dir = tmp("moments");
+    let cfg = TrainConfig {
+        distill: DistillConfig::default(),
+        ..distill_cfg()
+    };
+    let a = dir.join("a");
+    train::train(&ToyTask, &cfg, &opts(&a, false)).unwrap();
+    let b = dir.join("b");
+    let half = TrainConfig {
+        total_steps: 600,
+        ..cfg.clone()
+    };
+    train::train(&ToyTask, &half, &opts(&b, false)).unwrap();
+    std::fs::remove_file(b.join("toy.checkpoint/param_ids.json")).unwrap();
+    train::train(&ToyTask, &cfg, &opts(&b, true)).unwrap();
+    assert!(
+        std::fs::read(a.join("toy.safetensors")).unwrap()
+            != std::fs::read(b.join("toy.safetensors")).unwrap()
+    );
+}
+
+#[test]
+fn warm_starts_and_demonstrations_must_match_the_task() {
+    let dir = tmp("init");
+    // A model to start from: no updates happen before learning_starts, so a run that ends
+    // before it writes the very networks it started from.
+    let base = TrainConfig {
+        total_steps: 40,
+        learning_starts: 10_000,
+        eval_episodes: 0,
+        checkpoint_every: 0,
+        ..TrainConfig::for_task("toy").unwrap()
+    };
+    let first = dir.join("first");
+    train::train(&ToyTask, &base, &opts(&first, false)).unwrap();
+    let init = first.join("toy.safetensors");
+    let second = dir.join("second");
+    train::train(
+        &ToyTask,
+        &TrainConfig {
+            init: Some(init.clone()),
+            seed: 99,
+            ..base.clone()
+        },
+        &opts(&second, false),
+    )
+    .unwrap();
+    assert!(
+        std::fs::read(&init).unwrap() == std::fs::read(second.join("toy.safetensors")).unwrap(),
+        "a warm start begins from the init networks (a different seed would draw others)"
+    );
+    // Other shapes: refused, naming the init model.
+    let e = train::train(
+        &ToyTask,
+        &TrainConfig {
+            init: Some(init.clone()),
+            actor_hidden: vec![32, 32],
+            ..base.clone()
+        },
+        &opts(&dir.join("third"), false),
+    )
+    .unwrap_err();
+    assert!(
+        matches!(&e, TrainError::Config(m) if m.contains("init model")),
+        "{e}"
+    );
+    // Demonstrations of another domain: refused, typed.
+    let other = dir.join("other.demos");
+    let mut d = toy_demos(2);
+    d.domain = "pusht".into();
+    d.save(&other).unwrap();
+    let e = train::train(
+        &ToyTask,
+        &TrainConfig {
+            demos: vec![other],
+            ..base.clone()
+        },
+        &opts(&dir.join("fourth"), false),
+    )
+    .unwrap_err();
+    assert!(
+        matches!(e, TrainError::Demos(DemoError::Mismatch { .. })),
+        "{e}"
+    );
+    // Bad distillation and demonstration settings are config errors.
+    for cfg in [
+        TrainConfig {
+            demo_ratio: 1.5,
+            ..base.clone()
+        },
+        TrainConfig {
+            sac: SacHyper {
+                bc_weight: -1.0,
+                ..SacHyper::default()
+            },
+            ..base.clone()
+        },
+        TrainConfig {
+            sac: SacHyper {
+                grad_clip: Some(0.0),
+                ..SacHyper::default()
+            },
+            ..base.clone()
+        },
+        TrainConfig {
+            distill: DistillConfig {
+                every: 10,
+                instances: 0,
+                ..DistillConfig::default()
+            },
+            ..base.clone()
+        },
+        TrainConfig {
+            distill: DistillConfig {
+                every: 10,
+                std_scale: f32::NAN,
+                ..DistillConfig::default()
+            },
+            ..base.clone()
+        },
+    ] {
+        assert!(matches!(cfg.check(), Err(TrainError::Config(_))));
+    }
+}

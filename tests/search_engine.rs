@@ -1,0 +1,294 @@
+//! The edge engine's stopping rules and progressive widening, on a one-dimensional line domain
+//! whose traces can be followed by hand.
+//!
+//! * a successor that satisfies the goal but falls in an already closed cell is a solution, not
+//!   a duplicate (the goal test comes first);
+//! * an edge reserved within the budget that reaches the goal while another worker stops the
+//!   search (budget, time) wins: the search reports it solved;
+//! * progressive widening re-expands a state whose edges all landed in known cells;
+//! * the per-edge step cost enters g but not the plan's reported costs.
+
+mod common;
+
+use pachs::domain::{
+    ActionBounds, Domain, DomainError, Goal, MotionPrimitives, StateKey, Transition,
+};
+use pachs::policy::{Locked, PolicyError, Proposals, ProposeRequest, Proposer};
+use pachs::search::epase::{Epase, EpaseConfig};
+use pachs::search::pachs::{Pachs, PachsConfig};
+use pachs::{Budget, SearchError, Status};
+use std::collections::HashMap;
+use std::time::Duration;
+
+/// A point on `[0, 5]`; an action moves it by `a` (clamped to [-1, 1]) at cost `|a|`; the state
+/// key is the cell `floor(x / cell)`; the goal is the interval `[lo, hi]`.
+#[derive(Clone, Debug)]
+struct Line {
+    cell: f64,
+    lo: f64,
+    hi: f64,
+    primitives: Vec<f32>,
+    /// Edges into the goal sleep this long (to hold a worker mid-edge).
+    slow_goal: Duration,
+}
+
+impl Line {
+    fn reaches(&self, x: f64) -> bool {
+        x >= self.lo - 1e-9 && x <= self.hi + 1e-9
+    }
+}
+
+impl Domain for Line {
+    type State = f64;
+    fn name(&self) -> &str {
+        "line"
+    }
+    fn start(&self) -> f64 {
+        0.0
+    }
+    fn check_start(&self, _: &f64) -> Result<(), DomainError> {
+        Ok(())
+    }
+    fn observation_dim(&self) -> usize {
+        1
+    }
+    fn observe(&self, x: &f64, out: &mut Vec<f32>) {
+        out.clear();
+        out.push(*x as f32);
+    }
+    fn action_dim(&self) -> usize {
+        1
+    }
+    fn action_bounds(&self) -> ActionBounds {
+        ActionBounds::unit(1)
+    }
+    fn evaluate(&self, x: &f64, a: &[f32]) -> Transition<f64> {
+        let a = (a[0] as f64).clamp(-1.0, 1.0);
+        let next = ((x + a) * 1e6).round() / 1e6;
+        if !(0.0..=5.0).contains(&next) {
+            return Transition {
+                next: *x,
+                cost: 0.0,
+                valid: false,
+            };
+        }
+        if self.reaches(next) && !self.slow_goal.is_zero() {
+            std::thread::sleep(self.slow_goal);
+        }
+        Transition {
+            next,
+            cost: a.abs(),
+            valid: true,
+        }
+    }
+    fn is_goal(&self, x: &f64) -> bool {
+        self.reaches(*x)
+    }
+    fn distance_to_goal(&self, x: &f64) -> f64 {
+        (self.lo - x).max(x - self.hi).max(0.0)
+    }
+    fn state_key(&self, x: &f64) -> StateKey {
+        StateKey(vec![(x / self.cell).floor() as i64])
+    }
+    fn state_to_vec(&self, x: &f64) -> Vec<f64> {
+        vec![*x]
+    }
+    fn goal(&self) -> Goal {
+        Goal {
+            kind: "interval".into(),
+            target: vec![self.lo, self.hi],
+            tolerance: 0.0,
+        }
+    }
+}
+
+impl MotionPrimitives for Line {
+    fn primitives(&self) -> Vec<Vec<f32>> {
+        self.primitives.iter().map(|p| vec![*p]).collect()
+    }
+    fn heuristic(&self, x: &f64) -> f64 {
+        self.distance_to_goal(x)
+    }
+}
+
+fn line(lo: f64, hi: f64, primitives: &[f32]) -> Line {
+    Line {
+        cell: 1.0,
+        lo,
+        hi,
+        primitives: primitives.to_vec(),
+        slow_goal: Duration::ZERO,
+    }
+}
+
+#[test]
+fn a_goal_in_a_closed_cell_is_a_solution_not_a_duplicate() {
+    // Steps of +1 and +0.4 from 0: the +0.4 edge from 2 reaches 2.4, the goal, in cell 2, which
+    // is closed (2 was just expanded). Dropping it as a duplicate left nothing but 3, 4, 5 and an
+    // exhausted search.
+    let d = line(2.3, 2.5, &[1.0, 0.4]);
+    let rep = Epase::new(EpaseConfig { threads: 1, w: 1.0 })
+        .unwrap()
+        .plan(&d, &Budget::unlimited())
+        .unwrap();
+    assert_eq!(rep.outcome.status(), Status::Solved, "{:?}", rep.stats);
+    let plan = rep.outcome.plan();
+    assert!((plan.last() - 2.4).abs() < 1e-9, "ends at {}", plan.last());
+    assert_eq!(plan.steps(), 3);
+    pachs::search::verify_plan(&d, plan).unwrap();
+}
+
+#[test]
+fn an_edge_in_flight_that_reaches_the_goal_wins_over_a_time_limit() {
+    // One edge, into the goal, held for 300 ms; the other worker sees the 40-ms deadline pass
+    // and stops the search meanwhile. The edge was started within the limit: its goal counts.
+    common::watchdog(Duration::from_secs(20), || {
+        let d = Line {
+            slow_goal: Duration::from_millis(300),
+            ..line(0.9, 1.1, &[1.0])
+        };
+        let rep = Epase::new(EpaseConfig { threads: 2, w: 1.0 })
+            .unwrap()
+            .plan(
+                &d,
+                &Budget::unlimited().with_time_limit(Duration::from_millis(40)),
+            )
+            .unwrap();
+        assert_eq!(rep.outcome.status(), Status::Solved);
+        assert_eq!(rep.stats.edges_evaluated, 1);
+    });
+}
+
+#[test]
+fn an_edge_in_flight_that_reaches_the_goal_wins_over_the_edge_budget() {
+    // Budget: one edge. Worker A takes the +1 edge (into the goal, slow); worker B finds the
+    // budget spent when it tries the +0.2 edge and stops the search; A's goal still wins.
+    common::watchdog(Duration::from_secs(20), || {
+        let d = Line {
+            slow_goal: Duration::from_millis(300),
+            ..line(0.9, 1.1, &[1.0, 0.2])
+        };
+        let rep = Epase::new(EpaseConfig { threads: 2, w: 1.0 })
+            .unwrap()
+            .plan(&d, &Budget::edges(1))
+            .unwrap();
+        assert_eq!(rep.outcome.status(), Status::Solved, "{:?}", rep.stats);
+        assert_eq!(rep.stats.edges_evaluated, 1);
+        assert!((rep.outcome.plan().last() - 1.0).abs() < 1e-9);
+    });
+}
+
+/// Proposes "stay" (action 0, landing in the state's own, closed cell) the first time it sees
+/// an observation and "+1" every later time: only a re-expansion makes progress.
+struct StayFirst {
+    seen: HashMap<u32, u32>,
+    goal: f64,
+}
+
+impl Proposer for StayFirst {
+    fn name(&self) -> &str {
+        "stay-first"
+    }
+    fn observation_dim(&self) -> usize {
+        1
+    }
+    fn action_dim(&self) -> usize {
+        1
+    }
+    fn propose(&mut self, req: &ProposeRequest<'_>) -> Result<Proposals, PolicyError> {
+        let mut actions = Vec::new();
+        let mut q = Vec::new();
+        for i in 0..req.batch {
+            let x = req.observations[i];
+            let n = self.seen.entry(x.to_bits()).or_insert(0);
+            *n += 1;
+            let a = if *n == 1 { 0.0 } else { 1.0 };
+            for _ in 0..req.k {
+                actions.push(a);
+                q.push((self.goal as f32 - x).abs());
+            }
+        }
+        Ok(Proposals {
+            batch: req.batch,
+            k: req.k,
+            action_dim: 1,
+            actions,
+            q,
+        })
+    }
+    fn q_values(
+        &mut self,
+        o: &[f32],
+        b: usize,
+        _: &[f32],
+        n: usize,
+    ) -> Result<Vec<f32>, PolicyError> {
+        Ok((0..b * n)
+            .map(|i| (self.goal as f32 - o[i / n]).abs())
+            .collect())
+    }
+}
+
+fn stay_first() -> Locked<StayFirst> {
+    Locked::new(StayFirst {
+        seen: HashMap::new(),
+        goal: 3.0,
+    })
+}
+
+#[test]
+fn progressive_widening_reexpands_a_state_whose_edges_all_landed_in_known_cells() {
+    let d = line(2.9, 3.1, &[]);
+    let cfg = PachsConfig {
+        threads: 1,
+        k: 2,
+        w: 1.0,
+        ..PachsConfig::default()
+    };
+    // Without widening every expansion's edges are duplicates: nothing is left to search.
+    let rep = Pachs::new(cfg.clone())
+        .unwrap()
+        .plan(&d, &stay_first(), &Budget::edges(1000))
+        .unwrap();
+    assert_eq!(rep.outcome.status(), Status::NoSolution);
+    assert_eq!(rep.stats.reexpansions, 0);
+    assert_eq!(rep.stats.duplicate_successors, 2);
+    // One round of widening per state: 0, 1 and 2 are each expanded twice.
+    let rep = Pachs::new(PachsConfig { widen: 1, ..cfg })
+        .unwrap()
+        .plan(&d, &stay_first(), &Budget::edges(1000))
+        .unwrap();
+    assert_eq!(rep.outcome.status(), Status::Solved);
+    assert_eq!(rep.stats.reexpansions, 3);
+    assert_eq!(rep.stats.expansions, 6);
+    assert_eq!(rep.outcome.plan().steps(), 3);
+}
+
+#[test]
+fn the_step_cost_enters_g_but_not_the_reported_plan_cost() {
+    let d = line(2.9, 3.1, &[]);
+    let cfg = PachsConfig {
+        threads: 1,
+        k: 2,
+        w: 1.0,
+        widen: 1,
+        step_cost: 0.5,
+        ..PachsConfig::default()
+    };
+    let rep = Pachs::new(cfg.clone())
+        .unwrap()
+        .plan(&d, &stay_first(), &Budget::edges(1000))
+        .unwrap();
+    assert!(rep.outcome.is_solved());
+    assert!((rep.outcome.plan().cost() - 3.0).abs() < 1e-9);
+    pachs::search::verify_plan(&d, rep.outcome.plan()).unwrap();
+    for bad in [-0.1, f64::NAN, f64::INFINITY] {
+        match Pachs::new(PachsConfig {
+            step_cost: bad,
+            ..cfg.clone()
+        }) {
+            Err(SearchError::InvalidParameter { name, .. }) => assert_eq!(name, "step_cost"),
+            other => panic!("step_cost {bad}: {other:?}"),
+        }
+    }
+}
