@@ -306,14 +306,13 @@ fn nan_proposals_are_dropped_and_counted_not_pushed() {
         Algorithm::ParallelRollout,
         Algorithm::Beam,
     ] {
-        let rep = run_algorithm(
-            algo,
-            &AlgoParams::default(),
-            &d,
-            &all_nan,
-            &Budget::edges(1000),
-        )
-        .unwrap();
+        // (Parallel rollouts restart until the budget ends by default: bounded here, so that
+        // running out of rollouts, not of budget, ends it.)
+        let params = AlgoParams {
+            max_rollouts: Some(64),
+            ..AlgoParams::default()
+        };
+        let rep = run_algorithm(algo, &params, &d, &all_nan, &Budget::edges(1000)).unwrap();
         assert_eq!(rep.outcome.status(), Status::NoSolution, "{}", algo.name());
         assert_eq!(rep.stats.edges_evaluated, 0, "{}", algo.name());
         assert!(rep.stats.nan_proposals_dropped > 0, "{}", algo.name());

@@ -137,3 +137,64 @@ fn pachs_with_the_shipped_panda_model_solves_what_its_rollout_solves_and_more() 
         "PACHS with the trained model solved {by_pachs} of 6"
     );
 }
+
+#[test]
+fn the_cards_search_settings_are_the_defaults_of_bench_and_plan() {
+    let run = |extra: &[&str]| {
+        let mut args = vec![
+            "bench",
+            "trained",
+            "--domain",
+            "panda-shelf",
+            "--instances",
+            "2",
+            "--budget",
+            "2000",
+            "--algos",
+            "single-rollout,pachs",
+            "--json",
+        ];
+        args.extend_from_slice(extra);
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_pachs"))
+            .args(&args)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap()
+    };
+    let (_, card) = load("panda_shelf");
+    let search = card
+        .search
+        .expect("the shipped Panda card has search settings");
+    let v = run(&[]);
+    assert_eq!(v["std_scale"].as_f64().unwrap(), search.std_scale as f64);
+    assert_eq!(v["w"].as_f64().unwrap(), search.w.unwrap());
+    let algos: Vec<&str> = v["algorithms"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|a| a["algorithm"].as_str().unwrap())
+        .collect();
+    assert_eq!(algos, ["single-rollout", "pachs"]);
+    // A flag wins over the card.
+    let v = run(&["--std-scale", "2", "--w", "1.5"]);
+    assert_eq!(v["std_scale"].as_f64().unwrap(), 2.0);
+    assert_eq!(v["w"].as_f64().unwrap(), 1.5);
+    // An unknown algorithm name is refused.
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_pachs"))
+        .args([
+            "bench",
+            "trained",
+            "--domain",
+            "panda-shelf",
+            "--algos",
+            "dijkstra",
+        ])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+}

@@ -359,7 +359,7 @@ impl ModelCard {
     pub fn check_for(&self, domain: &str, layout: (&str, u32)) -> Result<(), WeightsError> {
         if self.domain != domain || self.observation_layout != layout.0 {
             return Err(WeightsError::Card(format!(
-                "the model is for domain `{}` (observation layout `{}`), not `{domain}`",
+                "the model was trained on `{}` (observation layout `{}`), not `{domain}`",
                 self.domain, self.observation_layout
             )));
         }
