@@ -431,6 +431,10 @@ fn warm_starts_and_demonstrations_must_match_the_task() {
             ..base.clone()
         },
         TrainConfig {
+            variant: "diagonal".into(),
+            ..base.clone()
+        },
+        TrainConfig {
             sac: SacHyper {
                 bc_weight: -1.0,
                 ..SacHyper::default()
@@ -463,4 +467,27 @@ fn warm_starts_and_demonstrations_must_match_the_task() {
     ] {
         assert!(matches!(cfg.check(), Err(TrainError::Config(_))));
     }
+}
+
+#[test]
+fn a_mixed_pusht_task_draws_fixed_and_random_goals() {
+    use pachs::domain::pusht::{Variant, FIXED_GOAL};
+    use pachs::train::tasks::PushTTask;
+    let draw = |random_share: f64| {
+        let task = PushTTask {
+            variant: Variant::Fixed,
+            near_goal: 0.0,
+            random_share,
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        (0..40)
+            .filter(|_| task.sample(&mut rng).config().goal == FIXED_GOAL)
+            .count()
+    };
+    assert_eq!(draw(0.0), 40);
+    let fixed = draw(0.5);
+    assert!(
+        (8..=32).contains(&fixed),
+        "{fixed} of 40 with the fixed goal"
+    );
 }

@@ -1828,6 +1828,12 @@ fn train_cmd(
     let backend: BackendChoice = backend
         .parse()
         .map_err(|e: pachs::policy::PolicyError| e.to_string())?;
+    if backend == BackendChoice::Cpu && std::env::var_os("BURN_DEVICE").is_none() {
+        // Burn materialises resumed optimiser moments on `Device::default()` (GPUs first):
+        // a CPU run keeps them on the CPU, also where the wgpu feature is built but no adapter
+        // exists. (No other thread runs yet.)
+        std::env::set_var("BURN_DEVICE", "flex");
+    }
     let dev = pachs::policy::backend::select(backend).map_err(|e| e.to_string())?;
     eprintln!("training {domain} on {}", dev.name);
     let mut provenance = std::collections::BTreeMap::new();

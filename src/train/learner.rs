@@ -323,6 +323,11 @@ impl Learner {
 
     /// Restores what [`Learner::save_optimizers`] wrote: the networks take back the saved
     /// parameter ids and the optimisers their moments. An error leaves the learner unchanged.
+    ///
+    /// Burn 0.22 materialises the moments on `Device::default()` (the first enabled backend,
+    /// GPUs first; `BURN_DEVICE` overrides) and moves them to the parameters' device at the next
+    /// step: a CPU-only embedder of a build with the `wgpu` feature sets `BURN_DEVICE=flex`
+    /// (as `pachs train --backend cpu` does).
     pub fn load_optimizers(&mut self, dir: &Path) -> Result<(), String> {
         let text = std::fs::read_to_string(dir.join("param_ids.json"))
             .map_err(|e| format!("{}: {e}", dir.join("param_ids.json").display()))?;
