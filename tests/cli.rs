@@ -354,7 +354,7 @@ fn demos_collects_a_loadable_file_and_refuses_bad_arguments() {
     let d = pachs::train::demos::Demos::load(&file).unwrap();
     assert_eq!(v["transitions"].as_u64().unwrap() as usize, d.len());
     assert_eq!(v["report"]["instances"], 4);
-    assert!(d.len() > 0 && d.domain == "toy");
+    assert!(!d.is_empty() && d.domain == "toy");
     // A bad budget, an unknown domain, a weights file that is not one: exit 2, no file.
     let bad = dir.join("bad.demos");
     let b = bad.to_str().unwrap();

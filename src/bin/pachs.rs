@@ -1680,7 +1680,7 @@ fn demos_cmd(a: &DemosArgs) -> Result<(), String> {
         a: &DemosArgs,
         cfg: &pachs::search::pachs::PachsConfig,
         network: Option<&Dispatcher>,
-        hand: &dyn Fn(&T::D) -> Result<Box<dyn ProposerHandle>, String>,
+        hand: &pachs::train::ProposerFactory<T::D>,
         bar: &indicatif::ProgressBar,
     ) -> Result<(Demos, pachs::train::CollectReport), String> {
         use pachs::domain::Domain;
@@ -1784,6 +1784,7 @@ fn demos_cmd(a: &DemosArgs) -> Result<(), String> {
     Ok(())
 }
 
+#[allow(clippy::too_many_arguments)]
 fn train_cmd(
     domain: &str,
     out: &std::path::Path,

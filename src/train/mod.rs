@@ -695,7 +695,7 @@ fn card_for<T: Task>(task: &T, cfg: &TrainConfig, sac: &SacConfig) -> ModelCard 
         obs_norm: task.obs_norm(),
         potential: if cfg.shaping { task.potential() } else { None },
         // A distilled model is written with the search settings it was distilled with.
-        search: (cfg.distill.every > 0).then(|| weights::SearchDefaults {
+        search: (cfg.distill.every > 0).then_some(weights::SearchDefaults {
             std_scale: cfg.distill.std_scale,
             step_cost: cfg.distill.pachs.step_cost,
             w: Some(cfg.distill.pachs.w),
@@ -878,11 +878,10 @@ pub fn train<T: Task>(
             }
         }
     }
-    let mut next_distill = if cfg.distill.every > 0 {
-        (progress.step / cfg.distill.every + 1) * cfg.distill.every
-    } else {
-        u64::MAX
-    };
+    let mut next_distill = progress
+        .step
+        .checked_div(cfg.distill.every)
+        .map_or(u64::MAX, |n| (n + 1) * cfg.distill.every);
 
     let bar = if opts.progress {
         let b = indicatif::ProgressBar::new(cfg.total_steps);
@@ -1272,12 +1271,15 @@ fn distill_seed(seed: u64, round: u64) -> u64 {
     crate::search::mix_seed(seed ^ 0xD157_111E, round)
 }
 
+/// Makes the proposer of one instance (e.g. a hand-made proposer with the instance's field).
+pub type ProposerFactory<D> = dyn Fn(&D) -> Result<Box<dyn crate::policy::ProposerHandle>, String>;
+
 /// Where a demonstration search gets its actions.
 pub enum DemoProposer<'a, D> {
     /// One proposer for every instance (a network).
     Shared(&'a dyn crate::policy::ProposerHandle),
-    /// A proposer made for each instance (a hand-made proposer with the instance's field).
-    PerInstance(&'a dyn Fn(&D) -> Result<Box<dyn crate::policy::ProposerHandle>, String>),
+    /// A proposer made for each instance.
+    PerInstance(&'a ProposerFactory<D>),
 }
 
 /// What [`collect_demos`] did.
