@@ -593,3 +593,43 @@ fn the_pusht_cli_prints_overlap_and_plans() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("unknown PushT variant"));
 }
+
+/// Hindsight relabelling on PushT: an observation relabelled with the block pose of another state
+/// equals the observation the domain writes with that pose as its goal, and the relabelled success
+/// is the domain's own goal test.
+#[test]
+fn hindsight_goals_match_the_domain() {
+    use pachs::train::tasks::{PushTTask, Task};
+    let task = PushTTask::new(Variant::Fixed);
+    let cfg = instance(Variant::Fixed, 3);
+    let d = PushTDomain::new(cfg.clone()).unwrap();
+    let s = d.start();
+    let mut s2 = s;
+    s2.block = Pose2::new(s.block.x + 0.03, s.block.y - 0.02, s.block.yaw + 0.7);
+    let (mut o, mut o2) = (Vec::new(), Vec::new());
+    d.observe(&s, &mut o);
+    d.observe(&s2, &mut o2);
+    let goal = task.achieved_goal(&o2).unwrap();
+    assert_eq!(goal.len(), 4);
+    let relabelled = task.with_goal(&o, &goal);
+    let d2 = PushTDomain::new(PushTConfig {
+        goal: s2.block,
+        ..cfg.clone()
+    })
+    .unwrap();
+    let mut expected = Vec::new();
+    d2.observe(&s, &mut expected);
+    for (i, (a, b)) in relabelled.iter().zip(&expected).enumerate() {
+        assert!((a - b).abs() < 1e-5, "entry {i}: {a} vs {b}");
+    }
+    // The goal test agrees with the domain's on the relabelled goal.
+    assert!(task.goal_reached(&goal, &goal));
+    assert_eq!(task.goal_reached(&task.achieved_goal(&o).unwrap(), &goal), d2.is_goal(&s));
+    assert!(!d2.is_goal(&s));
+    let mut near = s2;
+    near.block.x += 0.002;
+    let mut on = Vec::new();
+    d.observe(&near, &mut on);
+    assert!(d2.is_goal(&near));
+    assert!(task.goal_reached(&task.achieved_goal(&on).unwrap(), &goal));
+}

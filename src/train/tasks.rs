@@ -293,4 +293,30 @@ impl Task for PushTTask {
             ],
         })
     }
+    // Observation layout v2: pusher 0..2, block x, y, cos, sin 2..6, goal x, y, cos, sin 6..10,
+    // the block in the goal's frame (x, y, cos, sin) 10..14. The achieved goal is the block's
+    // pose as the observation writes a goal; success is the domain's (overlap >= 0.9).
+    fn achieved_goal(&self, raw: &[f32]) -> Option<Vec<f32>> {
+        Some(raw[2..6].to_vec())
+    }
+    fn with_goal(&self, raw: &[f32], goal: &[f32]) -> Vec<f32> {
+        let mut o = raw.to_vec();
+        o[6..10].copy_from_slice(&goal[..4]);
+        let (b, g) = (pose_of(&raw[2..6]), pose_of(goal));
+        let rel = g.relative(&b);
+        o[10] = rel.x as f32;
+        o[11] = rel.y as f32;
+        o[12] = rel.yaw.cos() as f32;
+        o[13] = rel.yaw.sin() as f32;
+        o
+    }
+    fn goal_reached(&self, a: &[f32], g: &[f32]) -> bool {
+        let success = pusht::PushTConfig::default().success_overlap;
+        pusht::geometry::overlap(&pose_of(a), &pose_of(g)) >= success
+    }
+}
+
+/// A PushT pose from an observation's `[x, y, cos, sin]`.
+fn pose_of(v: &[f32]) -> pusht::geometry::Pose2 {
+    pusht::geometry::Pose2::new(v[0] as f64, v[1] as f64, (v[3] as f64).atan2(v[2] as f64))
 }
