@@ -40,10 +40,12 @@
 
 #![warn(missing_docs)]
 
+pub mod cli;
 pub mod dispatch;
 pub mod domain;
 pub mod experiments;
 pub mod policy;
+pub mod replan;
 pub mod search;
 pub mod train;
 

@@ -25,7 +25,7 @@ use pachs::experiments::{self, threads, AlgoParams, Algorithm};
 use pachs::policy::backend::BackendChoice;
 use pachs::policy::network::NetworkProposer;
 use pachs::policy::sac::{SacConfig, SacModel};
-use pachs::policy::weights::{Layout, SearchDefaults};
+use pachs::policy::weights::Layout;
 use pachs::policy::Locked;
 use pachs::policy::ProposerHandle;
 use pachs::search::{Budget, Cancel};
@@ -210,6 +210,14 @@ enum Command {
         /// Print JSON.
         #[arg(long)]
         json: bool,
+    },
+    /// Closed loop: plan under a wall-clock budget, execute the first actions in an execution
+    /// world that is not the planning model, observe, replan; until success or a limit.
+    ClosedLoop(pachs::cli::experiments::ClosedLoopArgs),
+    /// The paper's experiments: run a suite (sharded, resumable), merge shards, report.
+    Experiments {
+        #[command(subcommand)]
+        which: pachs::cli::experiments::ExperimentsCommand,
     },
     /// Benchmarks that print JSON.
     Bench {
@@ -554,15 +562,13 @@ fn budget_of(args: &PlanArgs) -> Result<Budget, String> {
     Ok(budget)
 }
 
-/// The search settings of a model card beside `weights`, if it has any (the defaults that
-/// `plan` and `bench trained` apply when a flag does not say otherwise).
-fn card_search(weights: Option<&std::path::Path>) -> SearchDefaults {
-    weights
-        .map(pachs::policy::weights::ModelCard::path_for)
-        .filter(|p| p.exists())
-        .and_then(|p| pachs::policy::weights::ModelCard::load(&p).ok())
-        .and_then(|c| c.search)
-        .unwrap_or_default()
+use pachs::experiments::models::{card_search, check_model_for, machine_description, shipped_weights};
+
+/// A dispatcher thread owning the network proposer of `path` (CPU backend unless
+/// `PACHS_BACKEND` says otherwise).
+fn network_dispatcher(path: &std::path::Path, std_scale: f32) -> Result<Dispatcher, String> {
+    let backend = BackendChoice::from_env().map_err(|e| e.to_string())?;
+    pachs::experiments::models::network_dispatcher(path, std_scale, backend, DispatcherConfig::default())
 }
 
 fn params_of(args: &PlanArgs, default_w: f64) -> AlgoParams {
@@ -1492,47 +1498,6 @@ fn bench_panda(json: bool, n: usize, instances: u64) -> Result<(), String> {
 
 /// The shipped weights `weights/NAME.safetensors` (from the working directory, else the source
 /// tree the binary was built from).
-fn shipped_weights(name: &str) -> Option<std::path::PathBuf> {
-    let rel = std::path::Path::new("weights").join(format!("{name}.safetensors"));
-    let here = rel.clone();
-    let src = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(&rel);
-    [here, src].into_iter().find(|p| p.exists())
-}
-
-/// The observation layout this build's `domain` gives (name, version).
-fn domain_layout(domain: &str) -> Option<(&'static str, u32)> {
-    match domain {
-        "toy" => Some(("toy", 1)),
-        "panda-shelf" => Some(("panda-shelf", pachs::domain::panda::OBSERVATION_VERSION)),
-        "pusht" => Some(("pusht", pachs::domain::pusht::OBSERVATION_VERSION)),
-        _ => None,
-    }
-}
-
-/// Refuses a model whose card (when it has one) is of another domain or observation layout.
-fn check_model_for(path: &std::path::Path, domain: &str) -> Result<(), String> {
-    let card_path = pachs::policy::weights::ModelCard::path_for(path);
-    let (Some(layout), true) = (domain_layout(domain), card_path.exists()) else {
-        return Ok(());
-    };
-    let card = pachs::policy::weights::ModelCard::load(&card_path).map_err(|e| e.to_string())?;
-    card.check_for(domain, layout)
-        .map_err(|e| format!("{}: {e}", path.display()))
-}
-
-/// A dispatcher thread owning the network proposer of `path` (CPU backend unless
-/// `PACHS_BACKEND` says otherwise).
-fn network_dispatcher(path: &std::path::Path, std_scale: f32) -> Result<Dispatcher, String> {
-    let backend = BackendChoice::from_env().map_err(|e| e.to_string())?;
-    let path = path.to_path_buf();
-    Dispatcher::spawn(DispatcherConfig::default(), move || {
-        NetworkProposer::load(&path, Layout::Pachs, backend)
-            .map_err(|e| pachs::policy::PolicyError::Backend(e.to_string()))?
-            .with_std_scale(std_scale)
-    })
-    .map_err(|e| e.to_string())
-}
-
 fn demo_runs<D: MotionPrimitives>(
     domain: &D,
     hand: &dyn ProposerHandle,
@@ -1890,20 +1855,6 @@ fn train_cmd(
 }
 
 /// CPU model and core count, for model cards.
-fn machine_description() -> String {
-    let cpu = std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|t| {
-            t.lines()
-                .find(|l| l.starts_with("model name"))
-                .and_then(|l| l.split(':').nth(1))
-                .map(|s| s.trim().to_string())
-        })
-        .unwrap_or_else(|| "unknown CPU".into());
-    let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
-    format!("{cpu}, {cores} cores")
-}
-
 fn eval_cmd(
     weights_path: &std::path::Path,
     domain: &str,
@@ -2216,6 +2167,8 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Demo => demo(),
         Command::Plan(args) => plan(args),
+        Command::ClosedLoop(args) => pachs::cli::experiments::closed_loop(&args),
+        Command::Experiments { which } => pachs::cli::experiments::experiments(&which),
         Command::Render {
             domain,
             instance,

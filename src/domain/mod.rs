@@ -16,6 +16,7 @@
 //! Baselines that use hand-made search (ePA*SE) additionally need a discrete action set and a
 //! hand-made heuristic: a domain offers them through the optional [`MotionPrimitives`] trait.
 
+pub mod execution;
 pub mod panda;
 pub mod pusht;
 pub mod toy;

@@ -1,6 +1,10 @@
 //! Suites that run the algorithms side by side: one entry point per algorithm name, JSON
 //! reports, and the benchmarks behind `pachs bench`.
 
+pub mod closed_loop;
+pub mod models;
+pub mod report;
+pub mod suite;
 pub mod svg;
 pub mod threads;
 
@@ -17,7 +21,7 @@ use serde::{Deserialize, Serialize};
 use serde_json::json;
 
 /// The algorithms, by their CLI names.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Algorithm {
     /// PACHS (actor proposes, critic ranks, parallel edge search).

@@ -19,6 +19,7 @@
 //! [`heuristic::VoxelHeuristic`], in metres times `cost_per_metre`.
 
 pub mod collision;
+pub mod execution;
 pub mod heuristic;
 pub mod kinematics;
 pub mod proposer;

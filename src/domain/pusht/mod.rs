@@ -25,6 +25,7 @@
 //! between the block and the goal). [`instance`] draws one with a seed; [`test_set`] is the fixed
 //! set of 100 per variant.
 
+pub mod execution;
 pub mod geometry;
 pub mod physics;
 pub mod proposer;
@@ -262,7 +263,8 @@ impl PushTDomain {
             + self.cfg.rotation_radius * wrap_angle(b.yaw - g.yaw).abs()
     }
 
-    fn pusher_free(&self, p: [f64; 2]) -> bool {
+    /// Whether the pusher disc at `p` is inside the workspace and clear of every obstacle.
+    pub fn pusher_free(&self, p: [f64; 2]) -> bool {
         let r = self.cfg.physics.pusher_radius;
         let ws = self.cfg.workspace;
         p[0].is_finite()
@@ -318,7 +320,11 @@ impl Domain for PushTDomain {
                 s.pusher
             )));
         }
-        if t_signed_distance(&b, s.pusher) < self.cfg.physics.pusher_radius {
+        // A pusher in contact may sit inside the block by up to the tolerance the domain's own
+        // edges accept (so a state reached by an edge, or observed in execution, can start).
+        if t_signed_distance(&b, s.pusher)
+            < self.cfg.physics.pusher_radius - self.cfg.penetration_tolerance
+        {
             return Err(DomainError::InvalidStart(format!(
                 "the pusher at {:?} is inside the block",
                 s.pusher

@@ -145,61 +145,19 @@ pub fn simulate(
             simulated: false,
         };
     }
-    let mut world = PhysicsWorld::new();
-    world.gravity = Vector::new(0.0, 0.0);
-    world.integration_parameters.dt = p.dt as f32;
-    // The block: dynamic, two cuboids (density 1: mass properties from the areas).
-    let body = world.insert_body(
-        RigidBodyBuilder::dynamic()
-            .translation(Vector::new(block.x as f32, block.y as f32))
-            .rotation(block.yaw as f32)
-            .can_sleep(false),
+    let (mut world, body, tip) = build_world(
+        p,
+        walls,
+        obstacles,
+        block,
+        pusher,
+        &BlockBody {
+            friction: p.friction,
+            density: 1.0,
+            linear_damping: 0.0,
+            angular_damping: 0.0,
+        },
     );
-    for (c, h) in RECTS {
-        world.insert_collider(
-            ColliderBuilder::cuboid(h[0] as f32, h[1] as f32)
-                .translation(Vector::new(c[0] as f32, c[1] as f32))
-                .density(1.0)
-                .friction(p.friction as f32),
-            Some(body),
-        );
-    }
-    // The pusher: kinematic disc.
-    let tip = world.insert_body(
-        RigidBodyBuilder::kinematic_position_based()
-            .translation(Vector::new(pusher[0] as f32, pusher[1] as f32)),
-    );
-    world.insert_collider(
-        ColliderBuilder::ball(p.pusher_radius as f32).friction(p.friction as f32),
-        Some(tip),
-    );
-    // Walls (thick boxes just outside the workspace) and obstacles.
-    let [x0, y0, x1, y1] = walls;
-    let t = 0.1;
-    for (cx, cy, hx, hy) in [
-        ((x0 + x1) / 2.0, y0 - t, (x1 - x0) / 2.0 + 2.0 * t, t),
-        ((x0 + x1) / 2.0, y1 + t, (x1 - x0) / 2.0 + 2.0 * t, t),
-        (x0 - t, (y0 + y1) / 2.0, t, (y1 - y0) / 2.0 + 2.0 * t),
-        (x1 + t, (y0 + y1) / 2.0, t, (y1 - y0) / 2.0 + 2.0 * t),
-    ] {
-        world.insert_collider(
-            ColliderBuilder::cuboid(hx as f32, hy as f32)
-                .translation(Vector::new(cx as f32, cy as f32)),
-            None,
-        );
-    }
-    for o in obstacles {
-        let c = match *o {
-            Obstacle2::Box { center, half, yaw } => {
-                ColliderBuilder::cuboid(half[0] as f32, half[1] as f32)
-                    .translation(Vector::new(center[0] as f32, center[1] as f32))
-                    .rotation(yaw as f32)
-            }
-            Obstacle2::Disc { center, radius } => ColliderBuilder::ball(radius as f32)
-                .translation(Vector::new(center[0] as f32, center[1] as f32)),
-        };
-        world.insert_collider(c, None);
-    }
     for k in 1..=p.substeps {
         let f = k as f64 / p.substeps as f64;
         world.bodies[tip].set_next_kinematic_translation(Vector::new(
@@ -230,4 +188,84 @@ pub fn simulate(
         max_penetration,
         simulated: true,
     }
+}
+
+/// The block's material in a physics world (the planning model: friction `p.friction`,
+/// density 1, no damping).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct BlockBody {
+    pub friction: f64,
+    pub density: f64,
+    pub linear_damping: f64,
+    pub angular_damping: f64,
+}
+
+/// A rapier2d world with the T block (dynamic), the pusher (kinematic disc), the walls around
+/// `walls` and the obstacles; returns the world and the block's and pusher's handles.
+pub(crate) fn build_world(
+    p: &PhysicsParams,
+    walls: [f64; 4],
+    obstacles: &[Obstacle2],
+    block: Pose2,
+    pusher: [f64; 2],
+    blk: &BlockBody,
+) -> (PhysicsWorld, RigidBodyHandle, RigidBodyHandle) {
+    let mut world = PhysicsWorld::new();
+    world.gravity = Vector::new(0.0, 0.0);
+    world.integration_parameters.dt = p.dt as f32;
+    // The block: dynamic, two cuboids (density 1: mass properties from the areas).
+    let body = world.insert_body(
+        RigidBodyBuilder::dynamic()
+            .translation(Vector::new(block.x as f32, block.y as f32))
+            .rotation(block.yaw as f32)
+            .linear_damping(blk.linear_damping as f32)
+            .angular_damping(blk.angular_damping as f32)
+            .can_sleep(false),
+    );
+    for (c, h) in RECTS {
+        world.insert_collider(
+            ColliderBuilder::cuboid(h[0] as f32, h[1] as f32)
+                .translation(Vector::new(c[0] as f32, c[1] as f32))
+                .density(blk.density as f32)
+                .friction(blk.friction as f32),
+            Some(body),
+        );
+    }
+    // The pusher: kinematic disc.
+    let tip = world.insert_body(
+        RigidBodyBuilder::kinematic_position_based()
+            .translation(Vector::new(pusher[0] as f32, pusher[1] as f32)),
+    );
+    world.insert_collider(
+        ColliderBuilder::ball(p.pusher_radius as f32).friction(blk.friction as f32),
+        Some(tip),
+    );
+    // Walls (thick boxes just outside the workspace) and obstacles.
+    let [x0, y0, x1, y1] = walls;
+    let t = 0.1;
+    for (cx, cy, hx, hy) in [
+        ((x0 + x1) / 2.0, y0 - t, (x1 - x0) / 2.0 + 2.0 * t, t),
+        ((x0 + x1) / 2.0, y1 + t, (x1 - x0) / 2.0 + 2.0 * t, t),
+        (x0 - t, (y0 + y1) / 2.0, t, (y1 - y0) / 2.0 + 2.0 * t),
+        (x1 + t, (y0 + y1) / 2.0, t, (y1 - y0) / 2.0 + 2.0 * t),
+    ] {
+        world.insert_collider(
+            ColliderBuilder::cuboid(hx as f32, hy as f32)
+                .translation(Vector::new(cx as f32, cy as f32)),
+            None,
+        );
+    }
+    for o in obstacles {
+        let c = match *o {
+            Obstacle2::Box { center, half, yaw } => {
+                ColliderBuilder::cuboid(half[0] as f32, half[1] as f32)
+                    .translation(Vector::new(center[0] as f32, center[1] as f32))
+                    .rotation(yaw as f32)
+            }
+            Obstacle2::Disc { center, radius } => ColliderBuilder::ball(radius as f32)
+                .translation(Vector::new(center[0] as f32, center[1] as f32)),
+        };
+        world.insert_collider(c, None);
+    }
+    (world, body, tip)
 }

@@ -1,0 +1,346 @@
+//! `pachs closed-loop` and `pachs experiments {run, merge, report}`.
+
+use crate::domain::panda::execution::PandaMismatch;
+use crate::domain::pusht::execution::PushTMismatch;
+use crate::domain::pusht::Variant;
+use crate::domain::Domain;
+use crate::experiments::closed_loop::{self, WorldChoice};
+use crate::experiments::models;
+use crate::experiments::suite::{self, RunContext, Shard, Suite};
+use crate::experiments::{report, AlgoParams, Algorithm};
+use crate::policy::backend::BackendChoice;
+use crate::replan::{EpisodeReport, ReplanConfig};
+use crate::train::tasks::{PandaShelfTask, PushTTask, Task};
+use clap::{Args, Subcommand};
+use serde_json::json;
+use std::path::PathBuf;
+
+/// Flags of `pachs closed-loop`.
+#[derive(Args, Debug)]
+pub struct ClosedLoopArgs {
+    /// Domain: panda-shelf or pusht.
+    #[arg(long)]
+    pub domain: String,
+    /// PushT variant: fixed, random, obstacles.
+    #[arg(long, default_value = "fixed")]
+    pub variant: String,
+    /// Test-set index.
+    #[arg(long, default_value_t = 0)]
+    pub instance: u64,
+    /// Weights (default: the shipped model of the domain).
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    /// Algorithm: pachs, epase, single-rollout, parallel-rollout, beam.
+    #[arg(long, default_value = "pachs")]
+    pub algo: Algorithm,
+    /// Wall-clock budget per plan, seconds.
+    #[arg(long, default_value_t = 3.0)]
+    pub budget_s: f64,
+    /// Edge budget per plan (with --threads 1, makes every plan deterministic).
+    #[arg(long)]
+    pub budget_edges: Option<u64>,
+    /// Actions executed per plan before replanning.
+    #[arg(long, default_value_t = 10)]
+    pub horizon: usize,
+    /// Most actions in the episode.
+    #[arg(long, default_value_t = 300)]
+    pub max_actions: usize,
+    /// Wall-clock limit of the episode, seconds.
+    #[arg(long, default_value_t = 600.0)]
+    pub max_wall_s: f64,
+    /// Execution world: none (the planning model) or perturbed (the domain's default mismatch).
+    #[arg(long, default_value = "perturbed")]
+    pub world: WorldChoice,
+    /// A mismatch as JSON (PushT: friction_scale, density_scale, linear_damping,
+    /// angular_damping, pusher_noise; Panda: joint_noise), instead of the default's.
+    #[arg(long)]
+    pub world_config: Option<PathBuf>,
+    /// Seed of the searches and of the execution noise.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Search threads.
+    #[arg(long, default_value_t = 2)]
+    pub threads: usize,
+    /// PACHS K.
+    #[arg(long, default_value_t = AlgoParams::default().k)]
+    pub k: usize,
+    /// Heuristic weight (default: the card's, else 5).
+    #[arg(long)]
+    pub w: Option<f64>,
+    /// Proposal spread (default: the card's).
+    #[arg(long)]
+    pub std_scale: Option<f32>,
+    /// Print JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Runs `pachs closed-loop`.
+pub fn closed_loop(a: &ClosedLoopArgs) -> Result<(), String> {
+    let path = match &a.weights {
+        Some(p) => p.clone(),
+        None => models::shipped_for(&a.domain)
+            .ok_or_else(|| format!("no shipped weights for domain `{}`", a.domain))?,
+    };
+    if !matches!(a.domain.as_str(), "panda-shelf" | "pusht") {
+        return Err(format!("unknown domain `{}` (panda-shelf, pusht)", a.domain));
+    }
+    models::check_model_for(&path, &a.domain)?;
+    let card = models::card_search(Some(&path));
+    let world = match &a.world_config {
+        None => a.world.clone(),
+        Some(p) => {
+            let text = std::fs::read_to_string(p)
+                .map_err(|e| format!("cannot read {}: {e}", p.display()))?;
+            let bad = |e: serde_json::Error| format!("malformed mismatch {}: {e}", p.display());
+            if a.domain == "pusht" {
+                WorldChoice::PushT(serde_json::from_str::<PushTMismatch>(&text).map_err(bad)?)
+            } else {
+                WorldChoice::Panda(serde_json::from_str::<PandaMismatch>(&text).map_err(bad)?)
+            }
+        }
+    };
+    let replan = ReplanConfig {
+        plan_time_s: a.budget_s,
+        plan_edges: a.budget_edges,
+        horizon: a.horizon,
+        max_actions: a.max_actions,
+        max_wall_s: a.max_wall_s,
+        ..ReplanConfig::default()
+    };
+    replan.validate().map_err(|e| e.to_string())?;
+    let params = AlgoParams {
+        threads: a.threads,
+        k: a.k,
+        w: a.w.or(card.w).unwrap_or(5.0),
+        seed: a.seed,
+        horizon: if a.domain == "pusht" { 200 } else { 100 },
+        step_cost: card.step_cost,
+        widen: card.widen,
+        ..AlgoParams::default()
+    };
+    let backend = BackendChoice::from_env().map_err(|e| e.to_string())?;
+    let dispatcher = models::network_dispatcher(
+        &path,
+        a.std_scale.unwrap_or(card.std_scale),
+        backend,
+        Default::default(),
+    )?;
+    let n = a.instance as usize + 1;
+    let (rep, describe, extra) = if a.domain == "pusht" {
+        let v: Variant = a.variant.parse()?;
+        let d = PushTTask::new(v).test_set(n).pop().expect("n >= 1");
+        let mut w = closed_loop::pusht_world(&world, a.seed)?;
+        let desc = w.describe();
+        let r = closed_loop::episode(&d, w.as_mut(), a.algo, &params, &dispatcher, &replan)
+            .map_err(|e| e.to_string())?;
+        let last = crate::domain::pusht::PushTState {
+            pusher: [r.final_state[0], r.final_state[1]],
+            block: crate::domain::pusht::geometry::Pose2::new(
+                r.final_state[2],
+                r.final_state[3],
+                r.final_state[4],
+            ),
+        };
+        let extra = json!({"final_overlap": d.overlap(&last), "goal": d.goal()});
+        (r, desc, extra)
+    } else {
+        let d = PandaShelfTask::default().test_set(n).pop().expect("n >= 1");
+        let mut w = closed_loop::panda_world(&world, a.seed)?;
+        let desc = w.describe();
+        let r = closed_loop::episode(&d, w.as_mut(), a.algo, &params, &dispatcher, &replan)
+            .map_err(|e| e.to_string())?;
+        let extra = json!({"final_distance_m": r.final_distance, "goal": d.goal()});
+        (r, desc, extra)
+    };
+    print_episode(a, &rep, &describe, extra, dispatcher.stats().mean_batch())
+}
+
+fn print_episode(
+    a: &ClosedLoopArgs,
+    r: &EpisodeReport,
+    world: &str,
+    extra: serde_json::Value,
+    mean_batch: f64,
+) -> Result<(), String> {
+    let times = r.planning_times();
+    let mean = if times.is_empty() {
+        0.0
+    } else {
+        times.iter().sum::<f64>() / times.len() as f64
+    };
+    if a.json {
+        let mut v = serde_json::to_value(r).map_err(|e| e.to_string())?;
+        v["domain"] = json!(a.domain);
+        v["variant"] = json!(a.variant);
+        v["instance"] = json!(a.instance);
+        v["algorithm"] = json!(a.algo.name());
+        v["world"] = json!(world);
+        v["planning_time_s"] = json!(times);
+        v["mean_planning_time_s"] = json!(mean);
+        v["mean_batch"] = json!(mean_batch);
+        v["budget_s"] = json!(a.budget_s);
+        v["horizon"] = json!(a.horizon);
+        for (k, x) in extra.as_object().into_iter().flatten() {
+            v[k] = x.clone();
+        }
+        println!("{}", serde_json::to_string(&v).map_err(|e| e.to_string())?);
+    } else {
+        println!(
+            "{} closed loop on {} {} #{} in {world}: {} — {} actions executed, {} plans (mean {:.3} s), final distance {:.4}",
+            a.algo.name(),
+            a.domain,
+            a.variant,
+            a.instance,
+            r.end.as_str(),
+            r.steps_executed,
+            r.plans,
+            mean,
+            r.final_distance
+        );
+    }
+    Ok(())
+}
+
+/// `pachs experiments ...`.
+#[derive(Subcommand, Debug)]
+pub enum ExperimentsCommand {
+    /// Run a suite (or one shard of it) into a directory; resumable.
+    Run {
+        /// Suite: paper (every cell of the paper's tables, 100 instances) or quick (minutes).
+        #[arg(long, default_value = "quick")]
+        suite: String,
+        /// Output directory (reruns skip the runs already in it).
+        #[arg(long)]
+        out: PathBuf,
+        /// Instances per cell (default: the suite's).
+        #[arg(long)]
+        instances: Option<usize>,
+        /// Shard i/n (0-based): the runs at positions i, i+n, ... of the suite.
+        #[arg(long, default_value = "0/1")]
+        shard: String,
+        /// Search threads per run.
+        #[arg(long, default_value_t = 2)]
+        threads: usize,
+        /// Panda-Shelf weights (default: shipped).
+        #[arg(long)]
+        panda_weights: Option<PathBuf>,
+        /// PushT weights (default: shipped).
+        #[arg(long)]
+        pusht_weights: Option<PathBuf>,
+        /// No progress bar.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Join shard directories of one suite into a new directory.
+    Merge {
+        /// Output directory (must not hold results).
+        #[arg(long)]
+        out: PathBuf,
+        /// The shard directories.
+        #[arg(required = true)]
+        dirs: Vec<PathBuf>,
+    },
+    /// Write report.md (ours beside the paper's) and SVG plots into a suite directory.
+    Report {
+        /// The suite (or merged) directory.
+        dir: PathBuf,
+    },
+    /// List a suite's runs (ids), optionally of one shard.
+    List {
+        /// Suite.
+        #[arg(long, default_value = "quick")]
+        suite: String,
+        /// Instances per cell.
+        #[arg(long)]
+        instances: Option<usize>,
+        /// Shard i/n.
+        #[arg(long, default_value = "0/1")]
+        shard: String,
+        /// Threads per run.
+        #[arg(long, default_value_t = 2)]
+        threads: usize,
+    },
+}
+
+/// Runs `pachs experiments ...`.
+pub fn experiments(cmd: &ExperimentsCommand) -> Result<(), String> {
+    match cmd {
+        ExperimentsCommand::Run {
+            suite: name,
+            out,
+            instances,
+            shard,
+            threads,
+            panda_weights,
+            pusht_weights,
+            quiet,
+        } => {
+            let shard: Shard = shard.parse().map_err(|e: suite::SuiteError| e.to_string())?;
+            let s = Suite::new(name, *instances, *threads).map_err(|e| e.to_string())?;
+            let mut ctx = RunContext {
+                backend: BackendChoice::from_env().map_err(|e| e.to_string())?,
+                ..RunContext::default()
+            };
+            if let Some(p) = panda_weights {
+                ctx.weights.insert("panda-shelf".into(), p.clone());
+            }
+            if let Some(p) = pusht_weights {
+                ctx.weights.insert("pusht".into(), p.clone());
+            }
+            let total = s.shard(shard).len() as u64;
+            let bar = if *quiet {
+                indicatif::ProgressBar::hidden()
+            } else {
+                let b = indicatif::ProgressBar::new(total);
+                b.set_style(
+                    indicatif::ProgressStyle::with_template(
+                        "{spinner} {prefix} [{bar:30}] {pos}/{len} runs {msg} (eta {eta})",
+                    )
+                    .expect("template")
+                    .progress_chars("=> "),
+                );
+                b.set_prefix(format!("{name} {shard}"));
+                b
+            };
+            let t0 = std::time::Instant::now();
+            let summary = suite::run(&s, shard, out, &ctx, |done, _, r| {
+                bar.set_position(done as u64);
+                bar.set_message(format!("{} {}", r.id, if r.success { "ok" } else { "fail" }));
+            })
+            .map_err(|e| e.to_string())?;
+            bar.finish_and_clear();
+            let mut v = serde_json::to_value(&summary).map_err(|e| e.to_string())?;
+            v["dir"] = json!(out.display().to_string());
+            v["wall_s"] = json!(t0.elapsed().as_secs_f64());
+            v["machine"] = json!(models::machine_description());
+            println!("{}", serde_json::to_string(&v).map_err(|e| e.to_string())?);
+            Ok(())
+        }
+        ExperimentsCommand::Merge { out, dirs } => {
+            let m = suite::merge(dirs, out).map_err(|e| e.to_string())?;
+            println!("{}", serde_json::to_string(&m).map_err(|e| e.to_string())?);
+            Ok(())
+        }
+        ExperimentsCommand::Report { dir } => {
+            let files = report::write(dir).map_err(|e| e.to_string())?;
+            for f in files {
+                println!("{}", f.display());
+            }
+            Ok(())
+        }
+        ExperimentsCommand::List {
+            suite: name,
+            instances,
+            shard,
+            threads,
+        } => {
+            let shard: Shard = shard.parse().map_err(|e: suite::SuiteError| e.to_string())?;
+            let s = Suite::new(name, *instances, *threads).map_err(|e| e.to_string())?;
+            for r in s.shard(shard) {
+                println!("{}", r.id());
+            }
+            Ok(())
+        }
+    }
+}

@@ -1,0 +1,4 @@
+//! The `pachs` command line, one module per group of subcommands; each is a thin layer over
+//! the library (argument structs with clap's derive, and a function that runs them).
+
+pub mod experiments;

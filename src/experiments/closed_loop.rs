@@ -1,0 +1,131 @@
+//! Closed-loop episodes of any algorithm: the [`Replanner`] with [`run_algorithm`] as its
+//! planner, in each domain's execution world.
+
+use super::{run_algorithm, AlgoParams, Algorithm};
+use crate::domain::execution::{ExecutionWorld, ModelWorld};
+use crate::domain::panda::execution::{PandaMismatch, PandaTrackingWorld};
+use crate::domain::panda::PandaDomain;
+use crate::domain::pusht::execution::{PushTDynamicWorld, PushTMismatch};
+use crate::domain::pusht::PushTDomain;
+use crate::domain::MotionPrimitives;
+use crate::policy::ProposerHandle;
+use crate::replan::{EpisodeReport, ReplanConfig, ReplanError, Replanner};
+use crate::search::mix_seed;
+use serde::{Deserialize, Serialize};
+
+/// Which execution world a closed-loop episode runs in.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum WorldChoice {
+    /// The planning model itself (no mismatch): closed loop reproduces open loop.
+    None,
+    /// The domain's default mismatch ([`PushTMismatch::default`], [`PandaMismatch::default`]).
+    Perturbed,
+    /// PushT with a given mismatch.
+    PushT(PushTMismatch),
+    /// Panda-Shelf with a given mismatch.
+    Panda(PandaMismatch),
+}
+
+impl std::str::FromStr for WorldChoice {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "none" => Ok(WorldChoice::None),
+            "perturbed" => Ok(WorldChoice::Perturbed),
+            _ => Err(format!("unknown world `{s}` (none, perturbed)")),
+        }
+    }
+}
+
+impl WorldChoice {
+    /// The CLI / result-file name.
+    pub fn name(&self) -> &'static str {
+        match self {
+            WorldChoice::None => "none",
+            WorldChoice::Perturbed => "perturbed",
+            WorldChoice::PushT(_) | WorldChoice::Panda(_) => "custom",
+        }
+    }
+}
+
+/// The PushT world for `choice`, its noise seeded with `seed`.
+pub fn pusht_world(
+    choice: &WorldChoice,
+    seed: u64,
+) -> Result<Box<dyn ExecutionWorld<PushTDomain>>, String> {
+    Ok(match choice {
+        WorldChoice::None => Box::new(ModelWorld::new()),
+        WorldChoice::Perturbed => Box::new(PushTDynamicWorld::new(PushTMismatch {
+            seed,
+            ..PushTMismatch::default()
+        })?),
+        WorldChoice::PushT(m) => Box::new(PushTDynamicWorld::new(PushTMismatch {
+            seed,
+            ..m.clone()
+        })?),
+        WorldChoice::Panda(_) => return Err("a Panda mismatch given for PushT".into()),
+    })
+}
+
+/// The Panda-Shelf world for `choice`, its noise seeded with `seed`.
+pub fn panda_world(
+    choice: &WorldChoice,
+    seed: u64,
+) -> Result<Box<dyn ExecutionWorld<PandaDomain>>, String> {
+    Ok(match choice {
+        WorldChoice::None => Box::new(ModelWorld::new()),
+        WorldChoice::Perturbed => Box::new(PandaTrackingWorld::new(PandaMismatch {
+            seed,
+            ..PandaMismatch::default()
+        })?),
+        WorldChoice::Panda(m) => Box::new(PandaTrackingWorld::new(PandaMismatch {
+            seed,
+            ..m.clone()
+        })?),
+        WorldChoice::PushT(_) => return Err("a PushT mismatch given for Panda-Shelf".into()),
+    })
+}
+
+/// One closed-loop episode of `algo` on `domain` in `world`. The first plan searches with
+/// `params.seed`, plan `i > 0` with `mix_seed(params.seed, i)`, so replanning samples afresh and
+/// a run repeats.
+pub fn episode<D: MotionPrimitives>(
+    domain: &D,
+    world: &mut dyn ExecutionWorld<D>,
+    algo: Algorithm,
+    params: &AlgoParams,
+    proposer: &dyn ProposerHandle,
+    replan: &ReplanConfig,
+) -> Result<EpisodeReport, ReplanError> {
+    let replanner = Replanner::new(replan.clone())?;
+    let mut i = 0u64;
+    replanner.run(domain, &mut WorldRef(world), |rooted, budget| {
+        // The first plan searches with the run's own seed (as open loop does).
+        let p = AlgoParams {
+            seed: if i == 0 { params.seed } else { mix_seed(params.seed, i) },
+            ..params.clone()
+        };
+        i += 1;
+        run_algorithm(algo, &p, rooted, proposer, budget)
+    })
+}
+
+/// A `&mut dyn ExecutionWorld` as a sized world.
+struct WorldRef<'a, D: MotionPrimitives>(&'a mut dyn ExecutionWorld<D>);
+
+impl<D: MotionPrimitives> ExecutionWorld<D> for WorldRef<'_, D> {
+    fn describe(&self) -> String {
+        self.0.describe()
+    }
+    fn reset(&mut self, domain: &D, start: &D::State) -> D::State {
+        self.0.reset(domain, start)
+    }
+    fn execute(
+        &mut self,
+        domain: &D,
+        action: &[f32],
+    ) -> Result<(D::State, f64), crate::domain::execution::ExecutionError> {
+        self.0.execute(domain, action)
+    }
+}

@@ -1,0 +1,85 @@
+//! Loading trained models for experiments: shipped weights, their cards' search settings, the
+//! domain check, and a batching dispatcher that owns the network.
+
+use crate::dispatch::{Dispatcher, DispatcherConfig};
+use crate::policy::backend::BackendChoice;
+use crate::policy::network::NetworkProposer;
+use crate::policy::weights::{Layout, ModelCard, SearchDefaults};
+use std::path::{Path, PathBuf};
+
+/// `weights/<name>.safetensors` relative to the working directory, else in the source tree.
+pub fn shipped_weights(name: &str) -> Option<PathBuf> {
+    let rel = Path::new("weights").join(format!("{name}.safetensors"));
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join(&rel);
+    [rel, src].into_iter().find(|p| p.exists())
+}
+
+/// The shipped model of a domain (`panda-shelf` → `weights/panda_shelf.safetensors`).
+pub fn shipped_for(domain: &str) -> Option<PathBuf> {
+    shipped_weights(&domain.replace('-', "_"))
+}
+
+/// The observation layout this build's `domain` gives (name, version).
+pub fn domain_layout(domain: &str) -> Option<(&'static str, u32)> {
+    match domain {
+        "toy" => Some(("toy", 1)),
+        "panda-shelf" => Some(("panda-shelf", crate::domain::panda::OBSERVATION_VERSION)),
+        "pusht" => Some(("pusht", crate::domain::pusht::OBSERVATION_VERSION)),
+        _ => None,
+    }
+}
+
+/// The search settings of the model card beside `weights`, if it has any.
+pub fn card_search(weights: Option<&Path>) -> SearchDefaults {
+    weights
+        .map(ModelCard::path_for)
+        .filter(|p| p.exists())
+        .and_then(|p| ModelCard::load(&p).ok())
+        .and_then(|c| c.search)
+        .unwrap_or_default()
+}
+
+/// Refuses a model whose card (when it has one) is of another domain or observation layout.
+pub fn check_model_for(path: &Path, domain: &str) -> Result<(), String> {
+    let card_path = ModelCard::path_for(path);
+    let (Some(layout), true) = (domain_layout(domain), card_path.exists()) else {
+        return Ok(());
+    };
+    let card = ModelCard::load(&card_path).map_err(|e| e.to_string())?;
+    card.check_for(domain, layout)
+        .map_err(|e| format!("{}: {e}", path.display()))
+}
+
+/// A dispatcher thread owning the network proposer of `path` with the proposal spread
+/// `std_scale`, on `backend`.
+pub fn network_dispatcher(
+    path: &Path,
+    std_scale: f32,
+    backend: BackendChoice,
+    cfg: DispatcherConfig,
+) -> Result<Dispatcher, String> {
+    let path = path.to_path_buf();
+    Dispatcher::spawn(cfg, move || {
+        NetworkProposer::load(&path, Layout::Pachs, backend)
+            .map_err(|e| crate::policy::PolicyError::Backend(e.to_string()))?
+            .with_std_scale(std_scale)
+    })
+    .map_err(|e| e.to_string())
+}
+
+/// A one-line description of this machine (CPU model, cores), for result files.
+pub fn machine_description() -> String {
+    let cpu = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split(':').nth(1))
+                .map(|m| m.trim().to_string())
+        })
+        .unwrap_or_else(|| std::env::consts::ARCH.to_string());
+    let cores = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1);
+    format!("{cpu}, {cores} cores")
+}
