@@ -468,11 +468,8 @@ fn plot_times(path: &Path, results: &[RunResult]) -> Result<bool, SuiteError> {
 /// Writes `report.md` and the SVG plots into `dir` (a suite or merged directory); returns the
 /// files written.
 pub fn write(dir: &Path) -> Result<Vec<PathBuf>, SuiteError> {
-    let manifest = Manifest::load(dir)?.ok_or_else(|| SuiteError::OtherSuite {
-        dir: dir.display().to_string(),
-        found: "no manifest".into(),
-        expected: "a suite directory".into(),
-    })?;
+    let manifest =
+        Manifest::load(dir)?.ok_or_else(|| SuiteError::NotASuiteDir(dir.display().to_string()))?;
     let (results, _, _) = read_results(dir)?;
     let mut written = Vec::new();
     let mut md = markdown(&manifest, &results);

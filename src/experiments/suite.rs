@@ -67,6 +67,9 @@ pub enum SuiteError {
         /// What is wrong.
         reason: String,
     },
+    /// A directory with no `manifest.json` where a suite directory was expected.
+    #[error("{0} is not a suite directory (no manifest.json)")]
+    NotASuiteDir(String),
     /// A model could not be loaded.
     #[error("model: {0}")]
     Model(String),
@@ -850,11 +853,8 @@ pub fn merge(shards: &[PathBuf], out: &Path) -> Result<MergeSummary, SuiteError>
     let mut seen_shards = HashSet::new();
     let mut by_id: HashMap<String, RunResult> = HashMap::new();
     for dir in shards {
-        let m = Manifest::load(dir)?.ok_or_else(|| SuiteError::OtherSuite {
-            dir: dir.display().to_string(),
-            found: "no manifest".into(),
-            expected: "a shard directory".into(),
-        })?;
+        let m = Manifest::load(dir)?
+            .ok_or_else(|| SuiteError::NotASuiteDir(dir.display().to_string()))?;
         if let Some(f) = &first {
             let same = Manifest {
                 shard: m.shard,
