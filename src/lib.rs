@@ -44,6 +44,7 @@ pub mod cli;
 pub mod dispatch;
 pub mod domain;
 pub mod experiments;
+pub mod planner;
 pub mod policy;
 pub mod replan;
 pub mod search;

@@ -323,6 +323,7 @@ fn plot_bars(path: &Path, results: &[RunResult]) -> Result<bool, SuiteError> {
     let l2 = labels.clone();
     c.configure_mesh()
         .disable_x_mesh()
+        .light_line_style(WHITE)
         .x_labels(groups.len() * 2 + 1)
         .x_label_formatter(&move |x| {
             let i = x.floor() as usize;

@@ -1,0 +1,377 @@
+//! A long-lived planner for robot controllers and services: the models are loaded once, each
+//! behind **one** batching dispatcher that every request shares, so concurrent searches fill
+//! each other's network batches; [`Planner::plan`] is callable from any number of threads.
+//!
+//! A request ([`PlanRequest`], serde) names the problem (domain, instance or configuration, an
+//! optional start state), the algorithm and its settings, a budget and the proposer; the answer
+//! is the JSON object `pachs plan --json` prints (a [`serde_json::Value`]), plus the proposer's
+//! name and what the shared dispatcher did meanwhile.
+//!
+//! Not here yet: anytime access to a running search's best partial plan (the engine reports it
+//! only when the search stops).
+
+use crate::dispatch::{Dispatcher, DispatcherConfig};
+use crate::domain::execution::Rooted;
+use crate::domain::panda::proposer::PandaHandProposer;
+use crate::domain::panda::PandaDomain;
+use crate::domain::pusht::proposer::PushTHandProposer;
+use crate::domain::pusht::{self, PushTConfig, PushTDomain, PushTState};
+use crate::domain::toy::{ToyConfig, ToyDomain, ToyProposer};
+use crate::domain::{DomainError, MotionPrimitives};
+use crate::experiments::{models, report_json, run_algorithm, AlgoParams, Algorithm};
+use crate::policy::backend::BackendChoice;
+use crate::policy::weights::SearchDefaults;
+use crate::policy::{Locked, ProposerHandle};
+use crate::search::{Budget, Cancel, SearchError};
+use crate::train::tasks::{PandaShelfTask, Task};
+use serde::{Deserialize, Serialize};
+use serde_json::json;
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::Duration;
+
+/// How a [`Planner`] is built.
+#[derive(Clone, Debug)]
+pub struct PlannerConfig {
+    /// Weights per domain (`panda-shelf`, `pusht`, `toy`); default: the shipped ones found.
+    pub weights: BTreeMap<String, PathBuf>,
+    /// The networks' backend.
+    pub backend: BackendChoice,
+    /// The shared dispatchers' batching.
+    pub dispatcher: DispatcherConfig,
+    /// Most requests planning at once; more are refused with [`PlannerError::Busy`].
+    pub max_concurrent: usize,
+    /// Longest wall-clock limit a request may ask for (and the limit of one that names none).
+    pub max_time_limit: Duration,
+}
+
+impl Default for PlannerConfig {
+    fn default() -> Self {
+        let weights = ["panda-shelf", "pusht"]
+            .into_iter()
+            .filter_map(|d| models::shipped_for(d).map(|p| (d.to_string(), p)))
+            .collect();
+        PlannerConfig {
+            weights,
+            backend: BackendChoice::Cpu,
+            dispatcher: DispatcherConfig::default(),
+            max_concurrent: 64,
+            max_time_limit: Duration::from_secs(60),
+        }
+    }
+}
+
+/// Which proposer a request uses.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ProposerChoice {
+    /// The domain's loaded model when there is one, else the hand-made proposer.
+    #[default]
+    Auto,
+    /// The loaded model (an error when the planner has none for the domain).
+    Model,
+    /// The domain's hand-made proposer.
+    Hand,
+}
+
+/// A request's budget. At least the wall-clock limit applies: a request without one gets the
+/// planner's `max_time_limit`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct BudgetSpec {
+    /// Most edges evaluated.
+    pub max_edges: Option<u64>,
+    /// Most expansions.
+    pub max_expansions: Option<u64>,
+    /// Wall-clock limit, seconds.
+    pub time_limit_s: Option<f64>,
+}
+
+/// One planning request.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlanRequest {
+    /// `toy`, `panda-shelf` or `pusht`.
+    pub domain: String,
+    /// Test-set index (Panda-Shelf, PushT) when no configuration is given.
+    #[serde(default)]
+    pub instance: Option<u64>,
+    /// PushT variant of `instance` (`fixed`, `random`, `obstacles`).
+    #[serde(default)]
+    pub variant: Option<String>,
+    /// A toy configuration.
+    #[serde(default)]
+    pub toy: Option<ToyConfig>,
+    /// A PushT configuration.
+    #[serde(default)]
+    pub pusht: Option<PushTConfig>,
+    /// Plan from this state instead of the instance's start ([`crate::domain::Domain::state_to_vec`]
+    /// layout: toy x, y; Panda 7 joints; PushT pusher x, y, block x, y, yaw).
+    #[serde(default)]
+    pub start: Option<Vec<f64>>,
+    /// The algorithm.
+    #[serde(default = "default_algorithm")]
+    pub algorithm: Algorithm,
+    /// Algorithm settings (fields not given: the model card's search settings, else defaults).
+    #[serde(default)]
+    pub params: Option<serde_json::Value>,
+    /// The budget.
+    #[serde(default)]
+    pub budget: BudgetSpec,
+    /// The proposer.
+    #[serde(default)]
+    pub proposer: ProposerChoice,
+}
+
+fn default_algorithm() -> Algorithm {
+    Algorithm::Pachs
+}
+
+/// Why a request was not planned.
+#[derive(Debug, thiserror::Error)]
+pub enum PlannerError {
+    /// The request is malformed or out of range (a client error).
+    #[error("bad request: {0}")]
+    BadRequest(String),
+    /// The problem is invalid (a start in collision, a goal outside the limits).
+    #[error(transparent)]
+    Domain(#[from] DomainError),
+    /// Too many requests are planning.
+    #[error("busy: {0} requests are planning (the limit)")]
+    Busy(usize),
+    /// The search failed (proposer error, a worker panic).
+    #[error(transparent)]
+    Search(#[from] SearchError),
+    /// A model could not be loaded.
+    #[error("model: {0}")]
+    Model(String),
+}
+
+struct Model {
+    dispatcher: Dispatcher,
+    card: SearchDefaults,
+}
+
+/// The long-lived planner (see the module docs).
+pub struct Planner {
+    cfg: PlannerConfig,
+    models: BTreeMap<String, Model>,
+    in_flight: AtomicUsize,
+    panda_tests: std::sync::OnceLock<Vec<PandaDomain>>,
+}
+
+/// Decrements the in-flight count when a request ends (also on a panic).
+struct InFlight<'a>(&'a AtomicUsize);
+
+impl Drop for InFlight<'_> {
+    fn drop(&mut self) {
+        self.0.fetch_sub(1, Ordering::SeqCst);
+    }
+}
+
+impl Planner {
+    /// Loads every model of `cfg` (each checked against its domain) and starts its dispatcher.
+    pub fn new(cfg: PlannerConfig) -> Result<Planner, PlannerError> {
+        if cfg.max_concurrent == 0 {
+            return Err(PlannerError::BadRequest("max_concurrent must be positive".into()));
+        }
+        let mut m = BTreeMap::new();
+        for (domain, path) in &cfg.weights {
+            if models::domain_layout(domain).is_none() {
+                return Err(PlannerError::Model(format!("unknown domain `{domain}`")));
+            }
+            models::check_model_for(path, domain).map_err(PlannerError::Model)?;
+            let card = models::card_search(Some(path));
+            let dispatcher =
+                models::network_dispatcher(path, card.std_scale, cfg.backend, cfg.dispatcher.clone())
+                    .map_err(PlannerError::Model)?;
+            m.insert(domain.clone(), Model { dispatcher, card });
+        }
+        Ok(Planner {
+            cfg,
+            models: m,
+            in_flight: AtomicUsize::new(0),
+            panda_tests: std::sync::OnceLock::new(),
+        })
+    }
+
+    /// The domains with a loaded model.
+    pub fn model_domains(&self) -> Vec<String> {
+        self.models.keys().cloned().collect()
+    }
+
+    /// Requests planning now.
+    pub fn in_flight(&self) -> usize {
+        self.in_flight.load(Ordering::SeqCst)
+    }
+
+    /// The shared dispatcher of `domain`'s model (its statistics cover every request).
+    pub fn dispatcher(&self, domain: &str) -> Option<&Dispatcher> {
+        self.models.get(domain).map(|m| &m.dispatcher)
+    }
+
+    /// Plans one request (any thread; `cancel` stops it early).
+    pub fn plan(
+        &self,
+        req: &PlanRequest,
+        cancel: Option<Cancel>,
+    ) -> Result<serde_json::Value, PlannerError> {
+        let n = self.in_flight.fetch_add(1, Ordering::SeqCst);
+        let _guard = InFlight(&self.in_flight);
+        if n >= self.cfg.max_concurrent {
+            return Err(PlannerError::Busy(self.cfg.max_concurrent));
+        }
+        let budget = self.budget(&req.budget, cancel)?;
+        match req.domain.as_str() {
+            "toy" => {
+                let cfg = req.toy.clone().unwrap_or_else(ToyConfig::wall_with_gap);
+                let d = ToyDomain::new(cfg)?;
+                let hand = Locked::new(ToyProposer::for_domain(&d));
+                let start = req
+                    .start
+                    .as_deref()
+                    .map(|v| match v {
+                        [x, y] => Ok(crate::domain::toy::ToyState { x: *x, y: *y }),
+                        _ => Err(bad("toy start takes 2 values")),
+                    })
+                    .transpose()?;
+                self.run(req, &d, start, &hand, &budget, 2.0)
+            }
+            "panda-shelf" => {
+                let tests = self
+                    .panda_tests
+                    .get_or_init(|| PandaShelfTask::default().test_set(100));
+                let id = req.instance.unwrap_or(0);
+                let d = tests
+                    .get(id as usize)
+                    .ok_or_else(|| bad(&format!("panda-shelf instance {id} is not in 0..100")))?;
+                let hand = Locked::new(PandaHandProposer::for_domain(d));
+                let start = req
+                    .start
+                    .as_deref()
+                    .map(|v| {
+                        <[f64; 7]>::try_from(v)
+                            .map_err(|_| bad("panda-shelf start takes 7 joint values"))
+                    })
+                    .transpose()?;
+                self.run(req, d, start, &hand, &budget, 5.0)
+            }
+            "pusht" => {
+                let cfg = match (&req.pusht, req.instance) {
+                    (Some(c), _) => c.clone(),
+                    (None, id) => {
+                        let v: pusht::Variant = req
+                            .variant
+                            .as_deref()
+                            .unwrap_or("fixed")
+                            .parse()
+                            .map_err(|e: String| bad(&e))?;
+                        pusht::instance(v, id.unwrap_or(0))
+                    }
+                };
+                let d = PushTDomain::new(cfg)?;
+                let hand = Locked::new(PushTHandProposer::new(d.config()));
+                let start = req
+                    .start
+                    .as_deref()
+                    .map(|v| match v {
+                        [px, py, bx, by, yaw] => Ok(PushTState {
+                            pusher: [*px, *py],
+                            block: pusht::geometry::Pose2::new(*bx, *by, *yaw),
+                        }),
+                        _ => Err(bad("pusht start takes 5 values (pusher x, y, block x, y, yaw)")),
+                    })
+                    .transpose()?;
+                self.run(req, &d, start, &hand, &budget, 5.0)
+            }
+            other => Err(bad(&format!(
+                "unknown domain `{other}` (toy, panda-shelf, pusht)"
+            ))),
+        }
+    }
+
+    fn budget(&self, b: &BudgetSpec, cancel: Option<Cancel>) -> Result<Budget, PlannerError> {
+        let max = self.cfg.max_time_limit;
+        let t = match b.time_limit_s {
+            None => max,
+            Some(t) if t.is_finite() && t >= 0.0 => {
+                let t = Duration::from_secs_f64(t);
+                if t > max {
+                    return Err(bad(&format!(
+                        "time_limit_s {} exceeds this planner's limit of {} s",
+                        t.as_secs_f64(),
+                        max.as_secs_f64()
+                    )));
+                }
+                t
+            }
+            Some(t) => return Err(bad(&format!("time_limit_s must be finite and >= 0, got {t}"))),
+        };
+        Ok(Budget {
+            max_edges: b.max_edges,
+            max_expansions: b.max_expansions,
+            time_limit: Some(t),
+            cancel: Some(cancel.unwrap_or_default()),
+        })
+    }
+
+    fn run<D: MotionPrimitives>(
+        &self,
+        req: &PlanRequest,
+        domain: &D,
+        start: Option<D::State>,
+        hand: &dyn ProposerHandle,
+        budget: &Budget,
+        default_w: f64,
+    ) -> Result<serde_json::Value, PlannerError> {
+        let model = self.models.get(&req.domain);
+        let (proposer, card): (&dyn ProposerHandle, SearchDefaults) = match (req.proposer, model) {
+            (ProposerChoice::Hand, _) | (ProposerChoice::Auto, None) => (hand, SearchDefaults::default()),
+            (_, Some(m)) => (&m.dispatcher, m.card.clone()),
+            (ProposerChoice::Model, None) => {
+                return Err(bad(&format!("no model loaded for `{}`", req.domain)))
+            }
+        };
+        let mut base = serde_json::to_value(AlgoParams {
+            w: card.w.unwrap_or(default_w),
+            step_cost: card.step_cost,
+            widen: card.widen,
+            horizon: if req.domain == "pusht" { 200 } else { 100 },
+            ..AlgoParams::default()
+        })
+        .expect("params serialise");
+        if let Some(p) = &req.params {
+            let obj = p.as_object().ok_or_else(|| bad("params must be an object"))?;
+            for (k, v) in obj {
+                if base.get(k).is_none() {
+                    return Err(bad(&format!("unknown field `{k}` in params")));
+                }
+                base[k] = v.clone();
+            }
+        }
+        let params: AlgoParams = serde_json::from_value(base)
+            .map_err(|e| bad(&format!("params: {e}")))?;
+        if params.threads > 256 {
+            return Err(bad("params.threads must be at most 256"));
+        }
+        let report = match start {
+            Some(s) => {
+                let rooted = Rooted::new(domain, s)?;
+                let r = run_algorithm(req.algorithm, &params, &rooted, proposer, budget)?;
+                report_json(&rooted, &r)
+            }
+            None => {
+                let r = run_algorithm(req.algorithm, &params, domain, proposer, budget)?;
+                report_json(domain, &r)
+            }
+        };
+        let mut v = report;
+        v["proposer"] = json!(proposer.name());
+        Ok(v)
+    }
+}
+
+fn bad(m: &str) -> PlannerError {
+    PlannerError::BadRequest(m.to_string())
+}

@@ -1,0 +1,181 @@
+//! The long-lived Planner: concurrent requests share one dispatcher per model, one-thread runs
+//! repeat a lone run, every solved plan replays, bad requests are typed errors.
+
+use pachs::domain::pusht::{instance, PushTDomain, PushTState, Variant};
+use pachs::domain::Domain;
+use pachs::planner::{Planner, PlannerConfig, PlannerError, PlanRequest};
+use pachs::search::{verify_plan, Cancel, Plan};
+use std::sync::Arc;
+
+fn request(json: &str) -> PlanRequest {
+    serde_json::from_str(json).expect("request parses")
+}
+
+fn replay_pusht(v: &serde_json::Value, id: u64) {
+    let d = PushTDomain::new(instance(Variant::Fixed, id)).unwrap();
+    let states: Vec<PushTState> = v["plan"]["states"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| {
+            let s: Vec<f64> = serde_json::from_value(s.clone()).unwrap();
+            PushTState {
+                pusher: [s[0], s[1]],
+                block: pachs::domain::pusht::geometry::Pose2::new(s[2], s[3], s[4]),
+            }
+        })
+        .collect();
+    let plan = Plan {
+        states,
+        actions: serde_json::from_value(v["plan"]["actions"].clone()).unwrap(),
+        costs: serde_json::from_value(v["plan"]["costs"].clone()).unwrap(),
+    };
+    verify_plan(&d, &plan).expect("a solved plan replays");
+}
+
+#[test]
+fn concurrent_requests_share_the_dispatcher_and_replay() {
+    let planner = Arc::new(Planner::new(PlannerConfig::default()).unwrap());
+    assert!(planner.model_domains().contains(&"pusht".to_string()));
+    let lone = planner
+        .plan(
+            &request(r#"{"domain": "pusht", "instance": 1, "params": {"threads": 1, "seed": 4},
+                         "budget": {"max_edges": 5000}}"#),
+            None,
+        )
+        .unwrap();
+    let before = planner.dispatcher("pusht").unwrap().stats();
+    let handles: Vec<_> = (0..8)
+        .map(|t| {
+            let p = planner.clone();
+            std::thread::spawn(move || {
+                (0..3)
+                    .map(|k| {
+                        let id = (t * 3 + k) % 5;
+                        let r = request(&format!(
+                            r#"{{"domain": "pusht", "instance": {id}, "params": {{"threads": 1, "seed": 4}},
+                                 "budget": {{"max_edges": 5000}}}}"#
+                        ));
+                        (id, p.plan(&r, None).unwrap())
+                    })
+                    .collect::<Vec<_>>()
+            })
+        })
+        .collect();
+    let mut solved = 0;
+    for h in handles {
+        for (id, v) in h.join().unwrap() {
+            if v["solved"].as_bool().unwrap() {
+                solved += 1;
+                replay_pusht(&v, id as u64);
+            }
+            // One thread and a seed: the same answer as a lone run, whatever ran beside it.
+            if id == 1 {
+                assert_eq!(v["plan"]["actions"], lone["plan"]["actions"]);
+                assert_eq!(v["edges_evaluated"], lone["edges_evaluated"]);
+            }
+        }
+    }
+    assert!(solved > 0);
+    let used = planner.dispatcher("pusht").unwrap().stats().since(&before);
+    assert!(
+        used.mean_batch() > 1.0,
+        "concurrent searches fill each other's batches: {}",
+        used.mean_batch()
+    );
+    assert_eq!(planner.in_flight(), 0);
+}
+
+#[test]
+fn bad_requests_are_typed_errors() {
+    let planner = Planner::new(PlannerConfig {
+        max_time_limit: std::time::Duration::from_secs(5),
+        ..PlannerConfig::default()
+    })
+    .unwrap();
+    assert!(serde_json::from_str::<PlanRequest>(r#"{"domain": "toy", "budgett": {}}"#).is_err());
+    assert!(serde_json::from_str::<PlanRequest>(r#"{"domain": "toy", "algorithm": "astar"}"#).is_err());
+    let cases = [
+        (r#"{"domain": "mars"}"#, "unknown domain"),
+        (r#"{"domain": "toy", "params": {"kk": 3}}"#, "unknown field"),
+        (r#"{"domain": "toy", "params": {"threads": "two"}}"#, "params"),
+        (r#"{"domain": "toy", "params": 3}"#, "object"),
+        (r#"{"domain": "toy", "budget": {"time_limit_s": 60}}"#, "exceeds"),
+        (r#"{"domain": "toy", "budget": {"time_limit_s": -1}}"#, "time_limit_s"),
+        (r#"{"domain": "toy", "start": [1, 2, 3]}"#, "2 values"),
+        (r#"{"domain": "panda-shelf", "instance": 100}"#, "not in 0..100"),
+        (r#"{"domain": "panda-shelf", "start": [0, 0]}"#, "7 joint"),
+        (r#"{"domain": "pusht", "variant": "sideways"}"#, "variant"),
+        (r#"{"domain": "toy", "proposer": "model"}"#, "no model"),
+    ];
+    for (json, needle) in cases {
+        let e = planner.plan(&request(json), None).unwrap_err();
+        assert!(matches!(e, PlannerError::BadRequest(_)), "{json}: {e}");
+        assert!(e.to_string().contains(needle), "{json}: `{e}` lacks `{needle}`");
+    }
+    // A start in collision (the pusher inside an obstacle-free block) is a domain error.
+    let e = planner
+        .plan(
+            &request(r#"{"domain": "pusht", "start": [-0.156, 0.0, -0.156, 0.0, 0.0]}"#),
+            None,
+        )
+        .unwrap_err();
+    assert!(matches!(e, PlannerError::Domain(_)), "{e}");
+    // A start outside the joint limits.
+    let e = planner
+        .plan(&request(r#"{"domain": "panda-shelf", "start": [9, 0, 0, -1, 0, 1, 0]}"#), None)
+        .unwrap_err();
+    assert!(matches!(e, PlannerError::Domain(_)), "{e}");
+    // Cancelled before it starts: returns at once, cancelled.
+    let c = Cancel::new();
+    c.cancel();
+    let v = planner
+        .plan(&request(r#"{"domain": "pusht", "budget": {"time_limit_s": 5}}"#), Some(c))
+        .unwrap();
+    assert_eq!(v["status"], "cancelled");
+    assert!(Planner::new(PlannerConfig { max_concurrent: 0, ..PlannerConfig::default() }).is_err());
+}
+
+#[test]
+fn a_full_planner_refuses_with_busy() {
+    let planner = Arc::new(
+        Planner::new(PlannerConfig {
+            max_concurrent: 1,
+            ..PlannerConfig::default()
+        })
+        .unwrap(),
+    );
+    let cancel = Cancel::new();
+    let p = planner.clone();
+    let c = cancel.clone();
+    // Rollouts restart until the budget ends on a goal that cannot be reached: the request
+    // runs until it is cancelled.
+    let enclosed = serde_json::to_string(&pachs::domain::toy::ToyConfig::enclosed_goal()).unwrap();
+    let long = std::thread::spawn(move || {
+        p.plan(
+            &request(&format!(
+                r#"{{"domain": "toy", "toy": {enclosed}, "algorithm": "parallel-rollout",
+                     "budget": {{"time_limit_s": 30}}, "params": {{"threads": 1}}}}"#
+            )),
+            Some(c),
+        )
+    });
+    while planner.in_flight() == 0 {
+        std::thread::yield_now();
+    }
+    let e = planner
+        .plan(&request(r#"{"domain": "toy", "budget": {"max_edges": 10}}"#), None)
+        .unwrap_err();
+    assert!(matches!(e, PlannerError::Busy(1)), "{e}");
+    cancel.cancel();
+    let v = long.join().unwrap().unwrap();
+    assert_eq!(v["status"], "cancelled");
+    assert!(v["planning_time_s"].as_f64().unwrap() < 20.0);
+    assert_eq!(planner.in_flight(), 0);
+    // Free again.
+    planner
+        .plan(&request(r#"{"domain": "toy", "budget": {"max_edges": 10}}"#), None)
+        .unwrap();
+    let d = PushTDomain::new(instance(Variant::Fixed, 0)).unwrap();
+    assert!(d.check_start(&d.start()).is_ok());
+}
