@@ -14,7 +14,11 @@
 //! and backends), [`dispatch`] (the thread that owns a proposer and folds many workers'
 //! requests into batched calls), [`search`] (the
 //! algorithms, which know only the [`domain::Domain`] and [`policy::ProposerHandle`] traits), and
-//! [`train`] (SAC in Burn with autodiff, which made the models shipped in `weights/`).
+//! [`train`] (SAC in Burn with autodiff, which made the models shipped in `weights/`). On top:
+//! [`planner`] (a long-lived [`planner::Planner`] owning the models, one shared dispatcher per
+//! model, `plan` from any thread), [`replan`] (closed-loop execution in an
+//! [`domain::execution::ExecutionWorld`] that need not be the planning model),
+//! [`experiments`] (the paper's suites, sharded and resumable, and their reports) and [`cli`].
 //!
 //! ## Example
 //!

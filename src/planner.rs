@@ -174,7 +174,9 @@ impl Planner {
     /// Loads every model of `cfg` (each checked against its domain) and starts its dispatcher.
     pub fn new(cfg: PlannerConfig) -> Result<Planner, PlannerError> {
         if cfg.max_concurrent == 0 {
-            return Err(PlannerError::BadRequest("max_concurrent must be positive".into()));
+            return Err(PlannerError::BadRequest(
+                "max_concurrent must be positive".into(),
+            ));
         }
         let mut m = BTreeMap::new();
         for (domain, path) in &cfg.weights {
@@ -183,9 +185,13 @@ impl Planner {
             }
             models::check_model_for(path, domain).map_err(PlannerError::Model)?;
             let card = models::card_search(Some(path));
-            let dispatcher =
-                models::network_dispatcher(path, card.std_scale, cfg.backend, cfg.dispatcher.clone())
-                    .map_err(PlannerError::Model)?;
+            let dispatcher = models::network_dispatcher(
+                path,
+                card.std_scale,
+                cfg.backend,
+                cfg.dispatcher.clone(),
+            )
+            .map_err(PlannerError::Model)?;
             m.insert(domain.clone(), Model { dispatcher, card });
         }
         Ok(Planner {
@@ -280,7 +286,9 @@ impl Planner {
                             pusher: [*px, *py],
                             block: pusht::geometry::Pose2::new(*bx, *by, *yaw),
                         }),
-                        _ => Err(bad("pusht start takes 5 values (pusher x, y, block x, y, yaw)")),
+                        _ => Err(bad(
+                            "pusht start takes 5 values (pusher x, y, block x, y, yaw)",
+                        )),
                     })
                     .transpose()?;
                 self.run(req, &d, start, &hand, &budget, 5.0)
@@ -306,7 +314,11 @@ impl Planner {
                 }
                 t
             }
-            Some(t) => return Err(bad(&format!("time_limit_s must be finite and >= 0, got {t}"))),
+            Some(t) => {
+                return Err(bad(&format!(
+                    "time_limit_s must be finite and >= 0, got {t}"
+                )))
+            }
         };
         Ok(Budget {
             max_edges: b.max_edges,
@@ -327,7 +339,9 @@ impl Planner {
     ) -> Result<serde_json::Value, PlannerError> {
         let model = self.models.get(&req.domain);
         let (proposer, card): (&dyn ProposerHandle, SearchDefaults) = match (req.proposer, model) {
-            (ProposerChoice::Hand, _) | (ProposerChoice::Auto, None) => (hand, SearchDefaults::default()),
+            (ProposerChoice::Hand, _) | (ProposerChoice::Auto, None) => {
+                (hand, SearchDefaults::default())
+            }
             (_, Some(m)) => (&m.dispatcher, m.card.clone()),
             (ProposerChoice::Model, None) => {
                 return Err(bad(&format!("no model loaded for `{}`", req.domain)))
@@ -342,7 +356,9 @@ impl Planner {
         })
         .expect("params serialise");
         if let Some(p) = &req.params {
-            let obj = p.as_object().ok_or_else(|| bad("params must be an object"))?;
+            let obj = p
+                .as_object()
+                .ok_or_else(|| bad("params must be an object"))?;
             for (k, v) in obj {
                 if base.get(k).is_none() {
                     return Err(bad(&format!("unknown field `{k}` in params")));
@@ -350,8 +366,8 @@ impl Planner {
                 base[k] = v.clone();
             }
         }
-        let params: AlgoParams = serde_json::from_value(base)
-            .map_err(|e| bad(&format!("params: {e}")))?;
+        let params: AlgoParams =
+            serde_json::from_value(base).map_err(|e| bad(&format!("params: {e}")))?;
         if params.threads > 256 {
             return Err(bad("params.threads must be at most 256"));
         }

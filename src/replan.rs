@@ -195,7 +195,10 @@ pub struct EpisodeReport {
 impl EpisodeReport {
     /// Planning time of every plan, seconds.
     pub fn planning_times(&self) -> Vec<f64> {
-        self.plan_records.iter().map(|p| p.planning_time_s).collect()
+        self.plan_records
+            .iter()
+            .map(|p| p.planning_time_s)
+            .collect()
     }
 }
 
@@ -341,8 +344,16 @@ impl Replanner {
 }
 
 /// Whether the observed state is the predicted one (see [`ReplanConfig::track_tolerance`]).
-fn on_track<D: Domain>(domain: &D, observed: &D::State, predicted: &D::State, cfg: &ReplanConfig) -> bool {
-    let (a, b) = (domain.state_to_vec(observed), domain.state_to_vec(predicted));
+fn on_track<D: Domain>(
+    domain: &D,
+    observed: &D::State,
+    predicted: &D::State,
+    cfg: &ReplanConfig,
+) -> bool {
+    let (a, b) = (
+        domain.state_to_vec(observed),
+        domain.state_to_vec(predicted),
+    );
     a.len() == b.len()
         && a.iter()
             .zip(&b)

@@ -374,14 +374,38 @@ fn demos_collects_a_loadable_file_and_refuses_bad_arguments() {
 #[test]
 fn closed_loop_prints_the_episode_and_refuses_bad_input() {
     let out = pachs(&[
-        "closed-loop", "--domain", "pusht", "--instance", "0", "--world", "none",
-        "--budget-edges", "20000", "--budget-s", "60", "--threads", "1", "--json",
+        "closed-loop",
+        "--domain",
+        "pusht",
+        "--instance",
+        "0",
+        "--world",
+        "none",
+        "--budget-edges",
+        "20000",
+        "--budget-s",
+        "60",
+        "--threads",
+        "1",
+        "--json",
     ]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     for k in [
-        "success", "end", "steps_executed", "plans", "planning_time_s", "final_overlap",
-        "executed_cost", "world", "actions", "states",
+        "success",
+        "end",
+        "steps_executed",
+        "plans",
+        "planning_time_s",
+        "final_overlap",
+        "executed_cost",
+        "world",
+        "actions",
+        "states",
     ] {
         assert!(v.get(k).is_some(), "missing `{k}` in {v}");
     }
@@ -394,25 +418,76 @@ fn closed_loop_prints_the_episode_and_refuses_bad_input() {
         assert!(v["final_overlap"].as_f64().unwrap() >= 0.9);
     }
     let out = pachs(&[
-        "closed-loop", "--domain", "panda-shelf", "--world", "perturbed", "--budget-s", "1",
-        "--max-actions", "30", "--json",
+        "closed-loop",
+        "--domain",
+        "panda-shelf",
+        "--world",
+        "perturbed",
+        "--budget-s",
+        "1",
+        "--max-actions",
+        "30",
+        "--json",
     ]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert!(v["steps_executed"].as_u64().unwrap() <= 30);
-    assert!(v["world"].as_str().unwrap().contains("joint tracking noise"));
+    assert!(v["world"]
+        .as_str()
+        .unwrap()
+        .contains("joint tracking noise"));
     let cases: &[(&[&str], &str)] = &[
-        (&["closed-loop", "--domain", "pusht", "--horizon", "0"], "horizon"),
-        (&["closed-loop", "--domain", "pusht", "--budget-s", "0"], "plan_time_s"),
+        (
+            &["closed-loop", "--domain", "pusht", "--horizon", "0"],
+            "horizon",
+        ),
+        (
+            &["closed-loop", "--domain", "pusht", "--budget-s", "0"],
+            "plan_time_s",
+        ),
         (&["closed-loop", "--domain", "mars"], "domain"),
-        (&["closed-loop", "--domain", "pusht", "--world", "moon"], "unknown world"),
-        (&["closed-loop", "--domain", "pusht", "--algo", "astar"], "unknown algorithm"),
-        (&["closed-loop", "--domain", "pusht", "--variant", "sideways"], "unknown PushT variant"),
-        (&["closed-loop", "--domain", "pusht", "--world-config", "/nonexistent.json"], "cannot read"),
-        (&["experiments", "run", "--out", "/tmp/x", "--shard", "0/0"], "malformed shard"),
-        (&["experiments", "run", "--out", "/tmp/x", "--shard", "3/2"], "malformed shard"),
-        (&["experiments", "run", "--out", "/tmp/x", "--suite", "nope"], "unknown suite"),
-        (&["experiments", "report", "/nonexistent/dir"], "not a suite directory"),
+        (
+            &["closed-loop", "--domain", "pusht", "--world", "moon"],
+            "unknown world",
+        ),
+        (
+            &["closed-loop", "--domain", "pusht", "--algo", "astar"],
+            "unknown algorithm",
+        ),
+        (
+            &["closed-loop", "--domain", "pusht", "--variant", "sideways"],
+            "unknown PushT variant",
+        ),
+        (
+            &[
+                "closed-loop",
+                "--domain",
+                "pusht",
+                "--world-config",
+                "/nonexistent.json",
+            ],
+            "cannot read",
+        ),
+        (
+            &["experiments", "run", "--out", "/tmp/x", "--shard", "0/0"],
+            "malformed shard",
+        ),
+        (
+            &["experiments", "run", "--out", "/tmp/x", "--shard", "3/2"],
+            "malformed shard",
+        ),
+        (
+            &["experiments", "run", "--out", "/tmp/x", "--suite", "nope"],
+            "unknown suite",
+        ),
+        (
+            &["experiments", "report", "/nonexistent/dir"],
+            "not a suite directory",
+        ),
     ];
     for (args, needle) in cases {
         let out = pachs(args);
@@ -435,7 +510,9 @@ fn deploy_files_shard_the_suite_consistently() {
         .trim()
         .parse()
         .unwrap();
-    assert!(k8s.contains(&format!("--shard \"${{JOB_COMPLETION_INDEX}}/{completions}\"")));
+    assert!(k8s.contains(&format!(
+        "--shard \"${{JOB_COMPLETION_INDEX}}/{completions}\""
+    )));
     assert!(k8s.contains("completionMode: Indexed"));
     let slurm = std::fs::read_to_string(root.join("slurm/experiments.sbatch")).unwrap();
     assert!(slurm.contains("--shard \"${SLURM_ARRAY_TASK_ID}/${SLURM_ARRAY_TASK_COUNT}\""));
@@ -444,8 +521,14 @@ fn deploy_files_shard_the_suite_consistently() {
     let mut total = 0;
     for i in 0..completions {
         let out = pachs(&[
-            "experiments", "list", "--suite", "paper", "--shard", &format!("{i}/{completions}"),
-            "--threads", "8",
+            "experiments",
+            "list",
+            "--suite",
+            "paper",
+            "--shard",
+            &format!("{i}/{completions}"),
+            "--threads",
+            "8",
         ]);
         assert!(out.status.success());
         total += String::from_utf8_lossy(&out.stdout).lines().count();

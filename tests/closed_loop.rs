@@ -61,8 +61,15 @@ fn the_none_world_reproduces_open_loop_exactly() {
         let p = params(7, 200);
         let open = run_algorithm(Algorithm::Pachs, &p, &d, &pusht, &Budget::edges(20_000)).unwrap();
         let mut w = closed_loop::pusht_world(&WorldChoice::None, 0).unwrap();
-        let e = closed_loop::episode(&d, w.as_mut(), Algorithm::Pachs, &p, &pusht, &deterministic(20_000))
-            .unwrap();
+        let e = closed_loop::episode(
+            &d,
+            w.as_mut(),
+            Algorithm::Pachs,
+            &p,
+            &pusht,
+            &deterministic(20_000),
+        )
+        .unwrap();
         if open.outcome.is_solved() {
             solved += 1;
             assert!(e.success, "{:?}", e.end);
@@ -79,8 +86,15 @@ fn the_none_world_reproduces_open_loop_exactly() {
         let p = params(3, 100);
         let open = run_algorithm(Algorithm::Pachs, &p, &d, &panda, &Budget::edges(20_000)).unwrap();
         let mut w = closed_loop::panda_world(&WorldChoice::None, 0).unwrap();
-        let e = closed_loop::episode(&d, w.as_mut(), Algorithm::Pachs, &p, &panda, &deterministic(20_000))
-            .unwrap();
+        let e = closed_loop::episode(
+            &d,
+            w.as_mut(),
+            Algorithm::Pachs,
+            &p,
+            &panda,
+            &deterministic(20_000),
+        )
+        .unwrap();
         if open.outcome.is_solved() {
             solved += 1;
             assert!(e.success);
@@ -88,7 +102,10 @@ fn the_none_world_reproduces_open_loop_exactly() {
             assert_eq!(e.actions, open.outcome.plan().actions);
         }
     }
-    assert!(solved >= 3, "too few solved instances to compare ({solved})");
+    assert!(
+        solved >= 3,
+        "too few solved instances to compare ({solved})"
+    );
 }
 
 /// A closed-loop run repeats exactly with one thread, edge budgets and a seed, in the perturbed
@@ -103,7 +120,15 @@ fn a_perturbed_closed_loop_repeats_and_respects_its_limits() {
     };
     let run = || {
         let mut w = closed_loop::pusht_world(&WorldChoice::Perturbed, 5).unwrap();
-        closed_loop::episode(&d, w.as_mut(), Algorithm::Pachs, &params(1, 200), &pusht, &cfg).unwrap()
+        closed_loop::episode(
+            &d,
+            w.as_mut(),
+            Algorithm::Pachs,
+            &params(1, 200),
+            &pusht,
+            &cfg,
+        )
+        .unwrap()
     };
     let (a, b) = (run(), run());
     assert_eq!(a.actions, b.actions);
@@ -111,13 +136,22 @@ fn a_perturbed_closed_loop_repeats_and_respects_its_limits() {
     assert_eq!(a.end, b.end);
     assert!(a.steps_executed <= 35);
     assert_eq!(a.states.len(), a.steps_executed + 1);
-    assert!(a.plans >= 1 && a.plan_records.iter().map(|p| p.executed).sum::<usize>() == a.steps_executed);
+    assert!(
+        a.plans >= 1
+            && a.plan_records.iter().map(|p| p.executed).sum::<usize>() == a.steps_executed
+    );
     // Replanning happens every `horizon` actions at most (nothing is kept off track).
-    assert!(a.plan_records.iter().all(|p| p.executed <= 10 || p.status == "solved"));
+    assert!(a
+        .plan_records
+        .iter()
+        .all(|p| p.executed <= 10 || p.status == "solved"));
     if !a.success {
         assert!(matches!(
             a.end,
-            EpisodeEnd::ActionLimit | EpisodeEnd::NoPlan | EpisodeEnd::InvalidState(_) | EpisodeEnd::ExecutionFailed(_)
+            EpisodeEnd::ActionLimit
+                | EpisodeEnd::NoPlan
+                | EpisodeEnd::InvalidState(_)
+                | EpisodeEnd::ExecutionFailed(_)
         ));
     }
 }
@@ -140,7 +174,10 @@ fn the_dynamic_pusht_world_keeps_momentum_and_is_seeded() {
     let push = [0.0f32, 1.0];
     let model = d.evaluate(&s0, &push);
     assert!(model.valid);
-    assert!(model.next.block.y > s0.block.y + 1e-3, "the model moves the block");
+    assert!(
+        model.next.block.y > s0.block.y + 1e-3,
+        "the model moves the block"
+    );
     let still = PushTMismatch {
         friction_scale: 1.0,
         density_scale: 1.0,
@@ -163,9 +200,17 @@ fn the_dynamic_pusht_world_keeps_momentum_and_is_seeded() {
     let (v, _) = w.block_velocity().unwrap();
     assert!(v[1] > 1e-3, "the block keeps its velocity, got {v:?}");
     let (s2, _) = w.execute(&d, &[1.0, 0.0]).unwrap();
-    assert!(s2.block.y > s1.block.y + 1e-4, "the block coasts: {} -> {}", s1.block.y, s2.block.y);
+    assert!(
+        s2.block.y > s1.block.y + 1e-4,
+        "the block coasts: {} -> {}",
+        s1.block.y,
+        s2.block.y
+    );
     let model_away = d.evaluate(&s1, &[1.0, 0.0]);
-    assert!((model_away.next.block.y - s1.block.y).abs() < 1e-9, "the model's block stays");
+    assert!(
+        (model_away.next.block.y - s1.block.y).abs() < 1e-9,
+        "the model's block stays"
+    );
     // Seeded noise: same seed, same states; another seed, other states.
     let run = |seed: u64| {
         let mut w = PushTDynamicWorld::new(PushTMismatch {
@@ -174,22 +219,39 @@ fn the_dynamic_pusht_world_keeps_momentum_and_is_seeded() {
         })
         .unwrap();
         w.reset(&d, &s0);
-        (0..5).map(|_| w.execute(&d, &push).unwrap().0).collect::<Vec<_>>()
+        (0..5)
+            .map(|_| w.execute(&d, &push).unwrap().0)
+            .collect::<Vec<_>>()
     };
     assert_eq!(run(1), run(1));
     assert_ne!(run(1), run(2));
     // Out-of-range mismatches are refused.
     for bad in [
-        PushTMismatch { friction_scale: 0.0, ..PushTMismatch::default() },
-        PushTMismatch { pusher_noise: f64::NAN, ..PushTMismatch::default() },
-        PushTMismatch { linear_damping: -1.0, ..PushTMismatch::default() },
+        PushTMismatch {
+            friction_scale: 0.0,
+            ..PushTMismatch::default()
+        },
+        PushTMismatch {
+            pusher_noise: f64::NAN,
+            ..PushTMismatch::default()
+        },
+        PushTMismatch {
+            linear_damping: -1.0,
+            ..PushTMismatch::default()
+        },
     ] {
         assert!(PushTDynamicWorld::new(bad).is_err());
     }
     let mut w = PushTDynamicWorld::new(PushTMismatch::default()).unwrap();
     w.reset(&d, &s0);
-    assert!(matches!(w.execute(&d, &[f32::NAN, 0.0]), Err(ExecutionError::InvalidAction(_))));
-    assert!(matches!(w.execute(&d, &[0.0]), Err(ExecutionError::InvalidAction(_))));
+    assert!(matches!(
+        w.execute(&d, &[f32::NAN, 0.0]),
+        Err(ExecutionError::InvalidAction(_))
+    ));
+    assert!(matches!(
+        w.execute(&d, &[0.0]),
+        Err(ExecutionError::InvalidAction(_))
+    ));
 }
 
 /// Every observed state of the dynamic world can start a search (the compliant pusher), over
@@ -200,7 +262,11 @@ fn observed_pusht_states_can_start_a_search() {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
     for id in 0..4 {
         let d = PushTDomain::new(instance(Variant::Obstacles, id)).unwrap();
-        let mut w = PushTDynamicWorld::new(PushTMismatch { seed: id, ..PushTMismatch::default() }).unwrap();
+        let mut w = PushTDynamicWorld::new(PushTMismatch {
+            seed: id,
+            ..PushTMismatch::default()
+        })
+        .unwrap();
         let mut s = w.reset(&d, &d.start());
         for _ in 0..60 {
             // Towards the block's centre most of the time, so that it is pushed.
@@ -230,7 +296,11 @@ fn panda_tracking_noise_and_collisions() {
     let a = [0.5f32, -0.3, 0.2, 0.4, 0.0, 0.3, -0.2];
     let model = d.evaluate(&q0, &a);
     assert!(model.valid);
-    let mut w = PandaTrackingWorld::new(PandaMismatch { joint_noise: 0.0, seed: 0 }).unwrap();
+    let mut w = PandaTrackingWorld::new(PandaMismatch {
+        joint_noise: 0.0,
+        seed: 0,
+    })
+    .unwrap();
     w.reset(&d, &q0);
     let (q1, c) = w.execute(&d, &a).unwrap();
     assert_eq!(q1, model.next);
@@ -241,7 +311,11 @@ fn panda_tracking_noise_and_collisions() {
     let diff: Vec<f64> = (0..7).map(|i| (q1[i] - model.next[i]).abs()).collect();
     assert!(diff.iter().any(|&x| x > 1e-6), "noise applied");
     assert!(diff.iter().all(|&x| x < 0.05), "bounded: {diff:?}");
-    assert!(PandaTrackingWorld::new(PandaMismatch { joint_noise: -1.0, seed: 0 }).is_err());
+    assert!(PandaTrackingWorld::new(PandaMismatch {
+        joint_noise: -1.0,
+        seed: 0
+    })
+    .is_err());
     // Drive the arm until the model or the execution world refuses: the world reports a
     // collision as an error (never a state inside an obstacle).
     let mut w = PandaTrackingWorld::new(PandaMismatch::default()).unwrap();
@@ -269,19 +343,46 @@ fn panda_tracking_noise_and_collisions() {
 #[test]
 fn replanner_bad_input() {
     for bad in [
-        ReplanConfig { horizon: 0, ..ReplanConfig::default() },
-        ReplanConfig { max_actions: 0, ..ReplanConfig::default() },
-        ReplanConfig { plan_time_s: 0.0, ..ReplanConfig::default() },
-        ReplanConfig { plan_time_s: f64::NAN, ..ReplanConfig::default() },
-        ReplanConfig { plan_edges: Some(0), ..ReplanConfig::default() },
-        ReplanConfig { max_wall_s: f64::INFINITY, ..ReplanConfig::default() },
+        ReplanConfig {
+            horizon: 0,
+            ..ReplanConfig::default()
+        },
+        ReplanConfig {
+            max_actions: 0,
+            ..ReplanConfig::default()
+        },
+        ReplanConfig {
+            plan_time_s: 0.0,
+            ..ReplanConfig::default()
+        },
+        ReplanConfig {
+            plan_time_s: f64::NAN,
+            ..ReplanConfig::default()
+        },
+        ReplanConfig {
+            plan_edges: Some(0),
+            ..ReplanConfig::default()
+        },
+        ReplanConfig {
+            max_wall_s: f64::INFINITY,
+            ..ReplanConfig::default()
+        },
     ] {
-        assert!(matches!(Replanner::new(bad), Err(ReplanError::InvalidConfig(_))));
+        assert!(matches!(
+            Replanner::new(bad),
+            Err(ReplanError::InvalidConfig(_))
+        ));
     }
     let toy = ToyDomain::new(ToyConfig::open_field()).unwrap();
     let bad_start = toy.state_to_vec(&toy.start());
     assert_eq!(bad_start.len(), 2);
-    let rooted = Rooted::new(&toy, pachs::domain::toy::ToyState { x: f64::NAN, y: 0.0 });
+    let rooted = Rooted::new(
+        &toy,
+        pachs::domain::toy::ToyState {
+            x: f64::NAN,
+            y: 0.0,
+        },
+    );
     assert!(rooted.is_err(), "a non-finite state cannot be a start");
 }
 
@@ -298,9 +399,16 @@ fn toy_closed_loop_ends_as_it_says() {
     let r = Replanner::new(cfg.clone()).unwrap();
     let mut w = ModelWorld::new();
     let e = r
-        .run(&toy, &mut w, |d, b| run_algorithm(Algorithm::Pachs, &params(0, 200), d, &hand, b))
+        .run(&toy, &mut w, |d, b| {
+            run_algorithm(Algorithm::Pachs, &params(0, 200), d, &hand, b)
+        })
         .unwrap();
-    assert!(e.success && e.end == EpisodeEnd::Solved, "{:?} {:?}", e.end, e.plan_records);
+    assert!(
+        e.success && e.end == EpisodeEnd::Solved,
+        "{:?} {:?}",
+        e.end,
+        e.plan_records
+    );
     let plan = pachs::search::Plan {
         states: e
             .states
@@ -313,7 +421,11 @@ fn toy_closed_loop_ends_as_it_says() {
     let replayed = verify_plan(&toy, &plan).expect("the executed actions replay in the model");
     assert!((replayed - e.executed_cost).abs() < 1e-9);
     // An action limit below the plan's length.
-    let r = Replanner::new(ReplanConfig { max_actions: 2, ..cfg.clone() }).unwrap();
+    let r = Replanner::new(ReplanConfig {
+        max_actions: 2,
+        ..cfg.clone()
+    })
+    .unwrap();
     let e = r
         .run(&toy, &mut ModelWorld::new(), |d, b| {
             run_algorithm(Algorithm::SingleRollout, &params(0, 200), d, &hand, b)
@@ -330,10 +442,20 @@ fn toy_closed_loop_ends_as_it_says() {
         })
         .unwrap();
     assert!(!e.success);
-    assert!(matches!(e.end, EpisodeEnd::NoPlan | EpisodeEnd::ActionLimit), "{:?}", e.end);
+    assert!(
+        matches!(e.end, EpisodeEnd::NoPlan | EpisodeEnd::ActionLimit),
+        "{:?}",
+        e.end
+    );
     let e = r
         .run(&toy, &mut ModelWorld::new(), |d, _| {
-            run_algorithm(Algorithm::Pachs, &params(0, 200), d, &hand, &Budget::edges(0))
+            run_algorithm(
+                Algorithm::Pachs,
+                &params(0, 200),
+                d,
+                &hand,
+                &Budget::edges(0),
+            )
         })
         .unwrap();
     assert_eq!(e.end, EpisodeEnd::NoPlan);

@@ -26,16 +26,26 @@ fn shards_parse_strictly_and_partition_the_suite() {
             "`{bad}` accepted"
         );
     }
-    assert_eq!("1/3".parse::<Shard>().unwrap(), Shard { index: 1, count: 3 });
+    assert_eq!(
+        "1/3".parse::<Shard>().unwrap(),
+        Shard { index: 1, count: 3 }
+    );
     let s = quick();
     let mut ids: Vec<String> = (0..3)
-        .flat_map(|i| s.shard(Shard { index: i, count: 3 }).into_iter().map(|r| r.id()))
+        .flat_map(|i| {
+            s.shard(Shard { index: i, count: 3 })
+                .into_iter()
+                .map(|r| r.id())
+        })
         .collect();
     assert_eq!(ids.len(), s.runs.len());
     ids.sort();
     ids.dedup();
     assert_eq!(ids.len(), s.runs.len(), "no run in two shards, ids unique");
-    assert!(matches!(Suite::new("nope", None, 1), Err(SuiteError::UnknownSuite(_))));
+    assert!(matches!(
+        Suite::new("nope", None, 1),
+        Err(SuiteError::UnknownSuite(_))
+    ));
     assert!(Suite::new("quick", Some(0), 1).is_err());
     assert!(Suite::new("quick", None, 0).is_err());
     // The paper suite has every cell: 4 open-loop rows x 5 algorithms, 3 closed-loop rows x 3,
@@ -51,7 +61,10 @@ fn three_merged_shards_equal_the_unsharded_run() {
     let s = quick();
     let whole = tmp("whole");
     let sum = run(&s, Shard::ALL, &whole).unwrap();
-    assert_eq!((sum.runs, sum.ran, sum.skipped), (s.runs.len(), s.runs.len(), 0));
+    assert_eq!(
+        (sum.runs, sum.ran, sum.skipped),
+        (s.runs.len(), s.runs.len(), 0)
+    );
     let dirs: Vec<PathBuf> = (0..3).map(|i| tmp(&format!("shard{i}"))).collect();
     for (i, d) in dirs.iter().enumerate() {
         run(&s, Shard { index: i, count: 3 }, d).unwrap();
@@ -64,7 +77,10 @@ fn three_merged_shards_equal_the_unsharded_run() {
     let ka: Vec<_> = a.iter().map(|r| r.outcome_key()).collect();
     let kb: Vec<_> = b.iter().map(|r| r.outcome_key()).collect();
     assert_eq!(ka, kb);
-    assert!(a.iter().any(|r| r.success), "something is solved in the quick suite");
+    assert!(
+        a.iter().any(|r| r.success),
+        "something is solved in the quick suite"
+    );
     assert!(a.iter().any(|r| r.spec.table == "closed" && r.plans >= 1));
     // A rerun runs nothing.
     let again = run(&s, Shard::ALL, &whole).unwrap();
@@ -77,11 +93,18 @@ fn three_merged_shards_equal_the_unsharded_run() {
     let files = report::write(&merged).unwrap();
     assert_eq!(files.len(), 5, "{files:?}");
     let md = std::fs::read_to_string(merged.join("report.md")).unwrap();
-    assert!(md.contains("| pusht fixed |") && md.contains("· 93"), "{md}");
+    assert!(
+        md.contains("| pusht fixed |") && md.contains("· 93"),
+        "{md}"
+    );
     assert!(md.contains("Closed loop"));
     for f in &files[1..] {
         let svg = std::fs::read_to_string(f).unwrap();
-        assert!(svg.starts_with("<svg") || svg.contains("<svg"), "{}", f.display());
+        assert!(
+            svg.starts_with("<svg") || svg.contains("<svg"),
+            "{}",
+            f.display()
+        );
     }
     for d in dirs.iter().chain([&whole, &merged]) {
         let _ = std::fs::remove_dir_all(d);
@@ -117,9 +140,18 @@ fn resume_repairs_a_half_line_and_refuses_foreign_directories() {
     // Another shard, another suite, another instance count: refused, file untouched.
     let snapshot = std::fs::read(&path).unwrap();
     for (suite, shard) in [
-        (Suite::new("quick", Some(1), 1).unwrap(), Shard { index: 1, count: 4 }),
-        (Suite::new("quick", Some(2), 1).unwrap(), Shard { index: 0, count: 4 }),
-        (Suite::new("paper", Some(1), 1).unwrap(), Shard { index: 0, count: 4 }),
+        (
+            Suite::new("quick", Some(1), 1).unwrap(),
+            Shard { index: 1, count: 4 },
+        ),
+        (
+            Suite::new("quick", Some(2), 1).unwrap(),
+            Shard { index: 0, count: 4 },
+        ),
+        (
+            Suite::new("paper", Some(1), 1).unwrap(),
+            Shard { index: 0, count: 4 },
+        ),
     ] {
         let e = run(&suite, shard, &dir).unwrap_err();
         assert!(matches!(e, SuiteError::OtherSuite { .. }), "{e}");

@@ -3,7 +3,7 @@
 
 use pachs::domain::pusht::{instance, PushTDomain, PushTState, Variant};
 use pachs::domain::Domain;
-use pachs::planner::{Planner, PlannerConfig, PlannerError, PlanRequest};
+use pachs::planner::{PlanRequest, Planner, PlannerConfig, PlannerError};
 use pachs::search::{verify_plan, Cancel, Plan};
 use std::sync::Arc;
 
@@ -39,8 +39,10 @@ fn concurrent_requests_share_the_dispatcher_and_replay() {
     assert!(planner.model_domains().contains(&"pusht".to_string()));
     let lone = planner
         .plan(
-            &request(r#"{"domain": "pusht", "instance": 1, "params": {"threads": 1, "seed": 4},
-                         "budget": {"max_edges": 5000}}"#),
+            &request(
+                r#"{"domain": "pusht", "instance": 1, "params": {"threads": 1, "seed": 4},
+                         "budget": {"max_edges": 5000}}"#,
+            ),
             None,
         )
         .unwrap();
@@ -94,16 +96,30 @@ fn bad_requests_are_typed_errors() {
     })
     .unwrap();
     assert!(serde_json::from_str::<PlanRequest>(r#"{"domain": "toy", "budgett": {}}"#).is_err());
-    assert!(serde_json::from_str::<PlanRequest>(r#"{"domain": "toy", "algorithm": "astar"}"#).is_err());
+    assert!(
+        serde_json::from_str::<PlanRequest>(r#"{"domain": "toy", "algorithm": "astar"}"#).is_err()
+    );
     let cases = [
         (r#"{"domain": "mars"}"#, "unknown domain"),
         (r#"{"domain": "toy", "params": {"kk": 3}}"#, "unknown field"),
-        (r#"{"domain": "toy", "params": {"threads": "two"}}"#, "params"),
+        (
+            r#"{"domain": "toy", "params": {"threads": "two"}}"#,
+            "params",
+        ),
         (r#"{"domain": "toy", "params": 3}"#, "object"),
-        (r#"{"domain": "toy", "budget": {"time_limit_s": 60}}"#, "exceeds"),
-        (r#"{"domain": "toy", "budget": {"time_limit_s": -1}}"#, "time_limit_s"),
+        (
+            r#"{"domain": "toy", "budget": {"time_limit_s": 60}}"#,
+            "exceeds",
+        ),
+        (
+            r#"{"domain": "toy", "budget": {"time_limit_s": -1}}"#,
+            "time_limit_s",
+        ),
         (r#"{"domain": "toy", "start": [1, 2, 3]}"#, "2 values"),
-        (r#"{"domain": "panda-shelf", "instance": 100}"#, "not in 0..100"),
+        (
+            r#"{"domain": "panda-shelf", "instance": 100}"#,
+            "not in 0..100",
+        ),
         (r#"{"domain": "panda-shelf", "start": [0, 0]}"#, "7 joint"),
         (r#"{"domain": "pusht", "variant": "sideways"}"#, "variant"),
         (r#"{"domain": "toy", "proposer": "model"}"#, "no model"),
@@ -111,7 +127,10 @@ fn bad_requests_are_typed_errors() {
     for (json, needle) in cases {
         let e = planner.plan(&request(json), None).unwrap_err();
         assert!(matches!(e, PlannerError::BadRequest(_)), "{json}: {e}");
-        assert!(e.to_string().contains(needle), "{json}: `{e}` lacks `{needle}`");
+        assert!(
+            e.to_string().contains(needle),
+            "{json}: `{e}` lacks `{needle}`"
+        );
     }
     // A start in collision (the pusher inside an obstacle-free block) is a domain error.
     let e = planner
@@ -123,17 +142,27 @@ fn bad_requests_are_typed_errors() {
     assert!(matches!(e, PlannerError::Domain(_)), "{e}");
     // A start outside the joint limits.
     let e = planner
-        .plan(&request(r#"{"domain": "panda-shelf", "start": [9, 0, 0, -1, 0, 1, 0]}"#), None)
+        .plan(
+            &request(r#"{"domain": "panda-shelf", "start": [9, 0, 0, -1, 0, 1, 0]}"#),
+            None,
+        )
         .unwrap_err();
     assert!(matches!(e, PlannerError::Domain(_)), "{e}");
     // Cancelled before it starts: returns at once, cancelled.
     let c = Cancel::new();
     c.cancel();
     let v = planner
-        .plan(&request(r#"{"domain": "pusht", "budget": {"time_limit_s": 5}}"#), Some(c))
+        .plan(
+            &request(r#"{"domain": "pusht", "budget": {"time_limit_s": 5}}"#),
+            Some(c),
+        )
         .unwrap();
     assert_eq!(v["status"], "cancelled");
-    assert!(Planner::new(PlannerConfig { max_concurrent: 0, ..PlannerConfig::default() }).is_err());
+    assert!(Planner::new(PlannerConfig {
+        max_concurrent: 0,
+        ..PlannerConfig::default()
+    })
+    .is_err());
 }
 
 #[test]
@@ -164,7 +193,10 @@ fn a_full_planner_refuses_with_busy() {
         std::thread::yield_now();
     }
     let e = planner
-        .plan(&request(r#"{"domain": "toy", "budget": {"max_edges": 10}}"#), None)
+        .plan(
+            &request(r#"{"domain": "toy", "budget": {"max_edges": 10}}"#),
+            None,
+        )
         .unwrap_err();
     assert!(matches!(e, PlannerError::Busy(1)), "{e}");
     cancel.cancel();
@@ -174,7 +206,10 @@ fn a_full_planner_refuses_with_busy() {
     assert_eq!(planner.in_flight(), 0);
     // Free again.
     planner
-        .plan(&request(r#"{"domain": "toy", "budget": {"max_edges": 10}}"#), None)
+        .plan(
+            &request(r#"{"domain": "toy", "budget": {"max_edges": 10}}"#),
+            None,
+        )
         .unwrap();
     let d = PushTDomain::new(instance(Variant::Fixed, 0)).unwrap();
     assert!(d.check_start(&d.start()).is_ok());

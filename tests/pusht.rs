@@ -624,7 +624,10 @@ fn hindsight_goals_match_the_domain() {
     }
     // The goal test agrees with the domain's on the relabelled goal.
     assert!(task.goal_reached(&goal, &goal));
-    assert_eq!(task.goal_reached(&task.achieved_goal(&o).unwrap(), &goal), d2.is_goal(&s));
+    assert_eq!(
+        task.goal_reached(&task.achieved_goal(&o).unwrap(), &goal),
+        d2.is_goal(&s)
+    );
     assert!(!d2.is_goal(&s));
     let mut near = s2;
     near.block.x += 0.002;

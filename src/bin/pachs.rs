@@ -562,13 +562,20 @@ fn budget_of(args: &PlanArgs) -> Result<Budget, String> {
     Ok(budget)
 }
 
-use pachs::experiments::models::{card_search, check_model_for, machine_description, shipped_weights};
+use pachs::experiments::models::{
+    card_search, check_model_for, machine_description, shipped_weights,
+};
 
 /// A dispatcher thread owning the network proposer of `path` (CPU backend unless
 /// `PACHS_BACKEND` says otherwise).
 fn network_dispatcher(path: &std::path::Path, std_scale: f32) -> Result<Dispatcher, String> {
     let backend = BackendChoice::from_env().map_err(|e| e.to_string())?;
-    pachs::experiments::models::network_dispatcher(path, std_scale, backend, DispatcherConfig::default())
+    pachs::experiments::models::network_dispatcher(
+        path,
+        std_scale,
+        backend,
+        DispatcherConfig::default(),
+    )
 }
 
 fn params_of(args: &PlanArgs, default_w: f64) -> AlgoParams {

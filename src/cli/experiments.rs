@@ -83,7 +83,10 @@ pub fn closed_loop(a: &ClosedLoopArgs) -> Result<(), String> {
             .ok_or_else(|| format!("no shipped weights for domain `{}`", a.domain))?,
     };
     if !matches!(a.domain.as_str(), "panda-shelf" | "pusht") {
-        return Err(format!("unknown domain `{}` (panda-shelf, pusht)", a.domain));
+        return Err(format!(
+            "unknown domain `{}` (panda-shelf, pusht)",
+            a.domain
+        ));
     }
     models::check_model_for(&path, &a.domain)?;
     let card = models::card_search(Some(&path));
@@ -276,7 +279,9 @@ pub fn experiments(cmd: &ExperimentsCommand) -> Result<(), String> {
             pusht_weights,
             quiet,
         } => {
-            let shard: Shard = shard.parse().map_err(|e: suite::SuiteError| e.to_string())?;
+            let shard: Shard = shard
+                .parse()
+                .map_err(|e: suite::SuiteError| e.to_string())?;
             let s = Suite::new(name, *instances, *threads).map_err(|e| e.to_string())?;
             let mut ctx = RunContext {
                 backend: BackendChoice::from_env().map_err(|e| e.to_string())?,
@@ -306,7 +311,11 @@ pub fn experiments(cmd: &ExperimentsCommand) -> Result<(), String> {
             let t0 = std::time::Instant::now();
             let summary = suite::run(&s, shard, out, &ctx, |done, _, r| {
                 bar.set_position(done as u64);
-                bar.set_message(format!("{} {}", r.id, if r.success { "ok" } else { "fail" }));
+                bar.set_message(format!(
+                    "{} {}",
+                    r.id,
+                    if r.success { "ok" } else { "fail" }
+                ));
             })
             .map_err(|e| e.to_string())?;
             bar.finish_and_clear();
@@ -335,7 +344,9 @@ pub fn experiments(cmd: &ExperimentsCommand) -> Result<(), String> {
             shard,
             threads,
         } => {
-            let shard: Shard = shard.parse().map_err(|e: suite::SuiteError| e.to_string())?;
+            let shard: Shard = shard
+                .parse()
+                .map_err(|e: suite::SuiteError| e.to_string())?;
             let s = Suite::new(name, *instances, *threads).map_err(|e| e.to_string())?;
             for r in s.shard(shard) {
                 println!("{}", r.id());

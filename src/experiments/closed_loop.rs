@@ -60,10 +60,9 @@ pub fn pusht_world(
             seed,
             ..PushTMismatch::default()
         })?),
-        WorldChoice::PushT(m) => Box::new(PushTDynamicWorld::new(PushTMismatch {
-            seed,
-            ..m.clone()
-        })?),
+        WorldChoice::PushT(m) => {
+            Box::new(PushTDynamicWorld::new(PushTMismatch { seed, ..m.clone() })?)
+        }
         WorldChoice::Panda(_) => return Err("a Panda mismatch given for PushT".into()),
     })
 }
@@ -103,7 +102,11 @@ pub fn episode<D: MotionPrimitives>(
     replanner.run(domain, &mut WorldRef(world), |rooted, budget| {
         // The first plan searches with the run's own seed (as open loop does).
         let p = AlgoParams {
-            seed: if i == 0 { params.seed } else { mix_seed(params.seed, i) },
+            seed: if i == 0 {
+                params.seed
+            } else {
+                mix_seed(params.seed, i)
+            },
             ..params.clone()
         };
         i += 1;

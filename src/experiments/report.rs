@@ -214,7 +214,11 @@ pub fn sweep(results: &[RunResult]) -> BTreeMap<Algorithm, BTreeMap<u64, Cell>> 
             continue;
         }
         if let Some(b) = budget_of(r) {
-            let c = out.entry(r.spec.algorithm).or_default().entry(b).or_default();
+            let c = out
+                .entry(r.spec.algorithm)
+                .or_default()
+                .entry(b)
+                .or_default();
             c.runs += 1;
             c.solved += r.success as usize;
         }
@@ -253,7 +257,10 @@ fn plot_sweep(path: &Path, results: &[RunResult]) -> Result<bool, SuiteError> {
     let root = SVGBackend::new(path, (640, 420)).into_drawing_area();
     root.fill(&WHITE).map_err(&e)?;
     let mut c = ChartBuilder::on(&root)
-        .caption("PushT obstacles: success vs edge budget", ("sans-serif", 18))
+        .caption(
+            "PushT obstacles: success vs edge budget",
+            ("sans-serif", 18),
+        )
         .margin(12)
         .x_label_area_size(40)
         .y_label_area_size(50)
@@ -309,7 +316,11 @@ fn plot_bars(path: &Path, results: &[RunResult]) -> Result<bool, SuiteError> {
     let labels: Vec<String> = groups
         .iter()
         .map(|(t, d, v)| {
-            let d = if d == "panda-shelf" { "panda" } else { d.as_str() };
+            let d = if d == "panda-shelf" {
+                "panda"
+            } else {
+                d.as_str()
+            };
             format!("{d} {v} ({t})")
         })
         .collect();
@@ -386,7 +397,10 @@ fn plot_edges(path: &Path, results: &[RunResult]) -> Result<bool, SuiteError> {
     let root = SVGBackend::new(path, (640, 480)).into_drawing_area();
     root.fill(&WHITE).map_err(&e)?;
     let mut c = ChartBuilder::on(&root)
-        .caption("Edges evaluated vs expansions (open loop)", ("sans-serif", 18))
+        .caption(
+            "Edges evaluated vs expansions (open loop)",
+            ("sans-serif", 18),
+        )
         .margin(12)
         .x_label_area_size(40)
         .y_label_area_size(60)
@@ -399,10 +413,13 @@ fn plot_edges(path: &Path, results: &[RunResult]) -> Result<bool, SuiteError> {
         .map_err(&e)?;
     for (a, v) in [(Algorithm::Pachs, p), (Algorithm::Epase, q)] {
         let col = color(a);
-        c.draw_series(v.into_iter().map(|pt| Circle::new(pt, 2, col.mix(0.6).filled())))
-            .map_err(&e)?
-            .label(a.name())
-            .legend(move |(x, y)| Circle::new((x + 6, y), 4, col.filled()));
+        c.draw_series(
+            v.into_iter()
+                .map(|pt| Circle::new(pt, 2, col.mix(0.6).filled())),
+        )
+        .map_err(&e)?
+        .label(a.name())
+        .legend(move |(x, y)| Circle::new((x + 6, y), 4, col.filled()));
     }
     c.configure_series_labels()
         .background_style(WHITE.mix(0.8))
@@ -466,6 +483,9 @@ fn plot_times(path: &Path, results: &[RunResult]) -> Result<bool, SuiteError> {
     Ok(true)
 }
 
+/// Draws one plot into a file; `false` when the results hold nothing to draw.
+type PlotFn = fn(&Path, &[RunResult]) -> Result<bool, SuiteError>;
+
 /// Writes `report.md` and the SVG plots into `dir` (a suite or merged directory); returns the
 /// files written.
 pub fn write(dir: &Path) -> Result<Vec<PathBuf>, SuiteError> {
@@ -475,7 +495,7 @@ pub fn write(dir: &Path) -> Result<Vec<PathBuf>, SuiteError> {
     let mut written = Vec::new();
     let mut md = markdown(&manifest, &results);
     md.push_str("Plots: ");
-    let plots: [(&str, fn(&Path, &[RunResult]) -> Result<bool, SuiteError>); 4] = [
+    let plots: [(&str, PlotFn); 4] = [
         ("success_vs_budget.svg", plot_sweep),
         ("success_per_variant.svg", plot_bars),
         ("edges_vs_expansions.svg", plot_edges),

@@ -189,7 +189,11 @@ impl RunSpec {
             } => format!("s{budget_s}-e{}-h{horizon}", plan_edges.unwrap_or(0)),
         };
         // The sweep's runs at the open-loop budget are the open-loop runs themselves.
-        let table = if self.table == "sweep" { "open" } else { &self.table };
+        let table = if self.table == "sweep" {
+            "open"
+        } else {
+            &self.table
+        };
         format!(
             "{table}/{}/{}/{}/{budget}/t{}/{}",
             self.domain,
@@ -273,7 +277,9 @@ impl Suite {
         };
         let n = instances.unwrap_or(n);
         if n == 0 {
-            return Err(SuiteError::InvalidOption("instances must be positive".into()));
+            return Err(SuiteError::InvalidOption(
+                "instances must be positive".into(),
+            ));
         }
         let mut runs = Vec::new();
         let cells: [(&str, &str); 4] = [
@@ -282,8 +288,8 @@ impl Suite {
             ("pusht", "random"),
             ("pusht", "obstacles"),
         ];
-        let spec = |table: &str, domain: &str, variant: &str, i: u64, a: Algorithm, mode: Mode| {
-            RunSpec {
+        let spec =
+            |table: &str, domain: &str, variant: &str, i: u64, a: Algorithm, mode: Mode| RunSpec {
                 table: table.into(),
                 domain: domain.into(),
                 variant: variant.into(),
@@ -291,12 +297,18 @@ impl Suite {
                 algorithm: a,
                 mode,
                 threads,
-            }
-        };
+            };
         for (domain, variant) in cells {
             for &a in &algos {
                 for i in 0..n as u64 {
-                    runs.push(spec("open", domain, variant, i, a, Mode::Open { budget_edges: open }));
+                    runs.push(spec(
+                        "open",
+                        domain,
+                        variant,
+                        i,
+                        a,
+                        Mode::Open { budget_edges: open },
+                    ));
                 }
             }
         }
@@ -412,7 +424,10 @@ impl Manifest {
             return Err(SuiteError::Malformed {
                 file: path.display().to_string(),
                 line: 1,
-                reason: format!("format {} v{}, expected {FORMAT} v{FORMAT_VERSION}", m.format, m.version),
+                reason: format!(
+                    "format {} v{}, expected {FORMAT} v{FORMAT_VERSION}",
+                    m.format, m.version
+                ),
             });
         }
         Ok(Some(m))
@@ -630,13 +645,17 @@ fn execute(
     let mut res = match spec.domain.as_str() {
         "panda-shelf" => {
             let set = instances.panda(n);
-            let d = set.get(spec.instance as usize).ok_or_else(|| err("no such instance".into()))?;
-            one(spec, d, proposer, &params, |c, s| closed_loop::panda_world(c, s))
+            let d = set
+                .get(spec.instance as usize)
+                .ok_or_else(|| err("no such instance".into()))?;
+            one(spec, d, proposer, &params, closed_loop::panda_world)
         }
         "pusht" => {
             let set = instances.pusht(&spec.variant, n).map_err(err)?;
-            let d = set.get(spec.instance as usize).ok_or_else(|| err("no such instance".into()))?;
-            one(spec, d, proposer, &params, |c, s| closed_loop::pusht_world(c, s))
+            let d = set
+                .get(spec.instance as usize)
+                .ok_or_else(|| err("no such instance".into()))?;
+            one(spec, d, proposer, &params, closed_loop::pusht_world)
         }
         other => return Err(err(format!("unknown domain {other}"))),
     }
@@ -715,8 +734,9 @@ fn one<D: MotionPrimitives>(
                 max_wall_s: budget_s * (*max_actions as f64 / *horizon as f64 + 1.0) + 60.0,
                 ..ReplanConfig::default()
             };
-            let e = closed_loop::episode(domain, w.as_mut(), spec.algorithm, params, proposer, &cfg)
-                .map_err(|e| e.to_string())?;
+            let e =
+                closed_loop::episode(domain, w.as_mut(), spec.algorithm, params, proposer, &cfg)
+                    .map_err(|e| e.to_string())?;
             let times = e.planning_times();
             Ok(RunResult {
                 status: e.end.as_str().into(),
@@ -778,7 +798,10 @@ pub fn run(
             return Err(SuiteError::Malformed {
                 file: path.display().to_string(),
                 line: k + 1,
-                reason: format!("run `{}` is not in shard {shard} of suite `{}`", r.id, suite.name),
+                reason: format!(
+                    "run `{}` is not in shard {shard} of suite `{}`",
+                    r.id, suite.name
+                ),
             });
         }
         have.insert(r.id.clone());
@@ -796,7 +819,11 @@ pub fn run(
         .append(true)
         .open(&path)
         .map_err(io_err(&path))?;
-    let todo: Vec<&RunSpec> = runs.iter().copied().filter(|r| !have.contains(&r.id())).collect();
+    let todo: Vec<&RunSpec> = runs
+        .iter()
+        .copied()
+        .filter(|r| !have.contains(&r.id()))
+        .collect();
     let machine = models::machine_description();
     let mut models = Models {
         ctx: ctx.clone(),
@@ -806,7 +833,14 @@ pub fn run(
     let total = runs.len();
     let mut finished = have.len();
     for spec in &todo {
-        let r = execute(&suite.name, spec, &mut models, &mut instances, suite.instances, &machine)?;
+        let r = execute(
+            &suite.name,
+            spec,
+            &mut models,
+            &mut instances,
+            suite.instances,
+            &machine,
+        )?;
         let mut line = serde_json::to_string(&r).expect("result");
         line.push('\n');
         file.write_all(line.as_bytes()).map_err(io_err(&path))?;
@@ -841,7 +875,9 @@ pub struct MergeSummary {
 /// in suite order, a manifest for the whole suite.
 pub fn merge(shards: &[PathBuf], out: &Path) -> Result<MergeSummary, SuiteError> {
     if shards.is_empty() {
-        return Err(SuiteError::InvalidOption("no shard directories given".into()));
+        return Err(SuiteError::InvalidOption(
+            "no shard directories given".into(),
+        ));
     }
     if out.join("results.jsonl").exists() || out.join("manifest.json").exists() {
         return Err(SuiteError::InvalidOption(format!(
@@ -912,7 +948,9 @@ pub fn merge(shards: &[PathBuf], out: &Path) -> Result<MergeSummary, SuiteError>
     let manifest = Manifest { shard: None, ..m };
     write_atomic(
         &out.join("manifest.json"),
-        serde_json::to_string_pretty(&manifest).expect("manifest").as_bytes(),
+        serde_json::to_string_pretty(&manifest)
+            .expect("manifest")
+            .as_bytes(),
     )?;
     Ok(MergeSummary {
         results: written,

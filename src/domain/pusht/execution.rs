@@ -211,7 +211,8 @@ impl ExecutionWorld<PushTDomain> for PushTDynamicWorld {
             if t_signed_distance(&pose, target) >= r - tol {
                 at = target;
             }
-            world.bodies[*tip].set_next_kinematic_translation(Vector::new(at[0] as f32, at[1] as f32));
+            world.bodies[*tip]
+                .set_next_kinematic_translation(Vector::new(at[0] as f32, at[1] as f32));
             world.step();
         }
         // Compliance: a pusher left inside the block beyond the tolerance backs off along the
@@ -226,8 +227,10 @@ impl ExecutionWorld<PushTDomain> for PushTDynamicWorld {
         if sd < r - tol {
             let h = 1e-5;
             let g = [
-                t_signed_distance(&pose, [at[0] + h, at[1]]) - t_signed_distance(&pose, [at[0] - h, at[1]]),
-                t_signed_distance(&pose, [at[0], at[1] + h]) - t_signed_distance(&pose, [at[0], at[1] - h]),
+                t_signed_distance(&pose, [at[0] + h, at[1]])
+                    - t_signed_distance(&pose, [at[0] - h, at[1]]),
+                t_signed_distance(&pose, [at[0], at[1] + h])
+                    - t_signed_distance(&pose, [at[0], at[1] - h]),
             ];
             let gn = (g[0] * g[0] + g[1] * g[1]).sqrt().max(1e-12);
             let push = r - tol / 2.0 - sd;
@@ -239,7 +242,10 @@ impl ExecutionWorld<PushTDomain> for PushTDynamicWorld {
         }
         self.pusher = at;
         let s = self.observe();
-        if ![s.block.x, s.block.y, s.block.yaw].iter().all(|v| v.is_finite()) {
+        if ![s.block.x, s.block.y, s.block.yaw]
+            .iter()
+            .all(|v| v.is_finite())
+        {
             return Err(ExecutionError::Collision(
                 "the block's pose is not finite".into(),
             ));
