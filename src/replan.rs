@@ -5,8 +5,10 @@
 //! The loop, per plan:
 //! 1. re-root the domain at the observed state ([`Rooted`]) and run the planning function under
 //!    [`ReplanConfig::plan_budget`] (plus what is left of the episode's wall-clock limit);
-//! 2. take the plan (solved, or the best partial plan when the search stopped without one; an
-//!    empty partial plan ends the episode with [`EpisodeEnd::NoPlan`]);
+//! 2. take the plan (solved, or the best partial plan when the search stopped without one; a
+//!    search that returns no action is retried with a fresh seed up to
+//!    [`ReplanConfig::empty_retries`] times in a row, then the episode ends with
+//!    [`EpisodeEnd::NoPlan`]);
 //! 3. execute up to `horizon` of its actions, checking the goal (the planning domain's test, on
 //!    the observed state) after each; stop on success, on the action or wall-clock limit, or when
 //!    the world refuses an action;
@@ -43,6 +45,9 @@ pub struct ReplanConfig {
     /// observed and the predicted state for a solved plan to be kept (see the module docs).
     /// Negative: never keep a plan.
     pub track_tolerance: f64,
+    /// Searches retried (each with a fresh seed) when one returns no action, before the
+    /// episode ends with [`EpisodeEnd::NoPlan`].
+    pub empty_retries: usize,
 }
 
 impl Default for ReplanConfig {
@@ -54,6 +59,7 @@ impl Default for ReplanConfig {
             max_actions: 300,
             max_wall_s: 600.0,
             track_tolerance: 1e-9,
+            empty_retries: 2,
         }
     }
 }
@@ -256,6 +262,8 @@ impl Replanner {
         };
         // The plan being executed and the index of its next action.
         let mut current: Option<(Plan<D::State>, usize)> = None;
+        // Consecutive searches that returned no action (each retried with a fresh seed).
+        let mut empty = 0usize;
         let end = 'episode: loop {
             if domain.is_goal(&state) {
                 break EpisodeEnd::Solved;
@@ -295,8 +303,13 @@ impl Replanner {
                         executed: 0,
                     });
                     if p.actions.is_empty() {
-                        break EpisodeEnd::NoPlan;
+                        empty += 1;
+                        if empty > cfg.empty_retries {
+                            break EpisodeEnd::NoPlan;
+                        }
+                        continue;
                     }
+                    empty = 0;
                     // Only solved plans are kept beyond the horizon.
                     let p = if solved { p } else { truncate(p, cfg.horizon) };
                     (p, 0)

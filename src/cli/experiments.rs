@@ -55,6 +55,10 @@ pub struct ClosedLoopArgs {
     /// angular_damping, pusher_noise; Panda: joint_noise), instead of the default's.
     #[arg(long)]
     pub world_config: Option<PathBuf>,
+    /// Keep a solved plan (no replanning) while every observed coordinate is within this of
+    /// the plan's prediction (metres / radians; default: only an exact match).
+    #[arg(long, default_value_t = ReplanConfig::default().track_tolerance)]
+    pub track_tolerance: f64,
     /// Seed of the searches and of the execution noise.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -109,6 +113,7 @@ pub fn closed_loop(a: &ClosedLoopArgs) -> Result<(), String> {
         horizon: a.horizon,
         max_actions: a.max_actions,
         max_wall_s: a.max_wall_s,
+        track_tolerance: a.track_tolerance,
         ..ReplanConfig::default()
     };
     replan.validate().map_err(|e| e.to_string())?;
