@@ -304,15 +304,13 @@ impl Planner {
         let t = match b.time_limit_s {
             None => max,
             Some(t) if t.is_finite() && t >= 0.0 => {
-                let t = Duration::from_secs_f64(t);
-                if t > max {
+                if t > max.as_secs_f64() {
                     return Err(bad(&format!(
-                        "time_limit_s {} exceeds this planner's limit of {} s",
-                        t.as_secs_f64(),
+                        "time_limit_s {t} exceeds this planner's limit of {} s",
                         max.as_secs_f64()
                     )));
                 }
-                t
+                Duration::from_secs_f64(t)
             }
             Some(t) => {
                 return Err(bad(&format!(

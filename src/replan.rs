@@ -68,8 +68,10 @@ impl ReplanConfig {
     /// Checks every field.
     pub fn validate(&self) -> Result<(), ReplanError> {
         let bad = |m: &str| Err(ReplanError::InvalidConfig(m.into()));
-        if !(self.plan_time_s.is_finite() && self.plan_time_s > 0.0) {
-            return bad("plan_time_s must be finite and positive");
+        // A year is the longest a limit may be (Duration panics on absurd values).
+        const MAX_S: f64 = 365.0 * 86_400.0;
+        if !(self.plan_time_s.is_finite() && self.plan_time_s > 0.0 && self.plan_time_s <= MAX_S) {
+            return bad("plan_time_s must be positive and at most a year");
         }
         if self.plan_edges == Some(0) {
             return bad("plan_edges must be positive");
@@ -80,8 +82,8 @@ impl ReplanConfig {
         if self.max_actions == 0 {
             return bad("max_actions must be positive");
         }
-        if !(self.max_wall_s.is_finite() && self.max_wall_s > 0.0) {
-            return bad("max_wall_s must be finite and positive");
+        if !(self.max_wall_s.is_finite() && self.max_wall_s > 0.0 && self.max_wall_s <= MAX_S) {
+            return bad("max_wall_s must be positive and at most a year");
         }
         if self.track_tolerance.is_nan() {
             return bad("track_tolerance must not be NaN");
@@ -228,7 +230,9 @@ impl Replanner {
 
     /// Runs one episode from `domain`'s start in `world`; `plan` is called with the domain
     /// re-rooted at each observed state and the budget of that plan (any search fits, e.g.
-    /// [`crate::experiments::run_algorithm`]). Errors only when the first search cannot run;
+    /// [`crate::experiments::run_algorithm`]). A retry after a search that returned no action
+    /// calls `plan` again from the same state: a closure that should then sample differently
+    /// varies its seed per call (as [`crate::experiments::closed_loop::episode`] does). Errors only when the first search cannot run;
     /// everything that goes wrong later ends the episode with its reason.
     pub fn run<D, W, F>(
         &self,

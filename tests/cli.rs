@@ -515,8 +515,20 @@ fn deploy_files_shard_the_suite_consistently() {
     )));
     assert!(k8s.contains("completionMode: Indexed"));
     let slurm = std::fs::read_to_string(root.join("slurm/experiments.sbatch")).unwrap();
-    assert!(slurm.contains("--shard \"${SLURM_ARRAY_TASK_ID}/${SLURM_ARRAY_TASK_COUNT}\""));
-    assert!(slurm.contains("#SBATCH --array=0-"));
+    assert!(slurm.contains("--shard \"${SLURM_ARRAY_TASK_ID}/${SHARDS}\""));
+    let last: usize = slurm
+        .lines()
+        .find_map(|l| l.strip_prefix("#SBATCH --array=0-"))
+        .unwrap()
+        .trim()
+        .parse()
+        .unwrap();
+    assert!(slurm.contains(&format!("SHARDS=${{PACHS_SHARDS:-{}}}", last + 1)));
+    assert_eq!(
+        last + 1,
+        completions,
+        "both deploy files shard the same way"
+    );
     // Every shard index the Job runs is one the CLI accepts, and together they list every run.
     let mut total = 0;
     for i in 0..completions {

@@ -141,10 +141,7 @@ fn a_perturbed_closed_loop_repeats_and_respects_its_limits() {
             && a.plan_records.iter().map(|p| p.executed).sum::<usize>() == a.steps_executed
     );
     // Replanning happens every `horizon` actions at most (nothing is kept off track).
-    assert!(a
-        .plan_records
-        .iter()
-        .all(|p| p.executed <= 10 || p.status == "solved"));
+    assert!(a.plan_records.iter().all(|p| p.executed <= 10));
     if !a.success {
         assert!(matches!(
             a.end,
@@ -367,6 +364,14 @@ fn replanner_bad_input() {
             max_wall_s: f64::INFINITY,
             ..ReplanConfig::default()
         },
+        ReplanConfig {
+            max_wall_s: 1e20,
+            ..ReplanConfig::default()
+        },
+        ReplanConfig {
+            plan_time_s: 1e20,
+            ..ReplanConfig::default()
+        },
     ] {
         assert!(matches!(
             Replanner::new(bad),
@@ -460,4 +465,5 @@ fn toy_closed_loop_ends_as_it_says() {
         .unwrap();
     assert_eq!(e.end, EpisodeEnd::NoPlan);
     assert_eq!(e.steps_executed, 0);
+    assert_eq!(e.plans, cfg.empty_retries + 1, "retried, then NoPlan");
 }

@@ -175,3 +175,16 @@ fn resume_repairs_a_half_line_and_refuses_foreign_directories() {
     ));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Shard directories of different shard counts do not merge.
+#[test]
+fn merge_refuses_mixed_shard_counts() {
+    let s = Suite::new("quick", Some(1), 1).unwrap();
+    let (a, b) = (tmp("mix-a"), tmp("mix-b"));
+    run(&s, Shard { index: 0, count: 2 }, &a).unwrap();
+    run(&s, Shard { index: 1, count: 3 }, &b).unwrap();
+    let e = suite::merge(&[a.clone(), b.clone()], &tmp("mix-out")).unwrap_err();
+    assert!(matches!(e, SuiteError::OtherSuite { .. }), "{e}");
+    let _ = std::fs::remove_dir_all(&a);
+    let _ = std::fs::remove_dir_all(&b);
+}

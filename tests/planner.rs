@@ -189,7 +189,12 @@ fn a_full_planner_refuses_with_busy() {
             Some(c),
         )
     });
+    let t0 = std::time::Instant::now();
     while planner.in_flight() == 0 {
+        assert!(
+            t0.elapsed().as_secs() < 60,
+            "the long request never started"
+        );
         std::thread::yield_now();
     }
     let e = planner

@@ -22,6 +22,9 @@ spec:
   completions: 16
   parallelism: 16
   backoffLimitPerIndex: 3
+  # A replacement pod starts only once the failed one is gone: never two writers on one shard
+  # directory.
+  podReplacementPolicy: Failed
   template:
     spec:
       restartPolicy: Never

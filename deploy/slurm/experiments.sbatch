@@ -3,6 +3,7 @@
 # process and directory; Slurm does all the scheduling (retries, placement), we do none.
 #
 #   sbatch deploy/slurm/experiments.sbatch                  # 16 shards (the --array below)
+#   sbatch --array=3 deploy/slurm/experiments.sbatch        # redo shard 3 of the 16
 #   sbatch --dependency=afterok:<jobid> deploy/slurm/merge.sbatch
 #
 # A task that is preempted or fails can simply be resubmitted (`sbatch --array=<i> ...`): a
@@ -14,10 +15,13 @@
 #SBATCH --time=24:00:00
 #SBATCH --output=pachs-paper-%A_%a.out
 set -euo pipefail
+# The number of shards: fixed (not SLURM_ARRAY_TASK_COUNT), so that a resubmitted single task
+# still names its shard of the same 16. Keep it equal to the --array range above.
+SHARDS=${PACHS_SHARDS:-16}
 OUT=${PACHS_RESULTS:-$PWD/results/paper}
 PACHS=${PACHS_BIN:-pachs}
 mkdir -p "$OUT"
 exec "$PACHS" experiments run --suite paper \
-    --shard "${SLURM_ARRAY_TASK_ID}/${SLURM_ARRAY_TASK_COUNT}" \
+    --shard "${SLURM_ARRAY_TASK_ID}/${SHARDS}" \
     --threads "${SLURM_CPUS_PER_TASK}" \
     --out "$OUT/shard-${SLURM_ARRAY_TASK_ID}" --quiet

@@ -365,6 +365,16 @@ impl Suite {
     }
 }
 
+/// FNV-1a, 64 bits.
+fn fnv(bytes: &[u8]) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for &b in bytes {
+        h ^= b as u64;
+        h = h.wrapping_mul(0x0100_0000_01b3);
+    }
+    h
+}
+
 /// A directory's `manifest.json`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -383,11 +393,28 @@ pub struct Manifest {
     pub shard: Option<Shard>,
     /// [`Suite::fingerprint`].
     pub fingerprint: String,
+    /// The weights of each domain: path and an FNV-1a hash of the file (a rerun with another
+    /// model is refused).
+    #[serde(default)]
+    pub models: std::collections::BTreeMap<String, String>,
 }
 
 impl Manifest {
-    fn of(suite: &Suite, shard: Option<Shard>) -> Manifest {
+    fn of(suite: &Suite, shard: Option<Shard>, ctx: &RunContext) -> Manifest {
+        let models = ["panda-shelf", "pusht"]
+            .into_iter()
+            .filter_map(|d| {
+                let path = ctx
+                    .weights
+                    .get(d)
+                    .cloned()
+                    .or_else(|| models::shipped_for(d))?;
+                let hash = std::fs::read(&path).map_or(0, |b| fnv(&b));
+                Some((d.to_string(), format!("{} {hash:016x}", path.display())))
+            })
+            .collect();
         Manifest {
+            models,
             format: FORMAT.into(),
             version: FORMAT_VERSION,
             suite: suite.name.clone(),
@@ -400,11 +427,12 @@ impl Manifest {
 
     fn describe(&self) -> String {
         format!(
-            "suite `{}` ({} instances, {} threads, shard {})",
+            "suite `{}` ({} instances, {} threads, shard {}, models {:?})",
             self.suite,
             self.instances,
             self.threads,
-            self.shard.map_or("all".into(), |s| s.to_string())
+            self.shard.map_or("all".into(), |s| s.to_string()),
+            self.models
         )
     }
 
@@ -765,7 +793,7 @@ pub fn run(
     mut progress: impl FnMut(usize, usize, &RunResult),
 ) -> Result<RunSummary, SuiteError> {
     std::fs::create_dir_all(dir).map_err(io_err(dir))?;
-    let manifest = Manifest::of(suite, Some(shard));
+    let manifest = Manifest::of(suite, Some(shard), ctx);
     match Manifest::load(dir)? {
         Some(m) if m != manifest => {
             return Err(SuiteError::OtherSuite {
@@ -901,6 +929,16 @@ pub fn merge(shards: &[PathBuf], out: &Path) -> Result<MergeSummary, SuiteError>
                     dir: dir.display().to_string(),
                     found: m.describe(),
                     expected: f.describe(),
+                });
+            }
+        }
+        if let (Some(f), Some(a), Some(b)) = (&first, first.as_ref().and_then(|f| f.shard), m.shard)
+        {
+            if a.count != b.count {
+                return Err(SuiteError::OtherSuite {
+                    dir: dir.display().to_string(),
+                    found: m.describe(),
+                    expected: format!("a shard of {} like {}", a.count, f.describe()),
                 });
             }
         }
