@@ -210,26 +210,46 @@ fn print_episode(
     Ok(())
 }
 
+/// The runs a command takes: a suite, its size and a shard.
+#[derive(Args, Debug)]
+pub struct SuiteArgs {
+    /// Suite: paper (every cell of the paper's tables, 100 instances) or quick (seconds).
+    #[arg(long, default_value = "quick")]
+    pub suite: String,
+    /// Instances per cell (default: the suite's).
+    #[arg(long)]
+    pub instances: Option<usize>,
+    /// Shard i/n (0-based): the runs at positions i, i+n, ... of the suite.
+    #[arg(long, default_value = "0/1")]
+    pub shard: String,
+    /// Search threads per run.
+    #[arg(long, default_value_t = 2)]
+    pub threads: usize,
+}
+
+impl SuiteArgs {
+    /// The suite and the shard, checked.
+    pub fn resolve(&self) -> Result<(Suite, Shard), String> {
+        let shard: Shard = self
+            .shard
+            .parse()
+            .map_err(|e: suite::SuiteError| e.to_string())?;
+        let s = Suite::new(&self.suite, self.instances, self.threads).map_err(|e| e.to_string())?;
+        Ok((s, shard))
+    }
+}
+
 /// `pachs experiments ...`.
 #[derive(Subcommand, Debug)]
 pub enum ExperimentsCommand {
     /// Run a suite (or one shard of it) into a directory; resumable.
     Run {
-        /// Suite: paper (every cell of the paper's tables, 100 instances) or quick (minutes).
-        #[arg(long, default_value = "quick")]
-        suite: String,
+        /// Which runs.
+        #[command(flatten)]
+        which: SuiteArgs,
         /// Output directory (reruns skip the runs already in it).
         #[arg(long)]
         out: PathBuf,
-        /// Instances per cell (default: the suite's).
-        #[arg(long)]
-        instances: Option<usize>,
-        /// Shard i/n (0-based): the runs at positions i, i+n, ... of the suite.
-        #[arg(long, default_value = "0/1")]
-        shard: String,
-        /// Search threads per run.
-        #[arg(long, default_value_t = 2)]
-        threads: usize,
         /// Panda-Shelf weights (default: shipped).
         #[arg(long)]
         panda_weights: Option<PathBuf>,
@@ -256,18 +276,9 @@ pub enum ExperimentsCommand {
     },
     /// List a suite's runs (ids), optionally of one shard.
     List {
-        /// Suite.
-        #[arg(long, default_value = "quick")]
-        suite: String,
-        /// Instances per cell.
-        #[arg(long)]
-        instances: Option<usize>,
-        /// Shard i/n.
-        #[arg(long, default_value = "0/1")]
-        shard: String,
-        /// Threads per run.
-        #[arg(long, default_value_t = 2)]
-        threads: usize,
+        /// Which runs.
+        #[command(flatten)]
+        which: SuiteArgs,
     },
 }
 
@@ -275,19 +286,13 @@ pub enum ExperimentsCommand {
 pub fn experiments(cmd: &ExperimentsCommand) -> Result<(), String> {
     match cmd {
         ExperimentsCommand::Run {
-            suite: name,
+            which,
             out,
-            instances,
-            shard,
-            threads,
             panda_weights,
             pusht_weights,
             quiet,
         } => {
-            let shard: Shard = shard
-                .parse()
-                .map_err(|e: suite::SuiteError| e.to_string())?;
-            let s = Suite::new(name, *instances, *threads).map_err(|e| e.to_string())?;
+            let (s, shard) = which.resolve()?;
             let mut ctx = RunContext {
                 backend: BackendChoice::from_env().map_err(|e| e.to_string())?,
                 ..RunContext::default()
@@ -310,7 +315,7 @@ pub fn experiments(cmd: &ExperimentsCommand) -> Result<(), String> {
                     .expect("template")
                     .progress_chars("=> "),
                 );
-                b.set_prefix(format!("{name} {shard}"));
+                b.set_prefix(format!("{} {shard}", s.name));
                 b
             };
             let t0 = std::time::Instant::now();
@@ -343,16 +348,8 @@ pub fn experiments(cmd: &ExperimentsCommand) -> Result<(), String> {
             }
             Ok(())
         }
-        ExperimentsCommand::List {
-            suite: name,
-            instances,
-            shard,
-            threads,
-        } => {
-            let shard: Shard = shard
-                .parse()
-                .map_err(|e: suite::SuiteError| e.to_string())?;
-            let s = Suite::new(name, *instances, *threads).map_err(|e| e.to_string())?;
+        ExperimentsCommand::List { which } => {
+            let (s, shard) = which.resolve()?;
             for r in s.shard(shard) {
                 println!("{}", r.id());
             }

@@ -234,6 +234,23 @@ fn plot_err<E: std::fmt::Display>(path: &Path) -> impl Fn(E) -> SuiteError + '_ 
     }
 }
 
+/// Draws the legend at `pos` and writes the file.
+fn finish<'a, X: Ranged, Y: Ranged>(
+    mut c: ChartContext<'a, SVGBackend<'a>, Cartesian2d<X, Y>>,
+    root: &DrawingArea<SVGBackend<'a>, plotters::coord::Shift>,
+    pos: SeriesLabelPosition,
+    path: &Path,
+) -> Result<bool, SuiteError> {
+    c.configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .position(pos)
+        .draw()
+        .map_err(plot_err(path))?;
+    root.present().map_err(plot_err(path))?;
+    Ok(true)
+}
+
 fn color(a: Algorithm) -> RGBColor {
     match a {
         Algorithm::Pachs => RGBColor(214, 39, 40),
@@ -281,14 +298,7 @@ fn plot_sweep(path: &Path, results: &[RunResult]) -> Result<bool, SuiteError> {
         c.draw_series(pts.into_iter().map(|p| Circle::new(p, 3, col.filled())))
             .map_err(&e)?;
     }
-    c.configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .position(SeriesLabelPosition::UpperLeft)
-        .draw()
-        .map_err(&e)?;
-    root.present().map_err(&e)?;
-    Ok(true)
+    finish(c, &root, SeriesLabelPosition::UpperLeft, path)
 }
 
 /// Success per (table, domain, variant) as grouped bars, one bar per algorithm.
@@ -367,14 +377,7 @@ fn plot_bars(path: &Path, results: &[RunResult]) -> Result<bool, SuiteError> {
             .label(a.name())
             .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 12, y + 5)], col.filled()));
     }
-    c.configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .position(SeriesLabelPosition::UpperRight)
-        .draw()
-        .map_err(&e)?;
-    root.present().map_err(&e)?;
-    Ok(true)
+    finish(c, &root, SeriesLabelPosition::UpperRight, path)
 }
 
 /// Edges evaluated against expansions per open-loop run, PACHS against ePA*SE (log-log).
@@ -421,14 +424,7 @@ fn plot_edges(path: &Path, results: &[RunResult]) -> Result<bool, SuiteError> {
         .label(a.name())
         .legend(move |(x, y)| Circle::new((x + 6, y), 4, col.filled()));
     }
-    c.configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .position(SeriesLabelPosition::UpperLeft)
-        .draw()
-        .map_err(&e)?;
-    root.present().map_err(&e)?;
-    Ok(true)
+    finish(c, &root, SeriesLabelPosition::UpperLeft, path)
 }
 
 /// The distribution (empirical CDF, log x) of planning time per algorithm, open loop.
@@ -473,14 +469,7 @@ fn plot_times(path: &Path, results: &[RunResult]) -> Result<bool, SuiteError> {
             .label(a.name())
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], col.stroke_width(2)));
     }
-    c.configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .position(SeriesLabelPosition::LowerRight)
-        .draw()
-        .map_err(&e)?;
-    root.present().map_err(&e)?;
-    Ok(true)
+    finish(c, &root, SeriesLabelPosition::LowerRight, path)
 }
 
 /// Draws one plot into a file; `false` when the results hold nothing to draw.
