@@ -52,6 +52,7 @@ pub mod planner;
 pub mod policy;
 pub mod replan;
 pub mod search;
+pub mod serve;
 pub mod train;
 
 pub use domain::{Domain, MotionPrimitives, StateKey, Transition};

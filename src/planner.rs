@@ -7,6 +7,8 @@
 //! is the JSON object `pachs plan --json` prints (a [`serde_json::Value`]), plus the proposer's
 //! name and what the shared dispatcher did meanwhile.
 //!
+//! [`Planner::verify`] replays a reported plan (for a client that received one over the wire).
+//!
 //! Not here yet: anytime access to a running search's best partial plan (the engine reports it
 //! only when the search stops).
 
@@ -17,7 +19,7 @@ use crate::domain::panda::PandaDomain;
 use crate::domain::pusht::proposer::PushTHandProposer;
 use crate::domain::pusht::{self, PushTConfig, PushTDomain, PushTState};
 use crate::domain::toy::{ToyConfig, ToyDomain, ToyProposer};
-use crate::domain::{DomainError, MotionPrimitives};
+use crate::domain::{Domain, DomainError, MotionPrimitives};
 use crate::experiments::{models, report_json, run_algorithm, AlgoParams, Algorithm};
 use crate::policy::backend::BackendChoice;
 use crate::policy::weights::SearchDefaults;
@@ -140,9 +142,10 @@ pub enum PlannerError {
     /// Too many requests are planning.
     #[error("busy: {0} requests are planning (the limit)")]
     Busy(usize),
-    /// The search failed (proposer error, a worker panic).
+    /// The search failed (proposer error, a worker panic). An out-of-range algorithm
+    /// parameter is a [`PlannerError::BadRequest`] instead.
     #[error(transparent)]
-    Search(#[from] SearchError),
+    Search(SearchError),
     /// A model could not be loaded.
     #[error("model: {0}")]
     Model(String),
@@ -202,6 +205,11 @@ impl Planner {
         })
     }
 
+    /// How this planner was built.
+    pub fn config(&self) -> &PlannerConfig {
+        &self.cfg
+    }
+
     /// The domains with a loaded model.
     pub fn model_domains(&self) -> Vec<String> {
         self.models.keys().cloned().collect()
@@ -223,26 +231,44 @@ impl Planner {
         req: &PlanRequest,
         cancel: Option<Cancel>,
     ) -> Result<serde_json::Value, PlannerError> {
-        let n = self.in_flight.fetch_add(1, Ordering::SeqCst);
+        // Admission by compare-and-swap: a refused request never holds a slot, so a burst of
+        // refusals cannot make an admissible request look over the limit.
+        let max = self.cfg.max_concurrent;
+        self.in_flight
+            .fetch_update(Ordering::SeqCst, Ordering::SeqCst, |n| {
+                (n < max).then_some(n + 1)
+            })
+            .map_err(|_| PlannerError::Busy(max))?;
         let _guard = InFlight(&self.in_flight);
-        if n >= self.cfg.max_concurrent {
-            return Err(PlannerError::Busy(self.cfg.max_concurrent));
-        }
         let budget = self.budget(&req.budget, cancel)?;
+        self.with_problem(req, PlanJob { budget: &budget })
+    }
+
+    /// Replays the plan of `report` (what [`Planner::plan`] answered to `req`, possibly after
+    /// a trip over the wire) through the request's domain: `Ok` when its first state is the
+    /// request's start, every edge reproduces the reported state and cost, and the last state
+    /// is a goal. A client's check of a plan it was sent.
+    pub fn verify(
+        &self,
+        req: &PlanRequest,
+        report: &serde_json::Value,
+    ) -> Result<(), PlannerError> {
+        self.with_problem(req, VerifyJob { report })
+    }
+
+    /// Builds the request's problem (domain, start parser, hand-made proposer) and hands it to
+    /// `job`.
+    fn with_problem<J: Job>(&self, req: &PlanRequest, job: J) -> Result<J::Out, PlannerError> {
         match req.domain.as_str() {
             "toy" => {
                 let cfg = req.toy.clone().unwrap_or_else(ToyConfig::wall_with_gap);
                 let d = ToyDomain::new(cfg)?;
                 let hand = Locked::new(ToyProposer::for_domain(&d));
-                let start = req
-                    .start
-                    .as_deref()
-                    .map(|v| match v {
-                        [x, y] => Ok(crate::domain::toy::ToyState { x: *x, y: *y }),
-                        _ => Err(bad("toy start takes 2 values")),
-                    })
-                    .transpose()?;
-                self.run(req, &d, start, &hand, &budget, 2.0)
+                let parse = |v: &[f64]| match v {
+                    [x, y] => Ok(crate::domain::toy::ToyState { x: *x, y: *y }),
+                    _ => Err(bad("a toy state takes 2 values")),
+                };
+                job.run(self, req, &d, &parse, &hand, 2.0)
             }
             "panda-shelf" => {
                 let tests = self
@@ -253,15 +279,11 @@ impl Planner {
                     .get(id as usize)
                     .ok_or_else(|| bad(&format!("panda-shelf instance {id} is not in 0..100")))?;
                 let hand = Locked::new(PandaHandProposer::for_domain(d));
-                let start = req
-                    .start
-                    .as_deref()
-                    .map(|v| {
-                        <[f64; 7]>::try_from(v)
-                            .map_err(|_| bad("panda-shelf start takes 7 joint values"))
-                    })
-                    .transpose()?;
-                self.run(req, d, start, &hand, &budget, 5.0)
+                let parse = |v: &[f64]| {
+                    <[f64; 7]>::try_from(v)
+                        .map_err(|_| bad("a panda-shelf state takes 7 joint values"))
+                };
+                job.run(self, req, d, &parse, &hand, 5.0)
             }
             "pusht" => {
                 let cfg = match (&req.pusht, req.instance) {
@@ -278,20 +300,16 @@ impl Planner {
                 };
                 let d = PushTDomain::new(cfg)?;
                 let hand = Locked::new(PushTHandProposer::new(d.config()));
-                let start = req
-                    .start
-                    .as_deref()
-                    .map(|v| match v {
-                        [px, py, bx, by, yaw] => Ok(PushTState {
-                            pusher: [*px, *py],
-                            block: pusht::geometry::Pose2::new(*bx, *by, *yaw),
-                        }),
-                        _ => Err(bad(
-                            "pusht start takes 5 values (pusher x, y, block x, y, yaw)",
-                        )),
-                    })
-                    .transpose()?;
-                self.run(req, &d, start, &hand, &budget, 5.0)
+                let parse = |v: &[f64]| match v {
+                    [px, py, bx, by, yaw] => Ok(PushTState {
+                        pusher: [*px, *py],
+                        block: pusht::geometry::Pose2::new(*bx, *by, *yaw),
+                    }),
+                    _ => Err(bad(
+                        "a pusht state takes 5 values (pusher x, y, block x, y, yaw)",
+                    )),
+                };
+                job.run(self, req, &d, &parse, &hand, 5.0)
             }
             other => Err(bad(&format!(
                 "unknown domain `{other}` (toy, panda-shelf, pusht)"
@@ -383,6 +401,99 @@ impl Planner {
         let mut v = report;
         v["proposer"] = json!(proposer.name());
         Ok(v)
+    }
+}
+
+impl From<SearchError> for PlannerError {
+    fn from(e: SearchError) -> Self {
+        match e {
+            SearchError::InvalidParameter { .. } => PlannerError::BadRequest(e.to_string()),
+            SearchError::Domain(d) => PlannerError::Domain(d),
+            other => PlannerError::Search(other),
+        }
+    }
+}
+
+/// What is done with a request's problem once it is built: plan it, or verify a plan of it.
+trait Job {
+    type Out;
+    fn run<D: MotionPrimitives>(
+        self,
+        planner: &Planner,
+        req: &PlanRequest,
+        domain: &D,
+        parse: &dyn Fn(&[f64]) -> Result<D::State, PlannerError>,
+        hand: &dyn ProposerHandle,
+        default_w: f64,
+    ) -> Result<Self::Out, PlannerError>;
+}
+
+struct PlanJob<'a> {
+    budget: &'a Budget,
+}
+
+impl Job for PlanJob<'_> {
+    type Out = serde_json::Value;
+    fn run<D: MotionPrimitives>(
+        self,
+        planner: &Planner,
+        req: &PlanRequest,
+        domain: &D,
+        parse: &dyn Fn(&[f64]) -> Result<D::State, PlannerError>,
+        hand: &dyn ProposerHandle,
+        default_w: f64,
+    ) -> Result<serde_json::Value, PlannerError> {
+        let start = req.start.as_deref().map(parse).transpose()?;
+        planner.run(req, domain, start, hand, self.budget, default_w)
+    }
+}
+
+struct VerifyJob<'a> {
+    report: &'a serde_json::Value,
+}
+
+impl Job for VerifyJob<'_> {
+    type Out = ();
+    fn run<D: MotionPrimitives>(
+        self,
+        _planner: &Planner,
+        req: &PlanRequest,
+        domain: &D,
+        parse: &dyn Fn(&[f64]) -> Result<D::State, PlannerError>,
+        _hand: &dyn ProposerHandle,
+        _default_w: f64,
+    ) -> Result<(), PlannerError> {
+        let p = &self.report["plan"];
+        let states: Vec<Vec<f64>> = serde_json::from_value(p["states"].clone())
+            .map_err(|e| bad(&format!("report plan.states: {e}")))?;
+        let plan = crate::search::Plan {
+            states: states.iter().map(|v| parse(v)).collect::<Result<_, _>>()?,
+            actions: serde_json::from_value(p["actions"].clone())
+                .map_err(|e| bad(&format!("report plan.actions: {e}")))?,
+            costs: serde_json::from_value(p["costs"].clone())
+                .map_err(|e| bad(&format!("report plan.costs: {e}")))?,
+        };
+        let first = plan
+            .states
+            .first()
+            .ok_or_else(|| bad("the report's plan has no states"))?;
+        let check = |d: &dyn Fn() -> Result<f64, SearchError>, start_key_ok: bool| {
+            if !start_key_ok {
+                return Err(bad("the plan does not start at the request's start"));
+            }
+            d().map(|_| ()).map_err(PlannerError::Search)
+        };
+        match req.start.as_deref() {
+            Some(s) => {
+                let rooted = Rooted::new(domain, parse(s)?)?;
+                let ok = rooted.state_key(first) == rooted.state_key(&rooted.start());
+                check(&|| crate::search::verify_plan(&rooted, &plan), ok)
+            }
+            None => {
+                let ok = domain.state_key(first) == domain.state_key(&domain.start());
+                check(&|| crate::search::verify_plan(domain, &plan), ok)
+            }
+        }
     }
 }
 

@@ -219,6 +219,9 @@ enum Command {
         #[command(subcommand)]
         which: pachs::cli::experiments::ExperimentsCommand,
     },
+    /// The HTTP planning service on one long-lived planner: POST /v1/plan, DELETE
+    /// /v1/plan/{id}, GET /healthz, GET /metrics (Prometheus); stops on SIGTERM.
+    Serve(pachs::cli::serve::ServeArgs),
     /// Benchmarks that print JSON.
     Bench {
         #[command(subcommand)]
@@ -284,6 +287,14 @@ enum PandaCommand {
 
 #[derive(Subcommand)]
 enum BenchCommand {
+    /// Load test of `pachs serve`: a server on loopback, N requests from M client threads
+    /// over HTTP; latency percentiles, status counts, the shared dispatchers' batches.
+    Serve(pachs::cli::reliability::LoadArgs),
+    /// Wall-clock limits: how far past its limit each search returns, per domain.
+    Overshoot(pachs::cli::reliability::OvershootArgs),
+    /// Many threads on one planner with a watchdog: no deadlock, every solved plan replays,
+    /// every answer equal to a lone run of its request.
+    Stress(pachs::cli::reliability::StressArgs),
     /// A trained model on a domain's test instances: its single rollout, parallel rollouts,
     /// beam search, PACHS with its critic, PACHS with the critic off (w = 0), and ePA*SE for
     /// reference, every one to the same edge budget.
@@ -2176,6 +2187,16 @@ fn main() -> ExitCode {
         Command::Plan(args) => plan(args),
         Command::ClosedLoop(args) => pachs::cli::experiments::closed_loop(&args),
         Command::Experiments { which } => pachs::cli::experiments::experiments(&which),
+        Command::Serve(args) => pachs::cli::serve::run(args),
+        Command::Bench {
+            which: BenchCommand::Serve(a),
+        } => pachs::cli::reliability::bench_serve(&a),
+        Command::Bench {
+            which: BenchCommand::Overshoot(a),
+        } => pachs::cli::reliability::bench_overshoot(&a),
+        Command::Bench {
+            which: BenchCommand::Stress(a),
+        } => pachs::cli::reliability::bench_stress(&a),
         Command::Render {
             domain,
             instance,

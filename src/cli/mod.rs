@@ -2,3 +2,5 @@
 //! the library (argument structs with clap's derive, and a function that runs them).
 
 pub mod experiments;
+pub mod reliability;
+pub mod serve;

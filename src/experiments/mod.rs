@@ -3,6 +3,7 @@
 
 pub mod closed_loop;
 pub mod models;
+pub mod reliability;
 pub mod report;
 pub mod suite;
 pub mod svg;

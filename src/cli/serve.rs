@@ -1,0 +1,153 @@
+//! `pachs serve`: the HTTP service ([`crate::serve`]) on one long-lived [`Planner`].
+
+use crate::dispatch::DispatcherConfig;
+use crate::planner::{Planner, PlannerConfig};
+use crate::policy::backend::BackendChoice;
+use crate::serve::{self, ServeConfig, Service};
+use clap::Args;
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
+
+/// Flags of `pachs serve`.
+#[derive(Args, Debug)]
+pub struct ServeArgs {
+    /// Address to listen on (port 0: any free port; the chosen one is printed).
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    pub addr: String,
+    /// A model per domain, `DOMAIN=PATH` (repeatable; default: the shipped weights found).
+    #[arg(long = "weights", value_name = "DOMAIN=PATH")]
+    pub weights: Vec<String>,
+    /// Load no models: every request uses the domain's hand-made proposer.
+    #[arg(long)]
+    pub no_models: bool,
+    /// The networks' backend: cpu, wgpu or auto.
+    #[arg(long, default_value = "cpu")]
+    pub backend: BackendChoice,
+    /// Most requests planning at once (more get 503 with Retry-After).
+    #[arg(long, default_value_t = 16)]
+    pub max_concurrent: usize,
+    /// Longest wall-clock limit a request may ask for, seconds (and the limit of one that
+    /// names none).
+    #[arg(long, default_value_t = 60.0)]
+    pub max_time_limit_s: f64,
+    /// Largest request body, bytes.
+    #[arg(long, default_value_t = ServeConfig::default().max_body_bytes)]
+    pub max_body_bytes: usize,
+    /// Seconds running searches may go on after SIGTERM before they are cancelled.
+    #[arg(long, default_value_t = 10.0)]
+    pub shutdown_grace_s: f64,
+    /// Dispatcher: most observations in one network submission.
+    #[arg(long, default_value_t = DispatcherConfig::default().max_batch)]
+    pub max_batch: usize,
+    /// Dispatcher: longest a request waits for company, microseconds.
+    #[arg(long, default_value_t = DispatcherConfig::default().max_wait_us)]
+    pub max_wait_us: u64,
+    /// Runtime threads of the HTTP side (searches run on their own threads).
+    #[arg(long, default_value_t = 2)]
+    pub http_threads: usize,
+}
+
+fn seconds(v: f64, what: &str) -> Result<Duration, String> {
+    if v.is_finite() && (0.0..=86_400.0).contains(&v) {
+        Ok(Duration::from_secs_f64(v))
+    } else {
+        Err(format!("{what} must be in 0..=86400 seconds, got {v}"))
+    }
+}
+
+/// The planner configuration the flags describe.
+pub fn planner_config(a: &ServeArgs) -> Result<PlannerConfig, String> {
+    let mut cfg = PlannerConfig {
+        backend: a.backend,
+        dispatcher: DispatcherConfig {
+            max_batch: a.max_batch,
+            max_wait_us: a.max_wait_us,
+        },
+        max_concurrent: a.max_concurrent,
+        max_time_limit: seconds(a.max_time_limit_s, "--max-time-limit-s")?,
+        ..PlannerConfig::default()
+    };
+    if a.no_models {
+        if !a.weights.is_empty() {
+            return Err("--no-models and --weights exclude each other".into());
+        }
+        cfg.weights = BTreeMap::new();
+    } else if !a.weights.is_empty() {
+        let mut w = BTreeMap::new();
+        for s in &a.weights {
+            let (d, p) = s
+                .split_once('=')
+                .ok_or_else(|| format!("--weights takes DOMAIN=PATH, got `{s}`"))?;
+            if w.insert(d.to_string(), PathBuf::from(p)).is_some() {
+                return Err(format!("--weights names `{d}` twice"));
+            }
+        }
+        cfg.weights = w;
+    }
+    Ok(cfg)
+}
+
+/// Runs `pachs serve` until SIGTERM or Ctrl-C.
+pub fn run(a: ServeArgs) -> Result<(), String> {
+    let cfg = planner_config(&a)?;
+    let serve_cfg = ServeConfig {
+        max_body_bytes: a.max_body_bytes,
+        shutdown_grace: seconds(a.shutdown_grace_s, "--shutdown-grace-s")?,
+        ..ServeConfig::default()
+    };
+    if a.http_threads == 0 || a.http_threads > 256 {
+        return Err("--http-threads must be in 1..=256".into());
+    }
+    let planner = Arc::new(Planner::new(cfg).map_err(|e| e.to_string())?);
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(a.http_threads)
+        .enable_all()
+        .build()
+        .map_err(|e| format!("cannot start the runtime: {e}"))?;
+    rt.block_on(async move {
+        let listener = tokio::net::TcpListener::bind(&a.addr)
+            .await
+            .map_err(|e| format!("cannot listen on {}: {e}", a.addr))?;
+        let local = listener.local_addr().map_err(|e| e.to_string())?;
+        let models = planner.model_domains();
+        eprintln!(
+            "pachs serve: listening on http://{local} (models: {}; at most {} requests planning)",
+            if models.is_empty() {
+                "none, hand-made proposers".to_string()
+            } else {
+                models.join(", ")
+            },
+            planner.config().max_concurrent
+        );
+        let service = Service::new(planner, serve_cfg);
+        serve::serve(listener, service, shutdown_signal())
+            .await
+            .map_err(|e| format!("server: {e}"))?;
+        eprintln!("pachs serve: stopped");
+        Ok(())
+    })
+}
+
+/// Resolves on SIGTERM or Ctrl-C (SIGINT).
+pub async fn shutdown_signal() {
+    let ctrl_c = async {
+        let _ = tokio::signal::ctrl_c().await;
+    };
+    #[cfg(unix)]
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    #[cfg(not(unix))]
+    let term = std::future::pending::<()>();
+    tokio::select! {
+        _ = ctrl_c => eprintln!("pachs serve: interrupt, shutting down"),
+        _ = term => eprintln!("pachs serve: SIGTERM, shutting down"),
+    }
+}

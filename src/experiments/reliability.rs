@@ -1,0 +1,286 @@
+//! The reliability benches (`pachs bench overshoot`, `pachs bench stress`): wall-clock limits
+//! that hold, and one [`Planner`] under many threads at once with a watchdog.
+
+use crate::planner::{PlanRequest, Planner, PlannerError};
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{Mutex, PoisonError};
+use std::time::{Duration, Instant};
+
+/// A toy problem without a solution (the wall of [`crate::domain::toy::ToyConfig::wall_with_gap`]
+/// closed) on a fine lattice, with `work` iterations of synthetic CPU work per edge: a search on
+/// it runs until its budget, its time limit or its cancellation.
+pub fn endless_toy(work: u64) -> crate::domain::toy::ToyConfig {
+    let mut cfg = crate::domain::toy::ToyConfig::wall_with_gap();
+    let mut y = 8.0;
+    while y <= 10.0 + 1e-9 {
+        cfg.obstacles
+            .push(crate::domain::toy::Disc { x: 5.0, y, r: 0.4 });
+        y += 0.5;
+    }
+    cfg.key_resolution = 0.01;
+    cfg.work = crate::domain::SyntheticWork { iterations: work };
+    cfg
+}
+
+/// Request `i` of the overshoot bench on `domain`: a wall-clock limit and nothing else, on a
+/// problem the limit interrupts (toy: [`endless_toy`]; PushT and Panda: test instances, whose
+/// searches rarely finish within a few tens of milliseconds).
+pub fn overshoot_request(domain: &str, i: usize, limit_s: f64, threads: usize) -> PlanRequest {
+    let mut v = serde_json::json!({
+        "domain": domain,
+        "params": {"threads": threads, "seed": i},
+        "budget": {"time_limit_s": limit_s},
+    });
+    match domain {
+        "toy" => v["toy"] = serde_json::to_value(endless_toy(2_000)).expect("serialises"),
+        _ => v["instance"] = serde_json::json!(i % 100),
+    }
+    serde_json::from_value(v).expect("a valid request")
+}
+
+/// Overshoot of one domain's searches past their wall-clock limit.
+#[derive(Clone, Debug, Serialize)]
+pub struct Overshoot {
+    /// The domain.
+    pub domain: String,
+    /// Searches run.
+    pub searches: usize,
+    /// Of them, stopped by the time limit (the others solved first and do not count).
+    pub timed_out: usize,
+    /// The limit, milliseconds.
+    pub limit_ms: f64,
+    /// Overshoot (the call's wall time, measured by the caller, minus the limit) percentiles
+    /// over the timed-out searches, milliseconds.
+    pub overshoot_p50_ms: f64,
+    /// 99th percentile.
+    pub overshoot_p99_ms: f64,
+    /// Largest.
+    pub overshoot_max_ms: f64,
+    /// The proposer the searches used.
+    pub proposer: String,
+}
+
+fn percentile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    sorted[(((sorted.len() - 1) as f64) * q).round() as usize]
+}
+
+/// Runs `searches` planner calls with a `limit_s` wall-clock limit on `domain` and measures
+/// how far past the limit each call returned.
+pub fn overshoot(
+    planner: &Planner,
+    domain: &str,
+    searches: usize,
+    limit_s: f64,
+    threads: usize,
+    progress: &dyn Fn(),
+) -> Result<Overshoot, PlannerError> {
+    let mut over = Vec::with_capacity(searches);
+    let mut proposer = String::new();
+    for i in 0..searches {
+        let req = overshoot_request(domain, i, limit_s, threads);
+        let t0 = Instant::now();
+        let v = planner.plan(&req, None)?;
+        let dt = t0.elapsed().as_secs_f64();
+        if v["status"] == "timed-out" {
+            over.push((dt - limit_s) * 1e3);
+        }
+        if proposer.is_empty() {
+            proposer = v["proposer"].as_str().unwrap_or_default().to_string();
+        }
+        progress();
+    }
+    over.sort_by(f64::total_cmp);
+    Ok(Overshoot {
+        domain: domain.to_string(),
+        searches,
+        timed_out: over.len(),
+        limit_ms: limit_s * 1e3,
+        overshoot_p50_ms: percentile(&over, 0.5),
+        overshoot_p99_ms: percentile(&over, 0.99),
+        overshoot_max_ms: over.last().copied().unwrap_or(f64::NAN),
+        proposer,
+    })
+}
+
+/// Request `i` of the stress bench: small searches on every domain, one search thread each,
+/// fixed seeds, edge budgets (so a request's answer does not depend on the machine's speed).
+pub fn stress_request(i: usize) -> PlanRequest {
+    let v = match i % 3 {
+        0 => serde_json::json!({
+            "domain": "toy", "params": {"threads": 1, "seed": i % 7},
+            "budget": {"max_edges": 3000}
+        }),
+        1 => serde_json::json!({
+            "domain": "pusht", "instance": i % 10, "params": {"threads": 1, "seed": i % 7},
+            "budget": {"max_edges": 1500}
+        }),
+        _ => serde_json::json!({
+            "domain": "panda-shelf", "instance": i % 10, "params": {"threads": 1, "seed": i % 7},
+            "budget": {"max_edges": 1500}
+        }),
+    };
+    serde_json::from_value(v).expect("a valid request")
+}
+
+/// What the stress bench saw.
+#[derive(Clone, Debug, Serialize)]
+pub struct StressReport {
+    /// Client threads.
+    pub threads: usize,
+    /// Searches per thread.
+    pub searches_per_thread: usize,
+    /// Searches answered.
+    pub answered: usize,
+    /// Search status -> count.
+    pub by_outcome: BTreeMap<String, usize>,
+    /// Solved plans replayed through their domains (all of them).
+    pub replayed: usize,
+    /// Answers that differ from a lone run of the same request (should be none: one search
+    /// thread, a fixed seed and an edge budget make a search deterministic).
+    pub differing_from_lone: usize,
+    /// Errors by message.
+    pub errors: BTreeMap<String, usize>,
+    /// Whether the watchdog fired (a deadlock or a search that ignores its budget).
+    pub watchdog_fired: bool,
+    /// Wall time, seconds.
+    pub wall_s: f64,
+}
+
+/// The part of an answer that must not depend on concurrency.
+fn fingerprint(v: &serde_json::Value) -> String {
+    serde_json::json!([
+        v["status"],
+        v["plan"],
+        v["expansions"],
+        v["edges_evaluated"]
+    ])
+    .to_string()
+}
+
+/// Runs `threads` x `per_thread` [`stress_request`]s on one planner at once; every solved plan
+/// is replayed, every answer compared with a lone run of its request. The watchdog: after
+/// `watchdog` every running search is cancelled and the report says so; when the searches do
+/// not return within 10 s more (a deadlock), the process is aborted with a message rather than
+/// left hanging.
+pub fn stress(
+    planner: &Planner,
+    threads: usize,
+    per_thread: usize,
+    watchdog: Duration,
+    progress: &(dyn Fn() + Sync),
+) -> Result<StressReport, PlannerError> {
+    // The lone answers, one per distinct request.
+    let distinct = 3 * 7 * 10;
+    let mut lone = BTreeMap::new();
+    for i in 0..distinct.min(threads * per_thread) {
+        let key = stress_key(i);
+        if let std::collections::btree_map::Entry::Vacant(e) = lone.entry(key) {
+            e.insert(fingerprint(&planner.plan(&stress_request(i), None)?));
+        }
+    }
+    let answered = AtomicUsize::new(0);
+    let replayed = AtomicUsize::new(0);
+    let differing = AtomicUsize::new(0);
+    let outcomes = Mutex::new(BTreeMap::<String, usize>::new());
+    let errors = Mutex::new(BTreeMap::<String, usize>::new());
+    let done = AtomicBool::new(false);
+    let fired = AtomicBool::new(false);
+    let cancel = crate::search::Cancel::new();
+    let t0 = Instant::now();
+    std::thread::scope(|s| {
+        s.spawn(|| {
+            while !done.load(Ordering::SeqCst) {
+                if t0.elapsed() > watchdog && !fired.swap(true, Ordering::SeqCst) {
+                    cancel.cancel();
+                }
+                if t0.elapsed() > watchdog + Duration::from_secs(10) {
+                    eprintln!(
+                        "stress: searches still running 10 s after the watchdog cancelled them \
+                         (a deadlock?); aborting"
+                    );
+                    std::process::abort();
+                }
+                std::thread::sleep(Duration::from_millis(20));
+            }
+        });
+        let workers: Vec<_> = (0..threads)
+            .map(|t| {
+                let (answered, replayed, differing, outcomes, errors, lone) =
+                    (&answered, &replayed, &differing, &outcomes, &errors, &lone);
+                let (fired, cancel) = (&fired, &cancel);
+                s.spawn(move || {
+                    for j in 0..per_thread {
+                        if fired.load(Ordering::SeqCst) {
+                            return;
+                        }
+                        let i = t * per_thread + j;
+                        let req = stress_request(i);
+                        match planner.plan(&req, Some(cancel.clone())) {
+                            Ok(v) => {
+                                answered.fetch_add(1, Ordering::Relaxed);
+                                let st = v["status"].as_str().unwrap_or("?").to_string();
+                                if v["solved"] == true {
+                                    match planner.verify(&req, &v) {
+                                        Ok(()) => {
+                                            replayed.fetch_add(1, Ordering::Relaxed);
+                                        }
+                                        Err(e) => {
+                                            *errors
+                                                .lock()
+                                                .unwrap_or_else(PoisonError::into_inner)
+                                                .entry(format!("replay: {e}"))
+                                                .or_default() += 1;
+                                        }
+                                    }
+                                }
+                                if lone.get(&stress_key(i)) != Some(&fingerprint(&v)) {
+                                    differing.fetch_add(1, Ordering::Relaxed);
+                                }
+                                *outcomes
+                                    .lock()
+                                    .unwrap_or_else(PoisonError::into_inner)
+                                    .entry(st)
+                                    .or_default() += 1;
+                            }
+                            Err(e) => {
+                                *errors
+                                    .lock()
+                                    .unwrap_or_else(PoisonError::into_inner)
+                                    .entry(e.to_string())
+                                    .or_default() += 1;
+                            }
+                        }
+                        progress();
+                    }
+                })
+            })
+            .collect();
+        for w in workers {
+            let _ = w.join();
+        }
+        done.store(true, Ordering::SeqCst);
+    });
+    Ok(StressReport {
+        threads,
+        searches_per_thread: per_thread,
+        answered: answered.into_inner(),
+        by_outcome: outcomes
+            .into_inner()
+            .unwrap_or_else(PoisonError::into_inner),
+        replayed: replayed.into_inner(),
+        differing_from_lone: differing.into_inner(),
+        errors: errors.into_inner().unwrap_or_else(PoisonError::into_inner),
+        watchdog_fired: fired.into_inner(),
+        wall_s: t0.elapsed().as_secs_f64(),
+    })
+}
+
+/// Requests `i` and `j` are the same request when their keys are equal.
+fn stress_key(i: usize) -> (usize, usize, usize) {
+    (i % 3, i % 10, i % 7)
+}
