@@ -414,6 +414,9 @@ impl From<SearchError> for PlannerError {
     }
 }
 
+/// Reads a state from its [`Domain::state_to_vec`] layout.
+type Parse<S> = dyn Fn(&[f64]) -> Result<S, PlannerError>;
+
 /// What is done with a request's problem once it is built: plan it, or verify a plan of it.
 trait Job {
     type Out;
@@ -422,7 +425,7 @@ trait Job {
         planner: &Planner,
         req: &PlanRequest,
         domain: &D,
-        parse: &dyn Fn(&[f64]) -> Result<D::State, PlannerError>,
+        parse: &Parse<D::State>,
         hand: &dyn ProposerHandle,
         default_w: f64,
     ) -> Result<Self::Out, PlannerError>;
@@ -439,7 +442,7 @@ impl Job for PlanJob<'_> {
         planner: &Planner,
         req: &PlanRequest,
         domain: &D,
-        parse: &dyn Fn(&[f64]) -> Result<D::State, PlannerError>,
+        parse: &Parse<D::State>,
         hand: &dyn ProposerHandle,
         default_w: f64,
     ) -> Result<serde_json::Value, PlannerError> {
@@ -459,7 +462,7 @@ impl Job for VerifyJob<'_> {
         _planner: &Planner,
         req: &PlanRequest,
         domain: &D,
-        parse: &dyn Fn(&[f64]) -> Result<D::State, PlannerError>,
+        parse: &Parse<D::State>,
         _hand: &dyn ProposerHandle,
         _default_w: f64,
     ) -> Result<(), PlannerError> {

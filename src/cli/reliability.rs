@@ -181,16 +181,19 @@ pub fn bench_stress(a: &StressArgs) -> Result<(), String> {
     .map_err(|e| e.to_string())?;
     b.finish_and_clear();
     let summary = format!(
-        "{} threads x {}: {} answered, {} solved plans replayed, {} differ from a lone run, {} errors, watchdog {}",
+        "{} threads x {}: {} answered, {} solved plans replayed, {} differ from a lone run ({:?}), {} errors, watchdog {}",
         r.threads,
         r.searches_per_thread,
         r.answered,
         r.replayed,
         r.differing_from_lone,
+        r.differing_by_domain,
         r.errors.values().sum::<usize>(),
         if r.watchdog_fired { "FIRED" } else { "quiet" }
     );
-    let ok = !r.watchdog_fired && r.errors.is_empty() && r.differing_from_lone == 0;
+    // Requests without a model (toy) must match their lone runs exactly; with a model, batch
+    // composition may flip a tie (see `StressReport::differing_from_lone`): reported.
+    let ok = !r.watchdog_fired && r.errors.is_empty() && !r.differing_by_domain.contains_key("toy");
     let v = json!({"machine": machine_description(), "report": r});
     print(a.json, &v, &summary);
     if ok {

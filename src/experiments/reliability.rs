@@ -60,6 +60,8 @@ pub struct Overshoot {
     pub overshoot_max_ms: f64,
     /// The proposer the searches used.
     pub proposer: String,
+    /// Search status -> count (the searches that ended otherwise are not overshoot samples).
+    pub by_status: BTreeMap<String, usize>,
 }
 
 fn percentile(sorted: &[f64], q: f64) -> f64 {
@@ -81,12 +83,16 @@ pub fn overshoot(
 ) -> Result<Overshoot, PlannerError> {
     let mut over = Vec::with_capacity(searches);
     let mut proposer = String::new();
+    let mut by_status = BTreeMap::new();
     for i in 0..searches {
         let req = overshoot_request(domain, i, limit_s, threads);
         let t0 = Instant::now();
         let v = planner.plan(&req, None)?;
         let dt = t0.elapsed().as_secs_f64();
-        if v["status"] == "timed-out" {
+        *by_status
+            .entry(v["status"].as_str().unwrap_or("?").to_string())
+            .or_default() += 1;
+        if v["status"] == "timed_out" {
             over.push((dt - limit_s) * 1e3);
         }
         if proposer.is_empty() {
@@ -104,6 +110,7 @@ pub fn overshoot(
         overshoot_p99_ms: percentile(&over, 0.99),
         overshoot_max_ms: over.last().copied().unwrap_or(f64::NAN),
         proposer,
+        by_status,
     })
 }
 
@@ -140,9 +147,14 @@ pub struct StressReport {
     pub by_outcome: BTreeMap<String, usize>,
     /// Solved plans replayed through their domains (all of them).
     pub replayed: usize,
-    /// Answers that differ from a lone run of the same request (should be none: one search
-    /// thread, a fixed seed and an edge budget make a search deterministic).
+    /// Answers that differ from a lone run of the same request. One search thread, a fixed
+    /// seed and an edge budget make a search deterministic, with one exception: a model's
+    /// outputs for a state can differ in the last bits with the size of the batch the shared
+    /// dispatcher put it in (the CPU matmul's blocking depends on it), and a tie broken the
+    /// other way changes the search. Requests without a model must never differ.
     pub differing_from_lone: usize,
+    /// The same, by domain.
+    pub differing_by_domain: BTreeMap<String, usize>,
     /// Errors by message.
     pub errors: BTreeMap<String, usize>,
     /// Whether the watchdog fired (a deadlock or a search that ignores its budget).
@@ -186,6 +198,7 @@ pub fn stress(
     let answered = AtomicUsize::new(0);
     let replayed = AtomicUsize::new(0);
     let differing = AtomicUsize::new(0);
+    let differing_by = Mutex::new(BTreeMap::<String, usize>::new());
     let outcomes = Mutex::new(BTreeMap::<String, usize>::new());
     let errors = Mutex::new(BTreeMap::<String, usize>::new());
     let done = AtomicBool::new(false);
@@ -212,6 +225,7 @@ pub fn stress(
             .map(|t| {
                 let (answered, replayed, differing, outcomes, errors, lone) =
                     (&answered, &replayed, &differing, &outcomes, &errors, &lone);
+                let differing_by = &differing_by;
                 let (fired, cancel) = (&fired, &cancel);
                 s.spawn(move || {
                     for j in 0..per_thread {
@@ -240,6 +254,11 @@ pub fn stress(
                                 }
                                 if lone.get(&stress_key(i)) != Some(&fingerprint(&v)) {
                                     differing.fetch_add(1, Ordering::Relaxed);
+                                    *differing_by
+                                        .lock()
+                                        .unwrap_or_else(PoisonError::into_inner)
+                                        .entry(req.domain.clone())
+                                        .or_default() += 1;
                                 }
                                 *outcomes
                                     .lock()
@@ -274,6 +293,9 @@ pub fn stress(
             .unwrap_or_else(PoisonError::into_inner),
         replayed: replayed.into_inner(),
         differing_from_lone: differing.into_inner(),
+        differing_by_domain: differing_by
+            .into_inner()
+            .unwrap_or_else(PoisonError::into_inner),
         errors: errors.into_inner().unwrap_or_else(PoisonError::into_inner),
         watchdog_fired: fired.into_inner(),
         wall_s: t0.elapsed().as_secs_f64(),

@@ -1,0 +1,969 @@
+//! `pachs bench`: benchmarks that print JSON.
+
+use super::plan::network_dispatcher;
+use crate::dispatch::Dispatcher;
+use crate::dispatch::DispatcherConfig;
+use crate::domain::panda::collision::CollisionChecker;
+use crate::domain::panda::kinematics::forward;
+use crate::domain::panda::proposer::PandaHandProposer;
+use crate::domain::panda::shelf;
+use crate::domain::panda::shelf::ShelfConfig;
+use crate::domain::panda::PandaDomain;
+use crate::domain::pusht;
+use crate::domain::pusht::proposer::PushTHandProposer;
+use crate::domain::pusht::PushTDomain;
+use crate::domain::pusht::Variant;
+use crate::domain::MotionPrimitives;
+use crate::experiments;
+use crate::experiments::models::card_search;
+use crate::experiments::models::check_model_for;
+use crate::experiments::models::machine_description;
+use crate::experiments::models::shipped_weights;
+use crate::experiments::threads;
+use crate::experiments::AlgoParams;
+use crate::experiments::Algorithm;
+use crate::policy::backend::BackendChoice;
+use crate::policy::network::NetworkProposer;
+use crate::policy::sac::SacConfig;
+use crate::policy::sac::SacModel;
+use crate::policy::Locked;
+use crate::policy::ProposerHandle;
+use crate::search::Budget;
+use clap::Subcommand;
+use serde_json::json;
+
+#[derive(Subcommand)]
+/// `pachs bench` subcommands.
+pub enum BenchCommand {
+    /// Load test of `pachs serve`: a server on loopback, N requests from M client threads
+    /// over HTTP; latency percentiles, status counts, the shared dispatchers' batches.
+    Serve(crate::cli::reliability::LoadArgs),
+    /// Wall-clock limits: how far past its limit each search returns, per domain.
+    Overshoot(crate::cli::reliability::OvershootArgs),
+    /// Many threads on one planner with a watchdog: no deadlock, every solved plan replays,
+    /// every answer equal to a lone run of its request.
+    Stress(crate::cli::reliability::StressArgs),
+    /// A trained model on a domain's test instances: its single rollout, parallel rollouts,
+    /// beam search, PACHS with its critic, PACHS with the critic off (w = 0), and ePA*SE for
+    /// reference, every one to the same edge budget.
+    Trained {
+        /// Domain: panda-shelf or pusht.
+        #[arg(long)]
+        domain: String,
+        /// Weights (default: the shipped model of the domain).
+        #[arg(long)]
+        weights: Option<std::path::PathBuf>,
+        /// PushT variant.
+        #[arg(long, default_value = "fixed")]
+        variant: String,
+        /// Test instances.
+        #[arg(long, default_value_t = 100)]
+        instances: usize,
+        /// Edge budget per search (every algorithm).
+        #[arg(long, default_value_t = 100_000)]
+        budget: u64,
+        /// Heuristic weight of PACHS (default: the card's `search.w`, else 5).
+        #[arg(long, allow_hyphen_values = true)]
+        w: Option<f64>,
+        /// Worker threads.
+        #[arg(long, default_value_t = 2)]
+        threads: usize,
+        /// Multiplier of the actor's sampling standard deviation (default: the card's, else 1).
+        #[arg(long, allow_hyphen_values = true)]
+        std_scale: Option<f32>,
+        /// PACHS step cost added to g (default: the card's, else 0).
+        #[arg(long, allow_hyphen_values = true)]
+        step_cost: Option<f64>,
+        /// PACHS progressive-widening rounds (default: the card's, else 0).
+        #[arg(long)]
+        widen: Option<u32>,
+        /// Comma-separated subset of: single-rollout, parallel-rollout, beam, pachs,
+        /// pachs-critic-off, epase (default: all).
+        #[arg(long)]
+        algos: Option<String>,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// SAC updates per second on the CPU backend (the shipped runs' shapes: Panda observation
+    /// and action sizes, 256-256 networks, batch 256).
+    Train {
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+        /// Timed updates per configuration.
+        #[arg(long, default_value_t = 200)]
+        updates: usize,
+        /// Batch sizes.
+        #[arg(long, value_delimiter = ',', default_value = "64,256")]
+        batches: Vec<usize>,
+        /// Hidden width (two layers).
+        #[arg(long, default_value_t = 256)]
+        hidden: usize,
+        /// Backend: cpu (flex), ndarray (with `--features ndarray`), wgpu.
+        #[arg(long, default_value = "cpu")]
+        backend: String,
+    },
+    /// Actor + twin-critic forward throughput ((state, action) pairs per second) by batch size,
+    /// and the dispatcher's overhead against calling the networks directly.
+    Inference {
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+        /// Backend: cpu, wgpu or auto.
+        #[arg(long, default_value = "cpu")]
+        backend: String,
+        /// Observation length.
+        #[arg(long, default_value_t = 20)]
+        obs: usize,
+        /// Action dimension.
+        #[arg(long, default_value_t = 7)]
+        act: usize,
+        /// Hidden sizes (actor and critics).
+        #[arg(long, value_delimiter = ',', default_value = "256,256,256")]
+        hidden: Vec<usize>,
+        /// Samples per state.
+        #[arg(long, default_value_t = 16)]
+        k: usize,
+        /// Batch sizes (states).
+        #[arg(long, value_delimiter = ',', default_value = "1,8,64,256,1024")]
+        batches: Vec<usize>,
+    },
+    /// Microseconds per PushT edge evaluation (one action, 10 physics substeps), and optionally
+    /// success of the algorithms on the fixed test sets.
+    Pusht {
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+        /// Run PACHS, ePA*SE and the single rollout on the first N instances of every variant.
+        #[arg(long, default_value_t = 0)]
+        instances: u64,
+        /// Edge budget per instance.
+        #[arg(long, default_value_t = 50_000)]
+        budget: u64,
+    },
+    /// Microseconds per configuration check and per edge check of the Panda (FK + all spheres
+    /// against the shelf), on random configurations.
+    Panda {
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+        /// Configurations to time.
+        #[arg(long, default_value_t = 20_000)]
+        n: usize,
+        /// Also run PACHS (field critic), PACHS (obstacle-blind critic), ePA*SE and the single
+        /// rollout on the first N instances of the fixed test set (100k-edge budget each).
+        #[arg(long, default_value_t = 0)]
+        instances: u64,
+    },
+    /// Edges evaluated per second at 1, 2, 4 threads (1 ms of CPU work per edge), and edges
+    /// per expansion of PACHS vs ePA*SE.
+    Threads {
+        /// Print the report as JSON.
+        #[arg(long)]
+        json: bool,
+        /// Thread counts, comma-separated.
+        #[arg(long, value_delimiter = ',', default_value = "1,2,4")]
+        threads: Vec<usize>,
+        /// CPU work per edge, milliseconds.
+        #[arg(long, default_value_t = 1.0)]
+        work_ms: f64,
+        /// Edge budget per throughput run.
+        #[arg(long, default_value_t = 400)]
+        edges: u64,
+        /// Runs per thread count (best kept).
+        #[arg(long, default_value_t = 3)]
+        repeats: usize,
+        /// Toy instances for the edges-per-expansion comparison.
+        #[arg(long, default_value_t = 20)]
+        instances: u64,
+    },
+}
+
+pub(crate) fn bench_inference(
+    json_out: bool,
+    backend: &str,
+    obs_dim: usize,
+    act_dim: usize,
+    hidden: Vec<usize>,
+    k: usize,
+    batches: Vec<usize>,
+) -> Result<(), String> {
+    use crate::policy::{ProposeRequest, Proposer};
+    let backend: BackendChoice = backend
+        .parse()
+        .map_err(|e: crate::policy::PolicyError| e.to_string())?;
+    let dev = crate::policy::backend::select(backend).map_err(|e| e.to_string())?;
+    let cfg = SacConfig {
+        obs_dim,
+        act_dim,
+        actor_hidden: hidden.clone(),
+        critic_hidden: hidden,
+        ..SacConfig::default()
+    };
+    let model = SacModel::init(&cfg, &dev.device);
+    let name = dev.name;
+    let mut p = NetworkProposer::new(model, cfg.clone(), None, dev);
+    let mut rows = Vec::new();
+    for &b in &batches {
+        let obs: Vec<f32> = (0..b * obs_dim).map(|i| (i as f32 * 0.013).sin()).collect();
+        let seeds: Vec<u64> = (0..b as u64).collect();
+        let req = ProposeRequest {
+            observations: &obs,
+            batch: b,
+            k,
+            include_mean: true,
+            seeds: &seeds,
+        };
+        p.propose(&req).map_err(|e| e.to_string())?; // warm up (and compile, on wgpu)
+        let reps = (2000 / b).clamp(3, 300);
+        let t0 = std::time::Instant::now();
+        for _ in 0..reps {
+            p.propose(&req).map_err(|e| e.to_string())?;
+        }
+        let per = t0.elapsed().as_secs_f64() / reps as f64;
+        rows.push(json!({"states": b, "k": k, "ms_per_call": per * 1e3, "pairs_per_s": (b * k) as f64 / per}));
+    }
+    // Dispatcher overhead: single-state requests, direct vs through the dispatcher (1 client).
+    let obs: Vec<f32> = (0..obs_dim).map(|i| i as f32 * 0.1).collect();
+    let n = 300;
+    let t0 = std::time::Instant::now();
+    for i in 0..n {
+        p.propose(&ProposeRequest {
+            observations: &obs,
+            batch: 1,
+            k,
+            include_mean: true,
+            seeds: &[i],
+        })
+        .map_err(|e| e.to_string())?;
+    }
+    let direct = t0.elapsed().as_secs_f64() / n as f64;
+    let d =
+        Dispatcher::spawn(DispatcherConfig::default(), move || Ok(p)).map_err(|e| e.to_string())?;
+    d.propose(&ProposeRequest {
+        observations: &obs,
+        batch: 1,
+        k,
+        include_mean: true,
+        seeds: &[0],
+    })
+    .map_err(|e| e.to_string())?;
+    let t0 = std::time::Instant::now();
+    for i in 0..n {
+        d.propose(&ProposeRequest {
+            observations: &obs,
+            batch: 1,
+            k,
+            include_mean: true,
+            seeds: &[i],
+        })
+        .map_err(|e| e.to_string())?;
+    }
+    let via = t0.elapsed().as_secs_f64() / n as f64;
+    // 8 clients at once: the dispatcher folds them into batches.
+    d.reset_stats();
+    let t0 = std::time::Instant::now();
+    std::thread::scope(|s| {
+        for w in 0..8u64 {
+            let (d, obs) = (&d, &obs);
+            s.spawn(move || {
+                for i in 0..n / 8 {
+                    let _ = d.propose(&ProposeRequest {
+                        observations: obs,
+                        batch: 1,
+                        k,
+                        include_mean: true,
+                        seeds: &[w * 1000 + i],
+                    });
+                }
+            });
+        }
+    });
+    let eight = t0.elapsed().as_secs_f64() / (8 * (n / 8)) as f64;
+    let st = d.stats();
+    let out = json!({
+        "backend": name, "config": cfg, "batches": rows,
+        "single_request_us_direct": direct * 1e6, "single_request_us_dispatched": via * 1e6,
+        "dispatcher_overhead_us": (via - direct) * 1e6,
+        "eight_clients_us_per_request": eight * 1e6, "eight_clients_mean_batch": st.mean_batch(),
+    });
+    if json_out {
+        println!("{}", serde_json::to_string_pretty(&out).expect("json"));
+    } else {
+        for r in &rows {
+            println!(
+                "{} states x {} samples: {:.3} ms, {:.0} pairs/s",
+                r["states"],
+                k,
+                r["ms_per_call"].as_f64().unwrap_or(0.0),
+                r["pairs_per_s"].as_f64().unwrap_or(0.0)
+            );
+        }
+        println!("one request: {:.1} us direct, {:.1} us through the dispatcher; 8 clients: {:.1} us per request, mean batch {:.2}", direct * 1e6, via * 1e6, eight * 1e6, st.mean_batch());
+    }
+    Ok(())
+}
+
+/// What a bench accumulates over a set of searches with one algorithm.
+#[derive(Default)]
+pub(crate) struct Tally {
+    instances: u64,
+    solved: u64,
+    /// Indices (in the order searched) of the solved instances.
+    solved_instances: Vec<u64>,
+    edges: u64,
+    expansions: u64,
+    cost_solved: f64,
+    time_s: f64,
+    /// Planning time of every search, seconds.
+    times: Vec<f64>,
+}
+
+impl Tally {
+    fn add<S>(&mut self, r: &crate::SearchReport<S>) {
+        if r.outcome.is_solved() {
+            self.solved_instances.push(self.instances);
+        }
+        self.instances += 1;
+        self.solved += r.outcome.is_solved() as u64;
+        self.edges += r.stats.edges_evaluated;
+        self.expansions += r.stats.expansions;
+        self.time_s += r.stats.wall_time_s;
+        self.times.push(r.stats.wall_time_s);
+        if r.outcome.is_solved() {
+            self.cost_solved += r.outcome.plan().cost();
+        }
+    }
+
+    /// `solved`, `instances`, `edges_per_expansion`, `mean_edges_evaluated`,
+    /// `mean_planning_time_s`, `mean_cost_solved` (null when nothing was solved),
+    /// `solved_instances`.
+    fn json(&self) -> serde_json::Value {
+        let n = self.instances.max(1) as f64;
+        json!({
+            "solved": self.solved,
+            "solved_instances": self.solved_instances,
+            "instances": self.instances,
+            "edges_per_expansion": self.edges as f64 / self.expansions.max(1) as f64,
+            "mean_edges_evaluated": self.edges as f64 / n,
+            "mean_planning_time_s": self.time_s / n,
+            "median_planning_time_s": median(&self.times),
+            "mean_cost_solved": (self.solved > 0).then(|| self.cost_solved / self.solved as f64),
+        })
+    }
+}
+
+/// The median of `v` (0 when empty).
+pub(crate) fn median(v: &[f64]) -> f64 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    let m = s.len() / 2;
+    if s.len() % 2 == 1 {
+        s[m]
+    } else {
+        0.5 * (s[m - 1] + s[m])
+    }
+}
+
+/// `tally.json()` with extra fields in front.
+pub(crate) fn tally_row(extra: serde_json::Value, tally: &Tally) -> serde_json::Value {
+    let mut row = extra;
+    if let (Some(r), serde_json::Value::Object(t)) = (row.as_object_mut(), tally.json()) {
+        r.extend(t);
+    }
+    row
+}
+
+pub(crate) fn bench_pusht(json: bool, instances: u64, budget: u64) -> Result<(), String> {
+    use crate::domain::Domain;
+    use rand::{Rng, SeedableRng};
+    let domain = PushTDomain::new(pusht::instance(Variant::Fixed, 0)).map_err(|e| e.to_string())?;
+    let b = domain.start().block;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+    // States with the pusher touching distance of the block (the physics runs) ...
+    let mut near = Vec::new();
+    while near.len() < 2000 {
+        let a: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+        let p = [b.x + 0.13 * a.cos(), b.y + 0.13 * a.sin()];
+        let act = [(-(a.cos()) as f32), (-(a.sin()) as f32)];
+        if crate::domain::pusht::geometry::t_signed_distance(&b, p) > 0.012 {
+            near.push((
+                pusht::PushTState {
+                    pusher: p,
+                    block: b,
+                },
+                act,
+            ));
+        }
+    }
+    // ... pushes in contact from the first substep (the pusher 1 mm from the block) ...
+    let mut contact = Vec::new();
+    while contact.len() < 2000 {
+        let a: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+        let (mut lo, mut hi) = (0.0, 0.3);
+        for _ in 0..40 {
+            let mid = 0.5 * (lo + hi);
+            if crate::domain::pusht::geometry::t_signed_distance(
+                &b,
+                [b.x + mid * a.cos(), b.y + mid * a.sin()],
+            ) > 0.011
+            {
+                hi = mid;
+            } else {
+                lo = mid;
+            }
+        }
+        let p = [b.x + hi * a.cos(), b.y + hi * a.sin()];
+        contact.push((
+            pusht::PushTState {
+                pusher: p,
+                block: b,
+            },
+            [(-(a.cos()) as f32), (-(a.sin()) as f32)],
+        ));
+    }
+    // ... and far from it (the block cannot move; no physics).
+    let far: Vec<_> = (0..2000)
+        .map(|_| {
+            (
+                pusht::PushTState {
+                    pusher: [0.1, 0.25],
+                    block: b,
+                },
+                [
+                    rng.random_range(-1.0f32..1.0),
+                    rng.random_range(-1.0f32..0.0),
+                ],
+            )
+        })
+        .collect();
+    let time = |set: &[(pusht::PushTState, [f32; 2])]| {
+        let mut best = f64::INFINITY;
+        let mut moved = 0;
+        for _ in 0..3 {
+            let t0 = std::time::Instant::now();
+            moved = set
+                .iter()
+                .filter(|(s, a)| domain.evaluate(s, a).next.block != s.block)
+                .count();
+            best = best.min(t0.elapsed().as_secs_f64());
+        }
+        (
+            1e6 * best / set.len() as f64,
+            moved as f64 / set.len() as f64,
+        )
+    };
+    let (near_us, near_moved) = time(&near);
+    let (contact_us, contact_moved) = time(&contact);
+    let (far_us, _) = time(&far);
+    let mut algos = Vec::new();
+    if instances > 0 {
+        let bar = indicatif::ProgressBar::new(3 * 3 * instances);
+        for variant in [Variant::Fixed, Variant::Random, Variant::Obstacles] {
+            for algo in [Algorithm::Pachs, Algorithm::Epase, Algorithm::SingleRollout] {
+                let mut tally = Tally::default();
+                for cfg in pusht::test_set(variant, instances) {
+                    let d = PushTDomain::new(cfg).map_err(|e| e.to_string())?;
+                    let p = Locked::new(PushTHandProposer::new(d.config()));
+                    let params = AlgoParams {
+                        threads: 2,
+                        w: 5.0,
+                        horizon: 400,
+                        ..AlgoParams::default()
+                    };
+                    let r =
+                        experiments::run_algorithm(algo, &params, &d, &p, &Budget::edges(budget))
+                            .map_err(|e| e.to_string())?;
+                    tally.add(&r);
+                    bar.inc(1);
+                }
+                algos.push(tally_row(
+                    json!({"variant": variant, "algorithm": algo.name()}),
+                    &tally,
+                ));
+            }
+        }
+        bar.finish_and_clear();
+    }
+    let out = json!({
+        "evaluate_us_touching": near_us,
+        "evaluate_us_in_contact_every_substep": contact_us,
+        "fraction_of_contact_pushes_that_moved_the_block": contact_moved,
+        "evaluate_us_not_touching": far_us,
+        "fraction_of_touching_pushes_that_moved_the_block": near_moved,
+        "substeps": domain.config().physics.substeps,
+        "budget_per_instance": budget,
+        "algorithms": algos,
+        "note": "in contact: the pusher starts 1 mm from the block and pushes into it; touching: the pusher starts 1-3 cm from the block and pushes at it (rapier2d runs); not touching: the move stays clear of the block (no physics); best of 3 passes over 2000 edges",
+    });
+    if json {
+        println!("{}", serde_json::to_string_pretty(&out).expect("json"));
+    } else {
+        println!("evaluate: {contact_us:.1} us pushing from contact, {near_us:.1} us reaching the block within the step (physics), {far_us:.2} us away from it");
+        for a in &algos {
+            println!(
+                "{} {}: solved {}/{}, {:.2} edges/expansion, {:.0} edges per instance",
+                a["variant"].as_str().unwrap_or(""),
+                a["algorithm"].as_str().unwrap_or(""),
+                a["solved"],
+                a["instances"],
+                a["edges_per_expansion"].as_f64().unwrap_or(0.0),
+                a["mean_edges_evaluated"].as_f64().unwrap_or(0.0)
+            );
+        }
+    }
+    Ok(())
+}
+
+pub(crate) fn bench_panda(json: bool, n: usize, instances: u64) -> Result<(), String> {
+    use rand::{Rng, SeedableRng};
+    let shelf_cfg = ShelfConfig::default();
+    let inst = shelf::instance(&shelf_cfg, &CollisionChecker::new(&shelf_cfg.scene()), 0);
+    let domain = PandaDomain::shelf(&shelf_cfg, &inst).map_err(|e| e.to_string())?;
+    let checker = domain.checker();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+    use crate::domain::panda::kinematics::{Q_MAX, Q_MIN};
+    let qs: Vec<[f64; 7]> = (0..n.max(1))
+        .map(|_| std::array::from_fn(|i| rng.random_range(Q_MIN[i]..Q_MAX[i])))
+        .collect();
+    let acts: Vec<Vec<f32>> = (0..n.max(1))
+        .map(|_| (0..7).map(|_| rng.random_range(-1.0f32..1.0)).collect())
+        .collect();
+    let time = |f: &mut dyn FnMut() -> usize| {
+        let mut best = f64::INFINITY;
+        let mut count = 0;
+        for _ in 0..5 {
+            let t0 = std::time::Instant::now();
+            count = f();
+            best = best.min(t0.elapsed().as_secs_f64());
+        }
+        (best, count)
+    };
+    let (t_cfg, valid) = time(&mut || qs.iter().filter(|q| checker.is_valid(q)).count());
+    let (t_fk, _) = time(&mut || {
+        qs.iter()
+            .map(|q| forward(q).tcp.translation.x as usize)
+            .sum::<usize>()
+    });
+    // Edges from valid configurations only (a realistic search never starts an edge in collision).
+    let valid_qs: Vec<&[f64; 7]> = qs.iter().filter(|q| checker.is_valid(q)).collect();
+    let (t_edge, valid_edges) = time(&mut || {
+        valid_qs
+            .iter()
+            .zip(&acts)
+            .filter(|(q, a)| crate::domain::Domain::evaluate(&domain, q, a).valid)
+            .count()
+    });
+    let m = valid_qs.len().max(1) as f64;
+    let mut algos = Vec::new();
+    if instances > 0 {
+        let set = shelf::test_set(&shelf_cfg, instances);
+        let bar = indicatif::ProgressBar::new(4 * instances);
+        for (label, algo, field) in [
+            ("pachs-field-critic", Algorithm::Pachs, true),
+            ("pachs-euclidean-critic", Algorithm::Pachs, false),
+            ("epase", Algorithm::Epase, false),
+            ("single-rollout", Algorithm::SingleRollout, true),
+        ] {
+            let mut tally = Tally::default();
+            for inst in &set {
+                let d = PandaDomain::shelf(&shelf_cfg, inst).map_err(|e| e.to_string())?;
+                let p = Locked::new(if field {
+                    PandaHandProposer::for_domain(&d)
+                } else {
+                    PandaHandProposer::new(d.config().clone())
+                });
+                let params = AlgoParams {
+                    threads: 2,
+                    w: 5.0,
+                    ..AlgoParams::default()
+                };
+                let r = experiments::run_algorithm(algo, &params, &d, &p, &Budget::edges(100_000))
+                    .map_err(|e| e.to_string())?;
+                tally.add(&r);
+                bar.inc(1);
+            }
+            algos.push(tally_row(json!({"algorithm": label}), &tally));
+        }
+        bar.finish_and_clear();
+    }
+    let out = json!({
+        "algorithms": algos,
+        "configurations": qs.len(),
+        "valid_fraction": valid as f64 / qs.len() as f64,
+        "fk_us": 1e6 * t_fk / qs.len() as f64,
+        "config_check_us": 1e6 * t_cfg / qs.len() as f64,
+        "edge_check_us": 1e6 * t_edge / m,
+        "edge_valid_fraction": valid_edges as f64 / m,
+        "spheres": crate::domain::panda::spheres::ARM_SPHERES.len(),
+        "obstacles": domain.scene().obstacles.len(),
+        "self_pairs": checker.self_pair_count(),
+        "note": "random configurations within the limits against the shelf scene; best of 5 passes; edges are 0.05 rad max-norm steps checked every 0.01 rad",
+    });
+    if json {
+        println!("{}", serde_json::to_string_pretty(&out).expect("json"));
+    } else {
+        println!(
+            "FK {:.2} us, configuration check {:.2} us, edge check {:.2} us",
+            out["fk_us"].as_f64().unwrap_or(0.0),
+            out["config_check_us"].as_f64().unwrap_or(0.0),
+            out["edge_check_us"].as_f64().unwrap_or(0.0)
+        );
+        for a in &algos {
+            println!("{}: solved {}/{}, {:.2} edges/expansion, {:.0} edges per instance, {:.3} s per instance", a["algorithm"].as_str().unwrap_or(""), a["solved"], a["instances"], a["edges_per_expansion"].as_f64().unwrap_or(0.0), a["mean_edges_evaluated"].as_f64().unwrap_or(0.0), a["mean_planning_time_s"].as_f64().unwrap_or(0.0));
+        }
+    }
+    Ok(())
+}
+
+#[allow(clippy::too_many_arguments)]
+/// `pachs bench trained` options.
+pub(crate) struct TrainedBench {
+    domain: String,
+    weights: Option<std::path::PathBuf>,
+    variant: String,
+    instances: usize,
+    budget: u64,
+    w: Option<f64>,
+    threads: usize,
+    std_scale: Option<f32>,
+    step_cost: Option<f64>,
+    widen: Option<u32>,
+    algos: Option<String>,
+    json: bool,
+}
+
+/// The rows of `bench trained`: label, algorithm, whether the critic is on.
+pub(crate) const TRAINED_RUNS: [(&str, Algorithm, bool); 6] = [
+    ("single-rollout", Algorithm::SingleRollout, true),
+    ("parallel-rollout", Algorithm::ParallelRollout, true),
+    ("beam", Algorithm::Beam, true),
+    ("pachs", Algorithm::Pachs, true),
+    ("pachs-critic-off", Algorithm::Pachs, false),
+    ("epase", Algorithm::Epase, true),
+];
+
+pub(crate) fn bench_trained(b: &TrainedBench) -> Result<(), String> {
+    use crate::train::tasks::{self, Task};
+    if b.instances == 0 || b.budget == 0 || b.threads == 0 {
+        return Err("--instances, --budget and --threads must be positive".into());
+    }
+    let (name, horizon) = match b.domain.as_str() {
+        "panda-shelf" => ("panda_shelf", 100),
+        "pusht" => ("pusht", 200),
+        other => return Err(format!("unknown domain `{other}` (panda-shelf, pusht)")),
+    };
+    let path = match &b.weights {
+        Some(p) => p.clone(),
+        None => shipped_weights(name).ok_or(format!("weights/{name}.safetensors not found"))?,
+    };
+    let runs: Vec<(&str, Algorithm, bool)> = match &b.algos {
+        None => TRAINED_RUNS.to_vec(),
+        Some(list) => list
+            .split(',')
+            .map(|a| {
+                TRAINED_RUNS
+                    .iter()
+                    .find(|r| r.0 == a.trim())
+                    .copied()
+                    .ok_or(format!("unknown algorithm `{a}` in --algos"))
+            })
+            .collect::<Result<_, _>>()?,
+    };
+    check_model_for(&path, &b.domain)?;
+    let card = card_search(Some(&path));
+    let std_scale = b.std_scale.unwrap_or(card.std_scale);
+    let params = AlgoParams {
+        threads: b.threads,
+        w: b.w.or(card.w).unwrap_or(5.0),
+        horizon,
+        step_cost: b.step_cost.unwrap_or(card.step_cost),
+        widen: b.widen.unwrap_or(card.widen),
+        ..AlgoParams::default()
+    };
+    let dispatcher = network_dispatcher(&path, std_scale)?;
+    let rows = match b.domain.as_str() {
+        "panda-shelf" => {
+            let set = tasks::PandaShelfTask::default().test_set(b.instances);
+            trained_rows(&set, &dispatcher, b.budget, &params, &runs)?
+        }
+        _ => {
+            let v: Variant = b.variant.parse()?;
+            let set = tasks::PushTTask::new(v).test_set(b.instances);
+            trained_rows(&set, &dispatcher, b.budget, &params, &runs)?
+        }
+    };
+    let report = json!({
+        "domain": b.domain,
+        "variant": b.variant,
+        "weights": path.display().to_string(),
+        "instances": b.instances,
+        "edge_budget": b.budget,
+        "w": params.w,
+        "threads": b.threads,
+        "std_scale": std_scale,
+        "step_cost": params.step_cost,
+        "widen": params.widen,
+        "machine": machine_description(),
+        "algorithms": rows,
+        "dispatch_mean_batch": dispatcher.stats().mean_batch(),
+    });
+    if b.json {
+        println!("{}", serde_json::to_string_pretty(&report).expect("report"));
+    } else {
+        for r in report["algorithms"].as_array().expect("rows") {
+            println!(
+                "{:<22} solved {:>3}/{}  edges/expansion {:>5.2}  mean edges {:>8.0}  median time {:.3} s",
+                r["algorithm"].as_str().unwrap_or(""),
+                r["solved"],
+                b.instances,
+                r["edges_per_expansion"].as_f64().unwrap_or(0.0),
+                r["mean_edges_evaluated"].as_f64().unwrap_or(0.0),
+                r["median_planning_time_s"].as_f64().unwrap_or(0.0)
+            );
+        }
+    }
+    Ok(())
+}
+
+pub(crate) fn trained_rows<D: MotionPrimitives>(
+    set: &[D],
+    network: &Dispatcher,
+    budget: u64,
+    base: &AlgoParams,
+    runs: &[(&str, Algorithm, bool)],
+) -> Result<Vec<serde_json::Value>, String> {
+    let bar = indicatif::ProgressBar::new((runs.len() * set.len()) as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{spinner} bench trained {msg} [{bar:30}] {pos}/{len} (eta {eta})",
+        )
+        .expect("template")
+        .progress_chars("=> "),
+    );
+    let mut rows = Vec::new();
+    for &(label, algo, critic) in runs {
+        bar.set_message(label.to_string());
+        let params = AlgoParams {
+            w: if critic { base.w } else { 0.0 },
+            ..base.clone()
+        };
+        let mut tally = Tally::default();
+        let (mut critic, mut realised) = (Vec::new(), Vec::new());
+        for d in set {
+            let r = experiments::run_algorithm(algo, &params, d, network, &Budget::edges(budget))
+                .map_err(|e| e.to_string())?;
+            if r.outcome.is_solved() {
+                if let Some((q, rest)) =
+                    crate::train::eval::critic_along(d, r.outcome.plan(), network)
+                {
+                    critic.extend(q);
+                    realised.extend(rest);
+                }
+            }
+            tally.add(&r);
+            bar.inc(1);
+        }
+        rows.push(tally_row(
+            json!({
+                "algorithm": label,
+                "w": params.w,
+                // The critic against the realised cost-to-go on the states of this algorithm's
+                // solutions (the action each takes).
+                "critic_spearman": crate::train::eval::spearman(&critic, &realised),
+                "critic_spearman_states": critic.len(),
+            }),
+            &tally,
+        ));
+    }
+    bar.finish_and_clear();
+    Ok(rows)
+}
+
+pub(crate) fn bench_train(
+    json_out: bool,
+    updates: usize,
+    batches: &[usize],
+    hidden: usize,
+    backend: &str,
+) -> Result<(), String> {
+    let backend: BackendChoice = backend
+        .parse()
+        .map_err(|e: crate::policy::PolicyError| e.to_string())?;
+    let dev = crate::policy::backend::select(backend).map_err(|e| e.to_string())?;
+    use crate::train::learner::{Learner, SacHyper};
+    use crate::train::{random_transitions, tasks::PandaShelfTask, TrainConfig};
+    if updates == 0 || batches.contains(&0) || hidden == 0 {
+        return Err("--updates, --batches and --hidden must be positive".into());
+    }
+    let cfg = TrainConfig::for_task("panda-shelf").map_err(|e| e.to_string())?;
+    let data = random_transitions(&PandaShelfTask::default(), &cfg, 4096, 1);
+    let mut rows = Vec::new();
+    for &b in batches {
+        let sac = SacConfig {
+            obs_dim: 16,
+            act_dim: 7,
+            actor_hidden: vec![hidden; 2],
+            critic_hidden: vec![hidden; 2],
+            ..SacConfig::default()
+        };
+        let hp = SacHyper {
+            batch_size: b,
+            ..SacHyper::default()
+        };
+        let mut learner = Learner::new(sac, hp, &dev.device, 1);
+        let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(2);
+        let batches: Vec<_> = (0..updates + 10)
+            .map(|_| data.sample(b, &mut rng))
+            .collect();
+        for batch in &batches[..10] {
+            learner.update(batch);
+        }
+        let t = std::time::Instant::now();
+        for batch in &batches[10..] {
+            learner.update(batch);
+        }
+        let secs = t.elapsed().as_secs_f64();
+        rows.push(json!({
+            "batch": b,
+            "hidden": [hidden, hidden],
+            "updates": updates,
+            "updates_per_s": updates as f64 / secs,
+            "ms_per_update": 1e3 * secs / updates as f64,
+        }));
+    }
+    let report = json!({
+        "backend": dev.name,
+        "machine": machine_description(),
+        "what": "one SAC update = TD target (actor + 2 target critics), twin-critic step, actor step through the critics, temperature step, Polyak update",
+        "rows": rows,
+    });
+    if json_out {
+        println!("{}", serde_json::to_string_pretty(&report).expect("report"));
+    } else {
+        for r in report["rows"].as_array().expect("rows") {
+            println!(
+                "batch {}: {:.1} updates/s ({:.2} ms per update)",
+                r["batch"],
+                r["updates_per_s"].as_f64().unwrap_or(0.0),
+                r["ms_per_update"].as_f64().unwrap_or(0.0)
+            );
+        }
+    }
+    Ok(())
+}
+
+/// Runs `pachs bench`.
+pub fn run(which: BenchCommand) -> Result<(), String> {
+    match which {
+        BenchCommand::Serve(a) => crate::cli::reliability::bench_serve(&a),
+        BenchCommand::Overshoot(a) => crate::cli::reliability::bench_overshoot(&a),
+        BenchCommand::Stress(a) => crate::cli::reliability::bench_stress(&a),
+        BenchCommand::Trained {
+            domain,
+            weights,
+            variant,
+            instances,
+            budget,
+            w,
+            threads,
+            std_scale,
+            step_cost,
+            widen,
+            algos,
+            json,
+        } => bench_trained(&TrainedBench {
+            domain,
+            weights,
+            variant,
+            instances,
+            budget,
+            w,
+            threads,
+            std_scale,
+            step_cost,
+            widen,
+            algos,
+            json,
+        }),
+        BenchCommand::Train {
+            json,
+            updates,
+            batches,
+            hidden,
+            backend,
+        } => bench_train(json, updates, &batches, hidden, &backend),
+        BenchCommand::Inference {
+            json,
+            backend,
+            obs,
+            act,
+            hidden,
+            k,
+            batches,
+        } => bench_inference(json, &backend, obs, act, hidden, k, batches),
+        BenchCommand::Pusht {
+            json,
+            instances,
+            budget,
+        } => bench_pusht(json, instances, budget),
+        BenchCommand::Panda { json, n, instances } => bench_panda(json, n, instances),
+        BenchCommand::Threads {
+            json,
+            threads,
+            work_ms,
+            edges,
+            repeats,
+            instances,
+        } => {
+            let cfg = threads::ThreadsBenchConfig {
+                threads,
+                work_ms,
+                edges,
+                repeats,
+                instances,
+            };
+            let steps =
+                (cfg.threads.len() * cfg.repeats.max(1) + 2 * (Algorithm::ALL.len() + 1)) as u64;
+            let bar = indicatif::ProgressBar::new(steps);
+            bar.set_style(
+                indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} {msg}")
+                    .expect("valid template"),
+            );
+            let report = threads::run(&cfg, |msg| {
+                bar.inc(1);
+                bar.set_message(msg.to_string());
+            });
+            bar.finish_and_clear();
+            if json {
+                println!(
+                    "{}",
+                    serde_json::to_string_pretty(&report).expect("report serialises")
+                );
+            } else {
+                for p in &report.pachs {
+                    println!(
+                        "{} threads: {:.0} edges/s, parallel efficiency {:.3}",
+                        p.threads, p.edges_per_s, p.parallel_efficiency
+                    );
+                }
+                for c in &report.comparison {
+                    println!(
+                        "{} on {}: solved {}/{}, {:.2} edges/expansion, {:.0} edges/instance",
+                        c.algorithm,
+                        c.instance_set,
+                        c.solved,
+                        c.instances,
+                        c.edges_per_expansion,
+                        c.mean_edges_evaluated
+                    );
+                }
+            }
+            Ok(())
+        }
+    }
+}

@@ -1,0 +1,339 @@
+//! `pachs panda`, `pachs pusht` (kinematics, collision checks, geometry, test sets) and
+//! `pachs render` (plans as SVG).
+
+use super::plan::panda_domain;
+use super::plan::panda_proposer;
+use super::plan::toy_instance;
+use super::plan::toy_proposer;
+use crate::domain::panda::collision::CollisionChecker;
+use crate::domain::panda::kinematics::forward;
+use crate::domain::panda::kinematics::pose_parts;
+use crate::domain::panda::scene::Scene;
+use crate::domain::panda::shelf;
+use crate::domain::panda::shelf::ShelfConfig;
+use crate::domain::pusht;
+use crate::domain::pusht::geometry::overlap;
+use crate::domain::pusht::geometry::Pose2;
+use crate::domain::pusht::proposer::PushTHandProposer;
+use crate::domain::pusht::PushTDomain;
+use crate::domain::pusht::Variant;
+use crate::domain::toy::ToyDomain;
+use crate::experiments;
+use crate::experiments::AlgoParams;
+use crate::experiments::Algorithm;
+use crate::policy::Locked;
+use crate::search::Budget;
+use clap::Args;
+use clap::Subcommand;
+use serde_json::json;
+
+#[derive(Subcommand)]
+/// `pachs pusht` subcommands.
+pub enum PushtCommand {
+    /// The fixed test set of a variant (every experiment uses the first 100), as JSON.
+    Instances {
+        /// fixed, random or obstacles.
+        #[arg(long, default_value = "fixed")]
+        variant: Variant,
+        /// How many.
+        #[arg(long, default_value_t = 100)]
+        n: u64,
+    },
+    /// The overlap of the block's T at a pose with the goal's T.
+    Overlap {
+        /// Block pose x,y,yaw (metres, radians).
+        #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+        pose: Vec<f64>,
+        /// Goal pose x,y,yaw (default: the fixed goal).
+        #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+        goal: Option<Vec<f64>>,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+#[derive(Subcommand)]
+/// `pachs panda` subcommands.
+pub enum PandaCommand {
+    /// The fixed test set of the shelf task (every experiment uses the first 100), as JSON.
+    Instances {
+        /// How many.
+        #[arg(long, default_value_t = 100)]
+        n: u64,
+    },
+    /// Every link frame's pose, the flange pose and the TCP position for a configuration.
+    Fk {
+        /// Joint angles q1,...,q7 (radians).
+        #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+        q: Vec<f64>,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Whether a configuration is valid in a scene: the first contact and the clearance.
+    Check {
+        /// Scene JSON (default: the shelf task's scene).
+        #[arg(long)]
+        scene: Option<std::path::PathBuf>,
+        /// Joint angles q1,...,q7 (radians).
+        #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+        q: Vec<f64>,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+pub(crate) fn pose3(v: &[f64], what: &str) -> Result<Pose2, String> {
+    match v {
+        [x, y, yaw] if v.iter().all(|a| a.is_finite()) => Ok(Pose2::new(*x, *y, *yaw)),
+        _ => Err(format!("{what} takes 3 finite values x,y,yaw, got {v:?}")),
+    }
+}
+
+/// Runs `pachs pusht`.
+pub fn pusht_cmd(which: PushtCommand) -> Result<(), String> {
+    match which {
+        PushtCommand::Instances { variant, n } => {
+            println!(
+                "{}",
+                serde_json::to_string_pretty(
+                    &json!({"variant": variant, "instances": pusht::test_set(variant, n)})
+                )
+                .map_err(|e| e.to_string())?
+            );
+            Ok(())
+        }
+        PushtCommand::Overlap { pose, goal, json } => {
+            let p = pose3(&pose, "--pose")?;
+            let g = match goal {
+                Some(g) => pose3(&g, "--goal")?,
+                None => pusht::FIXED_GOAL,
+            };
+            let o = overlap(&p, &g);
+            if json {
+                println!(
+                    "{}",
+                    json!({"pose": [p.x, p.y, p.yaw], "goal": [g.x, g.y, g.yaw], "overlap": o, "success": o >= 0.9})
+                );
+            } else {
+                println!("overlap {o:.6}");
+            }
+            Ok(())
+        }
+    }
+}
+
+pub(crate) fn q7(q: &[f64]) -> Result<[f64; 7], String> {
+    q.try_into()
+        .map_err(|_| format!("--q takes 7 joint angles, got {}", q.len()))
+}
+
+/// Runs `pachs panda`.
+pub fn panda_cmd(which: PandaCommand) -> Result<(), String> {
+    match which {
+        PandaCommand::Instances { n } => {
+            let cfg = ShelfConfig::default();
+            println!(
+                "{}",
+                serde_json::to_string_pretty(
+                    &json!({"shelf": cfg, "instances": shelf::test_set(&cfg, n)})
+                )
+                .map_err(|e| e.to_string())?
+            );
+            Ok(())
+        }
+        PandaCommand::Fk { q, json } => {
+            let q = q7(&q)?;
+            if !q.iter().all(|v| v.is_finite()) {
+                return Err("--q must be finite".into());
+            }
+            let f = forward(&q);
+            let pose = |t: &glam::DAffine3| {
+                let (p, r) = pose_parts(t);
+                json!({"position": p, "quaternion_xyzw": r})
+            };
+            let links: Vec<_> = f
+                .links
+                .iter()
+                .enumerate()
+                .map(|(i, t)| json!({"frame": format!("panda_link{i}"), "pose": pose(t)}))
+                .collect();
+            let out = json!({"q": q, "links": links, "flange": pose(&f.flange), "hand": pose(&f.hand), "tcp": f.tcp.translation.to_array()});
+            if json {
+                println!("{out}");
+            } else {
+                let t = f.tcp.translation;
+                println!(
+                    "flange {:.4?}, TCP ({:.4}, {:.4}, {:.4})",
+                    f.flange.translation.to_array(),
+                    t.x,
+                    t.y,
+                    t.z
+                );
+            }
+            Ok(())
+        }
+        PandaCommand::Check { scene, q, json } => {
+            let q = q7(&q)?;
+            let scene = match scene {
+                Some(p) => Scene::from_file(&p).map_err(|e| e.to_string())?,
+                None => ShelfConfig::default().scene(),
+            };
+            let c = CollisionChecker::new(&scene).check(&q);
+            if json {
+                println!("{}", serde_json::to_string(&c).map_err(|e| e.to_string())?);
+            } else {
+                println!(
+                    "valid: {}, contact: {:?}, min clearance {:.4} m",
+                    c.valid, c.contact, c.min_clearance
+                );
+            }
+            Ok(())
+        }
+    }
+}
+
+pub(crate) fn render(
+    domain: &str,
+    instance: Option<&str>,
+    critic: Option<&str>,
+    out: &std::path::Path,
+    seed: u64,
+) -> Result<(), String> {
+    let svg = match domain {
+        "toy" => {
+            let domain = ToyDomain::new(toy_instance(instance.unwrap_or("wall"))?)
+                .map_err(|e| e.to_string())?;
+            let proposer = Locked::new(toy_proposer(&domain, critic.unwrap_or("euclidean"))?);
+            let params = AlgoParams {
+                threads: 1,
+                seed,
+                ..AlgoParams::default()
+            };
+            let colors = ["#d1495b", "#edae49", "#00798c"];
+            let mut reports = Vec::new();
+            for algo in [Algorithm::Pachs, Algorithm::Epase, Algorithm::SingleRollout] {
+                let r = experiments::run_algorithm(
+                    algo,
+                    &params,
+                    &domain,
+                    &proposer,
+                    &Budget::edges(100_000),
+                )
+                .map_err(|e| e.to_string())?;
+                println!("{}", experiments::report_summary(&domain, &r));
+                reports.push(r);
+            }
+            let traces: Vec<_> = reports
+                .iter()
+                .zip(colors)
+                .map(|(r, color)| experiments::svg::Trace {
+                    label: format!(
+                        "{}: {}, cost {:.2}, {} edges evaluated",
+                        r.stats.algorithm,
+                        r.outcome.status().as_str(),
+                        r.outcome.plan().cost(),
+                        r.stats.edges_evaluated
+                    ),
+                    color,
+                    plan: r.outcome.plan(),
+                })
+                .collect();
+            experiments::svg::toy_svg(&domain, &traces, 48.0)
+        }
+        "panda-shelf" => {
+            let domain = panda_domain(instance, None, None)?;
+            let proposer = Locked::new(panda_proposer(&domain, critic.unwrap_or("field"))?);
+            let params = AlgoParams {
+                threads: 2,
+                seed,
+                w: 5.0,
+                ..AlgoParams::default()
+            };
+            let r = experiments::run_algorithm(
+                Algorithm::Pachs,
+                &params,
+                &domain,
+                &proposer,
+                &Budget::edges(100_000),
+            )
+            .map_err(|e| e.to_string())?;
+            println!("{}", experiments::report_summary(&domain, &r));
+            let title = format!(
+                "PACHS on panda-shelf instance {}: {}, cost {:.2} rad, {} edges evaluated",
+                instance.unwrap_or("0"),
+                r.outcome.status().as_str(),
+                r.outcome.plan().cost(),
+                r.stats.edges_evaluated
+            );
+            experiments::svg::panda_svg(&domain, r.outcome.plan(), &title)
+        }
+        "pusht" => {
+            let id: u64 = instance
+                .unwrap_or("0")
+                .parse()
+                .map_err(|e| format!("--instance for pusht is a test-set index: {e}"))?;
+            let domain =
+                PushTDomain::new(pusht::instance(Variant::Fixed, id)).map_err(|e| e.to_string())?;
+            let proposer = Locked::new(PushTHandProposer::new(domain.config()));
+            let params = AlgoParams {
+                threads: 2,
+                seed,
+                w: 5.0,
+                ..AlgoParams::default()
+            };
+            let r = experiments::run_algorithm(
+                Algorithm::Pachs,
+                &params,
+                &domain,
+                &proposer,
+                &Budget::edges(100_000),
+            )
+            .map_err(|e| e.to_string())?;
+            println!("{}", experiments::report_summary(&domain, &r));
+            let title = format!("PACHS on PushT (fixed goal) instance {id}: {}, {} steps, overlap {:.2}, {} edges evaluated", r.outcome.status().as_str(), r.outcome.plan().steps(), domain.overlap(r.outcome.plan().last()), r.stats.edges_evaluated);
+            experiments::svg::pusht_svg(&domain, r.outcome.plan(), &title)
+        }
+        other => {
+            return Err(format!(
+                "unknown domain `{other}` (available: toy, panda-shelf, pusht)"
+            ))
+        }
+    };
+    std::fs::write(out, svg).map_err(|e| format!("cannot write {}: {e}", out.display()))?;
+    println!("wrote {}", out.display());
+    Ok(())
+}
+
+/// Flags of `pachs render`.
+#[derive(Args, Debug)]
+pub struct RenderArgs {
+    /// Domain: toy or panda-shelf.
+    #[arg(long, default_value = "toy")]
+    pub domain: String,
+    /// Instance (as for `plan`).
+    #[arg(long)]
+    pub instance: Option<String>,
+    /// Critic of the hand proposer: euclidean or field.
+    #[arg(long)]
+    pub critic: Option<String>,
+    /// Output file.
+    #[arg(long, default_value = "plan.svg")]
+    pub out: std::path::PathBuf,
+    /// Seed.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+}
+
+/// Runs `pachs render`.
+pub fn render_cmd(a: &RenderArgs) -> Result<(), String> {
+    render(
+        &a.domain,
+        a.instance.as_deref(),
+        a.critic.as_deref(),
+        &a.out,
+        a.seed,
+    )
+}

@@ -1,0 +1,503 @@
+//! `pachs plan` (one instance, one algorithm) and `pachs demo`.
+
+use crate::dispatch::Dispatcher;
+use crate::dispatch::DispatcherConfig;
+use crate::domain::panda::collision::CollisionChecker;
+use crate::domain::panda::kinematics::clamp_to_limits;
+use crate::domain::panda::kinematics::NEUTRAL;
+use crate::domain::panda::proposer::PandaHandProposer;
+use crate::domain::panda::scene::Scene;
+use crate::domain::panda::shelf;
+use crate::domain::panda::shelf::ShelfConfig;
+use crate::domain::panda::PandaDomain;
+use crate::domain::pusht;
+use crate::domain::pusht::proposer::PushTHandProposer;
+use crate::domain::pusht::PushTConfig;
+use crate::domain::pusht::PushTDomain;
+use crate::domain::pusht::Variant;
+use crate::domain::toy::ToyConfig;
+use crate::domain::toy::ToyDomain;
+use crate::domain::toy::ToyProposer;
+use crate::domain::MotionPrimitives;
+use crate::domain::SyntheticWork;
+use crate::experiments;
+use crate::experiments::models::card_search;
+use crate::experiments::models::check_model_for;
+use crate::experiments::models::shipped_weights;
+use crate::experiments::AlgoParams;
+use crate::experiments::Algorithm;
+use crate::policy::backend::BackendChoice;
+use crate::policy::network::NetworkProposer;
+use crate::policy::weights::Layout;
+use crate::policy::Locked;
+use crate::policy::ProposerHandle;
+use crate::search::Budget;
+use crate::search::Cancel;
+use clap::Args;
+use serde_json::json;
+use std::time::Duration;
+
+#[derive(Args)]
+/// Flags of `pachs plan`.
+pub struct PlanArgs {
+    /// Domain: toy or panda-shelf.
+    #[arg(long, default_value = "toy")]
+    domain: String,
+    /// Algorithm: pachs, epase, single-rollout, parallel-rollout, beam.
+    #[arg(long, default_value = "pachs")]
+    algo: Algorithm,
+    /// Instance. toy: open-field, wall (default), u-trap, enclosed, easy:SEED, cluttered:SEED,
+    /// trap:SEED. panda-shelf: an index of the fixed test set (default 0).
+    #[arg(long)]
+    instance: Option<String>,
+    /// A toy configuration as JSON (overrides --instance).
+    #[arg(long)]
+    config: Option<std::path::PathBuf>,
+    /// pusht: the variant (fixed, random, obstacles).
+    #[arg(long, default_value = "fixed")]
+    variant: Variant,
+    /// pusht: draw a fresh instance with this seed instead of a test-set instance.
+    #[arg(long)]
+    instance_seed: Option<u64>,
+    /// panda-shelf: a scene JSON instead of the shelf.
+    #[arg(long)]
+    scene: Option<std::path::PathBuf>,
+    /// panda-shelf: the goal TCP position x,y,z (metres, base frame) instead of the instance's.
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+    goal: Option<Vec<f64>>,
+    /// Critic of the hand proposer: `euclidean` (obstacle-blind; toy default) or `field`
+    /// (obstacle-aware distance field, a stand-in for a trained critic; panda-shelf default).
+    #[arg(long)]
+    critic: Option<String>,
+    /// Extra CPU work per evaluated edge, milliseconds (stands in for physics).
+    #[arg(long, default_value_t = 0.0)]
+    work_ms: f64,
+    /// Worker threads.
+    #[arg(long, default_value_t = AlgoParams::default().threads)]
+    threads: usize,
+    /// Actions per expansion (PACHS) or samples per beam state (beam).
+    #[arg(long, default_value_t = AlgoParams::default().k)]
+    k: usize,
+    /// Heuristic weight w (default: 2 on toy, 5 on panda-shelf).
+    #[arg(long, allow_hyphen_values = true)]
+    w: Option<f64>,
+    /// Seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Do not force the mean action among the K.
+    #[arg(long)]
+    no_mean: bool,
+    /// Beam width.
+    #[arg(long, default_value_t = AlgoParams::default().beam_width)]
+    beam_width: usize,
+    /// Horizon of rollouts and beam layers.
+    #[arg(long, default_value_t = AlgoParams::default().horizon)]
+    horizon: usize,
+    /// Most rollouts of parallel-rollout (0: until the budget ends, like every other algorithm).
+    #[arg(long, default_value_t = 0)]
+    max_rollouts: u64,
+    /// PACHS: cost added to every edge in g, the critic's training step cost (default: the
+    /// model card's `search.step_cost`, else 0).
+    #[arg(long, allow_hyphen_values = true)]
+    step_cost: Option<f64>,
+    /// PACHS: progressive-widening rounds per state (default: the model card's, else 0).
+    #[arg(long)]
+    widen: Option<u32>,
+    /// Most edges evaluated.
+    #[arg(long)]
+    budget_edges: Option<u64>,
+    /// Most expansions.
+    #[arg(long)]
+    budget_expansions: Option<u64>,
+    /// Wall-time limit, seconds.
+    #[arg(long, allow_hyphen_values = true)]
+    time_limit: Option<f64>,
+    /// Print one JSON object instead of a summary.
+    #[arg(long)]
+    json: bool,
+    /// A trained actor-critic (safetensors, model card beside it) instead of the hand proposer.
+    #[arg(long)]
+    weights: Option<std::path::PathBuf>,
+    /// Key layout of --weights: pachs, cleanrl, maniskill.
+    #[arg(long, default_value = "pachs")]
+    layout: String,
+    /// Backend of the networks: auto, wgpu, cpu (default: PACHS_BACKEND, else auto).
+    #[arg(long)]
+    backend: Option<String>,
+    /// Most observations per batched network call of the dispatcher.
+    #[arg(long, default_value_t = 256)]
+    max_batch: usize,
+    /// With --weights: multiplier of the actor's sampling standard deviation (1 = the policy's
+    /// own; wider proposals help the search, see the README). Default: the model card's
+    /// `search.std_scale`, else 1.
+    #[arg(long, allow_hyphen_values = true)]
+    std_scale: Option<f32>,
+}
+
+pub(crate) fn toy_instance(name: &str) -> Result<ToyConfig, String> {
+    let seeded = |prefix: &str| {
+        name.strip_prefix(prefix).map(|s| {
+            s.parse::<u64>()
+                .map_err(|e| format!("bad seed in `{name}`: {e}"))
+        })
+    };
+    Ok(match name {
+        "open-field" => ToyConfig::open_field(),
+        "wall" => ToyConfig::wall_with_gap(),
+        "u-trap" => ToyConfig::u_trap(),
+        "enclosed" => ToyConfig::enclosed_goal(),
+        _ if name.starts_with("trap:") => {
+            ToyConfig::trap(seeded("trap:").expect("prefix checked")?)
+        }
+        _ => {
+            if let Some(s) = seeded("easy:") {
+                ToyConfig::easy(s?)
+            } else if let Some(s) = seeded("cluttered:") {
+                ToyConfig::cluttered(s?, 14)
+            } else {
+                return Err(format!("unknown toy instance `{name}` (open-field, wall, u-trap, enclosed, easy:SEED, cluttered:SEED, trap:SEED)"));
+            }
+        }
+    })
+}
+
+pub(crate) fn budget_of(args: &PlanArgs) -> Result<Budget, String> {
+    let mut budget = Budget {
+        max_edges: args.budget_edges,
+        max_expansions: args.budget_expansions,
+        ..Budget::default()
+    };
+    if let Some(t) = args.time_limit {
+        if !(t.is_finite() && t >= 0.0) {
+            return Err(format!(
+                "--time-limit must be finite and non-negative, got {t}"
+            ));
+        }
+        budget.time_limit = Some(Duration::from_secs_f64(t));
+    }
+    budget.cancel = Some(Cancel::new());
+    Ok(budget)
+}
+
+/// A dispatcher thread owning the network proposer of `path` (CPU backend unless
+/// `PACHS_BACKEND` says otherwise).
+pub(crate) fn network_dispatcher(
+    path: &std::path::Path,
+    std_scale: f32,
+) -> Result<Dispatcher, String> {
+    let backend = BackendChoice::from_env().map_err(|e| e.to_string())?;
+    crate::experiments::models::network_dispatcher(
+        path,
+        std_scale,
+        backend,
+        DispatcherConfig::default(),
+    )
+}
+
+pub(crate) fn params_of(args: &PlanArgs, default_w: f64) -> AlgoParams {
+    let card = card_search(args.weights.as_deref());
+    AlgoParams {
+        threads: args.threads,
+        k: args.k,
+        w: args.w.or(card.w).unwrap_or(default_w),
+        seed: args.seed,
+        include_mean: !args.no_mean,
+        beam_width: args.beam_width,
+        horizon: args.horizon,
+        max_rollouts: (args.max_rollouts > 0).then_some(args.max_rollouts),
+        step_cost: args.step_cost.unwrap_or(card.step_cost),
+        widen: args.widen.unwrap_or(card.widen),
+    }
+}
+
+pub(crate) fn run_and_print<D: MotionPrimitives>(
+    args: &PlanArgs,
+    domain: &D,
+    hand: &dyn ProposerHandle,
+    default_w: f64,
+) -> Result<(), String> {
+    let budget = budget_of(args)?;
+    let dispatcher = match &args.weights {
+        Some(path) => {
+            check_model_for(path, domain.name())?;
+            let layout: Layout = args
+                .layout
+                .parse()
+                .map_err(|e: crate::policy::weights::WeightsError| e.to_string())?;
+            let backend = match &args.backend {
+                Some(b) => b.parse::<BackendChoice>().map_err(|e| e.to_string())?,
+                None => BackendChoice::from_env().map_err(|e| e.to_string())?,
+            };
+            let path = path.clone();
+            let std_scale = args.std_scale.unwrap_or(card_search(Some(&path)).std_scale);
+            Some(
+                Dispatcher::spawn(
+                    DispatcherConfig {
+                        max_batch: args.max_batch,
+                        ..DispatcherConfig::default()
+                    },
+                    move || {
+                        NetworkProposer::load(&path, layout, backend)
+                            .map_err(|e| crate::policy::PolicyError::Backend(e.to_string()))?
+                            .with_std_scale(std_scale)
+                    },
+                )
+                .map_err(|e| e.to_string())?,
+            )
+        }
+        None => None,
+    };
+    let proposer: &dyn ProposerHandle = match &dispatcher {
+        Some(d) => d,
+        None => hand,
+    };
+    let report = experiments::run_algorithm(
+        args.algo,
+        &params_of(args, default_w),
+        domain,
+        proposer,
+        &budget,
+    )
+    .map_err(|e| e.to_string())?;
+    if args.json {
+        let mut v = experiments::report_json(domain, &report);
+        v["proposer"] = json!(proposer.name());
+        if let Some(d) = &dispatcher {
+            let st = d.stats();
+            v["dispatch"] = json!({"mean_batch": st.mean_batch(), "stats": st});
+        }
+        println!("{}", serde_json::to_string(&v).map_err(|e| e.to_string())?);
+    } else {
+        println!("{}", experiments::report_summary(domain, &report));
+        if let Some(d) = &dispatcher {
+            println!(
+                "  proposer {}: {} submissions, mean batch {:.2}",
+                proposer.name(),
+                d.stats().submissions,
+                d.stats().mean_batch()
+            );
+        }
+    }
+    Ok(())
+}
+
+pub(crate) fn toy_domain_of(args: &PlanArgs) -> Result<ToyDomain, String> {
+    let mut cfg = match &args.config {
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+            serde_json::from_str(&text)
+                .map_err(|e| format!("malformed toy config {}: {e}", path.display()))?
+        }
+        None => toy_instance(args.instance.as_deref().unwrap_or("wall"))?,
+    };
+    if !(args.work_ms.is_finite() && args.work_ms >= 0.0) {
+        return Err(format!(
+            "--work-ms must be finite and non-negative, got {}",
+            args.work_ms
+        ));
+    }
+    if args.work_ms > 0.0 {
+        cfg.work = SyntheticWork::calibrate(Duration::from_secs_f64(args.work_ms / 1e3));
+    }
+    ToyDomain::new(cfg).map_err(|e| e.to_string())
+}
+
+pub(crate) fn panda_domain(
+    instance: Option<&str>,
+    scene: Option<&std::path::Path>,
+    goal: Option<&[f64]>,
+) -> Result<PandaDomain, String> {
+    let id: u64 = instance
+        .unwrap_or("0")
+        .parse()
+        .map_err(|e| format!("--instance for panda-shelf is a test-set index: {e}"))?;
+    let shelf_cfg = ShelfConfig::default();
+    let scene = match scene {
+        Some(path) => Scene::from_file(path).map_err(|e| e.to_string())?,
+        None => shelf_cfg.scene(),
+    };
+    let goal: [f64; 3] = match goal {
+        Some(g) => g
+            .try_into()
+            .map_err(|_| format!("--goal takes 3 values x,y,z, got {}", g.len()))?,
+        None => shelf::instance(&shelf_cfg, &CollisionChecker::new(&shelf_cfg.scene()), id).goal,
+    };
+    PandaDomain::new(scene, clamp_to_limits(&NEUTRAL), goal, Default::default())
+        .map_err(|e| e.to_string())
+}
+
+pub(crate) fn panda_proposer(
+    domain: &PandaDomain,
+    critic: &str,
+) -> Result<PandaHandProposer, String> {
+    match critic {
+        "euclidean" => Ok(PandaHandProposer::new(domain.config().clone())),
+        "field" => Ok(PandaHandProposer::for_domain(domain)),
+        other => Err(format!("unknown critic `{other}` (euclidean, field)")),
+    }
+}
+
+/// Runs `pachs plan`.
+pub fn plan(args: PlanArgs) -> Result<(), String> {
+    match args.domain.as_str() {
+        "toy" => {
+            let domain = toy_domain_of(&args)?;
+            let proposer = Locked::new(toy_proposer(
+                &domain,
+                args.critic.as_deref().unwrap_or("euclidean"),
+            )?);
+            run_and_print(&args, &domain, &proposer, 2.0)
+        }
+        "panda-shelf" => {
+            let domain = panda_domain(
+                args.instance.as_deref(),
+                args.scene.as_deref(),
+                args.goal.as_deref(),
+            )?;
+            let proposer = Locked::new(panda_proposer(
+                &domain,
+                args.critic.as_deref().unwrap_or("field"),
+            )?);
+            run_and_print(&args, &domain, &proposer, 5.0)
+        }
+        "pusht" => {
+            let domain = pusht_domain(&args)?;
+            let proposer = Locked::new(PushTHandProposer::new(domain.config()));
+            run_and_print(&args, &domain, &proposer, 5.0)
+        }
+        other => Err(format!(
+            "unknown domain `{other}` (available: toy, panda-shelf, pusht)"
+        )),
+    }
+}
+
+pub(crate) fn pusht_domain(args: &PlanArgs) -> Result<PushTDomain, String> {
+    let cfg: PushTConfig = match (&args.config, args.instance_seed) {
+        (Some(path), _) => {
+            let text = std::fs::read_to_string(path)
+                .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+            serde_json::from_str(&text)
+                .map_err(|e| format!("malformed PushT config {}: {e}", path.display()))?
+        }
+        (None, Some(seed)) => pusht::instance(args.variant, (1u64 << 40) + seed),
+        (None, None) => {
+            let id: u64 = args
+                .instance
+                .as_deref()
+                .unwrap_or("0")
+                .parse()
+                .map_err(|e| format!("--instance for pusht is a test-set index: {e}"))?;
+            pusht::instance(args.variant, id)
+        }
+    };
+    PushTDomain::new(cfg).map_err(|e| e.to_string())
+}
+
+pub(crate) fn toy_proposer(domain: &ToyDomain, critic: &str) -> Result<ToyProposer, String> {
+    match critic {
+        "euclidean" => Ok(ToyProposer::for_domain(domain)),
+        "field" => Ok(ToyProposer::with_distance_field(domain, 0.1)),
+        other => Err(format!("unknown critic `{other}` (euclidean, field)")),
+    }
+}
+
+/// The shipped weights `weights/NAME.safetensors` (from the working directory, else the source
+/// tree the binary was built from).
+pub(crate) fn demo_runs<D: MotionPrimitives>(
+    domain: &D,
+    hand: &dyn ProposerHandle,
+    weights: Option<&std::path::Path>,
+    params: &AlgoParams,
+    extra: &dyn Fn(&D::State) -> String,
+) -> Result<(), String> {
+    let budget = || Budget::edges(50_000).with_time_limit(Duration::from_secs(30));
+    if let Some(w) = weights {
+        check_model_for(w, domain.name())?;
+    }
+    let network = weights
+        .map(|w| network_dispatcher(w, card_search(Some(w)).std_scale))
+        .transpose()?;
+    let mut runs: Vec<(&str, Algorithm, &dyn ProposerHandle)> = Vec::new();
+    if let Some(n) = &network {
+        runs.push(("trained SAC", Algorithm::SingleRollout, n));
+        runs.push(("trained SAC", Algorithm::Pachs, n));
+    }
+    runs.push(("hand-made", Algorithm::SingleRollout, hand));
+    runs.push(("hand-made", Algorithm::Pachs, hand));
+    runs.push(("primitives", Algorithm::Epase, hand));
+    for (label, algo, proposer) in runs {
+        let report = experiments::run_algorithm(algo, params, domain, proposer, &budget())
+            .map_err(|e| e.to_string())?;
+        println!(
+            "  [{label}] {}{}",
+            experiments::report_summary(domain, &report),
+            extra(report.outcome.plan().last())
+        );
+    }
+    if let (Some(n), Some(w)) = (&network, weights) {
+        println!(
+            "  (trained model {}: {} batched submissions, mean batch {:.2})",
+            w.display(),
+            n.stats().submissions,
+            n.stats().mean_batch()
+        );
+    }
+    Ok(())
+}
+
+/// Runs `pachs demo`.
+pub fn demo() -> Result<(), String> {
+    println!("pachs demo: one instance of every domain; the shipped SAC models where there are some, hand-made proposers and ePA*SE for comparison.");
+    let budget = || Budget::edges(50_000).with_time_limit(Duration::from_secs(30));
+    println!("\n[toy] point mass among discs, instance `wall` (a wall with a gap; the straight line is blocked).");
+    println!("  proposer: the toy domain's hand-made proposer (noisy goal-directed actions, obstacle-blind Q).");
+    let domain = ToyDomain::new(ToyConfig::wall_with_gap()).map_err(|e| e.to_string())?;
+    let proposer = Locked::new(ToyProposer::for_domain(&domain));
+    let params = AlgoParams {
+        threads: 2,
+        ..AlgoParams::default()
+    };
+    for algo in [Algorithm::SingleRollout, Algorithm::Pachs, Algorithm::Epase] {
+        let report = experiments::run_algorithm(algo, &params, &domain, &proposer, &budget())
+            .map_err(|e| e.to_string())?;
+        println!("  {}", experiments::report_summary(&domain, &report));
+    }
+
+    println!("\n[panda-shelf] Franka Panda, TCP into a shelf cell (test-set instance 1).");
+    let weights = shipped_weights("panda_shelf");
+    if weights.is_none() {
+        println!("  (weights/panda_shelf.safetensors not found: hand-made proposer only)");
+    }
+    let domain = panda_domain(Some("1"), None, None)?;
+    let hand = Locked::new(PandaHandProposer::for_domain(&domain));
+    let params = AlgoParams {
+        threads: 2,
+        w: 5.0,
+        horizon: 100,
+        ..AlgoParams::default()
+    };
+    demo_runs(&domain, &hand, weights.as_deref(), &params, &|_| {
+        String::new()
+    })?;
+
+    println!("\n[pusht] push the T onto ManiSkill's fixed goal pose (test-set instance 6; success at 90% overlap), rapier2d physics.");
+    let weights = shipped_weights("pusht");
+    if weights.is_none() {
+        println!("  (weights/pusht.safetensors not found: hand-made proposer only)");
+    }
+    let domain = PushTDomain::new(pusht::instance(Variant::Fixed, 6)).map_err(|e| e.to_string())?;
+    let hand = Locked::new(PushTHandProposer::new(domain.config()));
+    let params = AlgoParams {
+        threads: 2,
+        w: 5.0,
+        horizon: 400,
+        ..AlgoParams::default()
+    };
+    let d2 = domain.clone();
+    demo_runs(&domain, &hand, weights.as_deref(), &params, &move |s| {
+        format!(" (final overlap {:.2})", d2.overlap(s))
+    })?;
+    println!("\n(solved plans were re-checked by replaying every edge through the domain)");
+    Ok(())
+}

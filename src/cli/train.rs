@@ -1,0 +1,477 @@
+//! `pachs demos`, `pachs train`, `pachs curves` and `pachs eval`.
+
+use super::plan::network_dispatcher;
+use super::plan::panda_proposer;
+use super::plan::toy_proposer;
+use crate::dispatch::Dispatcher;
+use crate::domain::panda::PandaDomain;
+use crate::domain::pusht::proposer::PushTHandProposer;
+use crate::domain::pusht::PushTDomain;
+use crate::domain::pusht::Variant;
+use crate::experiments::models::card_search;
+use crate::experiments::models::check_model_for;
+use crate::experiments::models::machine_description;
+use crate::policy::backend::BackendChoice;
+use crate::policy::network::NetworkProposer;
+use crate::policy::weights::Layout;
+use crate::policy::Locked;
+use crate::policy::ProposerHandle;
+use clap::Args;
+use serde_json::json;
+
+/// Flags of `pachs demos`.
+#[derive(Args, Debug)]
+pub struct DemosArgs {
+    /// Domain: toy, panda-shelf or pusht.
+    #[arg(long)]
+    pub domain: String,
+    /// `hand` (the domain's hand-made proposer, with its obstacle-aware field) or a weights
+    /// file (safetensors with its card).
+    #[arg(long, default_value = "hand")]
+    pub proposer: String,
+    /// PushT variant of the training instances (fixed, random, obstacles).
+    #[arg(long, default_value = "fixed")]
+    pub variant: String,
+    /// Training instances to search.
+    #[arg(long, default_value_t = 200)]
+    pub instances: usize,
+    /// Edge budget per search.
+    #[arg(long, default_value_t = 100_000)]
+    pub budget: u64,
+    /// Seed of the instance draw.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// PACHS threads.
+    #[arg(long, default_value_t = 2)]
+    pub threads: usize,
+    /// PACHS K.
+    #[arg(long, default_value_t = 8)]
+    pub k: usize,
+    /// PACHS w.
+    #[arg(long, default_value_t = 5.0, allow_hyphen_values = true)]
+    pub w: f64,
+    /// Output file (written only when everything succeeded).
+    #[arg(long)]
+    pub out: std::path::PathBuf,
+    /// Print JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Runs `pachs demos`.
+pub fn demos_cmd(a: &DemosArgs) -> Result<(), String> {
+    use crate::train::{collect_demos, demos::Demos, tasks, DemoProposer};
+    if a.instances == 0 || a.budget == 0 {
+        return Err("--instances and --budget must be positive".into());
+    }
+    let pachs_cfg = crate::search::pachs::PachsConfig {
+        threads: a.threads,
+        k: a.k,
+        w: a.w,
+        ..crate::search::pachs::PachsConfig::default()
+    };
+    pachs_cfg.validate().map_err(|e| e.to_string())?;
+    let network = if a.proposer == "hand" {
+        None
+    } else {
+        check_model_for(std::path::Path::new(&a.proposer), &a.domain)?;
+        Some(network_dispatcher(
+            std::path::Path::new(&a.proposer),
+            card_search(Some(std::path::Path::new(&a.proposer))).std_scale,
+        )?)
+    };
+    let bar = indicatif::ProgressBar::new(a.instances as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{spinner} demos [{bar:30}] {pos}/{len} (eta {eta})",
+        )
+        .expect("template")
+        .progress_chars("=> "),
+    );
+    fn run<T: tasks::Task>(
+        task: &T,
+        a: &DemosArgs,
+        cfg: &crate::search::pachs::PachsConfig,
+        network: Option<&Dispatcher>,
+        hand: &crate::train::ProposerFactory<T::D>,
+        bar: &indicatif::ProgressBar,
+    ) -> Result<(Demos, crate::train::CollectReport), String> {
+        use crate::domain::Domain;
+        let probe =
+            task.sample(&mut <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(0));
+        let source = if network.is_some() {
+            format!(
+                "pachs demos: PACHS with {} on {} training instances, seed {}",
+                a.proposer, a.instances, a.seed
+            )
+        } else {
+            format!(
+                "pachs demos: PACHS with the hand-made proposer on {} training instances, seed {}",
+                a.instances, a.seed
+            )
+        };
+        let mut d = Demos::new(
+            task.name(),
+            task.observation_layout(),
+            probe.observation_dim(),
+            probe.action_dim(),
+            &source,
+        );
+        let proposer = match network {
+            Some(n) => DemoProposer::Shared(n),
+            None => DemoProposer::PerInstance(hand),
+        };
+        let r = collect_demos(
+            task,
+            proposer,
+            cfg,
+            a.budget,
+            a.instances,
+            a.seed,
+            &mut d,
+            Some(bar),
+        )
+        .map_err(|e| e.to_string())?;
+        Ok((d, r))
+    }
+    let (demos, report) = match a.domain.as_str() {
+        "toy" => run(
+            &tasks::ToyTask,
+            a,
+            &pachs_cfg,
+            network.as_ref(),
+            &|d: &crate::domain::toy::ToyDomain| {
+                Ok(Box::new(Locked::new(toy_proposer(d, "euclidean")?)) as Box<dyn ProposerHandle>)
+            },
+            &bar,
+        )?,
+        "panda-shelf" => run(
+            &tasks::PandaShelfTask::default(),
+            a,
+            &pachs_cfg,
+            network.as_ref(),
+            &|d: &PandaDomain| {
+                Ok(Box::new(Locked::new(panda_proposer(d, "field")?)) as Box<dyn ProposerHandle>)
+            },
+            &bar,
+        )?,
+        "pusht" => run(
+            &tasks::PushTTask::new(a.variant.parse()?),
+            a,
+            &pachs_cfg,
+            network.as_ref(),
+            &|d: &PushTDomain| {
+                Ok(Box::new(Locked::new(PushTHandProposer::new(d.config())))
+                    as Box<dyn ProposerHandle>)
+            },
+            &bar,
+        )?,
+        other => {
+            return Err(format!(
+                "unknown domain `{other}` (toy, panda-shelf, pusht)"
+            ))
+        }
+    };
+    bar.finish_and_clear();
+    demos.save(&a.out).map_err(|e| e.to_string())?;
+    let out = json!({
+        "domain": a.domain,
+        "proposer": a.proposer,
+        "out": a.out.display().to_string(),
+        "report": report,
+        "episodes": demos.episodes(),
+        "transitions": demos.len(),
+    });
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&out).expect("json"));
+    } else {
+        println!(
+            "solved {}/{} training instances, {} transitions in {} ({:.1} s)",
+            report.solved,
+            report.instances,
+            demos.len(),
+            a.out.display(),
+            report.wall_s
+        );
+    }
+    Ok(())
+}
+
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn train_cmd(
+    domain: &str,
+    out: &std::path::Path,
+    name: &str,
+    config: Option<&std::path::Path>,
+    seed: Option<u64>,
+    steps: Option<u64>,
+    resume: bool,
+    backend: &str,
+    print_config: bool,
+) -> Result<(), String> {
+    use crate::train::{self, tasks, TrainConfig, TrainOptions};
+    let mut cfg = TrainConfig::for_task(domain).map_err(|e| e.to_string())?;
+    if let Some(path) = config {
+        let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        // Fields in the file override the domain's defaults.
+        let mut base = serde_json::to_value(&cfg).expect("config serialises");
+        let over: serde_json::Value =
+            serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
+        let (Some(b), Some(o)) = (base.as_object_mut(), over.as_object()) else {
+            return Err(format!("{}: expected a JSON object", path.display()));
+        };
+        for (k, v) in o {
+            b.insert(k.clone(), v.clone());
+        }
+        cfg = serde_json::from_value(base).map_err(|e| format!("{}: {e}", path.display()))?;
+    }
+    if let Some(s) = seed {
+        cfg.seed = s;
+    }
+    if let Some(s) = steps {
+        cfg.total_steps = s;
+    }
+    cfg.check().map_err(|e| e.to_string())?;
+    if print_config {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&cfg).expect("config serialises")
+        );
+        return Ok(());
+    }
+    let backend: BackendChoice = backend
+        .parse()
+        .map_err(|e: crate::policy::PolicyError| e.to_string())?;
+    if backend == BackendChoice::Cpu && std::env::var_os("BURN_DEVICE").is_none() {
+        // Burn materialises resumed optimiser moments on `Device::default()` (GPUs first):
+        // a CPU run keeps them on the CPU, also where the wgpu feature is built but no adapter
+        // exists. (No other thread runs yet.)
+        std::env::set_var("BURN_DEVICE", "flex");
+    }
+    let dev = crate::policy::backend::select(backend).map_err(|e| e.to_string())?;
+    eprintln!("training {domain} on {}", dev.name);
+    let mut provenance = std::collections::BTreeMap::new();
+    provenance.insert(
+        "command".into(),
+        json!(std::env::args().collect::<Vec<_>>().join(" ")),
+    );
+    provenance.insert("machine".into(), json!(machine_description()));
+    provenance.insert("pachs_version".into(), json!(env!("CARGO_PKG_VERSION")));
+    let opts = TrainOptions {
+        out: out.to_path_buf(),
+        name: name.to_string(),
+        resume,
+        progress: true,
+        device: dev.device.clone(),
+        device_name: dev.name.to_string(),
+        provenance,
+    };
+    let summary = match domain {
+        "toy" => train::train(&tasks::ToyTask, &cfg, &opts),
+        "panda-shelf" => train::train(&tasks::PandaShelfTask::default(), &cfg, &opts),
+        "pusht" => train::train(
+            &tasks::PushTTask {
+                // `mixed`: half of the training instances with the fixed goal, half random.
+                variant: if cfg.variant == "mixed" {
+                    Variant::Fixed
+                } else {
+                    cfg.variant.parse()?
+                },
+                near_goal: cfg.curriculum,
+                random_share: if cfg.variant == "mixed" { 0.5 } else { 0.0 },
+            },
+            &cfg,
+            &opts,
+        ),
+        other => return Err(format!("unknown domain `{other}`")),
+    }
+    .map_err(|e| e.to_string())?;
+    println!(
+        "{}",
+        serde_json::to_string_pretty(&json!({
+            "steps": summary.steps,
+            "updates": summary.updates,
+            "episodes": summary.episodes,
+            "wall_s": summary.wall_s,
+            "updates_per_s": summary.updates_per_s,
+            "weights": summary.weights,
+            "eval": summary.eval,
+        }))
+        .expect("summary serialises")
+    );
+    Ok(())
+}
+
+/// CPU model and core count, for model cards.
+pub(crate) fn eval_cmd(
+    weights_path: &std::path::Path,
+    domain: &str,
+    variant: &str,
+    episodes: usize,
+    horizon: Option<usize>,
+    backend: &str,
+    json_out: bool,
+) -> Result<(), String> {
+    use crate::train::{eval, tasks, tasks::Task};
+    if episodes == 0 {
+        return Err("--episodes must be positive".into());
+    }
+    let backend: BackendChoice = backend
+        .parse()
+        .map_err(|e: crate::policy::PolicyError| e.to_string())?;
+    let p = {
+        check_model_for(weights_path, domain)?;
+        NetworkProposer::load(weights_path, Layout::Pachs, backend).map_err(|e| e.to_string())?
+    };
+    let card = crate::policy::weights::ModelCard::load(
+        &crate::policy::weights::ModelCard::path_for(weights_path),
+    )
+    .map_err(|e| e.to_string())?;
+    if card.domain != domain {
+        return Err(format!(
+            "the model was trained on `{}`, not `{domain}`",
+            card.domain
+        ));
+    }
+    let horizon = horizon.unwrap_or_else(|| {
+        card.provenance
+            .get("config")
+            .and_then(|c| c.get("max_episode_steps"))
+            .and_then(|v| v.as_u64())
+            .map_or(200, |v| v as usize)
+    });
+    let report = match domain {
+        "toy" => eval::evaluate(&tasks::ToyTask.test_set(episodes), p, horizon),
+        "panda-shelf" => eval::evaluate(
+            &tasks::PandaShelfTask::default().test_set(episodes),
+            p,
+            horizon,
+        ),
+        "pusht" => {
+            let variant: Variant = variant.parse()?;
+            eval::evaluate(
+                &tasks::PushTTask::new(variant).test_set(episodes),
+                p,
+                horizon,
+            )
+        }
+        other => return Err(format!("unknown domain `{other}`")),
+    };
+    if json_out {
+        println!("{}", serde_json::to_string_pretty(&report).expect("report"));
+    } else {
+        println!(
+            "{domain}: single rollout solved {}/{} ({:.0}%), mean cost {}; critic Spearman {} over {} states",
+            report.successes,
+            report.episodes,
+            100.0 * report.success_rate,
+            report.mean_cost_solved.map_or("-".into(), |c| format!("{c:.3}")),
+            report.spearman.map_or("-".into(), |s| format!("{s:.3}")),
+            report.spearman_states
+        );
+    }
+    Ok(())
+}
+
+/// Flags of `pachs train`.
+#[derive(Args, Debug)]
+pub struct TrainArgs {
+    /// Domain: toy, panda-shelf or pusht (PushT trains on the fixed goal).
+    #[arg(long)]
+    pub domain: String,
+    /// Output directory.
+    #[arg(long)]
+    pub out: std::path::PathBuf,
+    /// Base name of the outputs (NAME.safetensors, NAME.json, NAME_log.csv, NAME_curves.svg,
+    /// NAME.checkpoint/).
+    #[arg(long, default_value = "model")]
+    pub name: String,
+    /// Training config JSON (fields not given keep the domain's defaults).
+    #[arg(long)]
+    pub config: Option<std::path::PathBuf>,
+    /// Seed (overrides the config's).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Environment transitions (overrides the config's).
+    #[arg(long)]
+    pub steps: Option<u64>,
+    /// Continue from --out/checkpoint when it exists.
+    #[arg(long)]
+    pub resume: bool,
+
+    /// Backend: cpu (default) or wgpu.
+    #[arg(long, default_value = "cpu")]
+    pub backend: String,
+    /// Print the config the run would use and exit.
+    #[arg(long)]
+    pub print_config: bool,
+}
+
+/// Runs `pachs train`.
+pub fn train(a: &TrainArgs) -> Result<(), String> {
+    train_cmd(
+        &a.domain,
+        &a.out,
+        &a.name,
+        a.config.as_deref(),
+        a.seed,
+        a.steps,
+        a.resume,
+        &a.backend,
+        a.print_config,
+    )
+}
+
+/// Flags of `pachs curves`.
+#[derive(Args, Debug)]
+pub struct CurvesArgs {
+    /// The CSV log `pachs train` wrote.
+    #[arg(long)]
+    pub log: std::path::PathBuf,
+    /// Output SVG.
+    #[arg(long)]
+    pub out: std::path::PathBuf,
+    /// Title (the domain).
+    #[arg(long, default_value = "training")]
+    pub title: String,
+}
+
+/// Runs `pachs curves`.
+pub fn curves(a: &CurvesArgs) -> Result<(), String> {
+    crate::train::curves::read_csv(&a.log)
+        .and_then(|rows| crate::train::curves::plot(&a.out, &rows, &a.title))
+        .map_err(|e| e.to_string())
+}
+
+/// Flags of `pachs eval`.
+#[derive(Args, Debug)]
+pub struct EvalArgs {
+    /// Weights (with the model card beside them).
+    #[arg(long)]
+    pub weights: std::path::PathBuf,
+    /// Domain: toy, panda-shelf or pusht.
+    #[arg(long)]
+    pub domain: String,
+    /// PushT variant: fixed, random, obstacles.
+    #[arg(long, default_value = "fixed")]
+    pub variant: String,
+    /// Test instances.
+    #[arg(long, default_value_t = 100)]
+    pub episodes: usize,
+    /// Rollout horizon (default: the training episode limit from the card, else 200).
+    #[arg(long)]
+    pub horizon: Option<usize>,
+    /// Backend: auto, wgpu, cpu.
+    #[arg(long, default_value = "cpu")]
+    pub backend: String,
+    /// Print JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Runs `pachs eval`.
+pub fn eval(a: &EvalArgs) -> Result<(), String> {
+    eval_cmd(
+        &a.weights, &a.domain, &a.variant, a.episodes, a.horizon, &a.backend, a.json,
+    )
+}
