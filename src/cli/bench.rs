@@ -41,7 +41,7 @@ pub enum BenchCommand {
     /// Wall-clock limits: how far past its limit each search returns, per domain.
     Overshoot(crate::cli::reliability::OvershootArgs),
     /// Many threads on one planner with a watchdog: no deadlock, every solved plan replays,
-    /// every answer equal to a lone run of its request.
+    /// every answer compared with a lone run of its request.
     Stress(crate::cli::reliability::StressArgs),
     /// A trained model on a domain's test instances: its single rollout, parallel rollouts,
     /// beam search, PACHS with its critic, PACHS with the critic off (w = 0), and ePA*SE for
