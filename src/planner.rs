@@ -247,7 +247,8 @@ impl Planner {
     /// Replays the plan of `report` (what [`Planner::plan`] answered to `req`, possibly after
     /// a trip over the wire) through the request's domain: `Ok` when its first state is the
     /// request's start, every edge reproduces the reported state and cost, and the last state
-    /// is a goal. A client's check of a plan it was sent.
+    /// is a goal; otherwise a [`PlannerError::BadRequest`] saying where it fails. A client's
+    /// check of a plan it was sent.
     pub fn verify(
         &self,
         req: &PlanRequest,
@@ -384,8 +385,20 @@ impl Planner {
         }
         let params: AlgoParams =
             serde_json::from_value(base).map_err(|e| bad(&format!("params: {e}")))?;
-        if params.threads > 256 {
-            return Err(bad("params.threads must be at most 256"));
+        // Upper bounds a service needs (the algorithms themselves refuse only zeros): a huge K
+        // or beam would allocate inside one proposer call, which no time limit interrupts.
+        for (name, v, max) in [
+            ("threads", params.threads, 256),
+            ("k", params.k, 1024),
+            ("beam_width", params.beam_width, 1024),
+            ("horizon", params.horizon, 10_000),
+            ("widen", params.widen as usize, 64),
+        ] {
+            if v > max {
+                return Err(bad(&format!(
+                    "params.{name} must be at most {max}, got {v}"
+                )));
+            }
         }
         let report = match start {
             Some(s) => {
@@ -484,7 +497,8 @@ impl Job for VerifyJob<'_> {
             if !start_key_ok {
                 return Err(bad("the plan does not start at the request's start"));
             }
-            d().map(|_| ()).map_err(PlannerError::Search)
+            d().map(|_| ())
+                .map_err(|e| bad(&format!("the plan does not replay: {e}")))
         };
         match req.start.as_deref() {
             Some(s) => {

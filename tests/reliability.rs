@@ -2,7 +2,7 @@
 //! error typed, every solved plan valid on replay), mutation tests of every input format
 //! (weights, model cards, requests, scenes, training configs: random byte flips and
 //! truncations of a valid file, never a panic), a stress run on one planner with a watchdog,
-//! and faults (a proposer that fails mid-request).
+//! plan verification, and the GPU backend asked for where none exists.
 
 use pachs::domain::pusht::physics::Obstacle2;
 use pachs::domain::pusht::{self, geometry::Pose2, PushTState, Variant};

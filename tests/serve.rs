@@ -15,7 +15,7 @@ struct Server {
     base: String,
     service: Arc<Service>,
     stop: Option<tokio::sync::oneshot::Sender<()>>,
-    thread: Option<std::thread::JoinHandle<std::io::Result<()>>>,
+    thread: Option<std::thread::JoinHandle<std::io::Result<serve::Stopped>>>,
 }
 
 impl Drop for Server {
@@ -198,7 +198,7 @@ fn plans_health_and_metrics_over_http() {
         None,
     );
     assert_eq!(status, 200, "{v2}");
-    assert!(rid2.as_deref().is_some_and(|r| r.starts_with('r')));
+    assert!(rid2.as_deref().is_some_and(|r| r.starts_with("srv-")));
     assert_eq!(
         v2["proposer"].as_str().map(|p| p.contains("hand")),
         Some(true),
@@ -219,6 +219,14 @@ fn plans_health_and_metrics_over_http() {
         metric(&m, "pachs_planning_seconds_bucket{le=\"+Inf\"}"),
         2.0
     );
+    // The buckets are cumulative: never decreasing, ending at the count.
+    let buckets: Vec<f64> = m
+        .lines()
+        .filter(|l| l.starts_with("pachs_planning_seconds_bucket"))
+        .map(|l| l.rsplit(' ').next().unwrap().parse().unwrap())
+        .collect();
+    assert_eq!(buckets.len(), 15);
+    assert!(buckets.windows(2).all(|w| w[0] <= w[1]), "{buckets:?}");
     assert_eq!(
         metric(&m, "pachs_plan_outcomes_total{outcome=\"solved\"}"),
         1.0
@@ -293,6 +301,21 @@ fn bad_requests_are_400_with_the_error_text_and_change_nothing() {
             400,
             "no model loaded",
         ),
+        (
+            r#"{"domain": "toy", "params": {"k": 100000000}}"#,
+            400,
+            "params.k must be at most",
+        ),
+        (
+            r#"{"domain": "toy", "params": {"beam_width": 5000}}"#,
+            400,
+            "at most 1024",
+        ),
+        (
+            r#"{"domain": "toy", "params": {"horizon": 1000000}}"#,
+            400,
+            "at most 10000",
+        ),
     ];
     for (body, want, text) in cases {
         let (status, v, _, _) = post(&a, &s.base, body, None);
@@ -305,11 +328,13 @@ fn bad_requests_are_400_with_the_error_text_and_change_nothing() {
     }
     // Over the body limit: 413, before any parsing.
     let big = format!(r#"{{"domain": "toy", "pad": "{}"}}"#, "x".repeat(8192));
-    let (status, _, _, _) = post(&a, &s.base, &big, None);
+    let (status, _, _, _) = post(&agent(Some(Duration::from_secs(60))), &s.base, &big, None);
     assert_eq!(status, 413);
-    // A bad request id.
-    let (status, v, _, _) = post(&a, &s.base, r#"{"domain": "toy"}"#, Some("no spaces"));
-    assert_eq!(status, 400, "{v}");
+    // Bad request ids: a space, and the server's own prefix.
+    for id in ["no spaces", "srv-1"] {
+        let (status, v, _, _) = post(&a, &s.base, r#"{"domain": "toy"}"#, Some(id));
+        assert_eq!(status, 400, "{id}: {v}");
+    }
     // Nothing was left planning, and a good request still plans.
     assert_eq!(in_flight(&a, &s.base), 0);
     assert!(s.service.running().is_empty());
@@ -324,7 +349,7 @@ fn bad_requests_are_400_with_the_error_text_and_change_nothing() {
     let (_, m) = get(&a, &format!("{}/metrics", s.base));
     assert_eq!(
         metric(&m, "pachs_requests_total{status=\"400\"}"),
-        cases.len() as f64 + 1.0
+        cases.len() as f64 + 2.0
     );
 }
 
@@ -405,13 +430,21 @@ fn a_duplicate_request_id_is_a_conflict() {
 
 #[test]
 fn a_dropped_client_cancels_its_search() {
+    use std::io::Write as _;
     let s = start(2, ServeConfig::default());
-    let impatient = agent(Some(Duration::from_millis(500)));
-    let r = impatient
-        .post(format!("{}/v1/plan", s.base))
-        .content_type("application/json")
-        .send(toy_request(25.0).as_str());
-    assert!(r.is_err(), "the client gave up first");
+    // A raw connection: send the request, wait until it plans, hang up.
+    let body = toy_request(25.0);
+    let mut conn = std::net::TcpStream::connect(s.base.trim_start_matches("http://")).unwrap();
+    write!(
+        conn,
+        "POST /v1/plan HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\r\n{body}",
+        body.len()
+    )
+    .unwrap();
+    wait_until(Duration::from_secs(20), "the request to start", || {
+        !s.service.running().is_empty()
+    });
+    drop(conn);
     // The search stops long before its 25 s limit.
     let a = agent(Some(Duration::from_secs(60)));
     wait_until(
@@ -429,7 +462,7 @@ fn shutdown_cancels_after_the_grace_and_returns() {
         2,
         ServeConfig {
             shutdown_grace: Duration::from_millis(300),
-            shutdown_hard_s: 5.0,
+            shutdown_hard: Duration::from_secs(5),
             ..ServeConfig::default()
         },
     );
@@ -449,8 +482,13 @@ fn shutdown_cancels_after_the_grace_and_returns() {
     let (status, v, _, _) = long.join().unwrap();
     assert_eq!(status, 200, "{v}");
     assert_eq!(v["status"], "cancelled");
-    let r = s.thread.take().unwrap().join().unwrap();
-    assert!(r.is_ok(), "{r:?}");
+    // The server returns by itself (a watchdog, generous against a loaded machine).
+    let server = s.thread.take().unwrap();
+    wait_until(Duration::from_secs(30), "the server to return", || {
+        server.is_finished()
+    });
+    let r = server.join().unwrap();
+    assert_eq!(r.unwrap(), serve::Stopped::Drained);
 }
 
 #[test]

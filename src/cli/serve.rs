@@ -38,6 +38,9 @@ pub struct ServeArgs {
     /// Seconds running searches may go on after SIGTERM before they are cancelled.
     #[arg(long, default_value_t = 10.0)]
     pub shutdown_grace_s: f64,
+    /// Seconds after the cancellation before the process exits anyway.
+    #[arg(long, default_value_t = 5.0)]
+    pub shutdown_hard_s: f64,
     /// Dispatcher: most observations in one network submission.
     #[arg(long, default_value_t = DispatcherConfig::default().max_batch)]
     pub max_batch: usize,
@@ -95,6 +98,7 @@ pub fn run(a: ServeArgs) -> Result<(), String> {
     let serve_cfg = ServeConfig {
         max_body_bytes: a.max_body_bytes,
         shutdown_grace: seconds(a.shutdown_grace_s, "--shutdown-grace-s")?,
+        shutdown_hard: seconds(a.shutdown_hard_s, "--shutdown-hard-s")?,
         ..ServeConfig::default()
     };
     if a.http_threads == 0 || a.http_threads > 256 {
@@ -106,7 +110,11 @@ pub fn run(a: ServeArgs) -> Result<(), String> {
         .enable_all()
         .build()
         .map_err(|e| format!("cannot start the runtime: {e}"))?;
-    rt.block_on(async move {
+    let hard = serve_cfg.shutdown_hard;
+    let result = rt.block_on(async move {
+        // The handlers first, so a SIGTERM right after the address is printed shuts down
+        // gracefully instead of killing the process.
+        let signal = shutdown_signal()?;
         let listener = tokio::net::TcpListener::bind(&a.addr)
             .await
             .map_err(|e| format!("cannot listen on {}: {e}", a.addr))?;
@@ -122,32 +130,41 @@ pub fn run(a: ServeArgs) -> Result<(), String> {
             planner.config().max_concurrent
         );
         let service = Service::new(planner, serve_cfg);
-        serve::serve(listener, service, shutdown_signal())
+        match serve::serve(listener, service, signal)
             .await
-            .map_err(|e| format!("server: {e}"))?;
-        eprintln!("pachs serve: stopped");
+            .map_err(|e| format!("server: {e}"))?
+        {
+            serve::Stopped::Drained => eprintln!("pachs serve: stopped"),
+            serve::Stopped::Abandoned(n) => {
+                eprintln!("pachs serve: stopped with {n} searches still running (abandoned)")
+            }
+        }
         Ok(())
-    })
+    });
+    // Searches that ignore their cancellation must not keep the process alive.
+    rt.shutdown_timeout(hard);
+    result
 }
 
-/// Resolves on SIGTERM or Ctrl-C (SIGINT).
-pub async fn shutdown_signal() {
-    let ctrl_c = async {
-        let _ = tokio::signal::ctrl_c().await;
-    };
+/// Installs the SIGTERM and Ctrl-C (SIGINT) handlers now (inside a tokio runtime) and returns a
+/// future that resolves on the first of them.
+pub fn shutdown_signal() -> Result<impl std::future::Future<Output = ()> + Send + 'static, String> {
     #[cfg(unix)]
-    let term = async {
-        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
-            Ok(mut s) => {
-                s.recv().await;
-            }
-            Err(_) => std::future::pending::<()>().await,
+    let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+        .map_err(|e| format!("cannot install the SIGTERM handler: {e}"))?;
+    #[cfg(unix)]
+    let mut int = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::interrupt())
+        .map_err(|e| format!("cannot install the SIGINT handler: {e}"))?;
+    Ok(async move {
+        #[cfg(unix)]
+        tokio::select! {
+            _ = int.recv() => eprintln!("pachs serve: interrupt, shutting down"),
+            _ = term.recv() => eprintln!("pachs serve: SIGTERM, shutting down"),
         }
-    };
-    #[cfg(not(unix))]
-    let term = std::future::pending::<()>();
-    tokio::select! {
-        _ = ctrl_c => eprintln!("pachs serve: interrupt, shutting down"),
-        _ = term => eprintln!("pachs serve: SIGTERM, shutting down"),
-    }
+        #[cfg(not(unix))]
+        {
+            let _ = tokio::signal::ctrl_c().await;
+            eprintln!("pachs serve: interrupt, shutting down");
+        }
+    })
 }

@@ -38,9 +38,10 @@ impl Cancel {
     pub fn new() -> Self {
         Cancel::default()
     }
-    /// Requests cancellation.
-    pub fn cancel(&self) {
-        self.0.store(true, Ordering::SeqCst);
+    /// Requests cancellation; true when this call is the one that cancelled (it was not
+    /// cancelled before).
+    pub fn cancel(&self) -> bool {
+        !self.0.swap(true, Ordering::SeqCst)
     }
     /// Whether cancellation was requested.
     pub fn is_cancelled(&self) -> bool {

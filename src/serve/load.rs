@@ -137,6 +137,7 @@ pub fn run(
                 let _ = stop_rx.await;
             })
             .await
+            .map(|_| ())
         })
     });
 
@@ -147,6 +148,12 @@ pub fn run(
     let transport = AtomicUsize::new(0);
     let skipped = AtomicUsize::new(0);
     let t0 = Instant::now();
+    if !(cfg.time_bound_s.is_finite() && cfg.request_timeout_s.is_finite()) {
+        return Err(std::io::Error::new(
+            std::io::ErrorKind::InvalidInput,
+            "time bounds must be finite",
+        ));
+    }
     let bound = Duration::from_secs_f64(cfg.time_bound_s.clamp(0.0, 86_400.0));
     std::thread::scope(|s| {
         for _ in 0..cfg.concurrency {

@@ -18,7 +18,7 @@ pub const BATCH_BUCKETS: [usize; 9] = [1, 2, 4, 8, 16, 32, 64, 128, 256];
 struct Inner {
     /// HTTP status -> answered `/v1/plan` requests.
     by_status: BTreeMap<u16, u64>,
-    /// Search status (`solved`, `timed-out`, ...) -> planned requests.
+    /// Search status (`solved`, `timed_out`, ...) -> planned requests.
     by_outcome: BTreeMap<String, u64>,
     /// Per planning bucket, requests at or under its bound (not cumulative here).
     planning_counts: [u64; PLANNING_BUCKETS_S.len()],

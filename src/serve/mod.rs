@@ -15,9 +15,13 @@
 //! slot taken is refused at once.
 //!
 //! Shutdown ([`serve`]'s `shutdown` future, SIGTERM or Ctrl-C in `pachs serve`): the listener
-//! closes, new requests on open connections get `503`, running searches have
-//! [`ServeConfig::shutdown_grace`] to finish and are then cancelled; the server returns at the
-//! latest [`ServeConfig::shutdown_grace`] + [`ServeConfig::shutdown_hard_s`] after the signal.
+//! closes at once (new connections are refused; a request that slips in on an open connection
+//! gets `503`), idle connections close, running searches have [`ServeConfig::shutdown_grace`]
+//! to finish and are then cancelled (they answer with status `cancelled`); [`serve`] returns
+//! at the latest [`ServeConfig::shutdown_hard`] after that, saying how many searches had not
+//! returned yet ([`Stopped`]).
+//!
+//! Ids the server makes start with `srv-`, which clients may not use.
 
 pub mod load;
 pub mod metrics;
@@ -49,8 +53,8 @@ pub struct ServeConfig {
     /// How long running searches may go on after the shutdown signal before they are cancelled.
     pub shutdown_grace: Duration,
     /// After the grace and the cancellation, how long the server waits for connections to
-    /// close before it returns anyway, seconds.
-    pub shutdown_hard_s: f64,
+    /// close before it returns anyway.
+    pub shutdown_hard: Duration,
 }
 
 impl Default for ServeConfig {
@@ -59,7 +63,7 @@ impl Default for ServeConfig {
             max_body_bytes: 1 << 20,
             retry_after_s: 1,
             shutdown_grace: Duration::from_secs(10),
-            shutdown_hard_s: 5.0,
+            shutdown_hard: Duration::from_secs(5),
         }
     }
 }
@@ -111,8 +115,9 @@ impl Service {
     pub fn cancel_all(&self) {
         let r = self.lock_running();
         for c in r.values() {
-            c.cancel();
-            self.metrics.record_cancel();
+            if c.cancel() {
+                self.metrics.record_cancel();
+            }
         }
     }
 
@@ -136,13 +141,23 @@ pub fn router(service: Arc<Service>) -> Router {
         .with_state(service)
 }
 
+/// How [`serve`] stopped.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Stopped {
+    /// Every connection closed and every search returned.
+    Drained,
+    /// The hard bound passed first: this many searches had not returned (their threads are
+    /// left to the caller, e.g. a runtime shut down with a timeout).
+    Abandoned(usize),
+}
+
 /// Serves `service` on `listener` until `shutdown` resolves, then shuts down as the module docs
 /// say. Returns the listener's I/O error, if any.
 pub async fn serve<F>(
     listener: tokio::net::TcpListener,
     service: Arc<Service>,
     shutdown: F,
-) -> std::io::Result<()>
+) -> std::io::Result<Stopped>
 where
     F: Future<Output = ()> + Send + 'static,
 {
@@ -159,7 +174,7 @@ where
     let app = router(service.clone());
     let server = axum::serve(listener, app).with_graceful_shutdown(signal);
     let grace = service.cfg.shutdown_grace;
-    let hard = Duration::from_secs_f64(service.cfg.shutdown_hard_s.clamp(0.0, 3600.0));
+    let hard = service.cfg.shutdown_hard;
     let bound = {
         let service = service.clone();
         async move {
@@ -170,8 +185,8 @@ where
         }
     };
     tokio::select! {
-        r = server => r,
-        _ = bound => Ok(()),
+        r = server => r.map(|()| Stopped::Drained),
+        _ = bound => Ok(Stopped::Abandoned(service.planner.in_flight())),
     }
 }
 
@@ -210,8 +225,7 @@ struct Running {
 
 impl Drop for Running {
     fn drop(&mut self) {
-        if !self.finished {
-            self.cancel.cancel();
+        if !self.finished && self.cancel.cancel() {
             self.service.metrics.record_cancel();
         }
         self.service.lock_running().remove(&self.id);
@@ -259,23 +273,22 @@ async fn plan(State(svc): State<Arc<Service>>, headers: HeaderMap, body: Bytes) 
     };
     let id = match headers.get("x-request-id") {
         Some(v) => match v.to_str().ok().filter(|s| valid_id(s)) {
-            Some(s) => s.to_string(),
-            None => {
+            Some(s) if !s.starts_with("srv-") => s.to_string(),
+            _ => {
                 let r = error_response(
                     StatusCode::BAD_REQUEST,
                     "bad_request",
-                    "X-Request-Id must be 1 to 128 characters of [A-Za-z0-9._-]".into(),
+                    "X-Request-Id must be 1 to 128 characters of [A-Za-z0-9._-], not starting \
+                     with `srv-` (the server's own ids)"
+                        .into(),
                 );
                 return finish(r, None, None);
             }
         },
-        None => format!("r{}", svc.next_id.fetch_add(1, Ordering::Relaxed)),
-    };
-    let Ok(permit) = svc.slots.clone().try_acquire_owned() else {
-        return finish(retry(), Some(&id), None);
+        None => format!("srv-{}", svc.next_id.fetch_add(1, Ordering::Relaxed)),
     };
     let cancel = Cancel::new();
-    {
+    let permit = {
         let mut running = svc.lock_running();
         if running.contains_key(&id) {
             drop(running);
@@ -286,8 +299,13 @@ async fn plan(State(svc): State<Arc<Service>>, headers: HeaderMap, body: Bytes) 
             );
             return finish(r, Some(&id), None);
         }
+        let Ok(permit) = svc.slots.clone().try_acquire_owned() else {
+            drop(running);
+            return finish(retry(), Some(&id), None);
+        };
         running.insert(id.clone(), cancel.clone());
-    }
+        permit
+    };
     let mut guard = Running {
         service: svc.clone(),
         id: id.clone(),
@@ -333,8 +351,9 @@ async fn cancel(State(svc): State<Arc<Service>>, Path(id): Path<String>) -> Resp
     let found = svc.lock_running().get(&id).cloned();
     match found {
         Some(c) => {
-            c.cancel();
-            svc.metrics.record_cancel();
+            if c.cancel() {
+                svc.metrics.record_cancel();
+            }
             (StatusCode::ACCEPTED, axum::Json(json!({"cancelled": id}))).into_response()
         }
         None => error_response(
