@@ -9,8 +9,9 @@
 //!
 //! [`Planner::verify`] replays a reported plan (for a client that received one over the wire).
 //!
-//! Not here yet: anytime access to a running search's best partial plan (the engine reports it
-//! only when the search stops).
+//! Anytime access: [`Planner::plan_with_progress`] hands the search a
+//! [`crate::search::Progress`] slot, where PACHS and ePA*SE publish their best partial plan
+//! while they run.
 
 use crate::dispatch::{Dispatcher, DispatcherConfig};
 use crate::domain::execution::Rooted;
@@ -24,7 +25,7 @@ use crate::experiments::{models, report_json, run_algorithm, AlgoParams, Algorit
 use crate::policy::backend::BackendChoice;
 use crate::policy::weights::SearchDefaults;
 use crate::policy::{Locked, ProposerHandle};
-use crate::search::{Budget, Cancel, SearchError};
+use crate::search::{Budget, Cancel, Progress, SearchError};
 use crate::train::tasks::{PandaShelfTask, Task};
 use serde::{Deserialize, Serialize};
 use serde_json::json;
@@ -231,6 +232,17 @@ impl Planner {
         req: &PlanRequest,
         cancel: Option<Cancel>,
     ) -> Result<serde_json::Value, PlannerError> {
+        self.plan_with_progress(req, cancel, None)
+    }
+
+    /// [`Planner::plan`], publishing the search's best partial plan into `progress` while it
+    /// runs (anytime access from another thread: [`Progress::latest`]; PACHS and ePA*SE).
+    pub fn plan_with_progress(
+        &self,
+        req: &PlanRequest,
+        cancel: Option<Cancel>,
+        progress: Option<Progress>,
+    ) -> Result<serde_json::Value, PlannerError> {
         // Admission by compare-and-swap: a refused request never holds a slot, so a burst of
         // refusals cannot make an admissible request look over the limit.
         let max = self.cfg.max_concurrent;
@@ -240,7 +252,8 @@ impl Planner {
             })
             .map_err(|_| PlannerError::Busy(max))?;
         let _guard = InFlight(&self.in_flight);
-        let budget = self.budget(&req.budget, cancel)?;
+        let mut budget = self.budget(&req.budget, cancel)?;
+        budget.progress = progress;
         self.with_problem(req, PlanJob { budget: &budget })
     }
 
@@ -342,6 +355,7 @@ impl Planner {
             max_expansions: b.max_expansions,
             time_limit: Some(t),
             cancel: Some(cancel.unwrap_or_default()),
+            progress: None,
         })
     }
 

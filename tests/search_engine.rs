@@ -292,3 +292,76 @@ fn the_step_cost_enters_g_but_not_the_reported_plan_cost() {
         }
     }
 }
+
+#[test]
+fn a_running_search_publishes_its_best_partial_plan() {
+    use pachs::domain::toy::{ToyDomain, ToyProposer, ToyState};
+    use pachs::domain::Domain;
+    use pachs::search::{Cancel, Progress};
+    // No solution exists: the search runs until it is cancelled.
+    let domain = ToyDomain::new(pachs::experiments::reliability::endless_toy(2_000)).unwrap();
+    let proposer = Locked::new(ToyProposer::for_domain(&domain));
+    let progress = Progress::new();
+    let cancel = Cancel::new();
+    let budget = Budget {
+        time_limit: Some(std::time::Duration::from_secs(60)),
+        cancel: Some(cancel.clone()),
+        progress: Some(progress.clone()),
+        ..Budget::default()
+    };
+    let planner = Pachs::new(PachsConfig {
+        threads: 2,
+        k: 8,
+        w: 2.0,
+        ..PachsConfig::default()
+    })
+    .unwrap();
+    let seen = std::thread::scope(|s| {
+        let run = s.spawn(|| planner.plan(&domain, &proposer, &budget));
+        // Read while it runs (a watchdog, not a speed target): snapshots seen before the
+        // search returned.
+        let t0 = std::time::Instant::now();
+        let mut seen = Vec::new();
+        while !run.is_finished() && t0.elapsed() < std::time::Duration::from_secs(2) {
+            if let Some(snap) = progress.latest() {
+                if seen.last() != Some(&snap) {
+                    seen.push(snap);
+                }
+            }
+            std::thread::sleep(std::time::Duration::from_millis(1));
+        }
+        cancel.cancel();
+        let r = run.join().unwrap().unwrap();
+        // Cancelled, or (on a slow machine) the reachable cells ran out first.
+        let st = r.outcome.status().as_str();
+        assert!(st == "cancelled" || st == "no_solution", "{st}");
+        seen
+    });
+    assert!(
+        !seen.is_empty(),
+        "nothing was published while the search ran"
+    );
+    let start = domain.state_to_vec(&domain.start());
+    for snap in &seen {
+        assert_eq!(snap.states[0], start);
+        assert_eq!(snap.states.len(), snap.actions.len() + 1);
+        assert_eq!(snap.costs.len(), snap.actions.len());
+        // Every published edge replays through the domain.
+        let mut s = domain.start();
+        for (i, a) in snap.actions.iter().enumerate() {
+            let t = domain.evaluate(&s, a);
+            assert!(t.valid);
+            assert_eq!(domain.state_to_vec(&t.next), snap.states[i + 1]);
+            assert!((t.cost - snap.costs[i]).abs() < 1e-9);
+            s = ToyState {
+                x: t.next.x,
+                y: t.next.y,
+            };
+        }
+        assert!(snap.distance_to_goal <= domain.distance_to_goal(&domain.start()));
+    }
+    // Later snapshots are of a search further on.
+    assert!(seen
+        .windows(2)
+        .all(|w| w[0].edges_reserved <= w[1].edges_reserved));
+}

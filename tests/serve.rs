@@ -373,6 +373,17 @@ fn a_full_server_refuses_with_503_and_a_delete_cancels() {
     let (status, v, _, retry) = post(&a, &s.base, r#"{"domain": "toy"}"#, None);
     assert_eq!(status, 503, "{v}");
     assert_eq!(retry.as_deref(), Some("1"));
+    // Anytime access: its best partial plan while it runs.
+    wait_until(Duration::from_secs(20), "a published partial plan", || {
+        let (st, body) = get(&a, &format!("{}/v1/plan/long", s.base));
+        assert_eq!(st, 200, "{body}");
+        let v: serde_json::Value = serde_json::from_str(&body).unwrap();
+        v["best_so_far"]["states"]
+            .as_array()
+            .is_some_and(|x| !x.is_empty())
+    });
+    let (st, _) = get(&a, &format!("{}/v1/plan/nobody", s.base));
+    assert_eq!(st, 404);
     // Cancel it.
     let mut resp = a.delete(format!("{}/v1/plan/long", s.base)).call().unwrap();
     assert_eq!(resp.status().as_u16(), 202);

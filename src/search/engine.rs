@@ -80,6 +80,8 @@ struct Shared<S> {
     edges_reserved: u64,
     expansions_reserved: u64,
     stop: Option<Stop>,
+    /// When the best partial plan was last published, and which node it ended at.
+    published: Option<(Instant, NodeId)>,
 }
 
 enum Work<S> {
@@ -146,6 +148,7 @@ pub(crate) fn run<D: Domain, G: EdgeGenerator<D>>(
         edges_reserved: 0,
         expansions_reserved: 0,
         stop: None,
+        published: None,
     });
     let cv = Condvar::new();
 
@@ -206,6 +209,29 @@ fn set_stop<S>(sh: &mut Shared<S>, stop: Stop, cv: &Condvar) {
     cv.notify_all();
 }
 
+/// Publishes the path to the best node when it changed, at most every [`Progress::INTERVAL`]
+/// (a walk up the parents under the lock: a few hundred nodes at most).
+fn publish<D: Domain>(domain: &D, sh: &mut Shared<D::State>, p: &super::Progress, limits: &Limits) {
+    let now = Instant::now();
+    let best = sh.graph.best();
+    if let Some((t, id)) = sh.published {
+        if id == best || now.duration_since(t) < super::Progress::INTERVAL {
+            return;
+        }
+    }
+    let plan = sh.graph.path(best);
+    p.publish(super::Snapshot {
+        elapsed_s: limits.start.elapsed().as_secs_f64(),
+        edges_reserved: sh.edges_reserved,
+        expansions: sh.expansions_reserved,
+        distance_to_goal: domain.distance_to_goal(plan.last()),
+        states: plan.states.iter().map(|s| domain.state_to_vec(s)).collect(),
+        actions: plan.actions,
+        costs: plan.costs,
+    });
+    sh.published = Some((now, best));
+}
+
 fn worker<D: Domain, G: EdgeGenerator<D>>(
     domain: &D,
     generator: &G,
@@ -218,6 +244,9 @@ fn worker<D: Domain, G: EdgeGenerator<D>>(
     loop {
         // ---- 1. lock; pop the best edge; unlock --------------------------------------------
         let mut sh = lock(shared, &mut local.lock_wait_s);
+        if let Some(p) = &limits.progress {
+            publish(domain, &mut sh, p, limits);
+        }
         let work = loop {
             if sh.stop.is_some() {
                 break None;

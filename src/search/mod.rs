@@ -28,6 +28,58 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+/// The best partial plan of a running search, for anytime access: hand a clone to the search
+/// in [`Budget::progress`] and read [`Progress::latest`] from any thread. The edge-based
+/// searches (PACHS, ePA*SE) publish the path to their best node (the one closest to the goal)
+/// when it changes, at most every [`Progress::INTERVAL`]; the rollouts and beam search do not.
+#[derive(Clone, Debug, Default)]
+pub struct Progress(Arc<std::sync::Mutex<Option<Snapshot>>>);
+
+/// What a running search published: its best partial plan so far, in the domain's
+/// [`Domain::state_to_vec`] layout.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Snapshot {
+    /// Seconds since the search started.
+    pub elapsed_s: f64,
+    /// Edges reserved for evaluation so far.
+    pub edges_reserved: u64,
+    /// Expansions so far.
+    pub expansions: u64,
+    /// The domain's distance from the plan's last state to the goal.
+    pub distance_to_goal: f64,
+    /// States, the start first.
+    pub states: Vec<Vec<f64>>,
+    /// Actions, one per edge.
+    pub actions: Vec<Vec<f32>>,
+    /// Edge costs.
+    pub costs: Vec<f64>,
+}
+
+impl Progress {
+    /// Most often a search publishes.
+    pub const INTERVAL: Duration = Duration::from_millis(20);
+
+    /// An empty slot.
+    pub fn new() -> Self {
+        Progress::default()
+    }
+
+    /// The latest snapshot, if the search published one.
+    pub fn latest(&self) -> Option<Snapshot> {
+        self.0
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+            .clone()
+    }
+
+    pub(crate) fn publish(&self, s: Snapshot) {
+        *self
+            .0
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner) = Some(s);
+    }
+}
+
 /// An external cancel token: clone it, hand a copy to the search, call [`Cancel::cancel`] from
 /// anywhere. Searches poll it between edges.
 #[derive(Clone, Debug, Default)]
@@ -62,6 +114,8 @@ pub struct Budget {
     pub time_limit: Option<Duration>,
     /// External cancellation.
     pub cancel: Option<Cancel>,
+    /// Where the search publishes its best partial plan while it runs ([`Progress`]).
+    pub progress: Option<Progress>,
 }
 
 impl Budget {
@@ -413,6 +467,7 @@ pub(crate) struct Limits {
     pub max_edges: Option<u64>,
     pub max_expansions: Option<u64>,
     pub cancel: Option<Cancel>,
+    pub progress: Option<Progress>,
 }
 
 impl Limits {
@@ -424,6 +479,7 @@ impl Limits {
             max_edges: budget.max_edges,
             max_expansions: budget.max_expansions,
             cancel: budget.cancel.clone(),
+            progress: budget.progress.clone(),
         }
     }
 

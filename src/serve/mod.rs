@@ -5,6 +5,7 @@
 //! | route | answer |
 //! |---|---|
 //! | `POST /v1/plan` | `200` the plan report (the JSON `pachs plan --json` prints, plus `request_id`); `400` malformed JSON, unknown fields, out-of-range values or an invalid problem, with the error text; `409` a request id already planning; `413` a body over the limit; `503` + `Retry-After` when `max_concurrent` requests are planning or the server is shutting down; `500` a failed search |
+//! | `GET /v1/plan/{id}` | `200` `{"request_id", "running": true, "best_so_far": null or {elapsed_s, edges_reserved, expansions, distance_to_goal, states, actions, costs}}`: the running search's best partial plan (PACHS, ePA*SE; anytime access); `404` none such |
 //! | `DELETE /v1/plan/{id}` | `202` the running request `id` is cancelled (it answers `200` with its best partial plan, status `cancelled`); `404` none such |
 //! | `GET /healthz` | `200` `{"status": "ok", ...}`; `503` while shutting down |
 //! | `GET /metrics` | Prometheus text: requests by status and outcome, planning-time histogram, requests in flight, per shared dispatcher the batch-size histogram and queue latency |
@@ -27,7 +28,7 @@ pub mod load;
 pub mod metrics;
 
 use crate::planner::{PlanRequest, Planner, PlannerError};
-use crate::search::Cancel;
+use crate::search::{Cancel, Progress};
 use axum::body::Bytes;
 use axum::extract::{DefaultBodyLimit, Path, State};
 use axum::http::{header, HeaderMap, HeaderValue, StatusCode};
@@ -73,7 +74,7 @@ pub struct Service {
     planner: Arc<Planner>,
     cfg: ServeConfig,
     slots: Arc<Semaphore>,
-    running: Mutex<HashMap<String, Cancel>>,
+    running: Mutex<HashMap<String, (Cancel, Progress)>>,
     next_id: AtomicU64,
     shutting_down: AtomicBool,
     metrics: Metrics,
@@ -114,14 +115,14 @@ impl Service {
     /// Cancels every running request (the end of the shutdown grace).
     pub fn cancel_all(&self) {
         let r = self.lock_running();
-        for c in r.values() {
+        for (c, _) in r.values() {
             if c.cancel() {
                 self.metrics.record_cancel();
             }
         }
     }
 
-    fn lock_running(&self) -> std::sync::MutexGuard<'_, HashMap<String, Cancel>> {
+    fn lock_running(&self) -> std::sync::MutexGuard<'_, HashMap<String, (Cancel, Progress)>> {
         self.running.lock().unwrap_or_else(PoisonError::into_inner)
     }
 }
@@ -131,7 +132,7 @@ pub fn router(service: Arc<Service>) -> Router {
     let limit = service.cfg.max_body_bytes;
     Router::new()
         .route("/v1/plan", post(plan))
-        .route("/v1/plan/{id}", delete(cancel))
+        .route("/v1/plan/{id}", delete(cancel).get(progress))
         .route("/healthz", get(healthz))
         .route("/metrics", get(metrics_text))
         .fallback(|| async {
@@ -288,6 +289,7 @@ async fn plan(State(svc): State<Arc<Service>>, headers: HeaderMap, body: Bytes) 
         None => format!("srv-{}", svc.next_id.fetch_add(1, Ordering::Relaxed)),
     };
     let cancel = Cancel::new();
+    let slot = Progress::new();
     let permit = {
         let mut running = svc.lock_running();
         if running.contains_key(&id) {
@@ -303,7 +305,7 @@ async fn plan(State(svc): State<Arc<Service>>, headers: HeaderMap, body: Bytes) 
             drop(running);
             return finish(retry(), Some(&id), None);
         };
-        running.insert(id.clone(), cancel.clone());
+        running.insert(id.clone(), (cancel.clone(), slot.clone()));
         permit
     };
     let mut guard = Running {
@@ -315,7 +317,7 @@ async fn plan(State(svc): State<Arc<Service>>, headers: HeaderMap, body: Bytes) 
     let planner = svc.planner.clone();
     let task = tokio::task::spawn_blocking(move || {
         let _permit = permit;
-        planner.plan(&req, Some(cancel))
+        planner.plan_with_progress(&req, Some(cancel), Some(slot))
     });
     let joined = task.await;
     guard.finished = true;
@@ -350,12 +352,29 @@ async fn plan(State(svc): State<Arc<Service>>, headers: HeaderMap, body: Bytes) 
 async fn cancel(State(svc): State<Arc<Service>>, Path(id): Path<String>) -> Response {
     let found = svc.lock_running().get(&id).cloned();
     match found {
-        Some(c) => {
+        Some((c, _)) => {
             if c.cancel() {
                 svc.metrics.record_cancel();
             }
             (StatusCode::ACCEPTED, axum::Json(json!({"cancelled": id}))).into_response()
         }
+        None => error_response(
+            StatusCode::NOT_FOUND,
+            "not_found",
+            format!("no request `{id}` is planning"),
+        ),
+    }
+}
+
+async fn progress(State(svc): State<Arc<Service>>, Path(id): Path<String>) -> Response {
+    let found = svc.lock_running().get(&id).cloned();
+    match found {
+        Some((_, p)) => axum::Json(json!({
+            "request_id": id,
+            "running": true,
+            "best_so_far": p.latest(),
+        }))
+        .into_response(),
         None => error_response(
             StatusCode::NOT_FOUND,
             "not_found",
