@@ -252,8 +252,7 @@ impl Planner {
             })
             .map_err(|_| PlannerError::Busy(max))?;
         let _guard = InFlight(&self.in_flight);
-        let mut budget = self.budget(&req.budget, cancel)?;
-        budget.progress = progress;
+        let budget = self.budget(&req.budget, cancel, progress)?;
         self.with_problem(req, PlanJob { budget: &budget })
     }
 
@@ -331,7 +330,12 @@ impl Planner {
         }
     }
 
-    fn budget(&self, b: &BudgetSpec, cancel: Option<Cancel>) -> Result<Budget, PlannerError> {
+    fn budget(
+        &self,
+        b: &BudgetSpec,
+        cancel: Option<Cancel>,
+        progress: Option<Progress>,
+    ) -> Result<Budget, PlannerError> {
         let max = self.cfg.max_time_limit;
         let t = match b.time_limit_s {
             None => max,
@@ -355,7 +359,7 @@ impl Planner {
             max_expansions: b.max_expansions,
             time_limit: Some(t),
             cancel: Some(cancel.unwrap_or_default()),
-            progress: None,
+            progress,
         })
     }
 

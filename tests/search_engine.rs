@@ -295,7 +295,7 @@ fn the_step_cost_enters_g_but_not_the_reported_plan_cost() {
 
 #[test]
 fn a_running_search_publishes_its_best_partial_plan() {
-    use pachs::domain::toy::{ToyDomain, ToyProposer, ToyState};
+    use pachs::domain::toy::{ToyDomain, ToyProposer};
     use pachs::domain::Domain;
     use pachs::search::{Cancel, Progress};
     // No solution exists: the search runs until it is cancelled.
@@ -338,30 +338,28 @@ fn a_running_search_publishes_its_best_partial_plan() {
         seen
     });
     assert!(
-        !seen.is_empty(),
-        "nothing was published while the search ran"
+        seen.iter().any(|s| !s.plan.actions.is_empty()),
+        "no partial plan past the start was published while the search ran"
     );
     let start = domain.state_to_vec(&domain.start());
     for snap in &seen {
-        assert_eq!(snap.states[0], start);
-        assert_eq!(snap.states.len(), snap.actions.len() + 1);
-        assert_eq!(snap.costs.len(), snap.actions.len());
+        let p = &snap.plan;
+        assert_eq!(p.states[0], start);
+        assert_eq!(p.states.len(), p.actions.len() + 1);
+        assert_eq!(p.costs.len(), p.actions.len());
         // Every published edge replays through the domain.
         let mut s = domain.start();
-        for (i, a) in snap.actions.iter().enumerate() {
+        for (i, a) in p.actions.iter().enumerate() {
             let t = domain.evaluate(&s, a);
             assert!(t.valid);
-            assert_eq!(domain.state_to_vec(&t.next), snap.states[i + 1]);
-            assert!((t.cost - snap.costs[i]).abs() < 1e-9);
-            s = ToyState {
-                x: t.next.x,
-                y: t.next.y,
-            };
+            assert_eq!(domain.state_to_vec(&t.next), p.states[i + 1]);
+            assert!((t.cost - p.costs[i]).abs() < 1e-9);
+            s = t.next;
         }
-        assert!(snap.distance_to_goal <= domain.distance_to_goal(&domain.start()));
+        assert!((snap.distance_to_goal - domain.distance_to_goal(&s)).abs() < 1e-12);
     }
-    // Later snapshots are of a search further on.
+    // The best node only improves: the published distance to the goal never grows.
     assert!(seen
         .windows(2)
-        .all(|w| w[0].edges_reserved <= w[1].edges_reserved));
+        .all(|w| w[1].distance_to_goal <= w[0].distance_to_goal));
 }

@@ -1,8 +1,7 @@
 //! `pachs serve` for real: the server on an ephemeral 127.0.0.1 port, spoken to over HTTP with
 //! a real client (ureq); the binary itself for SIGTERM.
 
-use pachs::domain::toy::{Disc, ToyConfig, ToyDomain, ToyState};
-use pachs::domain::SyntheticWork;
+use pachs::domain::toy::{ToyConfig, ToyDomain, ToyState};
 use pachs::planner::{Planner, PlannerConfig};
 use pachs::search::{verify_plan, Plan};
 use pachs::serve::{self, ServeConfig, Service};
@@ -136,18 +135,10 @@ fn wait_until(limit: Duration, what: &str, mut f: impl FnMut() -> bool) {
     }
 }
 
-/// A toy problem with no solution (a closed wall) whose edges cost real CPU work: a search on
+/// The reliability benches' toy problem without a solution, with heavier edges: a search on
 /// it runs until its budget, its time limit or its cancellation.
 fn endless_toy() -> serde_json::Value {
-    let mut cfg = ToyConfig::wall_with_gap();
-    let mut y = 7.5;
-    while y <= 10.0 {
-        cfg.obstacles.push(Disc { x: 5.0, y, r: 0.4 });
-        y += 0.5;
-    }
-    cfg.key_resolution = 0.01;
-    cfg.work = SyntheticWork { iterations: 20_000 };
-    serde_json::to_value(cfg).unwrap()
+    serde_json::to_value(pachs::experiments::reliability::endless_toy(20_000)).unwrap()
 }
 
 fn toy_request(time_limit_s: f64) -> String {
@@ -378,7 +369,8 @@ fn a_full_server_refuses_with_503_and_a_delete_cancels() {
         let (st, body) = get(&a, &format!("{}/v1/plan/long", s.base));
         assert_eq!(st, 200, "{body}");
         let v: serde_json::Value = serde_json::from_str(&body).unwrap();
-        v["best_so_far"]["states"]
+        // Past the start: at least one edge in the published plan.
+        v["best_so_far"]["plan"]["actions"]
             .as_array()
             .is_some_and(|x| !x.is_empty())
     });

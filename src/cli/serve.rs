@@ -110,7 +110,6 @@ pub fn run(a: ServeArgs) -> Result<(), String> {
         .enable_all()
         .build()
         .map_err(|e| format!("cannot start the runtime: {e}"))?;
-    let hard = serve_cfg.shutdown_hard;
     let result = rt.block_on(async move {
         // The handlers first, so a SIGTERM right after the address is printed shuts down
         // gracefully instead of killing the process.
@@ -141,8 +140,9 @@ pub fn run(a: ServeArgs) -> Result<(), String> {
         }
         Ok(())
     });
-    // Searches that ignore their cancellation must not keep the process alive.
-    rt.shutdown_timeout(hard);
+    // `serve` already waited out the hard bound: searches that ignored their cancellation
+    // must not keep the process alive any longer.
+    rt.shutdown_background();
     result
 }
 

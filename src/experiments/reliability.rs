@@ -64,11 +64,13 @@ pub struct Overshoot {
     pub by_status: BTreeMap<String, usize>,
 }
 
-fn percentile(sorted: &[f64], q: f64) -> f64 {
+/// The `q` quantile (0..=1, nearest rank) of ascending `sorted`; NaN when it is empty.
+pub fn percentile(sorted: &[f64], q: f64) -> f64 {
     if sorted.is_empty() {
         return f64::NAN;
     }
-    sorted[(((sorted.len() - 1) as f64) * q).round() as usize]
+    let i = ((sorted.len() - 1) as f64 * q.clamp(0.0, 1.0)).round() as usize;
+    sorted[i]
 }
 
 /// Runs `searches` planner calls with a `limit_s` wall-clock limit on `domain` and measures

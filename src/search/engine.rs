@@ -209,27 +209,33 @@ fn set_stop<S>(sh: &mut Shared<S>, stop: Stop, cv: &Condvar) {
     cv.notify_all();
 }
 
-/// Publishes the path to the best node when it changed, at most every [`Progress::INTERVAL`]
-/// (a walk up the parents under the lock: a few hundred nodes at most).
-fn publish<D: Domain>(domain: &D, sh: &mut Shared<D::State>, p: &super::Progress, limits: &Limits) {
-    let now = Instant::now();
+/// The best node's path, when it changed since the last snapshot and the last one is at least
+/// [`Progress::INTERVAL`](super::Progress::INTERVAL) old (checked in that order, so the common
+/// case costs a comparison). Taken under the lock; the snapshot is built after it is released.
+fn due_snapshot<S: Clone>(
+    sh: &mut Shared<S>,
+    limits: &Limits,
+) -> Option<super::Snapshot<super::Plan<S>>> {
     let best = sh.graph.best();
-    if let Some((t, id)) = sh.published {
-        if id == best || now.duration_since(t) < super::Progress::INTERVAL {
-            return;
+    let now = match sh.published {
+        Some((_, id)) if id == best => return None,
+        Some((t, _)) => {
+            let now = Instant::now();
+            if now.duration_since(t) < super::Progress::INTERVAL {
+                return None;
+            }
+            now
         }
-    }
-    let plan = sh.graph.path(best);
-    p.publish(super::Snapshot {
+        None => Instant::now(),
+    };
+    sh.published = Some((now, best));
+    Some(super::Snapshot {
         elapsed_s: limits.start.elapsed().as_secs_f64(),
         edges_reserved: sh.edges_reserved,
         expansions: sh.expansions_reserved,
-        distance_to_goal: domain.distance_to_goal(plan.last()),
-        states: plan.states.iter().map(|s| domain.state_to_vec(s)).collect(),
-        actions: plan.actions,
-        costs: plan.costs,
-    });
-    sh.published = Some((now, best));
+        distance_to_goal: sh.graph.node(best).distance_to_goal,
+        plan: sh.graph.path(best),
+    })
 }
 
 fn worker<D: Domain, G: EdgeGenerator<D>>(
@@ -245,7 +251,11 @@ fn worker<D: Domain, G: EdgeGenerator<D>>(
         // ---- 1. lock; pop the best edge; unlock --------------------------------------------
         let mut sh = lock(shared, &mut local.lock_wait_s);
         if let Some(p) = &limits.progress {
-            publish(domain, &mut sh, p, limits);
+            if let Some(snap) = due_snapshot(&mut sh, limits) {
+                drop(sh);
+                p.publish(snap.into_vecs(domain));
+                sh = lock(shared, &mut local.lock_wait_s);
+            }
         }
         let work = loop {
             if sh.stop.is_some() {

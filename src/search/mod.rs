@@ -33,12 +33,12 @@ use std::time::{Duration, Instant};
 /// searches (PACHS, ePA*SE) publish the path to their best node (the one closest to the goal)
 /// when it changes, at most every [`Progress::INTERVAL`]; the rollouts and beam search do not.
 #[derive(Clone, Debug, Default)]
-pub struct Progress(Arc<std::sync::Mutex<Option<Snapshot>>>);
+pub struct Progress(Arc<std::sync::Mutex<Option<Arc<Snapshot>>>>);
 
 /// What a running search published: its best partial plan so far, in the domain's
-/// [`Domain::state_to_vec`] layout.
+/// [`Domain::state_to_vec`] layout (`P`; inside the engine, the plan itself).
 #[derive(Clone, Debug, PartialEq, Serialize)]
-pub struct Snapshot {
+pub struct Snapshot<P = PlanVecs> {
     /// Seconds since the search started.
     pub elapsed_s: f64,
     /// Edges reserved for evaluation so far.
@@ -47,12 +47,40 @@ pub struct Snapshot {
     pub expansions: u64,
     /// The domain's distance from the plan's last state to the goal.
     pub distance_to_goal: f64,
+    /// The partial plan.
+    pub plan: P,
+}
+
+/// A plan with its states as [`Domain::state_to_vec`] vectors (the layout reports use).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct PlanVecs {
     /// States, the start first.
     pub states: Vec<Vec<f64>>,
     /// Actions, one per edge.
     pub actions: Vec<Vec<f32>>,
     /// Edge costs.
     pub costs: Vec<f64>,
+}
+
+impl<S> Snapshot<Plan<S>> {
+    pub(crate) fn into_vecs<D: Domain<State = S>>(self, domain: &D) -> Snapshot {
+        Snapshot {
+            elapsed_s: self.elapsed_s,
+            edges_reserved: self.edges_reserved,
+            expansions: self.expansions,
+            distance_to_goal: self.distance_to_goal,
+            plan: PlanVecs {
+                states: self
+                    .plan
+                    .states
+                    .iter()
+                    .map(|s| domain.state_to_vec(s))
+                    .collect(),
+                actions: self.plan.actions,
+                costs: self.plan.costs,
+            },
+        }
+    }
 }
 
 impl Progress {
@@ -64,8 +92,9 @@ impl Progress {
         Progress::default()
     }
 
-    /// The latest snapshot, if the search published one.
-    pub fn latest(&self) -> Option<Snapshot> {
+    /// The latest snapshot, if the search published one (a pointer copy: readers never hold
+    /// the slot while a snapshot is copied).
+    pub fn latest(&self) -> Option<Arc<Snapshot>> {
         self.0
             .lock()
             .unwrap_or_else(std::sync::PoisonError::into_inner)
@@ -73,6 +102,7 @@ impl Progress {
     }
 
     pub(crate) fn publish(&self, s: Snapshot) {
+        let s = Arc::new(s);
         *self
             .0
             .lock()

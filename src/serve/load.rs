@@ -3,6 +3,7 @@
 //! time; reports latency percentiles, the status counts and what the shared dispatchers did.
 
 use super::{serve, ServeConfig, Service};
+use crate::experiments::reliability::percentile;
 use crate::planner::Planner;
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -94,14 +95,6 @@ pub struct DispatcherLoad {
     pub mean_queue_latency_s: f64,
 }
 
-fn percentile(sorted: &[f64], q: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    let i = ((sorted.len() as f64 - 1.0) * q).round() as usize;
-    sorted[i.min(sorted.len() - 1)]
-}
-
 /// Runs the load test against a server on `planner` started on 127.0.0.1 (any free port) and
 /// stopped at the end. `progress` is called once per answered request.
 pub fn run(
@@ -109,6 +102,12 @@ pub fn run(
     cfg: &LoadConfig,
     progress: &(dyn Fn() + Sync),
 ) -> std::io::Result<LoadReport> {
+    if !(cfg.time_bound_s.is_finite() && cfg.request_timeout_s.is_finite()) {
+        return Err(std::io::Error::new(
+            std::io::ErrorKind::InvalidInput,
+            "time bounds must be finite",
+        ));
+    }
     if cfg.concurrency == 0 || cfg.requests == 0 {
         return Err(std::io::Error::new(
             std::io::ErrorKind::InvalidInput,
@@ -148,12 +147,6 @@ pub fn run(
     let transport = AtomicUsize::new(0);
     let skipped = AtomicUsize::new(0);
     let t0 = Instant::now();
-    if !(cfg.time_bound_s.is_finite() && cfg.request_timeout_s.is_finite()) {
-        return Err(std::io::Error::new(
-            std::io::ErrorKind::InvalidInput,
-            "time bounds must be finite",
-        ));
-    }
     let bound = Duration::from_secs_f64(cfg.time_bound_s.clamp(0.0, 86_400.0));
     std::thread::scope(|s| {
         for _ in 0..cfg.concurrency {

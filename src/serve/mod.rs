@@ -5,7 +5,7 @@
 //! | route | answer |
 //! |---|---|
 //! | `POST /v1/plan` | `200` the plan report (the JSON `pachs plan --json` prints, plus `request_id`); `400` malformed JSON, unknown fields, out-of-range values or an invalid problem, with the error text; `409` a request id already planning; `413` a body over the limit; `503` + `Retry-After` when `max_concurrent` requests are planning or the server is shutting down; `500` a failed search |
-//! | `GET /v1/plan/{id}` | `200` `{"request_id", "running": true, "best_so_far": null or {elapsed_s, edges_reserved, expansions, distance_to_goal, states, actions, costs}}`: the running search's best partial plan (PACHS, ePA*SE; anytime access); `404` none such |
+//! | `GET /v1/plan/{id}` | `200` `{"request_id", "running": true, "best_so_far": null or {elapsed_s, edges_reserved, expansions, distance_to_goal, plan: {states, actions, costs}}}`: the running search's best partial plan (PACHS, ePA*SE; anytime access); `404` none such |
 //! | `DELETE /v1/plan/{id}` | `202` the running request `id` is cancelled (it answers `200` with its best partial plan, status `cancelled`); `404` none such |
 //! | `GET /healthz` | `200` `{"status": "ok", ...}`; `503` while shutting down |
 //! | `GET /metrics` | Prometheus text: requests by status and outcome, planning-time histogram, requests in flight, per shared dispatcher the batch-size histogram and queue latency |
@@ -372,7 +372,7 @@ async fn progress(State(svc): State<Arc<Service>>, Path(id): Path<String>) -> Re
         Some((_, p)) => axum::Json(json!({
             "request_id": id,
             "running": true,
-            "best_so_far": p.latest(),
+            "best_so_far": p.latest().as_deref(),
         }))
         .into_response(),
         None => error_response(
