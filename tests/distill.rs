@@ -256,6 +256,7 @@ fn distill_cfg() -> TrainConfig {
                 ..PachsConfig::default()
             },
             std_scale: 2.0,
+            ..DistillConfig::default()
         },
         ..TrainConfig::for_task("toy").unwrap()
     }
@@ -490,4 +491,52 @@ fn a_mixed_pusht_task_draws_fixed_and_random_goals() {
         (8..=32).contains(&fixed),
         "{fixed} of 40 with the fixed goal"
     );
+}
+
+#[test]
+fn distillation_can_search_other_instances_than_training_draws() {
+    use pachs::domain::pusht::{Variant, FIXED_GOAL};
+    use pachs::train::tasks::PushTTask;
+    let train = PushTTask {
+        variant: Variant::Fixed,
+        near_goal: 1.0,
+        random_share: 0.5,
+    };
+    // As in training unless told otherwise.
+    assert!(train.distillation_task(&DistillConfig::default()).is_none());
+    let d = train
+        .distillation_task(&DistillConfig {
+            curriculum: false,
+            random_share: Some(1.0),
+            ..DistillConfig::default()
+        })
+        .expect("a different task");
+    assert_eq!((d.near_goal, d.random_share), (0.0, 1.0));
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    for _ in 0..20 {
+        let dom = d.sample(&mut rng);
+        assert_ne!(dom.config().goal, FIXED_GOAL, "a random goal");
+    }
+    // The curriculum kept: near-goal starts (within 8 cm of the goal) as in training.
+    let kept = train
+        .distillation_task(&DistillConfig {
+            random_share: Some(0.0),
+            ..DistillConfig::default()
+        })
+        .expect("a different task");
+    assert_eq!((kept.near_goal, kept.random_share), (1.0, 0.0));
+    let dom = kept.sample(&mut rng);
+    let (s, g) = (dom.config().start.block, dom.config().goal);
+    assert_eq!(g, FIXED_GOAL);
+    assert!(((s.x - g.x).powi(2) + (s.y - g.y).powi(2)).sqrt() <= 0.08 * 2f64.sqrt() + 1e-9);
+    // A share outside [0, 1] is refused.
+    let cfg = TrainConfig {
+        distill: DistillConfig {
+            every: 10,
+            random_share: Some(1.5),
+            ..DistillConfig::default()
+        },
+        ..TrainConfig::default()
+    };
+    assert!(matches!(cfg.check(), Err(TrainError::Config(_))));
 }

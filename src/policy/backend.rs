@@ -19,6 +19,8 @@ pub enum BackendChoice {
     Wgpu,
     /// Burn's flex CPU backend.
     Cpu,
+    /// The fused WGSL proposal kernel on raw wgpu (inference only; `shaders/propose.wgsl`).
+    Fused,
     /// Burn's (deprecated) ndarray CPU backend, for comparison benches; needs the crate's
     /// `ndarray` feature.
     Ndarray,
@@ -32,8 +34,9 @@ impl std::str::FromStr for BackendChoice {
             "wgpu" => Ok(BackendChoice::Wgpu),
             "cpu" | "flex" => Ok(BackendChoice::Cpu),
             "ndarray" => Ok(BackendChoice::Ndarray),
+            "fused" => Ok(BackendChoice::Fused),
             other => Err(PolicyError::Backend(format!(
-                "unknown backend `{other}` (auto, wgpu, cpu, ndarray)"
+                "unknown backend `{other}` (auto, fused, wgpu, cpu, ndarray)"
             ))),
         }
     }
@@ -82,9 +85,15 @@ fn try_wgpu() -> Result<Device, PolicyError> {
     ))
 }
 
-/// Resolves `choice` to a device. `Auto` logs its decision to stderr.
+/// Resolves `choice` to a Burn device. `Auto` logs its decision to stderr. `Fused` is not a
+/// Burn device (it is an inference kernel: see [`super::network::NetworkProposer::load`]) and is
+/// refused here (training, Burn benches).
 pub fn select(choice: BackendChoice) -> Result<SelectedDevice, PolicyError> {
     match choice {
+        BackendChoice::Fused => Err(PolicyError::Backend(
+            "the fused backend runs inference only (proposals and Q values); use cpu or wgpu here"
+                .into(),
+        )),
         BackendChoice::Cpu => Ok(SelectedDevice {
             device: Device::flex(),
             name: "cpu (flex)",

@@ -13,6 +13,8 @@
 //! do not depend on which thread asked or how requests were batched.
 
 pub mod backend;
+#[cfg(feature = "wgpu")]
+pub mod fused;
 pub mod network;
 pub mod sac;
 pub mod weights;

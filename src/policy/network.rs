@@ -23,6 +23,10 @@ pub struct NetworkProposer {
     pad: bool,
     name: String,
     std_scale: f32,
+    /// The fused WGSL kernel, when the model runs on it (`--backend fused`); `model` then stays
+    /// on the CPU as the reference and for inspection.
+    #[cfg(feature = "wgpu")]
+    fused: Option<super::fused::FusedNet>,
 }
 
 impl std::fmt::Debug for NetworkProposer {
@@ -54,7 +58,28 @@ impl NetworkProposer {
             device,
             pad,
             std_scale: 1.0,
+            #[cfg(feature = "wgpu")]
+            fused: None,
         }
+    }
+
+    /// Moves inference onto the fused WGSL kernel ([`super::fused`]): proposals and Q values
+    /// are then computed by one command buffer per call on the first wgpu adapter. Refused
+    /// (the proposer unchanged) where no adapter exists or the model's shapes do not fit the
+    /// kernel.
+    #[cfg(feature = "wgpu")]
+    pub fn use_fused(&mut self) -> Result<(), super::fused::FusedError> {
+        let net = super::fused::FusedNet::new(&self.model, &self.cfg, self.obs_norm.as_ref())?;
+        self.name = format!("sac on fused ({})", net.layout().adapter);
+        self.pad = false;
+        self.fused = Some(net);
+        Ok(())
+    }
+
+    /// The fused kernel's layout, when the proposer runs on it.
+    #[cfg(feature = "wgpu")]
+    pub fn fused_layout(&self) -> Option<&super::fused::KernelLayout> {
+        self.fused.as_ref().map(|f| f.layout())
     }
 
     /// Multiplies the sampling distribution's standard deviation by `scale` (1 = the policy's
@@ -90,13 +115,64 @@ impl NetworkProposer {
         } else {
             None
         };
-        let device = select(backend).map_err(|e| WeightsError::Card(format!("backend: {e}")))?;
+        let wants_fused = matches!(backend, BackendChoice::Fused | BackendChoice::Auto);
+        let device = match backend {
+            // The fused kernel reads its weights from a CPU copy of the model.
+            BackendChoice::Fused => select(BackendChoice::Cpu),
+            BackendChoice::Auto if cfg!(feature = "wgpu") => select(BackendChoice::Cpu),
+            other => select(other),
+        }
+        .map_err(|e| WeightsError::Card(format!("backend: {e}")))?;
         let c = weights::load_checkpoint(weights_path, layout, card.as_ref(), &device.device)?;
         let mut p = NetworkProposer::new(c.model, c.cfg, card.as_ref(), device);
         if p.obs_norm.is_none() {
             p.obs_norm = c.obs_norm; // the checkpoint's own (ManiSkill's obs_rms)
         }
+        if wants_fused {
+            p.place_fused(backend)?;
+        }
         Ok(p)
+    }
+
+    #[cfg(feature = "wgpu")]
+    fn place_fused(&mut self, backend: BackendChoice) -> Result<(), WeightsError> {
+        match self.use_fused() {
+            Ok(()) => {
+                if backend == BackendChoice::Auto {
+                    eprintln!("pachs: backend auto -> fused ({})", self.name);
+                }
+                Ok(())
+            }
+            Err(e) if backend == BackendChoice::Fused => {
+                Err(WeightsError::Card(format!("backend: {e}")))
+            }
+            Err(e) => {
+                // Auto: Burn's wgpu backend if an adapter answers (a model the kernel cannot
+                // hold), else the CPU; `select` says which.
+                eprintln!("pachs: backend auto: not fused ({e})");
+                let device =
+                    select(BackendChoice::Auto).map_err(|e| WeightsError::Card(e.to_string()))?;
+                if device.name != self.device.name {
+                    use burn::module::Module as _;
+                    self.model = self.model.clone().to_device(&device.device);
+                    self.pad = device.name == "wgpu";
+                    self.name = format!("sac on {}", device.name);
+                    self.device = device;
+                }
+                Ok(())
+            }
+        }
+    }
+
+    #[cfg(not(feature = "wgpu"))]
+    fn place_fused(&mut self, backend: BackendChoice) -> Result<(), WeightsError> {
+        match backend {
+            BackendChoice::Fused => Err(WeightsError::Card(
+                "backend: this build has no fused kernel (build with `--features wgpu`)".into(),
+            )),
+            // Auto without wgpu: `select` chose (and said) the CPU.
+            _ => Ok(()),
+        }
     }
 
     /// The observation normalisation applied before the networks (the card's, or the
@@ -150,6 +226,26 @@ impl NetworkProposer {
         }
     }
 
+    /// Actions and the card's cost-to-go of `min(Q1, Q2)` as the search's answer.
+    fn answer(&self, req: &ProposeRequest<'_>, actions: Vec<f32>, q_min: &[f32]) -> Proposals {
+        let od = self.cfg.obs_dim;
+        let q = q_min
+            .iter()
+            .enumerate()
+            .map(|(r, q)| {
+                let i = r / req.k;
+                self.cost(*q, &req.observations[i * od..(i + 1) * od])
+            })
+            .collect();
+        Proposals {
+            batch: req.batch,
+            k: req.k,
+            action_dim: self.cfg.act_dim,
+            actions,
+            q,
+        }
+    }
+
     fn padded(&self, batch: usize) -> usize {
         if !self.pad {
             return batch;
@@ -176,6 +272,15 @@ impl Proposer for NetworkProposer {
         if req.observations.iter().any(|v| !v.is_finite()) {
             return Err(PolicyError::Shape("observations must be finite".into()));
         }
+        #[cfg(feature = "wgpu")]
+        if let Some(f) = self.fused.as_mut() {
+            let ad = self.cfg.act_dim;
+            let eps = super::sac::noise(req.seeds, req.batch, req.k, ad, req.include_mean);
+            let (actions, q_min) = f
+                .propose(req.observations, req.batch, req.k, &eps, self.std_scale)
+                .map_err(|e| PolicyError::Backend(e.to_string()))?;
+            return Ok(self.answer(req, actions, &q_min));
+        }
         let b = self.padded(req.batch);
         let mut obs = self.normalise(req.observations);
         obs.resize(b * self.cfg.obs_dim, 0.0);
@@ -193,22 +298,7 @@ impl Proposer for NetworkProposer {
             .propose(&self.cfg, &self.device.device, &padded, self.std_scale);
         let n = req.batch * req.k;
         let actions = out.actions[..n * self.cfg.act_dim].to_vec();
-        let od = self.cfg.obs_dim;
-        let q = out.q_min[..n]
-            .iter()
-            .enumerate()
-            .map(|(r, q)| {
-                let i = r / req.k;
-                self.cost(*q, &req.observations[i * od..(i + 1) * od])
-            })
-            .collect();
-        Ok(Proposals {
-            batch: req.batch,
-            k: req.k,
-            action_dim: self.cfg.act_dim,
-            actions,
-            q,
-        })
+        Ok(self.answer(req, actions, &out.q_min[..n]))
     }
     fn q_values(
         &mut self,
@@ -217,11 +307,22 @@ impl Proposer for NetworkProposer {
         actions: &[f32],
         n: usize,
     ) -> Result<Vec<f32>, PolicyError> {
-        let obs = self.normalise(observations);
-        Ok(self
-            .model
-            .q_min(&self.cfg, &self.device.device, &obs, batch, actions, n)
-            .into_iter()
+        #[cfg(feature = "wgpu")]
+        let fused = self.fused.as_mut().map(|f| {
+            f.q_min(observations, batch, actions, n)
+                .map_err(|e| PolicyError::Backend(e.to_string()))
+        });
+        #[cfg(not(feature = "wgpu"))]
+        let fused: Option<Result<Vec<f32>, PolicyError>> = None;
+        let q = match fused {
+            Some(q) => q?,
+            None => {
+                let obs = self.normalise(observations);
+                self.model
+                    .q_min(&self.cfg, &self.device.device, &obs, batch, actions, n)
+            }
+        };
+        Ok(q.into_iter()
             .enumerate()
             .map(|(r, q)| {
                 let i = r / n;

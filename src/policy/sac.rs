@@ -221,16 +221,7 @@ impl SacModel {
         let idx = Tensor::<1, Int>::from_data(TensorData::new(idx, [batch * k]), device);
         let mean_k = mean.select(0, idx.clone());
         let std_k = (log_std.exp() * std_scale).select(0, idx.clone());
-        let mut eps = Vec::with_capacity(batch * k * ad);
-        for seed in seeds.iter().take(batch) {
-            let mut rng = ChaCha8Rng::seed_from_u64(*seed);
-            for j in 0..k {
-                for _ in 0..ad {
-                    let e: f32 = StandardNormal.sample(&mut rng);
-                    eps.push(if include_mean && j == 0 { 0.0 } else { e });
-                }
-            }
-        }
+        let eps = noise(seeds, batch, k, ad, include_mean);
         let eps = Tensor::<2>::from_data(TensorData::new(eps, [batch * k, ad]), device);
         let actions = self.actor.squash(mean_k + std_k * eps);
         let x = Tensor::cat(vec![obs_t.select(0, idx), actions.clone()], 1);
@@ -300,6 +291,23 @@ impl SacModel {
             q2: to_vec(self.qf2.forward(x))[0],
         }
     }
+}
+
+/// The standard-normal noise of a proposal, `[batch][k][act]`: observation `i`'s from a ChaCha8
+/// stream seeded with `seeds[i]` (so it does not depend on batching), zeros for the mean action
+/// (`include_mean`: the first of the `k`). Every backend samples from this.
+pub fn noise(seeds: &[u64], batch: usize, k: usize, ad: usize, include_mean: bool) -> Vec<f32> {
+    let mut eps = Vec::with_capacity(batch * k * ad);
+    for seed in seeds.iter().take(batch) {
+        let mut rng = ChaCha8Rng::seed_from_u64(*seed);
+        for j in 0..k {
+            for _ in 0..ad {
+                let e: f32 = StandardNormal.sample(&mut rng);
+                eps.push(if include_mean && j == 0 { 0.0 } else { e });
+            }
+        }
+    }
+    eps
 }
 
 /// What [`SacModel::inspect`] returns.

@@ -132,6 +132,12 @@ pub struct DistillConfig {
     pub pachs: crate::search::pachs::PachsConfig,
     /// Sampling spread of the proposals ([`crate::policy::network::NetworkProposer::with_std_scale`]).
     pub std_scale: f32,
+    /// Whether the searched instances follow the training episodes' reverse curriculum (starts
+    /// near the goal, `curriculum`); `false`: the task's own instance distribution. Searches from
+    /// near-goal starts mostly succeed and add short plans only.
+    pub curriculum: bool,
+    /// PushT: the share of searched instances with a random goal pose (`None`: as in training).
+    pub random_share: Option<f64>,
 }
 
 impl Default for DistillConfig {
@@ -146,6 +152,8 @@ impl Default for DistillConfig {
                 ..Default::default()
             },
             std_scale: 1.0,
+            curriculum: true,
+            random_share: None,
         }
     }
 }
@@ -292,6 +300,9 @@ impl TrainConfig {
             }
             if !(d.std_scale.is_finite() && d.std_scale > 0.0) {
                 return bad("distill.std_scale must be finite and positive");
+            }
+            if d.random_share.is_some_and(|r| !(0.0..=1.0).contains(&r)) {
+                return bad("distill.random_share must be in [0, 1]");
             }
             d.pachs
                 .validate()
@@ -878,6 +889,7 @@ pub fn train<T: Task>(
             }
         }
     }
+    let distill_task = task.distillation_task(&cfg.distill);
     let mut next_distill = progress
         .step
         .checked_div(cfg.distill.every)
@@ -1066,7 +1078,7 @@ pub fn train<T: Task>(
                 .map_err(|e| TrainError::Config(e.to_string()))?,
             );
             let r = collect_demos(
-                task,
+                distill_task.as_ref().unwrap_or(task),
                 DemoProposer::Shared(&handle),
                 &cfg.distill.pachs,
                 cfg.distill.budget_edges,

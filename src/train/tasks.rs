@@ -44,6 +44,14 @@ pub trait Task: Sync {
     fn goal_reached(&self, _achieved: &[f32], _goal: &[f32]) -> bool {
         false
     }
+    /// The task whose instances search distillation plans on, when it differs from the training
+    /// episodes' (`None`: the same; see [`super::DistillConfig::curriculum`] and `random_share`).
+    fn distillation_task(&self, _cfg: &super::DistillConfig) -> Option<Self>
+    where
+        Self: Sized,
+    {
+        None
+    }
 }
 
 /// Observation layouts `[.., position (at p), goal (at g), goal - position (at d), ..]`.
@@ -215,6 +223,13 @@ impl Task for PushTTask {
     }
     fn observation_layout(&self) -> (String, u32) {
         ("pusht".into(), pusht::OBSERVATION_VERSION)
+    }
+    fn distillation_task(&self, cfg: &super::DistillConfig) -> Option<Self> {
+        (!cfg.curriculum || cfg.random_share.is_some()).then(|| PushTTask {
+            variant: self.variant,
+            near_goal: if cfg.curriculum { self.near_goal } else { 0.0 },
+            random_share: cfg.random_share.unwrap_or(self.random_share),
+        })
     }
     fn sample(&self, rng: &mut ChaCha8Rng) -> PushTDomain {
         let id = TRAIN_ID_BASE + rng.random_range(0..1u64 << 32);

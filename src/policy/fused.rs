@@ -1,0 +1,612 @@
+//! The fused proposal kernel (`--backend fused`): the whole proposal step of a batch of states,
+//! actor and twin critic, in one WGSL program (`shaders/propose.wgsl`) on raw wgpu.
+//!
+//! Burn's wgpu path runs a proposal as about ten kernels with a readback per call; here one
+//! command buffer holds two dispatches (actor, then critic on all `B x K` pairs), and one
+//! staging copy brings actions and `min(Q1, Q2)` back together. The weights are uploaded once per
+//! model into one storage buffer; the per-call buffers are kept and grown when a larger batch
+//! arrives. The Gaussian noise is drawn on the CPU from the per-observation seeds exactly as
+//! [`super::sac::SacModel::propose`] draws it, so samples equal the Burn path's up to float
+//! rounding (the reference test compares with flex within 1e-4).
+//!
+//! Each row (observation or pair) is computed by the same instructions whatever the batch, so
+//! answers do not depend on which other requests shared a call (unlike a blocked matmul).
+//!
+//! Shapes: the kernel keeps `P` rows of the widest layer in workgroup memory; a model whose
+//! widest layer does not fit the adapter's workgroup memory even at one row, or whose action
+//! dimension exceeds [`MAX_ACTION_DIM`], is refused by [`FusedNet::new`] with
+//! [`FusedError::Unsupported`] (never wrong answers).
+
+use super::sac::{to_vec, SacConfig, SacModel};
+use super::weights::ObsNorm;
+use burn::nn::{LayerNorm, Linear};
+use std::sync::{Arc, Mutex};
+
+/// Threads per workgroup.
+pub const WORKGROUP: usize = 64;
+/// Largest action dimension the kernel's head layout supports (`2 * A <= WORKGROUP`).
+pub const MAX_ACTION_DIM: usize = WORKGROUP / 2;
+/// Most rows one workgroup handles.
+pub const MAX_ROWS_PER_GROUP: usize = 8;
+
+const SHADER: &str = include_str!("../../shaders/propose.wgsl");
+const NONE: u32 = u32::MAX;
+
+/// Why the fused kernel cannot run.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum FusedError {
+    /// No adapter, or the device could not be created.
+    #[error("no usable wgpu adapter for the fused kernel: {0}")]
+    NoAdapter(String),
+    /// The model's shapes are outside what the kernel supports.
+    #[error("the fused kernel does not support this model: {0}")]
+    Unsupported(String),
+    /// A wgpu call failed (validation, device lost, out of memory).
+    #[error("fused kernel: {0}")]
+    Device(String),
+}
+
+/// How the kernel was laid out for a model.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct KernelLayout {
+    /// Threads per workgroup.
+    pub workgroup: usize,
+    /// Rows (observations or pairs) per workgroup.
+    pub rows_per_group: usize,
+    /// Widest layer, rounded up to a multiple of the workgroup.
+    pub max_width: usize,
+    /// Workgroup memory used, bytes.
+    pub workgroup_bytes: usize,
+    /// The adapter's name and backend.
+    pub adapter: String,
+}
+
+/// Per-call buffers, sized for `rows` observations and `pairs` pairs.
+struct CallBuffers {
+    obs_cap: usize,
+    pair_cap: usize,
+    obs: wgpu::Buffer,
+    eps: wgpu::Buffer,
+    actions: wgpu::Buffer,
+    q: wgpu::Buffer,
+    staging: wgpu::Buffer,
+    actor_group: wgpu::BindGroup,
+    critic_group: wgpu::BindGroup,
+}
+
+/// A SAC model uploaded for the fused kernel.
+pub struct FusedNet {
+    device: wgpu::Device,
+    queue: wgpu::Queue,
+    actor: wgpu::ComputePipeline,
+    critic: wgpu::ComputePipeline,
+    layout: wgpu::BindGroupLayout,
+    weights: wgpu::Buffer,
+    table: wgpu::Buffer,
+    actor_params: wgpu::Buffer,
+    critic_params: wgpu::Buffer,
+    bufs: Option<CallBuffers>,
+    cfg: SacConfig,
+    info: KernelLayout,
+    errors: Arc<Mutex<Option<String>>>,
+}
+
+impl std::fmt::Debug for FusedNet {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("FusedNet").field("info", &self.info).finish()
+    }
+}
+
+/// The device the fused kernel runs on: the first adapter wgpu offers (high performance).
+fn open_device() -> Result<(wgpu::Device, wgpu::Queue, wgpu::AdapterInfo), FusedError> {
+    let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle());
+    let adapter = pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions {
+        power_preference: wgpu::PowerPreference::HighPerformance,
+        force_fallback_adapter: false,
+        compatible_surface: None,
+        ..Default::default()
+    }))
+    .map_err(|e| FusedError::NoAdapter(e.to_string()))?;
+    let info = adapter.get_info();
+    let limits = adapter.limits();
+    let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+        label: Some("pachs fused"),
+        required_features: wgpu::Features::empty(),
+        // What the adapter offers: the workgroup memory decides how many rows a workgroup holds.
+        required_limits: limits,
+        ..Default::default()
+    }))
+    .map_err(|e| FusedError::NoAdapter(e.to_string()))?;
+    Ok((device, queue, info))
+}
+
+/// Whether an adapter for the fused kernel exists (creates and drops a device).
+pub fn available() -> Result<String, FusedError> {
+    let (_, _, info) = open_device()?;
+    Ok(format!("{} ({:?})", info.name, info.backend))
+}
+
+struct Packer {
+    data: Vec<f32>,
+}
+
+impl Packer {
+    fn push(&mut self, v: &[f32]) -> u32 {
+        let off = self.data.len() as u32;
+        self.data.extend_from_slice(v);
+        off
+    }
+    fn linear(&mut self, l: &Linear) -> [u32; 4] {
+        let [n_in, n_out] = l.weight.val().dims();
+        let w = self.push(&to_vec(l.weight.val()));
+        let b = match &l.bias {
+            Some(b) => self.push(&to_vec(b.val())),
+            None => NONE,
+        };
+        [w, b, n_in as u32, n_out as u32]
+    }
+    fn norm(&mut self, n: Option<&LayerNorm>) -> [u32; 2] {
+        match n {
+            None => [NONE, NONE],
+            Some(n) => {
+                let g = self.push(&to_vec(n.gamma.val()));
+                let b = match &n.beta {
+                    Some(b) => self.push(&to_vec(b.val())),
+                    None => NONE,
+                };
+                [g, b]
+            }
+        }
+    }
+}
+
+fn params_bytes(
+    rows: usize,
+    k: usize,
+    cfg: &SacConfig,
+    std_scale: f32,
+    groups_x: u32,
+) -> [u8; 32] {
+    let words: [u32; 8] = [
+        rows as u32,
+        k as u32,
+        cfg.obs_dim as u32,
+        cfg.act_dim as u32,
+        std_scale.to_bits(),
+        cfg.log_std_min.to_bits(),
+        cfg.log_std_max.to_bits(),
+        groups_x,
+    ];
+    let mut out = [0u8; 32];
+    for (i, w) in words.iter().enumerate() {
+        out[4 * i..4 * i + 4].copy_from_slice(&w.to_le_bytes());
+    }
+    out
+}
+
+/// Workgroups for `rows` rows: `(x, y)` with `x <= 65,535`.
+fn grid(rows: usize, per_group: usize) -> (u32, u32) {
+    let groups = rows.div_ceil(per_group).max(1) as u32;
+    let x = groups.min(65_535);
+    (x, groups.div_ceil(x))
+}
+
+impl FusedNet {
+    /// Uploads `model` (its weights are read from whatever device it lives on) with the
+    /// observation normalisation `obs_norm` (none: identity) and builds the kernel for its
+    /// shapes. Fails with [`FusedError::NoAdapter`] where no adapter exists and with
+    /// [`FusedError::Unsupported`] for shapes the kernel cannot hold.
+    pub fn new(
+        model: &SacModel,
+        cfg: &SacConfig,
+        obs_norm: Option<&ObsNorm>,
+    ) -> Result<Self, FusedError> {
+        if cfg.act_dim == 0 || cfg.act_dim > MAX_ACTION_DIM {
+            return Err(FusedError::Unsupported(format!(
+                "action dimension {} (the kernel supports 1..={MAX_ACTION_DIM})",
+                cfg.act_dim
+            )));
+        }
+        if cfg.obs_dim == 0 {
+            return Err(FusedError::Unsupported("observation dimension 0".into()));
+        }
+        let widest = cfg
+            .actor_hidden
+            .iter()
+            .chain(&cfg.critic_hidden)
+            .copied()
+            .chain([cfg.obs_dim + cfg.act_dim])
+            .max()
+            .unwrap_or(1);
+        let max_width = widest.div_ceil(WORKGROUP) * WORKGROUP;
+        let (device, queue, info) = open_device()?;
+        let limit = device.limits().max_compute_workgroup_storage_size as usize;
+        let bytes = |p: usize| 4 * (p * max_width + p * WORKGROUP + 2 * p + p * 2 * MAX_ACTION_DIM + p);
+        let mut rows = MAX_ROWS_PER_GROUP;
+        while rows > 0 && bytes(rows) > limit {
+            rows /= 2;
+        }
+        if rows == 0 {
+            return Err(FusedError::Unsupported(format!(
+                "a layer of width {widest} needs {} bytes of workgroup memory for one row, the \
+                 adapter has {limit}",
+                bytes(1)
+            )));
+        }
+        // The weights, in the order of the shader's layer table.
+        let mut pk = Packer { data: Vec::new() };
+        let norm = obs_norm.cloned().unwrap_or(ObsNorm {
+            mean: vec![0.0; cfg.obs_dim],
+            std: vec![1.0; cfg.obs_dim],
+        });
+        if norm.mean.len() != cfg.obs_dim || norm.std.len() != cfg.obs_dim {
+            return Err(FusedError::Unsupported(format!(
+                "observation normalisation of {} / {} values for observations of {}",
+                norm.mean.len(),
+                norm.std.len(),
+                cfg.obs_dim
+            )));
+        }
+        let a = &model.actor;
+        let mut table: Vec<u32> = vec![
+            a.hidden.len() as u32,
+            model.qf1.hidden.len() as u32,
+            pk.push(&norm.mean),
+            pk.push(&norm.std),
+            pk.push(&to_vec(a.action_scale.val())),
+            pk.push(&to_vec(a.action_bias.val())),
+            0,
+            0,
+        ];
+        for l in a.hidden.iter().chain([&a.mean, &a.log_std]) {
+            table.extend(pk.linear(l));
+        }
+        for q in [&model.qf1, &model.qf2] {
+            if q.hidden.len() != model.qf1.hidden.len() {
+                return Err(FusedError::Unsupported(
+                    "the two Q networks differ in depth".into(),
+                ));
+            }
+            for (i, l) in q.hidden.iter().enumerate() {
+                table.extend(pk.linear(l));
+                table.extend(pk.norm(q.norms.get(i)));
+            }
+            table.extend(pk.linear(&q.out));
+            table.extend([NONE, NONE]);
+        }
+        // Every layer's shapes within the kernel's layout (a loaded model's are checked against
+        // the card already; this guards the kernel itself).
+        let layer_ok = |e: &[u32]| (e[2] as usize) <= max_width && (e[3] as usize) <= max_width;
+        let actor_layers = a.hidden.len() + 2;
+        if !table[8..8 + 4 * actor_layers].chunks(4).all(layer_ok)
+            || !table[8 + 4 * actor_layers..].chunks(6).all(layer_ok)
+        {
+            return Err(FusedError::Unsupported("a layer wider than the kernel layout".into()));
+        }
+        if pk.data.iter().any(|v| !v.is_finite()) {
+            return Err(FusedError::Unsupported("non-finite weights".into()));
+        }
+
+        let errors: Arc<Mutex<Option<String>>> = Arc::new(Mutex::new(None));
+        {
+            let errors = errors.clone();
+            device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
+                let mut g = errors.lock().unwrap_or_else(|p| p.into_inner());
+                if g.is_none() {
+                    *g = Some(e.to_string());
+                }
+            }));
+        }
+        let src = SHADER
+            .replace("{WG}", &WORKGROUP.to_string())
+            .replace("{P}", &rows.to_string())
+            .replace("{MAXW}", &max_width.to_string())
+            .replace("{OUTS}", &(max_width / WORKGROUP).to_string())
+            .replace("{MAXA}", &MAX_ACTION_DIM.to_string());
+        let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some("propose.wgsl"),
+            source: wgpu::ShaderSource::Wgsl(src.into()),
+        });
+        let storage = |binding: u32, read_only: bool| wgpu::BindGroupLayoutEntry {
+            binding,
+            visibility: wgpu::ShaderStages::COMPUTE,
+            ty: wgpu::BindingType::Buffer {
+                ty: wgpu::BufferBindingType::Storage { read_only },
+                has_dynamic_offset: false,
+                min_binding_size: None,
+            },
+            count: None,
+        };
+        let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("pachs fused"),
+            entries: &[
+                wgpu::BindGroupLayoutEntry {
+                    binding: 0,
+                    visibility: wgpu::ShaderStages::COMPUTE,
+                    ty: wgpu::BindingType::Buffer {
+                        ty: wgpu::BufferBindingType::Uniform,
+                        has_dynamic_offset: false,
+                        min_binding_size: None,
+                    },
+                    count: None,
+                },
+                storage(1, true),
+                storage(2, true),
+                storage(3, true),
+                storage(4, true),
+                storage(5, false),
+                storage(6, false),
+            ],
+        });
+        let pl = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some("pachs fused"),
+            bind_group_layouts: &[Some(&layout)],
+            immediate_size: 0,
+        });
+        let pipeline = |entry: &str| {
+            device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                label: Some(entry),
+                layout: Some(&pl),
+                module: &module,
+                entry_point: Some(entry),
+                compilation_options: Default::default(),
+                cache: None,
+            })
+        };
+        let actor = pipeline("actor");
+        let critic = pipeline("critic");
+        if let Some(e) = pollster::block_on(scope.pop()) {
+            return Err(FusedError::Device(format!("kernel build: {e}")));
+        }
+        let upload = |label: &str, bytes: &[u8], usage: wgpu::BufferUsages| {
+            let b = device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some(label),
+                size: (bytes.len() as u64).max(16).next_multiple_of(4),
+                usage: usage | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            });
+            queue.write_buffer(&b, 0, bytes);
+            b
+        };
+        let weights = upload(
+            "weights",
+            bytemuck::cast_slice(&pk.data),
+            wgpu::BufferUsages::STORAGE,
+        );
+        let table_buf = upload("table", bytemuck::cast_slice(&table), wgpu::BufferUsages::STORAGE);
+        let actor_params = upload("actor params", &[0; 32], wgpu::BufferUsages::UNIFORM);
+        let critic_params = upload("critic params", &[0; 32], wgpu::BufferUsages::UNIFORM);
+        let info = KernelLayout {
+            workgroup: WORKGROUP,
+            rows_per_group: rows,
+            max_width,
+            workgroup_bytes: bytes(rows),
+            adapter: format!("{} ({:?})", info.name, info.backend),
+        };
+        let net = FusedNet {
+            device,
+            queue,
+            actor,
+            critic,
+            layout,
+            weights,
+            table: table_buf,
+            actor_params,
+            critic_params,
+            bufs: None,
+            cfg: cfg.clone(),
+            info,
+            errors,
+        };
+        net.check_errors()?;
+        Ok(net)
+    }
+
+    /// How the kernel was laid out.
+    pub fn layout(&self) -> &KernelLayout {
+        &self.info
+    }
+
+    fn check_errors(&self) -> Result<(), FusedError> {
+        match self
+            .errors
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .take()
+        {
+            Some(e) => Err(FusedError::Device(e)),
+            None => Ok(()),
+        }
+    }
+
+    fn ensure(&mut self, obs_rows: usize, pairs: usize) {
+        let fits = self
+            .bufs
+            .as_ref()
+            .is_some_and(|b| b.obs_cap >= obs_rows && b.pair_cap >= pairs);
+        if fits {
+            return;
+        }
+        let (old_o, old_p) = self.bufs.as_ref().map_or((0, 0), |b| (b.obs_cap, b.pair_cap));
+        let obs_cap = obs_rows.max(old_o).next_power_of_two();
+        let pair_cap = pairs.max(old_p).next_power_of_two();
+        let (od, ad) = (self.cfg.obs_dim, self.cfg.act_dim);
+        let buf = |label: &str, floats: usize, usage: wgpu::BufferUsages| {
+            self.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some(label),
+                size: (4 * floats as u64).max(16),
+                usage,
+                mapped_at_creation: false,
+            })
+        };
+        use wgpu::BufferUsages as U;
+        let obs = buf("observations", obs_cap * od, U::STORAGE | U::COPY_DST);
+        let eps = buf("noise", pair_cap * ad, U::STORAGE | U::COPY_DST);
+        let actions = buf("actions", pair_cap * ad, U::STORAGE | U::COPY_DST | U::COPY_SRC);
+        let q = buf("q", pair_cap, U::STORAGE | U::COPY_SRC);
+        let staging = buf("staging", pair_cap * (ad + 1), U::MAP_READ | U::COPY_DST);
+        let group = |params: &wgpu::Buffer| {
+            let entries: Vec<wgpu::BindGroupEntry> = [
+                params,
+                &self.weights,
+                &self.table,
+                &obs,
+                &eps,
+                &actions,
+                &q,
+            ]
+            .iter()
+            .enumerate()
+            .map(|(i, b)| wgpu::BindGroupEntry {
+                binding: i as u32,
+                resource: b.as_entire_binding(),
+            })
+            .collect();
+            self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some("pachs fused"),
+                layout: &self.layout,
+                entries: &entries,
+            })
+        };
+        let actor_group = group(&self.actor_params);
+        let critic_group = group(&self.critic_params);
+        self.bufs = Some(CallBuffers {
+            obs_cap,
+            pair_cap,
+            obs,
+            eps,
+            actions,
+            q,
+            staging,
+            actor_group,
+            critic_group,
+        });
+    }
+
+    /// Runs the kernel: with `eps` the actor samples `k` actions per observation from it (then
+    /// the critic scores them); with `given` the actor is skipped and the critic scores the given
+    /// `[batch][k][act]` actions. Returns actions and `min(Q1, Q2)` (the trainer's sign).
+    fn run(
+        &mut self,
+        observations: &[f32],
+        batch: usize,
+        k: usize,
+        std_scale: f32,
+        noise: Option<&[f32]>,
+        given: Option<&[f32]>,
+    ) -> Result<(Vec<f32>, Vec<f32>), FusedError> {
+        let ad = self.cfg.act_dim;
+        let pairs = batch * k;
+        if pairs == 0 {
+            return Ok((Vec::new(), Vec::new()));
+        }
+        self.ensure(batch, pairs);
+        let b = self.bufs.as_ref().expect("ensured");
+        let rows = self.info.rows_per_group;
+        let (ax, ay) = grid(batch, rows);
+        let (cx, cy) = grid(pairs, rows);
+        self.queue.write_buffer(&b.obs, 0, bytemuck::cast_slice(observations));
+        self.queue.write_buffer(
+            &self.actor_params,
+            0,
+            &params_bytes(batch, k, &self.cfg, std_scale, ax),
+        );
+        self.queue.write_buffer(
+            &self.critic_params,
+            0,
+            &params_bytes(pairs, k, &self.cfg, std_scale, cx),
+        );
+        if let Some(e) = noise {
+            self.queue.write_buffer(&b.eps, 0, bytemuck::cast_slice(e));
+        }
+        if let Some(a) = given {
+            self.queue.write_buffer(&b.actions, 0, bytemuck::cast_slice(a));
+        }
+        let mut enc = self
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None });
+        {
+            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("propose"),
+                timestamp_writes: None,
+            });
+            if noise.is_some() {
+                pass.set_pipeline(&self.actor);
+                pass.set_bind_group(0, &b.actor_group, &[]);
+                pass.dispatch_workgroups(ax, ay, 1);
+            }
+            pass.set_pipeline(&self.critic);
+            pass.set_bind_group(0, &b.critic_group, &[]);
+            pass.dispatch_workgroups(cx, cy, 1);
+        }
+        let act_bytes = (4 * pairs * ad) as u64;
+        enc.copy_buffer_to_buffer(&b.actions, 0, &b.staging, 0, act_bytes);
+        enc.copy_buffer_to_buffer(&b.q, 0, &b.staging, act_bytes, (4 * pairs) as u64);
+        self.queue.submit([enc.finish()]);
+        let total = act_bytes + (4 * pairs) as u64;
+        let slice = b.staging.slice(..total);
+        let (tx, rx) = std::sync::mpsc::channel();
+        slice.map_async(wgpu::MapMode::Read, move |r| {
+            let _ = tx.send(r);
+        });
+        self.device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map_err(|e| FusedError::Device(format!("poll: {e}")))?;
+        rx.recv()
+            .map_err(|_| FusedError::Device("the readback was dropped".into()))?
+            .map_err(|e| FusedError::Device(format!("readback: {e}")))?;
+        let out = {
+            let view = slice
+                .get_mapped_range()
+                .map_err(|e| FusedError::Device(format!("readback: {e}")))?;
+            let vals: &[f32] = bytemuck::cast_slice(&view);
+            (vals[..pairs * ad].to_vec(), vals[pairs * ad..].to_vec())
+        };
+        b.staging.unmap();
+        self.check_errors()?;
+        Ok(out)
+    }
+
+    /// `k` actions per observation and `min(Q1, Q2)` for each; `observations` raw
+    /// `[batch][obs]` (the kernel normalises), `eps` the standard-normal noise `[batch][k][act]`
+    /// (zeros give the mean action).
+    pub fn propose(
+        &mut self,
+        observations: &[f32],
+        batch: usize,
+        k: usize,
+        eps: &[f32],
+        std_scale: f32,
+    ) -> Result<(Vec<f32>, Vec<f32>), FusedError> {
+        let (od, ad) = (self.cfg.obs_dim, self.cfg.act_dim);
+        if observations.len() != batch * od || eps.len() != batch * k * ad {
+            return Err(FusedError::Device(format!(
+                "{} observation values and {} noise values for batch {batch}, k {k}",
+                observations.len(),
+                eps.len()
+            )));
+        }
+        self.run(observations, batch, k, std_scale, Some(eps), None)
+    }
+
+    /// `min(Q1, Q2)` of given actions `[batch][n][act]` at raw observations `[batch][obs]`.
+    pub fn q_min(
+        &mut self,
+        observations: &[f32],
+        batch: usize,
+        actions: &[f32],
+        n: usize,
+    ) -> Result<Vec<f32>, FusedError> {
+        let (od, ad) = (self.cfg.obs_dim, self.cfg.act_dim);
+        if observations.len() != batch * od || actions.len() != batch * n * ad {
+            return Err(FusedError::Device(format!(
+                "{} observation values and {} action values for batch {batch}, n {n}",
+                observations.len(),
+                actions.len()
+            )));
+        }
+        self.run(observations, batch, n, 1.0, None, Some(actions))
+            .map(|(_, q)| q)
+    }
+}
