@@ -3,23 +3,30 @@
 // Two entry points, recorded in one command buffer:
 //   actor:  observations [B][obs] -> actions [B][K][act]
 //           (normalise, ReLU MLP, mean and log-std heads, log-std bounded as CleanRL / ManiSkill
-//           do, a = tanh(mean + exp(log_std) * std_scale * eps) * scale + bias, eps supplied)
+//           do, a = tanh(mean + exp(log_std) * std_scale * eps) * scale + bias; the noise eps
+//           arrives in the actions buffer and is overwritten by the actions)
 //   critic: (observation, action) pairs [B*K] -> min(Q1, Q2) [B*K]
 //           (normalise, concat, ReLU MLP with optional LayerNorm, scalar head, twice)
 //
-// A workgroup of WG threads handles P rows (observations or pairs) at once: the rows'
-// activations live in workgroup memory, thread t computes the outputs t, t + WG, ... of a layer
-// for all P rows, so each weight read serves P rows. Every row is computed the same way whatever
-// the batch, so an answer does not depend on which other rows shared its call.
+// A workgroup of WG threads handles P rows (observations or pairs), P a multiple of 4. The
+// activations live in workgroup memory as vec4s across 4 rows (`hv[g * MAXW + i]` holds unit i
+// of rows 4g..4g+3), in two halves that layers read from and write to in turn. An invocation
+// computes 4 consecutive units of 4 rows: per input it loads one vec4 of activations and one
+// vec4 of weights (the weights are stored with their output columns padded to a multiple of 4)
+// and does 4 vector FMAs. Accumulators are named variables, not arrays (software rasterisers
+// such as llvmpipe spill per-invocation arrays to memory).
 //
-// The host substitutes the constants below (`{WG}`, `{P}`, `{MAXW}`, `{OUTS}`, `{MAXA}`) for the
-// model being loaded; see src/policy/fused.rs for the weight layout and the layer table.
+// Every row is computed by the same instructions in the same order whatever the batch, so an
+// answer does not depend on which other rows shared its call.
+//
+// The host substitutes `{WG}`, `{P}` and `{MAXW}` for the model being loaded; see
+// src/policy/fused.rs for the weight layout and the layer table.
 
 const WG: u32 = {WG}u;      // threads per workgroup
-const P: u32 = {P}u;        // rows per workgroup
-const MAXW: u32 = {MAXW}u;  // widest layer input or output (a multiple of WG)
-const OUTS: u32 = {OUTS}u;  // MAXW / WG: outputs per thread per row
-const MAXA: u32 = {MAXA}u;  // largest action dimension (2 * MAXA <= WG)
+const P: u32 = {P}u;        // rows per workgroup: 4 or 8
+const G: u32 = P / 4u;      // groups of 4 rows
+const MAXW: u32 = {MAXW}u;  // widest layer input or output, a multiple of 8
+const HALF: u32 = G * MAXW; // one half of the activation memory, in vec4s
 const NONE: u32 = 0xffffffffu;
 const LN_EPS: f32 = 1e-5;
 
@@ -35,29 +42,27 @@ struct Params {
 }
 
 @group(0) @binding(0) var<uniform> params: Params;
+// The same buffer twice: scalars (normalisation, action scale) and vec4 rows of weight matrices.
 @group(0) @binding(1) var<storage, read> weights: array<f32>;
-@group(0) @binding(2) var<storage, read> table: array<u32>;
-@group(0) @binding(3) var<storage, read> obs: array<f32>;
-@group(0) @binding(4) var<storage, read> eps: array<f32>;
+@group(0) @binding(2) var<storage, read> w4: array<vec4<f32>>;
+@group(0) @binding(3) var<storage, read> table: array<u32>;
+@group(0) @binding(4) var<storage, read> obs: array<f32>;
 @group(0) @binding(5) var<storage, read_write> actions: array<f32>;
 @group(0) @binding(6) var<storage, read_write> q: array<f32>;
 
-var<workgroup> h: array<f32, P * MAXW>;
-var<workgroup> red: array<f32, P * WG>;
+var<workgroup> hv: array<vec4<f32>, 2u * HALF>;
 var<workgroup> stats: array<f32, 2u * P>;
-var<workgroup> heads: array<f32, P * 2u * MAXA>;
 var<workgroup> q1: array<f32, P>;
 
 // Table: [0] actor hidden layers La, [1] critic hidden layers Lc, [2] obs mean offset,
-// [3] obs std offset, [4] action scale offset, [5] action bias offset, [6], [7] unused;
-// then La + 2 actor layers (hidden..., mean head, log-std head) of 4 words
-// (weight offset, bias offset or NONE, inputs, outputs); then two critics of Lc + 1 layers of
-// 6 words (weight, bias, inputs, outputs, LayerNorm gamma or NONE, beta or NONE).
+// [3] obs std offset, [4] action scale offset, [5] action bias offset (in floats), [6], [7]
+// unused; then La + 2 actor layers (hidden..., mean head, log-std head) of 4 words, then two
+// critics of Lc + 1 layers of 6 words: weight offset and bias offset (in vec4s; bias NONE when
+// absent), inputs, outputs (unpadded), LayerNorm gamma and beta offsets (critics only, in
+// floats, NONE when absent).
 fn actor_layer(l: u32) -> u32 { return 8u + 4u * l; }
 fn critic_layer(c: u32, l: u32) -> u32 {
-    let la = table[0];
-    let lc = table[1];
-    return 8u + 4u * (la + 2u) + 6u * ((lc + 1u) * c + l);
+    return 8u + 4u * (table[0] + 2u) + 6u * ((table[1] + 1u) * c + l);
 }
 
 fn row_base(wid: vec3<u32>) -> u32 {
@@ -68,70 +73,111 @@ fn normalised(i: u32, v: f32) -> f32 {
     return (v - weights[table[2] + i]) / weights[table[3] + i];
 }
 
-// h[p][0..n_out] = act(h[p][0..n_in] W + b) for the P rows, in place. With LayerNorm
-// (gamma != NONE) the pre-activation is normalised over the n_out outputs of each row first.
-fn dense(tid: u32, w_off: u32, b_off: u32, n_in: u32, n_out: u32, gamma: u32, beta: u32) {
-    var acc: array<f32, OUTS * P>;
-    for (var m = 0u; m < OUTS; m++) {
-        let j = tid + WG * m;
-        if (j < n_out) {
-            var b = 0.0;
-            if (b_off != NONE) { b = weights[b_off + j]; }
-            var a: array<f32, P>;
-            for (var i = 0u; i < n_in; i++) {
-                let w = weights[w_off + i * n_out + j];
-                for (var p = 0u; p < P; p++) {
-                    a[p] = fma(h[p * MAXW + i], w, a[p]);
-                }
+// out = in W + b (then ReLU when `relu`) for all P rows (rows past the batch hold zeros).
+// W is [n_in][n4] vec4s row-major (n4 = outputs / 4, rounded up; padded columns are zero).
+// Invocation t computes units 4 j4 .. 4 j4 + 3 (j4 = t, t + WG, ...) of every row: the
+// activations it reads are the same for the whole workgroup (one broadcast load per input and
+// row group), the weights are consecutive across invocations.
+fn affine(tid: u32, src: u32, dst: u32, e: u32, relu: bool) {
+    let w_off = table[e];
+    let b_off = table[e + 1u];
+    let n_in = table[e + 2u];
+    let n4 = (table[e + 3u] + 3u) / 4u;
+    for (var j4 = tid; j4 < n4; j4 += WG) {
+        var a0 = vec4<f32>(0.0);
+        var a1 = vec4<f32>(0.0);
+        var a2 = vec4<f32>(0.0);
+        var a3 = vec4<f32>(0.0);
+        var b0 = vec4<f32>(0.0);
+        var b1 = vec4<f32>(0.0);
+        var b2 = vec4<f32>(0.0);
+        var b3 = vec4<f32>(0.0);
+        var wi = w_off + j4;
+        for (var i = 0u; i < n_in; i++) {
+            let w = w4[wi];
+            let v = hv[src + i];
+            a0 = fma(vec4<f32>(v.x), w, a0);
+            a1 = fma(vec4<f32>(v.y), w, a1);
+            a2 = fma(vec4<f32>(v.z), w, a2);
+            a3 = fma(vec4<f32>(v.w), w, a3);
+            if (G == 2u) {
+                let u = hv[src + MAXW + i];
+                b0 = fma(vec4<f32>(u.x), w, b0);
+                b1 = fma(vec4<f32>(u.y), w, b1);
+                b2 = fma(vec4<f32>(u.z), w, b2);
+                b3 = fma(vec4<f32>(u.w), w, b3);
             }
-            for (var p = 0u; p < P; p++) { acc[m * P + p] = a[p] + b; }
+            wi += n4;
+        }
+        if (b_off != NONE) {
+            let b = w4[b_off + j4];
+            a0 += b;
+            a1 += b;
+            a2 += b;
+            a3 += b;
+            b0 += b;
+            b1 += b;
+            b2 += b;
+            b3 += b;
+        }
+        if (relu) {
+            a0 = max(a0, vec4<f32>(0.0));
+            a1 = max(a1, vec4<f32>(0.0));
+            a2 = max(a2, vec4<f32>(0.0));
+            a3 = max(a3, vec4<f32>(0.0));
+            b0 = max(b0, vec4<f32>(0.0));
+            b1 = max(b1, vec4<f32>(0.0));
+            b2 = max(b2, vec4<f32>(0.0));
+            b3 = max(b3, vec4<f32>(0.0));
+        }
+        let o = dst + 4u * j4;
+        hv[o] = vec4<f32>(a0.x, a1.x, a2.x, a3.x);
+        hv[o + 1u] = vec4<f32>(a0.y, a1.y, a2.y, a3.y);
+        hv[o + 2u] = vec4<f32>(a0.z, a1.z, a2.z, a3.z);
+        hv[o + 3u] = vec4<f32>(a0.w, a1.w, a2.w, a3.w);
+        if (G == 2u) {
+            hv[o + MAXW] = vec4<f32>(b0.x, b1.x, b2.x, b3.x);
+            hv[o + MAXW + 1u] = vec4<f32>(b0.y, b1.y, b2.y, b3.y);
+            hv[o + MAXW + 2u] = vec4<f32>(b0.z, b1.z, b2.z, b3.z);
+            hv[o + MAXW + 3u] = vec4<f32>(b0.w, b1.w, b2.w, b3.w);
         }
     }
-    if (gamma != NONE) {
-        // Mean, then the (biased) variance of each row, reduced over the workgroup.
-        for (var ph = 0u; ph < 2u; ph++) {
-            for (var p = 0u; p < P; p++) {
-                var s = 0.0;
-                for (var m = 0u; m < OUTS; m++) {
-                    let j = tid + WG * m;
-                    if (j < n_out) {
-                        if (ph == 0u) {
-                            s += acc[m * P + p];
-                        } else {
-                            let d = acc[m * P + p] - stats[p];
-                            s += d * d;
-                        }
-                    }
-                }
-                red[p * WG + tid] = s;
-            }
-            workgroupBarrier();
-            if (tid < P) {
-                var s = 0.0;
-                for (var t = 0u; t < WG; t++) { s += red[tid * WG + t]; }
-                if (ph == 0u) {
-                    stats[tid] = s / f32(n_out);
-                } else {
-                    stats[P + tid] = inverseSqrt(s / f32(n_out) + LN_EPS);
-                }
-            }
-            workgroupBarrier();
-        }
-    }
-    // Every thread has read its inputs: the outputs may overwrite them.
     workgroupBarrier();
-    for (var m = 0u; m < OUTS; m++) {
-        let j = tid + WG * m;
-        if (j < n_out) {
-            for (var p = 0u; p < P; p++) {
-                var v = acc[m * P + p];
-                if (gamma != NONE) {
-                    v = (v - stats[p]) * stats[P + p] * weights[gamma + j];
-                    if (beta != NONE) { v += weights[beta + j]; }
-                }
-                h[p * MAXW + j] = max(v, 0.0);
-            }
+}
+
+// A hidden layer: affine, then LayerNorm over each row's outputs (gamma != NONE), then ReLU.
+fn hidden(tid: u32, rows: u32, src: u32, dst: u32, e: u32, gamma: u32, beta: u32) {
+    if (gamma == NONE) {
+        affine(tid, src, dst, e, true);
+        return;
+    }
+    affine(tid, src, dst, e, false);
+    let n_out = table[e + 3u];
+    if (tid < rows) {
+        let x = dst + (tid / 4u) * MAXW;
+        let c = tid % 4u;
+        var s = 0.0;
+        for (var j = 0u; j < n_out; j++) { s += hv[x + j][c]; }
+        let mean = s / f32(n_out);
+        var v = 0.0;
+        for (var j = 0u; j < n_out; j++) {
+            let d = hv[x + j][c] - mean;
+            v = fma(d, d, v);
         }
+        stats[tid] = mean;
+        stats[P + tid] = inverseSqrt(v / f32(n_out) + LN_EPS);
+    }
+    workgroupBarrier();
+    let groups = (rows + 3u) / 4u;
+    for (var idx = tid; idx < groups * n_out; idx += WG) {
+        let g = idx / n_out;
+        let j = idx - g * n_out;
+        let o = dst + g * MAXW + j;
+        let mean = vec4<f32>(stats[4u * g], stats[4u * g + 1u], stats[4u * g + 2u], stats[4u * g + 3u]);
+        let inv = vec4<f32>(stats[P + 4u * g], stats[P + 4u * g + 1u], stats[P + 4u * g + 2u], stats[P + 4u * g + 3u]);
+        var v = (hv[o] - mean) * inv * weights[gamma + j];
+        if (beta != NONE) { v += vec4<f32>(weights[beta + j]); }
+        hv[o] = max(v, vec4<f32>(0.0));
     }
     workgroupBarrier();
 }
@@ -139,119 +185,91 @@ fn dense(tid: u32, w_off: u32, b_off: u32, n_in: u32, n_out: u32, gamma: u32, be
 @compute @workgroup_size(WG)
 fn actor(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) tid: u32) {
     let r0 = row_base(wid);
+    if (r0 >= params.rows) { return; }
+    let rows = min(P, params.rows - r0);
     let od = params.obs_dim;
     let ad = params.act_dim;
     for (var idx = tid; idx < P * od; idx += WG) {
         let p = idx / od;
-        let i = idx % od;
-        let r = r0 + p;
+        let i = idx - p * od;
         var v = 0.0;
-        if (r < params.rows) { v = normalised(i, obs[r * od + i]); }
-        h[p * MAXW + i] = v;
+        if (p < rows) { v = normalised(i, obs[(r0 + p) * od + i]); }
+        hv[(p / 4u) * MAXW + i][p % 4u] = v;
     }
     workgroupBarrier();
     let la = table[0];
+    var src = 0u;
     for (var l = 0u; l < la; l++) {
-        let e = actor_layer(l);
-        dense(tid, table[e], table[e + 1u], table[e + 2u], table[e + 3u], NONE, NONE);
+        hidden(tid, rows, src, HALF - src, actor_layer(l), NONE, NONE);
+        src = HALF - src;
     }
-    // The two heads side by side: thread j < ad computes mean j, ad <= j < 2 ad log-std j - ad.
-    if (tid < 2u * ad) {
-        var e = actor_layer(la);
-        var j = tid;
-        if (tid >= ad) {
-            e = actor_layer(la + 1u);
-            j = tid - ad;
-        }
-        let w_off = table[e];
-        let b_off = table[e + 1u];
-        let n_in = table[e + 2u];
-        var b = 0.0;
-        if (b_off != NONE) { b = weights[b_off + j]; }
-        var a: array<f32, P>;
-        for (var i = 0u; i < n_in; i++) {
-            let w = weights[w_off + i * ad + j];
-            for (var p = 0u; p < P; p++) { a[p] = fma(h[p * MAXW + i], w, a[p]); }
-        }
-        for (var p = 0u; p < P; p++) { heads[p * 2u * MAXA + tid] = a[p] + b; }
-    }
-    workgroupBarrier();
+    // Mean head into the other half at unit 0, log-std head at unit MAXW / 2 (act <= MAXW / 2).
+    let dst = HALF - src;
+    affine(tid, src, dst, actor_layer(la), false);
+    affine(tid, src, dst + MAXW / 2u, actor_layer(la + 1u), false);
     let k = params.k;
     let lo = params.log_std_min;
     let hi = params.log_std_max;
-    for (var idx = tid; idx < P * k * ad; idx += WG) {
+    for (var idx = tid; idx < rows * k * ad; idx += WG) {
         let p = idx / (k * ad);
-        let r = r0 + p;
-        if (r < params.rows) {
-            let s = (idx / ad) % k;
-            let d = idx % ad;
-            let mean = heads[p * 2u * MAXA + d];
-            let raw = tanh(heads[p * 2u * MAXA + ad + d]);
-            let log_std = (raw + 1.0) * (0.5 * (hi - lo)) + lo;
-            let o = (r * k + s) * ad + d;
-            let u = mean + exp(log_std) * params.std_scale * eps[o];
-            actions[o] = tanh(clamp(u, -30.0, 30.0)) * weights[table[4] + d] + weights[table[5] + d];
-        }
+        let s = (idx / ad) % k;
+        let d = idx % ad;
+        let x = dst + (p / 4u) * MAXW;
+        let mean = hv[x + d][p % 4u];
+        let raw = tanh(hv[x + MAXW / 2u + d][p % 4u]);
+        let log_std = (raw + 1.0) * (0.5 * (hi - lo)) + lo;
+        let o = ((r0 + p) * k + s) * ad + d;
+        let u = mean + exp(log_std) * params.std_scale * actions[o];
+        actions[o] = tanh(clamp(u, -30.0, 30.0)) * weights[table[4] + d] + weights[table[5] + d];
     }
 }
 
-// The critic `c`'s value for each of the P rows in h (its input), into q1 or returned via red.
-fn critic_net(tid: u32, c: u32) {
-    let lc = table[1];
-    for (var l = 0u; l < lc; l++) {
-        let e = critic_layer(c, l);
-        dense(tid, table[e], table[e + 1u], table[e + 2u], table[e + 3u], table[e + 4u], table[e + 5u]);
-    }
-    // The scalar head: each thread a partial dot product, reduced per row.
-    let e = critic_layer(c, lc);
-    let w_off = table[e];
-    let n_in = table[e + 2u];
-    for (var p = 0u; p < P; p++) {
-        var s = 0.0;
-        for (var i = tid; i < n_in; i += WG) { s = fma(h[p * MAXW + i], weights[w_off + i], s); }
-        red[p * WG + tid] = s;
-    }
-    workgroupBarrier();
-    if (tid < P) {
-        var s = 0.0;
-        for (var t = 0u; t < WG; t++) { s += red[tid * WG + t]; }
-        if (table[e + 1u] != NONE) { s += weights[table[e + 1u]]; }
-        stats[tid] = s;
-    }
-    workgroupBarrier();
-}
-
-fn load_pairs(tid: u32, r0: u32) {
+fn load_pairs(tid: u32, r0: u32, rows: u32) {
     let od = params.obs_dim;
     let ad = params.act_dim;
     let n = od + ad;
     for (var idx = tid; idx < P * n; idx += WG) {
         let p = idx / n;
-        let i = idx % n;
+        let i = idx - p * n;
         let r = r0 + p;
         var v = 0.0;
-        if (r < params.rows) {
+        if (p < rows) {
             if (i < od) {
                 v = normalised(i, obs[(r / params.k) * od + i]);
             } else {
                 v = actions[r * ad + (i - od)];
             }
         }
-        h[p * MAXW + i] = v;
+        hv[(p / 4u) * MAXW + i][p % 4u] = v;
     }
+    workgroupBarrier();
+}
+
+// Critic `c` on the pairs loaded into the first half; its values end up in stats[0..rows].
+fn critic_net(tid: u32, rows: u32, c: u32) {
+    let lc = table[1];
+    var src = 0u;
+    for (var l = 0u; l < lc; l++) {
+        let e = critic_layer(c, l);
+        hidden(tid, rows, src, HALF - src, e, table[e + 4u], table[e + 5u]);
+        src = HALF - src;
+    }
+    let dst = HALF - src;
+    affine(tid, src, dst, critic_layer(c, lc), false);
+    if (tid < rows) { stats[tid] = hv[dst + (tid / 4u) * MAXW][tid % 4u]; }
     workgroupBarrier();
 }
 
 @compute @workgroup_size(WG)
 fn critic(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) tid: u32) {
     let r0 = row_base(wid);
-    load_pairs(tid, r0);
-    critic_net(tid, 0u);
-    if (tid < P) { q1[tid] = stats[tid]; }
+    if (r0 >= params.rows) { return; }
+    let rows = min(P, params.rows - r0);
+    load_pairs(tid, r0, rows);
+    critic_net(tid, rows, 0u);
+    if (tid < rows) { q1[tid] = stats[tid]; }
     workgroupBarrier();
-    load_pairs(tid, r0);
-    critic_net(tid, 1u);
-    if (tid < P && r0 + tid < params.rows) {
-        q[r0 + tid] = min(q1[tid], stats[tid]);
-    }
+    load_pairs(tid, r0, rows);
+    critic_net(tid, rows, 1u);
+    if (tid < rows) { q[r0 + tid] = min(q1[tid], stats[tid]); }
 }

@@ -110,7 +110,8 @@ pub enum BenchCommand {
         /// Print JSON.
         #[arg(long)]
         json: bool,
-        /// Backend: cpu, wgpu or auto.
+        /// Backends, comma-separated (cpu, wgpu, fused, auto), timed one after the other in this
+        /// run on the same model and adapter, e.g. `fused,wgpu,cpu`.
         #[arg(long, default_value = "cpu")]
         backend: String,
         /// Observation length.
@@ -182,18 +183,18 @@ pub enum BenchCommand {
 
 pub(crate) fn bench_inference(
     json_out: bool,
-    backend: &str,
+    backends: &str,
     obs_dim: usize,
     act_dim: usize,
     hidden: Vec<usize>,
     k: usize,
     batches: Vec<usize>,
 ) -> Result<(), String> {
-    use crate::policy::{ProposeRequest, Proposer};
-    let backend: BackendChoice = backend
-        .parse()
-        .map_err(|e: crate::policy::PolicyError| e.to_string())?;
-    let dev = crate::policy::backend::select(backend).map_err(|e| e.to_string())?;
+    let choices: Vec<BackendChoice> = backends
+        .split(',')
+        .map(|b| b.trim().parse())
+        .collect::<Result<_, crate::policy::PolicyError>>()
+        .map_err(|e| e.to_string())?;
     let cfg = SacConfig {
         obs_dim,
         act_dim,
@@ -201,11 +202,93 @@ pub(crate) fn bench_inference(
         critic_hidden: hidden,
         ..SacConfig::default()
     };
-    let model = SacModel::init(&cfg, &dev.device);
-    let name = dev.name;
-    let mut p = NetworkProposer::new(model, cfg.clone(), None, dev);
+    // One model for every backend: its bytes are loaded onto each device.
+    let bytes = crate::policy::weights::to_bytes(&SacModel::init(&cfg, &burn::tensor::Device::flex()));
+    let mut runs = Vec::new();
+    for choice in choices {
+        let p = inference_proposer(choice, &bytes)?;
+        let run = time_proposer(p, &cfg, k, &batches)?;
+        if !json_out {
+            let name = run["backend"].as_str().unwrap_or("?").to_string();
+            for r in run["batches"].as_array().into_iter().flatten() {
+                println!(
+                    "{name}: {} states x {} samples: {:.3} ms, {:.0} pairs/s",
+                    r["states"],
+                    k,
+                    r["ms_per_call"].as_f64().unwrap_or(0.0),
+                    r["pairs_per_s"].as_f64().unwrap_or(0.0)
+                );
+            }
+            println!(
+                "{name}: one request {:.1} us direct, {:.1} us through the dispatcher; 8 clients: {:.1} us per request, mean batch {:.2}",
+                run["single_request_us_direct"].as_f64().unwrap_or(0.0),
+                run["single_request_us_dispatched"].as_f64().unwrap_or(0.0),
+                run["eight_clients_us_per_request"].as_f64().unwrap_or(0.0),
+                run["eight_clients_mean_batch"].as_f64().unwrap_or(0.0)
+            );
+        }
+        runs.push(run);
+    }
+    // Pairs/s of each backend relative to the first, batch by batch.
+    let ratios: Vec<serde_json::Value> = runs
+        .iter()
+        .skip(1)
+        .map(|r| {
+            let per: Vec<serde_json::Value> = batches
+                .iter()
+                .enumerate()
+                .map(|(i, b)| {
+                    let first = runs[0]["batches"][i]["pairs_per_s"].as_f64().unwrap_or(0.0);
+                    let this = r["batches"][i]["pairs_per_s"].as_f64().unwrap_or(f64::NAN);
+                    json!({"states": b, "ratio": first / this})
+                })
+                .collect();
+            json!({"first": runs[0]["backend"], "over": r["backend"], "pairs_per_s_ratio": per})
+        })
+        .collect();
+    let out = json!({"config": cfg, "k": k, "runs": runs, "ratios": ratios});
+    if json_out {
+        println!("{}", serde_json::to_string_pretty(&out).expect("json"));
+    } else {
+        for r in &ratios {
+            println!("{r}");
+        }
+    }
+    Ok(())
+}
+
+fn inference_proposer(choice: BackendChoice, bytes: &[u8]) -> Result<NetworkProposer, String> {
+    use crate::policy::weights::{load_from_bytes, Layout};
+    let on = |c: BackendChoice| -> Result<NetworkProposer, String> {
+        let dev = crate::policy::backend::select(c).map_err(|e| e.to_string())?;
+        let (m, cfg) = load_from_bytes(bytes, Layout::Pachs, None, &dev.device).map_err(|e| e.to_string())?;
+        Ok(NetworkProposer::new(m, cfg, None, dev))
+    };
+    match choice {
+        #[cfg(feature = "wgpu")]
+        BackendChoice::Fused => {
+            let mut p = on(BackendChoice::Cpu)?;
+            p.use_fused().map_err(|e| e.to_string())?;
+            Ok(p)
+        }
+        #[cfg(not(feature = "wgpu"))]
+        BackendChoice::Fused => Err("this build has no fused kernel (build with `--features wgpu`)".into()),
+        other => on(other),
+    }
+}
+
+/// Pairs/s by batch size, and the dispatcher's cost for one request and for 8 clients.
+fn time_proposer(
+    mut p: NetworkProposer,
+    cfg: &SacConfig,
+    k: usize,
+    batches: &[usize],
+) -> Result<serde_json::Value, String> {
+    use crate::policy::{ProposeRequest, Proposer};
+    let obs_dim = cfg.obs_dim;
+    let name = p.name().to_string();
     let mut rows = Vec::new();
-    for &b in &batches {
+    for &b in batches {
         let obs: Vec<f32> = (0..b * obs_dim).map(|i| (i as f32 * 0.013).sin()).collect();
         let seeds: Vec<u64> = (0..b as u64).collect();
         let req = ProposeRequest {
@@ -216,49 +299,38 @@ pub(crate) fn bench_inference(
             seeds: &seeds,
         };
         p.propose(&req).map_err(|e| e.to_string())?; // warm up (and compile, on wgpu)
-        let reps = (2000 / b).clamp(3, 300);
+        // At least 3 calls and about a second per cell.
         let t0 = std::time::Instant::now();
-        for _ in 0..reps {
+        let mut reps = 0usize;
+        while reps < 3 || (t0.elapsed().as_secs_f64() < 1.0 && reps < 2000) {
             p.propose(&req).map_err(|e| e.to_string())?;
+            reps += 1;
         }
         let per = t0.elapsed().as_secs_f64() / reps as f64;
-        rows.push(json!({"states": b, "k": k, "ms_per_call": per * 1e3, "pairs_per_s": (b * k) as f64 / per}));
+        rows.push(json!({"states": b, "k": k, "calls": reps, "ms_per_call": per * 1e3, "pairs_per_s": (b * k) as f64 / per}));
     }
     // Dispatcher overhead: single-state requests, direct vs through the dispatcher (1 client).
     let obs: Vec<f32> = (0..obs_dim).map(|i| i as f32 * 0.1).collect();
-    let n = 300;
-    let t0 = std::time::Instant::now();
-    for i in 0..n {
-        p.propose(&ProposeRequest {
-            observations: &obs,
-            batch: 1,
-            k,
-            include_mean: true,
-            seeds: &[i],
-        })
-        .map_err(|e| e.to_string())?;
-    }
-    let direct = t0.elapsed().as_secs_f64() / n as f64;
-    let d =
-        Dispatcher::spawn(DispatcherConfig::default(), move || Ok(p)).map_err(|e| e.to_string())?;
-    d.propose(&ProposeRequest {
+    let all_seeds: Vec<u64> = (0..8_000).collect();
+    let one = |i: u64| ProposeRequest {
         observations: &obs,
         batch: 1,
         k,
         include_mean: true,
-        seeds: &[0],
-    })
-    .map_err(|e| e.to_string())?;
+        seeds: &all_seeds[i as usize..i as usize + 1],
+    };
+    let n = 300;
     let t0 = std::time::Instant::now();
     for i in 0..n {
-        d.propose(&ProposeRequest {
-            observations: &obs,
-            batch: 1,
-            k,
-            include_mean: true,
-            seeds: &[i],
-        })
-        .map_err(|e| e.to_string())?;
+        p.propose(&one(i)).map_err(|e| e.to_string())?;
+    }
+    let direct = t0.elapsed().as_secs_f64() / n as f64;
+    let d =
+        Dispatcher::spawn(DispatcherConfig::default(), move || Ok(p)).map_err(|e| e.to_string())?;
+    d.propose(&one(0)).map_err(|e| e.to_string())?;
+    let t0 = std::time::Instant::now();
+    for i in 0..n {
+        d.propose(&one(i)).map_err(|e| e.to_string())?;
     }
     let via = t0.elapsed().as_secs_f64() / n as f64;
     // 8 clients at once: the dispatcher folds them into batches.
@@ -266,43 +338,22 @@ pub(crate) fn bench_inference(
     let t0 = std::time::Instant::now();
     std::thread::scope(|s| {
         for w in 0..8u64 {
-            let (d, obs) = (&d, &obs);
+            let (d, one) = (&d, &one);
             s.spawn(move || {
                 for i in 0..n / 8 {
-                    let _ = d.propose(&ProposeRequest {
-                        observations: obs,
-                        batch: 1,
-                        k,
-                        include_mean: true,
-                        seeds: &[w * 1000 + i],
-                    });
+                    let _ = d.propose(&one(w * 1000 + i));
                 }
             });
         }
     });
     let eight = t0.elapsed().as_secs_f64() / (8 * (n / 8)) as f64;
     let st = d.stats();
-    let out = json!({
-        "backend": name, "config": cfg, "batches": rows,
+    Ok(json!({
+        "backend": name, "batches": rows,
         "single_request_us_direct": direct * 1e6, "single_request_us_dispatched": via * 1e6,
         "dispatcher_overhead_us": (via - direct) * 1e6,
         "eight_clients_us_per_request": eight * 1e6, "eight_clients_mean_batch": st.mean_batch(),
-    });
-    if json_out {
-        println!("{}", serde_json::to_string_pretty(&out).expect("json"));
-    } else {
-        for r in &rows {
-            println!(
-                "{} states x {} samples: {:.3} ms, {:.0} pairs/s",
-                r["states"],
-                k,
-                r["ms_per_call"].as_f64().unwrap_or(0.0),
-                r["pairs_per_s"].as_f64().unwrap_or(0.0)
-            );
-        }
-        println!("one request: {:.1} us direct, {:.1} us through the dispatcher; 8 clients: {:.1} us per request, mean batch {:.2}", direct * 1e6, via * 1e6, eight * 1e6, st.mean_batch());
-    }
-    Ok(())
+    }))
 }
 
 /// What a bench accumulates over a set of searches with one algorithm.

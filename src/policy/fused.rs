@@ -12,7 +12,7 @@
 //! Each row (observation or pair) is computed by the same instructions whatever the batch, so
 //! answers do not depend on which other requests shared a call (unlike a blocked matmul).
 //!
-//! Shapes: the kernel keeps `P` rows of the widest layer in workgroup memory; a model whose
+//! Shapes: the kernel keeps `P` rows of the widest layer in workgroup memory, twice; a model whose
 //! widest layer does not fit the adapter's workgroup memory even at one row, or whose action
 //! dimension exceeds [`MAX_ACTION_DIM`], is refused by [`FusedNet::new`] with
 //! [`FusedError::Unsupported`] (never wrong answers).
@@ -24,9 +24,10 @@ use std::sync::{Arc, Mutex};
 
 /// Threads per workgroup.
 pub const WORKGROUP: usize = 64;
-/// Largest action dimension the kernel's head layout supports (`2 * A <= WORKGROUP`).
+/// Largest action dimension the kernel's head layout supports (the two heads share a row of
+/// at least `WORKGROUP` values).
 pub const MAX_ACTION_DIM: usize = WORKGROUP / 2;
-/// Most rows one workgroup handles.
+/// Most rows one workgroup handles (4 or 8: rows come in groups of 4).
 pub const MAX_ROWS_PER_GROUP: usize = 8;
 
 const SHADER: &str = include_str!("../../shaders/propose.wgsl");
@@ -66,7 +67,6 @@ struct CallBuffers {
     obs_cap: usize,
     pair_cap: usize,
     obs: wgpu::Buffer,
-    eps: wgpu::Buffer,
     actions: wgpu::Buffer,
     q: wgpu::Buffer,
     staging: wgpu::Buffer,
@@ -131,16 +131,29 @@ struct Packer {
 }
 
 impl Packer {
+    /// Appends `v`; returns its offset in floats.
     fn push(&mut self, v: &[f32]) -> u32 {
         let off = self.data.len() as u32;
         self.data.extend_from_slice(v);
         off
     }
+    /// Appends `[rows][cols]` with the columns padded to a multiple of 4, at a vec4 boundary;
+    /// returns its offset in vec4s.
+    fn push4(&mut self, v: &[f32], rows: usize, cols: usize) -> u32 {
+        self.data.resize(self.data.len().next_multiple_of(4), 0.0);
+        let off = (self.data.len() / 4) as u32;
+        let padded = cols.next_multiple_of(4);
+        for r in 0..rows {
+            self.data.extend_from_slice(&v[r * cols..(r + 1) * cols]);
+            self.data.resize(self.data.len() + padded - cols, 0.0);
+        }
+        off
+    }
     fn linear(&mut self, l: &Linear) -> [u32; 4] {
         let [n_in, n_out] = l.weight.val().dims();
-        let w = self.push(&to_vec(l.weight.val()));
+        let w = self.push4(&to_vec(l.weight.val()), n_in, n_out);
         let b = match &l.bias {
-            Some(b) => self.push(&to_vec(b.val())),
+            Some(b) => self.push4(&to_vec(b.val()), 1, n_out),
             None => NONE,
         };
         [w, b, n_in as u32, n_out as u32]
@@ -221,16 +234,17 @@ impl FusedNet {
         let max_width = widest.div_ceil(WORKGROUP) * WORKGROUP;
         let (device, queue, info) = open_device()?;
         let limit = device.limits().max_compute_workgroup_storage_size as usize;
-        let bytes = |p: usize| 4 * (p * max_width + p * WORKGROUP + 2 * p + p * 2 * MAX_ACTION_DIM + p);
+        let bytes = |p: usize| 4 * (2 * p * max_width + 3 * p);
+        // Rows come in groups of 4 (one vec4 of activations per unit).
         let mut rows = MAX_ROWS_PER_GROUP;
-        while rows > 0 && bytes(rows) > limit {
+        while rows > 4 && bytes(rows) > limit {
             rows /= 2;
         }
-        if rows == 0 {
+        if bytes(rows) > limit {
             return Err(FusedError::Unsupported(format!(
-                "a layer of width {widest} needs {} bytes of workgroup memory for one row, the \
+                "a layer of width {widest} needs {} bytes of workgroup memory for 4 rows, the \
                  adapter has {limit}",
-                bytes(1)
+                bytes(rows)
             )));
         }
         // The weights, in the order of the shader's layer table.
@@ -300,9 +314,7 @@ impl FusedNet {
         let src = SHADER
             .replace("{WG}", &WORKGROUP.to_string())
             .replace("{P}", &rows.to_string())
-            .replace("{MAXW}", &max_width.to_string())
-            .replace("{OUTS}", &(max_width / WORKGROUP).to_string())
-            .replace("{MAXA}", &MAX_ACTION_DIM.to_string());
+            .replace("{MAXW}", &max_width.to_string());
         let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
         let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
             label: Some("propose.wgsl"),
@@ -442,7 +454,6 @@ impl FusedNet {
         };
         use wgpu::BufferUsages as U;
         let obs = buf("observations", obs_cap * od, U::STORAGE | U::COPY_DST);
-        let eps = buf("noise", pair_cap * ad, U::STORAGE | U::COPY_DST);
         let actions = buf("actions", pair_cap * ad, U::STORAGE | U::COPY_DST | U::COPY_SRC);
         let q = buf("q", pair_cap, U::STORAGE | U::COPY_SRC);
         let staging = buf("staging", pair_cap * (ad + 1), U::MAP_READ | U::COPY_DST);
@@ -450,9 +461,9 @@ impl FusedNet {
             let entries: Vec<wgpu::BindGroupEntry> = [
                 params,
                 &self.weights,
+                &self.weights,
                 &self.table,
                 &obs,
-                &eps,
                 &actions,
                 &q,
             ]
@@ -475,7 +486,6 @@ impl FusedNet {
             obs_cap,
             pair_cap,
             obs,
-            eps,
             actions,
             q,
             staging,
@@ -517,11 +527,10 @@ impl FusedNet {
             0,
             &params_bytes(pairs, k, &self.cfg, std_scale, cx),
         );
-        if let Some(e) = noise {
-            self.queue.write_buffer(&b.eps, 0, bytemuck::cast_slice(e));
-        }
-        if let Some(a) = given {
-            self.queue.write_buffer(&b.actions, 0, bytemuck::cast_slice(a));
+        // The actor reads its noise from the actions buffer and overwrites it with the actions;
+        // the critic alone scores the actions found there.
+        if let Some(v) = noise.or(given) {
+            self.queue.write_buffer(&b.actions, 0, bytemuck::cast_slice(v));
         }
         let mut enc = self
             .device
