@@ -188,21 +188,27 @@ impl ProposerHandle for Dispatcher {
         self.act_dim
     }
     fn propose(&self, req: &ProposeRequest<'_>) -> Result<Proposals, PolicyError> {
+        self.submit(req)
+            .take(true)
+            .expect("a blocking take always answers")
+    }
+    fn submit(&self, req: &ProposeRequest<'_>) -> crate::policy::Ticket {
+        use crate::policy::Ticket;
         if req.k == 0
             || req.observations.len() != req.batch * self.obs_dim
             || req.seeds.len() != req.batch
         {
-            return Err(PolicyError::Shape(format!(
+            return Ticket::ready(Err(PolicyError::Shape(format!(
                 "request of {} observation values, batch {}, k {}, {} seeds for observations of {}",
                 req.observations.len(),
                 req.batch,
                 req.k,
                 req.seeds.len(),
                 self.obs_dim
-            )));
+            ))));
         }
         let (reply, answer) = bounded(1);
-        self.send(Msg::Propose {
+        match self.send(Msg::Propose {
             obs: req.observations.to_vec(),
             batch: req.batch,
             k: req.k,
@@ -210,12 +216,10 @@ impl ProposerHandle for Dispatcher {
             seeds: req.seeds.to_vec(),
             reply,
             arrived: Instant::now(),
-        })?;
-        let p = answer
-            .recv()
-            .map_err(|_| PolicyError::Unavailable("the dispatcher dropped the request".into()))??;
-        p.check_shape(req.batch, req.k, self.act_dim)?;
-        Ok(p)
+        }) {
+            Ok(()) => Ticket::waiting(answer, req.batch, req.k, self.act_dim),
+            Err(e) => Ticket::ready(Err(e)),
+        }
     }
     fn q_values(
         &self,

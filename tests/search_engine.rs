@@ -363,3 +363,146 @@ fn a_running_search_publishes_its_best_partial_plan() {
         .windows(2)
         .all(|w| w[1].distance_to_goal <= w[0].distance_to_goal));
 }
+
+// ---- asynchronous expansions ------------------------------------------------------------------
+
+fn toy_dispatcher(
+    delay: Duration,
+) -> (pachs::domain::toy::ToyDomain, pachs::dispatch::Dispatcher) {
+    use pachs::domain::toy::{ToyConfig, ToyDomain, ToyProposer};
+    let domain = ToyDomain::new(ToyConfig::wall_with_gap()).unwrap();
+    let inner = ToyProposer::for_domain(&domain);
+    let d = pachs::dispatch::Dispatcher::spawn(
+        pachs::dispatch::DispatcherConfig::default(),
+        move || {
+            Ok(pachs::policy::Latency {
+                inner,
+                delay,
+            })
+        },
+    )
+    .unwrap();
+    (domain, d)
+}
+
+#[test]
+fn asynchronous_expansions_keep_several_requests_in_flight_and_their_plans_replay() {
+    let (domain, d) = toy_dispatcher(Duration::from_millis(5));
+    let cfg = |in_flight| PachsConfig {
+        threads: 2,
+        k: 8,
+        in_flight,
+        ..PachsConfig::default()
+    };
+    let asynchronous = Pachs::new(cfg(8))
+        .unwrap()
+        .plan(&domain, &d, &Budget::edges(20_000))
+        .unwrap();
+    assert!(asynchronous.outcome.is_solved());
+    pachs::search::verify_plan(&domain, asynchronous.outcome.plan()).unwrap();
+    let st = &asynchronous.stats;
+    assert!(st.in_flight_peak >= 3, "at most {} in flight", st.in_flight_peak);
+    assert!(st.in_flight_peak <= 8, "the bound holds: {}", st.in_flight_peak);
+    let batching = st.batching.as_ref().expect("dispatched");
+    // Two workers, and yet more than two expansions per network call.
+    assert!(
+        batching.mean_batch() > 2.0,
+        "mean batch {}",
+        batching.mean_batch()
+    );
+    // Blocking mode: never more than one expansion per worker, nothing parked. (A fresh
+    // dispatcher: the first one may still be answering requests the finished search left.)
+    let (domain, d) = toy_dispatcher(Duration::from_millis(5));
+    let blocking = Pachs::new(cfg(0))
+        .unwrap()
+        .plan(&domain, &d, &Budget::edges(20_000))
+        .unwrap();
+    assert!(blocking.outcome.is_solved());
+    assert_eq!(blocking.stats.in_flight_peak, 0);
+    assert!(blocking.stats.batching.unwrap().mean_batch() <= 2.0);
+}
+
+#[test]
+fn asynchronous_mode_with_a_handle_that_answers_at_once_is_the_blocking_search() {
+    use pachs::domain::toy::{ToyConfig, ToyDomain, ToyProposer};
+    let domain = ToyDomain::new(ToyConfig::wall_with_gap()).unwrap();
+    let handle = Locked::new(ToyProposer::for_domain(&domain));
+    let run = |in_flight| {
+        Pachs::new(PachsConfig {
+            threads: 1,
+            in_flight,
+            seed: 5,
+            ..PachsConfig::default()
+        })
+        .unwrap()
+        .plan(&domain, &handle, &Budget::edges(20_000))
+        .unwrap()
+    };
+    let (a, b) = (run(4), run(0));
+    // Every expansion answered when started: never more than the one being started.
+    assert_eq!(a.stats.in_flight_peak, 1);
+    assert_eq!(a.outcome.plan().actions, b.outcome.plan().actions);
+    assert_eq!(a.stats.edges_evaluated, b.stats.edges_evaluated);
+}
+
+#[test]
+fn a_proposer_failure_in_flight_stops_the_search_with_its_error() {
+    use pachs::domain::toy::{ToyConfig, ToyDomain};
+    struct FailsLater {
+        calls: usize,
+    }
+    impl Proposer for FailsLater {
+        fn name(&self) -> &str {
+            "fails later"
+        }
+        fn observation_dim(&self) -> usize {
+            6
+        }
+        fn action_dim(&self) -> usize {
+            2
+        }
+        fn propose(&mut self, req: &ProposeRequest<'_>) -> Result<Proposals, PolicyError> {
+            self.calls += 1;
+            if self.calls > 3 {
+                return Err(PolicyError::Backend("device lost".into()));
+            }
+            Ok(Proposals {
+                batch: req.batch,
+                k: req.k,
+                action_dim: 2,
+                actions: (0..req.batch * req.k * 2).map(|i| ((i % 7) as f32 - 3.0) * 0.3).collect(),
+                q: vec![1.0; req.batch * req.k],
+            })
+        }
+        fn q_values(&mut self, _: &[f32], b: usize, _: &[f32], n: usize) -> Result<Vec<f32>, PolicyError> {
+            Ok(vec![1.0; b * n])
+        }
+    }
+    let domain = ToyDomain::new(ToyConfig::wall_with_gap()).unwrap();
+    let d = pachs::dispatch::Dispatcher::spawn(Default::default(), || {
+        Ok(pachs::policy::Latency {
+            inner: FailsLater { calls: 0 },
+            delay: Duration::from_millis(1),
+        })
+    })
+    .unwrap();
+    let r = Pachs::new(PachsConfig {
+        threads: 2,
+        in_flight: 4,
+        ..PachsConfig::default()
+    })
+    .unwrap()
+    .plan(&domain, &d, &Budget::edges(100_000));
+    assert!(
+        matches!(&r, Err(SearchError::Proposer(PolicyError::Backend(m))) if m.contains("device lost")),
+        "{r:?}"
+    );
+    // An absurd bound is refused.
+    assert!(matches!(
+        Pachs::new(PachsConfig {
+            in_flight: 5000,
+            ..PachsConfig::default()
+        }),
+        Err(SearchError::InvalidParameter { name: "in_flight", .. })
+    ));
+}

@@ -103,6 +103,10 @@ pub struct PlanArgs {
     /// PACHS: progressive-widening rounds per state (default: the model card's, else 0).
     #[arg(long)]
     widen: Option<u32>,
+    /// PACHS: asynchronous expansions, up to N waiting for the network at once while the
+    /// workers go on evaluating edges (0: a worker waits for its expansion).
+    #[arg(long, default_value_t = 0)]
+    in_flight: usize,
     /// Most edges evaluated.
     #[arg(long)]
     budget_edges: Option<u64>,
@@ -207,6 +211,7 @@ pub(crate) fn params_of(args: &PlanArgs, default_w: f64) -> AlgoParams {
         max_rollouts: (args.max_rollouts > 0).then_some(args.max_rollouts),
         step_cost: args.step_cost.unwrap_or(card.step_cost),
         widen: args.widen.unwrap_or(card.widen),
+        in_flight: args.in_flight,
     }
 }
 

@@ -94,6 +94,8 @@ pub struct AlgoParams {
     pub step_cost: f64,
     /// Progressive-widening rounds per state (PACHS).
     pub widen: u32,
+    /// Asynchronous expansions in flight at once (PACHS; 0: blocking).
+    pub in_flight: usize,
 }
 
 impl Default for AlgoParams {
@@ -110,6 +112,7 @@ impl Default for AlgoParams {
             max_rollouts: None,
             step_cost: p.step_cost,
             widen: p.widen,
+            in_flight: p.in_flight,
         }
     }
 }
@@ -132,6 +135,7 @@ pub fn run_algorithm<D: MotionPrimitives>(
             include_mean: p.include_mean,
             step_cost: p.step_cost,
             widen: p.widen,
+            in_flight: p.in_flight,
         })?
         .plan(domain, proposer, budget),
         Algorithm::Epase => Epase::new(EpaseConfig {

@@ -201,6 +201,80 @@ impl BatchStats {
     }
 }
 
+/// A proposal request on its way ([`ProposerHandle::submit`]): answered already, or by a
+/// batching dispatcher later. Dropping it abandons the answer.
+pub struct Ticket {
+    inner: TicketInner,
+}
+
+enum TicketInner {
+    Ready(Option<Result<Proposals, PolicyError>>),
+    Waiting {
+        rx: crossbeam_channel::Receiver<Result<Proposals, PolicyError>>,
+        batch: usize,
+        k: usize,
+        action_dim: usize,
+    },
+}
+
+impl Ticket {
+    /// An answer that is already there.
+    pub fn ready(answer: Result<Proposals, PolicyError>) -> Ticket {
+        Ticket {
+            inner: TicketInner::Ready(Some(answer)),
+        }
+    }
+
+    /// An answer that arrives on `rx`, checked against the request's shape when taken.
+    pub fn waiting(
+        rx: crossbeam_channel::Receiver<Result<Proposals, PolicyError>>,
+        batch: usize,
+        k: usize,
+        action_dim: usize,
+    ) -> Ticket {
+        Ticket {
+            inner: TicketInner::Waiting {
+                rx,
+                batch,
+                k,
+                action_dim,
+            },
+        }
+    }
+
+    /// The answer if it has arrived (each answer is handed out once), without waiting; with
+    /// `block`, waits for it.
+    pub fn take(&mut self, block: bool) -> Option<Result<Proposals, PolicyError>> {
+        match &mut self.inner {
+            TicketInner::Ready(r) => r.take(),
+            TicketInner::Waiting {
+                rx,
+                batch,
+                k,
+                action_dim,
+            } => {
+                let got = if block {
+                    rx.recv().map_err(|_| ())
+                } else {
+                    match rx.try_recv() {
+                        Ok(v) => Ok(v),
+                        Err(crossbeam_channel::TryRecvError::Empty) => return None,
+                        Err(crossbeam_channel::TryRecvError::Disconnected) => Err(()),
+                    }
+                };
+                let (b, k, a) = (*batch, *k, *action_dim);
+                self.inner = TicketInner::Ready(None);
+                Some(match got {
+                    Ok(r) => r.and_then(|p| p.check_shape(b, k, a).map(|_| p)),
+                    Err(()) => Err(PolicyError::Unavailable(
+                        "the dispatcher dropped the request".into(),
+                    )),
+                })
+            }
+        }
+    }
+}
+
 /// A shareable way to reach a proposer from many search threads.
 pub trait ProposerHandle: Send + Sync {
     /// Cumulative batching statistics, for handles that batch requests (the dispatcher); the
@@ -216,6 +290,11 @@ pub trait ProposerHandle: Send + Sync {
     fn action_dim(&self) -> usize;
     /// See [`Proposer::propose`]. The answer's shape is checked.
     fn propose(&self, req: &ProposeRequest<'_>) -> Result<Proposals, PolicyError>;
+    /// Starts `req` and returns at once when the handle can answer later (the dispatcher: the
+    /// request joins the next batch while the caller goes on); by default it answers now.
+    fn submit(&self, req: &ProposeRequest<'_>) -> Ticket {
+        Ticket::ready(self.propose(req))
+    }
     /// See [`Proposer::q_values`]. The answer's length is checked.
     fn q_values(
         &self,
@@ -224,6 +303,42 @@ pub trait ProposerHandle: Send + Sync {
         actions: &[f32],
         n: usize,
     ) -> Result<Vec<f32>, PolicyError>;
+}
+
+/// A proposer that answers like `inner` after a fixed delay per call, whatever the batch size:
+/// a stand-in for a GPU round trip (submission, kernels, readback) when measuring how well a
+/// search keeps a batching dispatcher busy. The delay is slept, so it costs no CPU.
+pub struct Latency<P: Proposer> {
+    /// The proposer that computes the answers.
+    pub inner: P,
+    /// The delay added to every call.
+    pub delay: std::time::Duration,
+}
+
+impl<P: Proposer> Proposer for Latency<P> {
+    fn name(&self) -> &str {
+        self.inner.name()
+    }
+    fn observation_dim(&self) -> usize {
+        self.inner.observation_dim()
+    }
+    fn action_dim(&self) -> usize {
+        self.inner.action_dim()
+    }
+    fn propose(&mut self, req: &ProposeRequest<'_>) -> Result<Proposals, PolicyError> {
+        std::thread::sleep(self.delay);
+        self.inner.propose(req)
+    }
+    fn q_values(
+        &mut self,
+        observations: &[f32],
+        batch: usize,
+        actions: &[f32],
+        n: usize,
+    ) -> Result<Vec<f32>, PolicyError> {
+        std::thread::sleep(self.delay);
+        self.inner.q_values(observations, batch, actions, n)
+    }
 }
 
 /// The simplest [`ProposerHandle`]: a mutex around one proposer. Every call is serialised;

@@ -51,6 +51,40 @@ pub trait EdgeGenerator<D: Domain>: Sync {
     /// The heuristic of a successor `next`, reached by an edge of heuristic value `edge_h` and
     /// cost `cost` (the domain's cost plus the search's per-edge `step_cost`).
     fn successor_h(&self, domain: &D, next: &D::State, edge_h: f64, cost: f64) -> f64;
+
+    /// Starts generating the actions of an expansion and returns without waiting where they
+    /// come later (asynchronous expansions, `EngineParams::in_flight > 0`). The default
+    /// generates them now.
+    fn begin(
+        &self,
+        domain: &D,
+        state: &D::State,
+        node: NodeId,
+        round: u32,
+        stats: &mut Stats,
+    ) -> Box<dyn PendingActions> {
+        Box::new(Ready(Some(self.generate(domain, state, node, round, stats))))
+    }
+}
+
+/// The actions of an expansion on their way ([`EdgeGenerator::begin`]).
+pub trait PendingActions: Send {
+    /// The actions (as [`EdgeGenerator::generate`] returns them) once they have arrived, handed
+    /// out once; `block`: wait for them.
+    fn poll(
+        &mut self,
+        block: bool,
+        stats: &mut Stats,
+    ) -> Option<Result<Vec<(Vec<f32>, f64)>, SearchError>>;
+}
+
+/// Actions generated at once.
+struct Ready(Option<Result<Vec<(Vec<f32>, f64)>, SearchError>>);
+
+impl PendingActions for Ready {
+    fn poll(&mut self, _: bool, _: &mut Stats) -> Option<Result<Vec<(Vec<f32>, f64)>, SearchError>> {
+        self.0.take()
+    }
 }
 
 /// Parameters of the engine.
@@ -65,6 +99,9 @@ pub(crate) struct EngineParams {
     /// Re-expansions allowed per node when all edges of its latest expansion were invalid or
     /// landed in known cells (progressive widening; 0: off).
     pub widen: u32,
+    /// Asynchronous expansions: how many expansions may wait for their actions at once while
+    /// the workers go on evaluating edges (0: blocking, a worker waits for its expansion).
+    pub in_flight: usize,
 }
 
 enum Stop {
@@ -82,6 +119,18 @@ struct Shared<S> {
     stop: Option<Stop>,
     /// When the best partial plan was last published, and which node it ended at.
     published: Option<(Instant, NodeId)>,
+    /// Expansions waiting for their actions (asynchronous mode), oldest first.
+    in_flight: std::collections::VecDeque<InFlight>,
+    /// Asynchronous expansions started and not yet done: parked in `in_flight`, being started,
+    /// or being waited for. Bounded by `EngineParams::in_flight`.
+    outstanding: usize,
+    in_flight_peak: usize,
+}
+
+struct InFlight {
+    node: NodeId,
+    g: f64,
+    pending: Box<dyn PendingActions>,
 }
 
 enum Work<S> {
@@ -98,6 +147,8 @@ enum Work<S> {
         action: Vec<f32>,
         h: f64,
     },
+    /// Wait (with no lock held) for the oldest expansion in flight.
+    Await(InFlight),
 }
 
 fn lock<'a, T>(m: &'a Mutex<T>, wait: &mut f64) -> MutexGuard<'a, T> {
@@ -149,6 +200,9 @@ pub(crate) fn run<D: Domain, G: EdgeGenerator<D>>(
         expansions_reserved: 0,
         stop: None,
         published: None,
+        in_flight: Default::default(),
+        outstanding: 0,
+        in_flight_peak: 0,
     });
     let cv = Condvar::new();
 
@@ -171,6 +225,7 @@ pub(crate) fn run<D: Domain, G: EdgeGenerator<D>>(
     }
     let shared = shared.into_inner().unwrap_or_else(PoisonError::into_inner);
     stats.peak_open = shared.open.peak();
+    stats.in_flight_peak = shared.in_flight_peak;
     stats.wall_time_s = limits.start.elapsed().as_secs_f64();
     if let Some(msg) = engine_panic {
         return Err(SearchError::WorkerPanicked(msg));
@@ -265,7 +320,15 @@ fn worker<D: Domain, G: EdgeGenerator<D>>(
                 set_stop(&mut sh, Stop::Status(st), cv);
                 break None;
             }
+            if !sh.in_flight.is_empty() {
+                harvest(&mut sh, params, &mut local, cv);
+            }
             let Some(top) = sh.open.peek() else {
+                if let Some(f) = sh.in_flight.pop_front() {
+                    // Nothing to evaluate until an expansion answers: wait for the oldest.
+                    sh.busy += 1;
+                    break Some(Work::Await(f));
+                }
                 if sh.busy == 0 {
                     // OPEN is empty and nobody can push: the reachable space is exhausted.
                     set_stop(&mut sh, Stop::Status(Status::NoSolution), cv);
@@ -294,6 +357,26 @@ fn worker<D: Domain, G: EdgeGenerator<D>>(
                     if !limits.expansions_left(sh.expansions_reserved) {
                         set_stop(&mut sh, Stop::Status(Status::BudgetExhausted), cv);
                         break None;
+                    }
+                    if params.in_flight > 0 && sh.outstanding >= params.in_flight {
+                        // The bound is reached: wait for the oldest before starting another
+                        // (or, when every one is being started or waited for by another
+                        // worker, until one is done).
+                        if let Some(f) = sh.in_flight.pop_front() {
+                            sh.busy += 1;
+                            break Some(Work::Await(f));
+                        }
+                        let t0 = Instant::now();
+                        sh = cv
+                            .wait_timeout(sh, Duration::from_millis(20))
+                            .unwrap_or_else(PoisonError::into_inner)
+                            .0;
+                        local.lock_wait_s += t0.elapsed().as_secs_f64();
+                        continue;
+                    }
+                    if params.in_flight > 0 {
+                        sh.outstanding += 1;
+                        sh.in_flight_peak = sh.in_flight_peak.max(sh.outstanding);
                     }
                     sh.open.pop();
                     sh.expansions_reserved += 1;
@@ -344,39 +427,51 @@ fn worker<D: Domain, G: EdgeGenerator<D>>(
                 round,
             } => {
                 local.expansions += 1;
+                if params.in_flight > 0 {
+                    // Asynchronous: start it, park it in flight unless it answered already.
+                    let started = catch_unwind(AssertUnwindSafe(|| {
+                        let mut p = generator.begin(domain, &state, node, round, &mut local);
+                        let now = p.poll(false, &mut local);
+                        (p, now)
+                    }));
+                    let mut sh = lock(shared, &mut local.lock_wait_s);
+                    sh.busy -= 1;
+                    match started {
+                        Ok((_, Some(result))) => {
+                            sh.outstanding -= 1;
+                            expansion_done(&mut sh, node, g, Ok(result), params, &mut local, cv)
+                        }
+                        Ok((pending, None)) => {
+                            sh.in_flight.push_back(InFlight { node, g, pending });
+                            cv.notify_all();
+                        }
+                        Err(p) => {
+                            sh.outstanding -= 1;
+                            let msg = panic_message(p.as_ref());
+                            expansion_done(&mut sh, node, g, Err(msg), params, &mut local, cv)
+                        }
+                    }
+                    continue;
+                }
                 let result = catch_unwind(AssertUnwindSafe(|| {
                     generator.generate(domain, &state, node, round, &mut local)
-                }));
+                }))
+                .map_err(|p| panic_message(p.as_ref()));
                 let mut sh = lock(shared, &mut local.lock_wait_s);
                 sh.busy -= 1;
-                match result {
-                    Ok(Ok(actions)) => {
-                        local.edges_generated += actions.len() as u64;
-                        let wd = &mut sh.graph.node_mut(node).widening;
-                        wd.pending = actions.len() as u32;
-                        wd.fresh = 0;
-                        if actions.is_empty() {
-                            maybe_widen(&mut sh, node, params, &mut local);
-                        }
-                        for (action, h) in actions {
-                            let f = g + params.w * h;
-                            sh.open.push(f, node, EdgeKind::Evaluation { action, h });
-                        }
-                        cv.notify_all();
-                    }
-                    Ok(Err(e)) => set_stop(&mut sh, Stop::Error(e), cv),
-                    Err(p) => set_stop(
-                        &mut sh,
-                        Stop::Error(SearchError::WorkerPanicked(format!(
-                            "in action generation: {}",
-                            panic_message(p.as_ref())
-                        ))),
-                        cv,
-                    ),
-                }
-                if sh.busy == 0 {
-                    cv.notify_all();
-                }
+                expansion_done(&mut sh, node, g, result, params, &mut local, cv);
+            }
+            Work::Await(mut f) => {
+                let result = catch_unwind(AssertUnwindSafe(|| {
+                    f.pending
+                        .poll(true, &mut local)
+                        .expect("a blocking poll answers")
+                }))
+                .map_err(|p| panic_message(p.as_ref()));
+                let mut sh = lock(shared, &mut local.lock_wait_s);
+                sh.busy -= 1;
+                sh.outstanding -= 1;
+                expansion_done(&mut sh, f.node, f.g, result, params, &mut local, cv);
             }
             // ---- 3. evaluation edge: evaluate with no lock held; relax the successor -------
             Work::Evaluate {
@@ -456,6 +551,68 @@ fn worker<D: Domain, G: EdgeGenerator<D>>(
                 if sh.busy == 0 {
                     cv.notify_all();
                 }
+            }
+        }
+    }
+}
+
+/// An expansion's actions have arrived (or their generation failed or panicked): push one
+/// evaluation edge per action with `f = g + w * h`.
+fn expansion_done<S: Clone>(
+    sh: &mut Shared<S>,
+    node: NodeId,
+    g: f64,
+    result: Result<Result<Vec<(Vec<f32>, f64)>, SearchError>, String>,
+    params: &EngineParams,
+    local: &mut Stats,
+    cv: &Condvar,
+) {
+    match result {
+        Ok(Ok(actions)) => {
+            local.edges_generated += actions.len() as u64;
+            let wd = &mut sh.graph.node_mut(node).widening;
+            wd.pending = actions.len() as u32;
+            wd.fresh = 0;
+            if actions.is_empty() {
+                maybe_widen(sh, node, params, local);
+            }
+            for (action, h) in actions {
+                let f = g + params.w * h;
+                sh.open.push(f, node, EdgeKind::Evaluation { action, h });
+            }
+            cv.notify_all();
+        }
+        Ok(Err(e)) => set_stop(sh, Stop::Error(e), cv),
+        Err(msg) => set_stop(
+            sh,
+            Stop::Error(SearchError::WorkerPanicked(format!(
+                "in action generation: {msg}"
+            ))),
+            cv,
+        ),
+    }
+    if sh.busy == 0 {
+        cv.notify_all();
+    }
+}
+
+/// Moves every expansion in flight whose actions have arrived into OPEN (no waiting).
+fn harvest<S: Clone>(sh: &mut Shared<S>, params: &EngineParams, local: &mut Stats, cv: &Condvar) {
+    let mut i = 0;
+    while i < sh.in_flight.len() {
+        let polled = catch_unwind(AssertUnwindSafe(|| sh.in_flight[i].pending.poll(false, local)));
+        match polled {
+            Ok(None) => i += 1,
+            Ok(Some(result)) => {
+                let f = sh.in_flight.remove(i).expect("index in range");
+                sh.outstanding -= 1;
+                expansion_done(sh, f.node, f.g, Ok(result), params, local, cv);
+            }
+            Err(p) => {
+                let f = sh.in_flight.remove(i).expect("index in range");
+                sh.outstanding -= 1;
+                let msg = panic_message(p.as_ref());
+                expansion_done(sh, f.node, f.g, Err(msg), params, local, cv);
             }
         }
     }

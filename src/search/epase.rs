@@ -73,6 +73,7 @@ impl Epase {
             algorithm: "epase",
             step_cost: 0.0,
             widen: 0,
+            in_flight: 0,
         };
         engine::run(domain, &generator, &params, budget)
     }

@@ -343,6 +343,9 @@ pub struct Stats {
     /// to its end, so other clients of the same dispatcher in that time are included.
     #[serde(default)]
     pub batching: Option<crate::policy::BatchStats>,
+    /// Most asynchronous expansions started and not yet done at once (0 when blocking).
+    #[serde(default)]
+    pub in_flight_peak: usize,
 }
 
 impl Stats {

@@ -17,13 +17,13 @@
 //! [`Stats::nan_proposals_dropped`]; they never reach OPEN. Negative Q values are clamped to 0
 //! (a cost-to-go is never negative).
 
-use super::engine::{self, EdgeGenerator, EngineParams};
+use super::engine::{self, EdgeGenerator, EngineParams, PendingActions};
 use super::open::NodeId;
 use super::{
     check_dims, check_positive, check_weight, mix_seed, Budget, SearchError, SearchReport, Stats,
 };
 use crate::domain::Domain;
-use crate::policy::{ProposeRequest, ProposerHandle};
+use crate::policy::{Proposals, ProposeRequest, ProposerHandle, Ticket};
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
 
@@ -48,6 +48,13 @@ pub struct PachsConfig {
     /// Progressive widening: how many times a state may be expanded again, with fresh samples,
     /// when every edge of its latest expansion was invalid or landed in an already known cell.
     pub widen: u32,
+    /// Asynchronous expansions: up to this many expansions wait for the proposer at once while
+    /// the workers go on evaluating edges (0, the default: a worker waits for its expansion's
+    /// answer). With a batching dispatcher this lets one search fill batches larger than its
+    /// thread count. Edges then enter OPEN when their answer arrives, so which edges are popped
+    /// (and the plan) can differ from the blocking mode's, and runs are not repeatable even with
+    /// one thread.
+    pub in_flight: usize,
 }
 
 impl Default for PachsConfig {
@@ -60,6 +67,7 @@ impl Default for PachsConfig {
             include_mean: true,
             step_cost: 0.0,
             widen: 0,
+            in_flight: 0,
         }
     }
 }
@@ -73,6 +81,12 @@ impl PachsConfig {
             return Err(SearchError::InvalidParameter {
                 name: "step_cost",
                 reason: format!("must be finite and non-negative, got {}", self.step_cost),
+            });
+        }
+        if self.in_flight > 1024 {
+            return Err(SearchError::InvalidParameter {
+                name: "in_flight",
+                reason: format!("at most 1024, got {}", self.in_flight),
             });
         }
         check_weight(self.w)
@@ -130,6 +144,7 @@ impl Pachs {
             algorithm: "pachs",
             step_cost: self.config.step_cost,
             widen: self.config.widen,
+            in_flight: self.config.in_flight,
         };
         engine::run(domain, &generator, &params, budget)
     }
@@ -142,6 +157,58 @@ struct PachsGenerator<'a> {
     seed: u64,
 }
 
+impl PachsGenerator<'_> {
+    /// The observation and the sampling seed of an expansion: the seed depends on the node (its
+    /// creation order) and the widening round, not on the thread that expands it.
+    fn request<D: Domain>(&self, domain: &D, state: &D::State, node: NodeId, round: u32) -> (Vec<f32>, u64) {
+        let mut obs = Vec::with_capacity(domain.observation_dim());
+        domain.observe(state, &mut obs);
+        let mut seed = mix_seed(self.seed, node as u64);
+        if round > 0 {
+            seed = mix_seed(seed, round as u64);
+        }
+        (obs, seed)
+    }
+}
+
+/// The proposals as evaluation edges: non-finite ones dropped (and counted), `h = max(Q, 0)`.
+fn to_edges(proposals: &Proposals, k: usize, stats: &mut Stats) -> Vec<(Vec<f32>, f64)> {
+    let mut out = Vec::with_capacity(k);
+    for j in 0..k {
+        let a = proposals.action(0, j);
+        let q = proposals.q(0, j);
+        if !q.is_finite() || !a.iter().all(|x| x.is_finite()) {
+            stats.nan_proposals_dropped += 1;
+            continue;
+        }
+        out.push((a.to_vec(), (q as f64).max(0.0)));
+    }
+    out
+}
+
+/// An expansion's proposals on their way from a batching proposer.
+struct PendingProposals {
+    ticket: Ticket,
+    k: usize,
+}
+
+impl PendingActions for PendingProposals {
+    fn poll(
+        &mut self,
+        block: bool,
+        stats: &mut Stats,
+    ) -> Option<Result<Vec<(Vec<f32>, f64)>, SearchError>> {
+        let t0 = Instant::now();
+        let answer = self.ticket.take(block)?;
+        stats.proposer_time_s += t0.elapsed().as_secs_f64();
+        Some(
+            answer
+                .map(|p| to_edges(&p, self.k, stats))
+                .map_err(SearchError::from),
+        )
+    }
+}
+
 impl<D: Domain> EdgeGenerator<D> for PachsGenerator<'_> {
     fn generate(
         &self,
@@ -152,14 +219,7 @@ impl<D: Domain> EdgeGenerator<D> for PachsGenerator<'_> {
         stats: &mut Stats,
     ) -> Result<Vec<(Vec<f32>, f64)>, SearchError> {
         // Algorithm 1: "ask the proposer (actor + critic) for K actions and their Q-values".
-        let mut obs = Vec::with_capacity(domain.observation_dim());
-        domain.observe(state, &mut obs);
-        // The seed depends on the node (its creation order) and the widening round, not on the
-        // thread that expands it.
-        let mut seed = mix_seed(self.seed, node as u64);
-        if round > 0 {
-            seed = mix_seed(seed, round as u64);
-        }
+        let (obs, seed) = self.request(domain, state, node, round);
         let seeds = [seed];
         let req = ProposeRequest {
             observations: &obs,
@@ -172,18 +232,31 @@ impl<D: Domain> EdgeGenerator<D> for PachsGenerator<'_> {
         let proposals = self.proposer.propose(&req);
         stats.proposer_time_s += t0.elapsed().as_secs_f64();
         stats.proposer_calls += 1;
-        let proposals = proposals?;
-        let mut out = Vec::with_capacity(self.k);
-        for j in 0..self.k {
-            let a = proposals.action(0, j);
-            let q = proposals.q(0, j);
-            if !q.is_finite() || !a.iter().all(|x| x.is_finite()) {
-                stats.nan_proposals_dropped += 1;
-                continue;
-            }
-            out.push((a.to_vec(), (q as f64).max(0.0)));
-        }
-        Ok(out)
+        Ok(to_edges(&proposals?, self.k, stats))
+    }
+
+    fn begin(
+        &self,
+        domain: &D,
+        state: &D::State,
+        node: NodeId,
+        round: u32,
+        stats: &mut Stats,
+    ) -> Box<dyn PendingActions> {
+        let (obs, seed) = self.request(domain, state, node, round);
+        let seeds = [seed];
+        let req = ProposeRequest {
+            observations: &obs,
+            batch: 1,
+            k: self.k,
+            include_mean: self.include_mean,
+            seeds: &seeds,
+        };
+        let t0 = Instant::now();
+        let ticket = self.proposer.submit(&req);
+        stats.proposer_time_s += t0.elapsed().as_secs_f64();
+        stats.proposer_calls += 1;
+        Box::new(PendingProposals { ticket, k: self.k })
     }
 
     fn successor_h(&self, _domain: &D, _next: &D::State, edge_h: f64, cost: f64) -> f64 {
