@@ -269,9 +269,9 @@ fn run<P: Proposer>(
     let mut broken: Option<String> = None;
     let mut expected = 1.0f64; // running estimate of how many requests come together
     loop {
-        let first = match rx.recv() {
+        let first = match crate::policy::spin_then_recv(&rx) {
             Ok(m) => m,
-            Err(_) => return, // every sender is gone: shut down
+            Err(()) => return, // every sender is gone: shut down
         };
         let mut pending: Vec<Pending> = Vec::new();
         let mut observations = 0usize;

@@ -157,6 +157,35 @@ pub enum BenchCommand {
         #[arg(long, default_value_t = 0)]
         instances: u64,
     },
+    /// Asynchronous vs blocking expansions: PACHS's edges/s, mean dispatcher batch, planning
+    /// time and success by threads, in-flight bound and an added proposer latency (a stand-in
+    /// for a GPU round trip), on the shipped models' test sets or the toy domain.
+    Async {
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+        /// toy, pusht (fixed goal) or panda-shelf.
+        #[arg(long, default_value = "toy")]
+        domain: String,
+        /// Test instances per configuration.
+        #[arg(long, default_value_t = 10)]
+        instances: usize,
+        /// Edge budget per search.
+        #[arg(long, default_value_t = 20_000)]
+        budget: u64,
+        /// Worker threads, comma-separated.
+        #[arg(long, value_delimiter = ',', default_value = "2,8,32")]
+        threads: Vec<usize>,
+        /// In-flight bounds, comma-separated (0: blocking).
+        #[arg(long, value_delimiter = ',', default_value = "0,4,16")]
+        in_flight: Vec<usize>,
+        /// Latency added to every proposer call, microseconds, comma-separated.
+        #[arg(long, value_delimiter = ',', default_value = "0,200")]
+        latency_us: Vec<u64>,
+        /// Toy domain: synthetic work per edge (iterations; about 1 ns each).
+        #[arg(long, default_value_t = 20_000)]
+        work: u64,
+    },
     /// Edges evaluated per second at 1, 2, 4 threads (1 ms of CPU work per edge), and edges
     /// per expansion of PACHS vs ePA*SE.
     Threads {
@@ -277,6 +306,56 @@ fn inference_proposer(choice: BackendChoice, bytes: &[u8]) -> Result<NetworkProp
     }
 }
 
+/// A lone request's round trip through the dispatcher to a proposer that does nothing (zeros):
+/// the dispatcher's own cost (two channel hops, the batching decision, the copies), median of
+/// 2,000 requests, microseconds.
+fn dispatcher_round_trip_us(obs_dim: usize, act_dim: usize, k: usize) -> Result<f64, String> {
+    use crate::policy::{PolicyError, Proposals, ProposeRequest, Proposer};
+    struct Zeros(usize, usize);
+    impl Proposer for Zeros {
+        fn name(&self) -> &str {
+            "zeros"
+        }
+        fn observation_dim(&self) -> usize {
+            self.0
+        }
+        fn action_dim(&self) -> usize {
+            self.1
+        }
+        fn propose(&mut self, req: &ProposeRequest<'_>) -> Result<Proposals, PolicyError> {
+            Ok(Proposals {
+                batch: req.batch,
+                k: req.k,
+                action_dim: self.1,
+                actions: vec![0.0; req.batch * req.k * self.1],
+                q: vec![0.0; req.batch * req.k],
+            })
+        }
+        fn q_values(&mut self, _: &[f32], b: usize, _: &[f32], n: usize) -> Result<Vec<f32>, PolicyError> {
+            Ok(vec![0.0; b * n])
+        }
+    }
+    let d = Dispatcher::spawn(DispatcherConfig::default(), move || Ok(Zeros(obs_dim, act_dim)))
+        .map_err(|e| e.to_string())?;
+    let obs = vec![0.1f32; obs_dim];
+    let mut times = Vec::with_capacity(2000);
+    for i in 0..2100u64 {
+        let t0 = std::time::Instant::now();
+        d.propose(&ProposeRequest {
+            observations: &obs,
+            batch: 1,
+            k,
+            include_mean: true,
+            seeds: &[i],
+        })
+        .map_err(|e| e.to_string())?;
+        if i >= 100 {
+            times.push(t0.elapsed().as_secs_f64() * 1e6);
+        }
+    }
+    Ok(median(&times))
+}
+
 /// Pairs/s by batch size, and the dispatcher's cost for one request and for 8 clients.
 fn time_proposer(
     mut p: NetworkProposer,
@@ -348,7 +427,10 @@ fn time_proposer(
     });
     let eight = t0.elapsed().as_secs_f64() / (8 * (n / 8)) as f64;
     let st = d.stats();
+    drop(d);
+    let noop = dispatcher_round_trip_us(obs_dim, cfg.act_dim, k)?;
     Ok(json!({
+        "noop_dispatcher_round_trip_us": noop,
         "backend": name, "batches": rows,
         "single_request_us_direct": direct * 1e6, "single_request_us_dispatched": via * 1e6,
         "dispatcher_overhead_us": (via - direct) * 1e6,
@@ -698,6 +780,146 @@ pub(crate) const TRAINED_RUNS: [(&str, Algorithm, bool); 6] = [
     ("epase", Algorithm::Epase, true),
 ];
 
+pub(crate) struct AsyncBench {
+    json: bool,
+    domain: String,
+    instances: usize,
+    budget: u64,
+    threads: Vec<usize>,
+    in_flight: Vec<usize>,
+    latency_us: Vec<u64>,
+    work: u64,
+}
+
+fn bench_async(b: &AsyncBench) -> Result<(), String> {
+    use crate::dispatch::{Dispatcher, DispatcherConfig};
+    use crate::policy::Latency;
+    use crate::train::tasks::{self, Task};
+    if b.instances == 0 || b.budget == 0 || b.threads.contains(&0) {
+        return Err("--instances, --budget and --threads must be positive".into());
+    }
+    let weights = |name: &str| shipped_weights(name).ok_or(format!("weights/{name}.safetensors not found"));
+    let mut rows = Vec::new();
+    let bar = indicatif::ProgressBar::new(
+        (b.latency_us.len() * b.threads.len() * b.in_flight.len() * b.instances) as u64,
+    );
+    for &lat in &b.latency_us {
+        let delay = std::time::Duration::from_micros(lat);
+        for &threads in &b.threads {
+            for &in_flight in &b.in_flight {
+                let mut params = AlgoParams {
+                    threads,
+                    in_flight,
+                    ..AlgoParams::default()
+                };
+                let mut t = Tally::default();
+                let mut batch = crate::policy::BatchStats::default();
+                let mut peak = 0usize;
+                let budget = crate::Budget::edges(b.budget);
+                let mut record = |r: &crate::search::Stats| {
+                    peak = peak.max(r.in_flight_peak);
+                    if let Some(bs) = &r.batching {
+                        batch.submissions += bs.submissions;
+                        batch.requests += bs.requests;
+                    }
+                    bar.inc(1);
+                };
+                match b.domain.as_str() {
+                    "toy" => {
+                        for d in tasks::ToyTask.test_set(b.instances) {
+                            let mut cfg = d.config().clone();
+                            cfg.work = crate::domain::SyntheticWork { iterations: b.work };
+                            let d = crate::domain::toy::ToyDomain::new(cfg).map_err(|e| e.to_string())?;
+                            let inner = crate::domain::toy::ToyProposer::for_domain(&d);
+                            let disp = Dispatcher::spawn(DispatcherConfig::default(), move || {
+                                Ok(Latency { inner, delay })
+                            })
+                            .map_err(|e| e.to_string())?;
+                            let r = crate::experiments::run_algorithm(Algorithm::Pachs, &params, &d, &disp, &budget)
+                                .map_err(|e| e.to_string())?;
+                            record(&r.stats);
+                            t.add(&r);
+                        }
+                    }
+                    name @ ("pusht" | "panda-shelf") => {
+                        let path = weights(if name == "pusht" { "pusht" } else { "panda_shelf" })?;
+                        let card = card_search(Some(&path));
+                        params.w = card.w.unwrap_or(5.0);
+                        params.step_cost = card.step_cost;
+                        params.widen = card.widen;
+                        let backend = BackendChoice::from_env().map_err(|e| e.to_string())?;
+                        let std_scale = card.std_scale;
+                        let disp = Dispatcher::spawn(DispatcherConfig::default(), move || {
+                            let inner = NetworkProposer::load(&path, crate::policy::weights::Layout::Pachs, backend)
+                                .map_err(|e| crate::policy::PolicyError::Backend(e.to_string()))?
+                                .with_std_scale(std_scale)?;
+                            Ok(Latency { inner, delay })
+                        })
+                        .map_err(|e| e.to_string())?;
+                        if name == "pusht" {
+                            for d in tasks::PushTTask::new(Variant::Fixed).test_set(b.instances) {
+                                let r = crate::experiments::run_algorithm(Algorithm::Pachs, &params, &d, &disp, &budget)
+                                    .map_err(|e| e.to_string())?;
+                                record(&r.stats);
+                                t.add(&r);
+                            }
+                        } else {
+                            for d in tasks::PandaShelfTask::default().test_set(b.instances) {
+                                let r = crate::experiments::run_algorithm(Algorithm::Pachs, &params, &d, &disp, &budget)
+                                    .map_err(|e| e.to_string())?;
+                                record(&r.stats);
+                                t.add(&r);
+                            }
+                        }
+                    }
+                    other => return Err(format!("unknown domain `{other}` (toy, pusht, panda-shelf)")),
+                }
+                let mut row = t.json();
+                row["threads"] = json!(threads);
+                row["in_flight"] = json!(in_flight);
+                row["latency_us"] = json!(lat);
+                row["edges_per_s"] = json!(t.edges as f64 / t.time_s.max(1e-12));
+                row["mean_batch"] = json!(batch.mean_batch());
+                row["in_flight_peak"] = json!(peak);
+                rows.push(row);
+            }
+        }
+    }
+    bar.finish_and_clear();
+    // Edges/s with the added latency relative to none, configuration by configuration.
+    let mut ratios = Vec::new();
+    for r in rows.iter().filter(|r| r["latency_us"].as_u64() != Some(0)) {
+        if let Some(base) = rows.iter().find(|z| {
+            z["latency_us"].as_u64() == Some(0)
+                && z["threads"] == r["threads"]
+                && z["in_flight"] == r["in_flight"]
+        }) {
+            ratios.push(json!({
+                "threads": r["threads"], "in_flight": r["in_flight"], "latency_us": r["latency_us"],
+                "edges_per_s_vs_no_latency": r["edges_per_s"].as_f64().unwrap_or(0.0)
+                    / base["edges_per_s"].as_f64().unwrap_or(f64::NAN),
+            }));
+        }
+    }
+    let out = json!({"domain": b.domain, "instances": b.instances, "edge_budget": b.budget, "rows": rows, "ratios": ratios});
+    if b.json {
+        println!("{}", serde_json::to_string_pretty(&out).expect("json"));
+    } else {
+        for r in &rows {
+            println!(
+                "latency {:>4} us, {:>2} threads, in flight {:>2}: solved {}/{}, {:.0} edges/s, mean batch {:.2}, mean edges {:.0}",
+                r["latency_us"], r["threads"], r["in_flight"], r["solved"], r["instances"],
+                r["edges_per_s"].as_f64().unwrap_or(0.0), r["mean_batch"].as_f64().unwrap_or(0.0),
+                r["mean_edges_evaluated"].as_f64().unwrap_or(0.0)
+            );
+        }
+        for r in &ratios {
+            println!("{r}");
+        }
+    }
+    Ok(())
+}
+
 pub(crate) fn bench_trained(b: &TrainedBench) -> Result<(), String> {
     use crate::train::tasks::{self, Task};
     if b.instances == 0 || b.budget == 0 || b.threads == 0 {
@@ -963,6 +1185,25 @@ pub fn run(which: BenchCommand) -> Result<(), String> {
             budget,
         } => bench_pusht(json, instances, budget),
         BenchCommand::Panda { json, n, instances } => bench_panda(json, n, instances),
+        BenchCommand::Async {
+            json,
+            domain,
+            instances,
+            budget,
+            threads,
+            in_flight,
+            latency_us,
+            work,
+        } => bench_async(&AsyncBench {
+            json,
+            domain,
+            instances,
+            budget,
+            threads,
+            in_flight,
+            latency_us,
+            work,
+        }),
         BenchCommand::Threads {
             json,
             threads,

@@ -254,7 +254,7 @@ impl Ticket {
                 action_dim,
             } => {
                 let got = if block {
-                    rx.recv().map_err(|_| ())
+                    spin_then_recv(rx)
                 } else {
                     match rx.try_recv() {
                         Ok(v) => Ok(v),
@@ -272,6 +272,27 @@ impl Ticket {
                 })
             }
         }
+    }
+}
+
+/// How long a waiting thread polls a channel (yielding between polls) before it parks: an
+/// answer that comes within this time is picked up without a futex wake-up (5-50 us each on
+/// these machines), which is most of a lone request's round trip through the dispatcher.
+pub const SPIN_BEFORE_PARK: std::time::Duration = std::time::Duration::from_micros(50);
+
+/// Receives from `rx`, polling for up to [`SPIN_BEFORE_PARK`] before blocking.
+pub fn spin_then_recv<T>(rx: &crossbeam_channel::Receiver<T>) -> Result<T, ()> {
+    let t0 = std::time::Instant::now();
+    loop {
+        match rx.try_recv() {
+            Ok(v) => return Ok(v),
+            Err(crossbeam_channel::TryRecvError::Disconnected) => return Err(()),
+            Err(crossbeam_channel::TryRecvError::Empty) => {}
+        }
+        if t0.elapsed() >= SPIN_BEFORE_PARK {
+            return rx.recv().map_err(|_| ());
+        }
+        std::thread::yield_now();
     }
 }
 
@@ -326,7 +347,9 @@ impl<P: Proposer> Proposer for Latency<P> {
         self.inner.action_dim()
     }
     fn propose(&mut self, req: &ProposeRequest<'_>) -> Result<Proposals, PolicyError> {
-        std::thread::sleep(self.delay);
+        if !self.delay.is_zero() {
+            std::thread::sleep(self.delay);
+        }
         self.inner.propose(req)
     }
     fn q_values(
@@ -336,7 +359,9 @@ impl<P: Proposer> Proposer for Latency<P> {
         actions: &[f32],
         n: usize,
     ) -> Result<Vec<f32>, PolicyError> {
-        std::thread::sleep(self.delay);
+        if !self.delay.is_zero() {
+            std::thread::sleep(self.delay);
+        }
         self.inner.q_values(observations, batch, actions, n)
     }
 }
