@@ -269,9 +269,8 @@ fn run<P: Proposer>(
     let mut broken: Option<String> = None;
     let mut expected = 1.0f64; // running estimate of how many requests come together
     loop {
-        let first = match crate::policy::spin_then_recv(&rx) {
-            Ok(m) => m,
-            Err(()) => return, // every sender is gone: shut down
+        let Some(first) = crate::policy::spin_then_recv(&rx) else {
+            return; // every sender is gone: shut down
         };
         let mut pending: Vec<Pending> = Vec::new();
         let mut observations = 0usize;

@@ -27,7 +27,11 @@ fn adapter_or_skip() -> Option<()> {
 }
 
 fn uniform(n: usize, lo: f64, hi: f64) -> Param<Tensor<1>> {
-    Param::from_tensor(Tensor::random([n], Distribution::Uniform(lo, hi), &Device::flex()))
+    Param::from_tensor(Tensor::random(
+        [n],
+        Distribution::Uniform(lo, hi),
+        &Device::flex(),
+    ))
 }
 
 /// A model with Burn's initialisation, LayerNorm scales and shifts and action scale / bias
@@ -56,7 +60,11 @@ fn norm(od: usize) -> ObsNorm {
 fn normalise(obs: &[f32], n: &ObsNorm) -> Vec<f32> {
     let od = n.mean.len();
     obs.chunks(od)
-        .flat_map(|o| o.iter().enumerate().map(|(i, v)| (v - n.mean[i]) / n.std[i]))
+        .flat_map(|o| {
+            o.iter()
+                .enumerate()
+                .map(|(i, v)| (v - n.mean[i]) / n.std[i])
+        })
         .collect()
 }
 
@@ -73,7 +81,8 @@ fn the_fused_kernel_matches_flex_on_every_layer_shape() {
     if adapter_or_skip().is_none() {
         return;
     }
-    let shapes: &[(usize, usize, &[usize], &[usize], bool)] = &[
+    type Shape<'a> = (usize, usize, &'a [usize], &'a [usize], bool);
+    let shapes: &[Shape] = &[
         // (obs, act, actor hidden, critic hidden, LayerNorm)
         (14, 2, &[256, 256], &[256, 256], true), // the shipped PushT model
         (16, 7, &[256, 256], &[256, 256], true), // the shipped Panda-Shelf model
@@ -153,16 +162,31 @@ fn an_answer_does_not_depend_on_the_rest_of_its_batch() {
     // Observation 29 alone, and inside a batch of 5 at another position: bit for bit the same.
     let i = 29;
     let one = fused
-        .propose(&obs[i * od..(i + 1) * od], 1, k, &eps[i * k * ad..(i + 1) * k * ad], 2.0)
+        .propose(
+            &obs[i * od..(i + 1) * od],
+            1,
+            k,
+            &eps[i * k * ad..(i + 1) * k * ad],
+            2.0,
+        )
         .unwrap();
     assert_eq!(one.0, all_a[i * k * ad..(i + 1) * k * ad].to_vec());
     assert_eq!(one.1, all_q[i * k..(i + 1) * k].to_vec());
     let lo = 27;
     let five = fused
-        .propose(&obs[lo * od..(lo + 5) * od], 5, k, &eps[lo * k * ad..(lo + 5) * k * ad], 2.0)
+        .propose(
+            &obs[lo * od..(lo + 5) * od],
+            5,
+            k,
+            &eps[lo * k * ad..(lo + 5) * k * ad],
+            2.0,
+        )
         .unwrap();
     let j = i - lo;
-    assert_eq!(five.1[j * k..(j + 1) * k].to_vec(), all_q[i * k..(i + 1) * k].to_vec());
+    assert_eq!(
+        five.1[j * k..(j + 1) * k].to_vec(),
+        all_q[i * k..(i + 1) * k].to_vec()
+    );
 }
 
 #[test]
@@ -204,7 +228,8 @@ fn shapes_the_kernel_cannot_hold_are_refused_at_load() {
         critic_hidden: vec![16],
         ..SacConfig::default()
     };
-    let e = FusedNet::new(&SacModel::init(&cfg, &Device::flex()), &cfg, Some(&norm(5))).unwrap_err();
+    let e =
+        FusedNet::new(&SacModel::init(&cfg, &Device::flex()), &cfg, Some(&norm(5))).unwrap_err();
     assert!(matches!(e, FusedError::Unsupported(_)), "{e}");
     // Shape errors per call, typed, and the net still answers afterwards.
     let mut f = FusedNet::new(&SacModel::init(&cfg, &Device::flex()), &cfg, None).unwrap();
@@ -218,7 +243,8 @@ fn the_shipped_models_propose_the_same_on_fused_and_cpu() {
         return;
     }
     for (name, od) in [("pusht", 14usize), ("panda_shelf", 16)] {
-        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("weights/{name}.safetensors"));
+        let path =
+            Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("weights/{name}.safetensors"));
         let load = |b| {
             NetworkProposer::load(&path, Layout::Pachs, b)
                 .unwrap()
@@ -229,7 +255,9 @@ fn the_shipped_models_propose_the_same_on_fused_and_cpu() {
         assert!(f.name().contains("fused"), "{}", f.name());
         assert!(f.fused_layout().is_some() && c.fused_layout().is_none());
         let batch = 6;
-        let obs: Vec<f32> = (0..batch * od).map(|i| -0.1 + 0.05 * (i as f32 * 0.7).sin()).collect();
+        let obs: Vec<f32> = (0..batch * od)
+            .map(|i| -0.1 + 0.05 * (i as f32 * 0.7).sin())
+            .collect();
         let seeds: Vec<u64> = (0..batch as u64).map(|s| s * 7 + 1).collect();
         let req = ProposeRequest {
             observations: &obs,

@@ -366,20 +366,13 @@ fn a_running_search_publishes_its_best_partial_plan() {
 
 // ---- asynchronous expansions ------------------------------------------------------------------
 
-fn toy_dispatcher(
-    delay: Duration,
-) -> (pachs::domain::toy::ToyDomain, pachs::dispatch::Dispatcher) {
+fn toy_dispatcher(delay: Duration) -> (pachs::domain::toy::ToyDomain, pachs::dispatch::Dispatcher) {
     use pachs::domain::toy::{ToyConfig, ToyDomain, ToyProposer};
     let domain = ToyDomain::new(ToyConfig::wall_with_gap()).unwrap();
     let inner = ToyProposer::for_domain(&domain);
     let d = pachs::dispatch::Dispatcher::spawn(
         pachs::dispatch::DispatcherConfig::default(),
-        move || {
-            Ok(pachs::policy::Latency {
-                inner,
-                delay,
-            })
-        },
+        move || Ok(pachs::policy::Latency { inner, delay }),
     )
     .unwrap();
     (domain, d)
@@ -401,8 +394,16 @@ fn asynchronous_expansions_keep_several_requests_in_flight_and_their_plans_repla
     assert!(asynchronous.outcome.is_solved());
     pachs::search::verify_plan(&domain, asynchronous.outcome.plan()).unwrap();
     let st = &asynchronous.stats;
-    assert!(st.in_flight_peak >= 3, "at most {} in flight", st.in_flight_peak);
-    assert!(st.in_flight_peak <= 8, "the bound holds: {}", st.in_flight_peak);
+    assert!(
+        st.in_flight_peak >= 3,
+        "at most {} in flight",
+        st.in_flight_peak
+    );
+    assert!(
+        st.in_flight_peak <= 8,
+        "the bound holds: {}",
+        st.in_flight_peak
+    );
     let batching = st.batching.as_ref().expect("dispatched");
     // Two workers, and yet more than two expansions per network call.
     assert!(
@@ -470,11 +471,19 @@ fn a_proposer_failure_in_flight_stops_the_search_with_its_error() {
                 batch: req.batch,
                 k: req.k,
                 action_dim: 2,
-                actions: (0..req.batch * req.k * 2).map(|i| ((i % 7) as f32 - 3.0) * 0.3).collect(),
+                actions: (0..req.batch * req.k * 2)
+                    .map(|i| ((i % 7) as f32 - 3.0) * 0.3)
+                    .collect(),
                 q: vec![1.0; req.batch * req.k],
             })
         }
-        fn q_values(&mut self, _: &[f32], b: usize, _: &[f32], n: usize) -> Result<Vec<f32>, PolicyError> {
+        fn q_values(
+            &mut self,
+            _: &[f32],
+            b: usize,
+            _: &[f32],
+            n: usize,
+        ) -> Result<Vec<f32>, PolicyError> {
             Ok(vec![1.0; b * n])
         }
     }
@@ -503,6 +512,9 @@ fn a_proposer_failure_in_flight_stops_the_search_with_its_error() {
             in_flight: 5000,
             ..PachsConfig::default()
         }),
-        Err(SearchError::InvalidParameter { name: "in_flight", .. })
+        Err(SearchError::InvalidParameter {
+            name: "in_flight",
+            ..
+        })
     ));
 }

@@ -232,7 +232,8 @@ pub(crate) fn bench_inference(
         ..SacConfig::default()
     };
     // One model for every backend: its bytes are loaded onto each device.
-    let bytes = crate::policy::weights::to_bytes(&SacModel::init(&cfg, &burn::tensor::Device::flex()));
+    let bytes =
+        crate::policy::weights::to_bytes(&SacModel::init(&cfg, &burn::tensor::Device::flex()));
     let mut runs = Vec::new();
     for choice in choices {
         let p = inference_proposer(choice, &bytes)?;
@@ -290,7 +291,8 @@ fn inference_proposer(choice: BackendChoice, bytes: &[u8]) -> Result<NetworkProp
     use crate::policy::weights::{load_from_bytes, Layout};
     let on = |c: BackendChoice| -> Result<NetworkProposer, String> {
         let dev = crate::policy::backend::select(c).map_err(|e| e.to_string())?;
-        let (m, cfg) = load_from_bytes(bytes, Layout::Pachs, None, &dev.device).map_err(|e| e.to_string())?;
+        let (m, cfg) =
+            load_from_bytes(bytes, Layout::Pachs, None, &dev.device).map_err(|e| e.to_string())?;
         Ok(NetworkProposer::new(m, cfg, None, dev))
     };
     match choice {
@@ -301,7 +303,9 @@ fn inference_proposer(choice: BackendChoice, bytes: &[u8]) -> Result<NetworkProp
             Ok(p)
         }
         #[cfg(not(feature = "wgpu"))]
-        BackendChoice::Fused => Err("this build has no fused kernel (build with `--features wgpu`)".into()),
+        BackendChoice::Fused => {
+            Err("this build has no fused kernel (build with `--features wgpu`)".into())
+        }
         other => on(other),
     }
 }
@@ -331,12 +335,20 @@ fn dispatcher_round_trip_us(obs_dim: usize, act_dim: usize, k: usize) -> Result<
                 q: vec![0.0; req.batch * req.k],
             })
         }
-        fn q_values(&mut self, _: &[f32], b: usize, _: &[f32], n: usize) -> Result<Vec<f32>, PolicyError> {
+        fn q_values(
+            &mut self,
+            _: &[f32],
+            b: usize,
+            _: &[f32],
+            n: usize,
+        ) -> Result<Vec<f32>, PolicyError> {
             Ok(vec![0.0; b * n])
         }
     }
-    let d = Dispatcher::spawn(DispatcherConfig::default(), move || Ok(Zeros(obs_dim, act_dim)))
-        .map_err(|e| e.to_string())?;
+    let d = Dispatcher::spawn(DispatcherConfig::default(), move || {
+        Ok(Zeros(obs_dim, act_dim))
+    })
+    .map_err(|e| e.to_string())?;
     let obs = vec![0.1f32; obs_dim];
     let mut times = Vec::with_capacity(2000);
     for i in 0..2100u64 {
@@ -378,7 +390,7 @@ fn time_proposer(
             seeds: &seeds,
         };
         p.propose(&req).map_err(|e| e.to_string())?; // warm up (and compile, on wgpu)
-        // At least 3 calls and about a second per cell.
+                                                     // At least 3 calls and about a second per cell.
         let t0 = std::time::Instant::now();
         let mut reps = 0usize;
         while reps < 3 || (t0.elapsed().as_secs_f64() < 1.0 && reps < 2000) {
@@ -798,7 +810,8 @@ fn bench_async(b: &AsyncBench) -> Result<(), String> {
     if b.instances == 0 || b.budget == 0 || b.threads.contains(&0) {
         return Err("--instances, --budget and --threads must be positive".into());
     }
-    let weights = |name: &str| shipped_weights(name).ok_or(format!("weights/{name}.safetensors not found"));
+    let weights =
+        |name: &str| shipped_weights(name).ok_or(format!("weights/{name}.safetensors not found"));
     let mut rows = Vec::new();
     let bar = indicatif::ProgressBar::new(
         (b.latency_us.len() * b.threads.len() * b.in_flight.len() * b.instances) as u64,
@@ -829,20 +842,31 @@ fn bench_async(b: &AsyncBench) -> Result<(), String> {
                         for d in tasks::ToyTask.test_set(b.instances) {
                             let mut cfg = d.config().clone();
                             cfg.work = crate::domain::SyntheticWork { iterations: b.work };
-                            let d = crate::domain::toy::ToyDomain::new(cfg).map_err(|e| e.to_string())?;
+                            let d = crate::domain::toy::ToyDomain::new(cfg)
+                                .map_err(|e| e.to_string())?;
                             let inner = crate::domain::toy::ToyProposer::for_domain(&d);
                             let disp = Dispatcher::spawn(DispatcherConfig::default(), move || {
                                 Ok(Latency { inner, delay })
                             })
                             .map_err(|e| e.to_string())?;
-                            let r = crate::experiments::run_algorithm(Algorithm::Pachs, &params, &d, &disp, &budget)
-                                .map_err(|e| e.to_string())?;
+                            let r = crate::experiments::run_algorithm(
+                                Algorithm::Pachs,
+                                &params,
+                                &d,
+                                &disp,
+                                &budget,
+                            )
+                            .map_err(|e| e.to_string())?;
                             record(&r.stats);
                             t.add(&r);
                         }
                     }
                     name @ ("pusht" | "panda-shelf") => {
-                        let path = weights(if name == "pusht" { "pusht" } else { "panda_shelf" })?;
+                        let path = weights(if name == "pusht" {
+                            "pusht"
+                        } else {
+                            "panda_shelf"
+                        })?;
                         let card = card_search(Some(&path));
                         params.w = card.w.unwrap_or(5.0);
                         params.step_cost = card.step_cost;
@@ -850,29 +874,49 @@ fn bench_async(b: &AsyncBench) -> Result<(), String> {
                         let backend = BackendChoice::from_env().map_err(|e| e.to_string())?;
                         let std_scale = card.std_scale;
                         let disp = Dispatcher::spawn(DispatcherConfig::default(), move || {
-                            let inner = NetworkProposer::load(&path, crate::policy::weights::Layout::Pachs, backend)
-                                .map_err(|e| crate::policy::PolicyError::Backend(e.to_string()))?
-                                .with_std_scale(std_scale)?;
+                            let inner = NetworkProposer::load(
+                                &path,
+                                crate::policy::weights::Layout::Pachs,
+                                backend,
+                            )
+                            .map_err(|e| crate::policy::PolicyError::Backend(e.to_string()))?
+                            .with_std_scale(std_scale)?;
                             Ok(Latency { inner, delay })
                         })
                         .map_err(|e| e.to_string())?;
                         if name == "pusht" {
                             for d in tasks::PushTTask::new(Variant::Fixed).test_set(b.instances) {
-                                let r = crate::experiments::run_algorithm(Algorithm::Pachs, &params, &d, &disp, &budget)
-                                    .map_err(|e| e.to_string())?;
+                                let r = crate::experiments::run_algorithm(
+                                    Algorithm::Pachs,
+                                    &params,
+                                    &d,
+                                    &disp,
+                                    &budget,
+                                )
+                                .map_err(|e| e.to_string())?;
                                 record(&r.stats);
                                 t.add(&r);
                             }
                         } else {
                             for d in tasks::PandaShelfTask::default().test_set(b.instances) {
-                                let r = crate::experiments::run_algorithm(Algorithm::Pachs, &params, &d, &disp, &budget)
-                                    .map_err(|e| e.to_string())?;
+                                let r = crate::experiments::run_algorithm(
+                                    Algorithm::Pachs,
+                                    &params,
+                                    &d,
+                                    &disp,
+                                    &budget,
+                                )
+                                .map_err(|e| e.to_string())?;
                                 record(&r.stats);
                                 t.add(&r);
                             }
                         }
                     }
-                    other => return Err(format!("unknown domain `{other}` (toy, pusht, panda-shelf)")),
+                    other => {
+                        return Err(format!(
+                            "unknown domain `{other}` (toy, pusht, panda-shelf)"
+                        ))
+                    }
                 }
                 let mut row = t.json();
                 row["threads"] = json!(threads);

@@ -93,7 +93,9 @@ pub struct FusedNet {
 
 impl std::fmt::Debug for FusedNet {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("FusedNet").field("info", &self.info).finish()
+        f.debug_struct("FusedNet")
+            .field("info", &self.info)
+            .finish()
     }
 }
 
@@ -173,13 +175,7 @@ impl Packer {
     }
 }
 
-fn params_bytes(
-    rows: usize,
-    k: usize,
-    cfg: &SacConfig,
-    std_scale: f32,
-    groups_x: u32,
-) -> [u8; 32] {
+fn params_bytes(rows: usize, k: usize, cfg: &SacConfig, std_scale: f32, groups_x: u32) -> [u8; 32] {
     let words: [u32; 8] = [
         rows as u32,
         k as u32,
@@ -295,7 +291,9 @@ impl FusedNet {
         if !table[8..8 + 4 * actor_layers].chunks(4).all(layer_ok)
             || !table[8 + 4 * actor_layers..].chunks(6).all(layer_ok)
         {
-            return Err(FusedError::Unsupported("a layer wider than the kernel layout".into()));
+            return Err(FusedError::Unsupported(
+                "a layer wider than the kernel layout".into(),
+            ));
         }
         if pk.data.iter().any(|v| !v.is_finite()) {
             return Err(FusedError::Unsupported("non-finite weights".into()));
@@ -386,7 +384,11 @@ impl FusedNet {
             bytemuck::cast_slice(&pk.data),
             wgpu::BufferUsages::STORAGE,
         );
-        let table_buf = upload("table", bytemuck::cast_slice(&table), wgpu::BufferUsages::STORAGE);
+        let table_buf = upload(
+            "table",
+            bytemuck::cast_slice(&table),
+            wgpu::BufferUsages::STORAGE,
+        );
         let actor_params = upload("actor params", &[0; 32], wgpu::BufferUsages::UNIFORM);
         let critic_params = upload("critic params", &[0; 32], wgpu::BufferUsages::UNIFORM);
         let info = KernelLayout {
@@ -421,12 +423,7 @@ impl FusedNet {
     }
 
     fn check_errors(&self) -> Result<(), FusedError> {
-        match self
-            .errors
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .take()
-        {
+        match self.errors.lock().unwrap_or_else(|p| p.into_inner()).take() {
             Some(e) => Err(FusedError::Device(e)),
             None => Ok(()),
         }
@@ -440,7 +437,10 @@ impl FusedNet {
         if fits {
             return;
         }
-        let (old_o, old_p) = self.bufs.as_ref().map_or((0, 0), |b| (b.obs_cap, b.pair_cap));
+        let (old_o, old_p) = self
+            .bufs
+            .as_ref()
+            .map_or((0, 0), |b| (b.obs_cap, b.pair_cap));
         let obs_cap = obs_rows.max(old_o).next_power_of_two();
         let pair_cap = pairs.max(old_p).next_power_of_two();
         let (od, ad) = (self.cfg.obs_dim, self.cfg.act_dim);
@@ -454,7 +454,11 @@ impl FusedNet {
         };
         use wgpu::BufferUsages as U;
         let obs = buf("observations", obs_cap * od, U::STORAGE | U::COPY_DST);
-        let actions = buf("actions", pair_cap * ad, U::STORAGE | U::COPY_DST | U::COPY_SRC);
+        let actions = buf(
+            "actions",
+            pair_cap * ad,
+            U::STORAGE | U::COPY_DST | U::COPY_SRC,
+        );
         let q = buf("q", pair_cap, U::STORAGE | U::COPY_SRC);
         let staging = buf("staging", pair_cap * (ad + 1), U::MAP_READ | U::COPY_DST);
         let group = |params: &wgpu::Buffer| {
@@ -516,7 +520,8 @@ impl FusedNet {
         let rows = self.info.rows_per_group;
         let (ax, ay) = grid(batch, rows);
         let (cx, cy) = grid(pairs, rows);
-        self.queue.write_buffer(&b.obs, 0, bytemuck::cast_slice(observations));
+        self.queue
+            .write_buffer(&b.obs, 0, bytemuck::cast_slice(observations));
         self.queue.write_buffer(
             &self.actor_params,
             0,
@@ -530,7 +535,8 @@ impl FusedNet {
         // The actor reads its noise from the actions buffer and overwrites it with the actions;
         // the critic alone scores the actions found there.
         if let Some(v) = noise.or(given) {
-            self.queue.write_buffer(&b.actions, 0, bytemuck::cast_slice(v));
+            self.queue
+                .write_buffer(&b.actions, 0, bytemuck::cast_slice(v));
         }
         let mut enc = self
             .device

@@ -254,7 +254,7 @@ impl Ticket {
                 action_dim,
             } => {
                 let got = if block {
-                    spin_then_recv(rx)
+                    spin_then_recv(rx).ok_or(())
                 } else {
                     match rx.try_recv() {
                         Ok(v) => Ok(v),
@@ -280,17 +280,18 @@ impl Ticket {
 /// these machines), which is most of a lone request's round trip through the dispatcher.
 pub const SPIN_BEFORE_PARK: std::time::Duration = std::time::Duration::from_micros(50);
 
-/// Receives from `rx`, polling for up to [`SPIN_BEFORE_PARK`] before blocking.
-pub fn spin_then_recv<T>(rx: &crossbeam_channel::Receiver<T>) -> Result<T, ()> {
+/// Receives from `rx`, polling for up to [`SPIN_BEFORE_PARK`] before blocking; `None` when
+/// every sender is gone.
+pub fn spin_then_recv<T>(rx: &crossbeam_channel::Receiver<T>) -> Option<T> {
     let t0 = std::time::Instant::now();
     loop {
         match rx.try_recv() {
-            Ok(v) => return Ok(v),
-            Err(crossbeam_channel::TryRecvError::Disconnected) => return Err(()),
+            Ok(v) => return Some(v),
+            Err(crossbeam_channel::TryRecvError::Disconnected) => return None,
             Err(crossbeam_channel::TryRecvError::Empty) => {}
         }
         if t0.elapsed() >= SPIN_BEFORE_PARK {
-            return rx.recv().map_err(|_| ());
+            return rx.recv().ok();
         }
         std::thread::yield_now();
     }

@@ -33,6 +33,9 @@ use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::{Condvar, Mutex, MutexGuard, PoisonError};
 use std::time::{Duration, Instant};
 
+/// The actions of an expansion, each with its heuristic value `h(s, a)`.
+pub type Edges = Vec<(Vec<f32>, f64)>;
+
 /// Where the actions of an expansion and their heuristic values come from.
 pub trait EdgeGenerator<D: Domain>: Sync {
     /// The actions to try from `state` (node `node`; `round` is 0 for its first expansion and
@@ -63,7 +66,9 @@ pub trait EdgeGenerator<D: Domain>: Sync {
         round: u32,
         stats: &mut Stats,
     ) -> Box<dyn PendingActions> {
-        Box::new(Ready(Some(self.generate(domain, state, node, round, stats))))
+        Box::new(Ready(Some(
+            self.generate(domain, state, node, round, stats),
+        )))
     }
 }
 
@@ -71,18 +76,14 @@ pub trait EdgeGenerator<D: Domain>: Sync {
 pub trait PendingActions: Send {
     /// The actions (as [`EdgeGenerator::generate`] returns them) once they have arrived, handed
     /// out once; `block`: wait for them.
-    fn poll(
-        &mut self,
-        block: bool,
-        stats: &mut Stats,
-    ) -> Option<Result<Vec<(Vec<f32>, f64)>, SearchError>>;
+    fn poll(&mut self, block: bool, stats: &mut Stats) -> Option<Result<Edges, SearchError>>;
 }
 
 /// Actions generated at once.
-struct Ready(Option<Result<Vec<(Vec<f32>, f64)>, SearchError>>);
+struct Ready(Option<Result<Edges, SearchError>>);
 
 impl PendingActions for Ready {
-    fn poll(&mut self, _: bool, _: &mut Stats) -> Option<Result<Vec<(Vec<f32>, f64)>, SearchError>> {
+    fn poll(&mut self, _: bool, _: &mut Stats) -> Option<Result<Edges, SearchError>> {
         self.0.take()
     }
 }
@@ -562,7 +563,7 @@ fn expansion_done<S: Clone>(
     sh: &mut Shared<S>,
     node: NodeId,
     g: f64,
-    result: Result<Result<Vec<(Vec<f32>, f64)>, SearchError>, String>,
+    result: Result<Result<Edges, SearchError>, String>,
     params: &EngineParams,
     local: &mut Stats,
     cv: &Condvar,
@@ -600,7 +601,9 @@ fn expansion_done<S: Clone>(
 fn harvest<S: Clone>(sh: &mut Shared<S>, params: &EngineParams, local: &mut Stats, cv: &Condvar) {
     let mut i = 0;
     while i < sh.in_flight.len() {
-        let polled = catch_unwind(AssertUnwindSafe(|| sh.in_flight[i].pending.poll(false, local)));
+        let polled = catch_unwind(AssertUnwindSafe(|| {
+            sh.in_flight[i].pending.poll(false, local)
+        }));
         match polled {
             Ok(None) => i += 1,
             Ok(Some(result)) => {

@@ -160,7 +160,13 @@ struct PachsGenerator<'a> {
 impl PachsGenerator<'_> {
     /// The observation and the sampling seed of an expansion: the seed depends on the node (its
     /// creation order) and the widening round, not on the thread that expands it.
-    fn request<D: Domain>(&self, domain: &D, state: &D::State, node: NodeId, round: u32) -> (Vec<f32>, u64) {
+    fn request<D: Domain>(
+        &self,
+        domain: &D,
+        state: &D::State,
+        node: NodeId,
+        round: u32,
+    ) -> (Vec<f32>, u64) {
         let mut obs = Vec::with_capacity(domain.observation_dim());
         domain.observe(state, &mut obs);
         let mut seed = mix_seed(self.seed, node as u64);
