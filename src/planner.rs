@@ -47,6 +47,11 @@ pub struct PlannerConfig {
     pub max_concurrent: usize,
     /// Longest wall-clock limit a request may ask for (and the limit of one that names none).
     pub max_time_limit: Duration,
+    /// Batch-invariant network answers: a request's answer then does not depend on the other
+    /// requests that shared its batches, so a one-thread seeded request plans exactly as it
+    /// does alone, under any load ([`crate::policy::network::NetworkProposer::with_batch_invariant`]; costs part of the
+    /// batching gain on the CPU backends).
+    pub batch_invariant: bool,
 }
 
 impl Default for PlannerConfig {
@@ -61,6 +66,7 @@ impl Default for PlannerConfig {
             dispatcher: DispatcherConfig::default(),
             max_concurrent: 64,
             max_time_limit: Duration::from_secs(60),
+            batch_invariant: false,
         }
     }
 }
@@ -189,11 +195,12 @@ impl Planner {
             }
             models::check_model_for(path, domain).map_err(PlannerError::Model)?;
             let card = models::card_search(Some(path));
-            let dispatcher = models::network_dispatcher(
+            let dispatcher = models::network_dispatcher_with(
                 path,
                 card.std_scale,
                 cfg.backend,
                 cfg.dispatcher.clone(),
+                cfg.batch_invariant,
             )
             .map_err(PlannerError::Model)?;
             m.insert(domain.clone(), Model { dispatcher, card });

@@ -330,6 +330,66 @@ fn many_threads_on_one_planner_agree_with_lone_runs_and_replay() {
 }
 
 #[test]
+fn with_batch_invariant_answers_every_request_repeats_its_lone_run_under_load() {
+    let planner = Planner::new(PlannerConfig {
+        max_concurrent: 16,
+        batch_invariant: true,
+        ..PlannerConfig::default()
+    })
+    .unwrap();
+    let r = reliability::stress(&planner, 16, 6, Duration::from_secs(600), &|| {}).unwrap();
+    assert!(!r.watchdog_fired && r.errors.is_empty(), "{:?}", r.errors);
+    assert_eq!(r.answered, 96);
+    // PushT and Panda requests use the shared model dispatchers, and batches did form.
+    assert_eq!(r.differing_from_lone, 0, "{:?}", r.differing_by_domain);
+    let solved = r.by_outcome.get("solved").copied().unwrap_or(0);
+    assert_eq!(r.replayed, solved);
+}
+
+#[test]
+fn batch_invariant_proposals_do_not_depend_on_the_rest_of_the_batch() {
+    use pachs::policy::backend::BackendChoice;
+    use pachs::policy::network::NetworkProposer;
+    use pachs::policy::weights::Layout;
+    use pachs::policy::{ProposeRequest, Proposer};
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("weights/pusht.safetensors");
+    let mut p = NetworkProposer::load(&path, Layout::Pachs, BackendChoice::Cpu)
+        .unwrap()
+        .with_batch_invariant(true);
+    let (od, k) = (14, 16);
+    let batch = 37;
+    let obs: Vec<f32> = (0..batch * od)
+        .map(|i| -0.1 + 0.03 * (i as f32 * 0.9).sin())
+        .collect();
+    let seeds: Vec<u64> = (0..batch as u64).collect();
+    let all = p
+        .propose(&ProposeRequest {
+            observations: &obs,
+            batch,
+            k,
+            include_mean: true,
+            seeds: &seeds,
+        })
+        .unwrap();
+    for i in [0usize, 17, 36] {
+        let one = p
+            .propose(&ProposeRequest {
+                observations: &obs[i * od..(i + 1) * od],
+                batch: 1,
+                k,
+                include_mean: true,
+                seeds: &seeds[i..i + 1],
+            })
+            .unwrap();
+        assert_eq!(one.q, all.q[i * k..(i + 1) * k].to_vec(), "observation {i}");
+        assert_eq!(
+            one.actions,
+            all.actions[i * k * 2..(i + 1) * k * 2].to_vec()
+        );
+    }
+}
+
+#[test]
 fn a_served_plan_that_was_tampered_with_fails_verification() {
     let p = hand_planner();
     let req: PlanRequest =

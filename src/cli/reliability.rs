@@ -62,6 +62,10 @@ pub struct StressArgs {
     /// The watchdog, seconds.
     #[arg(long, default_value_t = 3600.0)]
     pub watchdog_s: f64,
+    /// Batch-invariant network answers (`PlannerConfig::batch_invariant`): then every answer,
+    /// with a model or not, must equal its lone run.
+    #[arg(long)]
+    pub batch_invariant: bool,
     /// Print JSON.
     #[arg(long)]
     pub json: bool,
@@ -77,8 +81,13 @@ fn bar(n: u64) -> indicatif::ProgressBar {
 }
 
 fn planner(max_concurrent: usize) -> Result<Arc<Planner>, String> {
+    planner_with(max_concurrent, false)
+}
+
+fn planner_with(max_concurrent: usize, batch_invariant: bool) -> Result<Arc<Planner>, String> {
     Planner::new(PlannerConfig {
         max_concurrent,
+        batch_invariant,
         ..PlannerConfig::default()
     })
     .map(Arc::new)
@@ -169,7 +178,7 @@ pub fn bench_stress(a: &StressArgs) -> Result<(), String> {
             a.watchdog_s
         ));
     }
-    let p = planner(a.threads.max(1))?;
+    let p = planner_with(a.threads.max(1), a.batch_invariant)?;
     let b = bar((a.threads * a.searches) as u64);
     let r = reliability::stress(
         &p,
@@ -191,10 +200,16 @@ pub fn bench_stress(a: &StressArgs) -> Result<(), String> {
         r.errors.values().sum::<usize>(),
         if r.watchdog_fired { "FIRED" } else { "quiet" }
     );
-    // Requests without a model (toy) must match their lone runs exactly; with a model, batch
-    // composition may flip a tie (see `StressReport::differing_from_lone`): reported.
-    let ok = !r.watchdog_fired && r.errors.is_empty() && !r.differing_by_domain.contains_key("toy");
-    let v = json!({"machine": machine_description(), "report": r});
+    // Requests without a model (toy) must match their lone runs exactly, and with batch-invariant
+    // answers every request must; otherwise batch composition may flip a tie with a model (see
+    // `StressReport::differing_from_lone`): reported.
+    let exact = if a.batch_invariant {
+        r.differing_from_lone == 0
+    } else {
+        !r.differing_by_domain.contains_key("toy")
+    };
+    let ok = !r.watchdog_fired && r.errors.is_empty() && exact;
+    let v = json!({"machine": machine_description(), "batch_invariant": a.batch_invariant, "report": r});
     print(a.json, &v, &summary);
     if ok {
         Ok(())

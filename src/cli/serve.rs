@@ -22,9 +22,13 @@ pub struct ServeArgs {
     /// Load no models: every request uses the domain's hand-made proposer.
     #[arg(long)]
     pub no_models: bool,
-    /// The networks' backend: cpu, wgpu or auto.
+    /// The networks' backend: cpu, fused, wgpu or auto.
     #[arg(long, default_value = "cpu")]
     pub backend: BackendChoice,
+    /// Batch-invariant network answers: a request plans the same whatever else shares the
+    /// dispatcher's batches (one-thread seeded requests repeat exactly under load).
+    #[arg(long)]
+    pub batch_invariant: bool,
     /// Most requests planning at once (more get 503 with Retry-After).
     #[arg(long, default_value_t = 16)]
     pub max_concurrent: usize,
@@ -70,6 +74,7 @@ pub fn planner_config(a: &ServeArgs) -> Result<PlannerConfig, String> {
         },
         max_concurrent: a.max_concurrent,
         max_time_limit: seconds(a.max_time_limit_s, "--max-time-limit-s")?,
+        batch_invariant: a.batch_invariant,
         ..PlannerConfig::default()
     };
     if a.no_models {

@@ -58,11 +58,24 @@ pub fn network_dispatcher(
     backend: BackendChoice,
     cfg: DispatcherConfig,
 ) -> Result<Dispatcher, String> {
+    network_dispatcher_with(path, std_scale, backend, cfg, false)
+}
+
+/// [`network_dispatcher`], optionally with batch-invariant answers
+/// ([`NetworkProposer::with_batch_invariant`]).
+pub fn network_dispatcher_with(
+    path: &Path,
+    std_scale: f32,
+    backend: BackendChoice,
+    cfg: DispatcherConfig,
+    batch_invariant: bool,
+) -> Result<Dispatcher, String> {
     let path = path.to_path_buf();
     Dispatcher::spawn(cfg, move || {
-        NetworkProposer::load(&path, Layout::Pachs, backend)
+        Ok(NetworkProposer::load(&path, Layout::Pachs, backend)
             .map_err(|e| crate::policy::PolicyError::Backend(e.to_string()))?
-            .with_std_scale(std_scale)
+            .with_std_scale(std_scale)?
+            .with_batch_invariant(batch_invariant))
     })
     .map_err(|e| e.to_string())
 }

@@ -23,6 +23,7 @@ pub struct NetworkProposer {
     pad: bool,
     name: String,
     std_scale: f32,
+    batch_invariant: bool,
     /// The fused WGSL kernel, when the model runs on it (`--backend fused`); `model` then stays
     /// on the CPU as the reference and for inspection.
     #[cfg(feature = "wgpu")]
@@ -58,6 +59,7 @@ impl NetworkProposer {
             device,
             pad,
             std_scale: 1.0,
+            batch_invariant: false,
             #[cfg(feature = "wgpu")]
             fused: None,
         }
@@ -95,6 +97,17 @@ impl NetworkProposer {
         }
         self.std_scale = scale;
         Ok(self)
+    }
+
+    /// Batch-invariant answers on the Burn backends: every observation of a batched call is
+    /// run through the networks on its own, so the bits of an answer do not depend on which
+    /// other observations shared the call (a blocked matmul's summation order depends on the
+    /// number of rows, and a near-tie in OPEN can then break the other way). Costs the batching
+    /// gain (on flex about 25% of the throughput at 8+ states). The fused kernel is
+    /// batch-invariant anyway.
+    pub fn with_batch_invariant(mut self, on: bool) -> Self {
+        self.batch_invariant = on;
+        self
     }
 
     /// The sampling spread multiplier ([`NetworkProposer::with_std_scale`]).
@@ -280,6 +293,29 @@ impl Proposer for NetworkProposer {
                 .propose(req.observations, req.batch, req.k, &eps, self.std_scale)
                 .map_err(|e| PolicyError::Backend(e.to_string()))?;
             return Ok(self.answer(req, actions, &q_min));
+        }
+        if self.batch_invariant && req.batch > 1 {
+            let (od, ad) = (self.cfg.obs_dim, self.cfg.act_dim);
+            let mut actions = Vec::with_capacity(req.batch * req.k * ad);
+            let mut q = Vec::with_capacity(req.batch * req.k);
+            for i in 0..req.batch {
+                let one = self.propose(&ProposeRequest {
+                    observations: &req.observations[i * od..(i + 1) * od],
+                    batch: 1,
+                    k: req.k,
+                    include_mean: req.include_mean,
+                    seeds: &req.seeds[i..i + 1],
+                })?;
+                actions.extend_from_slice(&one.actions);
+                q.extend_from_slice(&one.q);
+            }
+            return Ok(Proposals {
+                batch: req.batch,
+                k: req.k,
+                action_dim: ad,
+                actions,
+                q,
+            });
         }
         let b = self.padded(req.batch);
         let mut obs = self.normalise(req.observations);
