@@ -189,12 +189,17 @@ fn actor(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index)
     let rows = min(P, params.rows - r0);
     let od = params.obs_dim;
     let ad = params.act_dim;
-    for (var idx = tid; idx < P * od; idx += WG) {
-        let p = idx / od;
-        let i = idx - p * od;
-        var v = 0.0;
-        if (p < rows) { v = normalised(i, obs[(r0 + p) * od + i]); }
-        hv[(p / 4u) * MAXW + i][p % 4u] = v;
+    // One whole vec4 (4 rows of one input) per invocation: no two invocations write parts of
+    // the same vector.
+    for (var idx = tid; idx < G * od; idx += WG) {
+        let g = idx / od;
+        let i = idx - g * od;
+        var v = vec4<f32>(0.0);
+        for (var c = 0u; c < 4u; c++) {
+            let p = 4u * g + c;
+            if (p < rows) { v[c] = normalised(i, obs[(r0 + p) * od + i]); }
+        }
+        hv[g * MAXW + i] = v;
     }
     workgroupBarrier();
     let la = table[0];
@@ -216,7 +221,7 @@ fn actor(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index)
         let d = idx % ad;
         let x = dst + (p / 4u) * MAXW;
         let mean = hv[x + d][p % 4u];
-        let raw = tanh(hv[x + MAXW / 2u + d][p % 4u]);
+        let raw = tanh(clamp(hv[x + MAXW / 2u + d][p % 4u], -30.0, 30.0));
         let log_std = (raw + 1.0) * (0.5 * (hi - lo)) + lo;
         let o = ((r0 + p) * k + s) * ad + d;
         let u = mean + exp(log_std) * params.std_scale * actions[o];
@@ -228,19 +233,22 @@ fn load_pairs(tid: u32, r0: u32, rows: u32) {
     let od = params.obs_dim;
     let ad = params.act_dim;
     let n = od + ad;
-    for (var idx = tid; idx < P * n; idx += WG) {
-        let p = idx / n;
-        let i = idx - p * n;
-        let r = r0 + p;
-        var v = 0.0;
-        if (p < rows) {
-            if (i < od) {
-                v = normalised(i, obs[(r / params.k) * od + i]);
-            } else {
-                v = actions[r * ad + (i - od)];
+    for (var idx = tid; idx < G * n; idx += WG) {
+        let g = idx / n;
+        let i = idx - g * n;
+        var v = vec4<f32>(0.0);
+        for (var c = 0u; c < 4u; c++) {
+            let p = 4u * g + c;
+            let r = r0 + p;
+            if (p < rows) {
+                if (i < od) {
+                    v[c] = normalised(i, obs[(r / params.k) * od + i]);
+                } else {
+                    v[c] = actions[r * ad + (i - od)];
+                }
             }
         }
-        hv[(p / 4u) * MAXW + i][p % 4u] = v;
+        hv[g * MAXW + i] = v;
     }
     workgroupBarrier();
 }

@@ -60,6 +60,8 @@ enum Msg {
         seeds: Vec<u64>,
         reply: Sender<ProposeReply>,
         arrived: Instant,
+        /// Set when the caller gave up on the answer (a dropped ticket): not computed then.
+        abandoned: Arc<std::sync::atomic::AtomicBool>,
     },
     QValues {
         obs: Vec<f32>,
@@ -73,6 +75,7 @@ enum Msg {
 /// The dispatcher and its handle in one: `Sync`, so every search worker can share it.
 pub struct Dispatcher {
     tx: Option<Sender<Msg>>,
+    broken: Arc<std::sync::atomic::AtomicBool>,
     thread: Option<JoinHandle<()>>,
     stats: Arc<Mutex<DispatchStats>>,
     name: String,
@@ -95,6 +98,8 @@ impl Dispatcher {
         let (ready_tx, ready_rx) = bounded::<Result<(String, usize, usize), PolicyError>>(1);
         let stats = Arc::new(Mutex::new(DispatchStats::default()));
         let st = stats.clone();
+        let broken = Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let broken_flag = broken.clone();
         let thread = std::thread::Builder::new()
             .name("pachs-dispatch".into())
             .spawn(move || {
@@ -116,7 +121,7 @@ impl Dispatcher {
                     proposer.observation_dim(),
                     proposer.action_dim(),
                 )));
-                run(proposer, config, rx, st);
+                run(proposer, config, rx, st, &broken_flag);
             })
             .map_err(|e| {
                 PolicyError::Unavailable(format!("cannot start the dispatcher thread: {e}"))
@@ -135,12 +140,19 @@ impl Dispatcher {
         };
         Ok(Dispatcher {
             tx: Some(tx),
+            broken,
             thread: Some(thread),
             stats,
             name,
             obs_dim,
             act_dim,
         })
+    }
+
+    /// Whether the proposer panicked: the dispatcher then refuses every request (a service
+    /// reports itself degraded).
+    pub fn is_broken(&self) -> bool {
+        self.broken.load(std::sync::atomic::Ordering::SeqCst)
     }
 
     /// A snapshot of the statistics.
@@ -208,6 +220,7 @@ impl ProposerHandle for Dispatcher {
             ))));
         }
         let (reply, answer) = bounded(1);
+        let abandoned = Arc::new(std::sync::atomic::AtomicBool::new(false));
         match self.send(Msg::Propose {
             obs: req.observations.to_vec(),
             batch: req.batch,
@@ -216,8 +229,9 @@ impl ProposerHandle for Dispatcher {
             seeds: req.seeds.to_vec(),
             reply,
             arrived: Instant::now(),
+            abandoned: abandoned.clone(),
         }) {
-            Ok(()) => Ticket::waiting(answer, req.batch, req.k, self.act_dim),
+            Ok(()) => Ticket::waiting(answer, req.batch, req.k, self.act_dim, abandoned),
             Err(e) => Ticket::ready(Err(e)),
         }
     }
@@ -255,6 +269,7 @@ struct Pending {
     seeds: Vec<u64>,
     reply: Sender<ProposeReply>,
     arrived: Instant,
+    abandoned: Arc<std::sync::atomic::AtomicBool>,
 }
 
 fn run<P: Proposer>(
@@ -262,6 +277,7 @@ fn run<P: Proposer>(
     cfg: DispatcherConfig,
     rx: Receiver<Msg>,
     stats: Arc<Mutex<DispatchStats>>,
+    broken_flag: &std::sync::atomic::AtomicBool,
 ) {
     let obs_dim = proposer.observation_dim();
     let act_dim = proposer.action_dim();
@@ -287,6 +303,7 @@ fn run<P: Proposer>(
                 seeds,
                 reply,
                 arrived,
+                abandoned,
             } => {
                 *observations += batch;
                 pending.push(Pending {
@@ -297,6 +314,7 @@ fn run<P: Proposer>(
                     seeds,
                     reply,
                     arrived,
+                    abandoned,
                 });
             }
             Msg::QValues {
@@ -345,6 +363,9 @@ fn run<P: Proposer>(
                 }
             }
         }
+        // Requests whose caller has given up (a finished search's expansions in flight) are
+        // dropped unanswered rather than computed.
+        pending.retain(|p| !p.abandoned.load(std::sync::atomic::Ordering::Relaxed));
         if pending.is_empty() {
             continue;
         }
@@ -379,6 +400,7 @@ fn run<P: Proposer>(
                         broken = Some(
                             "the proposer panicked; the dispatcher refuses further requests".into(),
                         );
+                        broken_flag.store(true, std::sync::atomic::Ordering::SeqCst);
                         Err(PolicyError::Unavailable("the proposer panicked".into()))
                     }
                 },

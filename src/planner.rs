@@ -223,6 +223,16 @@ impl Planner {
         self.models.keys().cloned().collect()
     }
 
+    /// The domains whose model's dispatcher is broken (its proposer panicked): their requests
+    /// fail until the planner is rebuilt.
+    pub fn broken_models(&self) -> Vec<String> {
+        self.models
+            .iter()
+            .filter(|(_, m)| m.dispatcher.is_broken())
+            .map(|(d, _)| d.clone())
+            .collect()
+    }
+
     /// Requests planning now.
     pub fn in_flight(&self) -> usize {
         self.in_flight.load(Ordering::SeqCst)

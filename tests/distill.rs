@@ -538,5 +538,5 @@ fn distillation_can_search_other_instances_than_training_draws() {
         },
         ..TrainConfig::default()
     };
-    assert!(matches!(cfg.check(), Err(TrainError::Config(_))));
+    assert!(matches!(cfg.check(), Err(TrainError::Config(m)) if m.contains("random_share")));
 }

@@ -697,10 +697,12 @@ fn proposer_failures_reach_every_waiting_worker() {
         call(&req(0.0)).is_ok(),
         "an error does not stop the dispatcher"
     );
+    assert!(!d.is_broken(), "an error does not break it");
     assert!(
         matches!(call(&req(0.0)), Err(PolicyError::Unavailable(_))),
         "a panic is caught"
     );
+    assert!(d.is_broken(), "a panic does, and says so");
     // After a panic every request is refused at once, from every thread.
     std::thread::scope(|s| {
         for _ in 0..4 {

@@ -518,3 +518,37 @@ fn a_proposer_failure_in_flight_stops_the_search_with_its_error() {
         })
     ));
 }
+
+#[test]
+fn a_time_limit_holds_while_expansions_wait_on_a_slow_proposer() {
+    // Every answer takes 300 ms; the search has 100 ms. Blocking or not, it stops on time.
+    for in_flight in [0, 4] {
+        let (domain, d) = toy_dispatcher(Duration::from_millis(300));
+        let t0 = std::time::Instant::now();
+        let r = Pachs::new(PachsConfig {
+            threads: 2,
+            in_flight,
+            ..PachsConfig::default()
+        })
+        .unwrap()
+        .plan(
+            &domain,
+            &d,
+            &Budget::unlimited().with_time_limit(Duration::from_millis(100)),
+        )
+        .unwrap();
+        let took = t0.elapsed();
+        assert_eq!(
+            r.outcome.status(),
+            Status::TimedOut,
+            "in flight {in_flight}"
+        );
+        // The first proposer call is already under way when the limit passes (it is not
+        // interrupted in blocking mode): allow it to finish, nothing more.
+        let bound = if in_flight == 0 { 450 } else { 200 };
+        assert!(
+            took < Duration::from_millis(bound),
+            "in flight {in_flight}: {took:?}"
+        );
+    }
+}

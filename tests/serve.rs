@@ -201,6 +201,7 @@ fn plans_health_and_metrics_over_http() {
     let h: serde_json::Value = serde_json::from_str(&h).unwrap();
     assert_eq!(h["status"], "ok");
     assert_eq!(h["in_flight"], 0);
+    assert_eq!(h["broken_models"], serde_json::json!([]));
 
     let (ms, m) = get(&a, &format!("{}/metrics", s.base));
     assert_eq!(ms, 200);
@@ -319,8 +320,12 @@ fn bad_requests_are_400_with_the_error_text_and_change_nothing() {
     }
     // Over the body limit: 413, before any parsing.
     let big = format!(r#"{{"domain": "toy", "pad": "{}"}}"#, "x".repeat(8192));
-    let (status, _, _, _) = post(&agent(Some(Duration::from_secs(60))), &s.base, &big, None);
+    let (status, v, _, _) = post(&agent(Some(Duration::from_secs(60))), &s.base, &big, None);
     assert_eq!(status, 413);
+    assert_eq!(v["error"]["kind"], "payload_too_large", "{v}");
+    // A malformed body is answered with the request's own id.
+    let (status, _, rid, _) = post(&a, &s.base, "{not json", Some("client-7"));
+    assert_eq!((status, rid.as_deref()), (400, Some("client-7")));
     // Bad request ids: a space, and the server's own prefix.
     for id in ["no spaces", "srv-1"] {
         let (status, v, _, _) = post(&a, &s.base, r#"{"domain": "toy"}"#, Some(id));
@@ -340,7 +345,7 @@ fn bad_requests_are_400_with_the_error_text_and_change_nothing() {
     let (_, m) = get(&a, &format!("{}/metrics", s.base));
     assert_eq!(
         metric(&m, "pachs_requests_total{status=\"400\"}"),
-        cases.len() as f64 + 2.0
+        cases.len() as f64 + 3.0
     );
 }
 

@@ -31,6 +31,8 @@ pub const MAX_ACTION_DIM: usize = WORKGROUP / 2;
 pub const MAX_ROWS_PER_GROUP: usize = 8;
 
 const SHADER: &str = include_str!("../../shaders/propose.wgsl");
+/// The longest one call may take on the device before it is reported as failed.
+pub const CALL_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(60);
 const NONE: u32 = u32::MAX;
 
 /// Why the fused kernel cannot run.
@@ -42,9 +44,13 @@ pub enum FusedError {
     /// The model's shapes are outside what the kernel supports.
     #[error("the fused kernel does not support this model: {0}")]
     Unsupported(String),
-    /// A wgpu call failed (validation, device lost, out of memory).
+    /// A wgpu call failed (validation, device lost, out of memory, a call that did not
+    /// finish within [`CALL_TIMEOUT`]).
     #[error("fused kernel: {0}")]
     Device(String),
+    /// A call's buffers do not match its declared shape.
+    #[error("shape mismatch: {0}")]
+    Shape(String),
 }
 
 /// How the kernel was laid out for a model.
@@ -429,13 +435,26 @@ impl FusedNet {
         }
     }
 
-    fn ensure(&mut self, obs_rows: usize, pairs: usize) {
+    fn ensure(&mut self, obs_rows: usize, pairs: usize) -> Result<(), FusedError> {
         let fits = self
             .bufs
             .as_ref()
             .is_some_and(|b| b.obs_cap >= obs_rows && b.pair_cap >= pairs);
         if fits {
-            return;
+            return Ok(());
+        }
+        let limits = self.device.limits();
+        let biggest = 4 * (obs_rows * self.cfg.obs_dim).max(pairs * (self.cfg.act_dim + 1)) as u64;
+        if biggest
+            > limits
+                .max_storage_buffer_binding_size
+                .min(limits.max_buffer_size)
+        {
+            return Err(FusedError::Unsupported(format!(
+                "a call of {obs_rows} observations x {} samples needs a buffer of {biggest} bytes, \
+                 over the adapter's limit",
+                pairs / obs_rows.max(1)
+            )));
         }
         let (old_o, old_p) = self
             .bufs
@@ -496,6 +515,7 @@ impl FusedNet {
             actor_group,
             critic_group,
         });
+        Ok(())
     }
 
     /// Runs the kernel: with `eps` the actor samples `k` actions per observation from it (then
@@ -510,12 +530,32 @@ impl FusedNet {
         noise: Option<&[f32]>,
         given: Option<&[f32]>,
     ) -> Result<(Vec<f32>, Vec<f32>), FusedError> {
-        let ad = self.cfg.act_dim;
         let pairs = batch * k;
         if pairs == 0 {
             return Ok((Vec::new(), Vec::new()));
         }
-        self.ensure(batch, pairs);
+        // An error left from an earlier call is not this call's.
+        let _ = self.check_errors();
+        self.ensure(batch, pairs)?;
+        let out = self.submit_and_read(observations, batch, k, std_scale, noise, given);
+        if out.is_err() {
+            // Buffers of a failed call may be invalid: build fresh ones next time.
+            self.bufs = None;
+        }
+        out
+    }
+
+    fn submit_and_read(
+        &mut self,
+        observations: &[f32],
+        batch: usize,
+        k: usize,
+        std_scale: f32,
+        noise: Option<&[f32]>,
+        given: Option<&[f32]>,
+    ) -> Result<(Vec<f32>, Vec<f32>), FusedError> {
+        let ad = self.cfg.act_dim;
+        let pairs = batch * k;
         let b = self.bufs.as_ref().expect("ensured");
         let rows = self.info.rows_per_group;
         let (ax, ay) = grid(batch, rows);
@@ -566,7 +606,10 @@ impl FusedNet {
             let _ = tx.send(r);
         });
         self.device
-            .poll(wgpu::PollType::wait_indefinitely())
+            .poll(wgpu::PollType::Wait {
+                submission_index: None,
+                timeout: Some(CALL_TIMEOUT),
+            })
             .map_err(|e| FusedError::Device(format!("poll: {e}")))?;
         rx.recv()
             .map_err(|_| FusedError::Device("the readback was dropped".into()))?
@@ -596,7 +639,7 @@ impl FusedNet {
     ) -> Result<(Vec<f32>, Vec<f32>), FusedError> {
         let (od, ad) = (self.cfg.obs_dim, self.cfg.act_dim);
         if observations.len() != batch * od || eps.len() != batch * k * ad {
-            return Err(FusedError::Device(format!(
+            return Err(FusedError::Shape(format!(
                 "{} observation values and {} noise values for batch {batch}, k {k}",
                 observations.len(),
                 eps.len()
@@ -615,7 +658,7 @@ impl FusedNet {
     ) -> Result<Vec<f32>, FusedError> {
         let (od, ad) = (self.cfg.obs_dim, self.cfg.act_dim);
         if observations.len() != batch * od || actions.len() != batch * n * ad {
-            return Err(FusedError::Device(format!(
+            return Err(FusedError::Shape(format!(
                 "{} observation values and {} action values for batch {batch}, n {n}",
                 observations.len(),
                 actions.len()

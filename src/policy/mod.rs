@@ -214,7 +214,17 @@ enum TicketInner {
         batch: usize,
         k: usize,
         action_dim: usize,
+        abandoned: std::sync::Arc<std::sync::atomic::AtomicBool>,
     },
+}
+
+impl Drop for Ticket {
+    fn drop(&mut self) {
+        // Tell the dispatcher not to compute an answer nobody will take.
+        if let TicketInner::Waiting { abandoned, .. } = &self.inner {
+            abandoned.store(true, std::sync::atomic::Ordering::Relaxed);
+        }
+    }
 }
 
 impl Ticket {
@@ -225,12 +235,14 @@ impl Ticket {
         }
     }
 
-    /// An answer that arrives on `rx`, checked against the request's shape when taken.
+    /// An answer that arrives on `rx`, checked against the request's shape when taken; the
+    /// ticket sets `abandoned` when it is dropped unanswered.
     pub fn waiting(
         rx: crossbeam_channel::Receiver<Result<Proposals, PolicyError>>,
         batch: usize,
         k: usize,
         action_dim: usize,
+        abandoned: std::sync::Arc<std::sync::atomic::AtomicBool>,
     ) -> Ticket {
         Ticket {
             inner: TicketInner::Waiting {
@@ -238,6 +250,7 @@ impl Ticket {
                 batch,
                 k,
                 action_dim,
+                abandoned,
             },
         }
     }
@@ -245,6 +258,18 @@ impl Ticket {
     /// The answer if it has arrived (each answer is handed out once), without waiting; with
     /// `block`, waits for it.
     pub fn take(&mut self, block: bool) -> Option<Result<Proposals, PolicyError>> {
+        self.take_within(if block {
+            None
+        } else {
+            Some(std::time::Duration::ZERO)
+        })
+    }
+
+    /// The answer if it arrives within `wait` (`None`: however long it takes).
+    pub fn take_within(
+        &mut self,
+        wait: Option<std::time::Duration>,
+    ) -> Option<Result<Proposals, PolicyError>> {
         match &mut self.inner {
             TicketInner::Ready(r) => r.take(),
             TicketInner::Waiting {
@@ -252,15 +277,20 @@ impl Ticket {
                 batch,
                 k,
                 action_dim,
+                ..
             } => {
-                let got = if block {
-                    spin_then_recv(rx).ok_or(())
-                } else {
-                    match rx.try_recv() {
+                let got = match wait {
+                    None => spin_then_recv(rx).ok_or(()),
+                    Some(w) if w.is_zero() => match rx.try_recv() {
                         Ok(v) => Ok(v),
                         Err(crossbeam_channel::TryRecvError::Empty) => return None,
                         Err(crossbeam_channel::TryRecvError::Disconnected) => Err(()),
-                    }
+                    },
+                    Some(w) => match rx.recv_timeout(w) {
+                        Ok(v) => Ok(v),
+                        Err(crossbeam_channel::RecvTimeoutError::Timeout) => return None,
+                        Err(crossbeam_channel::RecvTimeoutError::Disconnected) => Err(()),
+                    },
                 };
                 let (b, k, a) = (*batch, *k, *action_dim);
                 self.inner = TicketInner::Ready(None);

@@ -271,6 +271,14 @@ impl NetworkProposer {
     }
 }
 
+#[cfg(feature = "wgpu")]
+fn fused_error(e: super::fused::FusedError) -> PolicyError {
+    match e {
+        super::fused::FusedError::Shape(m) => PolicyError::Shape(m),
+        other => PolicyError::Backend(other.to_string()),
+    }
+}
+
 impl Proposer for NetworkProposer {
     fn name(&self) -> &str {
         &self.name
@@ -288,10 +296,17 @@ impl Proposer for NetworkProposer {
         #[cfg(feature = "wgpu")]
         if let Some(f) = self.fused.as_mut() {
             let ad = self.cfg.act_dim;
+            if req.seeds.len() != req.batch {
+                return Err(PolicyError::Shape(format!(
+                    "{} seeds for batch {}",
+                    req.seeds.len(),
+                    req.batch
+                )));
+            }
             let eps = super::sac::noise(req.seeds, req.batch, req.k, ad, req.include_mean);
             let (actions, q_min) = f
                 .propose(req.observations, req.batch, req.k, &eps, self.std_scale)
-                .map_err(|e| PolicyError::Backend(e.to_string()))?;
+                .map_err(fused_error)?;
             return Ok(self.answer(req, actions, &q_min));
         }
         if self.batch_invariant && req.batch > 1 {
@@ -346,7 +361,7 @@ impl Proposer for NetworkProposer {
         #[cfg(feature = "wgpu")]
         let fused = self.fused.as_mut().map(|f| {
             f.q_min(observations, batch, actions, n)
-                .map_err(|e| PolicyError::Backend(e.to_string()))
+                .map_err(fused_error)
         });
         #[cfg(not(feature = "wgpu"))]
         let fused: Option<Result<Vec<f32>, PolicyError>> = None;

@@ -75,15 +75,20 @@ pub trait EdgeGenerator<D: Domain>: Sync {
 /// The actions of an expansion on their way ([`EdgeGenerator::begin`]).
 pub trait PendingActions: Send {
     /// The actions (as [`EdgeGenerator::generate`] returns them) once they have arrived, handed
-    /// out once; `block`: wait for them.
-    fn poll(&mut self, block: bool, stats: &mut Stats) -> Option<Result<Edges, SearchError>>;
+    /// out once; waits up to `wait` for them (`Some(ZERO)`: not at all, `None`: however long
+    /// it takes). Called with the search's lock held when `wait` is zero: it must not block.
+    fn poll(
+        &mut self,
+        wait: Option<Duration>,
+        stats: &mut Stats,
+    ) -> Option<Result<Edges, SearchError>>;
 }
 
 /// Actions generated at once.
 struct Ready(Option<Result<Edges, SearchError>>);
 
 impl PendingActions for Ready {
-    fn poll(&mut self, _: bool, _: &mut Stats) -> Option<Result<Edges, SearchError>> {
+    fn poll(&mut self, _: Option<Duration>, _: &mut Stats) -> Option<Result<Edges, SearchError>> {
         self.0.take()
     }
 }
@@ -323,6 +328,9 @@ fn worker<D: Domain, G: EdgeGenerator<D>>(
             }
             if !sh.in_flight.is_empty() {
                 harvest(&mut sh, params, &mut local, cv);
+                if sh.stop.is_some() {
+                    break None; // an answer that arrived was an error
+                }
             }
             let Some(top) = sh.open.peek() else {
                 if let Some(f) = sh.in_flight.pop_front() {
@@ -367,9 +375,13 @@ fn worker<D: Domain, G: EdgeGenerator<D>>(
                             sh.busy += 1;
                             break Some(Work::Await(f));
                         }
+                        let mut wait = Duration::from_millis(20);
+                        if let Some(d) = limits.deadline {
+                            wait = wait.min(d.saturating_duration_since(Instant::now()));
+                        }
                         let t0 = Instant::now();
                         sh = cv
-                            .wait_timeout(sh, Duration::from_millis(20))
+                            .wait_timeout(sh, wait)
                             .unwrap_or_else(PoisonError::into_inner)
                             .0;
                         local.lock_wait_s += t0.elapsed().as_secs_f64();
@@ -432,7 +444,7 @@ fn worker<D: Domain, G: EdgeGenerator<D>>(
                     // Asynchronous: start it, park it in flight unless it answered already.
                     let started = catch_unwind(AssertUnwindSafe(|| {
                         let mut p = generator.begin(domain, &state, node, round, &mut local);
-                        let now = p.poll(false, &mut local);
+                        let now = p.poll(Some(Duration::ZERO), &mut local);
                         (p, now)
                     }));
                     let mut sh = lock(shared, &mut local.lock_wait_s);
@@ -463,16 +475,38 @@ fn worker<D: Domain, G: EdgeGenerator<D>>(
                 expansion_done(&mut sh, node, g, result, params, &mut local, cv);
             }
             Work::Await(mut f) => {
-                let result = catch_unwind(AssertUnwindSafe(|| {
-                    f.pending
-                        .poll(true, &mut local)
-                        .expect("a blocking poll answers")
-                }))
-                .map_err(|p| panic_message(p.as_ref()));
+                // Wait for the answer in slices, so that a time limit or a cancel raised
+                // meanwhile stops the search instead of waiting on a slow proposer.
+                let result = loop {
+                    let mut wait = Duration::from_millis(20);
+                    if let Some(d) = limits.deadline {
+                        wait = wait.min(d.saturating_duration_since(Instant::now()));
+                    }
+                    let polled =
+                        catch_unwind(AssertUnwindSafe(|| f.pending.poll(Some(wait), &mut local)))
+                            .map_err(|p| panic_message(p.as_ref()));
+                    match polled {
+                        Ok(Some(r)) => break Some(Ok(r)),
+                        Err(msg) => break Some(Err(msg)),
+                        Ok(None) => {
+                            if limits.external_stop().is_some() {
+                                break None;
+                            }
+                        }
+                    }
+                };
                 let mut sh = lock(shared, &mut local.lock_wait_s);
                 sh.busy -= 1;
                 sh.outstanding -= 1;
-                expansion_done(&mut sh, f.node, f.g, result, params, &mut local, cv);
+                match result {
+                    Some(result) => {
+                        expansion_done(&mut sh, f.node, f.g, result, params, &mut local, cv)
+                    }
+                    None => {
+                        // Abandoned (the ticket is dropped): the loop's top records the stop.
+                        cv.notify_all();
+                    }
+                }
             }
             // ---- 3. evaluation edge: evaluate with no lock held; relax the successor -------
             Work::Evaluate {
@@ -602,7 +636,7 @@ fn harvest<S: Clone>(sh: &mut Shared<S>, params: &EngineParams, local: &mut Stat
     let mut i = 0;
     while i < sh.in_flight.len() {
         let polled = catch_unwind(AssertUnwindSafe(|| {
-            sh.in_flight[i].pending.poll(false, local)
+            sh.in_flight[i].pending.poll(Some(Duration::ZERO), local)
         }));
         match polled {
             Ok(None) => i += 1,

@@ -17,7 +17,7 @@
 //! [`Stats::nan_proposals_dropped`]; they never reach OPEN. Negative Q values are clamped to 0
 //! (a cost-to-go is never negative).
 
-use super::engine::{self, EdgeGenerator, EngineParams, PendingActions};
+use super::engine::{self, EdgeGenerator, Edges, EngineParams, PendingActions};
 use super::open::NodeId;
 use super::{
     check_dims, check_positive, check_weight, mix_seed, Budget, SearchError, SearchReport, Stats,
@@ -201,12 +201,13 @@ struct PendingProposals {
 impl PendingActions for PendingProposals {
     fn poll(
         &mut self,
-        block: bool,
+        wait: Option<std::time::Duration>,
         stats: &mut Stats,
-    ) -> Option<Result<Vec<(Vec<f32>, f64)>, SearchError>> {
+    ) -> Option<Result<Edges, SearchError>> {
         let t0 = Instant::now();
-        let answer = self.ticket.take(block)?;
+        let answer = self.ticket.take_within(wait);
         stats.proposer_time_s += t0.elapsed().as_secs_f64();
+        let answer = answer?;
         Some(
             answer
                 .map(|p| to_edges(&p, self.k, stats))

@@ -139,7 +139,25 @@ pub fn router(service: Arc<Service>) -> Router {
             error_response(StatusCode::NOT_FOUND, "not_found", "no such route".into())
         })
         .layer(DefaultBodyLimit::max(limit))
+        .layer(axum::middleware::map_response(json_payload_too_large))
         .with_state(service)
+}
+
+/// axum answers a body over the limit with a plain-text `413` before the handler runs: give it
+/// the service's JSON error shape.
+async fn json_payload_too_large(r: Response) -> Response {
+    let plain = r
+        .headers()
+        .get(header::CONTENT_TYPE)
+        .is_none_or(|v| !v.as_bytes().starts_with(b"application/json"));
+    if r.status() == StatusCode::PAYLOAD_TOO_LARGE && plain {
+        return error_response(
+            StatusCode::PAYLOAD_TOO_LARGE,
+            "payload_too_large",
+            "the request body is over the server's --max-body-bytes".into(),
+        );
+    }
+    r
 }
 
 /// How [`serve`] stopped.
@@ -261,17 +279,6 @@ async fn plan(State(svc): State<Arc<Service>>, headers: HeaderMap, body: Bytes) 
     if svc.shutting_down.load(Ordering::SeqCst) {
         return finish(retry(), None, None);
     }
-    let req: PlanRequest = match serde_json::from_slice(&body) {
-        Ok(r) => r,
-        Err(e) => {
-            let r = error_response(
-                StatusCode::BAD_REQUEST,
-                "bad_request",
-                format!("malformed request: {e}"),
-            );
-            return finish(r, None, None);
-        }
-    };
     let id = match headers.get("x-request-id") {
         Some(v) => match v.to_str().ok().filter(|s| valid_id(s)) {
             Some(s) if !s.starts_with("srv-") => s.to_string(),
@@ -287,6 +294,17 @@ async fn plan(State(svc): State<Arc<Service>>, headers: HeaderMap, body: Bytes) 
             }
         },
         None => format!("srv-{}", svc.next_id.fetch_add(1, Ordering::Relaxed)),
+    };
+    let req: PlanRequest = match serde_json::from_slice(&body) {
+        Ok(r) => r,
+        Err(e) => {
+            let r = error_response(
+                StatusCode::BAD_REQUEST,
+                "bad_request",
+                format!("malformed request: {e}"),
+            );
+            return finish(r, Some(&id), None);
+        }
     };
     let cancel = Cancel::new();
     let slot = Progress::new();
@@ -385,14 +403,17 @@ async fn progress(State(svc): State<Arc<Service>>, Path(id): Path<String>) -> Re
 
 async fn healthz(State(svc): State<Arc<Service>>) -> Response {
     let down = svc.shutting_down.load(Ordering::SeqCst);
+    let broken = svc.planner.broken_models();
     let body = json!({
-        "status": if down { "shutting-down" } else { "ok" },
+        "status": if down { "shutting-down" } else if broken.is_empty() { "ok" } else { "degraded" },
         "models": svc.planner.model_domains(),
+        "broken_models": broken,
         "in_flight": svc.planner.in_flight(),
         "max_concurrent": svc.planner.config().max_concurrent,
         "version": env!("CARGO_PKG_VERSION"),
     });
-    let status = if down {
+    // A model that cannot answer takes the instance out of a load balancer's rotation.
+    let status = if down || !broken.is_empty() {
         StatusCode::SERVICE_UNAVAILABLE
     } else {
         StatusCode::OK

@@ -134,7 +134,8 @@ pub struct DistillConfig {
     pub std_scale: f32,
     /// Whether the searched instances follow the training episodes' reverse curriculum (starts
     /// near the goal, `curriculum`); `false`: the task's own instance distribution. Searches from
-    /// near-goal starts mostly succeed and add short plans only.
+    /// near-goal starts mostly succeed and add short plans only. PushT only (the other tasks
+    /// have no curriculum; ignored there).
     pub curriculum: bool,
     /// PushT: the share of searched instances with a random goal pose (`None`: as in training).
     pub random_share: Option<f64>,
