@@ -285,3 +285,19 @@ fn the_shipped_models_propose_the_same_on_fused_and_cpu() {
         );
     }
 }
+
+#[test]
+fn auto_takes_the_fused_kernel_only_on_a_hardware_adapter() {
+    if adapter_or_skip().is_none() {
+        return;
+    }
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("weights/pusht.safetensors");
+    let auto = NetworkProposer::load(&path, Layout::Pachs, BackendChoice::Auto).unwrap();
+    let fused = NetworkProposer::load(&path, Layout::Pachs, BackendChoice::Fused).unwrap();
+    let software = fused.fused_layout().unwrap().software;
+    // On lavapipe (CI) auto keeps flex, which is far faster there; on a GPU it takes the kernel.
+    assert_eq!(auto.fused_layout().is_some(), !software, "{}", auto.name());
+    if software {
+        assert!(auto.name().contains("cpu"), "{}", auto.name());
+    }
+}

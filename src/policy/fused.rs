@@ -66,6 +66,8 @@ pub struct KernelLayout {
     pub workgroup_bytes: usize,
     /// The adapter's name and backend.
     pub adapter: String,
+    /// Whether the adapter is a software rasterizer on the CPU (lavapipe's llvmpipe).
+    pub software: bool,
 }
 
 /// Per-call buffers, sized for `rows` observations and `pairs` pairs.
@@ -403,6 +405,7 @@ impl FusedNet {
             max_width,
             workgroup_bytes: bytes(rows),
             adapter: format!("{} ({:?})", info.name, info.backend),
+            software: info.device_type == wgpu::DeviceType::Cpu,
         };
         let net = FusedNet {
             device,

@@ -150,6 +150,21 @@ impl NetworkProposer {
     #[cfg(feature = "wgpu")]
     fn place_fused(&mut self, backend: BackendChoice) -> Result<(), WeightsError> {
         match self.use_fused() {
+            Ok(())
+                if backend == BackendChoice::Auto
+                    && self.fused_layout().is_some_and(|l| l.software) =>
+            {
+                // A software rasterizer (lavapipe) runs the networks far slower than flex on
+                // the same cores (`bench inference`): auto keeps the CPU backend.
+                let adapter = self
+                    .fused_layout()
+                    .map(|l| l.adapter.clone())
+                    .unwrap_or_default();
+                self.fused = None;
+                self.name = format!("sac on {}", self.device.name);
+                eprintln!("pachs: backend auto -> cpu (flex): the only adapter, {adapter}, is a software rasterizer");
+                Ok(())
+            }
             Ok(()) => {
                 if backend == BackendChoice::Auto {
                     eprintln!("pachs: backend auto -> fused ({})", self.name);
@@ -161,7 +176,11 @@ impl NetworkProposer {
             }
             Err(e) => {
                 // Auto: Burn's wgpu backend if an adapter answers (a model the kernel cannot
-                // hold), else the CPU; `select` says which.
+                // hold), else the CPU; `select` says which. (No adapter at all: the CPU.)
+                if matches!(e, super::fused::FusedError::NoAdapter(_)) {
+                    eprintln!("pachs: backend auto -> cpu (flex) ({e})");
+                    return Ok(());
+                }
                 eprintln!("pachs: backend auto: not fused ({e})");
                 let device =
                     select(BackendChoice::Auto).map_err(|e| WeightsError::Card(e.to_string()))?;
