@@ -549,3 +549,45 @@ fn deploy_files_shard_the_suite_consistently() {
     assert_eq!(total, String::from_utf8_lossy(&all.stdout).lines().count());
     assert_eq!(total, 4900);
 }
+
+#[cfg(feature = "wgpu")]
+#[test]
+fn the_fused_backend_without_an_adapter_is_a_clear_error_and_auto_falls_back() {
+    // DX12 does not exist on Linux: with WGPU_BACKEND=dx12 there is no adapter for the kernel.
+    let run = |backend: &str| {
+        Command::new(env!("CARGO_BIN_EXE_pachs"))
+            .args([
+                "plan",
+                "--domain",
+                "pusht",
+                "--instance",
+                "0",
+                "--weights",
+                concat!(env!("CARGO_MANIFEST_DIR"), "/weights/pusht.safetensors"),
+                "--backend",
+                backend,
+                "--budget-edges",
+                "200",
+                "--json",
+            ])
+            .env("WGPU_BACKEND", "dx12")
+            .output()
+            .expect("the binary runs")
+    };
+    let fused = run("fused");
+    let err = String::from_utf8_lossy(&fused.stderr);
+    assert!(!fused.status.success());
+    assert!(
+        err.contains("no usable wgpu adapter for the fused kernel"),
+        "{err}"
+    );
+    let auto = run("auto");
+    let err = String::from_utf8_lossy(&auto.stderr);
+    assert!(auto.status.success(), "{err}");
+    assert_eq!(
+        err.matches("pachs: backend auto").count(),
+        1,
+        "one log line: {err}"
+    );
+    assert!(err.contains("cpu"), "{err}");
+}

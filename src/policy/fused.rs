@@ -107,9 +107,12 @@ impl std::fmt::Debug for FusedNet {
     }
 }
 
-/// The device the fused kernel runs on: the first adapter wgpu offers (high performance).
+/// The device the fused kernel runs on: the first adapter wgpu offers (high performance) on
+/// the backends `WGPU_BACKEND` allows (default: all compiled in).
 fn open_device() -> Result<(wgpu::Device, wgpu::Queue, wgpu::AdapterInfo), FusedError> {
-    let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle());
+    // `WGPU_BACKEND` (vulkan, metal, dx12, gl) limits the backends tried, as elsewhere in wgpu.
+    let instance =
+        wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
     let adapter = pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions {
         power_preference: wgpu::PowerPreference::HighPerformance,
         force_fallback_adapter: false,
