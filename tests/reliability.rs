@@ -342,6 +342,11 @@ fn with_batch_invariant_answers_every_request_repeats_its_lone_run_under_load() 
     assert_eq!(r.answered, 96);
     // PushT and Panda requests use the shared model dispatchers, and batches did form.
     assert_eq!(r.differing_from_lone, 0, "{:?}", r.differing_by_domain);
+    let batching = planner
+        .dispatcher("pusht")
+        .expect("the PushT model")
+        .stats();
+    assert!(batching.mean_batch() > 1.0, "{batching:?}");
     let solved = r.by_outcome.get("solved").copied().unwrap_or(0);
     assert_eq!(r.replayed, solved);
 }

@@ -448,49 +448,16 @@ fn asynchronous_mode_with_a_handle_that_answers_at_once_is_the_blocking_search()
 
 #[test]
 fn a_proposer_failure_in_flight_stops_the_search_with_its_error() {
-    use pachs::domain::toy::{ToyConfig, ToyDomain};
-    struct FailsLater {
-        calls: usize,
-    }
-    impl Proposer for FailsLater {
-        fn name(&self) -> &str {
-            "fails later"
-        }
-        fn observation_dim(&self) -> usize {
-            6
-        }
-        fn action_dim(&self) -> usize {
-            2
-        }
-        fn propose(&mut self, req: &ProposeRequest<'_>) -> Result<Proposals, PolicyError> {
-            self.calls += 1;
-            if self.calls > 3 {
-                return Err(PolicyError::Backend("device lost".into()));
-            }
-            Ok(Proposals {
-                batch: req.batch,
-                k: req.k,
-                action_dim: 2,
-                actions: (0..req.batch * req.k * 2)
-                    .map(|i| ((i % 7) as f32 - 3.0) * 0.3)
-                    .collect(),
-                q: vec![1.0; req.batch * req.k],
-            })
-        }
-        fn q_values(
-            &mut self,
-            _: &[f32],
-            b: usize,
-            _: &[f32],
-            n: usize,
-        ) -> Result<Vec<f32>, PolicyError> {
-            Ok(vec![1.0; b * n])
-        }
-    }
+    use pachs::domain::toy::{ToyConfig, ToyDomain, ToyProposer};
     let domain = ToyDomain::new(ToyConfig::wall_with_gap()).unwrap();
-    let d = pachs::dispatch::Dispatcher::spawn(Default::default(), || {
+    let toy = ToyProposer::for_domain(&domain);
+    let d = pachs::dispatch::Dispatcher::spawn(Default::default(), move || {
         Ok(pachs::policy::Latency {
-            inner: FailsLater { calls: 0 },
+            inner: common::FailingProposer {
+                inner: toy,
+                calls: 0,
+                fail_at: 4,
+            },
             delay: Duration::from_millis(1),
         })
     })

@@ -885,31 +885,11 @@ fn bench_async(b: &AsyncBench) -> Result<(), String> {
                         })
                         .map_err(|e| e.to_string())?;
                         if name == "pusht" {
-                            for d in tasks::PushTTask::new(Variant::Fixed).test_set(b.instances) {
-                                let r = crate::experiments::run_algorithm(
-                                    Algorithm::Pachs,
-                                    &params,
-                                    &d,
-                                    &disp,
-                                    &budget,
-                                )
-                                .map_err(|e| e.to_string())?;
-                                record(&r.stats);
-                                t.add(&r);
-                            }
+                            let set = tasks::PushTTask::new(Variant::Fixed).test_set(b.instances);
+                            pachs_on_set(&set, &params, &disp, &budget, &mut t, &mut record)?;
                         } else {
-                            for d in tasks::PandaShelfTask::default().test_set(b.instances) {
-                                let r = crate::experiments::run_algorithm(
-                                    Algorithm::Pachs,
-                                    &params,
-                                    &d,
-                                    &disp,
-                                    &budget,
-                                )
-                                .map_err(|e| e.to_string())?;
-                                record(&r.stats);
-                                t.add(&r);
-                            }
+                            let set = tasks::PandaShelfTask::default().test_set(b.instances);
+                            pachs_on_set(&set, &params, &disp, &budget, &mut t, &mut record)?;
                         }
                     }
                     other => {
@@ -960,6 +940,25 @@ fn bench_async(b: &AsyncBench) -> Result<(), String> {
         for r in &ratios {
             println!("{r}");
         }
+    }
+    Ok(())
+}
+
+/// PACHS on every instance of `set`, each report added to `tally` and its stats shown to
+/// `each`.
+fn pachs_on_set<D: MotionPrimitives>(
+    set: &[D],
+    params: &AlgoParams,
+    handle: &dyn crate::policy::ProposerHandle,
+    budget: &crate::Budget,
+    tally: &mut Tally,
+    each: &mut dyn FnMut(&crate::search::Stats),
+) -> Result<(), String> {
+    for d in set {
+        let r = crate::experiments::run_algorithm(Algorithm::Pachs, params, d, handle, budget)
+            .map_err(|e| e.to_string())?;
+        each(&r.stats);
+        tally.add(&r);
     }
     Ok(())
 }

@@ -601,8 +601,12 @@ impl FusedNet {
             pass.set_bind_group(0, &b.critic_group, &[]);
             pass.dispatch_workgroups(cx, cy, 1);
         }
-        let act_bytes = (4 * pairs * ad) as u64;
-        enc.copy_buffer_to_buffer(&b.actions, 0, &b.staging, 0, act_bytes);
+        // Scoring given actions reads back the values only.
+        let read_ad = if noise.is_some() { ad } else { 0 };
+        let act_bytes = (4 * pairs * read_ad) as u64;
+        if act_bytes > 0 {
+            enc.copy_buffer_to_buffer(&b.actions, 0, &b.staging, 0, act_bytes);
+        }
         enc.copy_buffer_to_buffer(&b.q, 0, &b.staging, act_bytes, (4 * pairs) as u64);
         self.queue.submit([enc.finish()]);
         let total = act_bytes + (4 * pairs) as u64;
@@ -625,7 +629,10 @@ impl FusedNet {
                 .get_mapped_range()
                 .map_err(|e| FusedError::Device(format!("readback: {e}")))?;
             let vals: &[f32] = bytemuck::cast_slice(&view);
-            (vals[..pairs * ad].to_vec(), vals[pairs * ad..].to_vec())
+            (
+                vals[..pairs * read_ad].to_vec(),
+                vals[pairs * read_ad..].to_vec(),
+            )
         };
         b.staging.unmap();
         self.check_errors()?;

@@ -166,6 +166,32 @@ fn lock<'a, T>(m: &'a Mutex<T>, wait: &mut f64) -> MutexGuard<'a, T> {
     g
 }
 
+/// How long a worker waits at once (for OPEN to fill, or for an answer): 20 ms, less when the
+/// deadline is nearer, so that a time limit is noticed on time.
+fn slice(limits: &Limits) -> Duration {
+    let wait = Duration::from_millis(20);
+    match limits.deadline {
+        Some(d) => wait.min(d.saturating_duration_since(Instant::now())),
+        None => wait,
+    }
+}
+
+/// Waits on `cv` for at most a [`slice`]; the time counts as lock wait.
+fn wait_a_slice<'a, S>(
+    sh: MutexGuard<'a, Shared<S>>,
+    cv: &Condvar,
+    limits: &Limits,
+    local: &mut Stats,
+) -> MutexGuard<'a, Shared<S>> {
+    let t0 = Instant::now();
+    let sh = cv
+        .wait_timeout(sh, slice(limits))
+        .unwrap_or_else(PoisonError::into_inner)
+        .0;
+    local.lock_wait_s += t0.elapsed().as_secs_f64();
+    sh
+}
+
 /// Runs the edge-based search. Preconditions (checked by the callers): `threads >= 1`, `w`
 /// finite and non-negative, the start state valid.
 pub(crate) fn run<D: Domain, G: EdgeGenerator<D>>(
@@ -343,16 +369,7 @@ fn worker<D: Domain, G: EdgeGenerator<D>>(
                     set_stop(&mut sh, Stop::Status(Status::NoSolution), cv);
                     break None;
                 }
-                let mut wait = Duration::from_millis(20);
-                if let Some(d) = limits.deadline {
-                    wait = wait.min(d.saturating_duration_since(Instant::now()));
-                }
-                let t0 = Instant::now();
-                sh = cv
-                    .wait_timeout(sh, wait)
-                    .unwrap_or_else(PoisonError::into_inner)
-                    .0;
-                local.lock_wait_s += t0.elapsed().as_secs_f64();
+                sh = wait_a_slice(sh, cv, limits, &mut local);
                 continue;
             };
             let node = top.node;
@@ -375,16 +392,7 @@ fn worker<D: Domain, G: EdgeGenerator<D>>(
                             sh.busy += 1;
                             break Some(Work::Await(f));
                         }
-                        let mut wait = Duration::from_millis(20);
-                        if let Some(d) = limits.deadline {
-                            wait = wait.min(d.saturating_duration_since(Instant::now()));
-                        }
-                        let t0 = Instant::now();
-                        sh = cv
-                            .wait_timeout(sh, wait)
-                            .unwrap_or_else(PoisonError::into_inner)
-                            .0;
-                        local.lock_wait_s += t0.elapsed().as_secs_f64();
+                        sh = wait_a_slice(sh, cv, limits, &mut local);
                         continue;
                     }
                     if params.in_flight > 0 {
@@ -478,10 +486,7 @@ fn worker<D: Domain, G: EdgeGenerator<D>>(
                 // Wait for the answer in slices, so that a time limit or a cancel raised
                 // meanwhile stops the search instead of waiting on a slow proposer.
                 let result = loop {
-                    let mut wait = Duration::from_millis(20);
-                    if let Some(d) = limits.deadline {
-                        wait = wait.min(d.saturating_duration_since(Instant::now()));
-                    }
+                    let wait = slice(limits);
                     let polled =
                         catch_unwind(AssertUnwindSafe(|| f.pending.poll(Some(wait), &mut local)))
                             .map_err(|p| panic_message(p.as_ref()));

@@ -225,21 +225,11 @@ impl<D: Domain> EdgeGenerator<D> for PachsGenerator<'_> {
         round: u32,
         stats: &mut Stats,
     ) -> Result<Vec<(Vec<f32>, f64)>, SearchError> {
-        // Algorithm 1: "ask the proposer (actor + critic) for K actions and their Q-values".
-        let (obs, seed) = self.request(domain, state, node, round);
-        let seeds = [seed];
-        let req = ProposeRequest {
-            observations: &obs,
-            batch: 1,
-            k: self.k,
-            include_mean: self.include_mean,
-            seeds: &seeds,
-        };
-        let t0 = Instant::now();
-        let proposals = self.proposer.propose(&req);
-        stats.proposer_time_s += t0.elapsed().as_secs_f64();
-        stats.proposer_calls += 1;
-        Ok(to_edges(&proposals?, self.k, stats))
+        // Algorithm 1: "ask the proposer (actor + critic) for K actions and their Q-values",
+        // and wait for the answer.
+        self.begin(domain, state, node, round, stats)
+            .poll(None, stats)
+            .expect("a poll without a time bound answers")
     }
 
     fn begin(

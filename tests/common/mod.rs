@@ -105,6 +105,42 @@ impl Proposer for ShortProposer {
     }
 }
 
+/// A proposer that answers like `inner` until its `fail_at`-th call, then errors on every call
+/// (a lost device).
+pub struct FailingProposer {
+    pub inner: ToyProposer,
+    pub calls: usize,
+    pub fail_at: usize,
+}
+
+impl Proposer for FailingProposer {
+    fn name(&self) -> &str {
+        "failing"
+    }
+    fn observation_dim(&self) -> usize {
+        6
+    }
+    fn action_dim(&self) -> usize {
+        2
+    }
+    fn propose(&mut self, req: &ProposeRequest<'_>) -> Result<Proposals, PolicyError> {
+        self.calls += 1;
+        if self.calls >= self.fail_at {
+            return Err(PolicyError::Backend("device lost".into()));
+        }
+        self.inner.propose(req)
+    }
+    fn q_values(
+        &mut self,
+        o: &[f32],
+        b: usize,
+        a: &[f32],
+        n: usize,
+    ) -> Result<Vec<f32>, PolicyError> {
+        self.inner.q_values(o, b, a, n)
+    }
+}
+
 /// A proposer that panics on its `n`-th call.
 pub struct PanickingProposer {
     pub inner: ToyProposer,
