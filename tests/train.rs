@@ -434,7 +434,10 @@ fn one_sac_update_agrees_on_wgpu_and_cpu() {
         (ic.q_loss - ig.q_loss).abs() < 1e-4 * (1.0 + ic.q_loss.abs()),
         "{ic:?} {ig:?}"
     );
-    assert!((ic.actor_loss - ig.actor_loss).abs() < 1e-4 * (1.0 + ic.actor_loss.abs()));
+    assert!(
+        (ic.actor_loss - ig.actor_loss).abs() < 1e-4 * (1.0 + ic.actor_loss.abs()),
+        "{ic:?} {ig:?}"
+    );
     // The updated weights agree too.
     let read = |b: &[u8]| {
         weights::load_from_bytes(b, Layout::Pachs, None, &Device::flex())
