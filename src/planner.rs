@@ -15,18 +15,22 @@
 
 use crate::dispatch::{Dispatcher, DispatcherConfig};
 use crate::domain::execution::Rooted;
+use crate::domain::panda::collision::CollisionChecker;
 use crate::domain::panda::proposer::PandaHandProposer;
+use crate::domain::panda::scene::Scene;
+use crate::domain::panda::shelf::{self, ShelfConfig};
 use crate::domain::panda::PandaDomain;
 use crate::domain::pusht::proposer::PushTHandProposer;
 use crate::domain::pusht::{self, PushTConfig, PushTDomain, PushTState};
 use crate::domain::toy::{ToyConfig, ToyDomain, ToyProposer};
 use crate::domain::{Domain, DomainError, MotionPrimitives};
-use crate::experiments::{models, report_json, run_algorithm, AlgoParams, Algorithm};
+use crate::experiments::{
+    models, report_json, report_summary, run_algorithm, AlgoParams, Algorithm,
+};
 use crate::policy::backend::BackendChoice;
-use crate::policy::weights::SearchDefaults;
+use crate::policy::weights::{Layout, SearchDefaults};
 use crate::policy::{Locked, ProposerHandle};
 use crate::search::{Budget, Cancel, Progress, SearchError};
-use crate::train::tasks::{PandaShelfTask, Task};
 use serde::{Deserialize, Serialize};
 use serde_json::json;
 use std::collections::BTreeMap;
@@ -34,11 +38,21 @@ use std::path::PathBuf;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Duration;
 
+/// Panda-Shelf test-set size (instances `0..PANDA_TESTS` are built once per planner).
+const PANDA_TESTS: u64 = 100;
+
+/// PushT instances drawn by `instance_seed` are instance `FRESH_PUSHT + seed` of the variant's
+/// generator: far above every test id.
+pub const FRESH_PUSHT: u64 = 1 << 40;
+
 /// How a [`Planner`] is built.
 #[derive(Clone, Debug)]
 pub struct PlannerConfig {
     /// Weights per domain (`panda-shelf`, `pusht`, `toy`); default: the shipped ones found.
     pub weights: BTreeMap<String, PathBuf>,
+    /// How a domain's weights are read (key layout, proposal spread); a domain without an
+    /// entry: [`ModelOptions::default`].
+    pub model_options: BTreeMap<String, ModelOptions>,
     /// The networks' backend.
     pub backend: BackendChoice,
     /// The shared dispatchers' batching.
@@ -62,6 +76,7 @@ impl Default for PlannerConfig {
             .collect();
         PlannerConfig {
             weights,
+            model_options: BTreeMap::new(),
             backend: BackendChoice::Cpu,
             dispatcher: DispatcherConfig::default(),
             max_concurrent: 64,
@@ -69,6 +84,16 @@ impl Default for PlannerConfig {
             batch_invariant: false,
         }
     }
+}
+
+/// How one model is loaded.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct ModelOptions {
+    /// Key layout of the weights file (ours, CleanRL's or ManiSkill's).
+    pub layout: Layout,
+    /// Multiplier of the actor's sampling standard deviation (`None`: the model card's
+    /// `search.std_scale`, else 1).
+    pub std_scale: Option<f32>,
 }
 
 /// Which proposer a request uses.
@@ -109,6 +134,16 @@ pub struct PlanRequest {
     /// PushT variant of `instance` (`fixed`, `random`, `obstacles`).
     #[serde(default)]
     pub variant: Option<String>,
+    /// PushT: a fresh instance of `variant` drawn with this seed (never a test-set instance)
+    /// instead of the test-set `instance`.
+    #[serde(default)]
+    pub instance_seed: Option<u64>,
+    /// Panda-Shelf: plan among these obstacles instead of the shelf.
+    #[serde(default)]
+    pub scene: Option<Scene>,
+    /// Panda-Shelf: the goal TCP position (metres, base frame) instead of the instance's.
+    #[serde(default)]
+    pub goal: Option<[f64; 3]>,
     /// A toy configuration.
     #[serde(default)]
     pub toy: Option<ToyConfig>,
@@ -131,6 +166,103 @@ pub struct PlanRequest {
     /// The proposer.
     #[serde(default)]
     pub proposer: ProposerChoice,
+    /// The critic of the hand-made proposer (toy, Panda-Shelf; `None`: the domain's default,
+    /// Euclidean on the toy, the distance field on the Panda).
+    #[serde(default)]
+    pub hand_critic: Option<HandCritic>,
+}
+
+impl PlanRequest {
+    /// A request for `domain` with every other field at its default (test-set instance 0,
+    /// PACHS, the planner's time limit, the automatic proposer).
+    pub fn new(domain: &str) -> PlanRequest {
+        PlanRequest {
+            domain: domain.to_string(),
+            instance: None,
+            variant: None,
+            instance_seed: None,
+            scene: None,
+            goal: None,
+            toy: None,
+            pusht: None,
+            start: None,
+            algorithm: default_algorithm(),
+            params: None,
+            budget: BudgetSpec::default(),
+            proposer: ProposerChoice::Auto,
+            hand_critic: None,
+        }
+    }
+}
+
+/// The critic of a hand-made proposer.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum HandCritic {
+    /// Straight-line distance to the goal (obstacle-blind).
+    Euclidean,
+    /// An obstacle-aware distance field (a stand-in for a trained critic).
+    Field,
+}
+
+impl std::str::FromStr for HandCritic {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "euclidean" => Ok(HandCritic::Euclidean),
+            "field" => Ok(HandCritic::Field),
+            other => Err(format!("unknown critic `{other}` (euclidean, field)")),
+        }
+    }
+}
+
+impl HandCritic {
+    /// The toy domain's hand-made proposer with this critic.
+    pub fn toy(self, d: &ToyDomain) -> ToyProposer {
+        match self {
+            HandCritic::Euclidean => ToyProposer::for_domain(d),
+            HandCritic::Field => ToyProposer::with_distance_field(d, 0.1),
+        }
+    }
+
+    /// The Panda's hand-made proposer with this critic.
+    pub fn panda(self, d: &PandaDomain) -> PandaHandProposer {
+        match self {
+            HandCritic::Euclidean => PandaHandProposer::new(d.config().clone()),
+            HandCritic::Field => PandaHandProposer::for_domain(d),
+        }
+    }
+}
+
+/// A Panda-Shelf problem: shelf instance `id` (any index; `0..100` is the test set), optionally
+/// among the obstacles of `scene` instead of the shelf and towards `goal` instead of the
+/// instance's goal. The start is the neutral configuration.
+pub fn panda_problem(
+    id: u64,
+    scene: Option<Scene>,
+    goal: Option<[f64; 3]>,
+) -> Result<PandaDomain, DomainError> {
+    let shelf_cfg = ShelfConfig::default();
+    let goal = match goal {
+        Some(g) => g,
+        None => shelf::instance(&shelf_cfg, &CollisionChecker::new(&shelf_cfg.scene()), id).goal,
+    };
+    let scene = scene.unwrap_or_else(|| shelf_cfg.scene());
+    PandaDomain::new(
+        scene,
+        crate::domain::panda::kinematics::clamp_to_limits(&crate::domain::panda::kinematics::NEUTRAL),
+        goal,
+        Default::default(),
+    )
+}
+
+/// What [`Planner::plan_answer`] returns: the JSON report and its one-line summary.
+#[derive(Clone, Debug)]
+pub struct PlanAnswer {
+    /// The JSON object `pachs plan --json` prints (with the proposer's name).
+    pub report: serde_json::Value,
+    /// The human-readable summary `pachs plan` prints.
+    pub summary: String,
 }
 
 fn default_algorithm() -> Algorithm {
@@ -194,9 +326,14 @@ impl Planner {
                 return Err(PlannerError::Model(format!("unknown domain `{domain}`")));
             }
             models::check_model_for(path, domain).map_err(PlannerError::Model)?;
-            let card = models::card_search(Some(path));
-            let dispatcher = models::network_dispatcher_with(
+            let mut card = models::card_search(Some(path));
+            let opts = cfg.model_options.get(domain).cloned().unwrap_or_default();
+            if let Some(s) = opts.std_scale {
+                card.std_scale = s;
+            }
+            let dispatcher = models::network_dispatcher_layout(
                 path,
+                opts.layout,
                 card.std_scale,
                 cfg.backend,
                 cfg.dispatcher.clone(),
@@ -260,6 +397,16 @@ impl Planner {
         cancel: Option<Cancel>,
         progress: Option<Progress>,
     ) -> Result<serde_json::Value, PlannerError> {
+        self.plan_answer(req, cancel, progress).map(|a| a.report)
+    }
+
+    /// [`Planner::plan_with_progress`], with the report's one-line summary beside it.
+    pub fn plan_answer(
+        &self,
+        req: &PlanRequest,
+        cancel: Option<Cancel>,
+        progress: Option<Progress>,
+    ) -> Result<PlanAnswer, PlannerError> {
         // Admission by compare-and-swap: a refused request never holds a slot, so a burst of
         // refusals cannot make an admissible request look over the limit.
         let max = self.cfg.max_concurrent;
@@ -289,11 +436,37 @@ impl Planner {
     /// Builds the request's problem (domain, start parser, hand-made proposer) and hands it to
     /// `job`.
     fn with_problem<J: Job>(&self, req: &PlanRequest, job: J) -> Result<J::Out, PlannerError> {
+        // Fields of another domain are refused, not ignored: a client that sends them meant
+        // something this request would not do.
+        if !["toy", "panda-shelf", "pusht"].contains(&req.domain.as_str()) {
+            return Err(bad(&format!(
+                "unknown domain `{}` (toy, panda-shelf, pusht)",
+                req.domain
+            )));
+        }
+        let given = |present: bool, field: &str, domains: &[&str]| {
+            if present && !domains.contains(&req.domain.as_str()) {
+                Err(bad(&format!(
+                    "`{field}` applies to {} requests, not {}",
+                    domains.join(" and "),
+                    req.domain
+                )))
+            } else {
+                Ok(())
+            }
+        };
+        given(req.scene.is_some(), "scene", &["panda-shelf"])?;
+        given(req.goal.is_some(), "goal", &["panda-shelf"])?;
+        given(req.toy.is_some(), "toy", &["toy"])?;
+        given(req.pusht.is_some(), "pusht", &["pusht"])?;
+        given(req.variant.is_some(), "variant", &["pusht"])?;
+        given(req.instance_seed.is_some(), "instance_seed", &["pusht"])?;
+        given(req.hand_critic.is_some(), "hand_critic", &["toy", "panda-shelf"])?;
         match req.domain.as_str() {
             "toy" => {
                 let cfg = req.toy.clone().unwrap_or_else(ToyConfig::wall_with_gap);
                 let d = ToyDomain::new(cfg)?;
-                let hand = Locked::new(ToyProposer::for_domain(&d));
+                let hand = Locked::new(req.hand_critic.unwrap_or(HandCritic::Euclidean).toy(&d));
                 let parse = |v: &[f64]| match v {
                     [x, y] => Ok(crate::domain::toy::ToyState { x: *x, y: *y }),
                     _ => Err(bad("a toy state takes 2 values")),
@@ -301,14 +474,21 @@ impl Planner {
                 job.run(self, req, &d, &parse, &hand, 2.0)
             }
             "panda-shelf" => {
-                let tests = self
-                    .panda_tests
-                    .get_or_init(|| PandaShelfTask::default().test_set(100));
                 let id = req.instance.unwrap_or(0);
-                let d = tests
-                    .get(id as usize)
-                    .ok_or_else(|| bad(&format!("panda-shelf instance {id} is not in 0..100")))?;
-                let hand = Locked::new(PandaHandProposer::for_domain(d));
+                let built;
+                let d = match (&req.scene, req.goal, id) {
+                    // The test set (built once; its instances take a reachability search).
+                    (None, None, 0..PANDA_TESTS) => &self.panda_tests.get_or_init(|| {
+                        (0..PANDA_TESTS)
+                            .map(|i| panda_problem(i, None, None).expect("shelf instances are valid"))
+                            .collect()
+                    })[id as usize],
+                    _ => {
+                        built = panda_problem(id, req.scene.clone(), req.goal)?;
+                        &built
+                    }
+                };
+                let hand = Locked::new(req.hand_critic.unwrap_or(HandCritic::Field).panda(d));
                 let parse = |v: &[f64]| {
                     <[f64; 7]>::try_from(v)
                         .map_err(|_| bad("a panda-shelf state takes 7 joint values"))
@@ -316,17 +496,20 @@ impl Planner {
                 job.run(self, req, d, &parse, &hand, 5.0)
             }
             "pusht" => {
-                let cfg = match (&req.pusht, req.instance) {
-                    (Some(c), _) => c.clone(),
-                    (None, id) => {
-                        let v: pusht::Variant = req
-                            .variant
-                            .as_deref()
-                            .unwrap_or("fixed")
-                            .parse()
-                            .map_err(|e: String| bad(&e))?;
-                        pusht::instance(v, id.unwrap_or(0))
+                let v: pusht::Variant = req
+                    .variant
+                    .as_deref()
+                    .unwrap_or("fixed")
+                    .parse()
+                    .map_err(|e: String| bad(&e))?;
+                let cfg = match (&req.pusht, req.instance_seed, req.instance) {
+                    (Some(c), _, _) => c.clone(),
+                    (None, Some(_), Some(_)) => {
+                        return Err(bad("give either instance or instance_seed, not both"))
                     }
+                    // Fresh instances live far above the test ids (as in `pachs plan`).
+                    (None, Some(seed), None) => pusht::instance(v, FRESH_PUSHT + seed),
+                    (None, None, id) => pusht::instance(v, id.unwrap_or(0)),
                 };
                 let d = PushTDomain::new(cfg)?;
                 let hand = Locked::new(PushTHandProposer::new(d.config()));
@@ -341,9 +524,7 @@ impl Planner {
                 };
                 job.run(self, req, &d, &parse, &hand, 5.0)
             }
-            other => Err(bad(&format!(
-                "unknown domain `{other}` (toy, panda-shelf, pusht)"
-            ))),
+            _ => unreachable!("the domain was checked above"),
         }
     }
 
@@ -388,7 +569,7 @@ impl Planner {
         hand: &dyn ProposerHandle,
         budget: &Budget,
         default_w: f64,
-    ) -> Result<serde_json::Value, PlannerError> {
+    ) -> Result<PlanAnswer, PlannerError> {
         let model = self.models.get(&req.domain);
         let (proposer, card): (&dyn ProposerHandle, SearchDefaults) = match (req.proposer, model) {
             (ProposerChoice::Hand, _) | (ProposerChoice::Auto, None) => {
@@ -435,20 +616,19 @@ impl Planner {
                 )));
             }
         }
-        let report = match start {
+        let (mut report, summary) = match start {
             Some(s) => {
                 let rooted = Rooted::new(domain, s)?;
                 let r = run_algorithm(req.algorithm, &params, &rooted, proposer, budget)?;
-                report_json(&rooted, &r)
+                (report_json(&rooted, &r), report_summary(&rooted, &r))
             }
             None => {
                 let r = run_algorithm(req.algorithm, &params, domain, proposer, budget)?;
-                report_json(domain, &r)
+                (report_json(domain, &r), report_summary(domain, &r))
             }
         };
-        let mut v = report;
-        v["proposer"] = json!(proposer.name());
-        Ok(v)
+        report["proposer"] = json!(proposer.name());
+        Ok(PlanAnswer { report, summary })
     }
 }
 
@@ -484,7 +664,7 @@ struct PlanJob<'a> {
 }
 
 impl Job for PlanJob<'_> {
-    type Out = serde_json::Value;
+    type Out = PlanAnswer;
     fn run<D: MotionPrimitives>(
         self,
         planner: &Planner,
@@ -493,7 +673,7 @@ impl Job for PlanJob<'_> {
         parse: &Parse<D::State>,
         hand: &dyn ProposerHandle,
         default_w: f64,
-    ) -> Result<serde_json::Value, PlannerError> {
+    ) -> Result<PlanAnswer, PlannerError> {
         let start = req.start.as_deref().map(parse).transpose()?;
         planner.run(req, domain, start, hand, self.budget, default_w)
     }

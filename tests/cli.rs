@@ -591,3 +591,37 @@ fn the_fused_backend_without_an_adapter_is_a_clear_error_and_auto_falls_back() {
     );
     assert!(err.contains("cpu"), "{err}");
 }
+
+/// `pachs plan` is a request on the library's `Planner`: the same request through the library
+/// gives the same plan, and flags of another domain are refused rather than ignored.
+#[test]
+fn plan_is_a_planner_request() {
+    use pachs::planner::{PlanRequest, Planner, PlannerConfig};
+    let out = pachs(&[
+        "plan", "--domain", "pusht", "--instance", "2", "--threads", "1", "--seed", "3",
+        "--budget-edges", "2000", "--json",
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let cli: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let planner = Planner::new(PlannerConfig::default()).unwrap();
+    let req: PlanRequest = serde_json::from_str(
+        r#"{"domain": "pusht", "instance": 2, "proposer": "hand",
+            "params": {"threads": 1, "seed": 3}, "budget": {"max_edges": 2000}}"#,
+    )
+    .unwrap();
+    let lib = planner.plan(&req, None).unwrap();
+    assert_eq!(cli["proposer"], lib["proposer"]);
+    assert_eq!(cli["plan"]["actions"], lib["plan"]["actions"]);
+    assert_eq!(cli["edges_evaluated"], lib["edges_evaluated"]);
+    for (args, needle) in [
+        (&["plan", "--domain", "pusht", "--critic", "field"][..], "hand_critic"),
+        (&["plan", "--domain", "toy", "--critic", "sonar"][..], "unknown critic"),
+    ] {
+        let out = pachs(args);
+        assert_eq!(out.status.code(), Some(2), "{args:?}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(needle), "{args:?}: {err}");
+    }
+    let out = pachs(&["plan", "--domain", "toy", "--instance", "u-trap", "--critic", "field"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+}

@@ -117,8 +117,24 @@ fn bad_requests_are_typed_errors() {
         ),
         (r#"{"domain": "toy", "start": [1, 2, 3]}"#, "2 values"),
         (
-            r#"{"domain": "panda-shelf", "instance": 100}"#,
-            "not in 0..100",
+            r#"{"domain": "toy", "goal": [0.5, 0.0, 0.5]}"#,
+            "`goal` applies to panda-shelf",
+        ),
+        (
+            r#"{"domain": "toy", "scene": {"obstacles": []}}"#,
+            "`scene` applies to panda-shelf",
+        ),
+        (
+            r#"{"domain": "panda-shelf", "instance_seed": 3}"#,
+            "`instance_seed` applies to pusht",
+        ),
+        (
+            r#"{"domain": "pusht", "hand_critic": "field"}"#,
+            "`hand_critic` applies to toy and panda-shelf",
+        ),
+        (
+            r#"{"domain": "pusht", "instance": 2, "instance_seed": 3}"#,
+            "not both",
         ),
         (r#"{"domain": "panda-shelf", "start": [0, 0]}"#, "7 joint"),
         (r#"{"domain": "pusht", "variant": "sideways"}"#, "variant"),
@@ -218,4 +234,115 @@ fn a_full_planner_refuses_with_busy() {
         .unwrap();
     let d = PushTDomain::new(instance(Variant::Fixed, 0)).unwrap();
     assert!(d.check_start(&d.start()).is_ok());
+}
+
+/// The request fields `pachs plan` needs beyond a test instance: a Panda scene and goal, a fresh
+/// PushT instance, the hand-made proposer's critic, and per-model options of the planner.
+#[test]
+fn scene_goal_fresh_instances_critics_and_model_options() {
+    use pachs::domain::panda::scene::Scene;
+    use pachs::planner::{panda_problem, ModelOptions, FRESH_PUSHT};
+    let planner = Planner::new(PlannerConfig {
+        weights: Default::default(),
+        ..PlannerConfig::default()
+    })
+    .unwrap();
+    // Panda: an empty scene and a goal of our own; the plan ends at that goal and replays.
+    let goal = [0.45, 0.2, 0.45];
+    let req = request(
+        r#"{"domain": "panda-shelf", "scene": {"obstacles": []}, "goal": [0.45, 0.2, 0.45],
+            "params": {"threads": 1}, "budget": {"max_edges": 20000}}"#,
+    );
+    let v = planner.plan(&req, None).unwrap();
+    assert_eq!(v["solved"], true, "{v}");
+    assert_eq!(v["goal"]["target"], serde_json::json!(goal), "{}", v["goal"]);
+    planner.verify(&req, &v).unwrap();
+    // The same plan is not a plan of the shelf instance 0 (other goal): verify says so.
+    let shelf = request(r#"{"domain": "panda-shelf"}"#);
+    assert!(planner.verify(&shelf, &v).is_err());
+    // The scene and goal build the same problem as the library's `panda_problem`.
+    let d = panda_problem(0, Some(Scene::from_json(r#"{"obstacles": []}"#).unwrap()), Some(goal)).unwrap();
+    assert_eq!(v["start"], serde_json::json!(d.state_to_vec(&d.start())));
+    // A goal out of reach is the domain's error; a scene box with a negative size is too.
+    let e = planner
+        .plan(&request(r#"{"domain": "panda-shelf", "goal": [3.0, 0.0, 0.5]}"#), None)
+        .unwrap_err();
+    assert!(matches!(e, PlannerError::Domain(_)) && e.to_string().contains("reach"), "{e}");
+    let e = planner
+        .plan(
+            &request(
+                r#"{"domain": "panda-shelf", "scene": {"obstacles": [
+                    {"type": "box", "size": [-1, 0.1, 0.1], "xyz": [0.5, 0.5, 0.5]}]}}"#,
+            ),
+            None,
+        )
+        .unwrap_err();
+    assert!(matches!(e, PlannerError::Domain(_)), "{e}");
+    // Instances past the test set are drawn the same way (any index).
+    let v = planner
+        .plan(&request(r#"{"domain": "panda-shelf", "instance": 150, "budget": {"max_edges": 20000}}"#), None)
+        .unwrap();
+    let d150 = panda_problem(150, None, None).unwrap();
+    assert_eq!(v["goal"], serde_json::json!(d150.goal()));
+    // PushT: a fresh instance is instance FRESH_PUSHT + seed of its variant, not a test id.
+    let v = planner
+        .plan(
+            &request(r#"{"domain": "pusht", "variant": "random", "instance_seed": 7, "budget": {"max_edges": 10}}"#),
+            None,
+        )
+        .unwrap();
+    let fresh = PushTDomain::new(instance(Variant::Random, FRESH_PUSHT + 7)).unwrap();
+    let test7 = PushTDomain::new(instance(Variant::Random, 7)).unwrap();
+    assert_eq!(v["start"], serde_json::json!(fresh.state_to_vec(&fresh.start())));
+    assert_ne!(v["start"], serde_json::json!(test7.state_to_vec(&test7.start())));
+    // Toy: the field critic is the hand-made proposer with the distance field; on the U-trap it
+    // needs far fewer expansions than the obstacle-blind default.
+    let trap = serde_json::to_string(&pachs::domain::toy::ToyConfig::u_trap()).unwrap();
+    let run = |critic: &str| {
+        let v = planner
+            .plan(
+                &request(&format!(
+                    r#"{{"domain": "toy", "toy": {trap}, {critic} "params": {{"threads": 1}},
+                         "budget": {{"max_edges": 200000}}}}"#
+                )),
+                None,
+            )
+            .unwrap();
+        assert_eq!(v["solved"], true);
+        v["expansions"].as_u64().unwrap()
+    };
+    let (blind, field) = (run(""), run(r#""hand_critic": "field","#));
+    assert!(field < blind, "field {field} vs euclidean {blind} expansions");
+    // Model options: the proposal spread of the loaded model is the planner's, not the card's.
+    let with_scale = |s: f32| {
+        let mut cfg = PlannerConfig::default();
+        cfg.weights.retain(|d, _| d == "pusht");
+        cfg.model_options.insert(
+            "pusht".into(),
+            ModelOptions {
+                std_scale: Some(s),
+                ..ModelOptions::default()
+            },
+        );
+        let p = Planner::new(cfg).unwrap();
+        p.plan(
+            &request(r#"{"domain": "pusht", "instance": 3, "params": {"threads": 1, "seed": 2},
+                        "budget": {"max_edges": 300}}"#),
+            None,
+        )
+        .unwrap()["plan"]["actions"]
+            .clone()
+    };
+    assert_eq!(with_scale(1.0), with_scale(1.0));
+    assert_ne!(with_scale(1.0), with_scale(6.0));
+    // A refused option is a model error at build time.
+    let mut cfg = PlannerConfig::default();
+    cfg.model_options.insert(
+        "pusht".into(),
+        ModelOptions {
+            std_scale: Some(-1.0),
+            ..ModelOptions::default()
+        },
+    );
+    assert!(matches!(Planner::new(cfg), Err(PlannerError::Model(_))));
 }

@@ -244,7 +244,7 @@ pub(crate) fn render(
             experiments::svg::toy_svg(&domain, &traces, 48.0)
         }
         "panda-shelf" => {
-            let domain = panda_domain(instance, None, None)?;
+            let domain = panda_domain(instance)?;
             let proposer = Locked::new(panda_proposer(&domain, critic.unwrap_or("field"))?);
             let params = AlgoParams {
                 threads: 2,

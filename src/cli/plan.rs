@@ -2,13 +2,8 @@
 
 use crate::dispatch::Dispatcher;
 use crate::dispatch::DispatcherConfig;
-use crate::domain::panda::collision::CollisionChecker;
-use crate::domain::panda::kinematics::clamp_to_limits;
-use crate::domain::panda::kinematics::NEUTRAL;
 use crate::domain::panda::proposer::PandaHandProposer;
 use crate::domain::panda::scene::Scene;
-use crate::domain::panda::shelf;
-use crate::domain::panda::shelf::ShelfConfig;
 use crate::domain::panda::PandaDomain;
 use crate::domain::pusht;
 use crate::domain::pusht::proposer::PushTHandProposer;
@@ -26,15 +21,18 @@ use crate::experiments::models::check_model_for;
 use crate::experiments::models::shipped_weights;
 use crate::experiments::AlgoParams;
 use crate::experiments::Algorithm;
+use crate::planner::{
+    panda_problem, BudgetSpec, HandCritic, ModelOptions, PlanRequest, Planner, PlannerConfig,
+    PlannerError, ProposerChoice,
+};
 use crate::policy::backend::BackendChoice;
-use crate::policy::network::NetworkProposer;
 use crate::policy::weights::Layout;
 use crate::policy::Locked;
 use crate::policy::ProposerHandle;
 use crate::search::Budget;
-use crate::search::Cancel;
 use clap::Args;
 use serde_json::json;
+use std::collections::BTreeMap;
 use std::time::Duration;
 
 #[derive(Args)]
@@ -165,24 +163,6 @@ pub(crate) fn toy_instance(name: &str) -> Result<ToyConfig, String> {
     })
 }
 
-pub(crate) fn budget_of(args: &PlanArgs) -> Result<Budget, String> {
-    let mut budget = Budget {
-        max_edges: args.budget_edges,
-        max_expansions: args.budget_expansions,
-        ..Budget::default()
-    };
-    if let Some(t) = args.time_limit {
-        if !(t.is_finite() && t >= 0.0) {
-            return Err(format!(
-                "--time-limit must be finite and non-negative, got {t}"
-            ));
-        }
-        budget.time_limit = Some(Duration::from_secs_f64(t));
-    }
-    budget.cancel = Some(Cancel::new());
-    Ok(budget)
-}
-
 /// A dispatcher thread owning the network proposer of `path` (CPU backend unless
 /// `PACHS_BACKEND` says otherwise).
 pub(crate) fn network_dispatcher(
@@ -198,86 +178,186 @@ pub(crate) fn network_dispatcher(
     )
 }
 
-pub(crate) fn params_of(args: &PlanArgs, default_w: f64) -> AlgoParams {
-    let card = card_search(args.weights.as_deref());
-    AlgoParams {
-        threads: args.threads,
-        k: args.k,
-        w: args.w.or(card.w).unwrap_or(default_w),
-        seed: args.seed,
-        include_mean: !args.no_mean,
-        beam_width: args.beam_width,
-        horizon: args.horizon,
-        max_rollouts: (args.max_rollouts > 0).then_some(args.max_rollouts),
-        step_cost: args.step_cost.unwrap_or(card.step_cost),
-        widen: args.widen.unwrap_or(card.widen),
-        in_flight: args.in_flight,
+/// The request `pachs plan`'s flags describe (problem, algorithm and settings, budget,
+/// proposer). Settings not given on the command line (`w`, `step_cost`, `widen`) are left to
+/// the model card, as the [`Planner`] does for every request.
+pub(crate) fn request_of(args: &PlanArgs) -> Result<PlanRequest, String> {
+    let mut req = PlanRequest::new(&args.domain);
+    match args.domain.as_str() {
+        "toy" => req.toy = Some(toy_config_of(args)?),
+        "panda-shelf" => {
+            req.instance = Some(
+                args.instance
+                    .as_deref()
+                    .unwrap_or("0")
+                    .parse()
+                    .map_err(|e| format!("--instance for panda-shelf is a test-set index: {e}"))?,
+            );
+            req.scene = args
+                .scene
+                .as_deref()
+                .map(Scene::from_file)
+                .transpose()
+                .map_err(|e| e.to_string())?;
+            req.goal = args
+                .goal
+                .as_deref()
+                .map(|g| {
+                    <[f64; 3]>::try_from(g)
+                        .map_err(|_| format!("--goal takes 3 values x,y,z, got {}", g.len()))
+                })
+                .transpose()?;
+        }
+        "pusht" => {
+            req.variant = Some(variant_name(args.variant).to_string());
+            match (&args.config, args.instance_seed) {
+                (Some(path), _) => {
+                    let text = std::fs::read_to_string(path)
+                        .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+                    let cfg: PushTConfig = serde_json::from_str(&text).map_err(|e| {
+                        format!("malformed PushT config {}: {e}", path.display())
+                    })?;
+                    req.pusht = Some(cfg);
+                }
+                (None, Some(seed)) => req.instance_seed = Some(seed),
+                (None, None) => {
+                    req.instance = Some(
+                        args.instance.as_deref().unwrap_or("0").parse().map_err(|e| {
+                            format!("--instance for pusht is a test-set index: {e}")
+                        })?,
+                    )
+                }
+            }
+        }
+        other => {
+            return Err(format!(
+                "unknown domain `{other}` (available: toy, panda-shelf, pusht)"
+            ))
+        }
+    }
+    req.hand_critic = args
+        .critic
+        .as_deref()
+        .map(str::parse::<HandCritic>)
+        .transpose()?;
+    req.algorithm = args.algo;
+    // JSON carries no NaN or infinity: refuse them here, with the search's own wording.
+    for (name, v) in [("w", args.w), ("step_cost", args.step_cost)] {
+        if let Some(v) = v.filter(|v| !v.is_finite()) {
+            return Err(format!("invalid parameter `{name}`: must be finite, got {v}"));
+        }
+    }
+    let mut params = json!({
+        "threads": args.threads,
+        "k": args.k,
+        "seed": args.seed,
+        "include_mean": !args.no_mean,
+        "beam_width": args.beam_width,
+        "horizon": args.horizon,
+        "max_rollouts": (args.max_rollouts > 0).then_some(args.max_rollouts),
+        "in_flight": args.in_flight,
+    });
+    for (name, v) in [
+        ("w", args.w.map(|w| json!(w))),
+        ("step_cost", args.step_cost.map(|c| json!(c))),
+        ("widen", args.widen.map(|n| json!(n))),
+    ] {
+        if let Some(v) = v {
+            params[name] = v;
+        }
+    }
+    req.params = Some(params);
+    if let Some(t) = args.time_limit {
+        if !(t.is_finite() && t >= 0.0) {
+            return Err(format!(
+                "--time-limit must be finite and non-negative, got {t}"
+            ));
+        }
+    }
+    req.budget = BudgetSpec {
+        max_edges: args.budget_edges,
+        max_expansions: args.budget_expansions,
+        time_limit_s: args.time_limit,
+    };
+    req.proposer = match args.weights {
+        Some(_) => ProposerChoice::Model,
+        None => ProposerChoice::Hand,
+    };
+    Ok(req)
+}
+
+/// The planner `pachs plan` runs its one request on: the model of `--weights` (if any) behind
+/// one dispatcher, no wall-clock limit unless the request sets one.
+pub(crate) fn planner_of(args: &PlanArgs) -> Result<Planner, String> {
+    let mut cfg = PlannerConfig {
+        weights: BTreeMap::new(),
+        model_options: BTreeMap::new(),
+        backend: BackendChoice::Cpu,
+        dispatcher: DispatcherConfig {
+            max_batch: args.max_batch,
+            ..DispatcherConfig::default()
+        },
+        max_concurrent: 1,
+        max_time_limit: NO_TIME_LIMIT,
+        batch_invariant: false,
+    };
+    if let Some(path) = &args.weights {
+        cfg.weights.insert(args.domain.clone(), path.clone());
+        let layout: Layout = args
+            .layout
+            .parse()
+            .map_err(|e: crate::policy::weights::WeightsError| e.to_string())?;
+        cfg.model_options.insert(
+            args.domain.clone(),
+            ModelOptions {
+                layout,
+                std_scale: args.std_scale,
+            },
+        );
+        cfg.backend = match &args.backend {
+            Some(b) => b.parse::<BackendChoice>().map_err(|e| e.to_string())?,
+            None => BackendChoice::from_env().map_err(|e| e.to_string())?,
+        };
+    }
+    Planner::new(cfg).map_err(|e| match e {
+        // The loaders' own words (the CLI tests and users grep for them).
+        PlannerError::Model(m) => m,
+        other => other.to_string(),
+    })
+}
+
+/// "No limit" for a command-line search: ten years.
+const NO_TIME_LIMIT: Duration = Duration::from_secs(10 * 365 * 24 * 3600);
+
+fn variant_name(v: Variant) -> &'static str {
+    match v {
+        Variant::Fixed => "fixed",
+        Variant::Random => "random",
+        Variant::Obstacles => "obstacles",
     }
 }
 
-pub(crate) fn run_and_print<D: MotionPrimitives>(
-    args: &PlanArgs,
-    domain: &D,
-    hand: &dyn ProposerHandle,
-    default_w: f64,
-) -> Result<(), String> {
-    let budget = budget_of(args)?;
-    let dispatcher = match &args.weights {
-        Some(path) => {
-            check_model_for(path, domain.name())?;
-            let layout: Layout = args
-                .layout
-                .parse()
-                .map_err(|e: crate::policy::weights::WeightsError| e.to_string())?;
-            let backend = match &args.backend {
-                Some(b) => b.parse::<BackendChoice>().map_err(|e| e.to_string())?,
-                None => BackendChoice::from_env().map_err(|e| e.to_string())?,
-            };
-            let path = path.clone();
-            let std_scale = args.std_scale.unwrap_or(card_search(Some(&path)).std_scale);
-            Some(
-                Dispatcher::spawn(
-                    DispatcherConfig {
-                        max_batch: args.max_batch,
-                        ..DispatcherConfig::default()
-                    },
-                    move || {
-                        NetworkProposer::load(&path, layout, backend)
-                            .map_err(|e| crate::policy::PolicyError::Backend(e.to_string()))?
-                            .with_std_scale(std_scale)
-                    },
-                )
-                .map_err(|e| e.to_string())?,
-            )
-        }
-        None => None,
-    };
-    let proposer: &dyn ProposerHandle = match &dispatcher {
-        Some(d) => d,
-        None => hand,
-    };
-    let report = experiments::run_algorithm(
-        args.algo,
-        &params_of(args, default_w),
-        domain,
-        proposer,
-        &budget,
-    )
-    .map_err(|e| e.to_string())?;
+/// Runs `pachs plan`: one request on a [`Planner`] of its own.
+pub fn plan(args: PlanArgs) -> Result<(), String> {
+    let req = request_of(&args)?;
+    let planner = planner_of(&args)?;
+    let answer = planner
+        .plan_answer(&req, None, None)
+        .map_err(|e| e.to_string())?;
+    let dispatcher = planner.dispatcher(&args.domain);
     if args.json {
-        let mut v = experiments::report_json(domain, &report);
-        v["proposer"] = json!(proposer.name());
-        if let Some(d) = &dispatcher {
+        let mut v = answer.report;
+        if let Some(d) = dispatcher {
             let st = d.stats();
             v["dispatch"] = json!({"mean_batch": st.mean_batch(), "stats": st});
         }
         println!("{}", serde_json::to_string(&v).map_err(|e| e.to_string())?);
     } else {
-        println!("{}", experiments::report_summary(domain, &report));
-        if let Some(d) = &dispatcher {
+        println!("{}", answer.summary);
+        if let Some(d) = dispatcher {
             println!(
                 "  proposer {}: {} submissions, mean batch {:.2}",
-                proposer.name(),
+                answer.report["proposer"].as_str().unwrap_or("?"),
                 d.stats().submissions,
                 d.stats().mean_batch()
             );
@@ -286,7 +366,7 @@ pub(crate) fn run_and_print<D: MotionPrimitives>(
     Ok(())
 }
 
-pub(crate) fn toy_domain_of(args: &PlanArgs) -> Result<ToyDomain, String> {
+pub(crate) fn toy_config_of(args: &PlanArgs) -> Result<ToyConfig, String> {
     let mut cfg = match &args.config {
         Some(path) => {
             let text = std::fs::read_to_string(path)
@@ -305,106 +385,26 @@ pub(crate) fn toy_domain_of(args: &PlanArgs) -> Result<ToyDomain, String> {
     if args.work_ms > 0.0 {
         cfg.work = SyntheticWork::calibrate(Duration::from_secs_f64(args.work_ms / 1e3));
     }
-    ToyDomain::new(cfg).map_err(|e| e.to_string())
+    Ok(cfg)
 }
 
-pub(crate) fn panda_domain(
-    instance: Option<&str>,
-    scene: Option<&std::path::Path>,
-    goal: Option<&[f64]>,
-) -> Result<PandaDomain, String> {
+pub(crate) fn panda_domain(instance: Option<&str>) -> Result<PandaDomain, String> {
     let id: u64 = instance
         .unwrap_or("0")
         .parse()
         .map_err(|e| format!("--instance for panda-shelf is a test-set index: {e}"))?;
-    let shelf_cfg = ShelfConfig::default();
-    let scene = match scene {
-        Some(path) => Scene::from_file(path).map_err(|e| e.to_string())?,
-        None => shelf_cfg.scene(),
-    };
-    let goal: [f64; 3] = match goal {
-        Some(g) => g
-            .try_into()
-            .map_err(|_| format!("--goal takes 3 values x,y,z, got {}", g.len()))?,
-        None => shelf::instance(&shelf_cfg, &CollisionChecker::new(&shelf_cfg.scene()), id).goal,
-    };
-    PandaDomain::new(scene, clamp_to_limits(&NEUTRAL), goal, Default::default())
-        .map_err(|e| e.to_string())
+    panda_problem(id, None, None).map_err(|e| e.to_string())
 }
 
 pub(crate) fn panda_proposer(
     domain: &PandaDomain,
     critic: &str,
 ) -> Result<PandaHandProposer, String> {
-    match critic {
-        "euclidean" => Ok(PandaHandProposer::new(domain.config().clone())),
-        "field" => Ok(PandaHandProposer::for_domain(domain)),
-        other => Err(format!("unknown critic `{other}` (euclidean, field)")),
-    }
-}
-
-/// Runs `pachs plan`.
-pub fn plan(args: PlanArgs) -> Result<(), String> {
-    match args.domain.as_str() {
-        "toy" => {
-            let domain = toy_domain_of(&args)?;
-            let proposer = Locked::new(toy_proposer(
-                &domain,
-                args.critic.as_deref().unwrap_or("euclidean"),
-            )?);
-            run_and_print(&args, &domain, &proposer, 2.0)
-        }
-        "panda-shelf" => {
-            let domain = panda_domain(
-                args.instance.as_deref(),
-                args.scene.as_deref(),
-                args.goal.as_deref(),
-            )?;
-            let proposer = Locked::new(panda_proposer(
-                &domain,
-                args.critic.as_deref().unwrap_or("field"),
-            )?);
-            run_and_print(&args, &domain, &proposer, 5.0)
-        }
-        "pusht" => {
-            let domain = pusht_domain(&args)?;
-            let proposer = Locked::new(PushTHandProposer::new(domain.config()));
-            run_and_print(&args, &domain, &proposer, 5.0)
-        }
-        other => Err(format!(
-            "unknown domain `{other}` (available: toy, panda-shelf, pusht)"
-        )),
-    }
-}
-
-pub(crate) fn pusht_domain(args: &PlanArgs) -> Result<PushTDomain, String> {
-    let cfg: PushTConfig = match (&args.config, args.instance_seed) {
-        (Some(path), _) => {
-            let text = std::fs::read_to_string(path)
-                .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
-            serde_json::from_str(&text)
-                .map_err(|e| format!("malformed PushT config {}: {e}", path.display()))?
-        }
-        (None, Some(seed)) => pusht::instance(args.variant, (1u64 << 40) + seed),
-        (None, None) => {
-            let id: u64 = args
-                .instance
-                .as_deref()
-                .unwrap_or("0")
-                .parse()
-                .map_err(|e| format!("--instance for pusht is a test-set index: {e}"))?;
-            pusht::instance(args.variant, id)
-        }
-    };
-    PushTDomain::new(cfg).map_err(|e| e.to_string())
+    Ok(critic.parse::<HandCritic>()?.panda(domain))
 }
 
 pub(crate) fn toy_proposer(domain: &ToyDomain, critic: &str) -> Result<ToyProposer, String> {
-    match critic {
-        "euclidean" => Ok(ToyProposer::for_domain(domain)),
-        "field" => Ok(ToyProposer::with_distance_field(domain, 0.1)),
-        other => Err(format!("unknown critic `{other}` (euclidean, field)")),
-    }
+    Ok(critic.parse::<HandCritic>()?.toy(domain))
 }
 
 /// The shipped weights `weights/NAME.safetensors` (from the working directory, else the source
@@ -474,7 +474,7 @@ pub fn demo() -> Result<(), String> {
     if weights.is_none() {
         println!("  (weights/panda_shelf.safetensors not found: hand-made proposer only)");
     }
-    let domain = panda_domain(Some("1"), None, None)?;
+    let domain = panda_domain(Some("1"))?;
     let hand = Locked::new(PandaHandProposer::for_domain(&domain));
     let params = AlgoParams {
         threads: 2,

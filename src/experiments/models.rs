@@ -70,9 +70,21 @@ pub fn network_dispatcher_with(
     cfg: DispatcherConfig,
     batch_invariant: bool,
 ) -> Result<Dispatcher, String> {
+    network_dispatcher_layout(path, Layout::Pachs, std_scale, backend, cfg, batch_invariant)
+}
+
+/// [`network_dispatcher_with`] for weights of any key layout (CleanRL's, ManiSkill's).
+pub fn network_dispatcher_layout(
+    path: &Path,
+    layout: Layout,
+    std_scale: f32,
+    backend: BackendChoice,
+    cfg: DispatcherConfig,
+    batch_invariant: bool,
+) -> Result<Dispatcher, String> {
     let path = path.to_path_buf();
     Dispatcher::spawn(cfg, move || {
-        Ok(NetworkProposer::load(&path, Layout::Pachs, backend)
+        Ok(NetworkProposer::load(&path, layout, backend)
             .map_err(|e| crate::policy::PolicyError::Backend(e.to_string()))?
             .with_std_scale(std_scale)?
             .with_batch_invariant(batch_invariant))

@@ -113,10 +113,11 @@ pub enum WeightsError {
 }
 
 /// Key naming of a checkpoint.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Layout {
     /// Ours (= CleanRL's names with `actor.`/`qf1.`/`qf2.` prefixes).
+    #[default]
     Pachs,
     /// CleanRL `sac_continuous_action.py`, converted to one safetensors file.
     Cleanrl,
