@@ -250,7 +250,9 @@ pub fn panda_problem(
     let scene = scene.unwrap_or_else(|| shelf_cfg.scene());
     PandaDomain::new(
         scene,
-        crate::domain::panda::kinematics::clamp_to_limits(&crate::domain::panda::kinematics::NEUTRAL),
+        crate::domain::panda::kinematics::clamp_to_limits(
+            &crate::domain::panda::kinematics::NEUTRAL,
+        ),
         goal,
         Default::default(),
     )
@@ -461,7 +463,11 @@ impl Planner {
         given(req.pusht.is_some(), "pusht", &["pusht"])?;
         given(req.variant.is_some(), "variant", &["pusht"])?;
         given(req.instance_seed.is_some(), "instance_seed", &["pusht"])?;
-        given(req.hand_critic.is_some(), "hand_critic", &["toy", "panda-shelf"])?;
+        given(
+            req.hand_critic.is_some(),
+            "hand_critic",
+            &["toy", "panda-shelf"],
+        )?;
         match req.domain.as_str() {
             "toy" => {
                 let cfg = req.toy.clone().unwrap_or_else(ToyConfig::wall_with_gap);
@@ -480,7 +486,9 @@ impl Planner {
                     // The test set (built once; its instances take a reachability search).
                     (None, None, 0..PANDA_TESTS) => &self.panda_tests.get_or_init(|| {
                         (0..PANDA_TESTS)
-                            .map(|i| panda_problem(i, None, None).expect("shelf instances are valid"))
+                            .map(|i| {
+                                panda_problem(i, None, None).expect("shelf instances are valid")
+                            })
                             .collect()
                     })[id as usize],
                     _ => {

@@ -598,10 +598,24 @@ fn the_fused_backend_without_an_adapter_is_a_clear_error_and_auto_falls_back() {
 fn plan_is_a_planner_request() {
     use pachs::planner::{PlanRequest, Planner, PlannerConfig};
     let out = pachs(&[
-        "plan", "--domain", "pusht", "--instance", "2", "--threads", "1", "--seed", "3",
-        "--budget-edges", "2000", "--json",
+        "plan",
+        "--domain",
+        "pusht",
+        "--instance",
+        "2",
+        "--threads",
+        "1",
+        "--seed",
+        "3",
+        "--budget-edges",
+        "2000",
+        "--json",
     ]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let cli: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let planner = Planner::new(PlannerConfig::default()).unwrap();
     let req: PlanRequest = serde_json::from_str(
@@ -614,14 +628,32 @@ fn plan_is_a_planner_request() {
     assert_eq!(cli["plan"]["actions"], lib["plan"]["actions"]);
     assert_eq!(cli["edges_evaluated"], lib["edges_evaluated"]);
     for (args, needle) in [
-        (&["plan", "--domain", "pusht", "--critic", "field"][..], "hand_critic"),
-        (&["plan", "--domain", "toy", "--critic", "sonar"][..], "unknown critic"),
+        (
+            &["plan", "--domain", "pusht", "--critic", "field"][..],
+            "hand_critic",
+        ),
+        (
+            &["plan", "--domain", "toy", "--critic", "sonar"][..],
+            "unknown critic",
+        ),
     ] {
         let out = pachs(args);
         assert_eq!(out.status.code(), Some(2), "{args:?}");
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(err.contains(needle), "{args:?}: {err}");
     }
-    let out = pachs(&["plan", "--domain", "toy", "--instance", "u-trap", "--critic", "field"]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = pachs(&[
+        "plan",
+        "--domain",
+        "toy",
+        "--instance",
+        "u-trap",
+        "--critic",
+        "field",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }

@@ -255,19 +255,35 @@ fn scene_goal_fresh_instances_critics_and_model_options() {
     );
     let v = planner.plan(&req, None).unwrap();
     assert_eq!(v["solved"], true, "{v}");
-    assert_eq!(v["goal"]["target"], serde_json::json!(goal), "{}", v["goal"]);
+    assert_eq!(
+        v["goal"]["target"],
+        serde_json::json!(goal),
+        "{}",
+        v["goal"]
+    );
     planner.verify(&req, &v).unwrap();
     // The same plan is not a plan of the shelf instance 0 (other goal): verify says so.
     let shelf = request(r#"{"domain": "panda-shelf"}"#);
     assert!(planner.verify(&shelf, &v).is_err());
     // The scene and goal build the same problem as the library's `panda_problem`.
-    let d = panda_problem(0, Some(Scene::from_json(r#"{"obstacles": []}"#).unwrap()), Some(goal)).unwrap();
+    let d = panda_problem(
+        0,
+        Some(Scene::from_json(r#"{"obstacles": []}"#).unwrap()),
+        Some(goal),
+    )
+    .unwrap();
     assert_eq!(v["start"], serde_json::json!(d.state_to_vec(&d.start())));
     // A goal out of reach is the domain's error; a scene box with a negative size is too.
     let e = planner
-        .plan(&request(r#"{"domain": "panda-shelf", "goal": [3.0, 0.0, 0.5]}"#), None)
+        .plan(
+            &request(r#"{"domain": "panda-shelf", "goal": [3.0, 0.0, 0.5]}"#),
+            None,
+        )
         .unwrap_err();
-    assert!(matches!(e, PlannerError::Domain(_)) && e.to_string().contains("reach"), "{e}");
+    assert!(
+        matches!(e, PlannerError::Domain(_)) && e.to_string().contains("reach"),
+        "{e}"
+    );
     let e = planner
         .plan(
             &request(
@@ -280,7 +296,12 @@ fn scene_goal_fresh_instances_critics_and_model_options() {
     assert!(matches!(e, PlannerError::Domain(_)), "{e}");
     // Instances past the test set are drawn the same way (any index).
     let v = planner
-        .plan(&request(r#"{"domain": "panda-shelf", "instance": 150, "budget": {"max_edges": 20000}}"#), None)
+        .plan(
+            &request(
+                r#"{"domain": "panda-shelf", "instance": 150, "budget": {"max_edges": 20000}}"#,
+            ),
+            None,
+        )
         .unwrap();
     let d150 = panda_problem(150, None, None).unwrap();
     assert_eq!(v["goal"], serde_json::json!(d150.goal()));
@@ -293,8 +314,14 @@ fn scene_goal_fresh_instances_critics_and_model_options() {
         .unwrap();
     let fresh = PushTDomain::new(instance(Variant::Random, FRESH_PUSHT + 7)).unwrap();
     let test7 = PushTDomain::new(instance(Variant::Random, 7)).unwrap();
-    assert_eq!(v["start"], serde_json::json!(fresh.state_to_vec(&fresh.start())));
-    assert_ne!(v["start"], serde_json::json!(test7.state_to_vec(&test7.start())));
+    assert_eq!(
+        v["start"],
+        serde_json::json!(fresh.state_to_vec(&fresh.start()))
+    );
+    assert_ne!(
+        v["start"],
+        serde_json::json!(test7.state_to_vec(&test7.start()))
+    );
     // Toy: the field critic is the hand-made proposer with the distance field; on the U-trap it
     // needs far fewer expansions than the obstacle-blind default.
     let trap = serde_json::to_string(&pachs::domain::toy::ToyConfig::u_trap()).unwrap();
@@ -312,7 +339,10 @@ fn scene_goal_fresh_instances_critics_and_model_options() {
         v["expansions"].as_u64().unwrap()
     };
     let (blind, field) = (run(""), run(r#""hand_critic": "field","#));
-    assert!(field < blind, "field {field} vs euclidean {blind} expansions");
+    assert!(
+        field < blind,
+        "field {field} vs euclidean {blind} expansions"
+    );
     // Model options: the proposal spread of the loaded model is the planner's, not the card's.
     let with_scale = |s: f32| {
         let mut cfg = PlannerConfig::default();
@@ -326,8 +356,10 @@ fn scene_goal_fresh_instances_critics_and_model_options() {
         );
         let p = Planner::new(cfg).unwrap();
         p.plan(
-            &request(r#"{"domain": "pusht", "instance": 3, "params": {"threads": 1, "seed": 2},
-                        "budget": {"max_edges": 300}}"#),
+            &request(
+                r#"{"domain": "pusht", "instance": 3, "params": {"threads": 1, "seed": 2},
+                        "budget": {"max_edges": 300}}"#,
+            ),
             None,
         )
         .unwrap()["plan"]["actions"]

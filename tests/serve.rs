@@ -274,9 +274,9 @@ fn bad_requests_are_400_with_the_error_text_and_change_nothing() {
         ),
         (r#"{"domain": "toy", "start": [5.0, 3.0]}"#, 400, "collides"),
         (
-            r#"{"domain": "panda-shelf", "instance": 1000}"#,
+            r#"{"domain": "panda-shelf", "instance_seed": 3}"#,
             400,
-            "not in 0..100",
+            "applies to pusht",
         ),
         (
             r#"{"domain": "pusht", "start": [0, 0, 0]}"#,

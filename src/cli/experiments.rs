@@ -8,6 +8,7 @@ use crate::experiments::closed_loop::{self, WorldChoice};
 use crate::experiments::models;
 use crate::experiments::suite::{self, RunContext, Shard, Suite};
 use crate::experiments::{report, AlgoParams, Algorithm};
+use crate::planner::{ModelOptions, Planner, PlannerConfig};
 use crate::policy::backend::BackendChoice;
 use crate::replan::{EpisodeReport, ReplanConfig};
 use crate::train::tasks::{PandaShelfTask, PushTTask, Task};
@@ -92,7 +93,6 @@ pub fn closed_loop(a: &ClosedLoopArgs) -> Result<(), String> {
             a.domain
         ));
     }
-    models::check_model_for(&path, &a.domain)?;
     let card = models::card_search(Some(&path));
     let world = match &a.world_config {
         None => a.world.clone(),
@@ -127,20 +127,32 @@ pub fn closed_loop(a: &ClosedLoopArgs) -> Result<(), String> {
         widen: card.widen,
         ..AlgoParams::default()
     };
-    let backend = BackendChoice::from_env().map_err(|e| e.to_string())?;
-    let dispatcher = models::network_dispatcher(
-        &path,
-        a.std_scale.unwrap_or(card.std_scale),
-        backend,
-        Default::default(),
-    )?;
+    // The model is loaded by a Planner (as for `plan` and `serve`); the episode's searches
+    // share its dispatcher.
+    let planner = Planner::new(PlannerConfig {
+        weights: [(a.domain.clone(), path.clone())].into(),
+        model_options: [(
+            a.domain.clone(),
+            ModelOptions {
+                std_scale: a.std_scale,
+                ..ModelOptions::default()
+            },
+        )]
+        .into(),
+        backend: BackendChoice::from_env().map_err(|e| e.to_string())?,
+        ..PlannerConfig::default()
+    })
+    .map_err(|e| e.to_string())?;
+    let dispatcher = planner
+        .dispatcher(&a.domain)
+        .expect("the planner loaded this domain's model");
     let n = a.instance as usize + 1;
     let (rep, describe, extra) = if a.domain == "pusht" {
         let v: Variant = a.variant.parse()?;
         let d = PushTTask::new(v).test_set(n).pop().expect("n >= 1");
         let mut w = closed_loop::pusht_world(&world, a.seed)?;
         let desc = w.describe();
-        let r = closed_loop::episode(&d, w.as_mut(), a.algo, &params, &dispatcher, &replan)
+        let r = closed_loop::episode(&d, w.as_mut(), a.algo, &params, dispatcher, &replan)
             .map_err(|e| e.to_string())?;
         let last = crate::domain::pusht::PushTState {
             pusher: [r.final_state[0], r.final_state[1]],
@@ -156,7 +168,7 @@ pub fn closed_loop(a: &ClosedLoopArgs) -> Result<(), String> {
         let d = PandaShelfTask::default().test_set(n).pop().expect("n >= 1");
         let mut w = closed_loop::panda_world(&world, a.seed)?;
         let desc = w.describe();
-        let r = closed_loop::episode(&d, w.as_mut(), a.algo, &params, &dispatcher, &replan)
+        let r = closed_loop::episode(&d, w.as_mut(), a.algo, &params, dispatcher, &replan)
             .map_err(|e| e.to_string())?;
         let extra = json!({"final_distance_m": r.final_distance, "goal": d.goal()});
         (r, desc, extra)

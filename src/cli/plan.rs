@@ -214,17 +214,20 @@ pub(crate) fn request_of(args: &PlanArgs) -> Result<PlanRequest, String> {
                 (Some(path), _) => {
                     let text = std::fs::read_to_string(path)
                         .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
-                    let cfg: PushTConfig = serde_json::from_str(&text).map_err(|e| {
-                        format!("malformed PushT config {}: {e}", path.display())
-                    })?;
+                    let cfg: PushTConfig = serde_json::from_str(&text)
+                        .map_err(|e| format!("malformed PushT config {}: {e}", path.display()))?;
                     req.pusht = Some(cfg);
                 }
                 (None, Some(seed)) => req.instance_seed = Some(seed),
                 (None, None) => {
                     req.instance = Some(
-                        args.instance.as_deref().unwrap_or("0").parse().map_err(|e| {
-                            format!("--instance for pusht is a test-set index: {e}")
-                        })?,
+                        args.instance
+                            .as_deref()
+                            .unwrap_or("0")
+                            .parse()
+                            .map_err(|e| {
+                                format!("--instance for pusht is a test-set index: {e}")
+                            })?,
                     )
                 }
             }
@@ -244,7 +247,9 @@ pub(crate) fn request_of(args: &PlanArgs) -> Result<PlanRequest, String> {
     // JSON carries no NaN or infinity: refuse them here, with the search's own wording.
     for (name, v) in [("w", args.w), ("step_cost", args.step_cost)] {
         if let Some(v) = v.filter(|v| !v.is_finite()) {
-            return Err(format!("invalid parameter `{name}`: must be finite, got {v}"));
+            return Err(format!(
+                "invalid parameter `{name}`: must be finite, got {v}"
+            ));
         }
     }
     let mut params = json!({

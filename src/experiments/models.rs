@@ -70,7 +70,14 @@ pub fn network_dispatcher_with(
     cfg: DispatcherConfig,
     batch_invariant: bool,
 ) -> Result<Dispatcher, String> {
-    network_dispatcher_layout(path, Layout::Pachs, std_scale, backend, cfg, batch_invariant)
+    network_dispatcher_layout(
+        path,
+        Layout::Pachs,
+        std_scale,
+        backend,
+        cfg,
+        batch_invariant,
+    )
 }
 
 /// [`network_dispatcher_with`] for weights of any key layout (CleanRL's, ManiSkill's).
