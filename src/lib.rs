@@ -54,6 +54,7 @@ pub mod planner;
 pub mod policy;
 pub mod replan;
 pub mod search;
+#[cfg(feature = "serve")]
 pub mod serve;
 pub mod train;
 

@@ -1,5 +1,6 @@
 //! `pachs serve` for real: the server on an ephemeral 127.0.0.1 port, spoken to over HTTP with
 //! a real client (ureq); the binary itself for SIGTERM.
+#![cfg(feature = "serve")]
 
 use pachs::domain::toy::{ToyConfig, ToyDomain, ToyState};
 use pachs::planner::{Planner, PlannerConfig};

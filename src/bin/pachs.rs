@@ -69,6 +69,7 @@ enum Command {
     },
     /// The HTTP planning service on one long-lived planner: POST /v1/plan, DELETE
     /// /v1/plan/{id}, GET /healthz, GET /metrics (Prometheus); stops on SIGTERM.
+    #[cfg(feature = "serve")]
     Serve(cli::serve::ServeArgs),
     /// Benchmarks that print JSON.
     Bench {
@@ -91,6 +92,7 @@ fn main() -> ExitCode {
         Command::Eval(a) => cli::train::eval(&a),
         Command::ClosedLoop(a) => cli::experiments::closed_loop(&a),
         Command::Experiments { which } => cli::experiments::experiments(&which),
+        #[cfg(feature = "serve")]
         Command::Serve(a) => cli::serve::run(a),
         Command::Bench { which } => cli::bench::run(which),
     };

@@ -37,6 +37,7 @@ use serde_json::json;
 pub enum BenchCommand {
     /// Load test of `pachs serve`: a server on loopback, N requests from M client threads
     /// over HTTP; latency percentiles, status counts, the shared dispatchers' batches.
+    #[cfg(feature = "serve")]
     Serve(crate::cli::reliability::LoadArgs),
     /// Wall-clock limits: how far past its limit each search returns, per domain.
     Overshoot(crate::cli::reliability::OvershootArgs),
@@ -1176,6 +1177,7 @@ pub(crate) fn bench_train(
 /// Runs `pachs bench`.
 pub fn run(which: BenchCommand) -> Result<(), String> {
     match which {
+        #[cfg(feature = "serve")]
         BenchCommand::Serve(a) => crate::cli::reliability::bench_serve(&a),
         BenchCommand::Overshoot(a) => crate::cli::reliability::bench_overshoot(&a),
         BenchCommand::Stress(a) => crate::cli::reliability::bench_stress(&a),

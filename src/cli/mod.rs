@@ -7,5 +7,6 @@ pub mod experiments;
 pub mod inspect;
 pub mod plan;
 pub mod reliability;
+#[cfg(feature = "serve")]
 pub mod serve;
 pub mod train;

@@ -4,6 +4,7 @@
 use crate::experiments::models::machine_description;
 use crate::experiments::reliability;
 use crate::planner::{Planner, PlannerConfig};
+#[cfg(feature = "serve")]
 use crate::serve::load::{self, LoadConfig};
 use clap::Args;
 use serde_json::json;
@@ -11,6 +12,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 /// Flags of `pachs bench serve`.
+#[cfg(feature = "serve")]
 #[derive(Args, Debug)]
 pub struct LoadArgs {
     /// Requests in all.
@@ -103,6 +105,7 @@ fn print(json_out: bool, v: &serde_json::Value, summary: &str) {
 }
 
 /// `pachs bench serve`.
+#[cfg(feature = "serve")]
 pub fn bench_serve(a: &LoadArgs) -> Result<(), String> {
     let p = planner(a.max_concurrent)?;
     let cfg = LoadConfig {
