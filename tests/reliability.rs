@@ -203,6 +203,69 @@ fn random_pusht_problems_keep_the_contract() {
     );
 }
 
+#[test]
+fn random_panda_scenes_and_goals_keep_the_contract() {
+    // Boxes, spheres and cylinders anywhere around the arm (some with a non-positive size),
+    // a goal inside or beyond the reach, sometimes a start of our own (sometimes outside the
+    // joint limits).
+    let obstacle = (
+        0usize..3,
+        (-0.8f64..0.8, -0.8f64..0.8, -0.1f64..1.2),
+        prop_oneof![9 => 0.02f64..0.3, 1 => -0.05f64..0.02],
+        -3.0f64..3.0,
+    );
+    let strategy = (
+        prop::collection::vec(obstacle, 0..5),
+        prop_oneof![
+            8 => (0.25f64..0.65, -0.4f64..0.4, 0.1f64..0.8),
+            2 => (-1.5f64..1.5, -1.5f64..1.5, -0.5f64..1.5)
+        ],
+        prop::option::weighted(0.3, prop::collection::vec(-3.0f64..3.0, 7)),
+        params(),
+        0u64..1500,
+        any::<bool>(),
+    );
+    let seen = std::cell::RefCell::new(Seen::default());
+    runner(32)
+        .run(
+            &strategy,
+            |(obstacles, goal, start, p, edges, field)| {
+                let obstacles: Vec<serde_json::Value> = obstacles
+                    .into_iter()
+                    .map(|(kind, xyz, size, yaw)| match kind {
+                        0 => serde_json::json!({"type": "box", "size": [size, size * 0.5, size],
+                                                "xyz": [xyz.0, xyz.1, xyz.2], "rpy": [0.0, 0.0, yaw]}),
+                        1 => serde_json::json!({"type": "sphere", "radius": size,
+                                                "xyz": [xyz.0, xyz.1, xyz.2]}),
+                        _ => serde_json::json!({"type": "cylinder", "radius": size * 0.5,
+                                                "height": size * 2.0, "xyz": [xyz.0, xyz.1, xyz.2],
+                                                "rpy": [yaw, 0.0, 0.0]}),
+                    })
+                    .collect();
+                let mut v = p;
+                v["domain"] = "panda-shelf".into();
+                v["scene"] = serde_json::json!({ "obstacles": obstacles });
+                v["goal"] = serde_json::json!([goal.0, goal.1, goal.2]);
+                v["hand_critic"] = if field { "field" } else { "euclidean" }.into();
+                if let Some(q) = start {
+                    v["start"] = serde_json::json!(q);
+                }
+                v["budget"] = serde_json::json!({"max_edges": edges, "time_limit_s": 5.0});
+                let req: PlanRequest = serde_json::from_value(v).unwrap();
+                check_contract(&req, &mut seen.borrow_mut())
+            },
+        )
+        .unwrap();
+    let seen = seen.into_inner();
+    assert!(
+        seen.planned >= 8 && seen.solved >= 2 && seen.refused >= 4,
+        "planned {} solved {} refused {}",
+        seen.planned,
+        seen.solved,
+        seen.refused
+    );
+}
+
 /// Random byte flips (1 to 8 bytes, biased to the first `hot` bytes, where a format's
 /// header lives), truncations, and for safetensors an oversize header length.
 fn mutants(valid: &[u8], hot: usize, n: usize, seed: u64) -> Vec<Vec<u8>> {
