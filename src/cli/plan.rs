@@ -38,17 +38,17 @@ use std::time::Duration;
 #[derive(Args)]
 /// Flags of `pachs plan`.
 pub struct PlanArgs {
-    /// Domain: toy or panda-shelf.
+    /// Domain: toy, panda-shelf or pusht.
     #[arg(long, default_value = "toy")]
     domain: String,
     /// Algorithm: pachs, epase, single-rollout, parallel-rollout, beam.
     #[arg(long, default_value = "pachs")]
     algo: Algorithm,
     /// Instance. toy: open-field, wall (default), u-trap, enclosed, easy:SEED, cluttered:SEED,
-    /// trap:SEED. panda-shelf: an index of the fixed test set (default 0).
+    /// trap:SEED. panda-shelf, pusht: an instance index (default 0; 0..100 is the test set).
     #[arg(long)]
     instance: Option<String>,
-    /// A toy configuration as JSON (overrides --instance).
+    /// A toy or PushT configuration as JSON (overrides --instance).
     #[arg(long)]
     config: Option<std::path::PathBuf>,
     /// pusht: the variant (fixed, random, obstacles).
