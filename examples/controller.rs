@@ -38,21 +38,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             println!("goal reached after {tick} ticks ({} late)", late);
             return Ok(());
         }
-        let req = PlanRequest {
-            domain: "pusht".into(),
-            instance: None,
-            variant: None,
-            toy: None,
-            pusht: Some(cfg.clone()),
-            start: Some(domain.state_to_vec(&state)),
-            algorithm: pachs::experiments::Algorithm::Pachs,
-            params: Some(serde_json::json!({"threads": 2})),
-            budget: BudgetSpec {
-                time_limit_s: Some(deadline),
-                ..BudgetSpec::default()
-            },
-            proposer: ProposerChoice::Auto,
+        let mut req = PlanRequest::new("pusht");
+        req.pusht = Some(cfg.clone());
+        req.start = Some(domain.state_to_vec(&state));
+        req.params = Some(serde_json::json!({"threads": 2}));
+        req.budget = BudgetSpec {
+            time_limit_s: Some(deadline),
+            ..BudgetSpec::default()
         };
+        req.proposer = ProposerChoice::Auto;
         let report = planner.plan(&req, None)?;
         let actions: Vec<Vec<f32>> = serde_json::from_value(report["plan"]["actions"].clone())?;
         let Some(a) = actions.first() else {

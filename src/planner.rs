@@ -122,9 +122,11 @@ pub struct BudgetSpec {
     pub time_limit_s: Option<f64>,
 }
 
-/// One planning request.
+/// One planning request (JSON, or [`PlanRequest::new`] and its fields: the type is
+/// `non_exhaustive`, so fields added later do not break a caller).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
+#[non_exhaustive]
 pub struct PlanRequest {
     /// `toy`, `panda-shelf` or `pusht`.
     pub domain: String,
