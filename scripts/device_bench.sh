@@ -3,11 +3,11 @@
 #
 # Build the binary on the development machine (a cold release build with wgpu is ~25 min on 2
 # cores, too long for a short device lease) and carry it:
-#   cargo build --release --features wgpu && cp target/release/pachs runs/pachs-release
+#   cargo build --release --features wgpu && strip -o runs/pachs-release target/release/pachs
 # then on the GPU machine, from the repository root:
 #   scripts/device_bench.sh runs/pachs-release "$OUT"
 # Writes into OUT: the adapter (vulkaninfo / nvidia-smi), bench_inference_gpu.json (fused vs
-# Burn's wgpu vs flex by batch size, the shipped models' shapes, K = 16) and
+# Burn's wgpu vs flex by batch size; the Panda model's shapes 16 -> 256, 256 -> 7, K = 16) and
 # bench_async_pusht_gpu.json (PACHS with the fused backend, blocking vs in flight 16).
 # Nothing here is timed by a test; the JSON files are what docs/ records.
 set -euo pipefail
@@ -16,7 +16,8 @@ OUT=${2:?usage: scripts/device_bench.sh PACHS_BINARY OUT_DIR}
 mkdir -p "$OUT"
 (nvidia-smi || true) > "$OUT/nvidia-smi.txt" 2>&1
 (vulkaninfo --summary || true) > "$OUT/vulkaninfo.txt" 2>&1
-# The kernel picks the hardware adapter; WGPU_BACKEND=vulkan keeps wgpu off GL.
+# The kernel picks the hardware adapter; WGPU_BACKEND=vulkan keeps wgpu off GL (vulkaninfo.txt
+# says whether the NVIDIA driver or only lavapipe answered).
 export WGPU_BACKEND=${WGPU_BACKEND:-vulkan}
 timeout 300 "$BIN" bench inference --backend fused,wgpu,cpu --obs 16 --act 7 \
   --hidden 256,256 --json > "$OUT/bench_inference_gpu.json" 2> "$OUT/bench_inference_gpu.err" || true
@@ -24,3 +25,5 @@ PACHS_BACKEND=fused timeout 240 "$BIN" bench async --domain pusht --instances 8 
   --threads 2,8 --in-flight 0,16 --latency-us 0 --json \
   > "$OUT/bench_async_pusht_gpu.json" 2> "$OUT/bench_async_pusht_gpu.err" || true
 ls -la "$OUT"
+# Each bench's `|| true` lets the other run; the exit status says whether both wrote JSON.
+[ -s "$OUT/bench_inference_gpu.json" ] && [ -s "$OUT/bench_async_pusht_gpu.json" ]

@@ -18,7 +18,7 @@
 //! [`planner`] (a long-lived [`planner::Planner`] owning the models, one shared dispatcher per
 //! model, `plan` from any thread), [`replan`] (closed-loop execution in an
 //! [`domain::execution::ExecutionWorld`] that need not be the planning model),
-//! [`serve`] (the HTTP service on a planner: `pachs serve`), [`experiments`] (the paper's
+//! `serve` (the HTTP service on a planner, `pachs serve`; the default `serve` feature), [`experiments`] (the paper's
 //! suites, sharded and resumable, their reports, and the reliability benches) and [`cli`] (one
 //! module per subcommand; `src/bin/pachs.rs` only parses and dispatches).
 //!

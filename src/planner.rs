@@ -61,6 +61,10 @@ pub struct PlannerConfig {
     pub max_concurrent: usize,
     /// Longest wall-clock limit a request may ask for (and the limit of one that names none).
     pub max_time_limit: Duration,
+    /// Refuse settings a service must bound (`threads` <= 256, `k` and `beam_width` <= 1024,
+    /// `horizon` <= 10,000, `widen` <= 64: a huge K or beam allocates inside one proposer call,
+    /// which no time limit interrupts). `false` for a trusted caller such as the command line.
+    pub cap_params: bool,
     /// Batch-invariant network answers: a request's answer then does not depend on the other
     /// requests that shared its batches, so a one-thread seeded request plans exactly as it
     /// does alone, under any load ([`crate::policy::network::NetworkProposer::with_batch_invariant`]; costs part of the
@@ -81,6 +85,7 @@ impl Default for PlannerConfig {
             dispatcher: DispatcherConfig::default(),
             max_concurrent: 64,
             max_time_limit: Duration::from_secs(60),
+            cap_params: true,
             batch_invariant: false,
         }
     }
@@ -304,7 +309,9 @@ pub struct Planner {
     cfg: PlannerConfig,
     models: BTreeMap<String, Model>,
     in_flight: AtomicUsize,
-    panda_tests: std::sync::OnceLock<Vec<PandaDomain>>,
+    /// Test-set instance `i` of the Panda-Shelf, built on first use (each takes a
+    /// reachability search and a voxel heuristic).
+    panda_tests: Vec<std::sync::OnceLock<PandaDomain>>,
 }
 
 /// Decrements the in-flight count when a request ends (also on a panic).
@@ -350,7 +357,9 @@ impl Planner {
             cfg,
             models: m,
             in_flight: AtomicUsize::new(0),
-            panda_tests: std::sync::OnceLock::new(),
+            panda_tests: (0..PANDA_TESTS)
+                .map(|_| std::sync::OnceLock::new())
+                .collect(),
         })
     }
 
@@ -459,6 +468,11 @@ impl Planner {
                 Ok(())
             }
         };
+        given(
+            req.instance.is_some(),
+            "instance",
+            &["panda-shelf", "pusht"],
+        )?;
         given(req.scene.is_some(), "scene", &["panda-shelf"])?;
         given(req.goal.is_some(), "goal", &["panda-shelf"])?;
         given(req.toy.is_some(), "toy", &["toy"])?;
@@ -485,14 +499,12 @@ impl Planner {
                 let id = req.instance.unwrap_or(0);
                 let built;
                 let d = match (&req.scene, req.goal, id) {
-                    // The test set (built once; its instances take a reachability search).
-                    (None, None, 0..PANDA_TESTS) => &self.panda_tests.get_or_init(|| {
-                        (0..PANDA_TESTS)
-                            .map(|i| {
-                                panda_problem(i, None, None).expect("shelf instances are valid")
-                            })
-                            .collect()
-                    })[id as usize],
+                    // The test set: each instance built once, on first use.
+                    (None, None, 0..PANDA_TESTS) => {
+                        self.panda_tests[id as usize].get_or_init(|| {
+                            panda_problem(id, None, None).expect("shelf instances are valid")
+                        })
+                    }
                     _ => {
                         built = panda_problem(id, req.scene.clone(), req.goal)?;
                         &built
@@ -518,7 +530,14 @@ impl Planner {
                         return Err(bad("give either instance or instance_seed, not both"))
                     }
                     // Fresh instances live far above the test ids (as in `pachs plan`).
-                    (None, Some(seed), None) => pusht::instance(v, FRESH_PUSHT + seed),
+                    (None, Some(seed), None) => pusht::instance(
+                        v,
+                        FRESH_PUSHT.checked_add(seed).ok_or_else(|| {
+                            bad(&format!(
+                                "instance_seed must be below 2^64 - 2^40, got {seed}"
+                            ))
+                        })?,
+                    ),
                     (None, None, id) => pusht::instance(v, id.unwrap_or(0)),
                 };
                 let d = PushTDomain::new(cfg)?;
@@ -620,7 +639,7 @@ impl Planner {
             ("horizon", params.horizon, 10_000),
             ("widen", params.widen as usize, 64),
         ] {
-            if v > max {
+            if self.cfg.cap_params && v > max {
                 return Err(bad(&format!(
                     "params.{name} must be at most {max}, got {v}"
                 )));

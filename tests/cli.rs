@@ -593,7 +593,7 @@ fn the_fused_backend_without_an_adapter_is_a_clear_error_and_auto_falls_back() {
 }
 
 /// `pachs plan` is a request on the library's `Planner`: the same request through the library
-/// gives the same plan, and flags of another domain are refused rather than ignored.
+/// gives the same plan, and the flags map onto the request's fields.
 #[test]
 fn plan_is_a_planner_request() {
     use pachs::planner::{PlanRequest, Planner, PlannerConfig};
@@ -627,21 +627,63 @@ fn plan_is_a_planner_request() {
     assert_eq!(cli["proposer"], lib["proposer"]);
     assert_eq!(cli["plan"]["actions"], lib["plan"]["actions"]);
     assert_eq!(cli["edges_evaluated"], lib["edges_evaluated"]);
-    for (args, needle) in [
-        (
-            &["plan", "--domain", "pusht", "--critic", "field"][..],
-            "hand_critic",
-        ),
-        (
-            &["plan", "--domain", "toy", "--critic", "sonar"][..],
-            "unknown critic",
-        ),
-    ] {
-        let out = pachs(args);
-        assert_eq!(out.status.code(), Some(2), "{args:?}");
-        let err = String::from_utf8_lossy(&out.stderr);
-        assert!(err.contains(needle), "{args:?}: {err}");
-    }
+    let out = pachs(&["plan", "--domain", "toy", "--critic", "sonar"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("unknown critic"));
+    // The flags that map onto request fields of their own: a fresh PushT instance and a Panda
+    // goal give the problems the library builds.
+    let out = pachs(&[
+        "plan",
+        "--domain",
+        "pusht",
+        "--variant",
+        "random",
+        "--instance-seed",
+        "7",
+        "--algo",
+        "single-rollout",
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let fresh = pachs::domain::pusht::PushTDomain::new(pachs::domain::pusht::instance(
+        pachs::domain::pusht::Variant::Random,
+        pachs::planner::FRESH_PUSHT + 7,
+    ))
+    .unwrap();
+    use pachs::domain::Domain;
+    assert_eq!(
+        v["start"],
+        serde_json::json!(fresh.state_to_vec(&fresh.start()))
+    );
+    let out = pachs(&[
+        "plan",
+        "--domain",
+        "panda-shelf",
+        "--goal",
+        "0.45,0.2,0.45",
+        "--budget-edges",
+        "20000",
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["goal"]["target"], serde_json::json!([0.45, 0.2, 0.45]));
+    // A trusted caller: the command line does not get the service's caps on settings.
+    let out = pachs(&["plan", "--k", "2000", "--budget-edges", "200", "--json"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let out = pachs(&[
         "plan",
         "--domain",

@@ -136,6 +136,11 @@ fn bad_requests_are_typed_errors() {
             r#"{"domain": "pusht", "instance": 2, "instance_seed": 3}"#,
             "not both",
         ),
+        (r#"{"domain": "toy", "instance": 3}"#, "`instance` applies"),
+        (
+            r#"{"domain": "pusht", "instance_seed": 18446744073709551615}"#,
+            "instance_seed must be below",
+        ),
         (r#"{"domain": "panda-shelf", "start": [0, 0]}"#, "7 joint"),
         (r#"{"domain": "pusht", "variant": "sideways"}"#, "variant"),
         (r#"{"domain": "toy", "proposer": "model"}"#, "no model"),

@@ -243,6 +243,10 @@ fn random_panda_scenes_and_goals_keep_the_contract() {
                     })
                     .collect();
                 let mut v = p;
+                // One search thread (or the refused 0): the counts below do not depend on the
+                // machine's speed.
+                let threads = v["params"]["threads"].as_u64().unwrap().min(1);
+                v["params"]["threads"] = threads.into();
                 v["domain"] = "panda-shelf".into();
                 v["scene"] = serde_json::json!({ "obstacles": obstacles });
                 v["goal"] = serde_json::json!([goal.0, goal.1, goal.2]);

@@ -142,7 +142,7 @@ pub fn closed_loop(a: &ClosedLoopArgs) -> Result<(), String> {
         backend: BackendChoice::from_env().map_err(|e| e.to_string())?,
         ..PlannerConfig::default()
     })
-    .map_err(|e| e.to_string())?;
+    .map_err(crate::cli::plan::cli_error)?;
     let dispatcher = planner
         .dispatcher(&a.domain)
         .expect("the planner loaded this domain's model");

@@ -238,11 +238,15 @@ pub(crate) fn request_of(args: &PlanArgs) -> Result<PlanRequest, String> {
             ))
         }
     }
-    req.hand_critic = args
-        .critic
-        .as_deref()
-        .map(str::parse::<HandCritic>)
-        .transpose()?;
+    // The hand-made proposer's critic: toy and Panda. PushT's hand-made proposer has a single
+    // critic, so the flag is ignored there, as it always was.
+    if args.domain != "pusht" {
+        req.hand_critic = args
+            .critic
+            .as_deref()
+            .map(str::parse::<HandCritic>)
+            .transpose()?;
+    }
     req.algorithm = args.algo;
     // JSON carries no NaN or infinity: refuse them here, with the search's own wording.
     for (name, v) in [("w", args.w), ("step_cost", args.step_cost)] {
@@ -304,6 +308,7 @@ pub(crate) fn planner_of(args: &PlanArgs) -> Result<Planner, String> {
         },
         max_concurrent: 1,
         max_time_limit: NO_TIME_LIMIT,
+        cap_params: false,
         batch_invariant: false,
     };
     if let Some(path) = &args.weights {
@@ -324,11 +329,16 @@ pub(crate) fn planner_of(args: &PlanArgs) -> Result<Planner, String> {
             None => BackendChoice::from_env().map_err(|e| e.to_string())?,
         };
     }
-    Planner::new(cfg).map_err(|e| match e {
-        // The loaders' own words (the CLI tests and users grep for them).
-        PlannerError::Model(m) => m,
+    Planner::new(cfg).map_err(cli_error)
+}
+
+/// A planner error in the command line's words: a model's or a request's problem without the
+/// service's `model:` / `bad request:` prefix.
+pub(crate) fn cli_error(e: PlannerError) -> String {
+    match e {
+        PlannerError::Model(m) | PlannerError::BadRequest(m) => m,
         other => other.to_string(),
-    })
+    }
 }
 
 /// "No limit" for a command-line search: ten years.
@@ -346,9 +356,7 @@ fn variant_name(v: Variant) -> &'static str {
 pub fn plan(args: PlanArgs) -> Result<(), String> {
     let req = request_of(&args)?;
     let planner = planner_of(&args)?;
-    let answer = planner
-        .plan_answer(&req, None, None)
-        .map_err(|e| e.to_string())?;
+    let answer = planner.plan_answer(&req, None, None).map_err(cli_error)?;
     let dispatcher = planner.dispatcher(&args.domain);
     if args.json {
         let mut v = answer.report;
