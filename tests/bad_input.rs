@@ -447,7 +447,8 @@ fn a_panic_in_evaluate_ends_the_search_with_an_error_and_poisons_nothing() {
 
 #[test]
 fn a_panic_in_the_proposer_ends_the_search_with_an_error() {
-    for threads in [1, 4] {
+    // Blocking and asynchronous expansions (a panic while an expansion is begun or polled).
+    for (threads, in_flight) in [(1, 0), (4, 0), (1, 4), (4, 4)] {
         watchdog(Duration::from_secs(30), move || {
             let d = ToyDomain::new(ToyConfig::wall_with_gap()).unwrap();
             let p = Locked::new(PanickingProposer {
@@ -457,6 +458,7 @@ fn a_panic_in_the_proposer_ends_the_search_with_an_error() {
             });
             let e = Pachs::new(PachsConfig {
                 threads,
+                in_flight,
                 ..PachsConfig::default()
             })
             .unwrap()
@@ -469,6 +471,7 @@ fn a_panic_in_the_proposer_ends_the_search_with_an_error() {
             // A proposer that panicked is not trusted again: a clear error, not a hang.
             let e = Pachs::new(PachsConfig {
                 threads,
+                in_flight,
                 ..PachsConfig::default()
             })
             .unwrap()

@@ -868,6 +868,7 @@ fn bench_async(b: &AsyncBench) -> Result<(), String> {
                         } else {
                             "panda_shelf"
                         })?;
+                        crate::experiments::models::check_model_for(&path, name)?;
                         let card = card_search(Some(&path));
                         params.w = card.w.unwrap_or(5.0);
                         params.step_cost = card.step_cost;
@@ -875,13 +876,13 @@ fn bench_async(b: &AsyncBench) -> Result<(), String> {
                         let backend = BackendChoice::from_env().map_err(|e| e.to_string())?;
                         let std_scale = card.std_scale;
                         let disp = Dispatcher::spawn(DispatcherConfig::default(), move || {
-                            let inner = NetworkProposer::load(
+                            let inner = crate::experiments::models::network_proposer(
                                 &path,
                                 crate::policy::weights::Layout::Pachs,
+                                std_scale,
                                 backend,
-                            )
-                            .map_err(|e| crate::policy::PolicyError::Backend(e.to_string()))?
-                            .with_std_scale(std_scale)?;
+                                false,
+                            )?;
                             Ok(Latency { inner, delay })
                         })
                         .map_err(|e| e.to_string())?;

@@ -58,29 +58,11 @@ pub fn network_dispatcher(
     backend: BackendChoice,
     cfg: DispatcherConfig,
 ) -> Result<Dispatcher, String> {
-    network_dispatcher_with(path, std_scale, backend, cfg, false)
+    network_dispatcher_layout(path, Layout::Pachs, std_scale, backend, cfg, false)
 }
 
-/// [`network_dispatcher`], optionally with batch-invariant answers
-/// ([`NetworkProposer::with_batch_invariant`]).
-pub fn network_dispatcher_with(
-    path: &Path,
-    std_scale: f32,
-    backend: BackendChoice,
-    cfg: DispatcherConfig,
-    batch_invariant: bool,
-) -> Result<Dispatcher, String> {
-    network_dispatcher_layout(
-        path,
-        Layout::Pachs,
-        std_scale,
-        backend,
-        cfg,
-        batch_invariant,
-    )
-}
-
-/// [`network_dispatcher_with`] for weights of any key layout (CleanRL's, ManiSkill's).
+/// [`network_dispatcher`] for weights of any key layout (CleanRL's, ManiSkill's), optionally
+/// with batch-invariant answers ([`NetworkProposer::with_batch_invariant`]).
 pub fn network_dispatcher_layout(
     path: &Path,
     layout: Layout,
@@ -91,12 +73,23 @@ pub fn network_dispatcher_layout(
 ) -> Result<Dispatcher, String> {
     let path = path.to_path_buf();
     Dispatcher::spawn(cfg, move || {
-        Ok(NetworkProposer::load(&path, layout, backend)
-            .map_err(|e| crate::policy::PolicyError::Backend(e.to_string()))?
-            .with_std_scale(std_scale)?
-            .with_batch_invariant(batch_invariant))
+        network_proposer(&path, layout, std_scale, backend, batch_invariant)
     })
     .map_err(|e| e.to_string())
+}
+
+/// The network proposer of `path` (what the dispatchers above own; built on their thread).
+pub fn network_proposer(
+    path: &Path,
+    layout: Layout,
+    std_scale: f32,
+    backend: BackendChoice,
+    batch_invariant: bool,
+) -> Result<NetworkProposer, crate::policy::PolicyError> {
+    Ok(NetworkProposer::load(path, layout, backend)
+        .map_err(|e| crate::policy::PolicyError::Backend(e.to_string()))?
+        .with_std_scale(std_scale)?
+        .with_batch_invariant(batch_invariant))
 }
 
 /// A one-line description of this machine (CPU model, cores), for result files.
