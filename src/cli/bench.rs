@@ -161,32 +161,7 @@ pub enum BenchCommand {
     /// Asynchronous vs blocking expansions: PACHS's edges/s, mean dispatcher batch, planning
     /// time and success by threads, in-flight bound and an added proposer latency (a stand-in
     /// for a GPU round trip), on the shipped models' test sets or the toy domain.
-    Async {
-        /// Print JSON.
-        #[arg(long)]
-        json: bool,
-        /// toy, pusht (fixed goal) or panda-shelf.
-        #[arg(long, default_value = "toy")]
-        domain: String,
-        /// Test instances per configuration.
-        #[arg(long, default_value_t = 10)]
-        instances: usize,
-        /// Edge budget per search.
-        #[arg(long, default_value_t = 20_000)]
-        budget: u64,
-        /// Worker threads, comma-separated.
-        #[arg(long, value_delimiter = ',', default_value = "2,8,32")]
-        threads: Vec<usize>,
-        /// In-flight bounds, comma-separated (0: blocking).
-        #[arg(long, value_delimiter = ',', default_value = "0,4,16")]
-        in_flight: Vec<usize>,
-        /// Latency added to every proposer call, microseconds, comma-separated.
-        #[arg(long, value_delimiter = ',', default_value = "0,200")]
-        latency_us: Vec<u64>,
-        /// Toy domain: synthetic work per edge (iterations; about 1 ns each).
-        #[arg(long, default_value_t = 20_000)]
-        work: u64,
-    },
+    Async(AsyncBench),
     /// Edges evaluated per second at 1, 2, 4 threads (1 ms of CPU work per edge), and edges
     /// per expansion of PACHS vs ePA*SE.
     Threads {
@@ -793,14 +768,32 @@ pub(crate) const TRAINED_RUNS: [(&str, Algorithm, bool); 6] = [
     ("epase", Algorithm::Epase, true),
 ];
 
-pub(crate) struct AsyncBench {
+/// Flags of `pachs bench async`.
+#[derive(clap::Args)]
+pub struct AsyncBench {
+    /// Print JSON.
+    #[arg(long)]
     json: bool,
+    /// toy, pusht (fixed goal) or panda-shelf.
+    #[arg(long, default_value = "toy")]
     domain: String,
+    /// Test instances per configuration.
+    #[arg(long, default_value_t = 10)]
     instances: usize,
+    /// Edge budget per search.
+    #[arg(long, default_value_t = 20_000)]
     budget: u64,
+    /// Worker threads, comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "2,8,32")]
     threads: Vec<usize>,
+    /// In-flight bounds, comma-separated (0: blocking).
+    #[arg(long, value_delimiter = ',', default_value = "0,4,16")]
     in_flight: Vec<usize>,
+    /// Latency added to every proposer call, microseconds, comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "0,200")]
     latency_us: Vec<u64>,
+    /// Toy domain: synthetic work per edge (iterations; about 1 ns each).
+    #[arg(long, default_value_t = 20_000)]
     work: u64,
 }
 
@@ -1231,25 +1224,7 @@ pub fn run(which: BenchCommand) -> Result<(), String> {
             budget,
         } => bench_pusht(json, instances, budget),
         BenchCommand::Panda { json, n, instances } => bench_panda(json, n, instances),
-        BenchCommand::Async {
-            json,
-            domain,
-            instances,
-            budget,
-            threads,
-            in_flight,
-            latency_us,
-            work,
-        } => bench_async(&AsyncBench {
-            json,
-            domain,
-            instances,
-            budget,
-            threads,
-            in_flight,
-            latency_us,
-            work,
-        }),
+        BenchCommand::Async(a) => bench_async(&a),
         BenchCommand::Threads {
             json,
             threads,
