@@ -99,6 +99,19 @@ fn main() {
     let view = tex.create_view(&Default::default());
     println!("ns per invocation and iteration (one load + one FMA), {groups} x 64 invocations, {iters} iterations:");
     for (name, body) in kernels {
+        // The private array is filled at run time (not a constant the compiler could fold);
+        // workgroup memory and the array are declared into the result only where the kernel
+        // reads them.
+        let pv_init = if body.contains("pv[") {
+            "for (var j = 0u; j < 256u; j++) { pv[j] = f32(j ^ tid); }"
+        } else {
+            ""
+        };
+        let tail = match (body.contains("sh["), body.contains("pv[")) {
+            (true, _) => " + sh[tid].x",
+            (_, true) => " + pv[tid]",
+            _ => "",
+        };
         let src = format!(
             r#"
 @group(0) @binding(0) var<storage, read> sb: array<f32>;
@@ -112,8 +125,9 @@ fn main(@builtin(local_invocation_index) tid: u32, @builtin(workgroup_id) wid: v
   var acc = f32(tid);
   var acc4 = vec4<f32>(f32(tid));
   var pv: array<f32, 256>;
+  {pv_init}
   for (var i = 0u; i < {iters}u; i++) {{ {body} }}
-  o[wid.x * 64u + tid] = acc + acc4.x + acc4.y + acc4.z + acc4.w + sh[tid].x + pv[tid];
+  o[wid.x * 64u + tid] = acc + acc4.x + acc4.y + acc4.z + acc4.w{tail};
 }}"#
         );
         let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
@@ -171,7 +185,7 @@ fn main(@builtin(local_invocation_index) tid: u32, @builtin(workgroup_id) wid: v
                 .expect("the device answers");
             best = best.min(t.elapsed().as_secs_f64());
         }
-        let n = (groups * 64 * iters) as f64;
+        let n = groups as f64 * 64.0 * iters as f64;
         println!("{name:45} {:7.2}", best * 1e9 / n);
     }
 }
