@@ -9,6 +9,16 @@ fn pachs(args: &[&str]) -> std::process::Output {
         .expect("the binary runs")
 }
 
+/// Asserts that the command succeeded (its stderr in the message) and parses its JSON stdout.
+fn json_ok(out: &std::process::Output) -> serde_json::Value {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
 #[test]
 fn plan_json_has_the_documented_fields_and_a_replayable_plan() {
     for algo in [
@@ -184,12 +194,7 @@ fn a_toy_config_file_is_read_and_validated() {
     )
     .unwrap();
     let out = pachs(&["plan", "--config", good.to_str().unwrap(), "--json"]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let v = json_ok(&out);
     assert_eq!(v["solved"], true);
     let malformed = dir.join("bad.json");
     std::fs::write(&malformed, r#"{"start": [1, 5"#).unwrap();
@@ -242,12 +247,7 @@ fn train_and_eval_commands_work_end_to_end_and_refuse_bad_input() {
         "--config",
         cfg.to_str().unwrap(),
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let v = json_ok(&out);
     assert_eq!(v["steps"], 1500);
     assert_eq!(v["eval"]["episodes"], 5);
     for f in ["t.safetensors", "t.json", "t_log.csv", "t_curves.svg"] {
@@ -271,12 +271,7 @@ fn train_and_eval_commands_work_end_to_end_and_refuse_bad_input() {
         "5",
         "--json",
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let e: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let e = json_ok(&out);
     assert_eq!(e["episodes"], 5);
     assert_eq!(
         e["successes"], v["eval"]["successes"],
@@ -345,12 +340,7 @@ fn demos_collects_a_loadable_file_and_refuses_bad_arguments() {
         f,
         "--json",
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let v = json_ok(&out);
     let d = pachs::train::demos::Demos::load(&file).unwrap();
     assert_eq!(v["transitions"].as_u64().unwrap() as usize, d.len());
     assert_eq!(v["report"]["instances"], 4);
@@ -389,12 +379,7 @@ fn closed_loop_prints_the_episode_and_refuses_bad_input() {
         "1",
         "--json",
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let v = json_ok(&out);
     for k in [
         "success",
         "end",
@@ -429,12 +414,7 @@ fn closed_loop_prints_the_episode_and_refuses_bad_input() {
         "30",
         "--json",
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let v = json_ok(&out);
     assert!(v["steps_executed"].as_u64().unwrap() <= 30);
     assert!(v["world"]
         .as_str()
@@ -611,12 +591,7 @@ fn plan_is_a_planner_request() {
         "2000",
         "--json",
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let cli: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let cli = json_ok(&out);
     let planner = Planner::new(PlannerConfig::default()).unwrap();
     let req: PlanRequest = serde_json::from_str(
         r#"{"domain": "pusht", "instance": 2, "proposer": "hand",
@@ -644,12 +619,7 @@ fn plan_is_a_planner_request() {
         "single-rollout",
         "--json",
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let v = json_ok(&out);
     let fresh = pachs::domain::pusht::PushTDomain::new(pachs::domain::pusht::instance(
         pachs::domain::pusht::Variant::Random,
         pachs::planner::FRESH_PUSHT + 7,
@@ -670,12 +640,7 @@ fn plan_is_a_planner_request() {
         "20000",
         "--json",
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let v = json_ok(&out);
     assert_eq!(v["goal"]["target"], serde_json::json!([0.45, 0.2, 0.45]));
     // A trusted caller: the command line does not get the service's caps on settings.
     let out = pachs(&["plan", "--k", "2000", "--budget-edges", "200", "--json"]);
