@@ -15,7 +15,7 @@ use pachs::domain::execution::ExecutionWorld;
 use pachs::domain::pusht::execution::{PushTDynamicWorld, PushTMismatch};
 use pachs::domain::pusht::{instance, PushTDomain, Variant};
 use pachs::domain::Domain;
-use pachs::planner::{BudgetSpec, PlanRequest, Planner, PlannerConfig, ProposerChoice};
+use pachs::planner::{BudgetSpec, PlanRequest, Planner, PlannerConfig};
 use std::time::{Duration, Instant};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -46,7 +46,6 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             time_limit_s: Some(deadline),
             ..BudgetSpec::default()
         };
-        req.proposer = ProposerChoice::Auto;
         let report = planner.plan(&req, None)?;
         let actions: Vec<Vec<f32>> = serde_json::from_value(report["plan"]["actions"].clone())?;
         let Some(a) = actions.first() else {

@@ -613,7 +613,7 @@ impl Planner {
             w: card.w.unwrap_or(default_w),
             step_cost: card.step_cost,
             widen: card.widen,
-            horizon: if req.domain == "pusht" { 200 } else { 100 },
+            horizon: crate::experiments::default_horizon(&req.domain),
             ..AlgoParams::default()
         })
         .expect("params serialise");

@@ -602,9 +602,15 @@ fn plan_is_a_planner_request() {
     assert_eq!(cli["proposer"], lib["proposer"]);
     assert_eq!(cli["plan"]["actions"], lib["plan"]["actions"]);
     assert_eq!(cli["edges_evaluated"], lib["edges_evaluated"]);
-    let out = pachs(&["plan", "--domain", "toy", "--critic", "sonar"]);
-    assert_eq!(out.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&out.stderr).contains("unknown critic"));
+    // An unknown critic is refused on every domain (on PushT a valid one is ignored).
+    for domain in ["toy", "pusht"] {
+        let out = pachs(&["plan", "--domain", domain, "--critic", "sonar"]);
+        assert_eq!(out.status.code(), Some(2), "{domain}");
+        assert!(
+            String::from_utf8_lossy(&out.stderr).contains("unknown critic"),
+            "{domain}"
+        );
+    }
     // The flags that map onto request fields of their own: a fresh PushT instance and a Panda
     // goal give the problems the library builds.
     let out = pachs(&[
@@ -644,11 +650,7 @@ fn plan_is_a_planner_request() {
     assert_eq!(v["goal"]["target"], serde_json::json!([0.45, 0.2, 0.45]));
     // A trusted caller: the command line does not get the service's caps on settings.
     let out = pachs(&["plan", "--k", "2000", "--budget-edges", "200", "--json"]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    json_ok(&out);
     let out = pachs(&[
         "plan",
         "--domain",

@@ -122,7 +122,7 @@ pub fn closed_loop(a: &ClosedLoopArgs) -> Result<(), String> {
         k: a.k,
         w: a.w.or(card.w).unwrap_or(5.0),
         seed: a.seed,
-        horizon: if a.domain == "pusht" { 200 } else { 100 },
+        horizon: crate::experiments::default_horizon(&a.domain),
         step_cost: card.step_cost,
         widen: card.widen,
         ..AlgoParams::default()

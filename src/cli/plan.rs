@@ -238,14 +238,16 @@ pub(crate) fn request_of(args: &PlanArgs) -> Result<PlanRequest, String> {
             ))
         }
     }
-    // The hand-made proposer's critic: toy and Panda. PushT's hand-made proposer has a single
-    // critic, so the flag is ignored there, as it always was.
+    // The hand-made proposer's critic: toy and Panda. An unknown name is refused on every
+    // domain; PushT's hand-made proposer has a single critic, so a valid one is ignored there,
+    // as it always was.
+    let critic = args
+        .critic
+        .as_deref()
+        .map(str::parse::<HandCritic>)
+        .transpose()?;
     if args.domain != "pusht" {
-        req.hand_critic = args
-            .critic
-            .as_deref()
-            .map(str::parse::<HandCritic>)
-            .transpose()?;
+        req.hand_critic = critic;
     }
     req.algorithm = args.algo;
     // JSON carries no NaN or infinity: refuse them here, with the search's own wording.

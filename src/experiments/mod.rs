@@ -69,6 +69,16 @@ impl std::str::FromStr for Algorithm {
     }
 }
 
+/// The rollout horizon of a domain's searches unless a request sets one: 200 steps on PushT,
+/// 100 on the toy and on Panda-Shelf (one place for the planner, `experiments` and the suite).
+pub fn default_horizon(domain: &str) -> usize {
+    if domain == "pusht" {
+        200
+    } else {
+        100
+    }
+}
+
 /// The parameters of every algorithm in one place (what `pachs plan` takes as flags).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]

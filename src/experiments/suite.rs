@@ -622,7 +622,7 @@ impl Models {
             threads: spec.threads,
             w: card.w.unwrap_or(5.0),
             seed: spec.instance,
-            horizon: if spec.domain == "pusht" { 200 } else { 100 },
+            horizon: super::default_horizon(&spec.domain),
             step_cost: card.step_cost,
             widen: card.widen,
             ..AlgoParams::default()
