@@ -7,7 +7,7 @@
 use burn::module::Param;
 use burn::tensor::{Device, Distribution, Tensor};
 use pachs::policy::backend::BackendChoice;
-use pachs::policy::fused::{FusedError, FusedNet};
+use pachs::policy::fused::{FusedError, FusedNet, Kernel};
 use pachs::policy::network::NetworkProposer;
 use pachs::policy::sac::{noise, SacConfig, SacModel};
 use pachs::policy::weights::{Layout, ObsNorm};
@@ -105,34 +105,42 @@ fn the_fused_kernel_matches_flex_on_every_layer_shape() {
         };
         let m = model(&cfg);
         let n = norm(od);
-        let mut fused = FusedNet::new(&m, &cfg, Some(&n)).expect("supported shape");
-        for batch in [1usize, 3, 17] {
-            let obs: Vec<f32> = (0..batch * od)
-                .map(|i| (i as f32 * 0.37).sin() * 1.5)
-                .collect();
-            let seeds: Vec<u64> = (0..batch as u64).map(|s| 100 + s).collect();
-            for (include_mean, std_scale) in [(true, 1.0f32), (false, 3.0)] {
-                let eps = noise(&seeds, batch, k, ad, include_mean);
-                let (fa, fq) = fused.propose(&obs, batch, k, &eps, std_scale).unwrap();
-                let x = normalise(&obs, &n);
-                let req = ProposeRequest {
-                    observations: &x,
-                    batch,
-                    k,
-                    include_mean,
-                    seeds: &seeds,
-                };
-                let r = m.propose(&cfg, &Device::flex(), &req, std_scale);
-                let (da, dq) = (max_diff(&fa, &r.actions), max_diff(&fq, &r.q_min));
-                assert!(
-                    da <= 1e-4 && dq <= 1e-4,
-                    "{cfg:?} batch {batch}: actions differ by {da}, Q by {dq}"
-                );
-                // Scoring given actions: the critic pass alone.
-                let fq2 = fused.q_min(&obs, batch, &r.actions, k).unwrap();
-                let rq2 = m.q_min(&cfg, &Device::flex(), &x, batch, &r.actions, k);
-                let d2 = max_diff(&fq2, &rq2);
-                assert!(d2 <= 1e-4, "{cfg:?} batch {batch}: q_values differ by {d2}");
+        // Both layouts, whichever the adapter would pick.
+        for kernel in [Kernel::Cooperative, Kernel::Tiled] {
+            let mut fused =
+                FusedNet::with_kernel(&m, &cfg, Some(&n), Some(kernel)).expect("supported shape");
+            assert_eq!(fused.layout().kernel, kernel);
+            for batch in [1usize, 3, 17] {
+                let obs: Vec<f32> = (0..batch * od)
+                    .map(|i| (i as f32 * 0.37).sin() * 1.5)
+                    .collect();
+                let seeds: Vec<u64> = (0..batch as u64).map(|s| 100 + s).collect();
+                for (include_mean, std_scale) in [(true, 1.0f32), (false, 3.0)] {
+                    let eps = noise(&seeds, batch, k, ad, include_mean);
+                    let (fa, fq) = fused.propose(&obs, batch, k, &eps, std_scale).unwrap();
+                    let x = normalise(&obs, &n);
+                    let req = ProposeRequest {
+                        observations: &x,
+                        batch,
+                        k,
+                        include_mean,
+                        seeds: &seeds,
+                    };
+                    let r = m.propose(&cfg, &Device::flex(), &req, std_scale);
+                    let (da, dq) = (max_diff(&fa, &r.actions), max_diff(&fq, &r.q_min));
+                    assert!(
+                        da <= 1e-4 && dq <= 1e-4,
+                        "{kernel:?} {cfg:?} batch {batch}: actions differ by {da}, Q by {dq}"
+                    );
+                    // Scoring given actions: the critic pass alone.
+                    let fq2 = fused.q_min(&obs, batch, &r.actions, k).unwrap();
+                    let rq2 = m.q_min(&cfg, &Device::flex(), &x, batch, &r.actions, k);
+                    let d2 = max_diff(&fq2, &rq2);
+                    assert!(
+                        d2 <= 1e-4,
+                        "{kernel:?} {cfg:?} batch {batch}: q_values differ by {d2}"
+                    );
+                }
             }
         }
     }
@@ -152,41 +160,95 @@ fn an_answer_does_not_depend_on_the_rest_of_its_batch() {
         ..SacConfig::default()
     };
     let m = model(&cfg);
-    let mut fused = FusedNet::new(&m, &cfg, Some(&norm(14))).unwrap();
-    let (k, ad, od) = (8, 2, 14);
-    let big = 40;
-    let obs: Vec<f32> = (0..big * od).map(|i| (i as f32 * 0.11).cos()).collect();
-    let seeds: Vec<u64> = (0..big as u64).collect();
-    let eps = noise(&seeds, big, k, ad, true);
-    let (all_a, all_q) = fused.propose(&obs, big, k, &eps, 2.0).unwrap();
-    // Observation 29 alone, and inside a batch of 5 at another position: bit for bit the same.
-    let i = 29;
-    let one = fused
-        .propose(
-            &obs[i * od..(i + 1) * od],
-            1,
-            k,
-            &eps[i * k * ad..(i + 1) * k * ad],
-            2.0,
-        )
-        .unwrap();
-    assert_eq!(one.0, all_a[i * k * ad..(i + 1) * k * ad].to_vec());
-    assert_eq!(one.1, all_q[i * k..(i + 1) * k].to_vec());
-    let lo = 27;
-    let five = fused
-        .propose(
-            &obs[lo * od..(lo + 5) * od],
-            5,
-            k,
-            &eps[lo * k * ad..(lo + 5) * k * ad],
-            2.0,
-        )
-        .unwrap();
-    let j = i - lo;
+    for kernel in [Kernel::Cooperative, Kernel::Tiled] {
+        let mut fused = FusedNet::with_kernel(&m, &cfg, Some(&norm(14)), Some(kernel)).unwrap();
+        let (k, ad, od) = (8, 2, 14);
+        let big = 40;
+        let obs: Vec<f32> = (0..big * od).map(|i| (i as f32 * 0.11).cos()).collect();
+        let seeds: Vec<u64> = (0..big as u64).collect();
+        let eps = noise(&seeds, big, k, ad, true);
+        let (all_a, all_q) = fused.propose(&obs, big, k, &eps, 2.0).unwrap();
+        // Observation 29 alone, and inside a batch of 5 at another position: bit for bit the same.
+        let i = 29;
+        let one = fused
+            .propose(
+                &obs[i * od..(i + 1) * od],
+                1,
+                k,
+                &eps[i * k * ad..(i + 1) * k * ad],
+                2.0,
+            )
+            .unwrap();
+        assert_eq!(one.0, all_a[i * k * ad..(i + 1) * k * ad].to_vec());
+        assert_eq!(one.1, all_q[i * k..(i + 1) * k].to_vec());
+        let lo = 27;
+        let five = fused
+            .propose(
+                &obs[lo * od..(lo + 5) * od],
+                5,
+                k,
+                &eps[lo * k * ad..(lo + 5) * k * ad],
+                2.0,
+            )
+            .unwrap();
+        let j = i - lo;
+        assert_eq!(
+            five.1[j * k..(j + 1) * k].to_vec(),
+            all_q[i * k..(i + 1) * k].to_vec()
+        );
+    }
+}
+
+#[test]
+fn a_call_larger_than_a_submission_is_split_with_the_same_answers() {
+    if adapter_or_skip().is_none() {
+        return;
+    }
+    let cfg = SacConfig {
+        obs_dim: 5,
+        act_dim: 3,
+        actor_hidden: vec![24],
+        critic_hidden: vec![20, 12],
+        critic_layer_norm: true,
+        ..SacConfig::default()
+    };
+    let m = model(&cfg);
+    let n = norm(5);
+    let (k, batch) = (6usize, 23usize);
+    let obs: Vec<f32> = (0..batch * 5).map(|i| (i as f32 * 0.3).sin()).collect();
+    let seeds: Vec<u64> = (0..batch as u64).collect();
+    let eps = noise(&seeds, batch, k, 3, true);
+    let mut whole = FusedNet::with_kernel(&m, &cfg, Some(&n), Some(Kernel::Tiled)).unwrap();
+    let mut split = FusedNet::with_kernel(&m, &cfg, Some(&n), Some(Kernel::Tiled)).unwrap();
+    assert!(whole.layout().rows_per_submission.unwrap() >= batch * k);
+    // 4 observations x 6 samples per submission: 23 observations go in 6 submissions.
+    split.limit_rows_per_submission(25);
+    assert_eq!(split.layout().rows_per_submission, Some(24));
+    let a = whole.propose(&obs, batch, k, &eps, 2.0).unwrap();
+    let b = split.propose(&obs, batch, k, &eps, 2.0).unwrap();
+    assert_eq!(a, b);
+    let acts = a.0.clone();
     assert_eq!(
-        five.1[j * k..(j + 1) * k].to_vec(),
-        all_q[i * k..(i + 1) * k].to_vec()
+        whole.q_min(&obs, batch, &acts, k).unwrap(),
+        split.q_min(&obs, batch, &acts, k).unwrap()
     );
+    // And against the reference.
+    let x = normalise(&obs, &n);
+    let req = ProposeRequest {
+        observations: &x,
+        batch,
+        k,
+        include_mean: true,
+        seeds: &seeds,
+    };
+    let r = m.propose(&cfg, &Device::flex(), &req, 2.0);
+    assert!(max_diff(&b.0, &r.actions) <= 1e-4 && max_diff(&b.1, &r.q_min) <= 1e-4);
+    // A submission smaller than one observation's samples is refused, typed.
+    split.limit_rows_per_submission(4);
+    assert!(matches!(
+        split.propose(&obs, batch, k, &eps, 2.0),
+        Err(FusedError::Unsupported(_))
+    ));
 }
 
 #[test]
@@ -294,7 +356,18 @@ fn auto_takes_the_fused_kernel_only_on_a_hardware_adapter() {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("weights/pusht.safetensors");
     let auto = NetworkProposer::load(&path, Layout::Pachs, BackendChoice::Auto).unwrap();
     let fused = NetworkProposer::load(&path, Layout::Pachs, BackendChoice::Fused).unwrap();
-    let software = fused.fused_layout().unwrap().software;
+    let layout = fused.fused_layout().unwrap();
+    let software = layout.software;
+    // The layout follows the adapter (PACHS_FUSED_KERNEL unset): tiled on a software
+    // rasterizer, cooperative on a GPU.
+    if std::env::var_os("PACHS_FUSED_KERNEL").is_none() {
+        let want = if software {
+            Kernel::Tiled
+        } else {
+            Kernel::Cooperative
+        };
+        assert_eq!(layout.kernel, want);
+    }
     // On lavapipe (CI) auto keeps flex, which is far faster there; on a GPU it takes the kernel.
     assert_eq!(auto.fused_layout().is_some(), !software, "{}", auto.name());
     if software {

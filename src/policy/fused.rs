@@ -68,6 +68,13 @@ pub struct KernelLayout {
     pub adapter: String,
     /// Whether the adapter is a software rasterizer on the CPU (lavapipe's llvmpipe).
     pub software: bool,
+    /// The layout that runs the model: [`Kernel::Tiled`] on software rasterizers,
+    /// [`Kernel::Cooperative`] elsewhere, unless `PACHS_FUSED_KERNEL` or
+    /// [`FusedNet::with_kernel`] says otherwise.
+    pub kernel: Kernel,
+    /// Pairs one submission holds (tiled layout: the adapter's largest 2-D texture; larger
+    /// calls are split); `None`: any.
+    pub rows_per_submission: Option<usize>,
 }
 
 /// Per-call buffers, sized for `rows` observations and `pairs` pairs.
@@ -82,10 +89,8 @@ struct CallBuffers {
     critic_group: wgpu::BindGroup,
 }
 
-/// A SAC model uploaded for the fused kernel.
-pub struct FusedNet {
-    device: wgpu::Device,
-    queue: wgpu::Queue,
+/// The cooperative layout's pipelines and buffers (`shaders/propose.wgsl`).
+struct Cooperative {
     actor: wgpu::ComputePipeline,
     critic: wgpu::ComputePipeline,
     layout: wgpu::BindGroupLayout,
@@ -94,6 +99,47 @@ pub struct FusedNet {
     actor_params: wgpu::Buffer,
     critic_params: wgpu::Buffer,
     bufs: Option<CallBuffers>,
+    /// Rows per workgroup.
+    rows: usize,
+}
+
+/// Which layout runs a model.
+enum Engine {
+    Cooperative(Cooperative),
+    Tiled(Box<super::fused_tiled::Tiled>),
+}
+
+/// The two layouts of the kernel.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Kernel {
+    /// `shaders/propose.wgsl`: one workgroup computes a few rows through the whole network,
+    /// activations in workgroup memory, two dispatches per call. For GPUs.
+    Cooperative,
+    /// `shaders/propose_tiled.wgsl`: one dispatch per layer, weights and activations in
+    /// textures, tiles of 4 rows x 4 units. For software rasterizers (lavapipe), where a texel
+    /// fetch is far cheaper than a storage or workgroup load.
+    Tiled,
+}
+
+impl std::str::FromStr for Kernel {
+    type Err = FusedError;
+    fn from_str(s: &str) -> Result<Self, FusedError> {
+        match s {
+            "cooperative" => Ok(Kernel::Cooperative),
+            "tiled" => Ok(Kernel::Tiled),
+            other => Err(FusedError::Unsupported(format!(
+                "unknown fused kernel layout `{other}` (cooperative, tiled)"
+            ))),
+        }
+    }
+}
+
+/// A SAC model uploaded for the fused kernel.
+pub struct FusedNet {
+    device: wgpu::Device,
+    queue: wgpu::Queue,
+    engine: Engine,
     cfg: SacConfig,
     info: KernelLayout,
     errors: Arc<Mutex<Option<String>>>,
@@ -211,25 +257,16 @@ fn grid(rows: usize, per_group: usize) -> (u32, u32) {
     (x, groups.div_ceil(x))
 }
 
-impl FusedNet {
-    /// Uploads `model` (its weights are read from whatever device it lives on) with the
-    /// observation normalisation `obs_norm` (none: identity) and builds the kernel for its
-    /// shapes. Fails with [`FusedError::NoAdapter`] where no adapter exists and with
-    /// [`FusedError::Unsupported`] for shapes the kernel cannot hold.
-    pub fn new(
+impl Cooperative {
+    /// Packs `model` and builds the two pipelines; also returns rows per workgroup, the
+    /// widest layer rounded up and the workgroup memory used.
+    fn new(
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
         model: &SacModel,
         cfg: &SacConfig,
-        obs_norm: Option<&ObsNorm>,
-    ) -> Result<Self, FusedError> {
-        if cfg.act_dim == 0 || cfg.act_dim > MAX_ACTION_DIM {
-            return Err(FusedError::Unsupported(format!(
-                "action dimension {} (the kernel supports 1..={MAX_ACTION_DIM})",
-                cfg.act_dim
-            )));
-        }
-        if cfg.obs_dim == 0 {
-            return Err(FusedError::Unsupported("observation dimension 0".into()));
-        }
+        norm: &ObsNorm,
+    ) -> Result<(Self, usize, usize, usize), FusedError> {
         let widest = cfg
             .actor_hidden
             .iter()
@@ -239,7 +276,6 @@ impl FusedNet {
             .max()
             .unwrap_or(1);
         let max_width = widest.div_ceil(WORKGROUP) * WORKGROUP;
-        let (device, queue, info) = open_device()?;
         let limit = device.limits().max_compute_workgroup_storage_size as usize;
         let bytes = |p: usize| 4 * (2 * p * max_width + 3 * p);
         // Rows come in groups of 4 (one vec4 of activations per unit).
@@ -256,18 +292,6 @@ impl FusedNet {
         }
         // The weights, in the order of the shader's layer table.
         let mut pk = Packer { data: Vec::new() };
-        let norm = obs_norm.cloned().unwrap_or(ObsNorm {
-            mean: vec![0.0; cfg.obs_dim],
-            std: vec![1.0; cfg.obs_dim],
-        });
-        if norm.mean.len() != cfg.obs_dim || norm.std.len() != cfg.obs_dim {
-            return Err(FusedError::Unsupported(format!(
-                "observation normalisation of {} / {} values for observations of {}",
-                norm.mean.len(),
-                norm.std.len(),
-                cfg.obs_dim
-            )));
-        }
         let a = &model.actor;
         let mut table: Vec<u32> = vec![
             a.hidden.len() as u32,
@@ -310,21 +334,10 @@ impl FusedNet {
             return Err(FusedError::Unsupported("non-finite weights".into()));
         }
 
-        let errors: Arc<Mutex<Option<String>>> = Arc::new(Mutex::new(None));
-        {
-            let errors = errors.clone();
-            device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
-                let mut g = errors.lock().unwrap_or_else(|p| p.into_inner());
-                if g.is_none() {
-                    *g = Some(e.to_string());
-                }
-            }));
-        }
         let src = SHADER
             .replace("{WG}", &WORKGROUP.to_string())
             .replace("{P}", &rows.to_string())
             .replace("{MAXW}", &max_width.to_string());
-        let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
         let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
             label: Some("propose.wgsl"),
             source: wgpu::ShaderSource::Wgsl(src.into()),
@@ -377,9 +390,6 @@ impl FusedNet {
         };
         let actor = pipeline("actor");
         let critic = pipeline("critic");
-        if let Some(e) = pollster::block_on(scope.pop()) {
-            return Err(FusedError::Device(format!("kernel build: {e}")));
-        }
         let upload = |label: &str, bytes: &[u8], usage: wgpu::BufferUsages| {
             let b = device.create_buffer(&wgpu::BufferDescriptor {
                 label: Some(label),
@@ -402,17 +412,7 @@ impl FusedNet {
         );
         let actor_params = upload("actor params", &[0; 32], wgpu::BufferUsages::UNIFORM);
         let critic_params = upload("critic params", &[0; 32], wgpu::BufferUsages::UNIFORM);
-        let info = KernelLayout {
-            workgroup: WORKGROUP,
-            rows_per_group: rows,
-            max_width,
-            workgroup_bytes: bytes(rows),
-            adapter: format!("{} ({:?})", info.name, info.backend),
-            software: info.device_type == wgpu::DeviceType::Cpu,
-        };
-        let net = FusedNet {
-            device,
-            queue,
+        let c = Cooperative {
             actor,
             critic,
             layout,
@@ -421,27 +421,18 @@ impl FusedNet {
             actor_params,
             critic_params,
             bufs: None,
-            cfg: cfg.clone(),
-            info,
-            errors,
+            rows,
         };
-        net.check_errors()?;
-        Ok(net)
+        Ok((c, rows, max_width, bytes(rows)))
     }
 
-    /// How the kernel was laid out.
-    pub fn layout(&self) -> &KernelLayout {
-        &self.info
-    }
-
-    fn check_errors(&self) -> Result<(), FusedError> {
-        match self.errors.lock().unwrap_or_else(|p| p.into_inner()).take() {
-            Some(e) => Err(FusedError::Device(e)),
-            None => Ok(()),
-        }
-    }
-
-    fn ensure(&mut self, obs_rows: usize, pairs: usize) -> Result<(), FusedError> {
+    fn ensure(
+        &mut self,
+        device: &wgpu::Device,
+        cfg: &SacConfig,
+        obs_rows: usize,
+        pairs: usize,
+    ) -> Result<(), FusedError> {
         let fits = self
             .bufs
             .as_ref()
@@ -449,8 +440,8 @@ impl FusedNet {
         if fits {
             return Ok(());
         }
-        let limits = self.device.limits();
-        let biggest = 4 * (obs_rows * self.cfg.obs_dim).max(pairs * (self.cfg.act_dim + 1)) as u64;
+        let limits = device.limits();
+        let biggest = 4 * (obs_rows * cfg.obs_dim).max(pairs * (cfg.act_dim + 1)) as u64;
         if biggest
             > limits
                 .max_storage_buffer_binding_size
@@ -468,9 +459,9 @@ impl FusedNet {
             .map_or((0, 0), |b| (b.obs_cap, b.pair_cap));
         let obs_cap = obs_rows.max(old_o).next_power_of_two();
         let pair_cap = pairs.max(old_p).next_power_of_two();
-        let (od, ad) = (self.cfg.obs_dim, self.cfg.act_dim);
+        let (od, ad) = (cfg.obs_dim, cfg.act_dim);
         let buf = |label: &str, floats: usize, usage: wgpu::BufferUsages| {
-            self.device.create_buffer(&wgpu::BufferDescriptor {
+            device.create_buffer(&wgpu::BufferDescriptor {
                 label: Some(label),
                 size: (4 * floats as u64).max(16),
                 usage,
@@ -503,7 +494,7 @@ impl FusedNet {
                 resource: b.as_entire_binding(),
             })
             .collect();
-            self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            device.create_bind_group(&wgpu::BindGroupDescriptor {
                 label: Some("pachs fused"),
                 layout: &self.layout,
                 entries: &entries,
@@ -527,32 +518,13 @@ impl FusedNet {
     /// Runs the kernel: with `eps` the actor samples `k` actions per observation from it (then
     /// the critic scores them); with `given` the actor is skipped and the critic scores the given
     /// `[batch][k][act]` actions. Returns actions and `min(Q1, Q2)` (the trainer's sign).
-    fn run(
-        &mut self,
-        observations: &[f32],
-        batch: usize,
-        k: usize,
-        std_scale: f32,
-        noise: Option<&[f32]>,
-        given: Option<&[f32]>,
-    ) -> Result<(Vec<f32>, Vec<f32>), FusedError> {
-        let pairs = batch * k;
-        if pairs == 0 {
-            return Ok((Vec::new(), Vec::new()));
-        }
-        // An error left from an earlier call is not this call's.
-        let _ = self.check_errors();
-        self.ensure(batch, pairs)?;
-        let out = self.submit_and_read(observations, batch, k, std_scale, noise, given);
-        if out.is_err() {
-            // Buffers of a failed call may be invalid: build fresh ones next time.
-            self.bufs = None;
-        }
-        out
-    }
 
+    #[allow(clippy::too_many_arguments)]
     fn submit_and_read(
         &mut self,
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        cfg: &SacConfig,
         observations: &[f32],
         batch: usize,
         k: usize,
@@ -560,33 +532,30 @@ impl FusedNet {
         noise: Option<&[f32]>,
         given: Option<&[f32]>,
     ) -> Result<(Vec<f32>, Vec<f32>), FusedError> {
-        let ad = self.cfg.act_dim;
+        let ad = cfg.act_dim;
         let pairs = batch * k;
         let b = self.bufs.as_ref().expect("ensured");
-        let rows = self.info.rows_per_group;
+        let rows = self.rows;
         let (ax, ay) = grid(batch, rows);
         let (cx, cy) = grid(pairs, rows);
-        self.queue
-            .write_buffer(&b.obs, 0, bytemuck::cast_slice(observations));
-        self.queue.write_buffer(
+        queue.write_buffer(&b.obs, 0, bytemuck::cast_slice(observations));
+        queue.write_buffer(
             &self.actor_params,
             0,
-            &params_bytes(batch, k, &self.cfg, std_scale, ax),
+            &params_bytes(batch, k, cfg, std_scale, ax),
         );
-        self.queue.write_buffer(
+        queue.write_buffer(
             &self.critic_params,
             0,
-            &params_bytes(pairs, k, &self.cfg, std_scale, cx),
+            &params_bytes(pairs, k, cfg, std_scale, cx),
         );
         // The actor reads its noise from the actions buffer and overwrites it with the actions;
         // the critic alone scores the actions found there.
         if let Some(v) = noise.or(given) {
-            self.queue
-                .write_buffer(&b.actions, 0, bytemuck::cast_slice(v));
+            queue.write_buffer(&b.actions, 0, bytemuck::cast_slice(v));
         }
-        let mut enc = self
-            .device
-            .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None });
+        let mut enc =
+            device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None });
         {
             let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
                 label: Some("propose"),
@@ -608,35 +577,233 @@ impl FusedNet {
             enc.copy_buffer_to_buffer(&b.actions, 0, &b.staging, 0, act_bytes);
         }
         enc.copy_buffer_to_buffer(&b.q, 0, &b.staging, act_bytes, (4 * pairs) as u64);
-        self.queue.submit([enc.finish()]);
+        queue.submit([enc.finish()]);
         let total = act_bytes + (4 * pairs) as u64;
-        let slice = b.staging.slice(..total);
-        let (tx, rx) = std::sync::mpsc::channel();
-        slice.map_async(wgpu::MapMode::Read, move |r| {
-            let _ = tx.send(r);
-        });
-        self.device
-            .poll(wgpu::PollType::Wait {
-                submission_index: None,
-                timeout: Some(CALL_TIMEOUT),
-            })
-            .map_err(|e| FusedError::Device(format!("poll: {e}")))?;
-        rx.recv()
-            .map_err(|_| FusedError::Device("the readback was dropped".into()))?
+        let vals = readback(device, &b.staging, total)?;
+        let split = pairs * read_ad;
+        Ok((vals[..split].to_vec(), vals[split..].to_vec()))
+    }
+}
+
+/// Maps the first `bytes` of `staging` (a copy into it has been submitted), waits for it (at
+/// most [`CALL_TIMEOUT`]) and returns its floats.
+pub(crate) fn readback(
+    device: &wgpu::Device,
+    staging: &wgpu::Buffer,
+    bytes: u64,
+) -> Result<Vec<f32>, FusedError> {
+    let slice = staging.slice(..bytes);
+    let (tx, rx) = std::sync::mpsc::channel();
+    slice.map_async(wgpu::MapMode::Read, move |r| {
+        let _ = tx.send(r);
+    });
+    device
+        .poll(wgpu::PollType::Wait {
+            submission_index: None,
+            timeout: Some(CALL_TIMEOUT),
+        })
+        .map_err(|e| FusedError::Device(format!("poll: {e}")))?;
+    rx.recv()
+        .map_err(|_| FusedError::Device("the readback was dropped".into()))?
+        .map_err(|e| FusedError::Device(format!("readback: {e}")))?;
+    let out = {
+        let view = slice
+            .get_mapped_range()
             .map_err(|e| FusedError::Device(format!("readback: {e}")))?;
-        let out = {
-            let view = slice
-                .get_mapped_range()
-                .map_err(|e| FusedError::Device(format!("readback: {e}")))?;
-            let vals: &[f32] = bytemuck::cast_slice(&view);
-            (
-                vals[..pairs * read_ad].to_vec(),
-                vals[pairs * read_ad..].to_vec(),
-            )
+        bytemuck::cast_slice::<u8, f32>(&view).to_vec()
+    };
+    staging.unmap();
+    Ok(out)
+}
+
+impl FusedNet {
+    /// Uploads `model` (its weights are read from whatever device it lives on) with the
+    /// observation normalisation `obs_norm` (none: identity) and builds the kernel for its
+    /// shapes. Fails with [`FusedError::NoAdapter`] where no adapter exists and with
+    /// [`FusedError::Unsupported`] for shapes the kernel cannot hold.
+    pub fn new(
+        model: &SacModel,
+        cfg: &SacConfig,
+        obs_norm: Option<&ObsNorm>,
+    ) -> Result<Self, FusedError> {
+        let kernel = match std::env::var("PACHS_FUSED_KERNEL") {
+            Ok(v) if !v.is_empty() => Some(v.parse()?),
+            _ => None,
         };
-        b.staging.unmap();
-        self.check_errors()?;
-        Ok(out)
+        Self::with_kernel(model, cfg, obs_norm, kernel)
+    }
+
+    /// [`FusedNet::new`] with the layout chosen by the caller (`None`: by the adapter's type).
+    pub fn with_kernel(
+        model: &SacModel,
+        cfg: &SacConfig,
+        obs_norm: Option<&ObsNorm>,
+        kernel: Option<Kernel>,
+    ) -> Result<Self, FusedError> {
+        if cfg.act_dim == 0 || cfg.act_dim > MAX_ACTION_DIM {
+            return Err(FusedError::Unsupported(format!(
+                "action dimension {} (the kernel supports 1..={MAX_ACTION_DIM})",
+                cfg.act_dim
+            )));
+        }
+        if cfg.obs_dim == 0 {
+            return Err(FusedError::Unsupported("observation dimension 0".into()));
+        }
+        let norm = obs_norm.cloned().unwrap_or(ObsNorm {
+            mean: vec![0.0; cfg.obs_dim],
+            std: vec![1.0; cfg.obs_dim],
+        });
+        if norm.mean.len() != cfg.obs_dim || norm.std.len() != cfg.obs_dim {
+            return Err(FusedError::Unsupported(format!(
+                "observation normalisation of {} / {} values for observations of {}",
+                norm.mean.len(),
+                norm.std.len(),
+                cfg.obs_dim
+            )));
+        }
+        let (device, queue, info) = open_device()?;
+        let software = info.device_type == wgpu::DeviceType::Cpu;
+        let kernel = kernel.unwrap_or(if software {
+            Kernel::Tiled
+        } else {
+            Kernel::Cooperative
+        });
+        let errors: Arc<Mutex<Option<String>>> = Arc::new(Mutex::new(None));
+        {
+            let errors = errors.clone();
+            device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
+                let mut g = errors.lock().unwrap_or_else(|p| p.into_inner());
+                if g.is_none() {
+                    *g = Some(e.to_string());
+                }
+            }));
+        }
+        let adapter = format!("{} ({:?})", info.name, info.backend);
+        let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let built = match kernel {
+            Kernel::Cooperative => Cooperative::new(&device, &queue, model, cfg, &norm).map(
+                |(c, rows, max_width, bytes)| {
+                    let layout = KernelLayout {
+                        workgroup: WORKGROUP,
+                        rows_per_group: rows,
+                        max_width,
+                        workgroup_bytes: bytes,
+                        adapter: adapter.clone(),
+                        software,
+                        kernel,
+                        rows_per_submission: None,
+                    };
+                    (Engine::Cooperative(c), layout)
+                },
+            ),
+            Kernel::Tiled => super::fused_tiled::Tiled::new(&device, &queue, model, cfg, &norm)
+                .map(|t| {
+                    let layout = KernelLayout {
+                        workgroup: 64,
+                        rows_per_group: 4,
+                        max_width: t.max_width(),
+                        workgroup_bytes: 0,
+                        adapter: adapter.clone(),
+                        software,
+                        kernel,
+                        rows_per_submission: Some(t.row_cap()),
+                    };
+                    (Engine::Tiled(Box::new(t)), layout)
+                }),
+        };
+        let scoped = pollster::block_on(scope.pop());
+        let (engine, info) = built?;
+        if let Some(e) = scoped {
+            return Err(FusedError::Device(format!("kernel build: {e}")));
+        }
+        let net = FusedNet {
+            device,
+            queue,
+            engine,
+            cfg: cfg.clone(),
+            info,
+            errors,
+        };
+        net.check_errors()?;
+        Ok(net)
+    }
+
+    /// Bounds the tiled layout's activation textures to `rows` pairs (at least 4): larger
+    /// calls are split into several submissions of whole observations. Less device memory per
+    /// call; the answers are the same. No effect on the cooperative layout, which holds any
+    /// batch.
+    pub fn limit_rows_per_submission(&mut self, rows: usize) {
+        if let Engine::Tiled(t) = &mut self.engine {
+            t.limit_rows(rows);
+            self.info.rows_per_submission = Some(t.row_cap());
+        }
+    }
+
+    /// How the kernel was laid out.
+    pub fn layout(&self) -> &KernelLayout {
+        &self.info
+    }
+
+    fn check_errors(&self) -> Result<(), FusedError> {
+        match self.errors.lock().unwrap_or_else(|p| p.into_inner()).take() {
+            Some(e) => Err(FusedError::Device(e)),
+            None => Ok(()),
+        }
+    }
+
+    /// Runs the kernel: with `eps` the actor samples `k` actions per observation from it (then
+    /// the critic scores them); with `given` the actor is skipped and the critic scores the given
+    /// `[batch][k][act]` actions. Returns actions and `min(Q1, Q2)` (the trainer's sign).
+    fn run(
+        &mut self,
+        observations: &[f32],
+        batch: usize,
+        k: usize,
+        std_scale: f32,
+        noise: Option<&[f32]>,
+        given: Option<&[f32]>,
+    ) -> Result<(Vec<f32>, Vec<f32>), FusedError> {
+        let pairs = batch * k;
+        if pairs == 0 {
+            return Ok((Vec::new(), Vec::new()));
+        }
+        // An error left from an earlier call is not this call's.
+        let _ = self.check_errors();
+        let (device, queue, cfg) = (&self.device, &self.queue, &self.cfg);
+        let out = match &mut self.engine {
+            Engine::Cooperative(c) => c.ensure(device, cfg, batch, pairs).and_then(|()| {
+                c.submit_and_read(
+                    device,
+                    queue,
+                    cfg,
+                    observations,
+                    batch,
+                    k,
+                    std_scale,
+                    noise,
+                    given,
+                )
+            }),
+            Engine::Tiled(t) => t.run(
+                device,
+                queue,
+                observations,
+                batch,
+                k,
+                std_scale,
+                noise,
+                given,
+            ),
+        };
+        let out = out.and_then(|o| self.check_errors().map(|()| o));
+        if out.is_err() {
+            // Buffers of a failed call may be invalid: build fresh ones next time.
+            match &mut self.engine {
+                Engine::Cooperative(c) => c.bufs = None,
+                Engine::Tiled(t) => t.reset(),
+            }
+        }
+        out
     }
 
     /// `k` actions per observation and `min(Q1, Q2)` for each; `observations` raw

@@ -15,6 +15,8 @@
 pub mod backend;
 #[cfg(feature = "wgpu")]
 pub mod fused;
+#[cfg(feature = "wgpu")]
+mod fused_tiled;
 pub mod network;
 pub mod sac;
 pub mod weights;
