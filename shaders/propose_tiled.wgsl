@@ -12,7 +12,7 @@
 //   output with textureStore into another texture (the host alternates three);
 // - weights live in an rgba32float texture transposed: texel (i4, w_y + unit) holds inputs
 //   4 i4 .. 4 i4 + 3 of that output unit (zero-padded), so one fetch serves 4 inputs;
-// - an invocation computes a tile of 4 rows x 4 units with named accumulators (no arrays:
+// - an invocation computes a tile of TR rows x 4 units with named accumulators (no arrays:
 //   per-invocation arrays are what llvmpipe's coroutine pass chokes on);
 // - the two critics run side by side in the same dispatches (net = 0, 1).
 //
@@ -21,6 +21,7 @@
 // Params block per dispatch (dynamic uniform offset).
 
 const NONE: u32 = 0xffffffffu;
+const TR: u32 = {TR}u;      // rows of a dense tile: 4 or 8
 const LN_EPS: f32 = 1e-5;
 
 struct Params {
@@ -116,18 +117,19 @@ fn bias4(net: u32, u: u32) -> vec4<f32> {
     return b;
 }
 
-// out = in W + b (ReLU when p.relu = 1): one invocation per tile of 4 rows x 4 units and net.
+// out = in W + b (ReLU when p.relu = 1): one invocation per tile of TR rows x 4 units and net
+// (TR = 4 or 8, substituted by the host; the other branch is compiled away).
 @compute @workgroup_size(64)
 fn dense(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
     let idx = index(wid, lid);
     let u4s = (p.n_out + 3u) / 4u;
-    let r4s = (p.rows + 3u) / 4u;
-    if (idx >= p.nets * r4s * u4s) { return; }
-    let net = idx / (r4s * u4s);
-    let rest = idx - net * r4s * u4s;
+    let rts = (p.rows + TR - 1u) / TR;
+    if (idx >= p.nets * rts * u4s) { return; }
+    let net = idx / (rts * u4s);
+    let rest = idx - net * rts * u4s;
     let t = rest / u4s;
     let u4 = rest - t * u4s;
-    let r0 = 4u * t;
+    let r0 = TR * t;
     let sx = net * p.src_net;
     let wy = p.w_y + net * p.w_net + 4u * u4;
     let n4 = (p.n_in + 3u) / 4u;
@@ -135,6 +137,10 @@ fn dense(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index)
     var a1 = vec4<f32>(0.0);
     var a2 = vec4<f32>(0.0);
     var a3 = vec4<f32>(0.0);
+    var a4 = vec4<f32>(0.0);
+    var a5 = vec4<f32>(0.0);
+    var a6 = vec4<f32>(0.0);
+    var a7 = vec4<f32>(0.0);
     for (var i = 0u; i < n4; i++) {
         let w0 = textureLoad(wt, vec2<u32>(i, wy), 0);
         let w1 = textureLoad(wt, vec2<u32>(i, wy + 1u), 0);
@@ -148,23 +154,35 @@ fn dense(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index)
         a1 += vec4<f32>(dot(x1, w0), dot(x1, w1), dot(x1, w2), dot(x1, w3));
         a2 += vec4<f32>(dot(x2, w0), dot(x2, w1), dot(x2, w2), dot(x2, w3));
         a3 += vec4<f32>(dot(x3, w0), dot(x3, w1), dot(x3, w2), dot(x3, w3));
+        if (TR == 8u) {
+            let x4 = textureLoad(src, vec2<u32>(sx + i, r0 + 4u), 0);
+            let x5 = textureLoad(src, vec2<u32>(sx + i, r0 + 5u), 0);
+            let x6 = textureLoad(src, vec2<u32>(sx + i, r0 + 6u), 0);
+            let x7 = textureLoad(src, vec2<u32>(sx + i, r0 + 7u), 0);
+            a4 += vec4<f32>(dot(x4, w0), dot(x4, w1), dot(x4, w2), dot(x4, w3));
+            a5 += vec4<f32>(dot(x5, w0), dot(x5, w1), dot(x5, w2), dot(x5, w3));
+            a6 += vec4<f32>(dot(x6, w0), dot(x6, w1), dot(x6, w2), dot(x6, w3));
+            a7 += vec4<f32>(dot(x7, w0), dot(x7, w1), dot(x7, w2), dot(x7, w3));
+        }
     }
     let b = bias4(net, 4u * u4);
-    a0 += b;
-    a1 += b;
-    a2 += b;
-    a3 += b;
-    if (p.relu == 1u) {
-        a0 = max(a0, vec4<f32>(0.0));
-        a1 = max(a1, vec4<f32>(0.0));
-        a2 = max(a2, vec4<f32>(0.0));
-        a3 = max(a3, vec4<f32>(0.0));
-    }
+    let relu = p.relu == 1u;
     let dx = net * p.dst_net + u4;
-    textureStore(dst, vec2<u32>(dx, r0), a0);
-    textureStore(dst, vec2<u32>(dx, r0 + 1u), a1);
-    textureStore(dst, vec2<u32>(dx, r0 + 2u), a2);
-    textureStore(dst, vec2<u32>(dx, r0 + 3u), a3);
+    textureStore(dst, vec2<u32>(dx, r0), finish(a0 + b, relu));
+    textureStore(dst, vec2<u32>(dx, r0 + 1u), finish(a1 + b, relu));
+    textureStore(dst, vec2<u32>(dx, r0 + 2u), finish(a2 + b, relu));
+    textureStore(dst, vec2<u32>(dx, r0 + 3u), finish(a3 + b, relu));
+    if (TR == 8u) {
+        textureStore(dst, vec2<u32>(dx, r0 + 4u), finish(a4 + b, relu));
+        textureStore(dst, vec2<u32>(dx, r0 + 5u), finish(a5 + b, relu));
+        textureStore(dst, vec2<u32>(dx, r0 + 6u), finish(a6 + b, relu));
+        textureStore(dst, vec2<u32>(dx, r0 + 7u), finish(a7 + b, relu));
+    }
+}
+
+fn finish(v: vec4<f32>, relu: bool) -> vec4<f32> {
+    if (relu) { return max(v, vec4<f32>(0.0)); }
+    return v;
 }
 
 // LayerNorm over each row's n_out units (biased variance, as Burn's), then ReLU: one

@@ -525,6 +525,13 @@ impl Planner {
                     .parse()
                     .map_err(|e: String| bad(&e))?;
                 let cfg = match (&req.pusht, req.instance_seed, req.instance) {
+                    // A given config is the whole problem: the fields that pick one are refused
+                    // rather than silently ignored.
+                    (Some(_), seed, id) if seed.is_some() || id.is_some() || req.variant.is_some() => {
+                        return Err(bad(
+                            "a request with a `pusht` config names its problem already: leave out instance, instance_seed and variant",
+                        ))
+                    }
                     (Some(c), _, _) => c.clone(),
                     (None, Some(_), Some(_)) => {
                         return Err(bad("give either instance or instance_seed, not both"))

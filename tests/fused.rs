@@ -243,12 +243,24 @@ fn a_call_larger_than_a_submission_is_split_with_the_same_answers() {
     };
     let r = m.propose(&cfg, &Device::flex(), &req, 2.0);
     assert!(max_diff(&b.0, &r.actions) <= 1e-4 && max_diff(&b.1, &r.q_min) <= 1e-4);
-    // A submission smaller than one observation's samples is refused, typed.
-    split.limit_rows_per_submission(4);
+    // A submission smaller than one observation's samples is refused, typed (the smallest is
+    // one tile of 8 rows), and the net still answers afterwards.
+    split.limit_rows_per_submission(1);
+    let cap = split.layout().rows_per_submission.unwrap();
+    assert!(cap < 16, "{cap}");
+    let eps16 = noise(&seeds[..2], 2, 16, 3, true);
     assert!(matches!(
-        split.propose(&obs, batch, k, &eps, 2.0),
+        split.propose(&obs[..10], 2, 16, &eps16, 2.0),
         Err(FusedError::Unsupported(_))
     ));
+    assert_eq!(
+        split
+            .propose(&obs[..10], 2, 1, &eps[..6], 2.0)
+            .unwrap()
+            .1
+            .len(),
+        2
+    );
 }
 
 #[test]

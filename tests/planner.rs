@@ -153,6 +153,21 @@ fn bad_requests_are_typed_errors() {
             "{json}: `{e}` lacks `{needle}`"
         );
     }
+    // A request with its own PushT config names its problem: the fields that would pick
+    // another are refused, not ignored.
+    let cfg = serde_json::to_value(instance(Variant::Fixed, 0)).unwrap();
+    for (field, value) in [
+        ("instance", serde_json::json!(1)),
+        ("instance_seed", serde_json::json!(2)),
+        ("variant", serde_json::json!("random")),
+    ] {
+        let mut r = serde_json::json!({"domain": "pusht", "pusht": cfg.clone()});
+        r[field] = value;
+        let req: PlanRequest = serde_json::from_value(r).unwrap();
+        let e = planner.plan(&req, None).unwrap_err();
+        assert!(matches!(e, PlannerError::BadRequest(_)), "{field}: {e}");
+        assert!(e.to_string().contains("names its problem"), "{field}: {e}");
+    }
     // A start in collision (the pusher inside an obstacle-free block) is a domain error.
     let e = planner
         .plan(

@@ -117,7 +117,7 @@ pub enum Kernel {
     /// activations in workgroup memory, two dispatches per call. For GPUs.
     Cooperative,
     /// `shaders/propose_tiled.wgsl`: one dispatch per layer, weights and activations in
-    /// textures, tiles of 4 rows x 4 units. For software rasterizers (lavapipe), where a texel
+    /// textures, tiles of 8 rows x 4 units. For software rasterizers (lavapipe), where a texel
     /// fetch is far cheaper than a storage or workgroup load.
     Tiled,
 }
@@ -700,7 +700,7 @@ impl FusedNet {
                 .map(|t| {
                     let layout = KernelLayout {
                         workgroup: 64,
-                        rows_per_group: 4,
+                        rows_per_group: super::fused_tiled::TILE_ROWS,
                         max_width: t.max_width(),
                         workgroup_bytes: 0,
                         adapter: adapter.clone(),

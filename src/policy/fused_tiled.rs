@@ -6,7 +6,7 @@
 //! the first and its activations in the second. Here every layer is a dispatch of its own (all
 //! of them in one compute pass, one command buffer, one readback), the weights are one
 //! rgba32float texture, transposed so that a texel holds 4 inputs of one output unit, and the
-//! activations go from texture to texture. An invocation computes 4 rows x 4 units with named
+//! activations go from texture to texture. An invocation computes 8 rows x 4 units with named
 //! accumulators; the twin critics share each dispatch.
 //!
 //! A call of more pairs than an activation texture holds (the adapter's largest 2-D texture)
@@ -21,6 +21,8 @@ const SHADER: &str = include_str!("../../shaders/propose_tiled.wgsl");
 const NONE: u32 = u32::MAX;
 /// Threads per workgroup (the shader's `@workgroup_size`).
 const WG: usize = 64;
+/// Rows of a dense tile (the shader's `TR`): texture heights are multiples of it.
+pub(crate) const TILE_ROWS: usize = 8;
 /// Words of the shader's `Params`.
 const PARAM_WORDS: usize = 24;
 
@@ -286,7 +288,7 @@ impl Tiled {
 
         let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
             label: Some("propose_tiled.wgsl"),
-            source: wgpu::ShaderSource::Wgsl(SHADER.into()),
+            source: wgpu::ShaderSource::Wgsl(SHADER.replace("{TR}", &TILE_ROWS.to_string()).into()),
         });
         let buffer =
             |binding: u32, ty: wgpu::BufferBindingType, dynamic: bool| wgpu::BindGroupLayoutEntry {
@@ -419,7 +421,7 @@ impl Tiled {
             p_net,
             scalars,
             width4: width4 as u32,
-            row_cap: max_tex / 4 * 4,
+            row_cap: max_tex / TILE_ROWS * TILE_ROWS,
             bufs: None,
             cfg: cfg.clone(),
         })
@@ -430,9 +432,10 @@ impl Tiled {
         4 * self.width4 as usize
     }
 
-    /// At most `rows` pairs (rounded down to a multiple of 4, at least 4) per submission.
+    /// At most `rows` pairs (rounded down to a multiple of the tile's rows, at least one tile)
+    /// per submission.
     pub(crate) fn limit_rows(&mut self, rows: usize) {
-        let cap = (rows / 4 * 4).max(4);
+        let cap = (rows / TILE_ROWS * TILE_ROWS).max(TILE_ROWS);
         if cap < self.row_cap {
             self.row_cap = cap;
             self.bufs = None;
@@ -473,7 +476,7 @@ impl Tiled {
         let pair_cap = pairs
             .max(old_p)
             .next_power_of_two()
-            .max(4)
+            .max(TILE_ROWS)
             .min(self.row_cap);
         let biggest = 4 * (obs_cap * od).max(pair_cap * ad).max(2 * pair_cap) as u64;
         if biggest
@@ -610,7 +613,7 @@ impl Tiled {
             w
         };
         let tiles = |rows: usize, nets: usize, l: &Layer| {
-            nets * rows.div_ceil(4) * (l.n_out as usize).div_ceil(4)
+            nets * rows.div_ceil(TILE_ROWS) * (l.n_out as usize).div_ceil(4)
         };
         let none = Layer {
             n_in: 0,
