@@ -3,6 +3,7 @@
 mod common;
 
 use common::{toy, watchdog, NanProposer, PanickingProposer, ShortProposer, Wrapped};
+use pachs::dispatch::{Dispatcher, DispatcherConfig};
 use pachs::domain::toy::{Disc, ToyConfig, ToyDomain, ToyProposer, ToyState};
 use pachs::domain::{Domain, DomainError};
 use pachs::experiments::{run_algorithm, AlgoParams, Algorithm};
@@ -447,7 +448,8 @@ fn a_panic_in_evaluate_ends_the_search_with_an_error_and_poisons_nothing() {
 
 #[test]
 fn a_panic_in_the_proposer_ends_the_search_with_an_error() {
-    // Blocking and asynchronous expansions (a panic while an expansion is begun or polled).
+    // Blocking and asynchronous expansions; the proposer answers at once, so the panic happens
+    // while an expansion is begun (the next test: while it is awaited).
     for (threads, in_flight) in [(1, 0), (4, 0), (1, 4), (4, 4)] {
         watchdog(Duration::from_secs(30), move || {
             let d = ToyDomain::new(ToyConfig::wall_with_gap()).unwrap();
@@ -479,6 +481,43 @@ fn a_panic_in_the_proposer_ends_the_search_with_an_error() {
             .unwrap_err();
             assert!(
                 matches!(e, SearchError::Proposer(PolicyError::Unavailable(_))),
+                "{e:?}"
+            );
+        });
+    }
+}
+
+#[test]
+fn a_panic_behind_the_dispatcher_ends_an_asynchronous_search_with_an_error() {
+    // The proposer runs in the dispatcher's thread: the workers hold waiting tickets when it
+    // panics, and the engine's in-flight polling must turn the answer into an error (no hang).
+    for (threads, in_flight) in [(1, 4), (4, 4), (4, 0)] {
+        watchdog(Duration::from_secs(30), move || {
+            let d = ToyDomain::new(ToyConfig::wall_with_gap()).unwrap();
+            let inner = ToyProposer::for_domain(&d);
+            let disp = Dispatcher::spawn(DispatcherConfig::default(), move || {
+                Ok(PanickingProposer {
+                    inner,
+                    calls: 0,
+                    panic_at: 3,
+                })
+            })
+            .unwrap();
+            let search = Pachs::new(PachsConfig {
+                threads,
+                in_flight,
+                ..PachsConfig::default()
+            })
+            .unwrap();
+            let e = search.plan(&d, &disp, &Budget::edges(100_000)).unwrap_err();
+            assert!(
+                matches!(&e, SearchError::Proposer(PolicyError::Unavailable(m)) if m.contains("panicked")),
+                "threads {threads}, in flight {in_flight}: {e:?}"
+            );
+            // The dispatcher refuses what comes after, typed, at once.
+            let e = search.plan(&d, &disp, &Budget::edges(100)).unwrap_err();
+            assert!(
+                matches!(&e, SearchError::Proposer(PolicyError::Unavailable(_))),
                 "{e:?}"
             );
         });
