@@ -122,6 +122,15 @@ pub enum Kernel {
     Tiled,
 }
 
+impl std::fmt::Display for Kernel {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Kernel::Cooperative => "cooperative",
+            Kernel::Tiled => "tiled",
+        })
+    }
+}
+
 impl std::str::FromStr for Kernel {
     type Err = FusedError;
     fn from_str(s: &str) -> Result<Self, FusedError> {

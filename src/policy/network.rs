@@ -72,7 +72,11 @@ impl NetworkProposer {
     #[cfg(feature = "wgpu")]
     pub fn use_fused(&mut self) -> Result<(), super::fused::FusedError> {
         let net = super::fused::FusedNet::new(&self.model, &self.cfg, self.obs_norm.as_ref())?;
-        self.name = format!("sac on fused ({})", net.layout().adapter);
+        self.name = format!(
+            "sac on fused, {} layout ({})",
+            net.layout().kernel,
+            net.layout().adapter
+        );
         self.pad = false;
         self.fused = Some(net);
         Ok(())
