@@ -15,7 +15,7 @@
 //! 4. **reuse**: when the plan was solved and the observed state is the state the plan predicted
 //!    (every coordinate within [`ReplanConfig::track_tolerance`]), the plan is kept and its next
 //!    `horizon` actions executed without replanning. In a world without mismatch
-//!    ([`ModelWorld`]) a solved first plan is therefore executed to its end: the closed loop
+//!    ([`crate::domain::execution::ModelWorld`]) a solved first plan is therefore executed to its end: the closed loop
 //!    reproduces the open-loop result exactly (same actions, steps and cost).
 //!
 //! Nothing else of the last plan is reused (no warm start of OPEN or of g values).

@@ -1,21 +1,29 @@
 //! The fused proposal kernel (`--backend fused`): the whole proposal step of a batch of states,
-//! actor and twin critic, in one WGSL program (`shaders/propose.wgsl`) on raw wgpu.
+//! actor and twin critic, in WGSL on raw wgpu, in one of two layouts ([`Kernel`]):
+//!
+//! - cooperative (`shaders/propose.wgsl`, the default on GPUs): one command buffer holds two
+//!   dispatches (actor, then critic on all `B x K` pairs); a workgroup carries a few rows through
+//!   the whole network with the activations in workgroup memory;
+//! - tiled (`shaders/propose_tiled.wgsl`, `src/policy/fused_tiled.rs`, the default on software
+//!   rasterizers such as lavapipe): one dispatch per layer in one compute pass, weights and
+//!   activations in textures, where llvmpipe reads far faster than from storage buffers or
+//!   workgroup memory.
 //!
 //! Burn's wgpu path runs a proposal as about ten kernels with a readback per call; here one
-//! command buffer holds two dispatches (actor, then critic on all `B x K` pairs), and one
-//! staging copy brings actions and `min(Q1, Q2)` back together. The weights are uploaded once per
-//! model into one storage buffer; the per-call buffers are kept and grown when a larger batch
-//! arrives. The Gaussian noise is drawn on the CPU from the per-observation seeds exactly as
+//! staging copy brings actions and `min(Q1, Q2)` back together. The weights are uploaded once
+//! per model; the per-call buffers are kept and grown when a larger batch arrives. The Gaussian
+//! noise is drawn on the CPU from the per-observation seeds exactly as
 //! [`super::sac::SacModel::propose`] draws it, so samples equal the Burn path's up to float
-//! rounding (the reference test compares with flex within 1e-4).
+//! rounding (the reference test compares both layouts with flex within 1e-4).
 //!
 //! Each row (observation or pair) is computed by the same instructions whatever the batch, so
 //! answers do not depend on which other requests shared a call (unlike a blocked matmul).
 //!
-//! Shapes: the kernel keeps `P` rows of the widest layer in workgroup memory, twice; a model whose
-//! widest layer does not fit the adapter's workgroup memory even at one row, or whose action
-//! dimension exceeds [`MAX_ACTION_DIM`], is refused by [`FusedNet::new`] with
-//! [`FusedError::Unsupported`] (never wrong answers).
+//! Shapes: the cooperative layout keeps `P` rows of the widest layer in workgroup memory, twice;
+//! the tiled layout needs textures as wide as the widest layer and as tall as all layers' units.
+//! A model that does not fit the adapter, or whose action dimension exceeds
+//! [`MAX_ACTION_DIM`], is refused by [`FusedNet::new`] with [`FusedError::Unsupported`] (never
+//! wrong answers).
 
 use super::sac::{to_vec, SacConfig, SacModel};
 use super::weights::ObsNorm;
@@ -105,7 +113,7 @@ struct Cooperative {
 
 /// Which layout runs a model.
 enum Engine {
-    Cooperative(Cooperative),
+    Cooperative(Box<Cooperative>),
     Tiled(Box<super::fused_tiled::Tiled>),
 }
 
@@ -524,10 +532,7 @@ impl Cooperative {
         Ok(())
     }
 
-    /// Runs the kernel: with `eps` the actor samples `k` actions per observation from it (then
-    /// the critic scores them); with `given` the actor is skipped and the critic scores the given
-    /// `[batch][k][act]` actions. Returns actions and `min(Q1, Q2)` (the trainer's sign).
-
+    /// One call on buffers that fit it (see [`FusedNet::run`]).
     #[allow(clippy::too_many_arguments)]
     fn submit_and_read(
         &mut self,
@@ -702,7 +707,7 @@ impl FusedNet {
                         kernel,
                         rows_per_submission: None,
                     };
-                    (Engine::Cooperative(c), layout)
+                    (Engine::Cooperative(Box::new(c)), layout)
                 },
             ),
             Kernel::Tiled => super::fused_tiled::Tiled::new(&device, &queue, model, cfg, &norm)
