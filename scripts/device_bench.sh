@@ -7,7 +7,8 @@
 # then on the GPU machine, from the repository root:
 #   scripts/device_bench.sh runs/pachs-release "$OUT"
 # Writes into OUT: the adapter (vulkaninfo / nvidia-smi), bench_inference_gpu.json (fused vs
-# Burn's wgpu vs flex by batch size; the Panda model's shapes 16 -> 256, 256 -> 7, K = 16) and
+# Burn's wgpu vs flex by batch size; the Panda model's shapes 16 -> 256, 256 -> 7, K = 16; the
+# GPU's default layout, cooperative), bench_inference_gpu_tiled.json (the tiled layout) and
 # bench_async_pusht_gpu.json (PACHS with the fused backend, blocking vs in flight 16).
 # Nothing here is timed by a test; the JSON files are what docs/ records.
 set -euo pipefail
@@ -21,6 +22,9 @@ mkdir -p "$OUT"
 export WGPU_BACKEND=${WGPU_BACKEND:-vulkan}
 timeout 300 "$BIN" bench inference --backend fused,wgpu,cpu --obs 16 --act 7 \
   --hidden 256,256 --json > "$OUT/bench_inference_gpu.json" 2> "$OUT/bench_inference_gpu.err" || true
+# The tiled layout (the one lavapipe gets) on the GPU too, fused only: which layout a GPU wants.
+PACHS_FUSED_KERNEL=tiled timeout 120 "$BIN" bench inference --backend fused --obs 16 --act 7 \
+  --hidden 256,256 --json > "$OUT/bench_inference_gpu_tiled.json" 2> "$OUT/bench_inference_gpu_tiled.err" || true
 PACHS_BACKEND=fused timeout 240 "$BIN" bench async --domain pusht --instances 8 --budget 20000 \
   --threads 2,8 --in-flight 0,16 --latency-us 0 --json \
   > "$OUT/bench_async_pusht_gpu.json" 2> "$OUT/bench_async_pusht_gpu.err" || true
