@@ -5,9 +5,10 @@
 //!
 //! `cargo run --features wgpu --example lavapipe_loads`
 //!
-//! Why the fused kernel misses its lavapipe target (README, "The fused kernel"): Mesa 22.3's
-//! llvmpipe reads a storage buffer or workgroup memory one SIMD lane at a time, so a vec4 costs
-//! about ten times what it costs from a uniform buffer or a texture. The figures measured on the
+//! Why the fused kernel has a tiled layout for software rasterizers (README, "The fused
+//! kernel"): Mesa 22.3's llvmpipe reads a storage buffer or workgroup memory one SIMD lane at a
+//! time, so a vec4 costs about eight to ten times what it costs from a uniform buffer or a
+//! texture; `shaders/propose_tiled.wgsl` keeps its weights and activations in textures. The figures measured on the
 //! 2-core development machine are in `docs/lavapipe_loads.txt`.
 
 fn main() {

@@ -21,13 +21,14 @@ mkdir -p "$OUT"
 # says whether the NVIDIA driver or only lavapipe answered).
 export WGPU_BACKEND=${WGPU_BACKEND:-vulkan}
 timeout 300 "$BIN" bench inference --backend fused,wgpu,cpu --obs 16 --act 7 \
-  --hidden 256,256 --json > "$OUT/bench_inference_gpu.json" 2> "$OUT/bench_inference_gpu.err" || true
+  --hidden 256,256 --layer-norm --json > "$OUT/bench_inference_gpu.json" 2> "$OUT/bench_inference_gpu.err" || true
 # The tiled layout (the one lavapipe gets) on the GPU too, fused only: which layout a GPU wants.
 PACHS_FUSED_KERNEL=tiled timeout 120 "$BIN" bench inference --backend fused --obs 16 --act 7 \
-  --hidden 256,256 --json > "$OUT/bench_inference_gpu_tiled.json" 2> "$OUT/bench_inference_gpu_tiled.err" || true
+  --hidden 256,256 --layer-norm --json > "$OUT/bench_inference_gpu_tiled.json" 2> "$OUT/bench_inference_gpu_tiled.err" || true
 PACHS_BACKEND=fused timeout 240 "$BIN" bench async --domain pusht --instances 8 --budget 20000 \
   --threads 2,8 --in-flight 0,16 --latency-us 0 --json \
   > "$OUT/bench_async_pusht_gpu.json" 2> "$OUT/bench_async_pusht_gpu.err" || true
 ls -la "$OUT"
-# Each bench's `|| true` lets the other run; the exit status says whether both wrote JSON.
-[ -s "$OUT/bench_inference_gpu.json" ] && [ -s "$OUT/bench_async_pusht_gpu.json" ]
+# Each bench's `|| true` lets the others run; the exit status says whether all three wrote JSON.
+[ -s "$OUT/bench_inference_gpu.json" ] && [ -s "$OUT/bench_inference_gpu_tiled.json" ] \
+  && [ -s "$OUT/bench_async_pusht_gpu.json" ]

@@ -10,9 +10,10 @@
 // - activations live in rgba32float textures, one texel = 4 consecutive units of one row:
 //   texel (net * dst_net + u4, row). A layer reads its input with textureLoad and writes its
 //   output with textureStore into another texture (the host alternates three);
-// - weights live in an rgba32float texture transposed: texel (i4, w_y + unit) holds inputs
+// - weight matrices live in an rgba32float texture transposed (biases, LayerNorm parameters,
+//   normalisation and action scale in a small storage buffer): texel (i4, w_y + unit) holds inputs
 //   4 i4 .. 4 i4 + 3 of that output unit (zero-padded), so one fetch serves 4 inputs;
-// - an invocation computes a tile of TR rows x 4 units with named accumulators (no arrays:
+// - an invocation computes a tile of 8 rows x 4 units with named accumulators (no arrays:
 //   per-invocation arrays are what llvmpipe's coroutine pass chokes on);
 // - the two critics run side by side in the same dispatches (net = 0, 1).
 //
@@ -21,7 +22,7 @@
 // Params block per dispatch (dynamic uniform offset).
 
 const NONE: u32 = 0xffffffffu;
-const TR: u32 = {TR}u;      // rows of a dense tile: 4 or 8
+const TR: u32 = 8u;         // rows of a dense tile (fused_tiled.rs: TILE_ROWS)
 const LN_EPS: f32 = 1e-5;
 
 struct Params {
@@ -117,8 +118,7 @@ fn bias4(net: u32, u: u32) -> vec4<f32> {
     return b;
 }
 
-// out = in W + b (ReLU when p.relu = 1): one invocation per tile of TR rows x 4 units and net
-// (TR = 4 or 8, substituted by the host; the other branch is compiled away).
+// out = in W + b (ReLU when p.relu = 1): one invocation per tile of 8 rows x 4 units and net.
 @compute @workgroup_size(64)
 fn dense(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
     let idx = index(wid, lid);
@@ -154,16 +154,14 @@ fn dense(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index)
         a1 += vec4<f32>(dot(x1, w0), dot(x1, w1), dot(x1, w2), dot(x1, w3));
         a2 += vec4<f32>(dot(x2, w0), dot(x2, w1), dot(x2, w2), dot(x2, w3));
         a3 += vec4<f32>(dot(x3, w0), dot(x3, w1), dot(x3, w2), dot(x3, w3));
-        if (TR == 8u) {
-            let x4 = textureLoad(src, vec2<u32>(sx + i, r0 + 4u), 0);
-            let x5 = textureLoad(src, vec2<u32>(sx + i, r0 + 5u), 0);
-            let x6 = textureLoad(src, vec2<u32>(sx + i, r0 + 6u), 0);
-            let x7 = textureLoad(src, vec2<u32>(sx + i, r0 + 7u), 0);
-            a4 += vec4<f32>(dot(x4, w0), dot(x4, w1), dot(x4, w2), dot(x4, w3));
-            a5 += vec4<f32>(dot(x5, w0), dot(x5, w1), dot(x5, w2), dot(x5, w3));
-            a6 += vec4<f32>(dot(x6, w0), dot(x6, w1), dot(x6, w2), dot(x6, w3));
-            a7 += vec4<f32>(dot(x7, w0), dot(x7, w1), dot(x7, w2), dot(x7, w3));
-        }
+        let x4 = textureLoad(src, vec2<u32>(sx + i, r0 + 4u), 0);
+        let x5 = textureLoad(src, vec2<u32>(sx + i, r0 + 5u), 0);
+        let x6 = textureLoad(src, vec2<u32>(sx + i, r0 + 6u), 0);
+        let x7 = textureLoad(src, vec2<u32>(sx + i, r0 + 7u), 0);
+        a4 += vec4<f32>(dot(x4, w0), dot(x4, w1), dot(x4, w2), dot(x4, w3));
+        a5 += vec4<f32>(dot(x5, w0), dot(x5, w1), dot(x5, w2), dot(x5, w3));
+        a6 += vec4<f32>(dot(x6, w0), dot(x6, w1), dot(x6, w2), dot(x6, w3));
+        a7 += vec4<f32>(dot(x7, w0), dot(x7, w1), dot(x7, w2), dot(x7, w3));
     }
     let b = bias4(net, 4u * u4);
     let relu = p.relu == 1u;
@@ -172,12 +170,10 @@ fn dense(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index)
     textureStore(dst, vec2<u32>(dx, r0 + 1u), finish(a1 + b, relu));
     textureStore(dst, vec2<u32>(dx, r0 + 2u), finish(a2 + b, relu));
     textureStore(dst, vec2<u32>(dx, r0 + 3u), finish(a3 + b, relu));
-    if (TR == 8u) {
-        textureStore(dst, vec2<u32>(dx, r0 + 4u), finish(a4 + b, relu));
-        textureStore(dst, vec2<u32>(dx, r0 + 5u), finish(a5 + b, relu));
-        textureStore(dst, vec2<u32>(dx, r0 + 6u), finish(a6 + b, relu));
-        textureStore(dst, vec2<u32>(dx, r0 + 7u), finish(a7 + b, relu));
-    }
+    textureStore(dst, vec2<u32>(dx, r0 + 4u), finish(a4 + b, relu));
+    textureStore(dst, vec2<u32>(dx, r0 + 5u), finish(a5 + b, relu));
+    textureStore(dst, vec2<u32>(dx, r0 + 6u), finish(a6 + b, relu));
+    textureStore(dst, vec2<u32>(dx, r0 + 7u), finish(a7 + b, relu));
 }
 
 fn finish(v: vec4<f32>, relu: bool) -> vec4<f32> {

@@ -488,7 +488,7 @@ fn a_panic_in_the_proposer_ends_the_search_with_an_error() {
 }
 
 #[test]
-fn a_panic_behind_the_dispatcher_ends_an_asynchronous_search_with_an_error() {
+fn a_panic_behind_the_dispatcher_ends_blocking_and_asynchronous_searches_with_an_error() {
     // The proposer runs in the dispatcher's thread: the workers hold waiting tickets when it
     // panics, and the engine's in-flight polling must turn the answer into an error (no hang).
     for (threads, in_flight) in [(1, 4), (4, 4), (4, 0)] {

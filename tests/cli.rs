@@ -636,6 +636,24 @@ fn plan_is_a_planner_request() {
         v["start"],
         serde_json::json!(fresh.state_to_vec(&fresh.start()))
     );
+    // A PushT config file is the whole problem (no variant is sent beside it).
+    let cfg = pachs::domain::pusht::instance(pachs::domain::pusht::Variant::Random, 5);
+    let file = std::env::temp_dir().join(format!("pachs-cli-pusht-{}.json", std::process::id()));
+    std::fs::write(&file, serde_json::to_string(&cfg).unwrap()).unwrap();
+    let out = pachs(&[
+        "plan",
+        "--domain",
+        "pusht",
+        "--config",
+        file.to_str().unwrap(),
+        "--budget-edges",
+        "500",
+        "--json",
+    ]);
+    std::fs::remove_file(&file).ok();
+    let v = json_ok(&out);
+    let d = pachs::domain::pusht::PushTDomain::new(cfg).unwrap();
+    assert_eq!(v["start"], serde_json::json!(d.state_to_vec(&d.start())));
     let out = pachs(&[
         "plan",
         "--domain",

@@ -1,7 +1,9 @@
-//! The fused WGSL proposal kernel (`shaders/propose.wgsl`, `--backend fused`) against Burn's
-//! flex backend, the reference: every layer shape the cards allow (depths, widths that are and
-//! are not multiples of the workgroup, LayerNorm on and off, the shipped models' shapes), on
-//! lavapipe in CI. Also: batch invariance, bad shapes refused at load, NaN observations.
+//! The fused WGSL proposal kernel (`--backend fused`), both layouts (`shaders/propose.wgsl`,
+//! cooperative; `shaders/propose_tiled.wgsl`, tiled), against Burn's flex backend, the
+//! reference: every layer shape the cards allow (depths, widths that are and are not multiples
+//! of the workgroup or of 4, LayerNorm on and off, layers without bias, the shipped models'
+//! shapes), on lavapipe in CI. Also: batch invariance, split calls, bad shapes refused at load,
+//! NaN observations, the layout's name.
 #![cfg(feature = "wgpu")]
 
 use burn::module::Param;
@@ -37,12 +39,28 @@ fn uniform(n: usize, lo: f64, hi: f64) -> Param<Tensor<1>> {
 /// A model with Burn's initialisation, LayerNorm scales and shifts and action scale / bias
 /// randomised (so that a kernel ignoring them would disagree).
 fn model(cfg: &SacConfig) -> SacModel {
+    model_with(cfg, false)
+}
+
+/// [`model`], and with `bare` no biases on the hidden layers and no LayerNorm shifts (the
+/// kernels' absent-offset paths).
+fn model_with(cfg: &SacConfig, bare: bool) -> SacModel {
     let mut m = SacModel::init(cfg, &Device::flex());
+    if bare {
+        for l in m.actor.hidden.iter_mut() {
+            l.bias = None;
+        }
+        for q in [&mut m.qf1, &mut m.qf2] {
+            for l in q.hidden.iter_mut() {
+                l.bias = None;
+            }
+        }
+    }
     for q in [&mut m.qf1, &mut m.qf2] {
         for n in q.norms.iter_mut() {
             let d = n.gamma.val().dims()[0];
             n.gamma = uniform(d, 0.5, 1.5);
-            n.beta = Some(uniform(d, -0.3, 0.3));
+            n.beta = (!bare).then(|| uniform(d, -0.3, 0.3));
         }
     }
     m.actor.action_scale = uniform(cfg.act_dim, 0.5, 2.0);
@@ -81,20 +99,21 @@ fn the_fused_kernel_matches_flex_on_every_layer_shape() {
     if adapter_or_skip().is_none() {
         return;
     }
-    type Shape<'a> = (usize, usize, &'a [usize], &'a [usize], bool);
+    type Shape<'a> = (usize, usize, &'a [usize], &'a [usize], bool, bool);
     let shapes: &[Shape] = &[
-        // (obs, act, actor hidden, critic hidden, LayerNorm)
-        (14, 2, &[256, 256], &[256, 256], true), // the shipped PushT model
-        (16, 7, &[256, 256], &[256, 256], true), // the shipped Panda-Shelf model
-        (20, 7, &[256, 256, 256], &[256, 256, 256], false), // the card's default
-        (6, 2, &[64, 64], &[64, 64], true),
-        (5, 3, &[37], &[100, 45], false), // widths that are not multiples of the workgroup
-        (9, 1, &[512, 128], &[300], true),
-        (3, 32, &[64], &[64], false), // the widest action the kernel supports
-        (4, 2, &[], &[], false),      // no hidden layers at all
+        // (obs, act, actor hidden, critic hidden, LayerNorm, no biases / LayerNorm shifts)
+        (14, 2, &[256, 256], &[256, 256], true, false), // the shipped PushT model
+        (16, 7, &[256, 256], &[256, 256], true, false), // the shipped Panda-Shelf model
+        (20, 7, &[256, 256, 256], &[256, 256, 256], false, false), // the card's default
+        (6, 2, &[64, 64], &[64, 64], true, false),
+        (5, 3, &[37], &[100, 45], false, false), // widths that are not multiples of the workgroup
+        (5, 3, &[37], &[45, 30], true, false),   // LayerNorm over widths not multiples of 4
+        (7, 2, &[21], &[18, 13], true, true),    // no biases, no LayerNorm shifts
+        (9, 1, &[512, 128], &[300], true, false),
+        (3, 32, &[64], &[64], false, false), // the widest action the kernel supports
+        (4, 2, &[], &[], false, false),      // no hidden layers at all
     ];
-    let k = 16;
-    for &(od, ad, ah, ch, ln) in shapes {
+    for &(od, ad, ah, ch, ln, bare) in shapes {
         let cfg = SacConfig {
             obs_dim: od,
             act_dim: ad,
@@ -103,14 +122,15 @@ fn the_fused_kernel_matches_flex_on_every_layer_shape() {
             critic_layer_norm: ln,
             ..SacConfig::default()
         };
-        let m = model(&cfg);
+        let m = model_with(&cfg, bare);
         let n = norm(od);
         // Both layouts, whichever the adapter would pick.
         for kernel in [Kernel::Cooperative, Kernel::Tiled] {
             let mut fused =
                 FusedNet::with_kernel(&m, &cfg, Some(&n), Some(kernel)).expect("supported shape");
             assert_eq!(fused.layout().kernel, kernel);
-            for batch in [1usize, 3, 17] {
+            // 15 pairs: a partial tile of rows.
+            for (batch, k) in [(1usize, 16usize), (3, 5), (17, 16)] {
                 let obs: Vec<f32> = (0..batch * od)
                     .map(|i| (i as f32 * 0.37).sin() * 1.5)
                     .collect();
@@ -268,18 +288,33 @@ fn shapes_the_kernel_cannot_hold_are_refused_at_load() {
     if adapter_or_skip().is_none() {
         return;
     }
+    // A layer wider than any adapter's workgroup memory or textures (the message names it),
+    // refused by both layouts before anything is uploaded.
     let wide = SacConfig {
         obs_dim: 4,
         act_dim: 2,
-        actor_hidden: vec![20_000],
+        actor_hidden: vec![140_000],
         critic_hidden: vec![16],
         ..SacConfig::default()
     };
-    let e = FusedNet::new(&SacModel::init(&wide, &Device::flex()), &wide, None).unwrap_err();
-    assert!(
-        matches!(&e, FusedError::Unsupported(m) if m.contains("20000")),
-        "{e}"
+    let wide_model = SacModel::init(&wide, &Device::flex());
+    for kernel in [Kernel::Cooperative, Kernel::Tiled] {
+        let e = FusedNet::with_kernel(&wide_model, &wide, None, Some(kernel)).unwrap_err();
+        assert!(
+            matches!(&e, FusedError::Unsupported(m) if m.contains("140000")),
+            "{kernel:?}: {e}"
+        );
+    }
+    // The layout's name: case does not matter, an unknown one is a typed error of its own.
+    assert_eq!(" Tiled".parse::<Kernel>().unwrap(), Kernel::Tiled);
+    assert_eq!(
+        "cooperative".parse::<Kernel>().unwrap(),
+        Kernel::Cooperative
     );
+    assert!(matches!(
+        "tiles".parse::<Kernel>(),
+        Err(FusedError::InvalidOption(m)) if m.contains("tiles")
+    ));
     let many_actions = SacConfig {
         obs_dim: 4,
         act_dim: 33,

@@ -130,6 +130,9 @@ pub enum BenchCommand {
         /// Batch sizes (states).
         #[arg(long, value_delimiter = ',', default_value = "1,8,64,256,1024")]
         batches: Vec<usize>,
+        /// LayerNorm in the critics' hidden layers (as in both shipped models).
+        #[arg(long)]
+        layer_norm: bool,
     },
     /// Microseconds per PushT edge evaluation (one action, 10 physics substeps), and optionally
     /// success of the algorithms on the fixed test sets.
@@ -186,6 +189,7 @@ pub enum BenchCommand {
     },
 }
 
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn bench_inference(
     json_out: bool,
     backends: &str,
@@ -194,6 +198,7 @@ pub(crate) fn bench_inference(
     hidden: Vec<usize>,
     k: usize,
     batches: Vec<usize>,
+    layer_norm: bool,
 ) -> Result<(), String> {
     let choices: Vec<BackendChoice> = backends
         .split(',')
@@ -205,6 +210,7 @@ pub(crate) fn bench_inference(
         act_dim,
         actor_hidden: hidden.clone(),
         critic_hidden: hidden,
+        critic_layer_norm: layer_norm,
         ..SacConfig::default()
     };
     // One model for every backend: its bytes are loaded onto each device.
@@ -1217,7 +1223,8 @@ pub fn run(which: BenchCommand) -> Result<(), String> {
             hidden,
             k,
             batches,
-        } => bench_inference(json, &backend, obs, act, hidden, k, batches),
+            layer_norm,
+        } => bench_inference(json, &backend, obs, act, hidden, k, batches, layer_norm),
         BenchCommand::Pusht {
             json,
             instances,

@@ -209,7 +209,10 @@ pub(crate) fn request_of(args: &PlanArgs) -> Result<PlanRequest, String> {
                 .transpose()?;
         }
         "pusht" => {
-            req.variant = Some(variant_name(args.variant).to_string());
+            // A config file is the whole problem (the planner refuses a variant beside it).
+            if args.config.is_none() {
+                req.variant = Some(variant_name(args.variant).to_string());
+            }
             match (&args.config, args.instance_seed) {
                 (Some(path), _) => {
                     let text = std::fs::read_to_string(path)

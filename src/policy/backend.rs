@@ -19,7 +19,8 @@ pub enum BackendChoice {
     Wgpu,
     /// Burn's flex CPU backend.
     Cpu,
-    /// The fused WGSL proposal kernel on raw wgpu (inference only; `shaders/propose.wgsl`).
+    /// The fused WGSL proposal kernel on raw wgpu (inference only; `shaders/propose.wgsl` on
+    /// GPUs, `shaders/propose_tiled.wgsl` on software rasterizers).
     Fused,
     /// Burn's (deprecated) ndarray CPU backend, for comparison benches; needs the crate's
     /// `ndarray` feature.

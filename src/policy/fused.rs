@@ -22,8 +22,9 @@
 //! Shapes: the cooperative layout keeps `P` rows of the widest layer in workgroup memory, twice;
 //! the tiled layout needs textures as wide as the widest layer and as tall as all layers' units.
 //! A model that does not fit the adapter, or whose action dimension exceeds
-//! [`MAX_ACTION_DIM`], is refused by [`FusedNet::new`] with [`FusedError::Unsupported`] (never
-//! wrong answers).
+//! [`MAX_ACTION_DIM`] (both layouts), is refused by [`FusedNet::new`] with
+//! [`FusedError::Unsupported`] (never wrong answers); so is a tiled call whose observations have
+//! more samples each than one submission holds.
 
 use super::sac::{to_vec, SacConfig, SacModel};
 use super::weights::ObsNorm;
@@ -41,7 +42,8 @@ pub const MAX_ROWS_PER_GROUP: usize = 8;
 const SHADER: &str = include_str!("../../shaders/propose.wgsl");
 /// The longest one call may take on the device before it is reported as failed.
 pub const CALL_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(60);
-const NONE: u32 = u32::MAX;
+/// An absent offset in the kernels' layer tables.
+pub(crate) const NONE: u32 = u32::MAX;
 
 /// Why the fused kernel cannot run.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -59,6 +61,9 @@ pub enum FusedError {
     /// A call's buffers do not match its declared shape.
     #[error("shape mismatch: {0}")]
     Shape(String),
+    /// A setting of the kernel itself is wrong (e.g. an unknown `PACHS_FUSED_KERNEL`).
+    #[error("fused kernel: {0}")]
+    InvalidOption(String),
 }
 
 /// How the kernel was laid out for a model.
@@ -68,7 +73,7 @@ pub struct KernelLayout {
     pub workgroup: usize,
     /// Rows (observations or pairs) per workgroup.
     pub rows_per_group: usize,
-    /// Widest layer, rounded up to a multiple of the workgroup.
+    /// Widest layer, rounded up to a multiple of the workgroup (cooperative) or of 4 (tiled).
     pub max_width: usize,
     /// Workgroup memory used, bytes.
     pub workgroup_bytes: usize,
@@ -142,11 +147,11 @@ impl std::fmt::Display for Kernel {
 impl std::str::FromStr for Kernel {
     type Err = FusedError;
     fn from_str(s: &str) -> Result<Self, FusedError> {
-        match s {
+        match s.trim().to_ascii_lowercase().as_str() {
             "cooperative" => Ok(Kernel::Cooperative),
             "tiled" => Ok(Kernel::Tiled),
-            other => Err(FusedError::Unsupported(format!(
-                "unknown fused kernel layout `{other}` (cooperative, tiled)"
+            _ => Err(FusedError::InvalidOption(format!(
+                "unknown layout `{s}` (PACHS_FUSED_KERNEL: cooperative or tiled)"
             ))),
         }
     }
@@ -194,6 +199,13 @@ fn open_device() -> Result<(wgpu::Device, wgpu::Queue, wgpu::AdapterInfo), Fused
     }))
     .map_err(|e| FusedError::NoAdapter(e.to_string()))?;
     Ok((device, queue, info))
+}
+
+/// Whether the fused kernel's adapter is a software rasterizer on the CPU (creates and drops a
+/// device).
+pub fn adapter_is_software() -> Result<bool, FusedError> {
+    let (_, _, info) = open_device()?;
+    Ok(info.device_type == wgpu::DeviceType::Cpu)
 }
 
 /// Whether an adapter for the fused kernel exists (creates and drops a device).
@@ -267,8 +279,8 @@ fn params_bytes(rows: usize, k: usize, cfg: &SacConfig, std_scale: f32, groups_x
     out
 }
 
-/// Workgroups for `rows` rows: `(x, y)` with `x <= 65,535`.
-fn grid(rows: usize, per_group: usize) -> (u32, u32) {
+/// Workgroups for `rows` rows, `per_group` each: `(x, y)` with `x <= 65,535`.
+pub(crate) fn grid(rows: usize, per_group: usize) -> (u32, u32) {
     let groups = rows.div_ceil(per_group).max(1) as u32;
     let x = groups.min(65_535);
     (x, groups.div_ceil(x))
@@ -713,7 +725,7 @@ impl FusedNet {
             Kernel::Tiled => super::fused_tiled::Tiled::new(&device, &queue, model, cfg, &norm)
                 .map(|t| {
                     let layout = KernelLayout {
-                        workgroup: 64,
+                        workgroup: super::fused_tiled::WG,
                         rows_per_group: super::fused_tiled::TILE_ROWS,
                         max_width: t.max_width(),
                         workgroup_bytes: 0,
@@ -742,10 +754,13 @@ impl FusedNet {
         Ok(net)
     }
 
-    /// Bounds the tiled layout's activation textures to `rows` pairs (at least 4): larger
-    /// calls are split into several submissions of whole observations. Less device memory per
-    /// call; the answers are the same. No effect on the cooperative layout, which holds any
-    /// batch.
+    /// Bounds the tiled layout's activation textures to `rows` pairs (rounded down to a
+    /// multiple of its 8-row tiles, at least one tile): larger calls are split into several
+    /// submissions of whole observations. Less device memory per call; the answers are the
+    /// same. It only lowers the bound (the adapter's largest texture is the most). A call
+    /// whose observations have more samples each than the bound is refused
+    /// ([`FusedError::Unsupported`]). No effect on the cooperative layout, which holds any
+    /// batch in one submission.
     pub fn limit_rows_per_submission(&mut self, rows: usize) {
         if let Engine::Tiled(t) = &mut self.engine {
             t.limit_rows(rows);

@@ -12,16 +12,16 @@
 //! A call of more pairs than an activation texture holds (the adapter's largest 2-D texture)
 //! is split into calls of whole observations.
 
-use super::fused::{readback, FusedError};
+use super::fused::{grid, readback, FusedError, NONE};
 use super::sac::{to_vec, SacConfig, SacModel};
 use super::weights::ObsNorm;
 use burn::nn::Linear;
 
 const SHADER: &str = include_str!("../../shaders/propose_tiled.wgsl");
-const NONE: u32 = u32::MAX;
 /// Threads per workgroup (the shader's `@workgroup_size`).
-const WG: usize = 64;
-/// Rows of a dense tile (the shader's `TR`): texture heights are multiples of it.
+pub(crate) const WG: usize = 64;
+/// Rows of a dense tile (the shader's 8 accumulators): texture heights are multiples of it.
+/// Measured on lavapipe against 4 rows: 38k vs 27k pairs/s at 64 states (README).
 pub(crate) const TILE_ROWS: usize = 8;
 /// Words of the shader's `Params`.
 const PARAM_WORDS: usize = 24;
@@ -155,12 +155,6 @@ struct Dispatch {
     threads: usize,
 }
 
-fn grid(threads: usize) -> (u32, u32) {
-    let groups = threads.div_ceil(WG).max(1) as u32;
-    let x = groups.min(65_535);
-    (x, groups.div_ceil(x))
-}
-
 impl Tiled {
     /// Packs `model` and builds the pipelines; `Unsupported` where a layer does not fit the
     /// adapter's textures.
@@ -190,6 +184,21 @@ impl Tiled {
                 "a layer of width {widest} needs activation textures {} texels wide, the \
                  adapter allows {max_tex}",
                 2 * width4
+            )));
+        }
+        // The weight texture's rows (every layer's units padded to 4; the critics twice), known
+        // before anything is packed: a model too large is refused without allocating it.
+        let units = |l: &Linear| l.weight.val().dims()[1].next_multiple_of(4);
+        let rows: usize = a.hidden.iter().map(units).sum::<usize>()
+            + (2 * ad).next_multiple_of(4)
+            + [&model.qf1, &model.qf2]
+                .iter()
+                .map(|q| q.hidden.iter().map(units).sum::<usize>() + units(&q.out))
+                .sum::<usize>();
+        if rows > max_tex {
+            return Err(FusedError::Unsupported(format!(
+                "the weights need a texture of {rows} rows (widest layer {widest}), the adapter \
+                 allows {max_tex}"
             )));
         }
         if model.qf2.hidden.len() != model.qf1.hidden.len() {
@@ -272,13 +281,7 @@ impl Tiled {
                 "the two Q networks differ in shape".into(),
             ));
         }
-        if pk.rows > max_tex {
-            return Err(FusedError::Unsupported(format!(
-                "the weights need a texture of {} rows (widest layer {widest}), the adapter \
-                 allows {max_tex}",
-                pk.rows
-            )));
-        }
+        debug_assert_eq!(pk.rows, rows);
         if pk.floats.iter().any(|v| !v.is_finite())
             || pk.texels.iter().flatten().any(|v| !v.is_finite())
         {
@@ -472,7 +475,7 @@ impl Tiled {
             .as_ref()
             .map_or((0, 0), |b| (b.obs_cap, b.pair_cap));
         let obs_cap = obs_rows.max(old_o).next_power_of_two();
-        // Rows in groups of 4 (a tile), within the texture limit.
+        // Whole tiles of rows, within the texture limit.
         let pair_cap = pairs
             .max(old_p)
             .next_power_of_two()
@@ -513,8 +516,8 @@ impl Tiled {
                         label: Some("activations"),
                         size: wgpu::Extent3d {
                             width: 2 * self.width4,
-                            height: pair_cap.max(obs_cap.next_multiple_of(4)).min(self.row_cap)
-                                as u32,
+                            // Rows of pairs (at least the observations), whole tiles.
+                            height: pair_cap as u32,
                             depth_or_array_layers: 1,
                         },
                         mip_level_count: 1,
@@ -788,7 +791,7 @@ impl Tiled {
         let mut bytes = vec![0u8; self.stride * plan.len()];
         let mut grids = Vec::with_capacity(plan.len());
         for (i, d) in plan.iter().enumerate() {
-            let (x, y) = grid(d.threads);
+            let (x, y) = grid(d.threads, WG);
             let mut w = d.params;
             w[7] = x;
             bytes[i * self.stride..i * self.stride + 4 * PARAM_WORDS]

@@ -175,13 +175,20 @@ impl NetworkProposer {
                 }
                 Ok(())
             }
-            Err(e) if backend == BackendChoice::Fused => {
+            // A wrong setting of the kernel is the caller's to fix, also under auto.
+            Err(e)
+                if backend == BackendChoice::Fused
+                    || matches!(e, super::fused::FusedError::InvalidOption(_)) =>
+            {
                 Err(WeightsError::Card(format!("backend: {e}")))
             }
             Err(e) => {
-                // Auto: Burn's wgpu backend if an adapter answers (a model the kernel cannot
-                // hold), else the CPU; `select` says which. (No adapter at all: the CPU.)
-                if matches!(e, super::fused::FusedError::NoAdapter(_)) {
+                // Auto: Burn's wgpu backend if a hardware adapter answers (a model the kernel
+                // cannot hold), else the CPU; `select` says which. (No adapter at all, or only a
+                // software rasterizer, where Burn's wgpu is the slowest path: the CPU.)
+                if matches!(e, super::fused::FusedError::NoAdapter(_))
+                    || super::fused::adapter_is_software().unwrap_or(true)
+                {
                     eprintln!("pachs: backend auto -> cpu (flex) ({e})");
                     return Ok(());
                 }
