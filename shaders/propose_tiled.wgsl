@@ -22,7 +22,8 @@
 // Params block per dispatch (dynamic uniform offset).
 
 const NONE: u32 = 0xffffffffu;
-const TR: u32 = 8u;         // rows of a dense tile (fused_tiled.rs: TILE_ROWS)
+const TR: u32 = {TR}u;      // rows of a dense tile (the host's TILE_ROWS; 8 accumulators)
+const WG: u32 = {WG}u;      // threads per workgroup (the host's WG)
 const LN_EPS: f32 = 1e-5;
 
 struct Params {
@@ -62,7 +63,7 @@ struct Params {
 @group(0) @binding(7) var<storage, read_write> q: array<f32>;
 
 fn index(wid: vec3<u32>, lid: u32) -> u32 {
-    return (wid.x + wid.y * p.groups_x) * 64u + lid;
+    return (wid.x + wid.y * p.groups_x) * WG + lid;
 }
 
 fn normalised(i: u32, v: f32) -> f32 {
@@ -70,7 +71,7 @@ fn normalised(i: u32, v: f32) -> f32 {
 }
 
 // Normalised observations, one texel per invocation: rows x ceil(obs / 4).
-@compute @workgroup_size(64)
+@compute @workgroup_size(WG)
 fn load_obs(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
     let idx = index(wid, lid);
     let n4 = (p.obs_dim + 3u) / 4u;
@@ -87,7 +88,7 @@ fn load_obs(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_ind
 
 // Critic inputs (normalised observation of the pair's state, then its action), one texel per
 // invocation: pairs x ceil((obs + act) / 4), in net 0's columns (both critics read them).
-@compute @workgroup_size(64)
+@compute @workgroup_size(WG)
 fn load_pairs(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
     let idx = index(wid, lid);
     let od = p.obs_dim;
@@ -119,7 +120,7 @@ fn bias4(net: u32, u: u32) -> vec4<f32> {
 }
 
 // out = in W + b (ReLU when p.relu = 1): one invocation per tile of 8 rows x 4 units and net.
-@compute @workgroup_size(64)
+@compute @workgroup_size(WG)
 fn dense(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
     let idx = index(wid, lid);
     let u4s = (p.n_out + 3u) / 4u;
@@ -183,7 +184,7 @@ fn finish(v: vec4<f32>, relu: bool) -> vec4<f32> {
 
 // LayerNorm over each row's n_out units (biased variance, as Burn's), then ReLU: one
 // invocation per row and net. Padded units stay zero.
-@compute @workgroup_size(64)
+@compute @workgroup_size(WG)
 fn layer_norm(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
     let idx = index(wid, lid);
     if (idx >= p.nets * p.rows) { return; }
@@ -226,7 +227,7 @@ fn layer_norm(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_i
 }
 
 // The critics' scalar heads: one invocation per row and net, Q of net c into q[c * rows + r].
-@compute @workgroup_size(64)
+@compute @workgroup_size(WG)
 fn head_q(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
     let idx = index(wid, lid);
     if (idx >= p.nets * p.rows) { return; }
@@ -244,7 +245,7 @@ fn head_q(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index
 }
 
 // min(Q1, Q2) into q[0 .. rows].
-@compute @workgroup_size(64)
+@compute @workgroup_size(WG)
 fn q_min(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
     let r = index(wid, lid);
     if (r >= p.rows) { return; }
@@ -253,7 +254,7 @@ fn q_min(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index)
 
 // Actions from the heads (mean: units 0 .. act, log-std: units act .. 2 act of the texture the
 // head wrote) and the noise found in `actions`, which they overwrite: one invocation per value.
-@compute @workgroup_size(64)
+@compute @workgroup_size(WG)
 fn sample(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
     let idx = index(wid, lid);
     let ad = p.act_dim;

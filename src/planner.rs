@@ -154,7 +154,8 @@ pub struct PlanRequest {
     /// A toy configuration.
     #[serde(default)]
     pub toy: Option<ToyConfig>,
-    /// A PushT configuration.
+    /// A PushT configuration: the whole problem (a request that also names `instance`,
+    /// `instance_seed` or `variant` is refused).
     #[serde(default)]
     pub pusht: Option<PushTConfig>,
     /// Plan from this state instead of the instance's start ([`crate::domain::Domain::state_to_vec`]

@@ -42,18 +42,21 @@ fn model(cfg: &SacConfig) -> SacModel {
     model_with(cfg, false)
 }
 
-/// [`model`], and with `bare` no biases on the hidden layers and no LayerNorm shifts (the
-/// kernels' absent-offset paths).
+/// [`model`], and with `bare` no biases at all (hidden layers, heads) and no LayerNorm shifts
+/// (the kernels' absent-offset paths).
 fn model_with(cfg: &SacConfig, bare: bool) -> SacModel {
     let mut m = SacModel::init(cfg, &Device::flex());
     if bare {
         for l in m.actor.hidden.iter_mut() {
             l.bias = None;
         }
+        m.actor.mean.bias = None;
+        m.actor.log_std.bias = None;
         for q in [&mut m.qf1, &mut m.qf2] {
             for l in q.hidden.iter_mut() {
                 l.bias = None;
             }
+            q.out.bias = None;
         }
     }
     for q in [&mut m.qf1, &mut m.qf2] {

@@ -48,7 +48,8 @@ pub struct PlanArgs {
     /// trap:SEED. panda-shelf, pusht: an instance index (default 0; 0..100 is the test set).
     #[arg(long)]
     instance: Option<String>,
-    /// A toy or PushT configuration as JSON (overrides --instance).
+    /// A toy or PushT configuration as JSON: the whole problem (overrides --instance, and on
+    /// PushT --instance-seed and --variant).
     #[arg(long)]
     config: Option<std::path::PathBuf>,
     /// pusht: the variant (fixed, random, obstacles).

@@ -20,7 +20,8 @@ use burn::nn::Linear;
 const SHADER: &str = include_str!("../../shaders/propose_tiled.wgsl");
 /// Threads per workgroup (the shader's `@workgroup_size`).
 pub(crate) const WG: usize = 64;
-/// Rows of a dense tile (the shader's 8 accumulators): texture heights are multiples of it.
+/// Rows of a dense tile (the shader's `TR`; it has 8 accumulators, so 8 is the most): texture
+/// heights are multiples of it.
 /// Measured on lavapipe against 4 rows: 38k vs 27k pairs/s at 64 states (README).
 pub(crate) const TILE_ROWS: usize = 8;
 /// Words of the shader's `Params`.
@@ -291,7 +292,12 @@ impl Tiled {
 
         let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
             label: Some("propose_tiled.wgsl"),
-            source: wgpu::ShaderSource::Wgsl(SHADER.replace("{TR}", &TILE_ROWS.to_string()).into()),
+            source: wgpu::ShaderSource::Wgsl(
+                SHADER
+                    .replace("{TR}", &TILE_ROWS.to_string())
+                    .replace("{WG}", &WG.to_string())
+                    .into(),
+            ),
         });
         let buffer =
             |binding: u32, ty: wgpu::BufferBindingType, dynamic: bool| wgpu::BindGroupLayoutEntry {
