@@ -489,23 +489,13 @@ impl Cooperative {
         let obs_cap = obs_rows.max(old_o).next_power_of_two();
         let pair_cap = pairs.max(old_p).next_power_of_two();
         let (od, ad) = (cfg.obs_dim, cfg.act_dim);
-        let buf = |label: &str, floats: usize, usage: wgpu::BufferUsages| {
-            device.create_buffer(&wgpu::BufferDescriptor {
-                label: Some(label),
-                size: (4 * floats as u64).max(16),
-                usage,
-                mapped_at_creation: false,
-            })
-        };
-        use wgpu::BufferUsages as U;
-        let obs = buf("observations", obs_cap * od, U::STORAGE | U::COPY_DST);
-        let actions = buf(
-            "actions",
+        let [obs, actions, q, staging] = io_buffers(
+            device,
+            obs_cap * od,
             pair_cap * ad,
-            U::STORAGE | U::COPY_DST | U::COPY_SRC,
+            pair_cap,
+            pair_cap * (ad + 1),
         );
-        let q = buf("q", pair_cap, U::STORAGE | U::COPY_SRC);
-        let staging = buf("staging", pair_cap * (ad + 1), U::MAP_READ | U::COPY_DST);
         let group = |params: &wgpu::Buffer| {
             let entries: Vec<wgpu::BindGroupEntry> = [
                 params,
@@ -598,17 +588,62 @@ impl Cooperative {
         }
         // Scoring given actions reads back the values only.
         let read_ad = if noise.is_some() { ad } else { 0 };
-        let act_bytes = (4 * pairs * read_ad) as u64;
-        if act_bytes > 0 {
-            enc.copy_buffer_to_buffer(&b.actions, 0, &b.staging, 0, act_bytes);
-        }
-        enc.copy_buffer_to_buffer(&b.q, 0, &b.staging, act_bytes, (4 * pairs) as u64);
-        queue.submit([enc.finish()]);
-        let total = act_bytes + (4 * pairs) as u64;
-        let vals = readback(device, &b.staging, total)?;
-        let split = pairs * read_ad;
-        Ok((vals[..split].to_vec(), vals[split..].to_vec()))
+        submit_and_read_back(
+            device,
+            queue,
+            enc,
+            [&b.actions, &b.q, &b.staging],
+            pairs,
+            read_ad,
+        )
     }
+}
+
+/// The per-call buffers both layouts use, of the given sizes in floats: observations (in),
+/// actions (noise in, actions out), Q values, and the staging copy that is read back.
+pub(crate) fn io_buffers(
+    device: &wgpu::Device,
+    obs: usize,
+    actions: usize,
+    q: usize,
+    staging: usize,
+) -> [wgpu::Buffer; 4] {
+    use wgpu::BufferUsages as U;
+    let buf = |label: &str, floats: usize, usage: wgpu::BufferUsages| {
+        device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some(label),
+            size: (4 * floats as u64).max(16),
+            usage,
+            mapped_at_creation: false,
+        })
+    };
+    [
+        buf("observations", obs, U::STORAGE | U::COPY_DST),
+        buf("actions", actions, U::STORAGE | U::COPY_DST | U::COPY_SRC),
+        buf("q", q, U::STORAGE | U::COPY_SRC),
+        buf("staging", staging, U::MAP_READ | U::COPY_DST),
+    ]
+}
+
+/// Records the copy of the first `pairs * read_ad` actions and `pairs` Q values into staging,
+/// submits `enc` and reads them back: `(actions, q)`.
+pub(crate) fn submit_and_read_back(
+    device: &wgpu::Device,
+    queue: &wgpu::Queue,
+    mut enc: wgpu::CommandEncoder,
+    [actions, q, staging]: [&wgpu::Buffer; 3],
+    pairs: usize,
+    read_ad: usize,
+) -> Result<(Vec<f32>, Vec<f32>), FusedError> {
+    let act_bytes = (4 * pairs * read_ad) as u64;
+    if act_bytes > 0 {
+        enc.copy_buffer_to_buffer(actions, 0, staging, 0, act_bytes);
+    }
+    enc.copy_buffer_to_buffer(q, 0, staging, act_bytes, (4 * pairs) as u64);
+    queue.submit([enc.finish()]);
+    let vals = readback(device, staging, act_bytes + (4 * pairs) as u64)?;
+    let split = pairs * read_ad;
+    Ok((vals[..split].to_vec(), vals[split..].to_vec()))
 }
 
 /// Maps the first `bytes` of `staging` (a copy into it has been submitted), waits for it (at

@@ -12,7 +12,7 @@
 //! A call of more pairs than an activation texture holds (the adapter's largest 2-D texture)
 //! is split into calls of whole observations.
 
-use super::fused::{grid, readback, FusedError, NONE};
+use super::fused::{grid, io_buffers, submit_and_read_back, FusedError, NONE};
 use super::sac::{to_vec, SacConfig, SacModel};
 use super::weights::ObsNorm;
 use burn::nn::Linear;
@@ -498,23 +498,14 @@ impl Tiled {
                  adapter's limit"
             )));
         }
-        let buf = |label: &str, floats: usize, usage: wgpu::BufferUsages| {
-            device.create_buffer(&wgpu::BufferDescriptor {
-                label: Some(label),
-                size: (4 * floats as u64).max(16),
-                usage,
-                mapped_at_creation: false,
-            })
-        };
-        use wgpu::BufferUsages as U;
-        let obs = buf("observations", obs_cap * od, U::STORAGE | U::COPY_DST);
-        let actions = buf(
-            "actions",
+        // Q of both critics (then their minimum in the first half).
+        let [obs, actions, q, staging] = io_buffers(
+            device,
+            obs_cap * od,
             pair_cap * ad,
-            U::STORAGE | U::COPY_DST | U::COPY_SRC,
+            2 * pair_cap,
+            pair_cap * (ad + 1),
         );
-        let q = buf("q", 2 * pair_cap, U::STORAGE | U::COPY_SRC);
-        let staging = buf("staging", pair_cap * (ad + 1), U::MAP_READ | U::COPY_DST);
         let views: Vec<wgpu::TextureView> = (0..3)
             .map(|_| {
                 device
@@ -825,14 +816,13 @@ impl Tiled {
             }
         }
         let read_ad = if noise.is_some() { ad } else { 0 };
-        let act_bytes = (4 * pairs * read_ad) as u64;
-        if act_bytes > 0 {
-            enc.copy_buffer_to_buffer(&b.actions, 0, &b.staging, 0, act_bytes);
-        }
-        enc.copy_buffer_to_buffer(&b.q, 0, &b.staging, act_bytes, (4 * pairs) as u64);
-        queue.submit([enc.finish()]);
-        let vals = readback(device, &b.staging, act_bytes + (4 * pairs) as u64)?;
-        let split = pairs * read_ad;
-        Ok((vals[..split].to_vec(), vals[split..].to_vec()))
+        submit_and_read_back(
+            device,
+            queue,
+            enc,
+            [&b.actions, &b.q, &b.staging],
+            pairs,
+            read_ad,
+        )
     }
 }
