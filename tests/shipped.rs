@@ -180,10 +180,27 @@ fn the_cards_search_settings_are_the_defaults_of_bench_and_plan() {
         .map(|a| a["algorithm"].as_str().unwrap())
         .collect();
     assert_eq!(algos, ["single-rollout", "pachs"]);
+    assert_eq!(v["k"].as_u64().unwrap(), 8);
     // A flag wins over the card.
-    let v = run(&["--std-scale", "2", "--w", "1.5"]);
+    let v = run(&["--std-scale", "2", "--w", "1.5", "--k", "2"]);
     assert_eq!(v["std_scale"].as_f64().unwrap(), 2.0);
     assert_eq!(v["w"].as_f64().unwrap(), 1.5);
+    assert_eq!(v["k"].as_u64().unwrap(), 2);
+    // `--k` reaches the search: PACHS evaluates at most K edges per expansion.
+    let pachs = &v["algorithms"][1];
+    assert_eq!(pachs["algorithm"], "pachs");
+    let epe = pachs["edges_per_expansion"].as_f64().unwrap();
+    assert!(
+        epe > 0.0 && epe <= 2.0,
+        "edges per expansion {epe} with K = 2"
+    );
+    // K = 0 is refused.
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_pachs"))
+        .args(["bench", "trained", "--domain", "panda-shelf", "--k", "0"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--k"));
     // An unknown algorithm name is refused.
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_pachs"))
         .args([

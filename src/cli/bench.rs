@@ -66,6 +66,9 @@ pub enum BenchCommand {
         /// Heuristic weight of PACHS (default: the card's `search.w`, else 5).
         #[arg(long, allow_hyphen_values = true)]
         w: Option<f64>,
+        /// Actions proposed per PACHS / ePA*SE expansion and samples per beam state.
+        #[arg(long, default_value_t = 8)]
+        k: usize,
         /// Worker threads.
         #[arg(long, default_value_t = 2)]
         threads: usize,
@@ -756,6 +759,7 @@ pub(crate) struct TrainedBench {
     instances: usize,
     budget: u64,
     w: Option<f64>,
+    k: usize,
     threads: usize,
     std_scale: Option<f32>,
     step_cost: Option<f64>,
@@ -966,8 +970,8 @@ fn pachs_on_set<D: MotionPrimitives>(
 
 pub(crate) fn bench_trained(b: &TrainedBench) -> Result<(), String> {
     use crate::train::tasks::{self, Task};
-    if b.instances == 0 || b.budget == 0 || b.threads == 0 {
-        return Err("--instances, --budget and --threads must be positive".into());
+    if b.instances == 0 || b.budget == 0 || b.threads == 0 || b.k == 0 {
+        return Err("--instances, --budget, --k and --threads must be positive".into());
     }
     let (name, horizon) = match b.domain.as_str() {
         "panda-shelf" => ("panda_shelf", 100),
@@ -996,6 +1000,7 @@ pub(crate) fn bench_trained(b: &TrainedBench) -> Result<(), String> {
     let std_scale = b.std_scale.unwrap_or(card.std_scale);
     let params = AlgoParams {
         threads: b.threads,
+        k: b.k,
         w: b.w.or(card.w).unwrap_or(5.0),
         horizon,
         step_cost: b.step_cost.unwrap_or(card.step_cost),
@@ -1021,6 +1026,7 @@ pub(crate) fn bench_trained(b: &TrainedBench) -> Result<(), String> {
         "instances": b.instances,
         "edge_budget": b.budget,
         "w": params.w,
+        "k": params.k,
         "threads": b.threads,
         "std_scale": std_scale,
         "step_cost": params.step_cost,
@@ -1188,6 +1194,7 @@ pub fn run(which: BenchCommand) -> Result<(), String> {
             instances,
             budget,
             w,
+            k,
             threads,
             std_scale,
             step_cost,
@@ -1201,6 +1208,7 @@ pub fn run(which: BenchCommand) -> Result<(), String> {
             instances,
             budget,
             w,
+            k,
             threads,
             std_scale,
             step_cost,
