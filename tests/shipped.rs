@@ -150,10 +150,11 @@ fn the_cards_search_settings_are_the_defaults_of_bench_and_plan() {
             "2",
             "--budget",
             "2000",
-            "--algos",
-            "single-rollout,pachs",
             "--json",
         ];
+        if !extra.contains(&"--algos") {
+            args.extend_from_slice(&["--algos", "single-rollout,pachs"]);
+        }
         args.extend_from_slice(extra);
         let out = std::process::Command::new(env!("CARGO_BIN_EXE_pachs"))
             .args(&args)
@@ -186,14 +187,17 @@ fn the_cards_search_settings_are_the_defaults_of_bench_and_plan() {
     assert_eq!(v["std_scale"].as_f64().unwrap(), 2.0);
     assert_eq!(v["w"].as_f64().unwrap(), 1.5);
     assert_eq!(v["k"].as_u64().unwrap(), 2);
-    // `--k` reaches the search: PACHS evaluates at most K edges per expansion.
-    let pachs = &v["algorithms"][1];
-    assert_eq!(pachs["algorithm"], "pachs");
-    let epe = pachs["edges_per_expansion"].as_f64().unwrap();
-    assert!(
-        epe > 0.0 && epe <= 2.0,
-        "edges per expansion {epe} with K = 2"
-    );
+    // `--k` reaches the searches: with the critic off PACHS evaluates every proposed edge and
+    // beam search every sample (about 8 per expansion at the default K), so at most K = 2.
+    let v = run(&["--k", "2", "--algos", "pachs-critic-off,beam"]);
+    for a in v["algorithms"].as_array().unwrap() {
+        let epe = a["edges_per_expansion"].as_f64().unwrap();
+        assert!(
+            epe > 0.0 && epe <= 2.0,
+            "{}: edges per expansion {epe} with K = 2",
+            a["algorithm"]
+        );
+    }
     // K = 0 is refused.
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_pachs"))
         .args(["bench", "trained", "--domain", "panda-shelf", "--k", "0"])

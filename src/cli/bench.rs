@@ -66,7 +66,8 @@ pub enum BenchCommand {
         /// Heuristic weight of PACHS (default: the card's `search.w`, else 5).
         #[arg(long, allow_hyphen_values = true)]
         w: Option<f64>,
-        /// Actions proposed per PACHS / ePA*SE expansion and samples per beam state.
+        /// Actions per PACHS expansion and samples per beam state (ePA*SE expands the domain's
+        /// motion primitives).
         #[arg(long, default_value_t = 8)]
         k: usize,
         /// Worker threads.
