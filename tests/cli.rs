@@ -148,6 +148,28 @@ fn bad_input_is_a_clear_error_with_exit_code_2() {
         ),
         (
             &[
+                "plan",
+                "--config",
+                "/nonexistent/toy.json",
+                "--instance",
+                "wall",
+            ],
+            "--config is the whole problem",
+        ),
+        (
+            &[
+                "plan",
+                "--domain",
+                "pusht",
+                "--config",
+                "/nonexistent/pusht.json",
+                "--instance-seed",
+                "3",
+            ],
+            "--config is the whole problem",
+        ),
+        (
+            &[
                 "bench",
                 "trained",
                 "--domain",

@@ -48,8 +48,8 @@ pub struct PlanArgs {
     /// trap:SEED. panda-shelf, pusht: an instance index (default 0; 0..100 is the test set).
     #[arg(long)]
     instance: Option<String>,
-    /// A toy or PushT configuration as JSON: the whole problem (overrides --instance, and on
-    /// PushT --instance-seed and --variant).
+    /// A toy or PushT configuration as JSON: the whole problem (refused beside --instance or
+    /// --instance-seed; on PushT it replaces --variant).
     #[arg(long)]
     config: Option<std::path::PathBuf>,
     /// pusht: the variant (fixed, random, obstacles).
@@ -183,6 +183,11 @@ pub(crate) fn network_dispatcher(
 /// proposer). Settings not given on the command line (`w`, `step_cost`, `widen`) are left to
 /// the model card, as the [`Planner`] does for every request.
 pub(crate) fn request_of(args: &PlanArgs) -> Result<PlanRequest, String> {
+    if args.config.is_some() && (args.instance.is_some() || args.instance_seed.is_some()) {
+        return Err(
+            "--config is the whole problem: give it without --instance or --instance-seed".into(),
+        );
+    }
     let mut req = PlanRequest::new(&args.domain);
     match args.domain.as_str() {
         "toy" => req.toy = Some(toy_config_of(args)?),
