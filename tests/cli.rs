@@ -170,6 +170,28 @@ fn bad_input_is_a_clear_error_with_exit_code_2() {
         ),
         (
             &[
+                "plan",
+                "--domain",
+                "panda-shelf",
+                "--config",
+                "/nonexistent/x.json",
+            ],
+            "panda-shelf takes --scene",
+        ),
+        (
+            &[
+                "plan",
+                "--domain",
+                "pusht",
+                "--instance",
+                "3",
+                "--instance-seed",
+                "3",
+            ],
+            "not both",
+        ),
+        (
+            &[
                 "bench",
                 "trained",
                 "--domain",

@@ -188,6 +188,14 @@ pub(crate) fn request_of(args: &PlanArgs) -> Result<PlanRequest, String> {
             "--config is the whole problem: give it without --instance or --instance-seed".into(),
         );
     }
+    if args.config.is_some() && args.domain == "panda-shelf" {
+        return Err(
+            "--config is a toy or PushT configuration; panda-shelf takes --scene and --goal".into(),
+        );
+    }
+    if args.instance.is_some() && args.instance_seed.is_some() {
+        return Err("give --instance (a test-set index) or --instance-seed, not both".into());
+    }
     let mut req = PlanRequest::new(&args.domain);
     match args.domain.as_str() {
         "toy" => req.toy = Some(toy_config_of(args)?),
