@@ -181,7 +181,10 @@ fn the_cards_search_settings_are_the_defaults_of_bench_and_plan() {
         .map(|a| a["algorithm"].as_str().unwrap())
         .collect();
     assert_eq!(algos, ["single-rollout", "pachs"]);
-    assert_eq!(v["k"].as_u64().unwrap(), 8);
+    assert_eq!(
+        v["k"].as_u64().unwrap() as usize,
+        pachs::search::pachs::PachsConfig::default().k
+    );
     // A flag wins over the card.
     let v = run(&["--std-scale", "2", "--w", "1.5", "--k", "2"]);
     assert_eq!(v["std_scale"].as_f64().unwrap(), 2.0);
@@ -204,7 +207,7 @@ fn the_cards_search_settings_are_the_defaults_of_bench_and_plan() {
         .output()
         .unwrap();
     assert!(!out.status.success());
-    assert!(String::from_utf8_lossy(&out.stderr).contains("--k"));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--k and --threads must be positive"));
     // An unknown algorithm name is refused.
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_pachs"))
         .args([

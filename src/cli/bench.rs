@@ -68,7 +68,7 @@ pub enum BenchCommand {
         w: Option<f64>,
         /// Actions per PACHS expansion and samples per beam state (ePA*SE expands the domain's
         /// motion primitives).
-        #[arg(long, default_value_t = 8)]
+        #[arg(long, default_value_t = crate::experiments::AlgoParams::default().k)]
         k: usize,
         /// Worker threads.
         #[arg(long, default_value_t = 2)]

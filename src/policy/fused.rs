@@ -641,9 +641,9 @@ pub(crate) fn submit_and_read_back(
     }
     enc.copy_buffer_to_buffer(q, 0, staging, act_bytes, (4 * pairs) as u64);
     queue.submit([enc.finish()]);
-    let vals = readback(device, staging, act_bytes + (4 * pairs) as u64)?;
-    let split = pairs * read_ad;
-    Ok((vals[..split].to_vec(), vals[split..].to_vec()))
+    let mut vals = readback(device, staging, act_bytes + (4 * pairs) as u64)?;
+    let q = vals.split_off(pairs * read_ad);
+    Ok((vals, q))
 }
 
 /// Maps the first `bytes` of `staging` (a copy into it has been submitted), waits for it (at

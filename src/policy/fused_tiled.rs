@@ -20,10 +20,14 @@ use burn::nn::Linear;
 const SHADER: &str = include_str!("../../shaders/propose_tiled.wgsl");
 /// Threads per workgroup (the shader's `@workgroup_size`).
 pub(crate) const WG: usize = 64;
-/// Rows of a dense tile (the shader's `TR`; it has 8 accumulators, so 8 is the most): texture
-/// heights are multiples of it.
+/// Rows of a dense tile (the shader's `TR`): texture heights are multiples of it. The shader's
+/// `dense` has exactly 8 named row accumulators, so this must be 8 (checked at compile time).
 /// Measured on lavapipe against 4 rows: 38k vs 27k pairs/s at 64 states (README).
 pub(crate) const TILE_ROWS: usize = 8;
+const _: () = assert!(
+    TILE_ROWS == 8,
+    "the shader's dense tile unrolls exactly 8 rows"
+);
 /// Words of the shader's `Params`.
 const PARAM_WORDS: usize = 24;
 
