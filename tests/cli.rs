@@ -665,7 +665,7 @@ fn plan_is_a_planner_request() {
     assert_eq!(cli["proposer"], lib["proposer"]);
     assert_eq!(cli["plan"]["actions"], lib["plan"]["actions"]);
     assert_eq!(cli["edges_evaluated"], lib["edges_evaluated"]);
-    // An unknown critic is refused on every domain (on PushT a valid one is ignored).
+    // An unknown critic is refused on every domain.
     for domain in ["toy", "pusht"] {
         let out = pachs(&["plan", "--domain", domain, "--critic", "sonar"]);
         assert_eq!(out.status.code(), Some(2), "{domain}");
@@ -673,6 +673,56 @@ fn plan_is_a_planner_request() {
             String::from_utf8_lossy(&out.stderr).contains("unknown critic"),
             "{domain}"
         );
+    }
+    // A flag of another domain, or one only a model reads, is refused (exit 2, named in the
+    // command line's words), not ignored: the planner checks the request, as it does for HTTP.
+    let cases: &[(&[&str], &str)] = &[
+        (
+            &["plan", "--domain", "pusht", "--critic", "field"],
+            "`--critic` applies to toy and panda-shelf requests, not pusht",
+        ),
+        (
+            &["plan", "--domain", "toy", "--goal", "0.4,0.2,0.4"],
+            "`--goal` applies to panda-shelf requests, not toy",
+        ),
+        (
+            &["plan", "--domain", "pusht", "--goal", "0.4,0.2,0.4"],
+            "`--goal` applies to panda-shelf requests, not pusht",
+        ),
+        (
+            &["plan", "--domain", "toy", "--instance-seed", "3"],
+            "`--instance-seed` applies to pusht requests, not toy",
+        ),
+        (
+            &["plan", "--domain", "panda-shelf", "--instance-seed", "3"],
+            "`--instance-seed` applies to pusht requests, not panda-shelf",
+        ),
+        (
+            &["plan", "--domain", "panda-shelf", "--variant", "random"],
+            "`--variant` applies to pusht requests, not panda-shelf",
+        ),
+        (
+            &["plan", "--domain", "pusht", "--work-ms", "1"],
+            "--work-ms is the toy domain's",
+        ),
+        (
+            &["plan", "--std-scale", "2"],
+            "--std-scale applies to a trained model",
+        ),
+        (
+            &["plan", "--domain", "pusht", "--backend", "cpu"],
+            "--backend applies to a trained model",
+        ),
+        (
+            &["plan", "--domain", "pusht", "--layout", "cleanrl"],
+            "--layout applies to a trained model",
+        ),
+    ];
+    for (args, needle) in cases {
+        let out = pachs(args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(needle), "{args:?}: {err}");
     }
     // The flags that map onto request fields of their own: a fresh PushT instance and a Panda
     // goal give the problems the library builds.
@@ -713,7 +763,19 @@ fn plan_is_a_planner_request() {
         "500",
         "--json",
     ]);
+    // ... and a variant beside it is refused (it would have been replaced silently).
+    let beside = pachs(&[
+        "plan",
+        "--domain",
+        "pusht",
+        "--config",
+        file.to_str().unwrap(),
+        "--variant",
+        "random",
+    ]);
     std::fs::remove_file(&file).ok();
+    assert_eq!(beside.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&beside.stderr).contains("names its problem already"));
     let v = json_ok(&out);
     let d = pachs::domain::pusht::PushTDomain::new(cfg).unwrap();
     assert_eq!(v["start"], serde_json::json!(d.state_to_vec(&d.start())));

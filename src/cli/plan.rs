@@ -48,13 +48,14 @@ pub struct PlanArgs {
     /// trap:SEED. panda-shelf, pusht: an instance index (default 0; 0..100 is the test set).
     #[arg(long)]
     instance: Option<String>,
-    /// A toy or PushT configuration as JSON: the whole problem (refused beside --instance or
-    /// --instance-seed; on PushT it replaces --variant).
+    /// A toy or PushT configuration as JSON: the whole problem (refused beside --instance,
+    /// --instance-seed or --variant).
     #[arg(long)]
     config: Option<std::path::PathBuf>,
-    /// pusht: the variant (fixed, random, obstacles).
-    #[arg(long, default_value = "fixed")]
-    variant: Variant,
+    /// pusht: the variant (fixed, random, obstacles; default fixed). Refused beside --config
+    /// (the configuration names its problem) and on the other domains.
+    #[arg(long)]
+    variant: Option<Variant>,
     /// pusht: draw a fresh instance with this seed instead of a test-set instance.
     #[arg(long)]
     instance_seed: Option<u64>,
@@ -121,10 +122,11 @@ pub struct PlanArgs {
     /// A trained actor-critic (safetensors, model card beside it) instead of the hand proposer.
     #[arg(long)]
     weights: Option<std::path::PathBuf>,
-    /// Key layout of --weights: pachs, cleanrl, maniskill.
-    #[arg(long, default_value = "pachs")]
-    layout: String,
-    /// Backend of the networks: auto, wgpu, cpu (default: PACHS_BACKEND, else auto).
+    /// Key layout of --weights: pachs (default), cleanrl, maniskill.
+    #[arg(long)]
+    layout: Option<String>,
+    /// Backend of the networks of --weights: auto, wgpu, cpu (default: PACHS_BACKEND, else
+    /// auto).
     #[arg(long)]
     backend: Option<String>,
     /// Most observations per batched network call of the dispatcher.
@@ -196,6 +198,27 @@ pub(crate) fn request_of(args: &PlanArgs) -> Result<PlanRequest, String> {
     if args.instance.is_some() && args.instance_seed.is_some() {
         return Err("give --instance (a test-set index) or --instance-seed, not both".into());
     }
+    // Flags only a trained model or the toy's synthetic edge cost reads.
+    if args.weights.is_none() {
+        for (flag, given) in [
+            ("--std-scale", args.std_scale.is_some()),
+            ("--layout", args.layout.is_some()),
+            ("--backend", args.backend.is_some()),
+        ] {
+            if given {
+                return Err(format!(
+                    "{flag} applies to a trained model: give it with --weights"
+                ));
+            }
+        }
+    }
+    if args.work_ms != 0.0 && args.domain != "toy" {
+        return Err(format!(
+            "--work-ms is the toy domain's synthetic edge cost; {} edges cost what their \
+             physics costs",
+            args.domain
+        ));
+    }
     let mut req = PlanRequest::new(&args.domain);
     match args.domain.as_str() {
         "toy" => req.toy = Some(toy_config_of(args)?),
@@ -207,65 +230,57 @@ pub(crate) fn request_of(args: &PlanArgs) -> Result<PlanRequest, String> {
                     .parse()
                     .map_err(|e| format!("--instance for panda-shelf is a test-set index: {e}"))?,
             );
-            req.scene = args
-                .scene
-                .as_deref()
-                .map(Scene::from_file)
-                .transpose()
-                .map_err(|e| e.to_string())?;
-            req.goal = args
-                .goal
-                .as_deref()
-                .map(|g| {
-                    <[f64; 3]>::try_from(g)
-                        .map_err(|_| format!("--goal takes 3 values x,y,z, got {}", g.len()))
-                })
-                .transpose()?;
         }
-        "pusht" => {
-            // A config file is the whole problem (the planner refuses a variant beside it).
-            if args.config.is_none() {
-                req.variant = Some(variant_name(args.variant).to_string());
+        "pusht" => match (&args.config, args.instance_seed) {
+            (Some(path), _) => {
+                let text = std::fs::read_to_string(path)
+                    .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+                let cfg: PushTConfig = serde_json::from_str(&text)
+                    .map_err(|e| format!("malformed PushT config {}: {e}", path.display()))?;
+                req.pusht = Some(cfg);
             }
-            match (&args.config, args.instance_seed) {
-                (Some(path), _) => {
-                    let text = std::fs::read_to_string(path)
-                        .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
-                    let cfg: PushTConfig = serde_json::from_str(&text)
-                        .map_err(|e| format!("malformed PushT config {}: {e}", path.display()))?;
-                    req.pusht = Some(cfg);
-                }
-                (None, Some(seed)) => req.instance_seed = Some(seed),
-                (None, None) => {
-                    req.instance = Some(
-                        args.instance
-                            .as_deref()
-                            .unwrap_or("0")
-                            .parse()
-                            .map_err(|e| {
-                                format!("--instance for pusht is a test-set index: {e}")
-                            })?,
-                    )
-                }
+            (None, Some(_)) => {}
+            (None, None) => {
+                req.instance = Some(
+                    args.instance
+                        .as_deref()
+                        .unwrap_or("0")
+                        .parse()
+                        .map_err(|e| format!("--instance for pusht is a test-set index: {e}"))?,
+                )
             }
-        }
+        },
         other => {
             return Err(format!(
                 "unknown domain `{other}` (available: toy, panda-shelf, pusht)"
             ))
         }
     }
-    // The hand-made proposer's critic: toy and Panda. An unknown name is refused on every
-    // domain; PushT's hand-made proposer has a single critic, so a valid one is ignored there,
-    // as it always was.
-    let critic = args
+    // Every other problem flag goes into the request as given, on every domain: the planner
+    // refuses a field of another domain (a Panda `--scene` on the toy, a PushT `--variant`
+    // beside a PushT `--config`) rather than ignoring it, for the command line as for HTTP.
+    req.variant = args.variant.map(|v| variant_name(v).to_string());
+    req.instance_seed = args.instance_seed;
+    req.scene = args
+        .scene
+        .as_deref()
+        .map(Scene::from_file)
+        .transpose()
+        .map_err(|e| e.to_string())?;
+    req.goal = args
+        .goal
+        .as_deref()
+        .map(|g| {
+            <[f64; 3]>::try_from(g)
+                .map_err(|_| format!("--goal takes 3 values x,y,z, got {}", g.len()))
+        })
+        .transpose()?;
+    // The hand-made proposer's critic (toy and Panda; PushT's hand-made proposer has one).
+    req.hand_critic = args
         .critic
         .as_deref()
         .map(str::parse::<HandCritic>)
         .transpose()?;
-    if args.domain != "pusht" {
-        req.hand_critic = critic;
-    }
     req.algorithm = args.algo;
     // JSON carries no NaN or infinity: refuse them here, with the search's own wording.
     for (name, v) in [("w", args.w), ("step_cost", args.step_cost)] {
@@ -334,6 +349,8 @@ pub(crate) fn planner_of(args: &PlanArgs) -> Result<Planner, String> {
         cfg.weights.insert(args.domain.clone(), path.clone());
         let layout: Layout = args
             .layout
+            .as_deref()
+            .unwrap_or("pachs")
             .parse()
             .map_err(|e: crate::policy::weights::WeightsError| e.to_string())?;
         cfg.model_options.insert(
@@ -360,6 +377,23 @@ pub(crate) fn cli_error(e: PlannerError) -> String {
     }
 }
 
+/// A request error in the command line's words: the request fields the planner names
+/// (`` `hand_critic` ``, `` `instance_seed` `` ...) as the flags that set them.
+fn flag_words(m: &str) -> String {
+    let mut m = m.to_string();
+    for (field, flag) in [
+        ("`hand_critic`", "`--critic`"),
+        ("`instance_seed`", "`--instance-seed`"),
+        ("`instance`", "`--instance`"),
+        ("`variant`", "`--variant`"),
+        ("`scene`", "`--scene`"),
+        ("`goal`", "`--goal`"),
+    ] {
+        m = m.replace(field, flag);
+    }
+    m
+}
+
 /// "No limit" for a command-line search: ten years.
 const NO_TIME_LIMIT: Duration = Duration::from_secs(10 * 365 * 24 * 3600);
 
@@ -375,7 +409,9 @@ fn variant_name(v: Variant) -> &'static str {
 pub fn plan(args: PlanArgs) -> Result<(), String> {
     let req = request_of(&args)?;
     let planner = planner_of(&args)?;
-    let answer = planner.plan_answer(&req, None, None).map_err(cli_error)?;
+    let answer = planner
+        .plan_answer(&req, None, None)
+        .map_err(|e| flag_words(&cli_error(e)))?;
     let dispatcher = planner.dispatcher(&args.domain);
     if args.json {
         let mut v = answer.report;
