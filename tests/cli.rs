@@ -614,24 +614,24 @@ fn the_fused_backend_without_an_adapter_is_a_clear_error_and_auto_falls_back() {
         "one log line: {err}"
     );
     assert!(err.contains("cpu"), "{err}");
-    // Where an adapter exists, an unknown kernel layout is the caller's error, also under auto
-    // (not a silent fallback to another backend).
-    if pachs::policy::fused::available().is_ok() {
-        for backend in ["auto", "fused"] {
-            let out = Command::new(env!("CARGO_BIN_EXE_pachs"))
-                .args(["plan", "--domain", "pusht", "--backend", backend])
-                .args(["--budget-edges", "200", "--weights"])
-                .arg(concat!(
-                    env!("CARGO_MANIFEST_DIR"),
-                    "/weights/pusht.safetensors"
-                ))
-                .env("PACHS_FUSED_KERNEL", "tiles")
-                .output()
-                .expect("the binary runs");
-            let err = String::from_utf8_lossy(&out.stderr);
-            assert!(!out.status.success(), "{backend}: {err}");
-            assert!(err.contains("unknown layout `tiles`"), "{backend}: {err}");
+    // An unknown kernel layout is the caller's error, also under auto (not a silent fallback
+    // to another backend), with an adapter or without one (it is read before the adapter).
+    for (backend, hide_adapters) in [("auto", false), ("fused", false), ("auto", true)] {
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_pachs"));
+        cmd.args(["plan", "--domain", "pusht", "--backend", backend])
+            .args(["--budget-edges", "200", "--weights"])
+            .arg(concat!(
+                env!("CARGO_MANIFEST_DIR"),
+                "/weights/pusht.safetensors"
+            ))
+            .env("PACHS_FUSED_KERNEL", "tiles");
+        if hide_adapters {
+            cmd.env("WGPU_BACKEND", "dx12");
         }
+        let out = cmd.output().expect("the binary runs");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{backend}: {err}");
+        assert!(err.contains("unknown layout `tiles`"), "{backend}: {err}");
     }
 }
 

@@ -308,6 +308,47 @@ fn shapes_the_kernel_cannot_hold_are_refused_at_load() {
             "{kernel:?}: {e}"
         );
     }
+    // Narrow layers, but so many that the tiled layout's weight texture (one row per unit,
+    // padded to 4) is taller than any adapter's largest 2-D texture (at most 32768 rows here:
+    // 600 layers of 64 units): refused by the tiled layout with the row count it needed.
+    let deep = SacConfig {
+        obs_dim: 4,
+        act_dim: 2,
+        actor_hidden: vec![64; 600],
+        critic_hidden: vec![16],
+        ..SacConfig::default()
+    };
+    let e = FusedNet::with_kernel(
+        &SacModel::init(&deep, &Device::flex()),
+        &deep,
+        None,
+        Some(Kernel::Tiled),
+    )
+    .unwrap_err();
+    assert!(
+        matches!(&e, FusedError::Unsupported(m) if m.contains("texture of 38") && m.contains("rows")),
+        "{e}"
+    );
+    // An actor whose mean head has a bias and whose log-std head has none: the tiled layout
+    // packs the two heads as one layer and refuses it; the cooperative layout (a bias per
+    // layer) runs it.
+    let small = SacConfig {
+        obs_dim: 4,
+        act_dim: 2,
+        actor_hidden: vec![16],
+        critic_hidden: vec![16],
+        ..SacConfig::default()
+    };
+    let mut mixed = SacModel::init(&small, &Device::flex());
+    mixed.actor.log_std.bias = None;
+    let e = FusedNet::with_kernel(&mixed, &small, None, Some(Kernel::Tiled)).unwrap_err();
+    assert!(
+        matches!(&e, FusedError::Unsupported(m) if m.contains("one actor head has a bias")),
+        "{e}"
+    );
+    let mut coop = FusedNet::with_kernel(&mixed, &small, None, Some(Kernel::Cooperative))
+        .expect("the cooperative layout takes a bias per layer");
+    assert!(coop.propose(&[0.1; 4], 1, 2, &[0.0; 4], 1.0).is_ok());
     // The layout's name: case does not matter, an unknown one is a typed error of its own.
     assert_eq!(" Tiled".parse::<Kernel>().unwrap(), Kernel::Tiled);
     assert_eq!(

@@ -201,17 +201,35 @@ fn open_device() -> Result<(wgpu::Device, wgpu::Queue, wgpu::AdapterInfo), Fused
     Ok((device, queue, info))
 }
 
+/// The layout `PACHS_FUSED_KERNEL` asks for (`None`: unset or empty, the adapter's type
+/// decides); an unknown name is [`FusedError::InvalidOption`]. Needs no adapter.
+pub fn kernel_from_env() -> Result<Option<Kernel>, FusedError> {
+    match std::env::var("PACHS_FUSED_KERNEL") {
+        Ok(v) if !v.is_empty() => Ok(Some(v.parse()?)),
+        _ => Ok(None),
+    }
+}
+
 /// Whether the fused kernel's adapter is a software rasterizer on the CPU (creates and drops a
 /// device).
 pub fn adapter_is_software() -> Result<bool, FusedError> {
-    let (_, _, info) = open_device()?;
-    Ok(info.device_type == wgpu::DeviceType::Cpu)
+    Ok(adapter()?.1)
 }
 
-/// Whether an adapter for the fused kernel exists (creates and drops a device).
+/// Whether an adapter for the fused kernel exists (creates and drops a device): its name and
+/// backend.
 pub fn available() -> Result<String, FusedError> {
+    Ok(adapter()?.0)
+}
+
+/// The fused kernel's adapter (creates and drops a device): its name and backend, as
+/// [`KernelLayout::adapter`] says them, and whether it is a software rasterizer on the CPU.
+pub fn adapter() -> Result<(String, bool), FusedError> {
     let (_, _, info) = open_device()?;
-    Ok(format!("{} ({:?})", info.name, info.backend))
+    Ok((
+        format!("{} ({:?})", info.name, info.backend),
+        info.device_type == wgpu::DeviceType::Cpu,
+    ))
 }
 
 struct Packer {
@@ -687,11 +705,7 @@ impl FusedNet {
         cfg: &SacConfig,
         obs_norm: Option<&ObsNorm>,
     ) -> Result<Self, FusedError> {
-        let kernel = match std::env::var("PACHS_FUSED_KERNEL") {
-            Ok(v) if !v.is_empty() => Some(v.parse()?),
-            _ => None,
-        };
-        Self::with_kernel(model, cfg, obs_norm, kernel)
+        Self::with_kernel(model, cfg, obs_norm, kernel_from_env()?)
     }
 
     /// [`FusedNet::new`] with the layout chosen by the caller (`None`: by the adapter's type).

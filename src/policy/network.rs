@@ -153,22 +153,26 @@ impl NetworkProposer {
 
     #[cfg(feature = "wgpu")]
     fn place_fused(&mut self, backend: BackendChoice) -> Result<(), WeightsError> {
-        match self.use_fused() {
-            Ok(())
-                if backend == BackendChoice::Auto
-                    && self.fused_layout().is_some_and(|l| l.software) =>
-            {
-                // A software rasterizer (lavapipe) runs the networks far slower than flex on
-                // the same cores (`bench inference`): auto keeps the CPU backend.
-                let adapter = self
-                    .fused_layout()
-                    .map(|l| l.adapter.clone())
-                    .unwrap_or_default();
-                self.fused = None;
-                self.name = format!("sac on {}", self.device.name);
-                eprintln!("pachs: backend auto -> cpu (flex): the only adapter, {adapter}, is a software rasterizer");
-                Ok(())
+        if backend == BackendChoice::Auto {
+            // A wrong setting of the kernel is the caller's to fix, also under auto.
+            super::fused::kernel_from_env()
+                .map_err(|e| WeightsError::Card(format!("backend: {e}")))?;
+            // Ask the adapter first, before building a kernel auto would not keep.
+            match super::fused::adapter() {
+                Ok((adapter, true)) => {
+                    // A software rasterizer (lavapipe) runs the networks far slower than flex
+                    // on the same cores (`bench inference`): auto keeps the CPU backend.
+                    eprintln!("pachs: backend auto -> cpu (flex): the only adapter, {adapter}, is a software rasterizer");
+                    return Ok(());
+                }
+                Err(e) => {
+                    eprintln!("pachs: backend auto -> cpu (flex) ({e})");
+                    return Ok(());
+                }
+                Ok((_, false)) => {}
             }
+        }
+        match self.use_fused() {
             Ok(()) => {
                 if backend == BackendChoice::Auto {
                     eprintln!("pachs: backend auto -> fused ({})", self.name);
@@ -183,12 +187,10 @@ impl NetworkProposer {
                 Err(WeightsError::Card(format!("backend: {e}")))
             }
             Err(e) => {
-                // Auto: Burn's wgpu backend if a hardware adapter answers (a model the kernel
-                // cannot hold), else the CPU; `select` says which. (No adapter at all, or only a
-                // software rasterizer, where Burn's wgpu is the slowest path: the CPU.)
-                if matches!(e, super::fused::FusedError::NoAdapter(_))
-                    || super::fused::adapter_is_software().unwrap_or(true)
-                {
+                // Auto, on a hardware adapter (checked above): Burn's wgpu backend for a model
+                // the kernel cannot hold, else the CPU; `select` says which. (The adapter gone
+                // since: the CPU.)
+                if matches!(e, super::fused::FusedError::NoAdapter(_)) {
                     eprintln!("pachs: backend auto -> cpu (flex) ({e})");
                     return Ok(());
                 }
