@@ -132,6 +132,63 @@ fn budgets_show_in_the_status() {
     assert_eq!(v["status"], "timed_out");
 }
 
+/// `bench async` on the shipped PushT model: one row per (latency, threads, in-flight) cell,
+/// each with its own searches, a ratio per cell with added latency, and the model loaded once
+/// per latency (each load says its backend in one line), not once per cell.
+#[test]
+fn bench_async_reports_every_cell_on_a_model_domain() {
+    let out = Command::new(env!("CARGO_BIN_EXE_pachs"))
+        .env("PACHS_BACKEND", "auto")
+        .args([
+            "bench",
+            "async",
+            "--domain",
+            "pusht",
+            "--instances",
+            "2",
+            "--budget",
+            "300",
+            "--threads",
+            "1,2",
+            "--in-flight",
+            "0,2",
+            "--latency-us",
+            "0,100",
+            "--json",
+        ])
+        .output()
+        .expect("the binary runs");
+    let v = json_ok(&out);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(err.matches("pachs: backend auto").count(), 2, "{err}");
+    let rows = v["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 8);
+    for r in rows {
+        assert_eq!(r["instances"], 2, "{r}");
+        assert!(r["edges_per_s"].as_f64().unwrap() > 0.0, "{r}");
+        assert!(r["mean_batch"].as_f64().unwrap() >= 1.0, "{r}");
+    }
+    // Every cell appears once.
+    let mut cells: Vec<_> = rows
+        .iter()
+        .map(|r| {
+            (
+                r["latency_us"].clone(),
+                r["threads"].clone(),
+                r["in_flight"].clone(),
+            )
+        })
+        .map(|c| format!("{c:?}"))
+        .collect();
+    cells.sort();
+    cells.dedup();
+    assert_eq!(cells.len(), 8);
+    assert_eq!(v["ratios"].as_array().unwrap().len(), 4);
+    let out = pachs(&["bench", "async", "--domain", "mars", "--instances", "1"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("unknown domain"));
+}
+
 #[test]
 fn bad_input_is_a_clear_error_with_exit_code_2() {
     let cases: &[(&[&str], &str)] = &[

@@ -821,8 +821,42 @@ fn bench_async(b: &AsyncBench) -> Result<(), String> {
     let bar = indicatif::ProgressBar::new(
         (b.latency_us.len() * b.threads.len() * b.in_flight.len() * b.instances) as u64,
     );
+    // The shipped model of a model domain, checked and its card read once.
+    let model = match b.domain.as_str() {
+        name @ ("pusht" | "panda-shelf") => {
+            let path = weights(if name == "pusht" {
+                "pusht"
+            } else {
+                "panda_shelf"
+            })?;
+            crate::experiments::models::check_model_for(&path, name)?;
+            let card = card_search(Some(&path));
+            let backend = BackendChoice::from_env().map_err(|e| e.to_string())?;
+            Some((path, card, backend))
+        }
+        _ => None,
+    };
     for &lat in &b.latency_us {
         let delay = std::time::Duration::from_micros(lat);
+        // One dispatcher (one model load) per latency, shared by that latency's cells: the
+        // searches run one after another and each reports its own batching.
+        let model_disp = model
+            .as_ref()
+            .map(|(path, card, backend)| {
+                let (path, std_scale, backend) = (path.clone(), card.std_scale, *backend);
+                Dispatcher::spawn(DispatcherConfig::default(), move || {
+                    let inner = crate::experiments::models::network_proposer(
+                        &path,
+                        crate::policy::weights::Layout::Pachs,
+                        std_scale,
+                        backend,
+                        false,
+                    )?;
+                    Ok(Latency { inner, delay })
+                })
+                .map_err(|e| e.to_string())
+            })
+            .transpose()?;
         for &threads in &b.threads {
             for &in_flight in &b.in_flight {
                 let mut params = AlgoParams {
@@ -867,35 +901,18 @@ fn bench_async(b: &AsyncBench) -> Result<(), String> {
                         }
                     }
                     name @ ("pusht" | "panda-shelf") => {
-                        let path = weights(if name == "pusht" {
-                            "pusht"
-                        } else {
-                            "panda_shelf"
-                        })?;
-                        crate::experiments::models::check_model_for(&path, name)?;
-                        let card = card_search(Some(&path));
+                        let (Some((_, card, _)), Some(disp)) = (&model, &model_disp) else {
+                            unreachable!("a model domain has its model");
+                        };
                         params.w = card.w.unwrap_or(5.0);
                         params.step_cost = card.step_cost;
                         params.widen = card.widen;
-                        let backend = BackendChoice::from_env().map_err(|e| e.to_string())?;
-                        let std_scale = card.std_scale;
-                        let disp = Dispatcher::spawn(DispatcherConfig::default(), move || {
-                            let inner = crate::experiments::models::network_proposer(
-                                &path,
-                                crate::policy::weights::Layout::Pachs,
-                                std_scale,
-                                backend,
-                                false,
-                            )?;
-                            Ok(Latency { inner, delay })
-                        })
-                        .map_err(|e| e.to_string())?;
                         if name == "pusht" {
                             let set = tasks::PushTTask::new(Variant::Fixed).test_set(b.instances);
-                            pachs_on_set(&set, &params, &disp, &budget, &mut t, &mut record)?;
+                            pachs_on_set(&set, &params, disp, &budget, &mut t, &mut record)?;
                         } else {
                             let set = tasks::PandaShelfTask::default().test_set(b.instances);
-                            pachs_on_set(&set, &params, &disp, &budget, &mut t, &mut record)?;
+                            pachs_on_set(&set, &params, disp, &budget, &mut t, &mut record)?;
                         }
                     }
                     other => {
