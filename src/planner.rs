@@ -530,7 +530,7 @@ impl Planner {
                     // rather than silently ignored.
                     (Some(_), seed, id) if seed.is_some() || id.is_some() || req.variant.is_some() => {
                         return Err(bad(
-                            "a request with a `pusht` config names its problem already: leave out instance, instance_seed and variant",
+                            "a request with a `pusht` config names its problem already: leave out `instance`, `instance_seed` and `variant`",
                         ))
                     }
                     (Some(c), _, _) => c.clone(),

@@ -832,7 +832,11 @@ fn plan_is_a_planner_request() {
     ]);
     std::fs::remove_file(&file).ok();
     assert_eq!(beside.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&beside.stderr).contains("names its problem already"));
+    let err = String::from_utf8_lossy(&beside.stderr);
+    assert!(
+        err.contains("names its problem already") && err.contains("`--variant`"),
+        "{err}"
+    );
     let v = json_ok(&out);
     let d = pachs::domain::pusht::PushTDomain::new(cfg).unwrap();
     assert_eq!(v["start"], serde_json::json!(d.state_to_vec(&d.start())));

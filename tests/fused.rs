@@ -348,7 +348,23 @@ fn shapes_the_kernel_cannot_hold_are_refused_at_load() {
     );
     let mut coop = FusedNet::with_kernel(&mixed, &small, None, Some(Kernel::Cooperative))
         .expect("the cooperative layout takes a bias per layer");
-    assert!(coop.propose(&[0.1; 4], 1, 2, &[0.0; 4], 1.0).is_ok());
+    // ... and answers as flex does (with the mean head's bias and without the log-std one's).
+    let (obs, seeds) = ([0.3f32, -0.2, 0.7, 0.1, -0.5, 0.4, 0.0, 0.9], [5u64, 6]);
+    let eps = noise(&seeds, 2, 3, 2, false);
+    let (fa, fq) = coop.propose(&obs, 2, 3, &eps, 2.0).unwrap();
+    let req = ProposeRequest {
+        observations: &obs,
+        batch: 2,
+        k: 3,
+        include_mean: false,
+        seeds: &seeds,
+    };
+    let r = mixed.propose(&small, &Device::flex(), &req, 2.0);
+    let (da, dq) = (max_diff(&fa, &r.actions), max_diff(&fq, &r.q_min));
+    assert!(
+        da <= 1e-4 && dq <= 1e-4,
+        "actions differ by {da}, Q by {dq}"
+    );
     // The layout's name: case does not matter, an unknown one is a typed error of its own.
     assert_eq!(" Tiled".parse::<Kernel>().unwrap(), Kernel::Tiled);
     assert_eq!(

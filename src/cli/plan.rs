@@ -187,7 +187,8 @@ pub(crate) fn network_dispatcher(
 pub(crate) fn request_of(args: &PlanArgs) -> Result<PlanRequest, String> {
     if args.config.is_some() && (args.instance.is_some() || args.instance_seed.is_some()) {
         return Err(
-            "--config is the whole problem: give it without --instance or --instance-seed".into(),
+            "--config is the whole problem: give it without --instance, --instance-seed or --variant"
+                .into(),
         );
     }
     if args.config.is_some() && args.domain == "panda-shelf" {
