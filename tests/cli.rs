@@ -834,7 +834,7 @@ fn plan_is_a_planner_request() {
     assert_eq!(beside.status.code(), Some(2));
     let err = String::from_utf8_lossy(&beside.stderr);
     assert!(
-        err.contains("names its problem already") && err.contains("`--variant`"),
+        err.contains("--config is the whole problem") && err.contains("--variant"),
         "{err}"
     );
     let v = json_ok(&out);

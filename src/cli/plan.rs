@@ -185,7 +185,9 @@ pub(crate) fn network_dispatcher(
 /// proposer). Settings not given on the command line (`w`, `step_cost`, `widen`) are left to
 /// the model card, as the [`Planner`] does for every request.
 pub(crate) fn request_of(args: &PlanArgs) -> Result<PlanRequest, String> {
-    if args.config.is_some() && (args.instance.is_some() || args.instance_seed.is_some()) {
+    if args.config.is_some()
+        && (args.instance.is_some() || args.instance_seed.is_some() || args.variant.is_some())
+    {
         return Err(
             "--config is the whole problem: give it without --instance, --instance-seed or --variant"
                 .into(),
@@ -221,17 +223,16 @@ pub(crate) fn request_of(args: &PlanArgs) -> Result<PlanRequest, String> {
         ));
     }
     let mut req = PlanRequest::new(&args.domain);
+    // A test-set index (default 0) on the Panda and PushT.
+    let index = || -> Result<Option<u64>, String> {
+        let id = args.instance.as_deref().unwrap_or("0");
+        id.parse()
+            .map(Some)
+            .map_err(|e| format!("--instance for {} is a test-set index: {e}", args.domain))
+    };
     match args.domain.as_str() {
         "toy" => req.toy = Some(toy_config_of(args)?),
-        "panda-shelf" => {
-            req.instance = Some(
-                args.instance
-                    .as_deref()
-                    .unwrap_or("0")
-                    .parse()
-                    .map_err(|e| format!("--instance for panda-shelf is a test-set index: {e}"))?,
-            );
-        }
+        "panda-shelf" => req.instance = index()?,
         "pusht" => match (&args.config, args.instance_seed) {
             (Some(path), _) => {
                 let text = std::fs::read_to_string(path)
@@ -241,15 +242,7 @@ pub(crate) fn request_of(args: &PlanArgs) -> Result<PlanRequest, String> {
                 req.pusht = Some(cfg);
             }
             (None, Some(_)) => {}
-            (None, None) => {
-                req.instance = Some(
-                    args.instance
-                        .as_deref()
-                        .unwrap_or("0")
-                        .parse()
-                        .map_err(|e| format!("--instance for pusht is a test-set index: {e}"))?,
-                )
-            }
+            (None, None) => req.instance = index()?,
         },
         other => {
             return Err(format!(

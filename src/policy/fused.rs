@@ -210,12 +210,6 @@ pub fn kernel_from_env() -> Result<Option<Kernel>, FusedError> {
     }
 }
 
-/// Whether the fused kernel's adapter is a software rasterizer on the CPU (creates and drops a
-/// device).
-pub fn adapter_is_software() -> Result<bool, FusedError> {
-    Ok(adapter()?.1)
-}
-
 /// Whether an adapter for the fused kernel exists (creates and drops a device): its name and
 /// backend.
 pub fn available() -> Result<String, FusedError> {
