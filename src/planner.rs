@@ -181,6 +181,56 @@ pub struct PlanRequest {
 }
 
 impl PlanRequest {
+    /// The checks of fields that do not go together, which need no model and no domain (a
+    /// front end runs them before it loads a model; every plan and verify runs them too): a
+    /// field of another domain, a PushT config beside `instance`, `instance_seed` or `variant`,
+    /// and `instance` beside `instance_seed`. An unknown domain is not checked here.
+    pub fn check_fields(&self) -> Result<(), FieldError> {
+        let domain = self.domain.as_str();
+        for (present, field, domains) in [
+            (
+                self.instance.is_some(),
+                "instance",
+                &["panda-shelf", "pusht"][..],
+            ),
+            (self.scene.is_some(), "scene", &["panda-shelf"][..]),
+            (self.goal.is_some(), "goal", &["panda-shelf"][..]),
+            (self.toy.is_some(), "toy", &["toy"][..]),
+            (self.pusht.is_some(), "pusht", &["pusht"][..]),
+            (self.variant.is_some(), "variant", &["pusht"][..]),
+            (
+                self.instance_seed.is_some(),
+                "instance_seed",
+                &["pusht"][..],
+            ),
+            (
+                self.hand_critic.is_some(),
+                "hand_critic",
+                &["toy", "panda-shelf"][..],
+            ),
+        ] {
+            if present && !domains.contains(&domain) {
+                return Err(FieldError::OtherDomain {
+                    field,
+                    domains,
+                    domain: domain.to_string(),
+                });
+            }
+        }
+        if self.pusht.is_some()
+            && (self.instance.is_some() || self.instance_seed.is_some() || self.variant.is_some())
+        {
+            return Err(FieldError::ProblemGiven {
+                config: "pusht",
+                beside: &["instance", "instance_seed", "variant"],
+            });
+        }
+        if self.instance.is_some() && self.instance_seed.is_some() {
+            return Err(FieldError::Exclusive("instance", "instance_seed"));
+        }
+        Ok(())
+    }
+
     /// A request for `domain` with every other field at its default (test-set instance 0,
     /// PACHS, the planner's time limit, the automatic proposer).
     pub fn new(domain: &str) -> PlanRequest {
@@ -279,12 +329,95 @@ fn default_algorithm() -> Algorithm {
     Algorithm::Pachs
 }
 
+/// A request's fields that do not go together, by the fields' names (a front end names them
+/// in its own words: `pachs plan` says `--instance-seed` for `instance_seed`, see
+/// [`FieldError::describe`]). Found without a model or a domain ([`PlanRequest::check_fields`]).
+#[derive(Clone, Debug, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum FieldError {
+    /// `field` belongs to requests of `domains`, not to this request's `domain`.
+    OtherDomain {
+        /// The field given.
+        field: &'static str,
+        /// The domains it applies to.
+        domains: &'static [&'static str],
+        /// The request's domain.
+        domain: String,
+    },
+    /// `config` is the whole problem, and `beside` (fields that would pick another) were given
+    /// with it: they are refused rather than silently ignored.
+    ProblemGiven {
+        /// The field that holds the problem (`pusht`).
+        config: &'static str,
+        /// The fields that may not be given beside it.
+        beside: &'static [&'static str],
+    },
+    /// Two fields that each pick the problem.
+    Exclusive(&'static str, &'static str),
+}
+
+impl FieldError {
+    /// The fields the error is about.
+    pub fn fields(&self) -> Vec<&'static str> {
+        match self {
+            FieldError::OtherDomain { field, .. } => vec![*field],
+            FieldError::ProblemGiven { config, beside } => std::iter::once(*config)
+                .chain(beside.iter().copied())
+                .collect(),
+            FieldError::Exclusive(a, b) => vec![*a, *b],
+        }
+    }
+
+    /// The error in words, each field as `name` writes it (the [`Display`](std::fmt::Display)
+    /// form uses the JSON field names in backticks).
+    pub fn describe(&self, name: impl Fn(&str) -> String) -> String {
+        match self {
+            FieldError::OtherDomain {
+                field,
+                domains,
+                domain,
+            } => format!(
+                "{} applies to {} requests, not {domain}",
+                name(field),
+                domains.join(" and ")
+            ),
+            FieldError::ProblemGiven { config, beside } => {
+                let list: Vec<String> = beside.iter().map(|f| name(f)).collect();
+                let list = match list.split_last() {
+                    Some((last, [])) => last.clone(),
+                    Some((last, rest)) => format!("{} or {last}", rest.join(", ")),
+                    None => String::new(),
+                };
+                format!(
+                    "{} names the whole problem: give it without {list}",
+                    name(config)
+                )
+            }
+            FieldError::Exclusive(a, b) => {
+                format!("give either {} or {}, not both", name(a), name(b))
+            }
+        }
+    }
+}
+
+impl std::fmt::Display for FieldError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.describe(|field| format!("`{field}`")))
+    }
+}
+
+impl std::error::Error for FieldError {}
+
 /// Why a request was not planned.
 #[derive(Debug, thiserror::Error)]
 pub enum PlannerError {
     /// The request is malformed or out of range (a client error).
     #[error("bad request: {0}")]
     BadRequest(String),
+    /// Fields of the request do not go together (a client error, like
+    /// [`PlannerError::BadRequest`], with the fields named).
+    #[error("bad request: {0}")]
+    Field(#[from] FieldError),
     /// The problem is invalid (a start in collision, a goal outside the limits).
     #[error(transparent)]
     Domain(#[from] DomainError),
@@ -450,41 +583,15 @@ impl Planner {
     /// Builds the request's problem (domain, start parser, hand-made proposer) and hands it to
     /// `job`.
     fn with_problem<J: Job>(&self, req: &PlanRequest, job: J) -> Result<J::Out, PlannerError> {
-        // Fields of another domain are refused, not ignored: a client that sends them meant
-        // something this request would not do.
         if !["toy", "panda-shelf", "pusht"].contains(&req.domain.as_str()) {
             return Err(bad(&format!(
                 "unknown domain `{}` (toy, panda-shelf, pusht)",
                 req.domain
             )));
         }
-        let given = |present: bool, field: &str, domains: &[&str]| {
-            if present && !domains.contains(&req.domain.as_str()) {
-                Err(bad(&format!(
-                    "`{field}` applies to {} requests, not {}",
-                    domains.join(" and "),
-                    req.domain
-                )))
-            } else {
-                Ok(())
-            }
-        };
-        given(
-            req.instance.is_some(),
-            "instance",
-            &["panda-shelf", "pusht"],
-        )?;
-        given(req.scene.is_some(), "scene", &["panda-shelf"])?;
-        given(req.goal.is_some(), "goal", &["panda-shelf"])?;
-        given(req.toy.is_some(), "toy", &["toy"])?;
-        given(req.pusht.is_some(), "pusht", &["pusht"])?;
-        given(req.variant.is_some(), "variant", &["pusht"])?;
-        given(req.instance_seed.is_some(), "instance_seed", &["pusht"])?;
-        given(
-            req.hand_critic.is_some(),
-            "hand_critic",
-            &["toy", "panda-shelf"],
-        )?;
+        // Fields of another domain are refused, not ignored: a client that sends them meant
+        // something this request would not do.
+        req.check_fields()?;
         match req.domain.as_str() {
             "toy" => {
                 let cfg = req.toy.clone().unwrap_or_else(ToyConfig::wall_with_gap);
@@ -526,17 +633,10 @@ impl Planner {
                     .parse()
                     .map_err(|e: String| bad(&e))?;
                 let cfg = match (&req.pusht, req.instance_seed, req.instance) {
-                    // A given config is the whole problem: the fields that pick one are refused
-                    // rather than silently ignored.
-                    (Some(_), seed, id) if seed.is_some() || id.is_some() || req.variant.is_some() => {
-                        return Err(bad(
-                            "a request with a `pusht` config names its problem already: leave out `instance`, `instance_seed` and `variant`",
-                        ))
-                    }
+                    // `check_fields` refused a config beside the fields that pick a problem,
+                    // and an instance beside an instance seed.
                     (Some(c), _, _) => c.clone(),
-                    (None, Some(_), Some(_)) => {
-                        return Err(bad("give either instance or instance_seed, not both"))
-                    }
+                    (None, Some(_), Some(_)) => unreachable!("refused by check_fields"),
                     // Fresh instances live far above the test ids (as in `pachs plan`).
                     (None, Some(seed), None) => pusht::instance(
                         v,

@@ -245,7 +245,34 @@ fn bad_input_is_a_clear_error_with_exit_code_2() {
                 "--instance-seed",
                 "3",
             ],
-            "not both",
+            "give either `--instance` or `--instance-seed`, not both",
+        ),
+        // Refused before the model is loaded: the field clash, not the missing file.
+        (
+            &[
+                "plan",
+                "--domain",
+                "pusht",
+                "--weights",
+                "/nonexistent/pusht.safetensors",
+                "--instance",
+                "3",
+                "--instance-seed",
+                "3",
+            ],
+            "give either `--instance` or `--instance-seed`, not both",
+        ),
+        (
+            &[
+                "plan",
+                "--domain",
+                "toy",
+                "--weights",
+                "/nonexistent/toy.safetensors",
+                "--variant",
+                "random",
+            ],
+            "`--variant` applies to pusht requests, not toy",
         ),
         (
             &[

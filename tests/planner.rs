@@ -147,7 +147,10 @@ fn bad_requests_are_typed_errors() {
     ];
     for (json, needle) in cases {
         let e = planner.plan(&request(json), None).unwrap_err();
-        assert!(matches!(e, PlannerError::BadRequest(_)), "{json}: {e}");
+        assert!(
+            matches!(e, PlannerError::BadRequest(_) | PlannerError::Field(_)),
+            "{json}: {e}"
+        );
         assert!(
             e.to_string().contains(needle),
             "{json}: `{e}` lacks `{needle}`"
@@ -165,8 +168,22 @@ fn bad_requests_are_typed_errors() {
         r[field] = value;
         let req: PlanRequest = serde_json::from_value(r).unwrap();
         let e = planner.plan(&req, None).unwrap_err();
-        assert!(matches!(e, PlannerError::BadRequest(_)), "{field}: {e}");
-        assert!(e.to_string().contains("names its problem"), "{field}: {e}");
+        // Refused as a field error naming the config and the field beside it, before any
+        // domain is built (`check_fields` finds it on the request alone).
+        match &e {
+            PlannerError::Field(f) => {
+                assert!(
+                    f.fields().contains(&"pusht") && f.fields().contains(&field),
+                    "{f:?}"
+                );
+                assert_eq!(req.check_fields().as_ref(), Err(f));
+            }
+            other => panic!("{field}: {other}"),
+        }
+        assert!(
+            e.to_string().contains("names the whole problem"),
+            "{field}: {e}"
+        );
     }
     // A start in collision (the pusher inside an obstacle-free block) is a domain error.
     let e = planner
@@ -397,4 +414,62 @@ fn scene_goal_fresh_instances_critics_and_model_options() {
         },
     );
     assert!(matches!(Planner::new(cfg), Err(PlannerError::Model(_))));
+}
+
+/// `check_fields` finds the fields that do not go together on the request alone, and names
+/// them so a front end can say them in its own words.
+#[test]
+fn check_fields_names_the_fields_that_clash() {
+    use pachs::planner::FieldError;
+    let req = |json: &str| -> PlanRequest { serde_json::from_str(json).unwrap() };
+    let cfg = serde_json::to_string(&instance(Variant::Fixed, 0)).unwrap();
+    let cases: Vec<(String, FieldError)> = vec![
+        (
+            r#"{"domain": "toy", "variant": "random"}"#.into(),
+            FieldError::OtherDomain {
+                field: "variant",
+                domains: &["pusht"],
+                domain: "toy".into(),
+            },
+        ),
+        (
+            r#"{"domain": "pusht", "instance": 1, "instance_seed": 2}"#.into(),
+            FieldError::Exclusive("instance", "instance_seed"),
+        ),
+        (
+            format!(r#"{{"domain": "pusht", "pusht": {cfg}, "instance_seed": 2}}"#),
+            FieldError::ProblemGiven {
+                config: "pusht",
+                beside: &["instance", "instance_seed", "variant"],
+            },
+        ),
+    ];
+    for (json, want) in cases {
+        assert_eq!(req(&json).check_fields(), Err(want), "{json}");
+    }
+    // Requests whose fields go together pass (the domain's own checks come later).
+    for json in [
+        r#"{"domain": "pusht", "instance_seed": 2, "variant": "random"}"#.to_string(),
+        r#"{"domain": "panda-shelf", "instance": 3, "goal": [0.5, 0.0, 0.5]}"#.to_string(),
+        format!(r#"{{"domain": "pusht", "pusht": {cfg}}}"#),
+    ] {
+        assert_eq!(req(&json).check_fields(), Ok(()), "{json}");
+    }
+    // In other words: every field through the namer, the list joined.
+    let e = FieldError::ProblemGiven {
+        config: "pusht",
+        beside: &["instance", "instance_seed", "variant"],
+    };
+    assert_eq!(
+        e.describe(|f| f.to_uppercase()),
+        "PUSHT names the whole problem: give it without INSTANCE, INSTANCE_SEED or VARIANT"
+    );
+    assert_eq!(
+        e.to_string(),
+        "`pusht` names the whole problem: give it without `instance`, `instance_seed` or `variant`"
+    );
+    assert_eq!(
+        e.fields(),
+        vec!["pusht", "instance", "instance_seed", "variant"]
+    );
 }

@@ -198,9 +198,6 @@ pub(crate) fn request_of(args: &PlanArgs) -> Result<PlanRequest, String> {
             "--config is a toy or PushT configuration; panda-shelf takes --scene and --goal".into(),
         );
     }
-    if args.instance.is_some() && args.instance_seed.is_some() {
-        return Err("give --instance (a test-set index) or --instance-seed, not both".into());
-    }
     // Flags only a trained model or the toy's synthetic edge cost reads.
     if args.weights.is_none() {
         for (flag, given) in [
@@ -241,8 +238,9 @@ pub(crate) fn request_of(args: &PlanArgs) -> Result<PlanRequest, String> {
                     .map_err(|e| format!("malformed PushT config {}: {e}", path.display()))?;
                 req.pusht = Some(cfg);
             }
-            (None, Some(_)) => {}
-            (None, None) => req.instance = index()?,
+            // An index beside a seed goes in too: the planner refuses the pair.
+            (None, Some(_)) if args.instance.is_none() => {}
+            (None, _) => req.instance = index()?,
         },
         other => {
             return Err(format!(
@@ -371,21 +369,28 @@ pub(crate) fn cli_error(e: PlannerError) -> String {
     }
 }
 
-/// A request error in the command line's words: the request fields the planner names
-/// (`` `hand_critic` ``, `` `instance_seed` `` ...) as the flags that set them.
-fn flag_words(m: &str) -> String {
-    let mut m = m.to_string();
-    for (field, flag) in [
-        ("`hand_critic`", "`--critic`"),
-        ("`instance_seed`", "`--instance-seed`"),
-        ("`instance`", "`--instance`"),
-        ("`variant`", "`--variant`"),
-        ("`scene`", "`--scene`"),
-        ("`goal`", "`--goal`"),
-    ] {
-        m = m.replace(field, flag);
+/// The flag that sets a request field (the field's own name where no flag maps to it).
+fn flag_of(field: &str) -> String {
+    let flag = match field {
+        "hand_critic" => "--critic",
+        "instance_seed" => "--instance-seed",
+        "instance" => "--instance",
+        "variant" => "--variant",
+        "scene" => "--scene",
+        "goal" => "--goal",
+        "pusht" | "toy" => "--config",
+        other => return format!("`{other}`"),
+    };
+    format!("`{flag}`")
+}
+
+/// A planner error in the command line's words: the request fields it names as the flags
+/// that set them.
+fn flag_error(e: PlannerError) -> String {
+    match e {
+        PlannerError::Field(f) => f.describe(flag_of),
+        other => cli_error(other),
     }
-    m
 }
 
 /// "No limit" for a command-line search: ten years.
@@ -402,10 +407,11 @@ fn variant_name(v: Variant) -> &'static str {
 /// Runs `pachs plan`: one request on a [`Planner`] of its own.
 pub fn plan(args: PlanArgs) -> Result<(), String> {
     let req = request_of(&args)?;
+    // Flags that do not go together are refused before a model is loaded.
+    req.check_fields()
+        .map_err(|e| flag_error(PlannerError::Field(e)))?;
     let planner = planner_of(&args)?;
-    let answer = planner
-        .plan_answer(&req, None, None)
-        .map_err(|e| flag_words(&cli_error(e)))?;
+    let answer = planner.plan_answer(&req, None, None).map_err(flag_error)?;
     let dispatcher = planner.dispatcher(&args.domain);
     if args.json {
         let mut v = answer.report;

@@ -219,7 +219,9 @@ fn error_response(status: StatusCode, kind: &str, message: String) -> Response {
 
 fn planner_error(e: &PlannerError) -> (StatusCode, &'static str) {
     match e {
-        PlannerError::BadRequest(_) => (StatusCode::BAD_REQUEST, "bad_request"),
+        PlannerError::BadRequest(_) | PlannerError::Field(_) => {
+            (StatusCode::BAD_REQUEST, "bad_request")
+        }
         PlannerError::Domain(_) => (StatusCode::BAD_REQUEST, "invalid_problem"),
         PlannerError::Busy(_) => (StatusCode::SERVICE_UNAVAILABLE, "busy"),
         PlannerError::Search(_) => (StatusCode::INTERNAL_SERVER_ERROR, "search_failed"),
