@@ -540,3 +540,49 @@ fn distillation_can_search_other_instances_than_training_draws() {
     };
     assert!(matches!(cfg.check(), Err(TrainError::Config(m)) if m.contains("random_share")));
 }
+
+/// Demonstration files larger than the demonstration ring lose their first transitions before
+/// a single update: the card records how many (the run also says so on stderr).
+#[test]
+fn demonstrations_beyond_the_capacity_are_counted_in_the_card() {
+    let dir = tmp("overflow");
+    let file = dir.join("toy.demos");
+    let d = toy_demos(3);
+    d.save(&file).unwrap();
+    let n = d.len() as u64;
+    assert!(n > 5);
+    let base = TrainConfig {
+        total_steps: 40,
+        learning_starts: 10_000,
+        eval_episodes: 0,
+        checkpoint_every: 0,
+        demos: vec![file.clone(), file],
+        ..TrainConfig::for_task("toy").unwrap()
+    };
+    for (capacity, loaded, lost) in [
+        (2 * n as usize - 5, 2 * n, 5),
+        (2 * n as usize, 2 * n, 0),
+        (10_000, 2 * n, 0),
+    ] {
+        let out = dir.join(format!("cap{capacity}"));
+        train::train(
+            &ToyTask,
+            &TrainConfig {
+                demo_capacity: capacity,
+                ..base.clone()
+            },
+            &opts(&out, false),
+        )
+        .unwrap();
+        let card = pachs::policy::weights::ModelCard::load(&out.join("toy.json")).unwrap();
+        assert_eq!(
+            card.provenance["demo_file_transitions"], loaded,
+            "{capacity}"
+        );
+        assert_eq!(
+            card.provenance["demo_file_transitions_overwritten_at_start"], lost,
+            "{capacity}"
+        );
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}

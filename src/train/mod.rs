@@ -645,8 +645,18 @@ pub struct Progress {
     /// Outcomes of the last 100 episodes (success, return), for the log.
     #[serde(default)]
     pub recent: Vec<(bool, f64)>,
+    /// Transitions in the config's demonstration files, loaded at the start (0 in checkpoints
+    /// of older versions).
+    #[serde(default)]
+    pub demo_file_transitions: u64,
     /// The config the run started with.
     pub config: TrainConfig,
+}
+
+/// How many of `loaded` demonstration-file transitions a ring of `capacity` overwrites at the
+/// start (`None` when all fit).
+fn demo_overflow(loaded: u64, capacity: usize) -> Option<u64> {
+    loaded.checked_sub(capacity as u64).filter(|&n| n > 0)
 }
 
 /// The outcome of a run.
@@ -829,6 +839,7 @@ pub fn train<T: Task>(
             distill_rounds: 0,
             envs: None,
             recent: Vec::new(),
+            demo_file_transitions: 0,
             config: cfg.clone(),
         };
     }
@@ -888,6 +899,17 @@ pub fn train<T: Task>(
             for i in 0..d.len() {
                 demo_buf.push(&shaper.demo_transition(&d, i));
             }
+            progress.demo_file_transitions += d.len() as u64;
+        }
+        // The buffer is a ring: files larger than it lose their first transitions before a
+        // single update. Said at the start of the run and recorded in the card.
+        if let Some(lost) = demo_overflow(progress.demo_file_transitions, cfg.demo_capacity) {
+            eprintln!(
+                "pachs train: the demonstration files hold {} transitions, more than \
+                 demo_capacity {}: the first {lost} are overwritten before training starts \
+                 (raise demo_capacity to keep them)",
+                progress.demo_file_transitions, cfg.demo_capacity
+            );
         }
     }
     let distill_task = task.distillation_task(&cfg.distill);
@@ -1175,6 +1197,16 @@ pub fn train<T: Task>(
         "negated domain step cost, termination at the goal, an invalid edge keeps the state at a penalty of collision_cost, plus step_cost per step (so Q estimates the discounted sum of cost + step_cost), potential-based shaping (see potential); hindsight relabelling with her_k future goals per transition when her_k > 0 (rewards, terminations and potential recomputed for the relabelled goal)".into(),
     );
     prov.insert("gamma".into(), (cfg.sac.gamma as f64).into());
+    prov.insert(
+        "demo_file_transitions".into(),
+        progress.demo_file_transitions.into(),
+    );
+    prov.insert(
+        "demo_file_transitions_overwritten_at_start".into(),
+        demo_overflow(progress.demo_file_transitions, cfg.demo_capacity)
+            .unwrap_or(0)
+            .into(),
+    );
     if let Some(e) = &eval {
         prov.insert("evaluation".into(), serde_json::to_value(e).expect("eval"));
     }
