@@ -563,8 +563,51 @@ impl Planner {
             })
             .map_err(|_| PlannerError::Busy(max))?;
         let _guard = InFlight(&self.in_flight);
+        // The wall-clock limit covers the whole request: the problem's setup (a Panda test
+        // instance's first use builds it, about 30 ms; [`Planner::prepare`] builds them
+        // beforehand) comes out of the search's share.
+        let received = std::time::Instant::now();
         let budget = self.budget(&req.budget, cancel, progress)?;
-        self.with_problem(req, PlanJob { budget: &budget })
+        self.with_problem(
+            req,
+            PlanJob {
+                budget: &budget,
+                received,
+            },
+        )
+    }
+
+    /// Builds `domain`'s test-set problems now rather than on their first request (the
+    /// Panda-Shelf's 100 test instances, about 30 ms each, on every core), so that no request
+    /// spends its time limit on them. The other domains build their problems per request
+    /// (microseconds) and have nothing to prepare. An unknown domain is a
+    /// [`PlannerError::BadRequest`].
+    pub fn prepare(&self, domain: &str) -> Result<(), PlannerError> {
+        match domain {
+            "panda-shelf" => {
+                let workers = std::thread::available_parallelism().map_or(1, |n| n.get());
+                let next = AtomicUsize::new(0);
+                std::thread::scope(|s| {
+                    for _ in 0..workers.min(self.panda_tests.len()) {
+                        s.spawn(|| loop {
+                            let i = next.fetch_add(1, Ordering::Relaxed);
+                            let Some(cell) = self.panda_tests.get(i) else {
+                                break;
+                            };
+                            cell.get_or_init(|| {
+                                panda_problem(i as u64, None, None)
+                                    .expect("shelf instances are valid")
+                            });
+                        });
+                    }
+                });
+                Ok(())
+            }
+            "toy" | "pusht" => Ok(()),
+            other => Err(bad(&format!(
+                "unknown domain `{other}` (toy, panda-shelf, pusht)"
+            ))),
+        }
     }
 
     /// Replays the plan of `report` (what [`Planner::plan`] answered to `req`, possibly after
@@ -798,6 +841,8 @@ trait Job {
 
 struct PlanJob<'a> {
     budget: &'a Budget,
+    /// When the request arrived (its time limit counts from here).
+    received: std::time::Instant,
 }
 
 impl Job for PlanJob<'_> {
@@ -812,7 +857,13 @@ impl Job for PlanJob<'_> {
         default_w: f64,
     ) -> Result<PlanAnswer, PlannerError> {
         let start = req.start.as_deref().map(parse).transpose()?;
-        planner.run(req, domain, start, hand, self.budget, default_w)
+        // What the setup spent comes out of the limit (none left: the search stops before
+        // its first edge, timed out).
+        let mut budget = self.budget.clone();
+        budget.time_limit = budget
+            .time_limit
+            .map(|t| t.saturating_sub(self.received.elapsed()));
+        planner.run(req, domain, start, hand, &budget, default_w)
     }
 }
 

@@ -473,3 +473,37 @@ fn check_fields_names_the_fields_that_clash() {
         vec!["pusht", "instance", "instance_seed", "variant"]
     );
 }
+
+/// A request's wall-clock limit covers its setup: a Panda test instance's first use builds it
+/// (a reachability search and a voxel heuristic, milliseconds), and a limit shorter than that
+/// leaves the search nothing (timed out before its first edge). Once built (or after
+/// `prepare`) the same limit is the search's.
+#[test]
+fn the_time_limit_covers_the_problem_setup() {
+    let planner = Planner::new(PlannerConfig {
+        weights: Default::default(),
+        ..PlannerConfig::default()
+    })
+    .unwrap();
+    let req = |id: u64, limit_s: f64| {
+        request(&format!(
+            r#"{{"domain": "panda-shelf", "instance": {id}, "proposer": "hand",
+                 "params": {{"threads": 1}}, "budget": {{"time_limit_s": {limit_s}}}}}"#
+        ))
+    };
+    // First use, 1 ms: the build spends it all.
+    let v = planner.plan(&req(11, 0.001), None).unwrap();
+    assert_eq!(v["status"], "timed_out", "{v}");
+    assert_eq!(v["edges_evaluated"], 0, "{v}");
+    // The instance is built now: 200 ms are the search's (edges evaluated, or solved).
+    let v = planner.plan(&req(11, 0.2), None).unwrap();
+    assert!(v["edges_evaluated"].as_u64().unwrap() > 0, "{v}");
+    // `prepare` builds every test instance: a first request on another one gets its time too.
+    planner.prepare("panda-shelf").unwrap();
+    let v = planner.plan(&req(12, 0.2), None).unwrap();
+    assert!(v["edges_evaluated"].as_u64().unwrap() > 0, "{v}");
+    assert!(matches!(
+        planner.prepare("mars"),
+        Err(PlannerError::BadRequest(_))
+    ));
+}

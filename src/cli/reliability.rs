@@ -147,6 +147,9 @@ pub fn bench_overshoot(a: &OvershootArgs) -> Result<(), String> {
     let b = bar((a.searches * a.domains.len()) as u64);
     let mut rows = Vec::new();
     for d in &a.domains {
+        // The search's overshoot, not a first use's setup: the Panda test instances are
+        // built beforehand (a request's limit covers its setup, about 30 ms on a first use).
+        p.prepare(d).map_err(|e| e.to_string())?;
         let r =
             reliability::overshoot(&p, d, a.searches, a.limit_ms / 1e3, a.threads, &|| b.inc(1))
                 .map_err(|e| e.to_string())?;

@@ -54,6 +54,10 @@ pub struct ServeArgs {
     /// Runtime threads of the HTTP side (searches run on their own threads).
     #[arg(long, default_value_t = 2)]
     pub http_threads: usize,
+    /// Build the Panda-Shelf test instances before listening (about 30 ms each, over the
+    /// cores), so that no request's time limit pays for its instance's first use.
+    #[arg(long)]
+    pub prepare: bool,
 }
 
 fn seconds(v: f64, what: &str) -> Result<Duration, String> {
@@ -110,6 +114,14 @@ pub fn run(a: ServeArgs) -> Result<(), String> {
         return Err("--http-threads must be in 1..=256".into());
     }
     let planner = Arc::new(Planner::new(cfg).map_err(|e| e.to_string())?);
+    if a.prepare {
+        let t = std::time::Instant::now();
+        planner.prepare("panda-shelf").map_err(|e| e.to_string())?;
+        eprintln!(
+            "pachs serve: Panda-Shelf test instances built in {:.1} s",
+            t.elapsed().as_secs_f64()
+        );
+    }
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(a.http_threads)
         .enable_all()
