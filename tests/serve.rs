@@ -510,11 +510,18 @@ fn the_binary_stops_on_sigterm() {
             "--no-models",
             "--shutdown-grace-s",
             "0.3",
+            "--prepare",
         ])
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();
     let mut lines = BufReader::new(child.stderr.take().unwrap()).lines();
+    // `--prepare`: the Panda test instances are built before the address is printed.
+    let prepared = lines.next().unwrap().unwrap();
+    assert!(
+        prepared.contains("Panda-Shelf test instances built"),
+        "{prepared}"
+    );
     let first = lines.next().unwrap().unwrap();
     let base = first
         .split_whitespace()
