@@ -184,7 +184,8 @@ impl PlanRequest {
     /// The checks of fields that do not go together, which need no model and no domain (a
     /// front end runs them before it loads a model; every plan and verify runs them too): a
     /// field of another domain, a PushT config beside `instance`, `instance_seed` or `variant`,
-    /// and `instance` beside `instance_seed`. An unknown domain is not checked here.
+    /// and `instance` beside `instance_seed`. An unknown domain is the planner's to refuse
+    /// (here any field on it is `OtherDomain`).
     pub fn check_fields(&self) -> Result<(), FieldError> {
         let domain = self.domain.as_str();
         for (present, field, domains) in [
@@ -408,8 +409,9 @@ impl std::fmt::Display for FieldError {
 
 impl std::error::Error for FieldError {}
 
-/// Why a request was not planned.
+/// Why a request was not planned (`non_exhaustive`: a match needs a catch-all arm).
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum PlannerError {
     /// The request is malformed or out of range (a client error).
     #[error("bad request: {0}")]
@@ -563,7 +565,7 @@ impl Planner {
             })
             .map_err(|_| PlannerError::Busy(max))?;
         let _guard = InFlight(&self.in_flight);
-        // The wall-clock limit covers the whole request: the problem's setup (a Panda test
+        // The wall-clock limit counts from here (after admission): the problem's setup (a Panda test
         // instance's first use builds it, about 30 ms; [`Planner::prepare`] builds them
         // beforehand) comes out of the search's share.
         let received = std::time::Instant::now();
@@ -580,13 +582,14 @@ impl Planner {
     /// Builds `domain`'s test-set problems now rather than on their first request (the
     /// Panda-Shelf's 100 test instances, about 30 ms each, on every core), so that no request
     /// spends its time limit on them. The other domains build their problems per request
-    /// (microseconds) and have nothing to prepare. An unknown domain is a
-    /// [`PlannerError::BadRequest`].
-    pub fn prepare(&self, domain: &str) -> Result<(), PlannerError> {
+    /// (microseconds) and have nothing to prepare. Returns how many problems this call built
+    /// (those built already are kept). An unknown domain is a [`PlannerError::BadRequest`].
+    pub fn prepare(&self, domain: &str) -> Result<usize, PlannerError> {
         match domain {
             "panda-shelf" => {
                 let workers = std::thread::available_parallelism().map_or(1, |n| n.get());
                 let next = AtomicUsize::new(0);
+                let built = AtomicUsize::new(0);
                 std::thread::scope(|s| {
                     for _ in 0..workers.min(self.panda_tests.len()) {
                         s.spawn(|| loop {
@@ -595,15 +598,16 @@ impl Planner {
                                 break;
                             };
                             cell.get_or_init(|| {
+                                built.fetch_add(1, Ordering::Relaxed);
                                 panda_problem(i as u64, None, None)
                                     .expect("shelf instances are valid")
                             });
                         });
                     }
                 });
-                Ok(())
+                Ok(built.into_inner())
             }
-            "toy" | "pusht" => Ok(()),
+            "toy" | "pusht" => Ok(0),
             other => Err(bad(&format!(
                 "unknown domain `{other}` (toy, panda-shelf, pusht)"
             ))),
@@ -841,7 +845,7 @@ trait Job {
 
 struct PlanJob<'a> {
     budget: &'a Budget,
-    /// When the request arrived (its time limit counts from here).
+    /// When the planner took the request, after admission (its time limit counts from here).
     received: std::time::Instant,
 }
 

@@ -335,6 +335,15 @@ fn a_resumed_run_with_demonstrations_and_distillation_equals_an_uninterrupted_on
     .unwrap();
     assert_eq!(ta["learner"], tb["learner"]);
     assert_eq!(ta["envs"], tb["envs"]);
+    // The count of demonstration-file transitions survives the resume (it is not recounted
+    // from the checkpoint's buffer, which holds the distilled ones too).
+    assert!(ta["demo_file_transitions"].as_u64().unwrap() > 0);
+    assert_eq!(ta["demo_file_transitions"], tb["demo_file_transitions"]);
+    let card_b = pachs::policy::weights::ModelCard::load(&b.join("toy.json")).unwrap();
+    assert_eq!(
+        card.provenance["demo_file_transitions"],
+        card_b.provenance["demo_file_transitions"]
+    );
 }
 
 #[test]

@@ -147,9 +147,15 @@ fn bad_requests_are_typed_errors() {
     ];
     for (json, needle) in cases {
         let e = planner.plan(&request(json), None).unwrap_err();
+        // Fields that clash are a `Field` error, everything else a `BadRequest`.
+        let clash = needle.contains("applies") || needle.contains("not both");
         assert!(
-            matches!(e, PlannerError::BadRequest(_) | PlannerError::Field(_)),
-            "{json}: {e}"
+            if clash {
+                matches!(e, PlannerError::Field(_))
+            } else {
+                matches!(e, PlannerError::BadRequest(_))
+            },
+            "{json}: {e:?}"
         );
         assert!(
             e.to_string().contains(needle),
@@ -498,8 +504,11 @@ fn the_time_limit_covers_the_problem_setup() {
     // The instance is built now: 200 ms are the search's (edges evaluated, or solved).
     let v = planner.plan(&req(11, 0.2), None).unwrap();
     assert!(v["edges_evaluated"].as_u64().unwrap() > 0, "{v}");
-    // `prepare` builds every test instance: a first request on another one gets its time too.
-    planner.prepare("panda-shelf").unwrap();
+    // `prepare` builds every other test instance (11 is kept), once: a first request on
+    // another one gets its time too.
+    assert_eq!(planner.prepare("panda-shelf").unwrap(), 99);
+    assert_eq!(planner.prepare("panda-shelf").unwrap(), 0);
+    assert_eq!(planner.prepare("pusht").unwrap(), 0);
     let v = planner.plan(&req(12, 0.2), None).unwrap();
     assert!(v["edges_evaluated"].as_u64().unwrap() > 0, "{v}");
     assert!(matches!(

@@ -54,7 +54,9 @@ fn check_contract(req: &PlanRequest, seen: &mut Seen) -> Result<(), TestCaseErro
                     .map_err(|e| TestCaseError::fail(format!("{e} on {req:?}")))?;
             }
         }
-        Err(PlannerError::BadRequest(_) | PlannerError::Domain(_)) => seen.refused += 1,
+        Err(PlannerError::BadRequest(_) | PlannerError::Field(_) | PlannerError::Domain(_)) => {
+            seen.refused += 1
+        }
         Err(e) => {
             return Err(TestCaseError::fail(format!(
                 "untyped failure {e} on {req:?}"

@@ -519,7 +519,7 @@ fn the_binary_stops_on_sigterm() {
     // `--prepare`: the Panda test instances are built before the address is printed.
     let prepared = lines.next().unwrap().unwrap();
     assert!(
-        prepared.contains("Panda-Shelf test instances built"),
+        prepared.contains("Panda-Shelf test instances built (100)"),
         "{prepared}"
     );
     let first = lines.next().unwrap().unwrap();

@@ -365,6 +365,7 @@ pub(crate) fn planner_of(args: &PlanArgs) -> Result<Planner, String> {
 pub(crate) fn cli_error(e: PlannerError) -> String {
     match e {
         PlannerError::Model(m) | PlannerError::BadRequest(m) => m,
+        PlannerError::Field(f) => f.to_string(),
         other => other.to_string(),
     }
 }

@@ -116,9 +116,9 @@ pub fn run(a: ServeArgs) -> Result<(), String> {
     let planner = Arc::new(Planner::new(cfg).map_err(|e| e.to_string())?);
     if a.prepare {
         let t = std::time::Instant::now();
-        planner.prepare("panda-shelf").map_err(|e| e.to_string())?;
+        let n = planner.prepare("panda-shelf").map_err(|e| e.to_string())?;
         eprintln!(
-            "pachs serve: Panda-Shelf test instances built in {:.1} s",
+            "pachs serve: Panda-Shelf test instances built ({n}) in {:.1} s",
             t.elapsed().as_secs_f64()
         );
     }

@@ -892,6 +892,7 @@ pub fn train<T: Task>(
             distilled = demos::Demos::load(&distilled_path)?;
         }
     } else {
+        let mut loaded = 0u64;
         for path in &cfg.demos {
             let d = demos::Demos::load(path)?;
             let (l, v) = task.observation_layout();
@@ -899,8 +900,9 @@ pub fn train<T: Task>(
             for i in 0..d.len() {
                 demo_buf.push(&shaper.demo_transition(&d, i));
             }
-            progress.demo_file_transitions += d.len() as u64;
+            loaded += d.len() as u64;
         }
+        progress.demo_file_transitions = loaded;
         // The buffer is a ring: files larger than it lose their first transitions before a
         // single update. Said at the start of the run and recorded in the card.
         if let Some(lost) = demo_overflow(progress.demo_file_transitions, cfg.demo_capacity) {
