@@ -11,6 +11,15 @@ fn request(json: &str) -> PlanRequest {
     serde_json::from_str(json).expect("request parses")
 }
 
+/// A planner with no models: every request uses the domain's hand-made proposer.
+fn hand_planner() -> Planner {
+    Planner::new(PlannerConfig {
+        weights: Default::default(),
+        ..PlannerConfig::default()
+    })
+    .unwrap()
+}
+
 fn replay_pusht(v: &serde_json::Value, id: u64) {
     let d = PushTDomain::new(instance(Variant::Fixed, id)).unwrap();
     let states: Vec<PushTState> = v["plan"]["states"]
@@ -285,11 +294,7 @@ fn a_full_planner_refuses_with_busy() {
 fn scene_goal_fresh_instances_critics_and_model_options() {
     use pachs::domain::panda::scene::Scene;
     use pachs::planner::{panda_problem, ModelOptions, FRESH_PUSHT};
-    let planner = Planner::new(PlannerConfig {
-        weights: Default::default(),
-        ..PlannerConfig::default()
-    })
-    .unwrap();
+    let planner = hand_planner();
     // Panda: an empty scene and a goal of our own; the plan ends at that goal and replays.
     let goal = [0.45, 0.2, 0.45];
     let req = request(
@@ -486,11 +491,7 @@ fn check_fields_names_the_fields_that_clash() {
 /// `prepare`) the same limit is the search's.
 #[test]
 fn the_time_limit_covers_the_problem_setup() {
-    let planner = Planner::new(PlannerConfig {
-        weights: Default::default(),
-        ..PlannerConfig::default()
-    })
-    .unwrap();
+    let planner = hand_planner();
     let req = |id: u64, limit_s: f64| {
         request(&format!(
             r#"{{"domain": "panda-shelf", "instance": {id}, "proposer": "hand",
