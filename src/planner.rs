@@ -568,15 +568,8 @@ impl Planner {
         // The wall-clock limit counts from here (after admission): the problem's setup (a Panda test
         // instance's first use builds it, about 30 ms; [`Planner::prepare`] builds them
         // beforehand) comes out of the search's share.
-        let received = std::time::Instant::now();
         let budget = self.budget(&req.budget, cancel, progress)?;
-        self.with_problem(
-            req,
-            PlanJob {
-                budget: &budget,
-                received,
-            },
-        )
+        self.with_problem(req, PlanJob { budget: &budget })
     }
 
     /// Builds `domain`'s test-set problems now rather than on their first request (the
@@ -599,18 +592,14 @@ impl Planner {
                             };
                             cell.get_or_init(|| {
                                 built.fetch_add(1, Ordering::Relaxed);
-                                panda_problem(i as u64, None, None)
-                                    .expect("shelf instances are valid")
+                                panda_test_problem(i as u64)
                             });
                         });
                     }
                 });
                 Ok(built.into_inner())
             }
-            "toy" | "pusht" => Ok(0),
-            other => Err(bad(&format!(
-                "unknown domain `{other}` (toy, panda-shelf, pusht)"
-            ))),
+            other => known_domain(other).map(|()| 0),
         }
     }
 
@@ -630,12 +619,7 @@ impl Planner {
     /// Builds the request's problem (domain, start parser, hand-made proposer) and hands it to
     /// `job`.
     fn with_problem<J: Job>(&self, req: &PlanRequest, job: J) -> Result<J::Out, PlannerError> {
-        if !["toy", "panda-shelf", "pusht"].contains(&req.domain.as_str()) {
-            return Err(bad(&format!(
-                "unknown domain `{}` (toy, panda-shelf, pusht)",
-                req.domain
-            )));
-        }
+        known_domain(&req.domain)?;
         // Fields of another domain are refused, not ignored: a client that sends them meant
         // something this request would not do.
         req.check_fields()?;
@@ -656,9 +640,7 @@ impl Planner {
                 let d = match (&req.scene, req.goal, id) {
                     // The test set: each instance built once, on first use.
                     (None, None, 0..PANDA_TESTS) => {
-                        self.panda_tests[id as usize].get_or_init(|| {
-                            panda_problem(id, None, None).expect("shelf instances are valid")
-                        })
+                        self.panda_tests[id as usize].get_or_init(|| panda_test_problem(id))
                     }
                     _ => {
                         built = panda_problem(id, req.scene.clone(), req.goal)?;
@@ -740,6 +722,7 @@ impl Planner {
             max_edges: b.max_edges,
             max_expansions: b.max_expansions,
             time_limit: Some(t),
+            since: Some(std::time::Instant::now()),
             cancel: Some(cancel.unwrap_or_default()),
             progress,
         })
@@ -844,9 +827,8 @@ trait Job {
 }
 
 struct PlanJob<'a> {
+    /// Its time limit counts from when the planner took the request (`since`).
     budget: &'a Budget,
-    /// When the planner took the request, after admission (its time limit counts from here).
-    received: std::time::Instant,
 }
 
 impl Job for PlanJob<'_> {
@@ -861,13 +843,7 @@ impl Job for PlanJob<'_> {
         default_w: f64,
     ) -> Result<PlanAnswer, PlannerError> {
         let start = req.start.as_deref().map(parse).transpose()?;
-        // What the setup spent comes out of the limit (none left: the search stops before
-        // its first edge, timed out).
-        let mut budget = self.budget.clone();
-        budget.time_limit = budget
-            .time_limit
-            .map(|t| t.saturating_sub(self.received.elapsed()));
-        planner.run(req, domain, start, hand, &budget, default_w)
+        planner.run(req, domain, start, hand, self.budget, default_w)
     }
 }
 
@@ -919,6 +895,21 @@ impl Job for VerifyJob<'_> {
             }
         }
     }
+}
+
+/// `Ok` for the domains a planner plans on, else a [`PlannerError::BadRequest`] naming them.
+fn known_domain(domain: &str) -> Result<(), PlannerError> {
+    match domain {
+        "toy" | "panda-shelf" | "pusht" => Ok(()),
+        other => Err(bad(&format!(
+            "unknown domain `{other}` (toy, panda-shelf, pusht)"
+        ))),
+    }
+}
+
+/// Panda-Shelf test instance `id` (`0..PANDA_TESTS`), as the planner keeps it.
+fn panda_test_problem(id: u64) -> PandaDomain {
+    panda_problem(id, None, None).expect("shelf instances are valid")
 }
 
 fn bad(m: &str) -> PlannerError {

@@ -160,7 +160,9 @@ fn bench_async_reports_every_cell_on_a_model_domain() {
         .expect("the binary runs");
     let v = json_ok(&out);
     let err = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(err.matches("pachs: backend auto").count(), 2, "{err}");
+    // One decision line per load ("auto ->"; a refused fused kernel adds an "auto: not fused"
+    // line before it on a hardware adapter).
+    assert_eq!(err.matches("pachs: backend auto ->").count(), 2, "{err}");
     let rows = v["rows"].as_array().unwrap();
     assert_eq!(rows.len(), 8);
     for r in rows {

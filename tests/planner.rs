@@ -506,11 +506,11 @@ fn the_time_limit_covers_the_problem_setup() {
     let v = planner.plan(&req(11, 0.2), None).unwrap();
     assert!(v["edges_evaluated"].as_u64().unwrap() > 0, "{v}");
     // `prepare` builds every other test instance (11 is kept), once: a first request on
-    // another one gets its time too.
+    // another one gets its time too, even a limit shorter than a build (about 30 ms).
     assert_eq!(planner.prepare("panda-shelf").unwrap(), 99);
     assert_eq!(planner.prepare("panda-shelf").unwrap(), 0);
     assert_eq!(planner.prepare("pusht").unwrap(), 0);
-    let v = planner.plan(&req(12, 0.2), None).unwrap();
+    let v = planner.plan(&req(12, 0.005), None).unwrap();
     assert!(v["edges_evaluated"].as_u64().unwrap() > 0, "{v}");
     assert!(matches!(
         planner.prepare("mars"),

@@ -815,8 +815,6 @@ fn bench_async(b: &AsyncBench) -> Result<(), String> {
     if b.instances == 0 || b.budget == 0 || b.threads.contains(&0) {
         return Err("--instances, --budget and --threads must be positive".into());
     }
-    let weights =
-        |name: &str| shipped_weights(name).ok_or(format!("weights/{name}.safetensors not found"));
     let mut rows = Vec::new();
     let bar = indicatif::ProgressBar::new(
         (b.latency_us.len() * b.threads.len() * b.in_flight.len() * b.instances) as u64,
@@ -824,11 +822,10 @@ fn bench_async(b: &AsyncBench) -> Result<(), String> {
     // The shipped model of a model domain, checked and its card read once.
     let model = match b.domain.as_str() {
         name @ ("pusht" | "panda-shelf") => {
-            let path = weights(if name == "pusht" {
-                "pusht"
-            } else {
-                "panda_shelf"
-            })?;
+            let path = crate::experiments::models::shipped_for(name).ok_or(format!(
+                "weights/{}.safetensors not found",
+                name.replace('-', "_")
+            ))?;
             crate::experiments::models::check_model_for(&path, name)?;
             let card = card_search(Some(&path));
             let backend = BackendChoice::from_env().map_err(|e| e.to_string())?;

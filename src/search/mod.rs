@@ -139,9 +139,14 @@ pub struct Budget {
     pub max_edges: Option<u64>,
     /// Most expansions (proposer calls for a state). Never exceeded.
     pub max_expansions: Option<u64>,
-    /// Wall-time limit, measured from the start of the search call. Checked between edges: an
-    /// edge in flight finishes, so the overshoot is at most one edge evaluation.
+    /// Wall-time limit, measured from [`Budget::since`] (default: the start of the search
+    /// call). Checked between edges: an edge in flight finishes, so the overshoot is at most
+    /// one edge evaluation.
     pub time_limit: Option<Duration>,
+    /// When the time limit started counting, if before the search call (a caller's setup
+    /// spent part of it: the [`Planner`](crate::planner::Planner) sets the moment it took the
+    /// request). A limit already spent stops the search before its first edge.
+    pub since: Option<Instant>,
     /// External cancellation.
     pub cancel: Option<Cancel>,
     /// Where the search publishes its best partial plan while it runs ([`Progress`]).
@@ -508,7 +513,7 @@ impl Limits {
         let start = Instant::now();
         Limits {
             start,
-            deadline: budget.time_limit.map(|t| start + t),
+            deadline: budget.time_limit.map(|t| budget.since.unwrap_or(start) + t),
             max_edges: budget.max_edges,
             max_expansions: budget.max_expansions,
             cancel: budget.cancel.clone(),
