@@ -12,7 +12,9 @@ use pachs::train::demos::{DemoError, Demos};
 use pachs::train::learner::{act, Learner, SacHyper};
 use pachs::train::replay::Batch;
 use pachs::train::tasks::{Task, ToyTask};
-use pachs::train::{self, DistillConfig, TrainConfig, TrainError, TrainOptions};
+use pachs::train::{
+    self, CollectConfig, DemoStarts, DistillConfig, TrainConfig, TrainError, TrainOptions,
+};
 use pachs::Budget;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -46,18 +48,22 @@ fn toy_demos(n: usize) -> Demos {
     let r = train::collect_demos(
         &ToyTask,
         train::DemoProposer::PerInstance(&make),
-        &PachsConfig {
-            threads: 1,
-            ..PachsConfig::default()
+        &CollectConfig {
+            pachs: PachsConfig {
+                threads: 1,
+                ..PachsConfig::default()
+            },
+            budget_edges: 5_000,
+            instances: n,
+            seed: 7,
+            starts: DemoStarts::Start,
         },
-        5_000,
-        n,
-        7,
         &mut d,
         None,
     )
     .unwrap();
     assert_eq!(r.instances, n);
+    assert_eq!(r.searches, n, "one search per instance from its start");
     assert!(r.solved > 0, "the hand proposer solves open toy instances");
     assert_eq!(r.transitions, d.len());
     d
@@ -594,4 +600,148 @@ fn demonstrations_beyond_the_capacity_are_counted_in_the_card() {
         );
     }
     std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn rollout_starts_are_evenly_spaced_and_end_where_the_rollout_came_closest() {
+    assert_eq!(DemoStarts::indices(2, 11), vec![5, 10]);
+    assert_eq!(DemoStarts::indices(1, 11), vec![10]);
+    assert_eq!(
+        DemoStarts::indices(3, 1),
+        vec![0],
+        "a prefix of the start alone"
+    );
+    assert_eq!(
+        DemoStarts::indices(4, 3),
+        vec![1, 2],
+        "no repeats on a short prefix"
+    );
+    assert_eq!(DemoStarts::indices(3, 7), vec![2, 4, 6]);
+}
+
+/// DAgger-style collection: every demonstration starts at a state of the proposer's own failed
+/// mean-action rollout (at the indices `DemoStarts::indices` names), and a rollout that reaches
+/// the goal is not searched.
+#[test]
+fn demonstrations_from_rollouts_start_on_the_policys_own_states() {
+    use pachs::domain::Domain;
+    use pachs::search::rollout::{SingleRollout, SingleRolloutConfig};
+    let make = |dom: &ToyDomain| {
+        Ok(Box::new(Locked::new(ToyProposer::for_domain(dom))) as Box<dyn pachs::ProposerHandle>)
+    };
+    let (n, per, seed) = (12, 2, 11);
+    // The hand proposer's mean reaches every open-field goal; a horizon at the median of its
+    // rollout lengths makes about half the rollouts fail (at the horizon, short of the goal).
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut lengths: Vec<usize> = (0..n)
+        .map(|_| {
+            let dom = ToyTask.sample(&mut rng);
+            let p = Locked::new(ToyProposer::for_domain(&dom));
+            let ro = SingleRollout::new(SingleRolloutConfig { horizon: 400 })
+                .unwrap()
+                .plan(&dom, &p, &Budget::edges(400))
+                .unwrap();
+            assert!(ro.outcome.is_solved());
+            ro.outcome.plan().steps()
+        })
+        .collect();
+    lengths.sort();
+    let horizon = lengths[n / 2];
+    let cfg = CollectConfig {
+        pachs: PachsConfig {
+            threads: 1,
+            ..PachsConfig::default()
+        },
+        budget_edges: 5_000,
+        instances: n,
+        seed,
+        starts: DemoStarts::Rollout {
+            per_instance: per,
+            horizon,
+        },
+    };
+    let mut d = Demos::new("toy", ToyTask.observation_layout(), 6, 2, "test");
+    let r = train::collect_demos(
+        &ToyTask,
+        train::DemoProposer::PerInstance(&make),
+        &cfg,
+        &mut d,
+        None,
+    )
+    .unwrap();
+    // The same instances and rollouts, redone here: the observations searches may start from.
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+    let (mut allowed, mut starts, mut failed) = (Vec::new(), Vec::new(), 0);
+    for _ in 0..n {
+        let dom = ToyTask.sample(&mut rng);
+        let mut o = Vec::new();
+        dom.observe(&dom.start(), &mut o);
+        starts.push(o);
+        let p = Locked::new(ToyProposer::for_domain(&dom));
+        let ro = SingleRollout::new(SingleRolloutConfig { horizon })
+            .unwrap()
+            .plan(&dom, &p, &Budget::edges(horizon as u64))
+            .unwrap();
+        if ro.outcome.is_solved() {
+            continue;
+        }
+        failed += 1;
+        let states = &ro.outcome.plan().states;
+        for i in DemoStarts::indices(per, states.len()) {
+            let mut o = Vec::new();
+            dom.observe(&states[i], &mut o);
+            allowed.push(o);
+        }
+    }
+    assert_eq!(r.rollouts_solved, n - failed);
+    assert!(
+        failed > 0 && r.rollouts_solved > 0,
+        "a mix: {failed} failed"
+    );
+    assert_eq!(
+        r.searches,
+        allowed.len(),
+        "one search per listed rollout state"
+    );
+    assert!(r.solved > 0 && r.solved <= r.searches);
+    assert_eq!(d.episodes() as usize, r.solved);
+    assert_eq!(d.len(), r.transitions);
+    let mut first = Vec::new();
+    let mut last_ep = u32::MAX;
+    for i in 0..d.len() {
+        if d.episode[i] != last_ep {
+            last_ep = d.episode[i];
+            first.push(d.step(i).0.to_vec());
+        }
+    }
+    for o in &first {
+        assert!(
+            allowed.iter().any(|a| a == o),
+            "a demonstration starts off the rollouts: {o:?}"
+        );
+    }
+    assert!(
+        first.iter().any(|o| !starts.contains(o)),
+        "some demonstrations start away from the instances' starts"
+    );
+
+    // A zero count is refused before anything is searched or written.
+    let before = d.len();
+    let bad = CollectConfig {
+        starts: DemoStarts::Rollout {
+            per_instance: 0,
+            horizon,
+        },
+        ..cfg.clone()
+    };
+    let e = train::collect_demos(
+        &ToyTask,
+        train::DemoProposer::PerInstance(&make),
+        &bad,
+        &mut d,
+        None,
+    )
+    .unwrap_err();
+    assert!(matches!(e, TrainError::Config(_)), "{e}");
+    assert_eq!(d.len(), before);
 }

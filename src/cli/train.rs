@@ -50,6 +50,14 @@ pub struct DemosArgs {
     /// PACHS w.
     #[arg(long, default_value_t = 5.0, allow_hyphen_values = true)]
     pub w: f64,
+    /// DAgger-style starts: roll the proposer's mean action out from each instance's start
+    /// first and, when the rollout fails, run this many searches from states along it (the
+    /// last where it came closest to the goal). 0: one search from each instance's start.
+    #[arg(long, default_value_t = 0)]
+    pub from_rollout: usize,
+    /// Most steps of those rollouts.
+    #[arg(long, default_value_t = 200)]
+    pub rollout_horizon: usize,
     /// Output file (written only when everything succeeded).
     #[arg(long)]
     pub out: std::path::PathBuf,
@@ -60,9 +68,11 @@ pub struct DemosArgs {
 
 /// Runs `pachs demos`.
 pub fn demos_cmd(a: &DemosArgs) -> Result<(), String> {
-    use crate::train::{collect_demos, demos::Demos, tasks, DemoProposer};
-    if a.instances == 0 || a.budget == 0 {
-        return Err("--instances and --budget must be positive".into());
+    use crate::train::{
+        collect_demos, demos::Demos, tasks, CollectConfig, DemoProposer, DemoStarts,
+    };
+    if a.instances == 0 || a.budget == 0 || a.rollout_horizon == 0 {
+        return Err("--instances, --budget and --rollout-horizon must be positive".into());
     }
     let pachs_cfg = crate::search::pachs::PachsConfig {
         threads: a.threads,
@@ -99,17 +109,21 @@ pub fn demos_cmd(a: &DemosArgs) -> Result<(), String> {
         use crate::domain::Domain;
         let probe =
             task.sample(&mut <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(0));
-        let source = if network.is_some() {
-            format!(
-                "pachs demos: PACHS with {} on {} training instances, seed {}",
-                a.proposer, a.instances, a.seed
-            )
+        let who = if network.is_some() {
+            a.proposer.clone()
         } else {
-            format!(
-                "pachs demos: PACHS with the hand-made proposer on {} training instances, seed {}",
-                a.instances, a.seed
-            )
+            "the hand-made proposer".to_string()
         };
+        let mut source = format!(
+            "pachs demos: PACHS with {who} on {} training instances, seed {}",
+            a.instances, a.seed
+        );
+        if a.from_rollout > 0 {
+            source += &format!(
+                ", {} searches from each failed {}-step mean-action rollout",
+                a.from_rollout, a.rollout_horizon
+            );
+        }
         let mut d = Demos::new(
             task.name(),
             task.observation_layout(),
@@ -121,17 +135,22 @@ pub fn demos_cmd(a: &DemosArgs) -> Result<(), String> {
             Some(n) => DemoProposer::Shared(n),
             None => DemoProposer::PerInstance(hand),
         };
-        let r = collect_demos(
-            task,
-            proposer,
-            cfg,
-            a.budget,
-            a.instances,
-            a.seed,
-            &mut d,
-            Some(bar),
-        )
-        .map_err(|e| e.to_string())?;
+        let starts = match a.from_rollout {
+            0 => DemoStarts::Start,
+            n => DemoStarts::Rollout {
+                per_instance: n,
+                horizon: a.rollout_horizon,
+            },
+        };
+        let collect = CollectConfig {
+            pachs: cfg.clone(),
+            budget_edges: a.budget,
+            instances: a.instances,
+            seed: a.seed,
+            starts,
+        };
+        let r = collect_demos(task, proposer, &collect, &mut d, Some(bar))
+            .map_err(|e| e.to_string())?;
         Ok((d, r))
     }
     let (demos, report) = match a.domain.as_str() {
@@ -185,9 +204,16 @@ pub fn demos_cmd(a: &DemosArgs) -> Result<(), String> {
     if a.json {
         println!("{}", serde_json::to_string_pretty(&out).expect("json"));
     } else {
+        if a.from_rollout > 0 {
+            println!(
+                "{} of {} rollouts reached the goal; {} searches from the others' states",
+                report.rollouts_solved, report.instances, report.searches
+            );
+        }
         println!(
-            "solved {}/{} training instances, {} transitions in {} ({:.1} s)",
+            "solved {}/{} searches on {} training instances, {} transitions in {} ({:.1} s)",
             report.solved,
+            report.searches,
             report.instances,
             demos.len(),
             a.out.display(),

@@ -139,6 +139,9 @@ pub struct DistillConfig {
     pub curriculum: bool,
     /// PushT: the share of searched instances with a random goal pose (`None`: as in training).
     pub random_share: Option<f64>,
+    /// Where each round's searches start: the instances' starts, or states of the current
+    /// actor's own failed rollouts ([`DemoStarts::Rollout`], DAgger-style).
+    pub starts: DemoStarts,
 }
 
 impl Default for DistillConfig {
@@ -155,6 +158,7 @@ impl Default for DistillConfig {
             std_scale: 1.0,
             curriculum: true,
             random_share: None,
+            starts: DemoStarts::Start,
         }
     }
 }
@@ -308,6 +312,9 @@ impl TrainConfig {
             d.pachs
                 .validate()
                 .map_err(|e| TrainError::Config(format!("distill.pachs: {e}")))?;
+            d.starts
+                .check()
+                .map_err(|e| TrainError::Config(format!("distill.starts: {e}")))?;
         }
         let s = &self.sac;
         if !((0.0..1.0).contains(&s.gamma) && s.tau > 0.0 && s.tau <= 1.0) {
@@ -1105,10 +1112,13 @@ pub fn train<T: Task>(
             let r = collect_demos(
                 distill_task.as_ref().unwrap_or(task),
                 DemoProposer::Shared(&handle),
-                &cfg.distill.pachs,
-                cfg.distill.budget_edges,
-                cfg.distill.instances,
-                distill_seed(cfg.seed, round),
+                &CollectConfig {
+                    pachs: cfg.distill.pachs.clone(),
+                    budget_edges: cfg.distill.budget_edges,
+                    instances: cfg.distill.instances,
+                    seed: distill_seed(cfg.seed, round),
+                    starts: cfg.distill.starts,
+                },
                 &mut distilled,
                 None,
             )?;
@@ -1122,10 +1132,12 @@ pub fn train<T: Task>(
                 "round": round,
                 "step": progress.step,
                 "instances": r.instances,
+                "searches": r.searches,
                 "solved": r.solved,
+                "rollouts_solved": r.rollouts_solved,
                 "transitions_added": distilled.len() - before,
                 "demo_buffer": demo_buf.len(),
-                "mean_edges_evaluated": r.edges_evaluated as f64 / r.instances.max(1) as f64,
+                "mean_edges_evaluated": r.edges_evaluated as f64 / r.searches.max(1) as f64,
                 "wall_s": t0.elapsed().as_secs_f64(),
             });
             use std::io::Write as _;
@@ -1136,9 +1148,10 @@ pub fn train<T: Task>(
                 .and_then(|mut f| writeln!(f, "{row}"))
                 .map_err(io(&distill_log))?;
             bar.println(format!(
-                "distill round {round} at step {}: PACHS solved {}/{} training instances, {} demo transitions",
+                "distill round {round} at step {}: PACHS solved {}/{} searches on {} training instances, {} demo transitions",
                 progress.step,
                 r.solved,
+                r.searches,
                 r.instances,
                 demo_buf.len()
             ));
@@ -1329,57 +1342,164 @@ pub enum DemoProposer<'a, D> {
     PerInstance(&'a ProposerFactory<D>),
 }
 
+/// Where the searches of [`collect_demos`] start on each training instance.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+pub enum DemoStarts {
+    /// One search from the instance's own start.
+    #[default]
+    Start,
+    /// DAgger-style relabelling of the deployed policy's own states (Ross et al., 2011): the
+    /// proposer's mean-action rollout (at most `horizon` steps) runs from the instance's start
+    /// first. When it reaches the goal, nothing is searched (the policy needs no correction
+    /// there). When it fails, `per_instance` searches start from states spaced evenly along its
+    /// prefix that ends closest to the goal, the last one at that closest state (where the
+    /// policy went wrong), so the solutions teach the actions from the states the policy
+    /// actually reaches rather than only from the search's own.
+    Rollout {
+        /// Searches per failed rollout (at least 1).
+        per_instance: usize,
+        /// Most rollout steps (at least 1).
+        horizon: usize,
+    },
+}
+
+impl DemoStarts {
+    /// Refuses a zero count or horizon.
+    pub fn check(&self) -> Result<(), TrainError> {
+        match *self {
+            DemoStarts::Rollout {
+                per_instance,
+                horizon,
+            } if per_instance == 0 || horizon == 0 => Err(TrainError::Config(
+                "demonstration starts from rollouts need per_instance and horizon >= 1".into(),
+            )),
+            _ => Ok(()),
+        }
+    }
+
+    /// The indices into a rollout prefix of `len` states (`len >= 1`) that searches start
+    /// from: `per_instance` evenly spaced, the last at `len - 1`, increasing, no repeats (fewer
+    /// when the prefix is short; `[0]` for a prefix of the start alone).
+    pub fn indices(per_instance: usize, len: usize) -> Vec<usize> {
+        let (n, m) = (per_instance.max(1), len.saturating_sub(1));
+        let mut idx: Vec<usize> = (1..=n).map(|j| (m * j + n / 2) / n).collect();
+        idx.dedup();
+        idx
+    }
+}
+
+/// What [`collect_demos`] runs.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CollectConfig {
+    /// The PACHS settings of every search.
+    pub pachs: crate::search::pachs::PachsConfig,
+    /// Edge budget of each search.
+    pub budget_edges: u64,
+    /// Training instances drawn.
+    pub instances: usize,
+    /// Seed of the instance draw.
+    pub seed: u64,
+    /// Where the searches start.
+    pub starts: DemoStarts,
+}
+
+impl Default for CollectConfig {
+    fn default() -> Self {
+        CollectConfig {
+            pachs: crate::search::pachs::PachsConfig::default(),
+            budget_edges: 100_000,
+            instances: 200,
+            seed: 0,
+            starts: DemoStarts::Start,
+        }
+    }
+}
+
 /// What [`collect_demos`] did.
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct CollectReport {
-    /// Training instances searched.
+    /// Training instances drawn.
     pub instances: usize,
-    /// Solved (their plans were added).
+    /// Searches run (one per instance from the start; per failed rollout with
+    /// [`DemoStarts::Rollout`]).
+    pub searches: usize,
+    /// Searches solved (their plans were added).
     pub solved: usize,
+    /// With [`DemoStarts::Rollout`]: rollouts that reached the goal themselves (nothing searched).
+    pub rollouts_solved: usize,
     /// Transitions added.
     pub transitions: usize,
-    /// Edges evaluated over all searches.
+    /// Edges evaluated over all searches and rollouts.
     pub edges_evaluated: u64,
     /// Wall seconds.
     pub wall_s: f64,
 }
 
-/// Runs PACHS on `instances` training instances of `task` (drawn from `seed`; never test ids)
-/// and appends every solved plan, replayed through its domain, to `out`.
-#[allow(clippy::too_many_arguments)]
+/// Runs PACHS on `cfg.instances` training instances of `task` (drawn from `cfg.seed`; never
+/// test ids), from where `cfg.starts` says, and appends every solved plan, replayed through its
+/// domain, to `out`.
 pub fn collect_demos<T: Task>(
     task: &T,
     proposer: DemoProposer<'_, T::D>,
-    pachs: &crate::search::pachs::PachsConfig,
-    budget_edges: u64,
-    instances: usize,
-    seed: u64,
+    cfg: &CollectConfig,
     out: &mut demos::Demos,
     bar: Option<&indicatif::ProgressBar>,
 ) -> Result<CollectReport, TrainError> {
-    let planner = crate::search::pachs::Pachs::new(pachs.clone())
+    use crate::domain::execution::Rooted;
+    cfg.starts.check()?;
+    if cfg.budget_edges == 0 {
+        return Err(TrainError::Config(
+            "demonstration searches need an edge budget >= 1".into(),
+        ));
+    }
+    let planner = crate::search::pachs::Pachs::new(cfg.pachs.clone())
         .map_err(|e| TrainError::Config(e.to_string()))?;
+    let search_err = |e: crate::search::SearchError| TrainError::Search(e.to_string());
     let t0 = Instant::now();
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     let mut r = CollectReport {
-        instances,
+        instances: cfg.instances,
         ..CollectReport::default()
     };
-    for _ in 0..instances {
+    let budget = crate::search::Budget::edges(cfg.budget_edges);
+    for _ in 0..cfg.instances {
         let domain = task.sample(&mut rng);
-        let budget = crate::search::Budget::edges(budget_edges);
-        let report = match &proposer {
-            DemoProposer::Shared(p) => planner.plan(&domain, *p, &budget),
+        let made;
+        let p: &dyn crate::policy::ProposerHandle = match &proposer {
+            DemoProposer::Shared(p) => *p,
             DemoProposer::PerInstance(make) => {
-                let p = make(&domain).map_err(TrainError::Search)?;
-                planner.plan(&domain, p.as_ref(), &budget)
+                made = make(&domain).map_err(TrainError::Search)?;
+                made.as_ref()
             }
-        }
-        .map_err(|e| TrainError::Search(e.to_string()))?;
-        r.edges_evaluated += report.stats.edges_evaluated;
-        if report.outcome.is_solved() {
-            r.solved += 1;
-            r.transitions += out.push_plan(&domain, report.outcome.plan())?;
+        };
+        match cfg.starts {
+            DemoStarts::Start => search_into(&planner, &domain, p, &budget, &mut r, out)?,
+            DemoStarts::Rollout {
+                per_instance,
+                horizon,
+            } => {
+                let ro = crate::search::rollout::SingleRollout::new(
+                    crate::search::rollout::SingleRolloutConfig { horizon },
+                )
+                .map_err(search_err)?
+                .plan(&domain, p, &crate::search::Budget::edges(horizon as u64))
+                .map_err(search_err)?;
+                r.edges_evaluated += ro.stats.edges_evaluated;
+                if ro.outcome.is_solved() {
+                    r.rollouts_solved += 1;
+                } else {
+                    let states = &ro.outcome.plan().states;
+                    for i in DemoStarts::indices(per_instance, states.len()) {
+                        // States of a rollout passed its edges' checks; one the domain still
+                        // refuses as a start (e.g. on the goal) is skipped.
+                        let Ok(rooted) = Rooted::new(&domain, states[i].clone()) else {
+                            continue;
+                        };
+                        search_into(&planner, &rooted, p, &budget, &mut r, out)?;
+                    }
+                }
+            }
         }
         if let Some(b) = bar {
             b.inc(1);
@@ -1387,6 +1507,27 @@ pub fn collect_demos<T: Task>(
     }
     r.wall_s = t0.elapsed().as_secs_f64();
     Ok(r)
+}
+
+/// One demonstration search in `domain`; a solved plan goes, replayed, into `out`.
+fn search_into<D: Domain>(
+    planner: &crate::search::pachs::Pachs,
+    domain: &D,
+    proposer: &dyn crate::policy::ProposerHandle,
+    budget: &crate::search::Budget,
+    r: &mut CollectReport,
+    out: &mut demos::Demos,
+) -> Result<(), TrainError> {
+    let report = planner
+        .plan(domain, proposer, budget)
+        .map_err(|e| TrainError::Search(e.to_string()))?;
+    r.searches += 1;
+    r.edges_evaluated += report.stats.edges_evaluated;
+    if report.outcome.is_solved() {
+        r.solved += 1;
+        r.transitions += out.push_plan(domain, report.outcome.plan())?;
+    }
+    Ok(())
 }
 
 /// Loads a model with its card for evaluation.
