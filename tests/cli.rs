@@ -186,6 +186,13 @@ fn bench_async_reports_every_cell_on_a_model_domain() {
     cells.dedup();
     assert_eq!(cells.len(), 8);
     assert_eq!(v["ratios"].as_array().unwrap().len(), 4);
+    assert!(
+        v["weights"]
+            .as_str()
+            .is_some_and(|w| w.ends_with("weights/pusht.safetensors")),
+        "the report names the model it measured: {}",
+        v["weights"]
+    );
     let out = pachs(&["bench", "async", "--domain", "mars", "--instances", "1"]);
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("unknown domain"));
@@ -898,4 +905,36 @@ fn plan_is_a_planner_request() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
+}
+
+/// `bench overshoot` measures each domain's searches against their limit and names the models
+/// it measured (the shipped ones the planner loaded; none for the toy).
+#[test]
+fn bench_overshoot_reports_its_domains_and_models() {
+    let out = pachs(&[
+        "bench",
+        "overshoot",
+        "--domains",
+        "toy,pusht",
+        "--searches",
+        "3",
+        "--limit-ms",
+        "5",
+        "--json",
+    ]);
+    let v = json_ok(&out);
+    let rows = v["domains"].as_array().unwrap();
+    assert_eq!(rows.len(), 2, "{v}");
+    for r in rows {
+        assert_eq!(r["searches"], 3, "{r}");
+        assert!(r["overshoot_p50_ms"].as_f64().unwrap().is_finite(), "{r}");
+    }
+    let w = v["weights"].as_object().unwrap();
+    assert!(
+        w["pusht"]
+            .as_str()
+            .is_some_and(|p| p.ends_with("weights/pusht.safetensors")),
+        "{v}"
+    );
+    assert!(!w.contains_key("toy"), "{v}");
 }

@@ -945,7 +945,8 @@ fn bench_async(b: &AsyncBench) -> Result<(), String> {
             }));
         }
     }
-    let out = json!({"domain": b.domain, "instances": b.instances, "edge_budget": b.budget, "rows": rows, "ratios": ratios});
+    let weights = model.as_ref().map(|(path, ..)| path.display().to_string());
+    let out = json!({"domain": b.domain, "weights": weights, "instances": b.instances, "edge_budget": b.budget, "rows": rows, "ratios": ratios});
     if b.json {
         println!("{}", serde_json::to_string_pretty(&out).expect("json"));
     } else {

@@ -96,6 +96,17 @@ fn planner_with(max_concurrent: usize, batch_invariant: bool) -> Result<Arc<Plan
     .map_err(|e| e.to_string())
 }
 
+/// The weights file of each model the planner loaded (domain -> path), for the reports.
+fn weights_of(p: &Planner) -> serde_json::Value {
+    p.config()
+        .weights
+        .iter()
+        .filter(|(d, _)| p.model_domains().contains(d))
+        .map(|(d, w)| (d.clone(), json!(w.display().to_string())))
+        .collect::<serde_json::Map<_, _>>()
+        .into()
+}
+
 fn print(json_out: bool, v: &serde_json::Value, summary: &str) {
     if json_out {
         println!("{}", serde_json::to_string_pretty(v).expect("serialises"));
@@ -115,9 +126,10 @@ pub fn bench_serve(a: &LoadArgs) -> Result<(), String> {
         ..LoadConfig::default()
     };
     let b = bar(a.requests as u64);
+    let weights = weights_of(&p);
     let r = load::run(p, &cfg, &|| b.inc(1)).map_err(|e| e.to_string())?;
     b.finish_and_clear();
-    let v = json!({"machine": machine_description(), "request": load::pusht_body(0), "report": r});
+    let v = json!({"machine": machine_description(), "weights": weights, "request": load::pusht_body(0), "report": r});
     let summary = format!(
         "{} requests at concurrency {}: {} unexpected errors, p50 {:.1} ms, p99 {:.1} ms, {:.1} req/s; dispatchers {:?}",
         r.sent,
@@ -171,7 +183,7 @@ pub fn bench_overshoot(a: &OvershootArgs) -> Result<(), String> {
         })
         .collect::<Vec<_>>()
         .join("\n");
-    let v = json!({"machine": machine_description(), "threads": a.threads, "domains": rows});
+    let v = json!({"machine": machine_description(), "weights": weights_of(&p), "threads": a.threads, "domains": rows});
     print(a.json, &v, &summary);
     Ok(())
 }
@@ -215,7 +227,7 @@ pub fn bench_stress(a: &StressArgs) -> Result<(), String> {
         !r.differing_by_domain.contains_key("toy")
     };
     let ok = !r.watchdog_fired && r.errors.is_empty() && exact;
-    let v = json!({"machine": machine_description(), "batch_invariant": a.batch_invariant, "report": r});
+    let v = json!({"machine": machine_description(), "weights": weights_of(&p), "batch_invariant": a.batch_invariant, "report": r});
     print(a.json, &v, &summary);
     if ok {
         Ok(())
