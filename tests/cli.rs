@@ -256,6 +256,19 @@ fn bad_input_is_a_clear_error_with_exit_code_2() {
             ],
             "give either `--instance` or `--instance-seed`, not both",
         ),
+        // The clash, not the index that does not parse.
+        (
+            &[
+                "plan",
+                "--domain",
+                "pusht",
+                "--instance",
+                "abc",
+                "--instance-seed",
+                "3",
+            ],
+            "give either `--instance` or `--instance-seed`, not both",
+        ),
         // Refused before the model is loaded: the field clash, not the missing file.
         (
             &[
@@ -478,10 +491,43 @@ fn demos_collects_a_loadable_file_and_refuses_bad_arguments() {
         "--json",
     ]);
     let v = json_ok(&out);
-    let d = pachs::train::demos::Demos::load(&file).unwrap();
+    use pachs::train::demos::Demos;
+    let d = Demos::load(&file).unwrap();
     assert_eq!(v["transitions"].as_u64().unwrap() as usize, d.len());
     assert_eq!(v["report"]["instances"], 4);
     assert!(!d.is_empty() && d.domain == "toy");
+    assert_eq!(
+        v["report"]["searches"], 4,
+        "one search per instance from its start"
+    );
+    // DAgger-style starts: a 3-step rollout reaches no toy goal, so each instance gets one
+    // search from where its rollout came closest.
+    let dagger = dir.join("dagger.demos");
+    let out = pachs(&[
+        "demos",
+        "--domain",
+        "toy",
+        "--instances",
+        "4",
+        "--budget",
+        "5000",
+        "--threads",
+        "1",
+        "--from-rollout",
+        "1",
+        "--rollout-horizon",
+        "3",
+        "--out",
+        dagger.to_str().unwrap(),
+        "--json",
+    ]);
+    let v = json_ok(&out);
+    assert_eq!(v["report"]["rollouts_solved"], 0, "{v}");
+    assert_eq!(v["report"]["searches"], 4, "{v}");
+    assert!(Demos::load(&dagger)
+        .unwrap()
+        .source
+        .contains("3-step mean-action rollout"));
     // A bad budget, an unknown domain, a weights file that is not one: exit 2, no file.
     let bad = dir.join("bad.demos");
     let b = bad.to_str().unwrap();
@@ -490,6 +536,15 @@ fn demos_collects_a_loadable_file_and_refuses_bad_arguments() {
         vec!["demos", "--domain", "chess", "--out", b],
         vec!["demos", "--domain", "toy", "--proposer", f, "--out", b],
         vec!["demos", "--domain", "toy", "--w", "-1", "--out", b],
+        vec![
+            "demos",
+            "--domain",
+            "toy",
+            "--rollout-horizon",
+            "0",
+            "--out",
+            b,
+        ],
     ] {
         let out = pachs(&args);
         assert_eq!(out.status.code(), Some(2), "{args:?}");

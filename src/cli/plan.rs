@@ -238,9 +238,11 @@ pub(crate) fn request_of(args: &PlanArgs) -> Result<PlanRequest, String> {
                     .map_err(|e| format!("malformed PushT config {}: {e}", path.display()))?;
                 req.pusht = Some(cfg);
             }
-            // An index beside a seed goes in too: the planner refuses the pair.
             (None, Some(_)) if args.instance.is_none() => {}
-            (None, _) => req.instance = index()?,
+            // An index beside a seed goes in too, even one that does not parse: the planner
+            // refuses the pair, and the pair is the mistake to name.
+            (None, Some(_)) => req.instance = Some(index().ok().flatten().unwrap_or(0)),
+            (None, None) => req.instance = index()?,
         },
         other => {
             return Err(format!(
