@@ -745,3 +745,66 @@ fn demonstrations_from_rollouts_start_on_the_policys_own_states() {
     assert!(matches!(e, TrainError::Config(_)), "{e}");
     assert_eq!(d.len(), before);
 }
+
+/// Distillation rounds during a run can start from the actor's own failed rollouts: every round
+/// logs its searches and solved rollouts, a zero count is refused at the config check, and the
+/// shipped PushT stage-5 config (which uses them) parses and passes the check.
+#[test]
+fn distillation_rounds_can_start_from_the_actors_rollouts() {
+    let out = tmp("dagger-rounds");
+    let cfg = TrainConfig {
+        total_steps: 900,
+        checkpoint_every: 0,
+        distill: DistillConfig {
+            starts: DemoStarts::Rollout {
+                per_instance: 2,
+                horizon: 5,
+            },
+            curriculum: false,
+            ..distill_cfg().distill
+        },
+        ..distill_cfg()
+    };
+    train::train(&ToyTask, &cfg, &opts(&out, false)).unwrap();
+    let log = std::fs::read_to_string(out.join("toy_distill.jsonl")).unwrap();
+    let rows: Vec<serde_json::Value> = log
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(rows.len(), 2, "rounds at 400 and 800 steps: {log}");
+    for r in &rows {
+        // A 5-step rollout reaches no toy goal from these starts: each instance gets one or
+        // two searches from its rollout's states.
+        let (n, s) = (
+            r["instances"].as_u64().unwrap(),
+            r["searches"].as_u64().unwrap(),
+        );
+        assert_eq!(r["rollouts_solved"], 0, "{r}");
+        assert!(n <= s && s <= 2 * n, "{r}");
+        assert!(r["rollout_edges_evaluated"].as_u64().unwrap() > 0, "{r}");
+    }
+    let bad = TrainConfig {
+        distill: DistillConfig {
+            starts: DemoStarts::Rollout {
+                per_instance: 0,
+                horizon: 5,
+            },
+            ..cfg.distill.clone()
+        },
+        ..cfg
+    };
+    assert!(matches!(bad.check(), Err(TrainError::Config(m)) if m.contains("distill.starts")));
+    let text = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/pusht_stage5.json"),
+    )
+    .unwrap();
+    let stage5: TrainConfig = serde_json::from_str(&text).unwrap();
+    stage5.check().unwrap();
+    assert_eq!(
+        stage5.distill.starts,
+        DemoStarts::Rollout {
+            per_instance: 2,
+            horizon: 200
+        }
+    );
+}

@@ -1135,6 +1135,7 @@ pub fn train<T: Task>(
                 "searches": r.searches,
                 "solved": r.solved,
                 "rollouts_solved": r.rollouts_solved,
+                "rollout_edges_evaluated": r.rollout_edges_evaluated,
                 "transitions_added": distilled.len() - before,
                 "demo_buffer": demo_buf.len(),
                 "mean_edges_evaluated": r.edges_evaluated as f64 / r.searches.max(1) as f64,
@@ -1428,10 +1429,15 @@ pub struct CollectReport {
     pub solved: usize,
     /// With [`DemoStarts::Rollout`]: rollouts that reached the goal themselves (nothing searched).
     pub rollouts_solved: usize,
+    /// With [`DemoStarts::Rollout`]: states of failed rollouts the domain refused as a start
+    /// (not searched).
+    pub starts_refused: usize,
     /// Transitions added.
     pub transitions: usize,
-    /// Edges evaluated over all searches and rollouts.
+    /// Edges evaluated by the searches.
     pub edges_evaluated: u64,
+    /// Edges evaluated by the rollouts ([`DemoStarts::Rollout`]).
+    pub rollout_edges_evaluated: u64,
     /// Wall seconds.
     pub wall_s: f64,
 }
@@ -1485,7 +1491,7 @@ pub fn collect_demos<T: Task>(
                 .map_err(search_err)?
                 .plan(&domain, p, &crate::search::Budget::edges(horizon as u64))
                 .map_err(search_err)?;
-                r.edges_evaluated += ro.stats.edges_evaluated;
+                r.rollout_edges_evaluated += ro.stats.edges_evaluated;
                 if ro.outcome.is_solved() {
                     r.rollouts_solved += 1;
                 } else {
@@ -1494,6 +1500,7 @@ pub fn collect_demos<T: Task>(
                         // States of a rollout passed its edges' checks; one the domain still
                         // refuses as a start (e.g. on the goal) is skipped.
                         let Ok(rooted) = Rooted::new(&domain, states[i].clone()) else {
+                            r.starts_refused += 1;
                             continue;
                         };
                         search_into(&planner, &rooted, p, &budget, &mut r, out)?;
