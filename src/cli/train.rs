@@ -55,9 +55,9 @@ pub struct DemosArgs {
     /// last where it came closest to the goal). 0: one search from each instance's start.
     #[arg(long, default_value_t = 0)]
     pub from_rollout: usize,
-    /// Most steps of those rollouts.
-    #[arg(long, default_value_t = 200)]
-    pub rollout_horizon: usize,
+    /// Most steps of those rollouts (default 200; only with `--from-rollout`).
+    #[arg(long)]
+    pub rollout_horizon: Option<usize>,
     /// Output file (written only when everything succeeded).
     #[arg(long)]
     pub out: std::path::PathBuf,
@@ -66,13 +66,27 @@ pub struct DemosArgs {
     pub json: bool,
 }
 
+impl DemosArgs {
+    /// The rollout horizon in effect: `--rollout-horizon`, else 200.
+    fn horizon(&self) -> usize {
+        self.rollout_horizon.unwrap_or(200)
+    }
+}
+
 /// Runs `pachs demos`.
 pub fn demos_cmd(a: &DemosArgs) -> Result<(), String> {
     use crate::train::{
         collect_demos, demos::Demos, tasks, CollectConfig, DemoProposer, DemoStarts,
     };
-    if a.instances == 0 || a.budget == 0 || a.rollout_horizon == 0 {
+    if a.instances == 0 || a.budget == 0 || a.rollout_horizon == Some(0) {
         return Err("--instances, --budget and --rollout-horizon must be positive".into());
+    }
+    if a.rollout_horizon.is_some() && a.from_rollout == 0 {
+        return Err(
+            "--rollout-horizon needs --from-rollout N (N > 0): without it every search starts \
+             at the instance's start and no rollout is made"
+                .into(),
+        );
     }
     let pachs_cfg = crate::search::pachs::PachsConfig {
         threads: a.threads,
@@ -121,7 +135,8 @@ pub fn demos_cmd(a: &DemosArgs) -> Result<(), String> {
         if a.from_rollout > 0 {
             source += &format!(
                 ", {} searches from each failed {}-step mean-action rollout",
-                a.from_rollout, a.rollout_horizon
+                a.from_rollout,
+                a.horizon()
             );
         }
         let mut d = Demos::new(
@@ -139,7 +154,7 @@ pub fn demos_cmd(a: &DemosArgs) -> Result<(), String> {
             0 => DemoStarts::Start,
             n => DemoStarts::Rollout {
                 per_instance: n,
-                horizon: a.rollout_horizon,
+                horizon: a.horizon(),
             },
         };
         let collect = CollectConfig {
