@@ -239,6 +239,75 @@ fn the_behaviour_cloning_term_pulls_the_actor_towards_demonstrated_actions() {
     );
 }
 
+#[test]
+fn a_behaviour_cloning_only_actor_fits_the_demonstrations_and_skips_batches_without_them() {
+    let sac = SacConfig {
+        obs_dim: 6,
+        act_dim: 2,
+        actor_hidden: vec![32, 32],
+        critic_hidden: vec![32, 32],
+        ..SacConfig::default()
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(6);
+    let n = 64;
+    let obs: Vec<f32> = (0..n * 6).map(|_| rng.random_range(-1.0..1.0)).collect();
+    let target = [0.8f32, -0.6];
+    // Rewards that favour the opposite action, so the SAC term pulls away from the demonstrations.
+    let batch = |demo: usize| Batch {
+        len: n,
+        obs: obs.clone(),
+        action: (0..n)
+            .flat_map(|i| if i < demo { target } else { [-0.8, 0.6] })
+            .collect(),
+        reward: (0..n).map(|i| if i < demo { -1.0 } else { 1.0 }).collect(),
+        next_obs: obs.clone(),
+        terminal: vec![1.0; n],
+        demo,
+    };
+    let mean_actions = |l: &Learner| {
+        act(
+            &l.actor_snapshot(),
+            &sac,
+            &Device::flex(),
+            &obs,
+            &mut ChaCha8Rng::seed_from_u64(0),
+            true,
+        )
+    };
+    let error_after = |actor_sac_weight: f32| {
+        let hp = SacHyper {
+            batch_size: n,
+            actor_lr: 1e-3,
+            bc_weight: 1.0,
+            actor_sac_weight,
+            ..SacHyper::default()
+        };
+        let mut l = Learner::new(sac.clone(), hp, &Device::flex(), 3);
+        for _ in 0..150 {
+            l.update(&batch(n / 4));
+        }
+        let a = mean_actions(&l);
+        let err = a
+            .chunks(2)
+            .map(|p| (p[0] - target[0]).powi(2) + (p[1] - target[1]).powi(2))
+            .sum::<f32>()
+            / n as f32;
+        (err, l)
+    };
+    let (with_sac, _) = error_after(1.0);
+    let (bc_only, mut l) = error_after(0.0);
+    assert!(
+        bc_only < 0.5 * with_sac && bc_only < 0.05,
+        "squared error to the demonstrated action: {bc_only} BC only, {with_sac} with the SAC term"
+    );
+    // A minibatch without demonstration rows updates the critics but not a BC-only actor.
+    let before = mean_actions(&l);
+    let q_before = l.td_error(&batch(0));
+    l.update(&batch(0));
+    assert_eq!(mean_actions(&l), before);
+    assert_ne!(l.td_error(&batch(0)), q_before);
+}
+
 fn distill_cfg() -> TrainConfig {
     TrainConfig {
         total_steps: 1200,
@@ -459,6 +528,32 @@ fn warm_starts_and_demonstrations_must_match_the_task() {
         },
         TrainConfig {
             sac: SacHyper {
+                actor_sac_weight: -0.5,
+                ..SacHyper::default()
+            },
+            ..base.clone()
+        },
+        // A behaviour-cloning-only actor without a BC term, or without demonstrations.
+        TrainConfig {
+            sac: SacHyper {
+                actor_sac_weight: 0.0,
+                bc_weight: 0.0,
+                ..SacHyper::default()
+            },
+            ..base.clone()
+        },
+        TrainConfig {
+            sac: SacHyper {
+                actor_sac_weight: 0.0,
+                bc_weight: 1.0,
+                ..SacHyper::default()
+            },
+            demos: vec![],
+            distill: DistillConfig::default(),
+            ..base.clone()
+        },
+        TrainConfig {
+            sac: SacHyper {
                 grad_clip: Some(0.0),
                 ..SacHyper::default()
             },
@@ -483,6 +578,17 @@ fn warm_starts_and_demonstrations_must_match_the_task() {
     ] {
         assert!(matches!(cfg.check(), Err(TrainError::Config(_))));
     }
+    // With a BC term and demonstrations, a BC-only actor is a valid setting.
+    let bc_only = TrainConfig {
+        sac: SacHyper {
+            actor_sac_weight: 0.0,
+            bc_weight: 1.0,
+            ..SacHyper::default()
+        },
+        demos: vec![dir.join("hand.demos")],
+        ..base.clone()
+    };
+    assert!(bc_only.check().is_ok(), "{:?}", bc_only.check());
 }
 
 #[test]

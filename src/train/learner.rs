@@ -45,6 +45,11 @@ pub struct SacHyper {
     /// actor's squashed mean action and the demonstrated action, over the demonstration rows of
     /// a minibatch ([`Batch::demo`]; 0: off).
     pub bc_weight: f32,
+    /// Weight of the SAC term `alpha log pi - min Q` in the actor loss (1: plain SAC). 0 with a
+    /// positive `bc_weight` trains the actor by behaviour cloning on the demonstration rows
+    /// alone (the critics and the temperature are still updated; a minibatch without
+    /// demonstration rows then leaves the actor as it is).
+    pub actor_sac_weight: f32,
 }
 
 impl Default for SacHyper {
@@ -60,6 +65,7 @@ impl Default for SacHyper {
             batch_size: 256,
             grad_clip: None,
             bc_weight: 0.0,
+            actor_sac_weight: 1.0,
         }
     }
 }
@@ -503,9 +509,10 @@ impl Learner {
         let x = Tensor::cat(vec![obs, a_pi], 1);
         let q_pi = qf1.forward(x.clone()).min_pair(qf2.forward(x));
         let alpha = self.alpha();
-        let mut actor_loss = (logp.clone() * alpha - q_pi).mean();
+        let mut actor_loss = (logp.clone() * alpha - q_pi).mean() * self.hp.actor_sac_weight;
         let nd = batch.demo.min(n);
-        if nd > 0 && self.hp.bc_weight > 0.0 {
+        let bc_on = nd > 0 && self.hp.bc_weight > 0.0;
+        if bc_on {
             // Behaviour cloning on the demonstration rows (they come first in the batch).
             let demo_act = self.t2(&batch.action[..nd * ad], nd, ad, &dev);
             let mean_act = actor.squash(mean_pre.slice([0..nd, 0..ad]));
@@ -513,9 +520,15 @@ impl Learner {
             actor_loss = actor_loss + bc * self.hp.bc_weight;
         }
         let actor_loss_v = to_vec(actor_loss.clone().detach())[0];
-        let mut grads = actor_loss.backward();
-        let ga = GradientsParams::from_module(&mut grads, &actor);
-        let actor = self.opt_actor.step(self.hp.actor_lr, actor, ga);
+        let actor = if self.hp.actor_sac_weight > 0.0 || bc_on {
+            let mut grads = actor_loss.backward();
+            let ga = GradientsParams::from_module(&mut grads, &actor);
+            self.opt_actor.step(self.hp.actor_lr, actor, ga)
+        } else {
+            // Nothing trains the actor on this minibatch: no step (Adam's momentum would
+            // still move it).
+            actor
+        };
         let logp = to_vec(logp.detach());
         let mean_logp = logp.iter().sum::<f32>() / n as f32;
 

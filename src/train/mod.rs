@@ -291,6 +291,20 @@ impl TrainConfig {
         if !(self.sac.bc_weight.is_finite() && self.sac.bc_weight >= 0.0) {
             return bad("sac.bc_weight must be finite and non-negative");
         }
+        if !(self.sac.actor_sac_weight.is_finite() && self.sac.actor_sac_weight >= 0.0) {
+            return bad("sac.actor_sac_weight must be finite and non-negative");
+        }
+        if self.sac.actor_sac_weight == 0.0
+            && (self.sac.bc_weight == 0.0
+                || self.demo_ratio == 0.0
+                || (self.demos.is_empty() && self.distill.every == 0))
+        {
+            return bad(
+                "sac.actor_sac_weight 0 trains the actor by behaviour cloning alone: it needs \
+                 sac.bc_weight and demo_ratio above 0 and demonstrations (demos or distill), \
+                 else nothing trains the actor",
+            );
+        }
         if self
             .sac
             .grad_clip
