@@ -528,7 +528,8 @@ fn demos_collects_a_loadable_file_and_refuses_bad_arguments() {
         .unwrap()
         .source
         .contains("3-step mean-action rollout"));
-    // A bad budget, an unknown domain, a weights file that is not one: exit 2, no file.
+    // A bad budget, an unknown domain, a weights file that is not one, a negative w, a zero
+    // rollout horizon, a horizon without rollouts: exit 2, no file.
     let bad = dir.join("bad.demos");
     let b = bad.to_str().unwrap();
     for args in [
