@@ -294,8 +294,11 @@ fn a_behaviour_cloning_only_actor_fits_the_demonstrations_and_skips_batches_with
             / n as f32;
         (err, l)
     };
-    let (with_sac, _) = error_after(1.0);
+    let (with_sac, tuned) = error_after(1.0);
     let (bc_only, mut l) = error_after(0.0);
+    // The temperature is tuned with the SAC term and held without it.
+    assert_ne!(tuned.alpha(), SacHyper::default().init_alpha);
+    assert!((l.alpha() - SacHyper::default().init_alpha).abs() < 1e-6);
     assert!(
         bc_only < 0.5 * with_sac && bc_only < 0.05,
         "squared error to the demonstrated action: {bc_only} BC only, {with_sac} with the SAC term"
@@ -533,13 +536,26 @@ fn warm_starts_and_demonstrations_must_match_the_task() {
             },
             ..base.clone()
         },
-        // A behaviour-cloning-only actor without a BC term, or without demonstrations.
+        // A behaviour-cloning-only actor without a BC term, without a demonstration row per
+        // minibatch, without demonstrations, or with distillation rounds only after the run.
         TrainConfig {
             sac: SacHyper {
                 actor_sac_weight: 0.0,
                 bc_weight: 0.0,
                 ..SacHyper::default()
             },
+            demos: vec![dir.join("hand.demos")],
+            ..base.clone()
+        },
+        TrainConfig {
+            sac: SacHyper {
+                actor_sac_weight: 0.0,
+                bc_weight: 1.0,
+                batch_size: 256,
+                ..SacHyper::default()
+            },
+            demo_ratio: 0.001,
+            demos: vec![dir.join("hand.demos")],
             ..base.clone()
         },
         TrainConfig {
@@ -550,6 +566,19 @@ fn warm_starts_and_demonstrations_must_match_the_task() {
             },
             demos: vec![],
             distill: DistillConfig::default(),
+            ..base.clone()
+        },
+        TrainConfig {
+            sac: SacHyper {
+                actor_sac_weight: 0.0,
+                bc_weight: 1.0,
+                ..SacHyper::default()
+            },
+            demos: vec![],
+            distill: DistillConfig {
+                every: base.total_steps + 1,
+                ..DistillConfig::default()
+            },
             ..base.clone()
         },
         TrainConfig {
@@ -589,6 +618,16 @@ fn warm_starts_and_demonstrations_must_match_the_task() {
         ..base.clone()
     };
     assert!(bc_only.check().is_ok(), "{:?}", bc_only.check());
+    // So is one whose demonstrations come from distillation rounds within the run.
+    let distilled = TrainConfig {
+        demos: vec![],
+        distill: DistillConfig {
+            every: base.total_steps,
+            ..DistillConfig::default()
+        },
+        ..bc_only
+    };
+    assert!(distilled.check().is_ok(), "{:?}", distilled.check());
 }
 
 #[test]

@@ -47,8 +47,9 @@ pub struct SacHyper {
     pub bc_weight: f32,
     /// Weight of the SAC term `alpha log pi - min Q` in the actor loss (1: plain SAC). 0 with a
     /// positive `bc_weight` trains the actor by behaviour cloning on the demonstration rows
-    /// alone (the critics and the temperature are still updated; a minibatch without
-    /// demonstration rows then leaves the actor as it is).
+    /// alone: the critics still learn by SAC, the temperature is held at its value (the actor
+    /// no longer sees it, so tuning it would have no feedback), and a minibatch without
+    /// demonstration rows leaves the actor as it is (its reported actor loss is then 0).
     pub actor_sac_weight: f32,
 }
 
@@ -506,28 +507,35 @@ impl Learner {
         let eps = self.noise(n * ad);
         let eps = self.t2(&eps, n, ad, &dev);
         let (a_pi, logp) = sample_with_logp(&actor, mean, log_std, eps);
-        let x = Tensor::cat(vec![obs, a_pi], 1);
-        let q_pi = qf1.forward(x.clone()).min_pair(qf2.forward(x));
-        let alpha = self.alpha();
-        let mut actor_loss = (logp.clone() * alpha - q_pi).mean() * self.hp.actor_sac_weight;
+        let sac_on = self.hp.actor_sac_weight > 0.0;
+        // The SAC term only where it counts (a zero weight must not let a NaN of the critics
+        // through).
+        let mut actor_loss = sac_on.then(|| {
+            let x = Tensor::cat(vec![obs, a_pi], 1);
+            let q_pi = qf1.forward(x.clone()).min_pair(qf2.forward(x));
+            (logp.clone() * self.alpha() - q_pi).mean() * self.hp.actor_sac_weight
+        });
         let nd = batch.demo.min(n);
-        let bc_on = nd > 0 && self.hp.bc_weight > 0.0;
-        if bc_on {
+        if nd > 0 && self.hp.bc_weight > 0.0 {
             // Behaviour cloning on the demonstration rows (they come first in the batch).
             let demo_act = self.t2(&batch.action[..nd * ad], nd, ad, &dev);
             let mean_act = actor.squash(mean_pre.slice([0..nd, 0..ad]));
-            let bc = (mean_act - demo_act).powf_scalar(2.0).sum_dim(1).mean();
-            actor_loss = actor_loss + bc * self.hp.bc_weight;
+            let bc = (mean_act - demo_act).powf_scalar(2.0).sum_dim(1).mean() * self.hp.bc_weight;
+            actor_loss = Some(match actor_loss {
+                Some(l) => l + bc,
+                None => bc,
+            });
         }
-        let actor_loss_v = to_vec(actor_loss.clone().detach())[0];
-        let actor = if self.hp.actor_sac_weight > 0.0 || bc_on {
-            let mut grads = actor_loss.backward();
-            let ga = GradientsParams::from_module(&mut grads, &actor);
-            self.opt_actor.step(self.hp.actor_lr, actor, ga)
-        } else {
+        let (actor, actor_loss_v) = match actor_loss {
+            Some(loss) => {
+                let v = to_vec(loss.clone().detach())[0];
+                let mut grads = loss.backward();
+                let ga = GradientsParams::from_module(&mut grads, &actor);
+                (self.opt_actor.step(self.hp.actor_lr, actor, ga), v)
+            }
             // Nothing trains the actor on this minibatch: no step (Adam's momentum would
             // still move it).
-            actor
+            None => (actor, 0.0),
         };
         let logp = to_vec(logp.detach());
         let mean_logp = logp.iter().sum::<f32>() / n as f32;
@@ -535,10 +543,14 @@ impl Learner {
         // Temperature: d/d(log alpha) of -log_alpha * (log pi + target_entropy).
         let target_entropy = self.hp.target_entropy.unwrap_or(-(ad as f32));
         let grad = -(mean_logp + target_entropy);
-        self.state.log_alpha =
-            self.state
-                .alpha_adam
-                .step(self.state.log_alpha, grad, self.hp.alpha_lr);
+        if sac_on {
+            self.state.log_alpha =
+                self.state
+                    .alpha_adam
+                    .step(self.state.log_alpha, grad, self.hp.alpha_lr);
+        }
+        // else the actor never sees the temperature: tuning it would have no feedback, so it
+        // stays where it is (it still enters the critics' target).
 
         // Targets.
         let (o1, o2) = (qf1.valid(), qf2.valid());

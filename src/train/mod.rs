@@ -296,13 +296,15 @@ impl TrainConfig {
         }
         if self.sac.actor_sac_weight == 0.0
             && (self.sac.bc_weight == 0.0
-                || self.demo_ratio == 0.0
-                || (self.demos.is_empty() && self.distill.every == 0))
+                || (self.sac.batch_size as f64 * self.demo_ratio).round() < 1.0
+                || (self.demos.is_empty()
+                    && (self.distill.every == 0 || self.distill.every > self.total_steps)))
         {
             return bad(
                 "sac.actor_sac_weight 0 trains the actor by behaviour cloning alone: it needs \
-                 sac.bc_weight and demo_ratio above 0 and demonstrations (demos or distill), \
-                 else nothing trains the actor",
+                 sac.bc_weight above 0, at least one demonstration row per minibatch \
+                 (batch_size * demo_ratio) and demonstrations (demos, or distillation rounds \
+                 within total_steps), else nothing trains the actor",
             );
         }
         if self
