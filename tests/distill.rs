@@ -186,8 +186,12 @@ fn demonstration_files_round_trip_and_bad_files_are_typed_errors() {
     );
 }
 
-#[test]
-fn the_behaviour_cloning_term_pulls_the_actor_towards_demonstrated_actions() {
+/// The behaviour-cloning tests' networks (6-D observations, 2-D actions), 64 random
+/// observations and the demonstrated action.
+const BC_N: usize = 64;
+const BC_TARGET: [f32; 2] = [0.8, -0.6];
+
+fn bc_setup(seed: u64) -> (SacConfig, Vec<f32>) {
     let sac = SacConfig {
         obs_dim: 6,
         act_dim: 2,
@@ -195,10 +199,37 @@ fn the_behaviour_cloning_term_pulls_the_actor_towards_demonstrated_actions() {
         critic_hidden: vec![32, 32],
         ..SacConfig::default()
     };
-    let mut rng = ChaCha8Rng::seed_from_u64(5);
-    let n = 64;
-    let obs: Vec<f32> = (0..n * 6).map(|_| rng.random_range(-1.0..1.0)).collect();
-    let target = [0.8f32, -0.6];
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let obs = (0..BC_N * 6).map(|_| rng.random_range(-1.0..1.0)).collect();
+    (sac, obs)
+}
+
+/// The learner's mean actions on `obs`.
+fn mean_actions(l: &Learner, sac: &SacConfig, obs: &[f32]) -> Vec<f32> {
+    act(
+        &l.actor_snapshot(),
+        sac,
+        &Device::flex(),
+        obs,
+        &mut ChaCha8Rng::seed_from_u64(0),
+        true,
+    )
+}
+
+/// Mean squared distance of 2-D `actions` to [`BC_TARGET`].
+fn error_to_target(actions: &[f32]) -> f32 {
+    let t = BC_TARGET;
+    actions
+        .chunks(2)
+        .map(|p| (p[0] - t[0]).powi(2) + (p[1] - t[1]).powi(2))
+        .sum::<f32>()
+        / (actions.len() / 2) as f32
+}
+
+#[test]
+fn the_behaviour_cloning_term_pulls_the_actor_towards_demonstrated_actions() {
+    let (sac, obs) = bc_setup(5);
+    let (n, target) = (BC_N, BC_TARGET);
     let batch = Batch {
         len: n,
         obs: obs.clone(),
@@ -219,18 +250,7 @@ fn the_behaviour_cloning_term_pulls_the_actor_towards_demonstrated_actions() {
         for _ in 0..150 {
             l.update(&batch);
         }
-        let a = act(
-            &l.actor_snapshot(),
-            &sac,
-            &Device::flex(),
-            &obs,
-            &mut ChaCha8Rng::seed_from_u64(0),
-            true,
-        );
-        a.chunks(2)
-            .map(|p| (p[0] - target[0]).powi(2) + (p[1] - target[1]).powi(2))
-            .sum::<f32>()
-            / n as f32
+        error_to_target(&mean_actions(&l, &sac, &obs))
     };
     let (without, with) = (error_after(0.0), error_after(5.0));
     assert!(
@@ -241,17 +261,8 @@ fn the_behaviour_cloning_term_pulls_the_actor_towards_demonstrated_actions() {
 
 #[test]
 fn a_behaviour_cloning_only_actor_fits_the_demonstrations_and_skips_batches_without_them() {
-    let sac = SacConfig {
-        obs_dim: 6,
-        act_dim: 2,
-        actor_hidden: vec![32, 32],
-        critic_hidden: vec![32, 32],
-        ..SacConfig::default()
-    };
-    let mut rng = ChaCha8Rng::seed_from_u64(6);
-    let n = 64;
-    let obs: Vec<f32> = (0..n * 6).map(|_| rng.random_range(-1.0..1.0)).collect();
-    let target = [0.8f32, -0.6];
+    let (sac, obs) = bc_setup(6);
+    let (n, target) = (BC_N, BC_TARGET);
     // Rewards that favour the opposite action, so the SAC term pulls away from the demonstrations.
     let batch = |demo: usize| Batch {
         len: n,
@@ -263,16 +274,6 @@ fn a_behaviour_cloning_only_actor_fits_the_demonstrations_and_skips_batches_with
         next_obs: obs.clone(),
         terminal: vec![1.0; n],
         demo,
-    };
-    let mean_actions = |l: &Learner| {
-        act(
-            &l.actor_snapshot(),
-            &sac,
-            &Device::flex(),
-            &obs,
-            &mut ChaCha8Rng::seed_from_u64(0),
-            true,
-        )
     };
     let error_after = |actor_sac_weight: f32| {
         let hp = SacHyper {
@@ -286,13 +287,7 @@ fn a_behaviour_cloning_only_actor_fits_the_demonstrations_and_skips_batches_with
         for _ in 0..150 {
             l.update(&batch(n / 4));
         }
-        let a = mean_actions(&l);
-        let err = a
-            .chunks(2)
-            .map(|p| (p[0] - target[0]).powi(2) + (p[1] - target[1]).powi(2))
-            .sum::<f32>()
-            / n as f32;
-        (err, l)
+        (error_to_target(&mean_actions(&l, &sac, &obs)), l)
     };
     let (with_sac, tuned) = error_after(1.0);
     let (bc_only, mut l) = error_after(0.0);
@@ -304,10 +299,10 @@ fn a_behaviour_cloning_only_actor_fits_the_demonstrations_and_skips_batches_with
         "squared error to the demonstrated action: {bc_only} BC only, {with_sac} with the SAC term"
     );
     // A minibatch without demonstration rows updates the critics but not a BC-only actor.
-    let before = mean_actions(&l);
+    let before = mean_actions(&l, &sac, &obs);
     let q_before = l.td_error(&batch(0));
     l.update(&batch(0));
-    assert_eq!(mean_actions(&l), before);
+    assert_eq!(mean_actions(&l, &sac, &obs), before);
     assert_ne!(l.td_error(&batch(0)), q_before);
 }
 
