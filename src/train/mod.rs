@@ -252,6 +252,12 @@ impl TrainConfig {
         })
     }
 
+    /// Demonstration rows in every minibatch (RLPD's fixed share, `batch_size * demo_ratio`),
+    /// while the demonstration buffer holds any.
+    pub fn demo_rows_per_batch(&self) -> usize {
+        ((self.sac.batch_size as f64 * self.demo_ratio).round() as usize).min(self.sac.batch_size)
+    }
+
     /// Rejects values that cannot train.
     pub fn check(&self) -> Result<(), TrainError> {
         let bad = |m: &str| Err(TrainError::Config(m.into()));
@@ -296,7 +302,7 @@ impl TrainConfig {
         }
         if self.sac.actor_sac_weight == 0.0
             && (self.sac.bc_weight == 0.0
-                || (self.sac.batch_size as f64 * self.demo_ratio).round() < 1.0
+                || self.demo_rows_per_batch() == 0
                 || (self.demos.is_empty()
                     && (self.distill.every == 0 || self.distill.every > self.total_steps)))
         {
@@ -1052,7 +1058,7 @@ pub fn train<T: Task>(
                     buffer.sample(bs, &mut sample_rng)
                 } else {
                     // RLPD: a fixed share of every minibatch from the demonstrations.
-                    let nd = ((bs as f64 * cfg.demo_ratio).round() as usize).min(bs);
+                    let nd = cfg.demo_rows_per_batch();
                     let d = demo_buf.sample(nd, &mut sample_rng);
                     Batch::concat(d, buffer.sample(bs - nd, &mut sample_rng))
                 };
