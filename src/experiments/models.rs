@@ -3,8 +3,10 @@
 
 use crate::dispatch::{Dispatcher, DispatcherConfig};
 use crate::policy::backend::BackendChoice;
+use crate::policy::ensemble::Ensemble;
 use crate::policy::network::NetworkProposer;
 use crate::policy::weights::{Layout, ModelCard, SearchDefaults};
+use crate::policy::Proposer;
 use std::path::{Path, PathBuf};
 
 /// `weights/<name>.safetensors` relative to the working directory, else in the source tree.
@@ -39,7 +41,9 @@ pub fn card_search(weights: Option<&Path>) -> SearchDefaults {
         .unwrap_or_default()
 }
 
-/// Refuses a model whose card (when it has one) is of another domain or observation layout.
+/// Refuses a model whose card (when it has one) is of another domain or observation layout,
+/// and an ensemble ([`SearchDefaults::ensemble`]) with a member that is missing, of another
+/// domain or layout, or an ensemble itself.
 pub fn check_model_for(path: &Path, domain: &str) -> Result<(), String> {
     let card_path = ModelCard::path_for(path);
     let (Some(layout), true) = (domain_layout(domain), card_path.exists()) else {
@@ -47,7 +51,53 @@ pub fn check_model_for(path: &Path, domain: &str) -> Result<(), String> {
     };
     let card = ModelCard::load(&card_path).map_err(|e| e.to_string())?;
     card.check_for(domain, layout)
-        .map_err(|e| format!("{}: {e}", path.display()))
+        .map_err(|e| format!("{}: {e}", path.display()))?;
+    for m in ensemble_members(path)? {
+        let member_card = ModelCard::path_for(&m);
+        if !member_card.exists() {
+            return Err(format!(
+                "{}: ensemble member {} has no model card ({})",
+                path.display(),
+                m.display(),
+                member_card.display()
+            ));
+        }
+        let c = ModelCard::load(&member_card).map_err(|e| e.to_string())?;
+        c.check_for(domain, layout)
+            .map_err(|e| format!("{}: ensemble member {}: {e}", path.display(), m.display()))?;
+        if c.search.as_ref().is_some_and(|s| !s.ensemble.is_empty()) {
+            return Err(format!(
+                "{}: ensemble member {} is an ensemble itself (its card lists members); list every model in the first card",
+                path.display(),
+                m.display()
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// The ensemble members the card beside `path` lists (`search.ensemble`, resolved against
+/// the card's folder), each checked to exist; empty without a card or an ensemble.
+pub fn ensemble_members(path: &Path) -> Result<Vec<PathBuf>, String> {
+    let card_path = ModelCard::path_for(path);
+    if !card_path.exists() {
+        return Ok(Vec::new());
+    }
+    let card = ModelCard::load(&card_path).map_err(|e| e.to_string())?;
+    let dir = card_path.parent().unwrap_or(Path::new("."));
+    let mut out = Vec::new();
+    for m in card.search.map(|s| s.ensemble).unwrap_or_default() {
+        let p = dir.join(&m);
+        if !p.exists() {
+            return Err(format!(
+                "{}: ensemble member `{m}` not found ({})",
+                card_path.display(),
+                p.display()
+            ));
+        }
+        out.push(p);
+    }
+    Ok(out)
 }
 
 /// A dispatcher thread owning the network proposer of `path` with the proposal spread
@@ -78,18 +128,36 @@ pub fn network_dispatcher_layout(
     .map_err(|e| e.to_string())
 }
 
-/// The network proposer of `path` (what the dispatchers above own; built on their thread).
+/// The network proposer of `path` (what the dispatchers above own; built on their thread):
+/// the model alone, or with the ensemble members its card lists
+/// ([`crate::policy::ensemble::Ensemble`]), every member at the spread `std_scale` on
+/// `backend`.
 pub fn network_proposer(
     path: &Path,
     layout: Layout,
     std_scale: f32,
     backend: BackendChoice,
     batch_invariant: bool,
-) -> Result<NetworkProposer, crate::policy::PolicyError> {
-    Ok(NetworkProposer::load(path, layout, backend)
-        .map_err(|e| crate::policy::PolicyError::Backend(e.to_string()))?
-        .with_std_scale(std_scale)?
-        .with_batch_invariant(batch_invariant))
+) -> Result<Box<dyn Proposer>, crate::policy::PolicyError> {
+    let one = |p: &Path| -> Result<NetworkProposer, crate::policy::PolicyError> {
+        Ok(NetworkProposer::load(p, layout, backend)
+            .map_err(|e| crate::policy::PolicyError::Backend(e.to_string()))?
+            .with_std_scale(std_scale)?
+            .with_batch_invariant(batch_invariant))
+    };
+    let primary = one(path)?;
+    let members = ensemble_members(path).map_err(crate::policy::PolicyError::InvalidOption)?;
+    if members.is_empty() {
+        return Ok(Box::new(primary));
+    }
+    let mut all: Vec<Box<dyn Proposer>> = vec![Box::new(primary)];
+    for m in &members {
+        all.push(Box::new(one(m)?));
+    }
+    Ok(Box::new(Ensemble::new(
+        all,
+        card_search(Some(path)).ensemble_q,
+    )?))
 }
 
 /// A one-line description of this machine (CPU model, cores), for result files.

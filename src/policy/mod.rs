@@ -13,6 +13,7 @@
 //! do not depend on which thread asked or how requests were batched.
 
 pub mod backend;
+pub mod ensemble;
 #[cfg(feature = "wgpu")]
 pub mod fused;
 #[cfg(feature = "wgpu")]

@@ -45,6 +45,7 @@
 //! bf16 included), shapes that do not chain, NaN or infinite values, and a model card that
 //! disagrees with the tensors (or with the file's `obs_rms`).
 
+use super::ensemble::EnsembleQ;
 use super::sac::{Actor, QNet, SacConfig, SacModel};
 use burn::module::Param;
 use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
@@ -311,6 +312,15 @@ pub struct SearchDefaults {
     pub w: Option<f64>,
     /// Progressive-widening rounds ([`crate::search::pachs::PachsConfig::widen`]).
     pub widen: u32,
+    /// Other trained models that propose and score beside this one in every search
+    /// ([`crate::policy::ensemble::Ensemble`]): weights files, relative to this card's folder
+    /// unless absolute, each with its own card (same domain and observation layout, no ensemble
+    /// of its own). Empty: this model alone.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub ensemble: Vec<String>,
+    /// How the ensemble's members' critics score the proposals (`mean` of all, or each
+    /// proposer's `own`); ignored without `ensemble`.
+    pub ensemble_q: EnsembleQ,
 }
 
 impl Default for SearchDefaults {
@@ -320,6 +330,8 @@ impl Default for SearchDefaults {
             step_cost: 0.0,
             w: None,
             widen: 0,
+            ensemble: Vec::new(),
+            ensemble_q: EnsembleQ::default(),
         }
     }
 }
@@ -343,6 +355,9 @@ impl SearchDefaults {
             if !(w.is_finite() && w >= 0.0) {
                 return Err(format!("search.w must be finite and non-negative, got {w}"));
             }
+        }
+        if self.ensemble.iter().any(|m| m.trim().is_empty()) {
+            return Err("search.ensemble names an empty path".into());
         }
         Ok(())
     }

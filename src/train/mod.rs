@@ -751,6 +751,7 @@ fn card_for<T: Task>(task: &T, cfg: &TrainConfig, sac: &SacConfig) -> ModelCard 
             step_cost: cfg.distill.pachs.step_cost,
             w: Some(cfg.distill.pachs.w),
             widen: cfg.distill.pachs.widen,
+            ..Default::default()
         }),
         provenance: Default::default(),
     }
