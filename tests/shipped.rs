@@ -222,3 +222,47 @@ fn the_cards_search_settings_are_the_defaults_of_bench_and_plan() {
         .unwrap();
     assert_eq!(out.status.code(), Some(2));
 }
+
+#[test]
+fn the_shipped_pusht_ensemble_loads_as_its_card_says_and_plans() {
+    use pachs::experiments::models::{check_model_for, ensemble_members, network_proposer};
+    let path = weights("pusht");
+    let card = ModelCard::load(&ModelCard::path_for(&path)).unwrap();
+    let search = card.search.clone().expect("the PushT card has search settings");
+    let members = ensemble_members(&path).unwrap();
+    assert_eq!(members.len(), search.ensemble.len());
+    assert!(!members.is_empty(), "the shipped PushT model is an ensemble");
+    check_model_for(&path, "pusht").unwrap();
+    for m in &members {
+        let c = ModelCard::load(&ModelCard::path_for(m)).unwrap();
+        assert_eq!((c.sac.obs_dim, c.sac.act_dim), (card.sac.obs_dim, card.sac.act_dim));
+        assert!(c.provenance.contains_key("command"), "{}", m.display());
+    }
+    let want = format!(
+        "ensemble of {} ({} Q)",
+        members.len() + 1,
+        match search.ensemble_q {
+            pachs::policy::ensemble::EnsembleQ::Mean => "mean",
+            pachs::policy::ensemble::EnsembleQ::Own => "own",
+        }
+    );
+    let std_scale = search.std_scale;
+    let d = Dispatcher::spawn(DispatcherConfig::default(), move || {
+        network_proposer(&path, Layout::Pachs, std_scale, BackendChoice::Cpu, false)
+    })
+    .unwrap();
+    let name = pachs::policy::ProposerHandle::name(&d);
+    assert!(name.starts_with(&want), "{name}");
+    let task = PushTTask::new(pachs::domain::pusht::Variant::Fixed);
+    let dom = &task.test_set(1)[0];
+    let planner = Pachs::new(PachsConfig {
+        threads: 2,
+        k: 8,
+        w: search.w.unwrap_or(5.0),
+        ..PachsConfig::default()
+    })
+    .unwrap();
+    let r = planner.plan(dom, &d, &Budget::edges(100_000)).unwrap();
+    assert!(r.outcome.is_solved(), "fixed-goal test instance 0 unsolved");
+    verify_plan(dom, r.outcome.plan()).unwrap();
+}
