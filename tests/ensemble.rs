@@ -22,6 +22,8 @@ struct Tagged {
     act_dim: usize,
     seeds: Arc<Mutex<Vec<u64>>>,
     fail: bool,
+    /// Answers one action fewer than asked (a broken member).
+    short: bool,
 }
 
 fn tagged(tag: f32) -> Tagged {
@@ -31,6 +33,7 @@ fn tagged(tag: f32) -> Tagged {
         act_dim: 2,
         seeds: Arc::default(),
         fail: false,
+        short: false,
     }
 }
 
@@ -58,8 +61,9 @@ impl Proposer for Tagged {
         let ad = self.act_dim;
         let mut actions = Vec::new();
         let mut q = Vec::new();
+        let k = req.k - usize::from(self.short);
         for _ in 0..req.batch {
-            for j in 0..req.k {
+            for j in 0..k {
                 let a = vec![self.tag + 0.01 * j as f32; ad];
                 q.push(self.cost(&a));
                 actions.extend(a);
@@ -67,7 +71,7 @@ impl Proposer for Tagged {
         }
         Ok(Proposals {
             batch: req.batch,
-            k: req.k,
+            k,
             action_dim: ad,
             actions,
             q,
@@ -177,12 +181,31 @@ fn bad_ensembles_and_failing_members_are_typed_errors() {
         e.propose(&request(&[0.0; 3], &[1], 4)).unwrap_err(),
         PolicyError::Backend("member down".into())
     );
-    assert!(e.propose(&request(&[0.0; 3], &[1, 2], 4)).is_err());
-    let short = ProposeRequest {
+    // Fewer seeds than observations.
+    let mut ok = Ensemble::new(
+        vec![Box::new(tagged(1.0)), Box::new(tagged(2.0))],
+        EnsembleQ::Own,
+    )
+    .unwrap();
+    let unseeded = ProposeRequest {
         seeds: &[1],
         ..request(&[0.0; 6], &[1, 2], 4)
     };
-    assert!(matches!(e.propose(&short), Err(PolicyError::Shape(_))));
+    assert!(matches!(ok.propose(&unseeded), Err(PolicyError::Shape(m)) if m.contains("seeds")));
+    // A member answering the wrong shape.
+    let mut short = tagged(2.0);
+    short.short = true;
+    let mut e =
+        Ensemble::new(vec![Box::new(tagged(1.0)), Box::new(short)], EnsembleQ::Own).unwrap();
+    assert!(matches!(
+        e.propose(&request(&[0.0; 3], &[1], 4)),
+        Err(PolicyError::Shape(_))
+    ));
+    // Labels must match the members.
+    assert!(matches!(
+        Ensemble::labelled(vec![Box::new(tagged(1.0))], vec![], EnsembleQ::Own),
+        Err(PolicyError::InvalidOption(_))
+    ));
 }
 
 /// The toy domain's networks (6 observation values, 2 action values).
@@ -268,7 +291,22 @@ fn a_card_listing_members_loads_them_as_one_proposer_that_plans() {
         for (x, y) in p.action(i, 3).iter().zip(mean_b.action(0, 0)) {
             assert!((x - y).abs() < 1e-5);
         }
-        assert_ne!(p.action(i, 4), p.action(i, 1));
+        // b's samples are drawn with remixed seeds: not what b alone draws with the request's.
+        let b_alone = mb
+            .propose(&request(&obs[i * 6..i * 6 + 6], &seeds[i..i + 1], 2))
+            .unwrap();
+        assert_ne!(p.action(i, 4), b_alone.action(0, 1));
+    }
+    let sampled = e
+        .propose(&ProposeRequest {
+            include_mean: false,
+            ..request(&obs, &seeds, 6)
+        })
+        .unwrap();
+    let mean_a = ma.propose(&request(&obs, &seeds, 1)).unwrap();
+    for i in 0..2 {
+        assert_ne!(sampled.action(i, 0), mean_a.action(i, 0));
+        assert_ne!(sampled.action(i, 3), p.action(i, 3));
     }
     let qa = ma.q_values(&obs, 2, &p.actions, 6).unwrap();
     let qb = mb.q_values(&obs, 2, &p.actions, 6).unwrap();
@@ -345,6 +383,29 @@ fn a_bad_ensemble_card_is_refused_before_anything_loads() {
     write_model(&b, 2, &["c.safetensors"], "toy");
     write_model(&a, 1, &["members/b.safetensors"], "toy");
     refused("is an ensemble itself");
+    // The model itself, a member twice, a member trained with another step cost.
+    write_model(&a, 1, &["a.safetensors"], "toy");
+    refused("lists the model itself");
+    write_model(
+        &a,
+        1,
+        &["members/c.safetensors", "members/../members/c.safetensors"],
+        "toy",
+    );
+    refused("is listed twice");
+    let mut cc = ModelCard::load(&ModelCard::path_for(&c)).unwrap();
+    cc.search.as_mut().unwrap().step_cost = 0.05;
+    cc.save(&ModelCard::path_for(&c)).unwrap();
+    write_model(&a, 1, &["members/c.safetensors"], "toy");
+    refused("step cost 0.05");
+    write_model(&c, 3, &[], "toy");
+    check_model_for(&a, "toy").unwrap();
+    // An unknown scoring rule.
+    let text = std::fs::read_to_string(ModelCard::path_for(&a)).unwrap();
+    let bad = text.replace("\"ensemble_q\": \"mean\"", "\"ensemble_q\": \"median\"");
+    assert_ne!(bad, text);
+    std::fs::write(ModelCard::path_for(&a), bad).unwrap();
+    refused("median");
     // An empty entry: the card itself is malformed.
     write_model(&a, 1, &[" "], "toy");
     refused("empty path");
@@ -363,7 +424,7 @@ fn a_bad_ensemble_card_is_refused_before_anything_loads() {
         panic!("a member of other shapes was accepted");
     };
     assert!(
-        matches!(&e, PolicyError::Shape(m) if m.contains("member 1")),
+        matches!(&e, PolicyError::Shape(m) if m.contains("member 1 (wide.safetensors")),
         "{e}"
     );
     // A one-member card (no ensemble) loads the model alone.

@@ -100,6 +100,14 @@ fn the_pusht_card_evaluation_is_what_the_weights_do() {
 }
 
 #[test]
+fn the_pusht_ensemble_members_card_evaluation_is_what_its_weights_do() {
+    recompute(
+        "pusht_stage7",
+        &PushTTask::new(pachs::domain::pusht::Variant::Fixed),
+    );
+}
+
+#[test]
 fn pachs_with_the_shipped_panda_model_solves_what_its_rollout_solves_and_more() {
     let task = PandaShelfTask::default();
     let domains = task.test_set(6);
@@ -228,14 +236,23 @@ fn the_shipped_pusht_ensemble_loads_as_its_card_says_and_plans() {
     use pachs::experiments::models::{check_model_for, ensemble_members, network_proposer};
     let path = weights("pusht");
     let card = ModelCard::load(&ModelCard::path_for(&path)).unwrap();
-    let search = card.search.clone().expect("the PushT card has search settings");
+    let search = card
+        .search
+        .clone()
+        .expect("the PushT card has search settings");
     let members = ensemble_members(&path).unwrap();
     assert_eq!(members.len(), search.ensemble.len());
-    assert!(!members.is_empty(), "the shipped PushT model is an ensemble");
+    assert!(
+        !members.is_empty(),
+        "the shipped PushT model is an ensemble"
+    );
     check_model_for(&path, "pusht").unwrap();
     for m in &members {
         let c = ModelCard::load(&ModelCard::path_for(m)).unwrap();
-        assert_eq!((c.sac.obs_dim, c.sac.act_dim), (card.sac.obs_dim, card.sac.act_dim));
+        assert_eq!(
+            (c.sac.obs_dim, c.sac.act_dim),
+            (card.sac.obs_dim, card.sac.act_dim)
+        );
         assert!(c.provenance.contains_key("command"), "{}", m.display());
     }
     let want = format!(

@@ -1024,6 +1024,10 @@ pub(crate) fn bench_trained(b: &TrainedBench) -> Result<(), String> {
         ..AlgoParams::default()
     };
     let dispatcher = network_dispatcher(&path, std_scale)?;
+    let members: Vec<String> = crate::experiments::models::ensemble_members(&path)?
+        .iter()
+        .map(|m| m.display().to_string())
+        .collect();
     let rows = match b.domain.as_str() {
         "panda-shelf" => {
             let set = tasks::PandaShelfTask::default().test_set(b.instances);
@@ -1039,6 +1043,10 @@ pub(crate) fn bench_trained(b: &TrainedBench) -> Result<(), String> {
         "domain": b.domain,
         "variant": b.variant,
         "weights": path.display().to_string(),
+        // An ensemble's name lists its members; `ensemble` their files.
+        "proposer": crate::policy::ProposerHandle::name(&dispatcher),
+        "ensemble": members,
+        "ensemble_q": (!members.is_empty()).then_some(card.ensemble_q),
         "instances": b.instances,
         "edge_budget": b.budget,
         "w": params.w,

@@ -52,8 +52,27 @@ pub fn check_model_for(path: &Path, domain: &str) -> Result<(), String> {
     let card = ModelCard::load(&card_path).map_err(|e| e.to_string())?;
     card.check_for(domain, layout)
         .map_err(|e| format!("{}: {e}", path.display()))?;
-    for m in ensemble_members(path)? {
-        let member_card = ModelCard::path_for(&m);
+    let own_step_cost = card.search.as_ref().map_or(0.0, |s| s.step_cost);
+    let members = ensemble_members(path)?;
+    for (i, m) in members.iter().enumerate() {
+        let same = |a: &Path, b: &Path| match (a.canonicalize(), b.canonicalize()) {
+            (Ok(a), Ok(b)) => a == b,
+            _ => a == b,
+        };
+        if same(m, path) {
+            return Err(format!(
+                "{}: the card lists the model itself as an ensemble member",
+                path.display()
+            ));
+        }
+        if members[..i].iter().any(|o| same(o, m)) {
+            return Err(format!(
+                "{}: ensemble member {} is listed twice",
+                path.display(),
+                m.display()
+            ));
+        }
+        let member_card = ModelCard::path_for(m);
         if !member_card.exists() {
             return Err(format!(
                 "{}: ensemble member {} has no model card ({})",
@@ -65,6 +84,14 @@ pub fn check_model_for(path: &Path, domain: &str) -> Result<(), String> {
         let c = ModelCard::load(&member_card).map_err(|e| e.to_string())?;
         c.check_for(domain, layout)
             .map_err(|e| format!("{}: ensemble member {}: {e}", path.display(), m.display()))?;
+        let step_cost = c.search.as_ref().map_or(0.0, |s| s.step_cost);
+        if step_cost != own_step_cost {
+            return Err(format!(
+                "{}: ensemble member {} was trained with step cost {step_cost}, this model with {own_step_cost}: their costs-to-go are not in the same units",
+                path.display(),
+                m.display()
+            ));
+        }
         if c.search.as_ref().is_some_and(|s| !s.ensemble.is_empty()) {
             return Err(format!(
                 "{}: ensemble member {} is an ensemble itself (its card lists members); list every model in the first card",
@@ -150,12 +177,22 @@ pub fn network_proposer(
     if members.is_empty() {
         return Ok(Box::new(primary));
     }
+    let label = |p: &Path, n: &NetworkProposer| {
+        let file = p.file_name().map_or(p.display().to_string(), |f| {
+            f.to_string_lossy().into_owned()
+        });
+        format!("{file} ({})", n.name())
+    };
+    let mut labels = vec![label(path, &primary)];
     let mut all: Vec<Box<dyn Proposer>> = vec![Box::new(primary)];
     for m in &members {
-        all.push(Box::new(one(m)?));
+        let p = one(m)?;
+        labels.push(label(m, &p));
+        all.push(Box::new(p));
     }
-    Ok(Box::new(Ensemble::new(
+    Ok(Box::new(Ensemble::labelled(
         all,
+        labels,
         card_search(Some(path)).ensemble_q,
     )?))
 }

@@ -26,17 +26,6 @@ pub enum EnsembleQ {
     Own,
 }
 
-impl std::str::FromStr for EnsembleQ {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "mean" => Ok(EnsembleQ::Mean),
-            "own" => Ok(EnsembleQ::Own),
-            other => Err(format!("ensemble Q `{other}`: expected mean or own")),
-        }
-    }
-}
-
 /// Members proposing and scoring as one [`Proposer`]. See the module docs.
 pub struct Ensemble {
     members: Vec<Box<dyn Proposer>>,
@@ -55,28 +44,45 @@ impl std::fmt::Debug for Ensemble {
 
 impl Ensemble {
     /// An ensemble of `members` (the first is the primary: it proposes first and, under
-    /// [`EnsembleQ::Own`], scores given actions). Refused when empty or when the members'
-    /// dimensions differ.
+    /// [`EnsembleQ::Own`], scores given actions), named by the members' own names. Refused
+    /// when empty or when the members' dimensions differ.
     pub fn new(members: Vec<Box<dyn Proposer>>, q: EnsembleQ) -> Result<Self, PolicyError> {
+        let labels = members.iter().map(|m| m.name().to_string()).collect();
+        Self::labelled(members, labels, q)
+    }
+
+    /// [`Ensemble::new`] with a label per member (a file name, say) for its name and errors.
+    pub fn labelled(
+        members: Vec<Box<dyn Proposer>>,
+        labels: Vec<String>,
+        q: EnsembleQ,
+    ) -> Result<Self, PolicyError> {
         let Some(first) = members.first() else {
             return Err(PolicyError::InvalidOption(
                 "an ensemble needs at least one member".into(),
             ));
         };
+        if labels.len() != members.len() {
+            return Err(PolicyError::InvalidOption(format!(
+                "{} labels for {} ensemble members",
+                labels.len(),
+                members.len()
+            )));
+        }
         let (od, ad) = (first.observation_dim(), first.action_dim());
         for (i, m) in members.iter().enumerate().skip(1) {
             if m.observation_dim() != od || m.action_dim() != ad {
                 return Err(PolicyError::Shape(format!(
                     "ensemble member {i} ({}) takes {} observation values and gives {} action values, member 0 ({}) {od} and {ad}",
-                    m.name(),
+                    labels[i],
                     m.observation_dim(),
                     m.action_dim(),
-                    first.name()
+                    labels[0]
                 )));
             }
         }
         let name = if members.len() == 1 {
-            first.name().to_string()
+            labels[0].clone()
         } else {
             format!(
                 "ensemble of {} ({} Q): {}",
@@ -85,11 +91,7 @@ impl Ensemble {
                     EnsembleQ::Mean => "mean",
                     EnsembleQ::Own => "own",
                 },
-                members
-                    .iter()
-                    .map(|m| m.name())
-                    .collect::<Vec<_>>()
-                    .join(", ")
+                labels.join(", ")
             )
         };
         Ok(Ensemble { members, q, name })
