@@ -166,13 +166,16 @@ pub fn network_proposer(
     backend: BackendChoice,
     batch_invariant: bool,
 ) -> Result<Box<dyn Proposer>, crate::policy::PolicyError> {
-    let one = |p: &Path| -> Result<NetworkProposer, crate::policy::PolicyError> {
-        Ok(NetworkProposer::load(p, layout, backend)
-            .map_err(|e| crate::policy::PolicyError::Backend(e.to_string()))?
-            .with_std_scale(std_scale)?
-            .with_batch_invariant(batch_invariant))
-    };
-    let primary = one(path)?;
+    let one =
+        |p: &Path, backend: BackendChoice| -> Result<NetworkProposer, crate::policy::PolicyError> {
+            Ok(NetworkProposer::load(p, layout, backend)
+                .map_err(|e| crate::policy::PolicyError::Backend(e.to_string()))?
+                .with_std_scale(std_scale)?
+                .with_batch_invariant(batch_invariant))
+        };
+    let primary = one(path, backend)?;
+    // The members run where the first model runs (`auto` decides, and says so, once).
+    let backend = primary.backend();
     let members = ensemble_members(path).map_err(crate::policy::PolicyError::InvalidOption)?;
     if members.is_empty() {
         return Ok(Box::new(primary));
@@ -186,7 +189,7 @@ pub fn network_proposer(
     let mut labels = vec![label(path, &primary)];
     let mut all: Vec<Box<dyn Proposer>> = vec![Box::new(primary)];
     for m in &members {
-        let p = one(m)?;
+        let p = one(m, backend)?;
         labels.push(label(m, &p));
         all.push(Box::new(p));
     }

@@ -114,6 +114,20 @@ impl NetworkProposer {
         self
     }
 
+    /// The backend this proposer runs on, `auto` resolved (what a second model should be
+    /// loaded with to run where this one does, without deciding again).
+    pub fn backend(&self) -> BackendChoice {
+        #[cfg(feature = "wgpu")]
+        if self.fused.is_some() {
+            return BackendChoice::Fused;
+        }
+        match self.device.name {
+            "wgpu" => BackendChoice::Wgpu,
+            "cpu (ndarray)" => BackendChoice::Ndarray,
+            _ => BackendChoice::Cpu,
+        }
+    }
+
     /// The sampling spread multiplier ([`NetworkProposer::with_std_scale`]).
     pub fn std_scale(&self) -> f32 {
         self.std_scale
