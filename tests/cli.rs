@@ -374,6 +374,12 @@ fn demo_runs_and_says_what_it_did() {
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(text.contains("pachs on toy: solved"), "{text}");
     assert!(text.contains("single-rollout on toy"), "{text}");
+    // The shipped PushT model is an ensemble, and the demo says which models planned.
+    assert!(
+        text.contains("weights/pusht.safetensors, ensemble of 2 (own Q): pusht.safetensors")
+            && text.contains("pusht_stage7.safetensors"),
+        "{text}"
+    );
 }
 
 #[test]

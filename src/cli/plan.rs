@@ -513,8 +513,9 @@ pub(crate) fn demo_runs<D: MotionPrimitives>(
     }
     if let (Some(n), Some(w)) = (&network, weights) {
         println!(
-            "  (trained model {}: {} batched submissions, mean batch {:.2})",
+            "  (trained model {}, {}: {} batched submissions, mean batch {:.2})",
             w.display(),
+            n.name(),
             n.stats().submissions,
             n.stats().mean_batch()
         );
