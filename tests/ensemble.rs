@@ -265,7 +265,9 @@ fn a_card_listing_members_loads_them_as_one_proposer_that_plans() {
     let seeds = [3u64, 4];
     let mut e = network_proposer(&a, Layout::Pachs, 2.0, BackendChoice::Cpu, false).unwrap();
     assert!(
-        e.name().starts_with("ensemble of 2 (mean Q)"),
+        e.name()
+            .starts_with("ensemble of 2 (mean Q): a.safetensors (")
+            && e.name().contains(", members/b.safetensors ("),
         "{}",
         e.name()
     );
@@ -291,11 +293,19 @@ fn a_card_listing_members_loads_them_as_one_proposer_that_plans() {
         for (x, y) in p.action(i, 3).iter().zip(mean_b.action(0, 0)) {
             assert!((x - y).abs() < 1e-5);
         }
-        // b's samples are drawn with remixed seeds: not what b alone draws with the request's.
-        let b_alone = mb
-            .propose(&request(&obs[i * 6..i * 6 + 6], &seeds[i..i + 1], 2))
-            .unwrap();
-        assert_ne!(p.action(i, 4), b_alone.action(0, 1));
+        // b's samples are drawn with remixed seeds: not what b alone draws with the request's
+        // (the same batch, so rounding cannot tell them apart).
+        let b_alone = mb.propose(&request(&obs, &seeds, 2)).unwrap();
+        let gap = p
+            .action(i, 4)
+            .iter()
+            .zip(b_alone.action(i, 1))
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0f32, f32::max);
+        assert!(
+            gap > 1e-3,
+            "b's sample with the request's own seed: gap {gap}"
+        );
     }
     let sampled = e
         .propose(&ProposeRequest {
@@ -424,7 +434,7 @@ fn a_bad_ensemble_card_is_refused_before_anything_loads() {
         panic!("a member of other shapes was accepted");
     };
     assert!(
-        matches!(&e, PolicyError::Shape(m) if m.contains("member 1 (wide.safetensors")),
+        matches!(&e, PolicyError::Shape(m) if m.contains("member 1 (members/wide.safetensors")),
         "{e}"
     );
     // A one-member card (no ensemble) loads the model alone.

@@ -434,8 +434,13 @@ fn one_sac_update_agrees_on_wgpu_and_cpu() {
         (ic.q_loss - ig.q_loss).abs() < 1e-4 * (1.0 + ic.q_loss.abs()),
         "{ic:?} {ig:?}"
     );
+    // The actor loss holds `alpha * log pi` of sampled actions, whose tanh Jacobian term
+    // (`log(1 - tanh(u)^2 + 1e-6)`, CleanRL's form) amplifies the last bits of the forward
+    // pass; lavapipe's autotuned kernels differ from flex's there run to run (one CI run: actor
+    // loss 0.53914 against 0.53956, entropy -1.1059 against -1.1080, Q loss within 3e-5). A wrong
+    // kernel differs by far more than this bound.
     assert!(
-        (ic.actor_loss - ig.actor_loss).abs() < 1e-4 * (1.0 + ic.actor_loss.abs()),
+        (ic.actor_loss - ig.actor_loss).abs() < 2e-3 * (1.0 + ic.actor_loss.abs()),
         "{ic:?} {ig:?}"
     );
     // The updated weights agree too.
@@ -448,8 +453,10 @@ fn one_sac_update_agrees_on_wgpu_and_cpu() {
     let obs: Vec<f32> = (0..6).map(|i| (i as f32 * 0.3).sin()).collect();
     let a = mc.inspect(&sac, &Device::flex(), &obs, None);
     let b = mg.inspect(&sac, &Device::flex(), &obs, None);
+    // One Adam step moves every weight by about the learning rate whatever the gradient's size,
+    // so a gradient entry near zero that differs in sign moves by up to 2 x 3e-4.
     for (x, y) in a.mean_action.iter().zip(&b.mean_action) {
-        assert!((x - y).abs() < 1e-4, "{a:?} {b:?}");
+        assert!((x - y).abs() < 1e-3, "{a:?} {b:?}");
     }
     assert!(
         (a.q1 - b.q1).abs() < 1e-4 && (a.q2 - b.q2).abs() < 1e-4,

@@ -42,8 +42,9 @@ pub fn card_search(weights: Option<&Path>) -> SearchDefaults {
 }
 
 /// Refuses a model whose card (when it has one) is of another domain or observation layout,
-/// and an ensemble ([`SearchDefaults::ensemble`]) with a member that is missing, of another
-/// domain or layout, or an ensemble itself.
+/// and an ensemble ([`SearchDefaults::ensemble`]) with a member that is missing, without a
+/// card, of another domain or layout, of another `search.step_cost`, an ensemble itself,
+/// listed twice, or the model itself.
 pub fn check_model_for(path: &Path, domain: &str) -> Result<(), String> {
     let card_path = ModelCard::path_for(path);
     let (Some(layout), true) = (domain_layout(domain), card_path.exists()) else {
@@ -174,23 +175,40 @@ pub fn network_proposer(
                 .with_batch_invariant(batch_invariant))
         };
     let primary = one(path, backend)?;
-    // The members run where the first model runs (`auto` decides, and says so, once).
-    let backend = primary.backend();
     let members = ensemble_members(path).map_err(crate::policy::PolicyError::InvalidOption)?;
     if members.is_empty() {
         return Ok(Box::new(primary));
     }
-    let label = |p: &Path, n: &NetworkProposer| {
-        let file = p.file_name().map_or(p.display().to_string(), |f| {
-            f.to_string_lossy().into_owned()
-        });
-        format!("{file} ({})", n.name())
+    // The members run where the first model runs (`auto` decides, and says so, once); under
+    // `auto` a member that cannot run there (a fused kernel too small for it) decides alone.
+    let resolved = primary.backend();
+    let dir = ModelCard::path_for(path)
+        .parent()
+        .map(Path::to_path_buf)
+        .unwrap_or_default();
+    // Labels: the first model's file name, the members' paths as the card writes them.
+    let label = |p: &Path, n: &NetworkProposer, first: bool| {
+        let shown = if first {
+            p.file_name().map(|f| f.to_string_lossy().into_owned())
+        } else {
+            p.strip_prefix(&dir).ok().map(|r| r.display().to_string())
+        };
+        format!(
+            "{} ({})",
+            shown.unwrap_or_else(|| p.display().to_string()),
+            n.name()
+        )
     };
-    let mut labels = vec![label(path, &primary)];
+    let mut labels = vec![label(path, &primary, true)];
     let mut all: Vec<Box<dyn Proposer>> = vec![Box::new(primary)];
     for m in &members {
-        let p = one(m, backend)?;
-        labels.push(label(m, &p));
+        let p = match one(m, resolved) {
+            Err(_) if backend == BackendChoice::Auto && resolved != BackendChoice::Cpu => {
+                one(m, BackendChoice::Auto)?
+            }
+            other => other?,
+        };
+        labels.push(label(m, &p, false));
         all.push(Box::new(p));
     }
     Ok(Box::new(Ensemble::labelled(

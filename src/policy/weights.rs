@@ -314,8 +314,9 @@ pub struct SearchDefaults {
     pub widen: u32,
     /// Other trained models that propose and score beside this one in every search
     /// ([`crate::policy::ensemble::Ensemble`]): weights files, relative to this card's folder
-    /// unless absolute, each with its own card (same domain and observation layout, no ensemble
-    /// of its own). Empty: this model alone.
+    /// unless absolute, each with its own card (same domain, observation layout and
+    /// `step_cost`, no ensemble of its own), each listed once and none this model itself
+    /// ([`crate::experiments::models::check_model_for`]). Empty: this model alone.
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub ensemble: Vec<String>,
     /// How the ensemble's members' critics score the proposals (`mean` of all, or each
