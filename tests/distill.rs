@@ -613,16 +613,35 @@ fn warm_starts_and_demonstrations_must_match_the_task() {
         ..base.clone()
     };
     assert!(bc_only.check().is_ok(), "{:?}", bc_only.check());
-    // So is one whose demonstrations come from distillation rounds within the run.
+    // So is one whose demonstrations come from a distillation round with updates after it.
     let distilled = TrainConfig {
         demos: vec![],
+        learning_starts: 0,
         distill: DistillConfig {
-            every: base.total_steps,
+            every: base.total_steps / 2,
             ..DistillConfig::default()
         },
         ..bc_only
     };
     assert!(distilled.check().is_ok(), "{:?}", distilled.check());
+    // Not one whose first round is due at the last step, or waits for learning to start then.
+    for late in [
+        TrainConfig {
+            distill: DistillConfig {
+                every: base.total_steps,
+                ..distilled.distill.clone()
+            },
+            ..distilled.clone()
+        },
+        TrainConfig {
+            learning_starts: base.total_steps,
+            ..distilled.clone()
+        },
+    ] {
+        assert!(!late.distills_before_the_last_update());
+        let e = late.check().unwrap_err().to_string();
+        assert!(e.contains("behaviour cloning alone"), "{e}");
+    }
 }
 
 #[test]

@@ -393,9 +393,12 @@ fn a_bad_ensemble_card_is_refused_before_anything_loads() {
     write_model(&b, 2, &["c.safetensors"], "toy");
     write_model(&a, 1, &["members/b.safetensors"], "toy");
     refused("is an ensemble itself");
+    assert!(network_proposer(&a, Layout::Pachs, 1.0, BackendChoice::Cpu, false).is_err());
     // The model itself, a member twice, a member trained with another step cost.
     write_model(&a, 1, &["a.safetensors"], "toy");
-    refused("lists the model itself");
+    refused("is the model itself");
+    // Loading checks the members too, without `check_model_for` first.
+    assert!(network_proposer(&a, Layout::Pachs, 1.0, BackendChoice::Cpu, false).is_err());
     write_model(
         &a,
         1,

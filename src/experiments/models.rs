@@ -42,9 +42,8 @@ pub fn card_search(weights: Option<&Path>) -> SearchDefaults {
 }
 
 /// Refuses a model whose card (when it has one) is of another domain or observation layout,
-/// and an ensemble ([`SearchDefaults::ensemble`]) with a member that is missing, without a
-/// card, of another domain or layout, of another `search.step_cost`, an ensemble itself,
-/// listed twice, or the model itself.
+/// and an ensemble ([`SearchDefaults::ensemble`]) with a member of another domain or layout
+/// or one [`ensemble_members`] refuses.
 pub fn check_model_for(path: &Path, domain: &str) -> Result<(), String> {
     let card_path = ModelCard::path_for(path);
     let (Some(layout), true) = (domain_layout(domain), card_path.exists()) else {
@@ -53,77 +52,73 @@ pub fn check_model_for(path: &Path, domain: &str) -> Result<(), String> {
     let card = ModelCard::load(&card_path).map_err(|e| e.to_string())?;
     card.check_for(domain, layout)
         .map_err(|e| format!("{}: {e}", path.display()))?;
-    let own_step_cost = card.search.as_ref().map_or(0.0, |s| s.step_cost);
-    let members = ensemble_members(path)?;
-    for (i, m) in members.iter().enumerate() {
-        let same = |a: &Path, b: &Path| match (a.canonicalize(), b.canonicalize()) {
-            (Ok(a), Ok(b)) => a == b,
-            _ => a == b,
-        };
-        if same(m, path) {
-            return Err(format!(
-                "{}: the card lists the model itself as an ensemble member",
-                path.display()
-            ));
-        }
-        if members[..i].iter().any(|o| same(o, m)) {
-            return Err(format!(
-                "{}: ensemble member {} is listed twice",
-                path.display(),
-                m.display()
-            ));
-        }
-        let member_card = ModelCard::path_for(m);
-        if !member_card.exists() {
-            return Err(format!(
-                "{}: ensemble member {} has no model card ({})",
-                path.display(),
-                m.display(),
-                member_card.display()
-            ));
-        }
-        let c = ModelCard::load(&member_card).map_err(|e| e.to_string())?;
+    for (m, c) in members_with_cards(path)? {
         c.check_for(domain, layout)
             .map_err(|e| format!("{}: ensemble member {}: {e}", path.display(), m.display()))?;
-        let step_cost = c.search.as_ref().map_or(0.0, |s| s.step_cost);
-        if step_cost != own_step_cost {
-            return Err(format!(
-                "{}: ensemble member {} was trained with step cost {step_cost}, this model with {own_step_cost}: their costs-to-go are not in the same units",
-                path.display(),
-                m.display()
-            ));
-        }
-        if c.search.as_ref().is_some_and(|s| !s.ensemble.is_empty()) {
-            return Err(format!(
-                "{}: ensemble member {} is an ensemble itself (its card lists members); list every model in the first card",
-                path.display(),
-                m.display()
-            ));
-        }
     }
     Ok(())
 }
 
 /// The ensemble members the card beside `path` lists (`search.ensemble`, resolved against
-/// the card's folder), each checked to exist; empty without a card or an ensemble.
+/// the card's folder); empty without a card or an ensemble. Refused, naming the member: one
+/// that is missing, without a card, of another `search.step_cost`, an ensemble itself, listed
+/// twice, or the model itself.
 pub fn ensemble_members(path: &Path) -> Result<Vec<PathBuf>, String> {
+    Ok(members_with_cards(path)?
+        .into_iter()
+        .map(|(p, _)| p)
+        .collect())
+}
+
+/// [`ensemble_members`] with each member's card.
+fn members_with_cards(path: &Path) -> Result<Vec<(PathBuf, ModelCard)>, String> {
     let card_path = ModelCard::path_for(path);
     if !card_path.exists() {
         return Ok(Vec::new());
     }
     let card = ModelCard::load(&card_path).map_err(|e| e.to_string())?;
+    let own_step_cost = card.search.as_ref().map_or(0.0, |s| s.step_cost);
     let dir = card_path.parent().unwrap_or(Path::new("."));
-    let mut out = Vec::new();
-    for m in card.search.map(|s| s.ensemble).unwrap_or_default() {
-        let p = dir.join(&m);
-        if !p.exists() {
-            return Err(format!(
-                "{}: ensemble member `{m}` not found ({})",
-                card_path.display(),
-                p.display()
+    let same = |a: &Path, b: &Path| match (a.canonicalize(), b.canonicalize()) {
+        (Ok(a), Ok(b)) => a == b,
+        _ => false,
+    };
+    let mut out: Vec<(PathBuf, ModelCard)> = Vec::new();
+    for entry in card.search.map(|s| s.ensemble).unwrap_or_default() {
+        let m = dir.join(&entry);
+        let refuse = |why: String| Err(format!("{}: ensemble member {why}", path.display()));
+        if !m.exists() {
+            return refuse(format!("`{entry}` not found ({})", m.display()));
+        }
+        if same(&m, path) {
+            return refuse(format!("`{entry}` is the model itself"));
+        }
+        if out.iter().any(|(o, _)| same(o, &m)) {
+            return refuse(format!("{} is listed twice", m.display()));
+        }
+        let member_card = ModelCard::path_for(&m);
+        if !member_card.exists() {
+            return refuse(format!(
+                "{} has no model card ({})",
+                m.display(),
+                member_card.display()
             ));
         }
-        out.push(p);
+        let c = ModelCard::load(&member_card).map_err(|e| e.to_string())?;
+        let step_cost = c.search.as_ref().map_or(0.0, |s| s.step_cost);
+        if step_cost != own_step_cost {
+            return refuse(format!(
+                "{} was trained with step cost {step_cost}, this model with {own_step_cost}: their costs-to-go are not in the same units",
+                m.display()
+            ));
+        }
+        if c.search.as_ref().is_some_and(|s| !s.ensemble.is_empty()) {
+            return refuse(format!(
+                "{} is an ensemble itself (its card lists members); list every model in the first card",
+                m.display()
+            ));
+        }
+        out.push((m, c));
     }
     Ok(out)
 }

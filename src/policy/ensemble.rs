@@ -117,15 +117,16 @@ impl Ensemble {
 
 /// Member `m`'s sampling seed for an observation seeded `seed`: the first member keeps the
 /// seed (a one-member ensemble proposes exactly what its member does), the others draw other
-/// noise (SplitMix64 finaliser).
+/// noise: `seed ^ m * golden` through SplitMix64's finaliser. The search's own
+/// `mix_seed(seed, round)` of progressive widening finalises `seed ^ (round * golden + C)`, so
+/// a member's seed equals a widening round's only if `round * golden + C == m * golden`, which
+/// no small `round` and `m` meet.
 fn member_seed(seed: u64, m: usize) -> u64 {
     if m == 0 {
-        return seed;
+        seed
+    } else {
+        crate::search::splitmix_finalise(seed ^ (m as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15))
     }
-    let mut z = seed ^ (m as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
 }
 
 impl Proposer for Ensemble {

@@ -252,6 +252,13 @@ impl TrainConfig {
         })
     }
 
+    /// Whether a distillation round runs while updates still follow it: rounds wait for
+    /// `learning_starts` and the first is due at `distill.every`, and one due at `total_steps`
+    /// or later comes after the last update (or never).
+    pub fn distills_before_the_last_update(&self) -> bool {
+        self.distill.every > 0 && self.distill.every.max(self.learning_starts) < self.total_steps
+    }
+
     /// Demonstration rows in every minibatch (RLPD's fixed share, `batch_size * demo_ratio`),
     /// while the demonstration buffer holds any.
     pub fn demo_rows_per_batch(&self) -> usize {
@@ -303,14 +310,14 @@ impl TrainConfig {
         if self.sac.actor_sac_weight == 0.0
             && (self.sac.bc_weight == 0.0
                 || self.demo_rows_per_batch() == 0
-                || (self.demos.is_empty()
-                    && (self.distill.every == 0 || self.distill.every > self.total_steps)))
+                || (self.demos.is_empty() && !self.distills_before_the_last_update()))
         {
             return bad(
                 "sac.actor_sac_weight 0 trains the actor by behaviour cloning alone: it needs \
                  sac.bc_weight above 0, at least one demonstration row per minibatch \
-                 (batch_size * demo_ratio) and demonstrations (demos, or distillation rounds \
-                 within total_steps), else nothing trains the actor",
+                 (batch_size * demo_ratio) and demonstrations (demos, or a distillation round \
+                 before the last update: distill.every and learning_starts below total_steps), \
+                 else nothing trains the actor",
             );
         }
         if self
