@@ -3,7 +3,10 @@
 //! a resumed run that equals an uninterrupted one bit for bit (networks, target critics, Adam
 //! moments, replay and demonstration buffers, environments mid-episode).
 
+mod common;
+
 use burn::tensor::Device;
+use common::Scratch;
 use pachs::domain::toy::{ToyConfig, ToyDomain, ToyProposer};
 use pachs::policy::sac::SacConfig;
 use pachs::policy::Locked;
@@ -18,13 +21,10 @@ use pachs::train::{
 use pachs::Budget;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("pachs-distill-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+fn tmp(name: &str) -> Scratch {
+    Scratch::new("pachs-distill", name)
 }
 
 fn opts(out: &Path, resume: bool) -> TrainOptions {
@@ -758,7 +758,6 @@ fn demonstrations_beyond_the_capacity_are_counted_in_the_card() {
             "{capacity}"
         );
     }
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]

@@ -1,7 +1,10 @@
 //! The SAC trainer: a short run on the toy domain must learn, runs are reproducible and
 //! resumable, and bad configs are refused.
 
+mod common;
+
 use burn::tensor::Device;
+use common::Scratch;
 use pachs::policy::backend::SelectedDevice;
 use pachs::policy::network::NetworkProposer;
 use pachs::policy::sac::{SacConfig, SacModel};
@@ -14,11 +17,8 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::path::PathBuf;
 
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("pachs-train-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+fn tmp(name: &str) -> Scratch {
+    Scratch::new("pachs-train", name)
 }
 
 fn opts(out: PathBuf, resume: bool) -> TrainOptions {

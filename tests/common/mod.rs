@@ -1,4 +1,5 @@
-//! Helpers shared by the integration tests: a watchdog, and misbehaving domains and proposers.
+//! Helpers shared by the integration tests: a watchdog, scratch folders, and misbehaving domains
+//! and proposers.
 #![allow(dead_code)]
 
 use pachs::domain::toy::{ToyConfig, ToyDomain, ToyProposer};
@@ -7,7 +8,41 @@ use pachs::domain::{
 };
 use pachs::policy::{Locked, PolicyError, Proposals, ProposeRequest, Proposer};
 use std::sync::atomic::{AtomicU64, Ordering};
+use std::path::{Path, PathBuf};
 use std::time::Duration;
+
+/// A fresh folder under the system temp dir (`{prefix}-{pid}-{name}`), removed with everything
+/// in it when dropped, a failing test included. Derefs to its path.
+pub struct Scratch(PathBuf);
+
+impl Scratch {
+    /// Empties (or creates) the folder.
+    pub fn new(prefix: &str, name: &str) -> Scratch {
+        let d = std::env::temp_dir().join(format!("{prefix}-{}-{name}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).unwrap();
+        Scratch(d)
+    }
+}
+
+impl std::ops::Deref for Scratch {
+    type Target = PathBuf;
+    fn deref(&self) -> &PathBuf {
+        &self.0
+    }
+}
+
+impl AsRef<Path> for Scratch {
+    fn as_ref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
 
 /// Runs `f` on its own thread and fails the test if it does not finish within `limit`
 /// (a hang becomes a failure instead of a stuck CI job).
