@@ -6,7 +6,9 @@
 //! * an edge reserved within the budget that reaches the goal while another worker stops the
 //!   search (budget, time) wins: the search reports it solved;
 //! * progressive widening re-expands a state whose edges all landed in known cells;
-//! * the per-edge step cost enters g but not the plan's reported costs.
+//! * the per-edge step cost enters g but not the plan's reported costs;
+//! * epsilon-greedy OPEN: random picks at their rate, every edge out once, peek agrees with pop,
+//!   repeatable per seed; PACHS with it solves, replays and refuses epsilon outside [0, 1].
 
 mod common;
 
@@ -517,5 +519,106 @@ fn a_time_limit_holds_while_expansions_wait_on_a_slow_proposer() {
             took < Duration::from_millis(bound),
             "in flight {in_flight}: {took:?}"
         );
+    }
+}
+
+/// Pops everything from `open`, checking that `peek` always shows what `pop` then removes and
+/// that `len` counts down; returns the popped edges' `(f, seq)`.
+fn drain(open: &mut pachs::search::open::OpenList) -> Vec<(f64, u64)> {
+    let mut out = Vec::new();
+    while let Some(seen) = open.peek().map(|e| e.seq) {
+        let n = open.len();
+        let e = open.pop().expect("peeked edge");
+        assert_eq!(e.seq, seen, "peek and pop disagree");
+        assert_eq!(open.len(), n - 1);
+        out.push((e.f, e.seq));
+    }
+    assert!(open.is_empty() && open.pop().is_none());
+    out
+}
+
+#[test]
+fn epsilon_greedy_open_takes_random_edges_at_its_rate_and_loses_none() {
+    use pachs::search::open::{EdgeKind, OpenList};
+    let fill = |open: &mut OpenList| {
+        // f descending with the insertion order, so best-first reverses it.
+        for i in 0..400u64 {
+            open.push((400 - i) as f64, 0, EdgeKind::Expansion);
+        }
+    };
+    // epsilon 0 is the plain list: (f, seq) order.
+    let (mut plain, mut zero) = (OpenList::new(), OpenList::with_exploration(0.0, 7));
+    fill(&mut plain);
+    fill(&mut zero);
+    let order = drain(&mut plain);
+    assert!(order.windows(2).all(|w| w[0].0 <= w[1].0));
+    assert_eq!(drain(&mut zero), order);
+    assert_eq!(zero.random_picks(), 0);
+    // epsilon 0.25: every edge comes out exactly once, about a quarter of the choices at random.
+    let mut open = OpenList::with_exploration(0.25, 7);
+    fill(&mut open);
+    let got = drain(&mut open);
+    let mut seqs: Vec<u64> = got.iter().map(|x| x.1).collect();
+    seqs.sort_unstable();
+    assert_eq!(seqs, (0..400).collect::<Vec<_>>());
+    let picks = open.random_picks();
+    assert!((60..=140).contains(&picks), "{picks} random picks of 400");
+    let out_of_order = got.windows(2).filter(|w| w[1].0 < w[0].0).count();
+    assert!(out_of_order > 20, "{out_of_order}");
+    // The same seed draws the same order; another seed another.
+    let mut again = OpenList::with_exploration(0.25, 7);
+    fill(&mut again);
+    assert_eq!(drain(&mut again), got);
+    let mut other = OpenList::with_exploration(0.25, 8);
+    fill(&mut other);
+    assert_ne!(drain(&mut other), got);
+    // A push after a random choice does not replace the chosen edge.
+    let mut open = OpenList::with_exploration(1.0, 3);
+    fill(&mut open);
+    let chosen = open.peek().unwrap().seq;
+    open.push(-1.0, 0, EdgeKind::Expansion);
+    assert_eq!(open.pop().unwrap().seq, chosen);
+    assert_eq!(open.len(), 400);
+}
+
+#[test]
+fn pachs_with_epsilon_solves_repeatably_and_refuses_epsilon_outside_0_1() {
+    use pachs::domain::toy::{ToyConfig, ToyDomain, ToyProposer};
+    let d = ToyDomain::new(ToyConfig::wall_with_gap()).unwrap();
+    let p = Locked::new(ToyProposer::for_domain(&d));
+    let cfg = PachsConfig {
+        threads: 1,
+        k: 8,
+        w: 2.0,
+        epsilon: 0.2,
+        seed: 5,
+        ..PachsConfig::default()
+    };
+    let run = |cfg: &PachsConfig| {
+        Pachs::new(cfg.clone())
+            .unwrap()
+            .plan(&d, &p, &Budget::edges(200_000))
+            .unwrap()
+    };
+    let (a, b) = (run(&cfg), run(&cfg));
+    assert!(a.outcome.is_solved(), "{:?}", a.stats);
+    pachs::search::verify_plan(&d, a.outcome.plan()).unwrap();
+    assert!(a.stats.random_picks > 0, "{:?}", a.stats);
+    assert_eq!(a.outcome.plan(), b.outcome.plan(), "one thread, one seed: one plan");
+    assert_eq!(a.stats.random_picks, b.stats.random_picks);
+    let greedy = run(&PachsConfig {
+        epsilon: 0.0,
+        ..cfg.clone()
+    });
+    assert_eq!(greedy.stats.random_picks, 0);
+    assert!(greedy.outcome.is_solved());
+    for bad in [-0.1, 1.5, f64::NAN] {
+        match Pachs::new(PachsConfig {
+            epsilon: bad,
+            ..cfg.clone()
+        }) {
+            Err(SearchError::InvalidParameter { name, .. }) => assert_eq!(name, "epsilon"),
+            other => panic!("epsilon {bad}: {other:?}"),
+        }
     }
 }

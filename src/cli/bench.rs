@@ -82,6 +82,10 @@ pub enum BenchCommand {
         /// PACHS progressive-widening rounds (default: the card's, else 0).
         #[arg(long)]
         widen: Option<u32>,
+        /// PACHS epsilon-greedy exploration: the probability in [0, 1] of taking a random edge
+        /// of OPEN instead of the best.
+        #[arg(long, default_value_t = 0.0)]
+        epsilon: f64,
         /// Comma-separated subset of: single-rollout, parallel-rollout, beam, pachs,
         /// pachs-critic-off, epase (default: all).
         #[arg(long)]
@@ -765,6 +769,7 @@ pub(crate) struct TrainedBench {
     std_scale: Option<f32>,
     step_cost: Option<f64>,
     widen: Option<u32>,
+    epsilon: f64,
     algos: Option<String>,
     json: bool,
 }
@@ -1021,6 +1026,7 @@ pub(crate) fn bench_trained(b: &TrainedBench) -> Result<(), String> {
         horizon,
         step_cost: b.step_cost.unwrap_or(card.step_cost),
         widen: b.widen.unwrap_or(card.widen),
+        epsilon: b.epsilon,
         ..AlgoParams::default()
     };
     let dispatcher = network_dispatcher(&path, std_scale)?;
@@ -1055,6 +1061,7 @@ pub(crate) fn bench_trained(b: &TrainedBench) -> Result<(), String> {
         "std_scale": std_scale,
         "step_cost": params.step_cost,
         "widen": params.widen,
+        "epsilon": params.epsilon,
         "machine": machine_description(),
         "algorithms": rows,
         "dispatch_mean_batch": dispatcher.stats().mean_batch(),
@@ -1223,6 +1230,7 @@ pub fn run(which: BenchCommand) -> Result<(), String> {
             std_scale,
             step_cost,
             widen,
+            epsilon,
             algos,
             json,
         } => bench_trained(&TrainedBench {
@@ -1237,6 +1245,7 @@ pub fn run(which: BenchCommand) -> Result<(), String> {
             std_scale,
             step_cost,
             widen,
+            epsilon,
             algos,
             json,
         }),

@@ -107,6 +107,10 @@ pub struct PlanArgs {
     /// workers go on evaluating edges (0: a worker waits for its expansion).
     #[arg(long, default_value_t = 0)]
     in_flight: usize,
+    /// PACHS: epsilon-greedy exploration, the probability in [0, 1] that a worker takes a
+    /// random edge of OPEN instead of the best [default: 0, best-first]
+    #[arg(long)]
+    epsilon: Option<f64>,
     /// Most edges evaluated.
     #[arg(long)]
     budget_edges: Option<u64>,
@@ -298,6 +302,7 @@ pub(crate) fn request_of(args: &PlanArgs) -> Result<PlanRequest, String> {
         ("w", args.w.map(|w| json!(w))),
         ("step_cost", args.step_cost.map(|c| json!(c))),
         ("widen", args.widen.map(|n| json!(n))),
+        ("epsilon", args.epsilon.map(|e| json!(e))),
     ] {
         if let Some(v) = v {
             params[name] = v;

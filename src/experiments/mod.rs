@@ -106,6 +106,8 @@ pub struct AlgoParams {
     pub widen: u32,
     /// Asynchronous expansions in flight at once (PACHS; 0: blocking).
     pub in_flight: usize,
+    /// Epsilon-greedy exploration (PACHS; 0: pure best-first).
+    pub epsilon: f64,
 }
 
 impl Default for AlgoParams {
@@ -123,6 +125,7 @@ impl Default for AlgoParams {
             step_cost: p.step_cost,
             widen: p.widen,
             in_flight: p.in_flight,
+            epsilon: p.epsilon,
         }
     }
 }
@@ -146,6 +149,7 @@ pub fn run_algorithm<D: MotionPrimitives>(
             step_cost: p.step_cost,
             widen: p.widen,
             in_flight: p.in_flight,
+            epsilon: p.epsilon,
         })?
         .plan(domain, proposer, budget),
         Algorithm::Epase => Epase::new(EpaseConfig {

@@ -108,6 +108,11 @@ pub(crate) struct EngineParams {
     /// Asynchronous expansions: how many expansions may wait for their actions at once while
     /// the workers go on evaluating edges (0: blocking, a worker waits for its expansion).
     pub in_flight: usize,
+    /// Epsilon-greedy exploration: the probability that a worker takes a uniformly random
+    /// edge of OPEN instead of the best (0: pure best-first).
+    pub epsilon: f64,
+    /// Seed of the exploration draws.
+    pub seed: u64,
 }
 
 enum Stop {
@@ -222,7 +227,7 @@ pub(crate) fn run<D: Domain, G: EdgeGenerator<D>>(
         domain.state_key(&start),
         domain.distance_to_goal(&start),
     );
-    let mut open = OpenList::new();
+    let mut open = OpenList::with_exploration(params.epsilon, params.seed);
     open.push(0.0, 0, EdgeKind::Expansion);
     let shared = Mutex::new(Shared {
         open,
@@ -257,6 +262,7 @@ pub(crate) fn run<D: Domain, G: EdgeGenerator<D>>(
     }
     let shared = shared.into_inner().unwrap_or_else(PoisonError::into_inner);
     stats.peak_open = shared.open.peak();
+    stats.random_picks = shared.open.random_picks();
     stats.in_flight_peak = shared.in_flight_peak;
     stats.wall_time_s = limits.start.elapsed().as_secs_f64();
     if let Some(msg) = engine_panic {

@@ -74,6 +74,8 @@ impl Epase {
             step_cost: 0.0,
             widen: 0,
             in_flight: 0,
+            epsilon: 0.0,
+            seed: 0,
         };
         engine::run(domain, &generator, &params, budget)
     }

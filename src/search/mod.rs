@@ -351,6 +351,9 @@ pub struct Stats {
     /// Most asynchronous expansions started and not yet done at once (0 when blocking).
     #[serde(default)]
     pub in_flight_peak: usize,
+    /// Edges taken at random instead of the best (PACHS with `epsilon > 0`).
+    #[serde(default)]
+    pub random_picks: u64,
 }
 
 impl Stats {
@@ -385,6 +388,7 @@ impl Stats {
         self.evaluation_time_s += other.evaluation_time_s;
         self.rollouts += other.rollouts;
         self.reexpansions += other.reexpansions;
+        self.random_picks += other.random_picks;
     }
 }
 

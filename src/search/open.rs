@@ -64,18 +64,109 @@ impl Ord for Edge {
     }
 }
 
-/// A min-priority queue of edges with insertion-order tie-breaking.
+/// A min-priority queue of edges with insertion-order tie-breaking, optionally
+/// epsilon-greedy ([`OpenList::with_exploration`]).
 #[derive(Debug, Default)]
 pub struct OpenList {
     heap: BinaryHeap<Edge>,
     next_seq: u64,
     peak: usize,
+    explore: Option<Explore>,
+}
+
+/// Epsilon-greedy selection: each choice takes a uniformly random edge of OPEN with
+/// probability `epsilon` instead of the best (Valenzano, Sturtevant, Schaeffer and Xie,
+/// "A comparison of knowledge-based GBFS enhancements and knowledge-free exploration", ICAPS
+/// 2014). The random edge is copied out and its entry stays in the heap, marked taken, until
+/// it reaches the top, where it is dropped.
+#[derive(Debug)]
+struct Explore {
+    epsilon: f64,
+    rng: u64,
+    /// Sequence numbers of edges taken out of order whose entries are still in the heap.
+    taken: std::collections::HashSet<u64>,
+    /// The edge chosen at random by the last `peek`, which the next `pop` returns.
+    chosen: Option<Edge>,
+    /// Whether the next `pop`'s choice is drawn already (by a `peek`): one draw per pop.
+    decided: bool,
+    /// Choices that took a random edge.
+    random_picks: u64,
+}
+
+impl Explore {
+    /// SplitMix64: the next uniform `u64`.
+    fn next(&mut self) -> u64 {
+        self.rng = self.rng.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        crate::search::splitmix_finalise(self.rng)
+    }
+    /// A uniform draw in [0, 1).
+    fn unit(&mut self) -> f64 {
+        (self.next() >> 11) as f64 / (1u64 << 53) as f64
+    }
 }
 
 impl OpenList {
     /// An empty list.
     pub fn new() -> Self {
         OpenList::default()
+    }
+    /// An empty list that, with probability `epsilon` per choice, offers a uniformly random
+    /// edge instead of the best one (`seed` draws the choices: a one-thread search stays
+    /// repeatable). `epsilon` 0 is [`OpenList::new`]. Precondition: `0 <= epsilon <= 1`.
+    pub fn with_exploration(epsilon: f64, seed: u64) -> Self {
+        debug_assert!((0.0..=1.0).contains(&epsilon));
+        OpenList {
+            explore: (epsilon > 0.0).then(|| Explore {
+                epsilon,
+                rng: seed,
+                taken: Default::default(),
+                chosen: None,
+                decided: false,
+                random_picks: 0,
+            }),
+            ..OpenList::default()
+        }
+    }
+    /// Choices that offered a random edge rather than the best (0 without exploration).
+    pub fn random_picks(&self) -> u64 {
+        self.explore.as_ref().map_or(0, |e| e.random_picks)
+    }
+    /// Exploration only: drops taken entries from the top of the heap, then, when the next
+    /// pop's choice is not drawn yet, draws whether it takes a random edge and which.
+    fn choose(&mut self) {
+        let Some(ex) = self.explore.as_mut() else {
+            return;
+        };
+        while let Some(top) = self.heap.peek() {
+            if ex.taken.remove(&top.seq) {
+                self.heap.pop();
+            } else {
+                break;
+            }
+        }
+        if ex.decided {
+            return;
+        }
+        ex.decided = true;
+        if self.heap.len() < 2 || ex.unit() >= ex.epsilon {
+            return;
+        }
+        // A uniformly random entry of the heap's array; taken ones are redrawn a few times
+        // (they are a small share: only random choices leave entries behind).
+        let live = self.heap.len() - ex.taken.len().min(self.heap.len());
+        if live < 2 {
+            return;
+        }
+        for _ in 0..8 {
+            let i = (ex.next() % self.heap.len() as u64) as usize;
+            let e = &self.heap.as_slice()[i];
+            if !ex.taken.contains(&e.seq) {
+                ex.taken.insert(e.seq);
+                ex.chosen = Some(e.clone());
+                ex.random_picks += 1;
+                return;
+            }
+        }
     }
     /// Pushes an edge with priority `f` (must not be NaN; callers filter).
     pub fn push(&mut self, f: f64, node: NodeId, kind: EdgeKind) {
@@ -85,21 +176,34 @@ impl OpenList {
         self.heap.push(Edge { f, seq, node, kind });
         self.peak = self.peak.max(self.heap.len());
     }
-    /// The best edge, without removing it.
-    pub fn peek(&self) -> Option<&Edge> {
-        self.heap.peek()
+    /// The edge [`OpenList::pop`] removes next, without removing it: the best, or with
+    /// exploration sometimes a random one (chosen here, so `peek` and `pop` agree).
+    pub fn peek(&mut self) -> Option<&Edge> {
+        self.choose();
+        match self.explore.as_ref().and_then(|e| e.chosen.as_ref()) {
+            Some(e) => Some(e),
+            None => self.heap.peek(),
+        }
     }
-    /// Removes and returns the best edge.
+    /// Removes and returns the edge [`OpenList::peek`] shows.
     pub fn pop(&mut self) -> Option<Edge> {
-        self.heap.pop()
+        self.choose();
+        let chosen = self.explore.as_mut().and_then(|e| {
+            e.decided = false;
+            e.chosen.take()
+        });
+        chosen.or_else(|| self.heap.pop())
     }
     /// Number of edges.
     pub fn len(&self) -> usize {
-        self.heap.len()
+        match &self.explore {
+            Some(e) => self.heap.len() - e.taken.len() + usize::from(e.chosen.is_some()),
+            None => self.heap.len(),
+        }
     }
     /// Whether OPEN is empty.
     pub fn is_empty(&self) -> bool {
-        self.heap.is_empty()
+        self.len() == 0
     }
     /// Largest size reached.
     pub fn peak(&self) -> usize {

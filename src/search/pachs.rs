@@ -55,7 +55,15 @@ pub struct PachsConfig {
     /// (and the plan) can differ from the blocking mode's, and runs are not repeatable even with
     /// one thread.
     pub in_flight: usize,
+    /// Epsilon-greedy exploration, in [0, 1]: the probability that a worker takes a uniformly
+    /// random edge of OPEN (expansion or evaluation) instead of the best one (0, the default:
+    /// the paper's pure best-first order). The draws come from `seed`, so a one-thread search
+    /// stays repeatable. How often it happened: [`Stats::random_picks`].
+    pub epsilon: f64,
 }
+
+/// Which stream of `seed` the exploration draws come from (apart from the proposer's).
+const EXPLORATION_STREAM: u64 = 0xE5_710B;
 
 impl Default for PachsConfig {
     fn default() -> Self {
@@ -68,6 +76,7 @@ impl Default for PachsConfig {
             step_cost: 0.0,
             widen: 0,
             in_flight: 0,
+            epsilon: 0.0,
         }
     }
 }
@@ -87,6 +96,12 @@ impl PachsConfig {
             return Err(SearchError::InvalidParameter {
                 name: "in_flight",
                 reason: format!("at most 1024, got {}", self.in_flight),
+            });
+        }
+        if !(0.0..=1.0).contains(&self.epsilon) {
+            return Err(SearchError::InvalidParameter {
+                name: "epsilon",
+                reason: format!("must be in [0, 1], got {}", self.epsilon),
             });
         }
         check_weight(self.w)
@@ -145,6 +160,8 @@ impl Pachs {
             step_cost: self.config.step_cost,
             widen: self.config.widen,
             in_flight: self.config.in_flight,
+            epsilon: self.config.epsilon,
+            seed: mix_seed(self.config.seed, EXPLORATION_STREAM),
         };
         engine::run(domain, &generator, &params, budget)
     }
