@@ -376,8 +376,9 @@ fn demo_runs_and_says_what_it_did() {
     assert!(text.contains("single-rollout on toy"), "{text}");
     // The shipped PushT model is an ensemble, and the demo says which models planned.
     assert!(
-        text.contains("weights/pusht.safetensors, ensemble of 2 (own Q): pusht.safetensors")
-            && text.contains("pusht_stage7.safetensors"),
+        text.contains("weights/pusht.safetensors, ensemble of 3 (own Q): pusht.safetensors")
+            && text.contains("pusht_stage7.safetensors")
+            && text.contains("pusht_stage9.safetensors"),
         "{text}"
     );
 }

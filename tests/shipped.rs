@@ -105,6 +105,11 @@ fn the_pusht_ensemble_members_card_evaluation_is_what_its_weights_do() {
         "pusht_stage7",
         &PushTTask::new(pachs::domain::pusht::Variant::Fixed),
     );
+    // Stage 9 was trained, and its card evaluated, on random goals.
+    recompute(
+        "pusht_stage9",
+        &PushTTask::new(pachs::domain::pusht::Variant::Random),
+    );
 }
 
 #[test]
