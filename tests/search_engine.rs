@@ -572,6 +572,19 @@ fn epsilon_greedy_open_takes_random_edges_at_its_rate_and_loses_none() {
     let mut other = OpenList::with_exploration(0.25, 8);
     fill(&mut other);
     assert_ne!(drain(&mut other), got);
+    // epsilon 1: every choice random; the entries it leaves behind are compacted away, OPEN's
+    // peak is its real size, and peeking twice shows the same edge.
+    let mut all = OpenList::with_exploration(1.0, 11);
+    fill(&mut all);
+    let first = all.peek().unwrap().seq;
+    let again = all.peek().unwrap().seq;
+    assert_eq!((again, all.len()), (first, 400));
+    let got = drain(&mut all);
+    let mut seqs: Vec<u64> = got.iter().map(|x| x.1).collect();
+    seqs.sort_unstable();
+    assert_eq!(seqs, (0..400).collect::<Vec<_>>());
+    assert!(all.random_picks() > 300, "{}", all.random_picks());
+    assert_eq!(all.peak(), 400);
     // A push after a random choice does not replace the chosen edge.
     let mut open = OpenList::with_exploration(1.0, 3);
     fill(&mut open);

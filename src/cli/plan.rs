@@ -281,7 +281,11 @@ pub(crate) fn request_of(args: &PlanArgs) -> Result<PlanRequest, String> {
         .transpose()?;
     req.algorithm = args.algo;
     // JSON carries no NaN or infinity: refuse them here, with the search's own wording.
-    for (name, v) in [("w", args.w), ("step_cost", args.step_cost)] {
+    for (name, v) in [
+        ("w", args.w),
+        ("step_cost", args.step_cost),
+        ("epsilon", args.epsilon),
+    ] {
         if let Some(v) = v.filter(|v| !v.is_finite()) {
             return Err(format!(
                 "invalid parameter `{name}`: must be finite, got {v}"

@@ -144,6 +144,12 @@ impl OpenList {
                 break;
             }
         }
+        // Taken entries that never reach the top (random picks of poor edges) would crowd the
+        // heap's array, and the random draws below: rebuild without them when they are half.
+        if ex.taken.len() * 2 > self.heap.len() {
+            let taken = std::mem::take(&mut ex.taken);
+            self.heap.retain(|e| !taken.contains(&e.seq));
+        }
         if ex.decided {
             return;
         }
@@ -174,7 +180,7 @@ impl OpenList {
         let seq = self.next_seq;
         self.next_seq += 1;
         self.heap.push(Edge { f, seq, node, kind });
-        self.peak = self.peak.max(self.heap.len());
+        self.peak = self.peak.max(self.len());
     }
     /// The edge [`OpenList::pop`] removes next, without removing it: the best, or with
     /// exploration sometimes a random one (chosen here, so `peek` and `pop` agree).
@@ -185,7 +191,9 @@ impl OpenList {
             None => self.heap.peek(),
         }
     }
-    /// Removes and returns the edge [`OpenList::peek`] shows.
+    /// Removes and returns the edge [`OpenList::peek`] shows (a random choice stays chosen
+    /// across pushes; a best-edge choice is the best at the time of the pop, as without
+    /// exploration).
     pub fn pop(&mut self) -> Option<Edge> {
         self.choose();
         let chosen = self.explore.as_mut().and_then(|e| {
