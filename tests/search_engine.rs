@@ -617,7 +617,11 @@ fn pachs_with_epsilon_solves_repeatably_and_refuses_epsilon_outside_0_1() {
     assert!(a.outcome.is_solved(), "{:?}", a.stats);
     pachs::search::verify_plan(&d, a.outcome.plan()).unwrap();
     assert!(a.stats.random_picks > 0, "{:?}", a.stats);
-    assert_eq!(a.outcome.plan(), b.outcome.plan(), "one thread, one seed: one plan");
+    assert_eq!(
+        a.outcome.plan(),
+        b.outcome.plan(),
+        "one thread, one seed: one plan"
+    );
     assert_eq!(a.stats.random_picks, b.stats.random_picks);
     let greedy = run(&PachsConfig {
         epsilon: 0.0,

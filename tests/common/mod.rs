@@ -7,8 +7,8 @@ use pachs::domain::{
     ActionBounds, Domain, DomainError, Goal, MotionPrimitives, StateKey, Transition,
 };
 use pachs::policy::{Locked, PolicyError, Proposals, ProposeRequest, Proposer};
-use std::sync::atomic::{AtomicU64, Ordering};
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 
 /// A fresh folder under the system temp dir (`{prefix}-{pid}-{name}`), removed with everything
