@@ -585,6 +585,17 @@ fn epsilon_greedy_open_takes_random_edges_at_its_rate_and_loses_none() {
     assert_eq!(seqs, (0..400).collect::<Vec<_>>());
     assert!(all.random_picks() > 300, "{}", all.random_picks());
     assert_eq!(all.peak(), 400);
+    // The peak counts live edges, not the entries random picks leave in the heap: after 100
+    // random pops and 50 pushes 350 are live (the heap's array holds about 450).
+    let mut live = OpenList::with_exploration(1.0, 12);
+    fill(&mut live);
+    for _ in 0..100 {
+        live.pop().unwrap();
+    }
+    for i in 0..50 {
+        live.push(i as f64, 0, EdgeKind::Expansion);
+    }
+    assert_eq!((live.len(), live.peak()), (350, 400));
     // A push after a random choice does not replace the chosen edge.
     let mut open = OpenList::with_exploration(1.0, 3);
     fill(&mut open);

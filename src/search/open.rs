@@ -78,7 +78,7 @@ pub struct OpenList {
 /// probability `epsilon` instead of the best (Valenzano, Sturtevant, Schaeffer and Xie,
 /// "A comparison of knowledge-based GBFS enhancements and knowledge-free exploration", ICAPS
 /// 2014). The random edge is copied out and its entry stays in the heap, marked taken, until
-/// it reaches the top, where it is dropped.
+/// it reaches the top or taken entries are half the heap, when they are dropped.
 #[derive(Debug)]
 struct Explore {
     epsilon: f64,
@@ -157,10 +157,9 @@ impl OpenList {
         if self.heap.len() < 2 || ex.unit() >= ex.epsilon {
             return;
         }
-        // A uniformly random entry of the heap's array; taken ones are redrawn a few times
-        // (they are a small share: only random choices leave entries behind).
-        let live = self.heap.len() - ex.taken.len().min(self.heap.len());
-        if live < 2 {
+        // A uniformly random entry of the heap's array; taken ones (at most half, see above)
+        // are redrawn a few times. Every taken seq is still in the heap.
+        if self.heap.len() - ex.taken.len() < 2 {
             return;
         }
         for _ in 0..8 {
