@@ -2,6 +2,8 @@
 
 use std::process::Command;
 
+mod common;
+
 fn pachs(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_pachs"))
         .args(args)
@@ -1012,4 +1014,120 @@ fn bench_overshoot_reports_its_domains_and_models() {
         "{v}"
     );
     assert!(!w.contains_key("toy"), "{v}");
+}
+
+#[test]
+fn render_draws_a_pusht_plan_of_the_shipped_ensemble_or_the_hand_proposer() {
+    let dir = common::Scratch::new("pachs-cli", "render");
+    let out = dir.join("t.svg");
+    let o = out.to_str().unwrap();
+    // The shipped model (an ensemble) on a random-goal test instance, a small budget.
+    let r = pachs(&[
+        "render",
+        "--domain",
+        "pusht",
+        "--variant",
+        "random",
+        "--instance",
+        "3",
+        "--weights",
+        "weights/pusht.safetensors",
+        "--budget",
+        "300",
+        "--out",
+        o,
+    ]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let svg = std::fs::read_to_string(&out).unwrap();
+    assert!(svg.starts_with("<svg"), "{svg:.200}");
+    let title = svg.lines().nth(1).unwrap();
+    let members =
+        pachs::experiments::models::ensemble_members("weights/pusht.safetensors".as_ref())
+            .unwrap()
+            .len();
+    assert!(members > 0, "the shipped PushT model is an ensemble");
+    assert!(
+        title.contains(&format!("(pusht.safetensors + {members} ensemble members)")),
+        "{title}"
+    );
+    assert!(
+        title.contains("random goal") && title.contains("instance 3"),
+        "{title}"
+    );
+    // An edge budget of 300 holds: the title reports at most that many edges evaluated.
+    let edges: u64 = title
+        .split(", ")
+        .find_map(|p| p.strip_suffix(" edges evaluated</text>"))
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no edge count in {title}"));
+    assert!(edges > 0 && edges <= 300, "{title}");
+    // The hand-made proposer on an obstacle instance: the obstacles are drawn.
+    let r = pachs(&[
+        "render",
+        "--domain",
+        "pusht",
+        "--variant",
+        "obstacles",
+        "--instance",
+        "0",
+        "--budget",
+        "200",
+        "--out",
+        o,
+    ]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let svg = std::fs::read_to_string(&out).unwrap();
+    assert!(
+        svg.lines().nth(1).unwrap().contains("(obstacles)"),
+        "{svg:.300}"
+    );
+    assert!(svg.contains(r##"fill="#8a8a8a""##), "no obstacle drawn");
+    // Flags that do not apply are refused, and nothing is written.
+    std::fs::remove_file(&out).unwrap();
+    for (args, needle) in [
+        (
+            &["--domain", "toy", "--variant", "random"][..],
+            "--variant applies to pusht only",
+        ),
+        (
+            &["--domain", "toy", "--weights", "weights/pusht.safetensors"][..],
+            "the toy has no trained model",
+        ),
+        (
+            &[
+                "--domain",
+                "pusht",
+                "--weights",
+                "weights/pusht.safetensors",
+                "--critic",
+                "field",
+            ][..],
+            "--critic",
+        ),
+        (
+            &[
+                "--domain",
+                "pusht",
+                "--weights",
+                "weights/panda_shelf.safetensors",
+            ][..],
+            "panda-shelf",
+        ),
+        (
+            &["--domain", "pusht", "--budget", "0"][..],
+            "--budget must be positive",
+        ),
+        (
+            &["--domain", "pusht", "--variant", "sideways"][..],
+            "sideways",
+        ),
+    ] {
+        let mut a = vec!["render", "--out", o];
+        a.extend_from_slice(args);
+        let r = pachs(&a);
+        assert!(!r.status.success(), "{args:?}");
+        let err = String::from_utf8_lossy(&r.stderr);
+        assert!(err.contains(needle), "{args:?}: {err}");
+        assert!(!out.exists(), "{args:?} wrote {o}");
+    }
 }

@@ -440,6 +440,21 @@ fn a_bad_ensemble_card_is_refused_before_anything_loads() {
         matches!(&e, PolicyError::Shape(m) if m.contains("member 1 (members/wide.safetensors")),
         "{e}"
     );
+    // A truncated member file is reported as what it is on every backend choice (under `auto`
+    // only a backend refusal is retried elsewhere).
+    write_model(&c, 3, &[], "toy");
+    let bytes = std::fs::read(&c).unwrap();
+    std::fs::write(&c, &bytes[..bytes.len() / 2]).unwrap();
+    write_model(&a, 1, &["members/c.safetensors"], "toy");
+    for backend in [BackendChoice::Cpu, BackendChoice::Auto] {
+        let Err(e) = network_proposer(&a, Layout::Pachs, 1.0, backend, false) else {
+            panic!("a truncated member was accepted on {backend:?}");
+        };
+        assert!(
+            e.to_string().contains("malformed or truncated"),
+            "{backend:?}: {e}"
+        );
+    }
     // A one-member card (no ensemble) loads the model alone.
     write_model(&a, 1, &[], "toy");
     let solo = network_proposer(&a, Layout::Pachs, 1.0, BackendChoice::Cpu, false).unwrap();

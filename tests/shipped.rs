@@ -214,6 +214,22 @@ fn the_cards_search_settings_are_the_defaults_of_bench_and_plan() {
             a["algorithm"]
         );
     }
+    // Epsilon-greedy OPEN: off by default (no random picks), and at epsilon 1 with the critic
+    // off (every proposed edge evaluated, so OPEN holds several) the rows count the random picks.
+    let picks = |v: &serde_json::Value| -> u64 {
+        v["algorithms"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|a| a["random_picks"].as_u64().expect("random_picks"))
+            .sum()
+    };
+    let v = run(&["--algos", "pachs-critic-off"]);
+    assert_eq!(v["epsilon"].as_f64().unwrap(), 0.0);
+    assert_eq!(picks(&v), 0);
+    let v = run(&["--algos", "pachs-critic-off", "--epsilon", "1"]);
+    assert_eq!(v["epsilon"].as_f64().unwrap(), 1.0);
+    assert!(picks(&v) > 0, "{v}");
     // K = 0 is refused.
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_pachs"))
         .args(["bench", "trained", "--domain", "panda-shelf", "--k", "0"])

@@ -453,6 +453,8 @@ pub(crate) struct Tally {
     time_s: f64,
     /// Planning time of every search, seconds.
     times: Vec<f64>,
+    /// Edges taken at random instead of the best (PACHS with epsilon-greedy OPEN).
+    random_picks: u64,
 }
 
 impl Tally {
@@ -466,6 +468,7 @@ impl Tally {
         self.expansions += r.stats.expansions;
         self.time_s += r.stats.wall_time_s;
         self.times.push(r.stats.wall_time_s);
+        self.random_picks += r.stats.random_picks;
         if r.outcome.is_solved() {
             self.cost_solved += r.outcome.plan().cost();
         }
@@ -473,7 +476,7 @@ impl Tally {
 
     /// `solved`, `instances`, `edges_per_expansion`, `mean_edges_evaluated`,
     /// `mean_planning_time_s`, `mean_cost_solved` (null when nothing was solved),
-    /// `solved_instances`.
+    /// `solved_instances`, `random_picks` (summed over the searches).
     fn json(&self) -> serde_json::Value {
         let n = self.instances.max(1) as f64;
         json!({
@@ -485,6 +488,7 @@ impl Tally {
             "mean_planning_time_s": self.time_s / n,
             "median_planning_time_s": median(&self.times),
             "mean_cost_solved": (self.solved > 0).then(|| self.cost_solved / self.solved as f64),
+            "random_picks": self.random_picks,
         })
     }
 }

@@ -195,13 +195,70 @@ pub fn panda_cmd(which: PandaCommand) -> Result<(), String> {
     }
 }
 
-pub(crate) fn render(
-    domain: &str,
-    instance: Option<&str>,
-    critic: Option<&str>,
-    out: &std::path::Path,
-    seed: u64,
-) -> Result<(), String> {
+pub(crate) fn render(a: &RenderArgs) -> Result<(), String> {
+    let (domain, instance, critic, out, seed) = (
+        a.domain.as_str(),
+        a.instance.as_deref(),
+        a.critic.as_deref(),
+        a.out.as_path(),
+        a.seed,
+    );
+    if a.budget == 0 {
+        return Err("--budget must be positive".into());
+    }
+    if a.variant.is_some() && domain != "pusht" {
+        return Err("--variant applies to pusht only".into());
+    }
+    if a.weights.is_some() && domain == "toy" {
+        return Err(
+            "--weights applies to panda-shelf and pusht (the toy has no trained model)".into(),
+        );
+    }
+    if a.weights.is_some() && critic.is_some() {
+        return Err("--critic is the hand-made proposer's: give it without --weights".into());
+    }
+    // The proposer: the hand-made one, or the trained model of --weights (with its
+    // ensemble) at its card's search settings.
+    let network = match &a.weights {
+        Some(path) => {
+            crate::experiments::models::check_model_for(path, domain)?;
+            let card = crate::experiments::models::card_search(Some(path));
+            Some((super::plan::network_dispatcher(path, card.std_scale)?, card))
+        }
+        None => None,
+    };
+    // Who proposed, for the picture's title.
+    let who = match &a.weights {
+        Some(path) => {
+            let members = crate::experiments::models::ensemble_members(path)?.len();
+            let file = path.file_name().map_or_else(
+                || path.display().to_string(),
+                |f| f.to_string_lossy().into(),
+            );
+            match members {
+                0 => file,
+                n => format!("{file} + {n} ensemble members"),
+            }
+        }
+        None => "hand-made proposer".to_string(),
+    };
+    let trained_params = |seed: u64| {
+        let base = AlgoParams {
+            threads: 2,
+            seed,
+            w: 5.0,
+            ..AlgoParams::default()
+        };
+        match &network {
+            Some((_, card)) => AlgoParams {
+                w: card.w.unwrap_or(base.w),
+                step_cost: card.step_cost,
+                widen: card.widen,
+                ..base
+            },
+            None => base,
+        }
+    };
     let svg = match domain {
         "toy" => {
             let domain = ToyDomain::new(toy_instance(instance.unwrap_or("wall"))?)
@@ -245,24 +302,30 @@ pub(crate) fn render(
         }
         "panda-shelf" => {
             let domain = panda_domain(instance)?;
-            let proposer = Locked::new(panda_proposer(&domain, critic.unwrap_or("field"))?);
+            let hand;
+            let proposer: &dyn crate::policy::ProposerHandle = match &network {
+                Some((d, _)) => d,
+                None => {
+                    hand = Locked::new(panda_proposer(&domain, critic.unwrap_or("field"))?);
+                    &hand
+                }
+            };
             let params = AlgoParams {
-                threads: 2,
-                seed,
-                w: 5.0,
-                ..AlgoParams::default()
+                horizon: 100,
+                ..trained_params(seed)
             };
             let r = experiments::run_algorithm(
                 Algorithm::Pachs,
                 &params,
                 &domain,
-                &proposer,
-                &Budget::edges(100_000),
+                proposer,
+                &Budget::edges(a.budget),
             )
             .map_err(|e| e.to_string())?;
             println!("{}", experiments::report_summary(&domain, &r));
             let title = format!(
-                "PACHS on panda-shelf instance {}: {}, cost {:.2} rad, {} edges evaluated",
+                "PACHS ({}) on panda-shelf instance {}: {}, cost {:.2} rad, {} edges evaluated",
+                who,
                 instance.unwrap_or("0"),
                 r.outcome.status().as_str(),
                 r.outcome.plan().cost(),
@@ -275,25 +338,43 @@ pub(crate) fn render(
                 .unwrap_or("0")
                 .parse()
                 .map_err(|e| format!("--instance for pusht is a test-set index: {e}"))?;
+            let variant: Variant = a.variant.as_deref().unwrap_or("fixed").parse()?;
             let domain =
-                PushTDomain::new(pusht::instance(Variant::Fixed, id)).map_err(|e| e.to_string())?;
-            let proposer = Locked::new(PushTHandProposer::new(domain.config()));
+                PushTDomain::new(pusht::instance(variant, id)).map_err(|e| e.to_string())?;
+            let hand;
+            let proposer: &dyn crate::policy::ProposerHandle = match &network {
+                Some((d, _)) => d,
+                None => {
+                    hand = Locked::new(PushTHandProposer::new(domain.config()));
+                    &hand
+                }
+            };
             let params = AlgoParams {
-                threads: 2,
-                seed,
-                w: 5.0,
-                ..AlgoParams::default()
+                horizon: 200,
+                ..trained_params(seed)
             };
             let r = experiments::run_algorithm(
                 Algorithm::Pachs,
                 &params,
                 &domain,
-                &proposer,
-                &Budget::edges(100_000),
+                proposer,
+                &Budget::edges(a.budget),
             )
             .map_err(|e| e.to_string())?;
             println!("{}", experiments::report_summary(&domain, &r));
-            let title = format!("PACHS on PushT (fixed goal) instance {id}: {}, {} steps, overlap {:.2}, {} edges evaluated", r.outcome.status().as_str(), r.outcome.plan().steps(), domain.overlap(r.outcome.plan().last()), r.stats.edges_evaluated);
+            let title = format!(
+                "PACHS ({}) on PushT ({}) instance {id}: {}, {} steps, overlap {:.2}, {} edges evaluated",
+                who,
+                match variant {
+                    Variant::Fixed => "fixed goal",
+                    Variant::Random => "random goal",
+                    Variant::Obstacles => "obstacles",
+                },
+                r.outcome.status().as_str(),
+                r.outcome.plan().steps(),
+                domain.overlap(r.outcome.plan().last()),
+                r.stats.edges_evaluated
+            );
             experiments::svg::pusht_svg(&domain, r.outcome.plan(), &title)
         }
         other => {
@@ -310,15 +391,25 @@ pub(crate) fn render(
 /// Flags of `pachs render`.
 #[derive(Args, Debug)]
 pub struct RenderArgs {
-    /// Domain: toy or panda-shelf.
+    /// Domain: toy, panda-shelf or pusht.
     #[arg(long, default_value = "toy")]
     pub domain: String,
-    /// Instance (as for `plan`).
+    /// Instance (as for `plan`; for pusht a test-set index of --variant).
     #[arg(long)]
     pub instance: Option<String>,
+    /// PushT variant: fixed (default), random or obstacles.
+    #[arg(long)]
+    pub variant: Option<String>,
+    /// A trained model (panda-shelf, pusht) that proposes and scores instead of the hand-made
+    /// proposer, at its card's search settings (with the ensemble the card lists).
+    #[arg(long)]
+    pub weights: Option<std::path::PathBuf>,
     /// Critic of the hand proposer: euclidean or field.
     #[arg(long)]
     pub critic: Option<String>,
+    /// Edge budget of the panda-shelf and pusht searches.
+    #[arg(long, default_value_t = 100_000)]
+    pub budget: u64,
     /// Output file.
     #[arg(long, default_value = "plan.svg")]
     pub out: std::path::PathBuf,
@@ -329,11 +420,5 @@ pub struct RenderArgs {
 
 /// Runs `pachs render`.
 pub fn render_cmd(a: &RenderArgs) -> Result<(), String> {
-    render(
-        &a.domain,
-        a.instance.as_deref(),
-        a.critic.as_deref(),
-        &a.out,
-        a.seed,
-    )
+    render(a)
 }

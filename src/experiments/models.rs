@@ -162,14 +162,13 @@ pub fn network_proposer(
     backend: BackendChoice,
     batch_invariant: bool,
 ) -> Result<Box<dyn Proposer>, crate::policy::PolicyError> {
-    let one =
-        |p: &Path, backend: BackendChoice| -> Result<NetworkProposer, crate::policy::PolicyError> {
-            Ok(NetworkProposer::load(p, layout, backend)
-                .map_err(|e| crate::policy::PolicyError::Backend(e.to_string()))?
-                .with_std_scale(std_scale)?
-                .with_batch_invariant(batch_invariant))
-        };
-    let primary = one(path, backend)?;
+    use crate::policy::weights::WeightsError;
+    let finish = |n: Result<NetworkProposer, WeightsError>| -> Result<NetworkProposer, crate::policy::PolicyError> {
+        Ok(n.map_err(|e| crate::policy::PolicyError::Backend(e.to_string()))?
+            .with_std_scale(std_scale)?
+            .with_batch_invariant(batch_invariant))
+    };
+    let primary = finish(NetworkProposer::load(path, layout, backend))?;
     let members = ensemble_members(path).map_err(crate::policy::PolicyError::InvalidOption)?;
     if members.is_empty() {
         return Ok(Box::new(primary));
@@ -197,12 +196,15 @@ pub fn network_proposer(
     let mut labels = vec![label(path, &primary, true)];
     let mut all: Vec<Box<dyn Proposer>> = vec![Box::new(primary)];
     for m in &members {
-        let p = match one(m, resolved) {
-            Err(_) if backend == BackendChoice::Auto && resolved != BackendChoice::Cpu => {
-                one(m, BackendChoice::Auto)?
+        // Only a backend refusal is retried: a malformed member is reported as it is.
+        let p = finish(match NetworkProposer::load(m, layout, resolved) {
+            Err(WeightsError::Backend(_))
+                if backend == BackendChoice::Auto && resolved != BackendChoice::Cpu =>
+            {
+                NetworkProposer::load(m, layout, BackendChoice::Auto)
             }
-            other => other?,
-        };
+            other => other,
+        })?;
         labels.push(label(m, &p, false));
         all.push(Box::new(p));
     }

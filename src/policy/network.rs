@@ -153,7 +153,7 @@ impl NetworkProposer {
             BackendChoice::Auto if cfg!(feature = "wgpu") => select(BackendChoice::Cpu),
             other => select(other),
         }
-        .map_err(|e| WeightsError::Card(format!("backend: {e}")))?;
+        .map_err(|e| WeightsError::Backend(e.to_string()))?;
         let c = weights::load_checkpoint(weights_path, layout, card.as_ref(), &device.device)?;
         let mut p = NetworkProposer::new(c.model, c.cfg, card.as_ref(), device);
         if p.obs_norm.is_none() {
@@ -169,8 +169,7 @@ impl NetworkProposer {
     fn place_fused(&mut self, backend: BackendChoice) -> Result<(), WeightsError> {
         if backend == BackendChoice::Auto {
             // A wrong setting of the kernel is the caller's to fix, also under auto.
-            super::fused::kernel_from_env()
-                .map_err(|e| WeightsError::Card(format!("backend: {e}")))?;
+            super::fused::kernel_from_env().map_err(|e| WeightsError::Backend(e.to_string()))?;
             // Ask the adapter first, before building a kernel auto would not keep.
             match super::fused::adapter() {
                 Ok((adapter, true)) => {
@@ -198,7 +197,7 @@ impl NetworkProposer {
                 if backend == BackendChoice::Fused
                     || matches!(e, super::fused::FusedError::InvalidOption(_)) =>
             {
-                Err(WeightsError::Card(format!("backend: {e}")))
+                Err(WeightsError::Backend(e.to_string()))
             }
             Err(e) => {
                 // Auto, on a hardware adapter (checked above): Burn's wgpu backend for a model
@@ -209,8 +208,8 @@ impl NetworkProposer {
                     return Ok(());
                 }
                 eprintln!("pachs: backend auto: not fused ({e})");
-                let device =
-                    select(BackendChoice::Auto).map_err(|e| WeightsError::Card(e.to_string()))?;
+                let device = select(BackendChoice::Auto)
+                    .map_err(|e| WeightsError::Backend(e.to_string()))?;
                 if device.name != self.device.name {
                     use burn::module::Module as _;
                     self.model = self.model.clone().to_device(&device.device);
@@ -226,8 +225,8 @@ impl NetworkProposer {
     #[cfg(not(feature = "wgpu"))]
     fn place_fused(&mut self, backend: BackendChoice) -> Result<(), WeightsError> {
         match backend {
-            BackendChoice::Fused => Err(WeightsError::Card(
-                "backend: this build has no fused kernel (build with `--features wgpu`)".into(),
+            BackendChoice::Fused => Err(WeightsError::Backend(
+                "this build has no fused kernel (build with `--features wgpu`)".into(),
             )),
             // Auto without wgpu: `select` chose (and said) the CPU.
             _ => Ok(()),

@@ -104,6 +104,10 @@ pub enum WeightsError {
     /// The model card disagrees with the tensors or is malformed.
     #[error("model card: {0}")]
     Card(String),
+    /// The weights are sound but cannot run on the backend asked for (no such device, a
+    /// fused kernel this build lacks or too small for the networks, a bad kernel setting).
+    #[error("backend: {0}")]
+    Backend(String),
     /// An unknown layout name.
     #[error("unknown layout `{0}` (pachs, cleanrl, maniskill)")]
     Layout(String),
