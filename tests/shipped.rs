@@ -304,3 +304,76 @@ fn the_shipped_pusht_ensemble_loads_as_its_card_says_and_plans() {
     assert!(r.outcome.is_solved(), "fixed-goal test instance 0 unsolved");
     verify_plan(dom, r.outcome.plan()).unwrap();
 }
+
+#[test]
+fn bench_trained_plans_pusht_on_another_lattice_when_asked() {
+    let run = |extra: &[&str]| {
+        let mut args = vec![
+            "bench",
+            "trained",
+            "--domain",
+            "pusht",
+            "--variant",
+            "random",
+            "--instances",
+            "1",
+            "--budget",
+            "200",
+            "--algos",
+            "pachs",
+            "--json",
+        ];
+        args.extend_from_slice(extra);
+        std::process::Command::new(env!("CARGO_BIN_EXE_pachs"))
+            .args(&args)
+            .output()
+            .unwrap()
+    };
+    let json = |out: std::process::Output| {
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap()
+    };
+    let default = pachs::domain::pusht::PushTConfig::default();
+    let v = json(run(&[]));
+    assert_eq!(
+        v["key_resolution"].as_f64().unwrap(),
+        default.key_resolution
+    );
+    assert_eq!(
+        v["yaw_resolution"].as_f64().unwrap(),
+        default.yaw_resolution
+    );
+    // The instances' domains carry the cell asked for (the other one stays the domain's).
+    let v = json(run(&["--key-resolution", "0.01"]));
+    assert_eq!(v["key_resolution"].as_f64().unwrap(), 0.01);
+    assert_eq!(
+        v["yaw_resolution"].as_f64().unwrap(),
+        default.yaw_resolution
+    );
+    assert!(v["algorithms"][0]["mean_edges_evaluated"].as_f64().unwrap() > 0.0);
+    // A cell that is not positive is the domain's refusal; off PushT the flags are refused.
+    let out = run(&["--yaw-resolution", "0"]);
+    assert!(!out.status.success());
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("yaw_resolution"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_pachs"))
+        .args([
+            "bench",
+            "trained",
+            "--domain",
+            "panda-shelf",
+            "--key-resolution",
+            "0.01",
+        ])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("apply to pusht only"));
+}

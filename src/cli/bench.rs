@@ -86,6 +86,13 @@ pub enum BenchCommand {
         /// of OPEN instead of the best.
         #[arg(long, default_value_t = 0.0)]
         epsilon: f64,
+        /// PushT: the duplicate-detection lattice's cell in metres (pusher and block position;
+        /// default: the domain's, 0.005).
+        #[arg(long)]
+        key_resolution: Option<f64>,
+        /// PushT: the lattice's cell in block yaw, radians (default: the domain's, 2 pi / 120).
+        #[arg(long)]
+        yaw_resolution: Option<f64>,
         /// Comma-separated subset of: single-rollout, parallel-rollout, beam, pachs,
         /// pachs-critic-off, epase (default: all).
         #[arg(long)]
@@ -774,6 +781,8 @@ pub(crate) struct TrainedBench {
     step_cost: Option<f64>,
     widen: Option<u32>,
     epsilon: f64,
+    key_resolution: Option<f64>,
+    yaw_resolution: Option<f64>,
     algos: Option<String>,
     json: bool,
 }
@@ -1038,6 +1047,11 @@ pub(crate) fn bench_trained(b: &TrainedBench) -> Result<(), String> {
         .iter()
         .map(|m| m.display().to_string())
         .collect();
+    let lattice = b.key_resolution.is_some() || b.yaw_resolution.is_some();
+    if lattice && b.domain != "pusht" {
+        return Err("--key-resolution and --yaw-resolution apply to pusht only".into());
+    }
+    let mut lattice_cells = None;
     let rows = match b.domain.as_str() {
         "panda-shelf" => {
             let set = tasks::PandaShelfTask::default().test_set(b.instances);
@@ -1045,7 +1059,22 @@ pub(crate) fn bench_trained(b: &TrainedBench) -> Result<(), String> {
         }
         _ => {
             let v: Variant = b.variant.parse()?;
-            let set = tasks::PushTTask::new(v).test_set(b.instances);
+            let mut set = tasks::PushTTask::new(v).test_set(b.instances);
+            if lattice {
+                // The same instances on another lattice (the domain checks the values).
+                set = set
+                    .into_iter()
+                    .map(|d| {
+                        let mut c = d.config().clone();
+                        c.key_resolution = b.key_resolution.unwrap_or(c.key_resolution);
+                        c.yaw_resolution = b.yaw_resolution.unwrap_or(c.yaw_resolution);
+                        crate::domain::pusht::PushTDomain::new(c).map_err(|e| e.to_string())
+                    })
+                    .collect::<Result<_, _>>()?;
+            }
+            lattice_cells = set
+                .first()
+                .map(|d| (d.config().key_resolution, d.config().yaw_resolution));
             trained_rows(&set, &dispatcher, b.budget, &params, &runs)?
         }
     };
@@ -1066,6 +1095,9 @@ pub(crate) fn bench_trained(b: &TrainedBench) -> Result<(), String> {
         "step_cost": params.step_cost,
         "widen": params.widen,
         "epsilon": params.epsilon,
+        // PushT's duplicate-detection lattice (metres, radians).
+        "key_resolution": lattice_cells.map(|k: (f64, f64)| k.0),
+        "yaw_resolution": lattice_cells.map(|k: (f64, f64)| k.1),
         "machine": machine_description(),
         "algorithms": rows,
         "dispatch_mean_batch": dispatcher.stats().mean_batch(),
@@ -1235,6 +1267,8 @@ pub fn run(which: BenchCommand) -> Result<(), String> {
             step_cost,
             widen,
             epsilon,
+            key_resolution,
+            yaw_resolution,
             algos,
             json,
         } => bench_trained(&TrainedBench {
@@ -1250,6 +1284,8 @@ pub fn run(which: BenchCommand) -> Result<(), String> {
             step_cost,
             widen,
             epsilon,
+            key_resolution,
+            yaw_resolution,
             algos,
             json,
         }),
