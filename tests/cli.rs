@@ -1051,13 +1051,13 @@ fn render_draws_a_pusht_plan_of_the_shipped_ensemble_or_the_hand_proposer() {
         "{title}"
     );
     assert!(
-        title.contains("random goal") && title.contains("instance 3"),
+        title.contains("random goal") && title.contains("PushT random goal #3:"),
         "{title}"
     );
     // An edge budget of 300 holds: the title reports at most that many edges evaluated.
     let edges: u64 = title
         .split(", ")
-        .find_map(|p| p.strip_suffix(" edges evaluated</text>"))
+        .find_map(|p| p.strip_suffix(" edges</text>"))
         .and_then(|n| n.parse().ok())
         .unwrap_or_else(|| panic!("no edge count in {title}"));
     assert!(edges > 0 && edges <= 300, "{title}");
@@ -1078,7 +1078,7 @@ fn render_draws_a_pusht_plan_of_the_shipped_ensemble_or_the_hand_proposer() {
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
     let svg = std::fs::read_to_string(&out).unwrap();
     assert!(
-        svg.lines().nth(1).unwrap().contains("(obstacles)"),
+        svg.lines().nth(1).unwrap().contains("PushT obstacles #0:"),
         "{svg:.300}"
     );
     assert!(svg.contains(r##"fill="#8a8a8a""##), "no obstacle drawn");

@@ -87,10 +87,10 @@ pub enum BenchCommand {
         #[arg(long, default_value_t = 0.0)]
         epsilon: f64,
         /// PushT: the duplicate-detection lattice's cell in metres (pusher and block position;
-        /// default: the domain's, 0.005).
+        /// default: the domain's, 0.01).
         #[arg(long)]
         key_resolution: Option<f64>,
-        /// PushT: the lattice's cell in block yaw, radians (default: the domain's, 2 pi / 120).
+        /// PushT: the lattice's cell in block yaw, radians (default: the domain's, 2 pi / 60).
         #[arg(long)]
         yaw_resolution: Option<f64>,
         /// Comma-separated subset of: single-rollout, parallel-rollout, beam, pachs,

@@ -363,7 +363,7 @@ pub(crate) fn render(a: &RenderArgs) -> Result<(), String> {
             .map_err(|e| e.to_string())?;
             println!("{}", experiments::report_summary(&domain, &r));
             let title = format!(
-                "PACHS ({}) on PushT ({}) instance {id}: {}, {} steps, overlap {:.2}, {} edges evaluated",
+                "PACHS ({}), PushT {} #{id}: {}, {} steps, overlap {:.2}, {} edges",
                 who,
                 match variant {
                     Variant::Fixed => "fixed goal",

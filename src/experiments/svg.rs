@@ -301,7 +301,7 @@ pub fn pusht_svg(
     );
     let _ = writeln!(
         s,
-        r#"<text x="10" y="20" font-size="12">{}</text>"#,
+        r#"<text x="10" y="20" font-size="10.5">{}</text>"#,
         escape(title)
     );
     let _ = writeln!(
