@@ -883,14 +883,28 @@ impl Job for VerifyJob<'_> {
             d().map(|_| ())
                 .map_err(|e| bad(&format!("the plan does not replay: {e}")))
         };
+        // The plan's first state must be the start itself (to rounding), not merely in its
+        // lattice cell: the replay runs from that state.
+        let same = |a: Vec<f64>, b: Vec<f64>| {
+            a.len() == b.len()
+                && a.iter()
+                    .zip(&b)
+                    .all(|(x, y)| (x - y).abs() <= 1e-9 * x.abs().max(y.abs()).max(1.0))
+        };
         match req.start.as_deref() {
             Some(s) => {
                 let rooted = Rooted::new(domain, parse(s)?)?;
-                let ok = rooted.state_key(first) == rooted.state_key(&rooted.start());
+                let ok = same(
+                    rooted.state_to_vec(first),
+                    rooted.state_to_vec(&rooted.start()),
+                );
                 check(&|| crate::search::verify_plan(&rooted, &plan), ok)
             }
             None => {
-                let ok = domain.state_key(first) == domain.state_key(&domain.start());
+                let ok = same(
+                    domain.state_to_vec(first),
+                    domain.state_to_vec(&domain.start()),
+                );
                 check(&|| crate::search::verify_plan(domain, &plan), ok)
             }
         }

@@ -1118,6 +1118,14 @@ fn render_draws_a_pusht_plan_of_the_shipped_ensemble_or_the_hand_proposer() {
             "--budget must be positive",
         ),
         (
+            &["--domain", "toy", "--budget", "500"][..],
+            "--budget applies to panda-shelf and pusht",
+        ),
+        (
+            &["--domain", "pusht", "--critic", "field"][..],
+            "--critic applies to toy and panda-shelf",
+        ),
+        (
             &["--domain", "pusht", "--variant", "sideways"][..],
             "sideways",
         ),

@@ -440,8 +440,9 @@ fn a_bad_ensemble_card_is_refused_before_anything_loads() {
         matches!(&e, PolicyError::Shape(m) if m.contains("member 1 (members/wide.safetensors")),
         "{e}"
     );
-    // A truncated member file is reported as what it is on every backend choice (under `auto`
-    // only a backend refusal is retried elsewhere).
+    // A truncated member file is reported as what it is on every backend choice. (Under
+    // `auto` only a backend refusal is retried on another backend; that branch runs only when
+    // the first model lands on a GPU, so a CPU-only machine does not exercise it.)
     write_model(&c, 3, &[], "toy");
     let bytes = std::fs::read(&c).unwrap();
     std::fs::write(&c, &bytes[..bytes.len() / 2]).unwrap();

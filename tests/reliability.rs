@@ -477,9 +477,20 @@ fn a_served_plan_that_was_tampered_with_fails_verification() {
     let mut bad = v.clone();
     bad["plan"]["states"][0] = serde_json::json!([2.0, 2.0]);
     assert!(p.verify(&req, &bad).is_err());
-    let mut bad = v;
+    let mut bad = v.clone();
     bad["plan"]["costs"] = serde_json::json!([]);
     assert!(p.verify(&req, &bad).is_err());
+    // A first state a millimetre off the start, inside the start's lattice cell (0.2 on the
+    // toy), is not the start: the replay would run from somewhere else.
+    let mut bad = v;
+    let x = bad["plan"]["states"][0][0].as_f64().unwrap();
+    bad["plan"]["states"][0][0] = serde_json::json!(x + 1e-3);
+    let e = p.verify(&req, &bad).unwrap_err();
+    assert!(
+        e.to_string()
+            .contains("does not start at the request's start"),
+        "{e}"
+    );
 }
 
 #[test]

@@ -348,13 +348,20 @@ fn bench_trained_plans_pusht_on_another_lattice_when_asked() {
         default.yaw_resolution
     );
     // The instances' domains carry the cell asked for (the other one stays the domain's).
-    let v = json(run(&["--key-resolution", "0.01"]));
-    assert_eq!(v["key_resolution"].as_f64().unwrap(), 0.01);
+    assert_ne!(default.key_resolution, 0.02);
+    let v = json(run(&["--key-resolution", "0.02"]));
+    assert_eq!(v["key_resolution"].as_f64().unwrap(), 0.02);
     assert_eq!(
         v["yaw_resolution"].as_f64().unwrap(),
         default.yaw_resolution
     );
     assert!(v["algorithms"][0]["mean_edges_evaluated"].as_f64().unwrap() > 0.0);
+    let v = json(run(&["--yaw-resolution", "0.2"]));
+    assert_eq!(
+        v["key_resolution"].as_f64().unwrap(),
+        default.key_resolution
+    );
+    assert_eq!(v["yaw_resolution"].as_f64().unwrap(), 0.2);
     // A cell that is not positive is the domain's refusal; off PushT the flags are refused.
     let out = run(&["--yaw-resolution", "0"]);
     assert!(!out.status.success());

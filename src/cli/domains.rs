@@ -203,8 +203,18 @@ pub(crate) fn render(a: &RenderArgs) -> Result<(), String> {
         a.out.as_path(),
         a.seed,
     );
-    if a.budget == 0 {
-        return Err("--budget must be positive".into());
+    let budget = match (a.budget, domain) {
+        (Some(_), "toy") => {
+            return Err("--budget applies to panda-shelf and pusht (the toy picture runs three algorithms at 100k edges)".into())
+        }
+        (Some(0), _) => return Err("--budget must be positive".into()),
+        (b, _) => b.unwrap_or(100_000),
+    };
+    if critic.is_some() && domain == "pusht" {
+        return Err(
+            "--critic applies to toy and panda-shelf (PushT's hand-made proposer has one critic)"
+                .into(),
+        );
     }
     if a.variant.is_some() && domain != "pusht" {
         return Err("--variant applies to pusht only".into());
@@ -319,7 +329,7 @@ pub(crate) fn render(a: &RenderArgs) -> Result<(), String> {
                 &params,
                 &domain,
                 proposer,
-                &Budget::edges(a.budget),
+                &Budget::edges(budget),
             )
             .map_err(|e| e.to_string())?;
             println!("{}", experiments::report_summary(&domain, &r));
@@ -358,7 +368,7 @@ pub(crate) fn render(a: &RenderArgs) -> Result<(), String> {
                 &params,
                 &domain,
                 proposer,
-                &Budget::edges(a.budget),
+                &Budget::edges(budget),
             )
             .map_err(|e| e.to_string())?;
             println!("{}", experiments::report_summary(&domain, &r));
@@ -407,9 +417,9 @@ pub struct RenderArgs {
     /// Critic of the hand proposer: euclidean or field.
     #[arg(long)]
     pub critic: Option<String>,
-    /// Edge budget of the panda-shelf and pusht searches.
-    #[arg(long, default_value_t = 100_000)]
-    pub budget: u64,
+    /// Edge budget of the panda-shelf and pusht searches (default 100000).
+    #[arg(long)]
+    pub budget: Option<u64>,
     /// Output file.
     #[arg(long, default_value = "plan.svg")]
     pub out: std::path::PathBuf,
