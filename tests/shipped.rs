@@ -19,6 +19,24 @@ fn weights(name: &str) -> PathBuf {
         .join(format!("{name}.safetensors"))
 }
 
+/// Runs the `pachs` binary with `args`.
+fn pachs_cli(args: &[&str]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_pachs"))
+        .args(args)
+        .output()
+        .expect("the binary runs")
+}
+
+/// Asserts that the command succeeded (its stderr in the message) and parses its JSON stdout.
+fn json_ok(out: &std::process::Output) -> serde_json::Value {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("JSON on stdout")
+}
+
 fn load(name: &str) -> (NetworkProposer, ModelCard) {
     let path = weights(name);
     let card = ModelCard::load(&ModelCard::path_for(&path)).expect("card");
@@ -169,16 +187,7 @@ fn the_cards_search_settings_are_the_defaults_of_bench_and_plan() {
             args.extend_from_slice(&["--algos", "single-rollout,pachs"]);
         }
         args.extend_from_slice(extra);
-        let out = std::process::Command::new(env!("CARGO_BIN_EXE_pachs"))
-            .args(&args)
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap()
+        json_ok(&pachs_cli(&args))
     };
     let (_, card) = load("panda_shelf");
     let search = card
@@ -231,24 +240,18 @@ fn the_cards_search_settings_are_the_defaults_of_bench_and_plan() {
     assert_eq!(v["epsilon"].as_f64().unwrap(), 1.0);
     assert!(picks(&v) > 0, "{v}");
     // K = 0 is refused.
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_pachs"))
-        .args(["bench", "trained", "--domain", "panda-shelf", "--k", "0"])
-        .output()
-        .unwrap();
+    let out = pachs_cli(&["bench", "trained", "--domain", "panda-shelf", "--k", "0"]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("--k and --threads must be positive"));
     // An unknown algorithm name is refused.
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_pachs"))
-        .args([
-            "bench",
-            "trained",
-            "--domain",
-            "panda-shelf",
-            "--algos",
-            "dijkstra",
-        ])
-        .output()
-        .unwrap();
+    let out = pachs_cli(&[
+        "bench",
+        "trained",
+        "--domain",
+        "panda-shelf",
+        "--algos",
+        "dijkstra",
+    ]);
     assert_eq!(out.status.code(), Some(2));
 }
 
@@ -324,19 +327,9 @@ fn bench_trained_plans_pusht_on_another_lattice_when_asked() {
             "--json",
         ];
         args.extend_from_slice(extra);
-        std::process::Command::new(env!("CARGO_BIN_EXE_pachs"))
-            .args(&args)
-            .output()
-            .unwrap()
+        pachs_cli(&args)
     };
-    let json = |out: std::process::Output| {
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap()
-    };
+    let json = |out: std::process::Output| json_ok(&out);
     let default = pachs::domain::pusht::PushTConfig::default();
     let v = json(run(&[]));
     assert_eq!(
@@ -370,17 +363,14 @@ fn bench_trained_plans_pusht_on_another_lattice_when_asked() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_pachs"))
-        .args([
-            "bench",
-            "trained",
-            "--domain",
-            "panda-shelf",
-            "--key-resolution",
-            "0.01",
-        ])
-        .output()
-        .unwrap();
+    let out = pachs_cli(&[
+        "bench",
+        "trained",
+        "--domain",
+        "panda-shelf",
+        "--key-resolution",
+        "0.01",
+    ]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("apply to pusht only"));
 }
