@@ -876,8 +876,8 @@ impl Job for VerifyJob<'_> {
             .states
             .first()
             .ok_or_else(|| bad("the report's plan has no states"))?;
-        let check = |d: &dyn Fn() -> Result<f64, SearchError>, start_key_ok: bool| {
-            if !start_key_ok {
+        let check = |d: &dyn Fn() -> Result<f64, SearchError>, starts_at_start: bool| {
+            if !starts_at_start {
                 return Err(bad("the plan does not start at the request's start"));
             }
             d().map(|_| ())

@@ -636,3 +636,38 @@ fn hindsight_goals_match_the_domain() {
     assert!(d2.is_goal(&near));
     assert!(task.goal_reached(&task.achieved_goal(&on).unwrap(), &goal));
 }
+
+#[test]
+fn the_state_lattice_is_one_centimetre_and_six_degrees_unless_configured() {
+    let cfg = PushTConfig::default();
+    assert_eq!(cfg.key_resolution, 0.01);
+    assert!((cfg.yaw_resolution - std::f64::consts::TAU / 60.0).abs() < 1e-15);
+    let d = PushTDomain::new(cfg.clone()).unwrap();
+    let at = |bx: f64, yaw: f64| PushTState {
+        pusher: [0.101, -0.2],
+        block: Pose2::new(bx, 0.0, yaw),
+    };
+    // 6 mm apart in x, 4 degrees in yaw, inside one cell: one state.
+    assert_eq!(d.state_key(&at(0.001, 0.01)), d.state_key(&at(0.007, 0.01)));
+    assert_eq!(
+        d.state_key(&at(0.001, 0.01)),
+        d.state_key(&at(0.001, 0.01 + 4f64.to_radians()))
+    );
+    // Across a cell boundary: two.
+    assert_ne!(d.state_key(&at(0.007, 0.01)), d.state_key(&at(0.011, 0.01)));
+    // The earlier 5 mm / 3 degree lattice tells them apart.
+    let fine = PushTDomain::new(PushTConfig {
+        key_resolution: 0.005,
+        yaw_resolution: std::f64::consts::TAU / 120.0,
+        ..cfg
+    })
+    .unwrap();
+    assert_ne!(
+        fine.state_key(&at(0.001, 0.01)),
+        fine.state_key(&at(0.007, 0.01))
+    );
+    assert_ne!(
+        fine.state_key(&at(0.001, 0.01)),
+        fine.state_key(&at(0.001, 0.01 + 4f64.to_radians()))
+    );
+}

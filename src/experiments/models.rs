@@ -196,11 +196,8 @@ pub fn network_proposer(
     let mut labels = vec![label(path, &primary, true)];
     let mut all: Vec<Box<dyn Proposer>> = vec![Box::new(primary)];
     for m in &members {
-        // Only a backend refusal is retried: a malformed member is reported as it is.
         let p = finish(match NetworkProposer::load(m, layout, resolved) {
-            Err(WeightsError::Backend(_))
-                if backend == BackendChoice::Auto && resolved != BackendChoice::Cpu =>
-            {
+            Err(e) if retry_member_on_auto(&e, backend, resolved) => {
                 NetworkProposer::load(m, layout, BackendChoice::Auto)
             }
             other => other,
@@ -213,6 +210,20 @@ pub fn network_proposer(
         labels,
         card_search(Some(path)).ensemble_q,
     )?))
+}
+
+/// Whether an ensemble member that failed to load with `err` on `resolved` (where the first
+/// model runs) is tried again under `auto`: only when the user asked for `auto`, the first
+/// model landed off the CPU, and the failure is a backend refusal (a fused kernel too small for
+/// the member, say). A malformed member is reported as it is.
+pub(crate) fn retry_member_on_auto(
+    err: &crate::policy::weights::WeightsError,
+    asked: BackendChoice,
+    resolved: BackendChoice,
+) -> bool {
+    matches!(err, crate::policy::weights::WeightsError::Backend(_))
+        && asked == BackendChoice::Auto
+        && resolved != BackendChoice::Cpu
 }
 
 /// A one-line description of this machine (CPU model, cores), for result files.
@@ -230,4 +241,41 @@ pub fn machine_description() -> String {
         .map(|n| n.get())
         .unwrap_or(1);
     format!("{cpu}, {cores} cores")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::policy::weights::WeightsError;
+
+    #[test]
+    fn only_a_backend_refusal_under_auto_off_the_cpu_is_retried() {
+        let backend = WeightsError::Backend("fused kernel too small".into());
+        let malformed = WeightsError::Malformed("truncated".into());
+        assert!(retry_member_on_auto(
+            &backend,
+            BackendChoice::Auto,
+            BackendChoice::Fused
+        ));
+        assert!(retry_member_on_auto(
+            &backend,
+            BackendChoice::Auto,
+            BackendChoice::Wgpu
+        ));
+        assert!(!retry_member_on_auto(
+            &malformed,
+            BackendChoice::Auto,
+            BackendChoice::Fused
+        ));
+        assert!(!retry_member_on_auto(
+            &backend,
+            BackendChoice::Fused,
+            BackendChoice::Fused
+        ));
+        assert!(!retry_member_on_auto(
+            &backend,
+            BackendChoice::Auto,
+            BackendChoice::Cpu
+        ));
+    }
 }
