@@ -747,13 +747,14 @@ impl Planner {
                 return Err(bad(&format!("no model loaded for `{}`", req.domain)))
             }
         };
-        let mut base = serde_json::to_value(AlgoParams {
-            w: card.w.unwrap_or(default_w),
-            step_cost: card.step_cost,
-            widen: card.widen,
-            horizon: crate::experiments::default_horizon(&req.domain),
-            ..AlgoParams::default()
-        })
+        let mut base = serde_json::to_value(
+            AlgoParams {
+                w: default_w,
+                horizon: crate::experiments::default_horizon(&req.domain),
+                ..AlgoParams::default()
+            }
+            .with_card(&card),
+        )
         .expect("params serialise");
         if let Some(p) = &req.params {
             let obj = p

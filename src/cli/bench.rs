@@ -919,9 +919,11 @@ fn bench_async(b: &AsyncBench) -> Result<(), String> {
                         let (Some((_, card, _)), Some(disp)) = (&model, &model_disp) else {
                             unreachable!("a model domain has its model");
                         };
-                        params.w = card.w.unwrap_or(5.0);
-                        params.step_cost = card.step_cost;
-                        params.widen = card.widen;
+                        params = AlgoParams {
+                            w: crate::experiments::MODEL_W,
+                            ..params
+                        }
+                        .with_card(card);
                         if name == "pusht" {
                             let set = tasks::PushTTask::new(Variant::Fixed).test_set(b.instances);
                             pachs_on_set(&set, &params, disp, &budget, &mut t, &mut record)?;
@@ -1032,15 +1034,20 @@ pub(crate) fn bench_trained(b: &TrainedBench) -> Result<(), String> {
     check_model_for(&path, &b.domain)?;
     let card = card_search(Some(&path));
     let std_scale = b.std_scale.unwrap_or(card.std_scale);
-    let params = AlgoParams {
+    let card_params = AlgoParams {
         threads: b.threads,
         k: b.k,
-        w: b.w.or(card.w).unwrap_or(5.0),
+        w: crate::experiments::MODEL_W,
         horizon,
-        step_cost: b.step_cost.unwrap_or(card.step_cost),
-        widen: b.widen.unwrap_or(card.widen),
         epsilon: b.epsilon,
         ..AlgoParams::default()
+    }
+    .with_card(&card);
+    let params = AlgoParams {
+        w: b.w.unwrap_or(card_params.w),
+        step_cost: b.step_cost.unwrap_or(card_params.step_cost),
+        widen: b.widen.unwrap_or(card_params.widen),
+        ..card_params
     };
     let dispatcher = network_dispatcher(&path, std_scale)?;
     let members: Vec<String> = crate::experiments::models::ensemble_members(&path)?

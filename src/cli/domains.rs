@@ -260,12 +260,7 @@ pub(crate) fn render(a: &RenderArgs) -> Result<(), String> {
             ..AlgoParams::default()
         };
         match &network {
-            Some((_, card)) => AlgoParams {
-                w: card.w.unwrap_or(base.w),
-                step_cost: card.step_cost,
-                widen: card.widen,
-                ..base
-            },
+            Some((_, card)) => base.with_card(card),
             None => base,
         }
     };

@@ -117,16 +117,18 @@ pub fn closed_loop(a: &ClosedLoopArgs) -> Result<(), String> {
         ..ReplanConfig::default()
     };
     replan.validate().map_err(|e| e.to_string())?;
-    let params = AlgoParams {
+    let mut params = AlgoParams {
         threads: a.threads,
         k: a.k,
-        w: a.w.or(card.w).unwrap_or(5.0),
+        w: crate::experiments::MODEL_W,
         seed: a.seed,
         horizon: crate::experiments::default_horizon(&a.domain),
-        step_cost: card.step_cost,
-        widen: card.widen,
         ..AlgoParams::default()
-    };
+    }
+    .with_card(&card);
+    if let Some(w) = a.w {
+        params.w = w;
+    }
     // The model is loaded by a Planner (as for `plan` and `serve`); the episode's searches
     // share its dispatcher.
     let planner = Planner::new(PlannerConfig {

@@ -10,6 +10,7 @@ pub mod svg;
 pub mod threads;
 
 use crate::domain::MotionPrimitives;
+use crate::policy::weights::SearchDefaults;
 use crate::policy::ProposerHandle;
 use crate::search::beam::{BeamConfig, BeamSearch};
 use crate::search::epase::{Epase, EpaseConfig};
@@ -130,6 +131,26 @@ impl Default for AlgoParams {
     }
 }
 
+/// The heuristic weight a trained model's searches use when neither its card
+/// ([`SearchDefaults::w`]) nor the caller names one.
+pub const MODEL_W: f64 = 5.0;
+
+impl AlgoParams {
+    /// These parameters with a model card's search settings applied: its heuristic weight
+    /// (kept as it is here when the card names none), its step cost and its widening rounds.
+    /// The one place the card's settings reach the algorithms (`plan`, `serve`, `bench`,
+    /// `experiments`, the suite and `render` all go through it); `std_scale` and the ensemble
+    /// belong to the proposer, not here.
+    pub fn with_card(self, card: &SearchDefaults) -> Self {
+        AlgoParams {
+            w: card.w.unwrap_or(self.w),
+            step_cost: card.step_cost,
+            widen: card.widen,
+            ..self
+        }
+    }
+}
+
 /// Runs `algo` on `domain`.
 pub fn run_algorithm<D: MotionPrimitives>(
     algo: Algorithm,
@@ -231,4 +252,36 @@ pub fn report_summary<D: crate::domain::Domain>(
         s.threads,
         s.wall_time_s
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_card_sets_step_cost_and_widening_and_w_only_when_it_names_one() {
+        let base = AlgoParams {
+            threads: 3,
+            k: 4,
+            w: 7.0,
+            ..AlgoParams::default()
+        };
+        let silent = SearchDefaults {
+            step_cost: 0.25,
+            widen: 2,
+            ..SearchDefaults::default()
+        };
+        let p = base.clone().with_card(&silent);
+        assert_eq!((p.w, p.step_cost, p.widen), (7.0, 0.25, 2));
+        assert_eq!(
+            (p.threads, p.k),
+            (3, 4),
+            "the caller's other fields are kept"
+        );
+        let named = SearchDefaults {
+            w: Some(1.5),
+            ..silent
+        };
+        assert_eq!(base.with_card(&named).w, 1.5);
+    }
 }

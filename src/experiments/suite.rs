@@ -620,13 +620,12 @@ impl Models {
         let card = models::card_search(path.as_deref());
         AlgoParams {
             threads: spec.threads,
-            w: card.w.unwrap_or(5.0),
+            w: super::MODEL_W,
             seed: spec.instance,
             horizon: super::default_horizon(&spec.domain),
-            step_cost: card.step_cost,
-            widen: card.widen,
             ..AlgoParams::default()
         }
+        .with_card(&card)
     }
 }
 
