@@ -337,8 +337,7 @@ fn bad_input_is_a_clear_error_with_exit_code_2() {
 
 #[test]
 fn a_toy_config_file_is_read_and_validated() {
-    let dir = std::env::temp_dir().join(format!("pachs-cli-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = common::Scratch::new("pachs-cli", "toy-config");
     let good = dir.join("good.json");
     std::fs::write(
         &good,
@@ -362,7 +361,6 @@ fn a_toy_config_file_is_read_and_validated() {
     let out = pachs(&["plan", "--config", colliding.to_str().unwrap()]);
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("invalid start state"));
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]
@@ -387,9 +385,7 @@ fn demo_runs_and_says_what_it_did() {
 
 #[test]
 fn train_and_eval_commands_work_end_to_end_and_refuse_bad_input() {
-    let dir = std::env::temp_dir().join(format!("pachs-cli-train-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = common::Scratch::new("pachs-cli", "train");
     let cfg = dir.join("cfg.json");
     std::fs::write(&cfg, r#"{"eval_episodes": 5, "log_every": 250}"#).unwrap();
     let d = dir.to_str().unwrap();
@@ -476,13 +472,11 @@ fn train_and_eval_commands_work_end_to_end_and_refuse_bad_input() {
         cfg.to_str().unwrap(),
     ]);
     assert_eq!(out.status.code(), Some(2), "unknown fields are refused");
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]
 fn demos_collects_a_loadable_file_and_refuses_bad_arguments() {
-    let dir = std::env::temp_dir().join(format!("pachs-cli-demos-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = common::Scratch::new("pachs-cli", "demos");
     let file = dir.join("toy.demos");
     let f = file.to_str().unwrap();
     let out = pachs(&[
@@ -572,7 +566,6 @@ fn demos_collects_a_loadable_file_and_refuses_bad_arguments() {
         assert_eq!(out.status.code(), Some(2), "{args:?}");
         assert!(!bad.exists(), "{args:?} wrote a file");
     }
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]

@@ -1,6 +1,8 @@
 //! Several trained models in one search: how an ensemble splits `K`, seeds its members and
 //! scores, the card that lists the members, and every way such a card can be wrong.
 
+mod common;
+
 use burn::tensor::Device;
 use pachs::experiments::models::{check_model_for, ensemble_members, network_proposer};
 use pachs::planner::{PlanRequest, Planner, PlannerConfig, PlannerError};
@@ -11,7 +13,7 @@ use pachs::policy::sac::{SacConfig, SacModel};
 use pachs::policy::weights::{self, Layout, ModelCard, QSign, SearchDefaults};
 use pachs::policy::{PolicyError, Proposals, ProposeRequest, Proposer};
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::{Arc, Mutex};
 
 /// A proposer whose every action value is `tag + 0.01 j` (`j`: the action's slot) and whose
@@ -243,9 +245,8 @@ fn write_model(path: &Path, seed: u64, ensemble: &[&str], domain: &str) {
     card.save(&ModelCard::path_for(path)).unwrap();
 }
 
-fn scratch(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("pachs-ensemble-{name}-{}", std::process::id()));
-    std::fs::remove_dir_all(&d).ok();
+fn scratch(name: &str) -> common::Scratch {
+    let d = common::Scratch::new("pachs-ensemble", name);
     std::fs::create_dir_all(d.join("members")).unwrap();
     d
 }
@@ -352,7 +353,6 @@ fn a_card_listing_members_loads_them_as_one_proposer_that_plans() {
         "{v}"
     );
     assert!(v["edges_evaluated"].as_u64().unwrap() > 0, "{v}");
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]
@@ -460,5 +460,4 @@ fn a_bad_ensemble_card_is_refused_before_anything_loads() {
     write_model(&a, 1, &[], "toy");
     let solo = network_proposer(&a, Layout::Pachs, 1.0, BackendChoice::Cpu, false).unwrap();
     assert!(!solo.name().contains("ensemble"), "{}", solo.name());
-    std::fs::remove_dir_all(&dir).ok();
 }

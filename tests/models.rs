@@ -1,6 +1,8 @@
 //! The Burn SAC networks, weights I/O (ours, CleanRL's and ManiSkill's layouts), the model card
 //! and the batching dispatcher.
 
+mod common;
+
 use burn::tensor::Device;
 use pachs::dispatch::{Dispatcher, DispatcherConfig};
 use pachs::policy::backend::{BackendChoice, SelectedDevice};
@@ -280,8 +282,7 @@ fn save_then_load_gives_the_same_outputs_and_sampling_is_seeded() {
         ..SacConfig::default()
     };
     let model = SacModel::init(&cfg, &Device::flex());
-    let dir = std::env::temp_dir().join(format!("pachs-models-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = common::Scratch::new("pachs-models", "card");
     let path = dir.join("model.safetensors");
     weights::save(&model, &path).unwrap();
     let card = ModelCard {
@@ -348,7 +349,6 @@ fn save_then_load_gives_the_same_outputs_and_sampling_is_seeded() {
     for (j, qj) in q.iter().enumerate() {
         assert!((qj - alone.q(0, j)).abs() < 1e-4);
     }
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]
@@ -463,8 +463,7 @@ fn bad_weight_files_are_each_a_clear_error() {
         Err(WeightsError::Card(_))
     ));
     // A malformed card file, an unknown layout, a missing file.
-    let dir = std::env::temp_dir().join(format!("pachs-badcard-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = common::Scratch::new("pachs-models", "badcard");
     std::fs::write(dir.join("m.json"), "{\"domain\": 3}").unwrap();
     assert!(matches!(
         ModelCard::load(&dir.join("m.json")),
@@ -478,7 +477,6 @@ fn bad_weight_files_are_each_a_clear_error() {
         weights::load(&dir.join("absent.safetensors"), Layout::Pachs, None, &dev),
         Err(WeightsError::Io { .. })
     ));
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]
@@ -856,8 +854,7 @@ fn the_same_checkpoint_agrees_on_wgpu_and_cpu() {
 #[test]
 fn the_cli_inspects_weights_and_plans_with_them() {
     let bin = env!("CARGO_BIN_EXE_pachs");
-    let dir = std::env::temp_dir().join(format!("pachs-cli-weights-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = common::Scratch::new("pachs-models", "cli");
     let path = dir.join("toy.safetensors");
     let cfg = SacConfig {
         obs_dim: 6,
@@ -974,7 +971,6 @@ fn the_cli_inspects_weights_and_plans_with_them() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]

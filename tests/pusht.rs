@@ -1,5 +1,7 @@
 //! The PushT domain: exact overlap, quasi-static physics, determinism, variants, bad input.
 
+mod common;
+
 use pachs::domain::pusht::geometry::{overlap, t_polygons, t_signed_distance, Pose2, AREA};
 use pachs::domain::pusht::physics::{simulate, Obstacle2, PhysicsParams};
 use pachs::domain::pusht::proposer::PushTHandProposer;
@@ -114,8 +116,7 @@ fn a_model_of_the_old_frame_is_refused_with_the_reason() {
     card.check_for("pusht", ("pusht", 2)).unwrap();
     assert!(card.check_for("panda-shelf", ("panda-shelf", 1)).is_err());
     // Through the CLI: a copy of the shipped weights with a v1 card is refused, exit 2.
-    let dir = std::env::temp_dir().join(format!("pachs-pusht-v1-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = common::Scratch::new("pachs-pusht", "v1");
     let w = dir.join("old.safetensors");
     std::fs::copy(
         concat!(env!("CARGO_MANIFEST_DIR"), "/weights/pusht.safetensors"),
@@ -131,7 +132,6 @@ fn a_model_of_the_old_frame_is_refused_with_the_reason() {
         .unwrap();
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("half a turn"));
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]

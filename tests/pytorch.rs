@@ -2,6 +2,8 @@
 //! layouts, against outputs PyTorch computed (tests/fixtures/pt, made by
 //! `scripts/make_pt_fixtures.py`, which says how), and each bad file refused by name.
 
+mod common;
+
 use burn::tensor::Device;
 use pachs::policy::backend::BackendChoice;
 use pachs::policy::network::NetworkProposer;
@@ -246,8 +248,7 @@ fn a_nan_weight_is_named() {
 
 #[test]
 fn truncated_garbage_and_wrong_layouts_are_clear_errors() {
-    let dir = std::env::temp_dir().join(format!("pachs-pt-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = common::Scratch::new("pachs-pt", "cut");
     let bytes = std::fs::read(fixture("maniskill_old.pt")).unwrap();
     for cut in [bytes.len() / 2, bytes.len() - 30, 600] {
         let p = dir.join(format!("cut{cut}.pt"));
@@ -281,7 +282,6 @@ fn truncated_garbage_and_wrong_layouts_are_clear_errors() {
     )
     .unwrap();
     assert_eq!(c.cfg.actor_hidden, vec![8, 8]);
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]
