@@ -21,8 +21,11 @@ use crate::domain::toy::ToyDomain;
 use crate::experiments;
 use crate::experiments::AlgoParams;
 use crate::experiments::Algorithm;
+use crate::policy::weights::SearchDefaults;
 use crate::policy::Locked;
+use crate::policy::ProposerHandle;
 use crate::search::Budget;
+use crate::search::SearchReport;
 use clap::Args;
 use clap::Subcommand;
 use serde_json::json;
@@ -195,14 +198,45 @@ pub fn panda_cmd(which: PandaCommand) -> Result<(), String> {
     }
 }
 
+/// PACHS for `render` on a model domain: with the trained model of `--weights` (its
+/// ensemble, at its card's search settings) when one is loaded, else with the hand-made
+/// proposer `hand` makes; prints the one-line summary.
+fn render_pachs<D: crate::domain::MotionPrimitives>(
+    domain: &D,
+    network: Option<&(crate::dispatch::Dispatcher, SearchDefaults)>,
+    hand: impl FnOnce() -> Result<Box<dyn ProposerHandle>, String>,
+    seed: u64,
+    budget: u64,
+) -> Result<SearchReport<D::State>, String> {
+    let base = AlgoParams {
+        threads: 2,
+        seed,
+        w: experiments::MODEL_W,
+        horizon: experiments::default_horizon(domain.name()),
+        ..AlgoParams::default()
+    };
+    let own;
+    let (proposer, params): (&dyn ProposerHandle, AlgoParams) = match network {
+        Some((d, card)) => (d, base.with_card(card)),
+        None => {
+            own = hand()?;
+            (own.as_ref(), base)
+        }
+    };
+    let r = experiments::run_algorithm(
+        Algorithm::Pachs,
+        &params,
+        domain,
+        proposer,
+        &Budget::edges(budget),
+    )
+    .map_err(|e| e.to_string())?;
+    println!("{}", experiments::report_summary(domain, &r));
+    Ok(r)
+}
+
 pub(crate) fn render(a: &RenderArgs) -> Result<(), String> {
-    let (domain, instance, critic, out, seed) = (
-        a.domain.as_str(),
-        a.instance.as_deref(),
-        a.critic.as_deref(),
-        a.out.as_path(),
-        a.seed,
-    );
+    let domain = a.domain.as_str();
     let budget = match (a.budget, domain) {
         (Some(_), "toy") => {
             return Err("--budget applies to panda-shelf and pusht (the toy picture runs three algorithms at 100k edges)".into())
@@ -210,7 +244,7 @@ pub(crate) fn render(a: &RenderArgs) -> Result<(), String> {
         (Some(0), _) => return Err("--budget must be positive".into()),
         (b, _) => b.unwrap_or(100_000),
     };
-    if critic.is_some() && domain == "pusht" {
+    if a.critic.is_some() && domain == "pusht" {
         return Err(
             "--critic applies to toy and panda-shelf (PushT's hand-made proposer has one critic)"
                 .into(),
@@ -224,54 +258,38 @@ pub(crate) fn render(a: &RenderArgs) -> Result<(), String> {
             "--weights applies to panda-shelf and pusht (the toy has no trained model)".into(),
         );
     }
-    if a.weights.is_some() && critic.is_some() {
+    if a.weights.is_some() && a.critic.is_some() {
         return Err("--critic is the hand-made proposer's: give it without --weights".into());
     }
-    // The proposer: the hand-made one, or the trained model of --weights (with its
-    // ensemble) at its card's search settings.
-    let network = match &a.weights {
+    // The trained model of --weights (with its ensemble) and its card's search settings, and
+    // who proposed, for the picture's title.
+    let (network, who) = match &a.weights {
         Some(path) => {
             crate::experiments::models::check_model_for(path, domain)?;
             let card = crate::experiments::models::card_search(Some(path));
-            Some((super::plan::network_dispatcher(path, card.std_scale)?, card))
-        }
-        None => None,
-    };
-    // Who proposed, for the picture's title.
-    let who = match &a.weights {
-        Some(path) => {
+            let dispatcher = super::plan::network_dispatcher(path, card.std_scale)?;
             let members = crate::experiments::models::ensemble_members(path)?.len();
             let file = path.file_name().map_or_else(
                 || path.display().to_string(),
                 |f| f.to_string_lossy().into(),
             );
-            match members {
+            let who = match members {
                 0 => file,
                 n => format!("{file} + {n} ensemble members"),
-            }
+            };
+            (Some((dispatcher, card)), who)
         }
-        None => "hand-made proposer".to_string(),
-    };
-    let trained_params = |seed: u64| {
-        let base = AlgoParams {
-            threads: 2,
-            seed,
-            w: 5.0,
-            ..AlgoParams::default()
-        };
-        match &network {
-            Some((_, card)) => base.with_card(card),
-            None => base,
-        }
+        None => (None, "hand-made proposer".to_string()),
     };
     let svg = match domain {
         "toy" => {
-            let domain = ToyDomain::new(toy_instance(instance.unwrap_or("wall"))?)
+            let domain = ToyDomain::new(toy_instance(a.instance.as_deref().unwrap_or("wall"))?)
                 .map_err(|e| e.to_string())?;
-            let proposer = Locked::new(toy_proposer(&domain, critic.unwrap_or("euclidean"))?);
+            let critic = a.critic.as_deref().unwrap_or("euclidean");
+            let proposer = Locked::new(toy_proposer(&domain, critic)?);
             let params = AlgoParams {
                 threads: 1,
-                seed,
+                seed: a.seed,
                 ..AlgoParams::default()
             };
             let colors = ["#d1495b", "#edae49", "#00798c"];
@@ -306,32 +324,16 @@ pub(crate) fn render(a: &RenderArgs) -> Result<(), String> {
             experiments::svg::toy_svg(&domain, &traces, 48.0)
         }
         "panda-shelf" => {
-            let domain = panda_domain(instance)?;
-            let hand;
-            let proposer: &dyn crate::policy::ProposerHandle = match &network {
-                Some((d, _)) => d,
-                None => {
-                    hand = Locked::new(panda_proposer(&domain, critic.unwrap_or("field"))?);
-                    &hand
-                }
+            let domain = panda_domain(a.instance.as_deref())?;
+            let critic = a.critic.as_deref().unwrap_or("field");
+            let hand = || -> Result<Box<dyn ProposerHandle>, String> {
+                Ok(Box::new(Locked::new(panda_proposer(&domain, critic)?)))
             };
-            let params = AlgoParams {
-                horizon: 100,
-                ..trained_params(seed)
-            };
-            let r = experiments::run_algorithm(
-                Algorithm::Pachs,
-                &params,
-                &domain,
-                proposer,
-                &Budget::edges(budget),
-            )
-            .map_err(|e| e.to_string())?;
-            println!("{}", experiments::report_summary(&domain, &r));
+            let r = render_pachs(&domain, network.as_ref(), hand, a.seed, budget)?;
             let title = format!(
                 "PACHS ({}) on panda-shelf instance {}: {}, cost {:.2} rad, {} edges evaluated",
                 who,
-                instance.unwrap_or("0"),
+                a.instance.as_deref().unwrap_or("0"),
                 r.outcome.status().as_str(),
                 r.outcome.plan().cost(),
                 r.stats.edges_evaluated
@@ -339,34 +341,21 @@ pub(crate) fn render(a: &RenderArgs) -> Result<(), String> {
             experiments::svg::panda_svg(&domain, r.outcome.plan(), &title)
         }
         "pusht" => {
-            let id: u64 = instance
+            let id: u64 = a
+                .instance
+                .as_deref()
                 .unwrap_or("0")
                 .parse()
                 .map_err(|e| format!("--instance for pusht is a test-set index: {e}"))?;
             let variant: Variant = a.variant.as_deref().unwrap_or("fixed").parse()?;
             let domain =
                 PushTDomain::new(pusht::instance(variant, id)).map_err(|e| e.to_string())?;
-            let hand;
-            let proposer: &dyn crate::policy::ProposerHandle = match &network {
-                Some((d, _)) => d,
-                None => {
-                    hand = Locked::new(PushTHandProposer::new(domain.config()));
-                    &hand
-                }
+            let hand = || -> Result<Box<dyn ProposerHandle>, String> {
+                Ok(Box::new(Locked::new(PushTHandProposer::new(
+                    domain.config(),
+                ))))
             };
-            let params = AlgoParams {
-                horizon: 200,
-                ..trained_params(seed)
-            };
-            let r = experiments::run_algorithm(
-                Algorithm::Pachs,
-                &params,
-                &domain,
-                proposer,
-                &Budget::edges(budget),
-            )
-            .map_err(|e| e.to_string())?;
-            println!("{}", experiments::report_summary(&domain, &r));
+            let r = render_pachs(&domain, network.as_ref(), hand, a.seed, budget)?;
             let title = format!(
                 "PACHS ({}), PushT {} #{id}: {}, {} steps, overlap {:.2}, {} edges",
                 who,
@@ -388,8 +377,8 @@ pub(crate) fn render(a: &RenderArgs) -> Result<(), String> {
             ))
         }
     };
-    std::fs::write(out, svg).map_err(|e| format!("cannot write {}: {e}", out.display()))?;
-    println!("wrote {}", out.display());
+    std::fs::write(&a.out, svg).map_err(|e| format!("cannot write {}: {e}", a.out.display()))?;
+    println!("wrote {}", a.out.display());
     Ok(())
 }
 
