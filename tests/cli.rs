@@ -4,6 +4,9 @@ use std::process::Command;
 
 mod common;
 
+/// The shipped PushT model (its card lists the ensemble).
+const SHIPPED_PUSHT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/weights/pusht.safetensors");
+
 fn pachs(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_pachs"))
         .args(args)
@@ -561,10 +564,68 @@ fn demos_collects_a_loadable_file_and_refuses_bad_arguments() {
             "--out",
             b,
         ],
+        // The sampling spread is a trained proposer's, and positive.
+        vec!["demos", "--domain", "toy", "--std-scale", "2", "--out", b],
+        vec![
+            "demos",
+            "--domain",
+            "pusht",
+            "--proposer",
+            SHIPPED_PUSHT,
+            "--std-scale",
+            "0",
+            "--out",
+            b,
+        ],
+        vec![
+            "demos",
+            "--domain",
+            "pusht",
+            "--proposer",
+            SHIPPED_PUSHT,
+            "--std-scale",
+            "NaN",
+            "--out",
+            b,
+        ],
     ] {
         let out = pachs(&args);
         assert_eq!(out.status.code(), Some(2), "{args:?}");
         assert!(!bad.exists(), "{args:?} wrote a file");
+    }
+    // With a trained proposer the spread is the card's (3 for the shipped PushT model) unless
+    // `--std-scale` sets it; the report says which.
+    let pusht = dir.join("pusht.demos");
+    for (flag, want) in [(None, 3.0), (Some("1"), 1.0)] {
+        let mut args = vec![
+            "demos",
+            "--domain",
+            "pusht",
+            "--proposer",
+            SHIPPED_PUSHT,
+            "--instances",
+            "1",
+            "--budget",
+            "3000",
+            "--threads",
+            "1",
+            "--out",
+            pusht.to_str().unwrap(),
+            "--json",
+        ];
+        if let Some(s) = flag {
+            args.extend(["--std-scale", s]);
+        }
+        let v = json_ok(&pachs(&args));
+        assert_eq!(v["std_scale"].as_f64(), Some(want), "{v}");
+        let d = Demos::load(&pusht).unwrap();
+        assert_eq!(d.domain, "pusht");
+        assert_eq!(
+            d.source.contains("sampling spread x 1"),
+            flag.is_some(),
+            "{}",
+            d.source
+        );
     }
 }
 

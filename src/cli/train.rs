@@ -58,6 +58,10 @@ pub struct DemosArgs {
     /// Most steps of those rollouts (default 200; only with `--from-rollout`).
     #[arg(long)]
     pub rollout_horizon: Option<usize>,
+    /// Multiplier of the trained proposer's sampling standard deviation (default: its card's
+    /// `search.std_scale`, else 1); only with a weights file.
+    #[arg(long)]
+    pub std_scale: Option<f32>,
     /// Output file (written only when everything succeeded).
     #[arg(long)]
     pub out: std::path::PathBuf,
@@ -95,14 +99,23 @@ pub fn demos_cmd(a: &DemosArgs) -> Result<(), String> {
         ..crate::search::pachs::PachsConfig::default()
     };
     pachs_cfg.validate().map_err(|e| e.to_string())?;
-    let network = if a.proposer == "hand" {
-        None
+    if let Some(s) = a.std_scale {
+        if a.proposer == "hand" {
+            return Err(
+                "--std-scale is a trained proposer's: give --proposer a weights file".into(),
+            );
+        }
+        if !(s.is_finite() && s > 0.0) {
+            return Err(format!("--std-scale must be finite and positive, got {s}"));
+        }
+    }
+    let (network, std_scale) = if a.proposer == "hand" {
+        (None, None)
     } else {
-        check_model_for(std::path::Path::new(&a.proposer), &a.domain)?;
-        Some(network_dispatcher(
-            std::path::Path::new(&a.proposer),
-            card_search(Some(std::path::Path::new(&a.proposer))).std_scale,
-        )?)
+        let path = std::path::Path::new(&a.proposer);
+        check_model_for(path, &a.domain)?;
+        let std_scale = a.std_scale.unwrap_or(card_search(Some(path)).std_scale);
+        (Some(network_dispatcher(path, std_scale)?), Some(std_scale))
     };
     let bar = indicatif::ProgressBar::new(a.instances as u64);
     bar.set_style(
@@ -124,7 +137,10 @@ pub fn demos_cmd(a: &DemosArgs) -> Result<(), String> {
         let probe =
             task.sample(&mut <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(0));
         let who = if network.is_some() {
-            a.proposer.clone()
+            match a.std_scale {
+                Some(s) => format!("{} (sampling spread x {s})", a.proposer),
+                None => a.proposer.clone(),
+            }
         } else {
             "the hand-made proposer".to_string()
         };
@@ -211,6 +227,7 @@ pub fn demos_cmd(a: &DemosArgs) -> Result<(), String> {
     let out = json!({
         "domain": a.domain,
         "proposer": a.proposer,
+        "std_scale": std_scale,
         "out": a.out.display().to_string(),
         "report": report,
         "episodes": demos.episodes(),
