@@ -652,7 +652,7 @@ impl Planner {
                     <[f64; 7]>::try_from(v)
                         .map_err(|_| bad("a panda-shelf state takes 7 joint values"))
                 };
-                job.run(self, req, d, &parse, &hand, 5.0)
+                job.run(self, req, d, &parse, &hand, crate::experiments::MODEL_W)
             }
             "pusht" => {
                 let v: pusht::Variant = req
@@ -688,7 +688,7 @@ impl Planner {
                         "a pusht state takes 5 values (pusher x, y, block x, y, yaw)",
                     )),
                 };
-                job.run(self, req, &d, &parse, &hand, 5.0)
+                job.run(self, req, &d, &parse, &hand, crate::experiments::MODEL_W)
             }
             _ => unreachable!("the domain was checked above"),
         }

@@ -564,39 +564,78 @@ fn demos_collects_a_loadable_file_and_refuses_bad_arguments() {
             "--out",
             b,
         ],
-        // The sampling spread is a trained proposer's, and positive.
-        vec!["demos", "--domain", "toy", "--std-scale", "2", "--out", b],
-        vec![
-            "demos",
-            "--domain",
-            "pusht",
-            "--proposer",
-            SHIPPED_PUSHT,
-            "--std-scale",
-            "0",
-            "--out",
-            b,
-        ],
-        vec![
-            "demos",
-            "--domain",
-            "pusht",
-            "--proposer",
-            SHIPPED_PUSHT,
-            "--std-scale",
-            "NaN",
-            "--out",
-            b,
-        ],
     ] {
         let out = pachs(&args);
         assert_eq!(out.status.code(), Some(2), "{args:?}");
         assert!(!bad.exists(), "{args:?} wrote a file");
     }
-    // With a trained proposer the spread is the card's (3 for the shipped PushT model) unless
-    // `--std-scale` sets it; the report says which.
-    let pusht = dir.join("pusht.demos");
-    for (flag, want) in [(None, 3.0), (Some("1"), 1.0)] {
+    // The sampling spread is a trained proposer's, and positive: each refusal says why.
+    for (args, why) in [
+        (
+            vec!["--domain", "toy", "--std-scale", "2"],
+            "is a trained proposer's",
+        ),
+        (
+            vec![
+                "--domain",
+                "pusht",
+                "--proposer",
+                SHIPPED_PUSHT,
+                "--std-scale",
+                "0",
+            ],
+            "must be finite and positive",
+        ),
+        (
+            vec![
+                "--domain",
+                "pusht",
+                "--proposer",
+                SHIPPED_PUSHT,
+                "--std-scale",
+                "-1",
+            ],
+            "must be finite and positive",
+        ),
+        (
+            vec![
+                "--domain",
+                "pusht",
+                "--proposer",
+                SHIPPED_PUSHT,
+                "--std-scale",
+                "NaN",
+            ],
+            "must be finite and positive",
+        ),
+    ] {
+        let out = pachs(&[&["demos"], &args[..], &["--out", b]].concat());
+        assert_eq!(out.status.code(), Some(2), "{args:?}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(why), "{args:?}: {err}");
+        assert!(!bad.exists(), "{args:?} wrote a file");
+    }
+    // With a trained proposer the spread is the card's unless `--std-scale` sets it; the report
+    // and the file's source say which, and the searches use it: the card's value given
+    // explicitly collects the same demonstrations as no flag (one thread: deterministic), a
+    // narrower spread other ones.
+    let card: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(SHIPPED_PUSHT.replace(".safetensors", ".json")).unwrap(),
+    )
+    .unwrap();
+    let card_spread = card["search"]["std_scale"].as_f64().unwrap();
+    assert_ne!(
+        card_spread, 1.0,
+        "the comparison below needs a card spread other than 1"
+    );
+    let card_flag = card_spread.to_string();
+    let mut collected = Vec::new();
+    for (flag, want) in [
+        (None, card_spread),
+        (Some(card_flag.as_str()), card_spread),
+        (Some("1"), 1.0),
+    ] {
+        let file = dir.join(format!("pusht-{}.demos", collected.len()));
         let mut args = vec![
             "demos",
             "--domain",
@@ -604,13 +643,13 @@ fn demos_collects_a_loadable_file_and_refuses_bad_arguments() {
             "--proposer",
             SHIPPED_PUSHT,
             "--instances",
-            "1",
+            "2",
             "--budget",
             "3000",
             "--threads",
             "1",
             "--out",
-            pusht.to_str().unwrap(),
+            file.to_str().unwrap(),
             "--json",
         ];
         if let Some(s) = flag {
@@ -618,15 +657,24 @@ fn demos_collects_a_loadable_file_and_refuses_bad_arguments() {
         }
         let v = json_ok(&pachs(&args));
         assert_eq!(v["std_scale"].as_f64(), Some(want), "{v}");
-        let d = Demos::load(&pusht).unwrap();
+        let d = Demos::load(&file).unwrap();
         assert_eq!(d.domain, "pusht");
-        assert_eq!(
-            d.source.contains("sampling spread x 1"),
-            flag.is_some(),
+        assert!(
+            d.source.contains(&format!("sampling spread x {want}")),
             "{}",
             d.source
         );
+        assert!(!d.is_empty());
+        collected.push(d.action);
     }
+    assert_eq!(
+        collected[0], collected[1],
+        "the card's spread is the default"
+    );
+    assert_ne!(
+        collected[0], collected[2],
+        "--std-scale 1 reached the proposer"
+    );
 }
 
 #[test]
@@ -975,7 +1023,8 @@ fn plan_is_a_planner_request() {
     );
     // A PushT config file is the whole problem (no variant is sent beside it).
     let cfg = pachs::domain::pusht::instance(pachs::domain::pusht::Variant::Random, 5);
-    let file = std::env::temp_dir().join(format!("pachs-cli-pusht-{}.json", std::process::id()));
+    let scratch = common::Scratch::new("pachs-cli", "pusht-config");
+    let file = scratch.join("instance.json");
     std::fs::write(&file, serde_json::to_string(&cfg).unwrap()).unwrap();
     let out = pachs(&[
         "plan",
@@ -997,7 +1046,6 @@ fn plan_is_a_planner_request() {
         "--variant",
         "random",
     ]);
-    std::fs::remove_file(&file).ok();
     assert_eq!(beside.status.code(), Some(2));
     let err = String::from_utf8_lossy(&beside.stderr);
     assert!(

@@ -500,18 +500,22 @@ pub(crate) fn demo_runs<D: MotionPrimitives>(
     if let Some(w) = weights {
         check_model_for(w, domain.name())?;
     }
+    // The trained model searches at its card's settings, the hand-made proposer at `params`.
     let network = weights
-        .map(|w| network_dispatcher(w, card_search(Some(w)).std_scale))
+        .map(|w| {
+            let card = card_search(Some(w));
+            network_dispatcher(w, card.std_scale).map(|n| (n, params.clone().with_card(&card)))
+        })
         .transpose()?;
-    let mut runs: Vec<(&str, Algorithm, &dyn ProposerHandle)> = Vec::new();
-    if let Some(n) = &network {
-        runs.push(("trained SAC", Algorithm::SingleRollout, n));
-        runs.push(("trained SAC", Algorithm::Pachs, n));
+    let mut runs: Vec<(&str, Algorithm, &dyn ProposerHandle, &AlgoParams)> = Vec::new();
+    if let Some((n, p)) = &network {
+        runs.push(("trained SAC", Algorithm::SingleRollout, n, p));
+        runs.push(("trained SAC", Algorithm::Pachs, n, p));
     }
-    runs.push(("hand-made", Algorithm::SingleRollout, hand));
-    runs.push(("hand-made", Algorithm::Pachs, hand));
-    runs.push(("primitives", Algorithm::Epase, hand));
-    for (label, algo, proposer) in runs {
+    runs.push(("hand-made", Algorithm::SingleRollout, hand, params));
+    runs.push(("hand-made", Algorithm::Pachs, hand, params));
+    runs.push(("primitives", Algorithm::Epase, hand, params));
+    for (label, algo, proposer, params) in runs {
         let report = experiments::run_algorithm(algo, params, domain, proposer, &budget())
             .map_err(|e| e.to_string())?;
         println!(
@@ -520,7 +524,7 @@ pub(crate) fn demo_runs<D: MotionPrimitives>(
             extra(report.outcome.plan().last())
         );
     }
-    if let (Some(n), Some(w)) = (&network, weights) {
+    if let (Some((n, _)), Some(w)) = (&network, weights) {
         println!(
             "  (trained model {}, {}: {} batched submissions, mean batch {:.2})",
             w.display(),
@@ -559,7 +563,7 @@ pub fn demo() -> Result<(), String> {
     let hand = Locked::new(PandaHandProposer::for_domain(&domain));
     let params = AlgoParams {
         threads: 2,
-        w: 5.0,
+        w: experiments::MODEL_W,
         horizon: 100,
         ..AlgoParams::default()
     };
@@ -576,7 +580,7 @@ pub fn demo() -> Result<(), String> {
     let hand = Locked::new(PushTHandProposer::new(domain.config()));
     let params = AlgoParams {
         threads: 2,
-        w: 5.0,
+        w: experiments::MODEL_W,
         horizon: 400,
         ..AlgoParams::default()
     };

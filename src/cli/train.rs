@@ -60,7 +60,7 @@ pub struct DemosArgs {
     pub rollout_horizon: Option<usize>,
     /// Multiplier of the trained proposer's sampling standard deviation (default: its card's
     /// `search.std_scale`, else 1); only with a weights file.
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     pub std_scale: Option<f32>,
     /// Output file (written only when everything succeeded).
     #[arg(long)]
@@ -92,7 +92,7 @@ pub fn demos_cmd(a: &DemosArgs) -> Result<(), String> {
                 .into(),
         );
     }
-    let pachs_cfg = crate::search::pachs::PachsConfig {
+    let mut pachs_cfg = crate::search::pachs::PachsConfig {
         threads: a.threads,
         k: a.k,
         w: a.w,
@@ -114,7 +114,11 @@ pub fn demos_cmd(a: &DemosArgs) -> Result<(), String> {
     } else {
         let path = std::path::Path::new(&a.proposer);
         check_model_for(path, &a.domain)?;
-        let std_scale = a.std_scale.unwrap_or(card_search(Some(path)).std_scale);
+        let card = card_search(Some(path));
+        // A trained critic counts the step cost it was trained with (`g` must count it too).
+        pachs_cfg.step_cost = card.step_cost;
+        pachs_cfg.widen = card.widen;
+        let std_scale = a.std_scale.unwrap_or(card.std_scale);
         (Some(network_dispatcher(path, std_scale)?), Some(std_scale))
     };
     let bar = indicatif::ProgressBar::new(a.instances as u64);
@@ -129,20 +133,16 @@ pub fn demos_cmd(a: &DemosArgs) -> Result<(), String> {
         task: &T,
         a: &DemosArgs,
         cfg: &crate::search::pachs::PachsConfig,
-        network: Option<&Dispatcher>,
+        network: Option<(&Dispatcher, f32)>,
         hand: &crate::train::ProposerFactory<T::D>,
         bar: &indicatif::ProgressBar,
     ) -> Result<(Demos, crate::train::CollectReport), String> {
         use crate::domain::Domain;
         let probe =
             task.sample(&mut <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(0));
-        let who = if network.is_some() {
-            match a.std_scale {
-                Some(s) => format!("{} (sampling spread x {s})", a.proposer),
-                None => a.proposer.clone(),
-            }
-        } else {
-            "the hand-made proposer".to_string()
+        let who = match network {
+            Some((_, s)) => format!("{} (sampling spread x {s})", a.proposer),
+            None => "the hand-made proposer".to_string(),
         };
         let mut source = format!(
             "pachs demos: PACHS with {who} on {} training instances, seed {}",
@@ -163,7 +163,7 @@ pub fn demos_cmd(a: &DemosArgs) -> Result<(), String> {
             &source,
         );
         let proposer = match network {
-            Some(n) => DemoProposer::Shared(n),
+            Some((n, _)) => DemoProposer::Shared(n),
             None => DemoProposer::PerInstance(hand),
         };
         let starts = match a.from_rollout {
@@ -189,7 +189,7 @@ pub fn demos_cmd(a: &DemosArgs) -> Result<(), String> {
             &tasks::ToyTask,
             a,
             &pachs_cfg,
-            network.as_ref(),
+            network.as_ref().zip(std_scale),
             &|d: &crate::domain::toy::ToyDomain| {
                 Ok(Box::new(Locked::new(toy_proposer(d, "euclidean")?)) as Box<dyn ProposerHandle>)
             },
@@ -199,7 +199,7 @@ pub fn demos_cmd(a: &DemosArgs) -> Result<(), String> {
             &tasks::PandaShelfTask::default(),
             a,
             &pachs_cfg,
-            network.as_ref(),
+            network.as_ref().zip(std_scale),
             &|d: &PandaDomain| {
                 Ok(Box::new(Locked::new(panda_proposer(d, "field")?)) as Box<dyn ProposerHandle>)
             },
@@ -209,7 +209,7 @@ pub fn demos_cmd(a: &DemosArgs) -> Result<(), String> {
             &tasks::PushTTask::new(a.variant.parse()?),
             a,
             &pachs_cfg,
-            network.as_ref(),
+            network.as_ref().zip(std_scale),
             &|d: &PushTDomain| {
                 Ok(Box::new(Locked::new(PushTHandProposer::new(d.config())))
                     as Box<dyn ProposerHandle>)

@@ -138,9 +138,10 @@ pub const MODEL_W: f64 = 5.0;
 impl AlgoParams {
     /// These parameters with a model card's search settings applied: its heuristic weight
     /// (kept as it is here when the card names none), its step cost and its widening rounds.
-    /// The one place the card's settings reach the algorithms (`plan`, `serve`, `bench`,
-    /// `experiments`, the suite and `render` all go through it); `std_scale` and the ensemble
-    /// belong to the proposer, not here.
+    /// Every search with a loaded model at its card's settings goes through it (`plan`,
+    /// `serve`, `bench`, `experiments`, the suite, `demo` and `render`; `demos` takes the card's
+    /// step cost and widening and its own `--w`); `std_scale` and the ensemble belong to the
+    /// proposer, not here.
     pub fn with_card(self, card: &SearchDefaults) -> Self {
         AlgoParams {
             w: card.w.unwrap_or(self.w),
