@@ -26,6 +26,17 @@ fn check_report(domain: &ToyDomain, rep: &SearchReport<pachs::domain::toy::ToySt
     let plan = rep.outcome.plan();
     assert_eq!(plan.states.len(), plan.actions.len() + 1);
     assert_eq!(plan.states[0], domain.start());
+    // The open-list searches give the value each plan edge was ranked by; the others none.
+    match rep.stats.algorithm.as_str() {
+        "pachs" | "epase" => {
+            assert_eq!(rep.plan_heuristic.len(), plan.actions.len());
+            assert!(rep
+                .plan_heuristic
+                .iter()
+                .all(|h| h.is_finite() && *h >= 0.0));
+        }
+        _ => assert!(rep.plan_heuristic.is_empty()),
+    }
     if rep.outcome.is_solved() {
         let replayed = verify_plan(domain, plan).expect("a solved plan replays");
         assert!(
@@ -410,4 +421,41 @@ fn include_mean_puts_the_greedy_action_first() {
         })
         .unwrap();
     assert_eq!(again, without);
+}
+
+#[test]
+fn pachs_reports_the_critic_value_each_plan_edge_was_ranked_by() {
+    // One thread, one proposer: the value along the plan is the proposer's own Q(s, a) for the
+    // action the plan takes at each state (not a neighbour's, not the successor's).
+    let (d, p) = toy(ToyConfig::wall_with_gap());
+    let rep = run_algorithm(
+        Algorithm::Pachs,
+        &params(1, 3),
+        &d,
+        &p,
+        &Budget::edges(50_000),
+    )
+    .unwrap();
+    assert!(rep.outcome.is_solved());
+    let plan = rep.outcome.plan();
+    assert!(plan.actions.len() > 3, "a plan with several edges to check");
+    let mut obs = Vec::new();
+    let mut all = Vec::new();
+    for s in &plan.states[..plan.actions.len()] {
+        d.observe(s, &mut obs);
+        all.extend_from_slice(&obs);
+    }
+    let acts: Vec<f32> = plan.actions.iter().flatten().copied().collect();
+    let q =
+        pachs::policy::ProposerHandle::q_values(&p, &all, plan.actions.len(), &acts, 1).unwrap();
+    assert_eq!(rep.plan_heuristic.len(), q.len());
+    for (i, (h, q)) in rep.plan_heuristic.iter().zip(&q).enumerate() {
+        assert!(
+            (h - *q as f64).abs() < 1e-4 * (1.0 + h.abs()),
+            "edge {i}: ranked by {h}, Q {q}"
+        );
+    }
+    // The values differ along the plan (a constant would pass the check above trivially).
+    let first = rep.plan_heuristic[0];
+    assert!(rep.plan_heuristic.iter().any(|h| (h - first).abs() > 1e-3));
 }

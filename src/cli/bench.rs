@@ -1151,6 +1151,7 @@ pub(crate) fn trained_rows<D: MotionPrimitives>(
         };
         let mut tally = Tally::default();
         let (mut critic, mut realised) = (Vec::new(), Vec::new());
+        let (mut ranked, mut ranked_realised) = (Vec::new(), Vec::new());
         for d in set {
             let r = experiments::run_algorithm(algo, &params, d, network, &Budget::edges(budget))
                 .map_err(|e| e.to_string())?;
@@ -1160,6 +1161,10 @@ pub(crate) fn trained_rows<D: MotionPrimitives>(
                 {
                     critic.extend(q);
                     realised.extend(rest);
+                }
+                if !r.plan_heuristic.is_empty() {
+                    ranked.extend_from_slice(&r.plan_heuristic);
+                    ranked_realised.extend(crate::train::eval::cost_to_go(r.outcome.plan()));
                 }
             }
             tally.add(&r);
@@ -1173,6 +1178,11 @@ pub(crate) fn trained_rows<D: MotionPrimitives>(
                 // solutions (the action each takes).
                 "critic_spearman": crate::train::eval::spearman(&critic, &realised),
                 "critic_spearman_states": critic.len(),
+                // The same against the value the search ranked each solution edge by (with an
+                // ensemble in `own` mode, the proposing member's critic; the first member's
+                // above).
+                "ranked_spearman": crate::train::eval::spearman(&ranked, &ranked_realised),
+                "ranked_spearman_states": ranked.len(),
             }),
             &tally,
         ));

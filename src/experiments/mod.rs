@@ -227,6 +227,7 @@ pub fn report_json<D: crate::domain::Domain>(
             "states": plan.states.iter().map(|x| domain.state_to_vec(x)).collect::<Vec<_>>(),
             "actions": plan.actions,
             "costs": plan.costs,
+            "heuristic": report.plan_heuristic,
         },
         "stats": s,
     })

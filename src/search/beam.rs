@@ -138,6 +138,7 @@ impl BeamSearch {
             return Ok(SearchReport {
                 outcome: Outcome::Solved(Plan::at(start)),
                 stats,
+                plan_heuristic: Vec::new(),
             });
         }
         let mut seen: HashSet<StateKey> = HashSet::from([domain.state_key(&start)]);
@@ -266,7 +267,11 @@ impl BeamSearch {
             }
             None => Outcome::new(status, path(&nodes, best)),
         };
-        Ok(SearchReport { outcome, stats })
+        Ok(SearchReport {
+            outcome,
+            stats,
+            plan_heuristic: Vec::new(),
+        })
     }
 }
 

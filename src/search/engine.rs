@@ -219,6 +219,7 @@ pub(crate) fn run<D: Domain, G: EdgeGenerator<D>>(
         return Ok(SearchReport {
             outcome: Outcome::Solved(super::Plan::at(start)),
             stats,
+            plan_heuristic: Vec::new(),
         });
     }
 
@@ -268,6 +269,11 @@ pub(crate) fn run<D: Domain, G: EdgeGenerator<D>>(
     if let Some(msg) = engine_panic {
         return Err(SearchError::WorkerPanicked(msg));
     }
+    let end = match shared.stop {
+        Some(Stop::Goal(id)) => id,
+        _ => shared.graph.best(),
+    };
+    let plan_heuristic = shared.graph.path_heuristic(end);
     let outcome = match shared.stop {
         Some(Stop::Error(e)) => return Err(e),
         Some(Stop::Goal(id)) => {
@@ -275,10 +281,14 @@ pub(crate) fn run<D: Domain, G: EdgeGenerator<D>>(
             verify_plan(domain, &plan)?;
             Outcome::Solved(plan)
         }
-        Some(Stop::Status(st)) => Outcome::new(st, shared.graph.path(shared.graph.best())),
-        None => Outcome::NoSolution(shared.graph.path(shared.graph.best())),
+        Some(Stop::Status(st)) => Outcome::new(st, shared.graph.path(end)),
+        None => Outcome::NoSolution(shared.graph.path(end)),
     };
-    Ok(SearchReport { outcome, stats })
+    Ok(SearchReport {
+        outcome,
+        stats,
+        plan_heuristic,
+    })
 }
 
 /// Records why the search stops. The most serious reason wins, the first among equals: a worker
@@ -568,6 +578,7 @@ fn worker<D: Domain, G: EdgeGenerator<D>>(
                             action,
                             cost: t.cost,
                             distance_to_goal: dist,
+                            edge_h: h,
                         };
                         // The goal test comes first: a goal state is never dropped as a
                         // duplicate, and an edge reserved within the budget that reaches the

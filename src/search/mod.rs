@@ -399,6 +399,11 @@ pub struct SearchReport<S> {
     pub outcome: Outcome<S>,
     /// What it did.
     pub stats: Stats,
+    /// The heuristic value each edge of the plan was ranked by, one per action: for PACHS the
+    /// cost-to-go `Q(s, a)` the proposer's critic gave it (with an ensemble in `own` mode, the
+    /// proposing member's), for ePA*SE the domain's heuristic. Empty where the algorithm ranks
+    /// no edges in an open list (the rollouts, beam search).
+    pub plan_heuristic: Vec<f64>,
 }
 
 /// Why a search could not run or had to abort. Stopping on a budget is not an error: it is an

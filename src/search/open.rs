@@ -233,6 +233,8 @@ pub struct Node<S> {
     pub distance_to_goal: f64,
     /// The heuristic its expansion edge was pushed with (for a re-expansion).
     pub h: f64,
+    /// The heuristic its parent edge was ranked by (0 for the start).
+    pub edge_h: f64,
     /// Progressive widening: evaluation edges of its latest expansion still unevaluated, how
     /// many of those created or improved a successor, and how many times it was re-expanded.
     pub widening: Widening,
@@ -268,6 +270,8 @@ pub struct Arrival<S> {
     pub cost: f64,
     /// The successor's distance to goal.
     pub distance_to_goal: f64,
+    /// The heuristic the edge was ranked by (PACHS: its `Q(s, a)` cost-to-go).
+    pub edge_h: f64,
 }
 
 /// Nodes, the key index (CLOSED and g live on the nodes) and plan extraction.
@@ -291,6 +295,7 @@ impl<S: Clone> SearchGraph<S> {
                 closed: false,
                 distance_to_goal,
                 h: 0.0,
+                edge_h: 0.0,
                 widening: Widening::default(),
             }],
             index,
@@ -343,6 +348,7 @@ impl<S: Clone> SearchGraph<S> {
             action,
             cost,
             distance_to_goal,
+            edge_h,
         } = r;
         match self.index.get(&key).copied() {
             Some(id) => {
@@ -353,6 +359,7 @@ impl<S: Clone> SearchGraph<S> {
                 n.state = state;
                 n.g = g;
                 n.parent = Some((parent, action, cost));
+                n.edge_h = edge_h;
                 n.distance_to_goal = distance_to_goal;
                 self.consider_best(id);
                 Some(id)
@@ -366,6 +373,7 @@ impl<S: Clone> SearchGraph<S> {
                     closed: false,
                     distance_to_goal,
                     h: 0.0,
+                    edge_h,
                     widening: Widening::default(),
                 });
                 self.index.insert(key, id);
@@ -387,6 +395,7 @@ impl<S: Clone> SearchGraph<S> {
             closed: true,
             distance_to_goal: r.distance_to_goal,
             h: 0.0,
+            edge_h: r.edge_h,
             widening: Widening::default(),
         };
         if let Some(id) = self.relax(r) {
@@ -427,6 +436,25 @@ impl<S: Clone> SearchGraph<S> {
             costs,
         }
     }
+
+    /// The heuristic each edge of [`SearchGraph::path`]`(id)` was ranked by, start first (one
+    /// per action).
+    pub fn path_heuristic(&self, id: NodeId) -> Vec<f64> {
+        let mut h = Vec::new();
+        let mut cur = id;
+        for _ in 0..=self.nodes.len() {
+            let n = &self.nodes[cur];
+            match &n.parent {
+                Some((p, _, _)) => {
+                    h.push(n.edge_h);
+                    cur = *p;
+                }
+                None => break,
+            }
+        }
+        h.reverse();
+        h
+    }
 }
 
 #[cfg(test)]
@@ -458,7 +486,8 @@ mod tests {
                 parent: 0,
                 action: vec![],
                 cost: 2.0,
-                distance_to_goal: 3.0
+                distance_to_goal: 3.0,
+                edge_h: 1.5
             }),
             Some(1)
         );
@@ -470,7 +499,8 @@ mod tests {
                 parent: 0,
                 action: vec![],
                 cost: 3.0,
-                distance_to_goal: 3.0
+                distance_to_goal: 3.0,
+                edge_h: 2.5
             }),
             None,
             "worse g is ignored"
@@ -483,7 +513,8 @@ mod tests {
                 parent: 0,
                 action: vec![],
                 cost: 1.0,
-                distance_to_goal: 3.0
+                distance_to_goal: 3.0,
+                edge_h: 3.5
             }),
             Some(1)
         );
@@ -497,7 +528,8 @@ mod tests {
                 parent: 0,
                 action: vec![],
                 cost: 0.5,
-                distance_to_goal: 3.0
+                distance_to_goal: 3.0,
+                edge_h: 4.5
             }),
             None,
             "closed nodes are never reopened"
@@ -506,5 +538,8 @@ mod tests {
         let p = g.path(1);
         assert_eq!(p.states, vec![0, 12]);
         assert_eq!(p.cost(), 1.0);
+        // The heuristic along the path is the improving edge's, not the first or last offered.
+        assert_eq!(g.path_heuristic(1), vec![3.5]);
+        assert!(g.path_heuristic(0).is_empty());
     }
 }

@@ -183,6 +183,7 @@ impl SingleRollout {
             return Ok(SearchReport {
                 outcome: Outcome::Solved(Plan::at(domain.start())),
                 stats,
+                plan_heuristic: Vec::new(),
             });
         }
         let mut used = (0u64, 0u64);
@@ -214,7 +215,11 @@ impl SingleRollout {
             RolloutEnd::Failed => Outcome::NoSolution(best_prefix(domain, plan).1),
             RolloutEnd::Stopped(st) => Outcome::new(st, best_prefix(domain, plan).1),
         };
-        Ok(SearchReport { outcome, stats })
+        Ok(SearchReport {
+            outcome,
+            stats,
+            plan_heuristic: Vec::new(),
+        })
     }
 }
 
@@ -316,6 +321,7 @@ impl ParallelRollout {
             return Ok(SearchReport {
                 outcome: Outcome::Solved(Plan::at(domain.start())),
                 stats,
+                plan_heuristic: Vec::new(),
             });
         }
         let shared = Mutex::new(RolloutShared {
@@ -416,6 +422,10 @@ impl ParallelRollout {
                 .unwrap_or_else(|| Plan::at(domain.start()));
             Outcome::new(sh.stop.unwrap_or(Status::NoSolution), plan)
         };
-        Ok(SearchReport { outcome, stats })
+        Ok(SearchReport {
+            outcome,
+            stats,
+            plan_heuristic: Vec::new(),
+        })
     }
 }

@@ -90,13 +90,18 @@ pub fn critic_along<D: Domain>(
     let acts: Vec<f32> = plan.actions.iter().flatten().copied().collect();
     // One Q value per state: `n` observations, one action each.
     let q = proposer.q_values(&all_obs, n, &acts, 1).ok()?;
+    Some((q.iter().map(|v| *v as f64).collect(), cost_to_go(plan)))
+}
+
+/// The realised cost from each state of `plan` to its end (one per action, start first).
+pub fn cost_to_go<S>(plan: &crate::search::Plan<S>) -> Vec<f64> {
     let mut to_go = 0.0;
-    let mut rest = vec![0.0; n];
-    for t in (0..n).rev() {
+    let mut rest = vec![0.0; plan.costs.len()];
+    for t in (0..plan.costs.len()).rev() {
         to_go += plan.costs[t];
         rest[t] = to_go;
     }
-    Some((q.iter().map(|v| *v as f64).collect(), rest))
+    rest
 }
 
 /// Rolls the mean action out on every domain (at most `horizon` steps) and measures the critic.
