@@ -5,7 +5,7 @@ mod common;
 
 use common::{toy, watchdog};
 use pachs::domain::toy::{ToyConfig, ToyDomain, ToyProposer};
-use pachs::domain::{Domain, SyntheticWork};
+use pachs::domain::{Domain, MotionPrimitives, SyntheticWork};
 use pachs::experiments::{run_algorithm, AlgoParams, Algorithm};
 use pachs::policy::Locked;
 use pachs::search::pachs::{Pachs, PachsConfig};
@@ -36,6 +36,12 @@ fn check_report(domain: &ToyDomain, rep: &SearchReport<pachs::domain::toy::ToySt
                 .all(|h| h.is_finite() && *h >= 0.0));
         }
         _ => assert!(rep.plan_heuristic.is_empty()),
+    }
+    if rep.stats.algorithm == "epase" {
+        // ePA*SE pushes every primitive of a state with that state's heuristic.
+        for (i, h) in rep.plan_heuristic.iter().enumerate() {
+            assert_eq!(*h, domain.heuristic(&plan.states[i]).max(0.0), "edge {i}");
+        }
     }
     if rep.outcome.is_solved() {
         let replayed = verify_plan(domain, plan).expect("a solved plan replays");
@@ -458,4 +464,58 @@ fn pachs_reports_the_critic_value_each_plan_edge_was_ranked_by() {
     // The values differ along the plan (a constant would pass the check above trivially).
     let first = rep.plan_heuristic[0];
     assert!(rep.plan_heuristic.iter().any(|h| (h - first).abs() > 1e-3));
+}
+
+#[test]
+fn an_own_mode_ensemble_ranks_each_plan_edge_by_its_proposers_critic() {
+    use pachs::policy::ensemble::{Ensemble, EnsembleQ};
+    use pachs::policy::Proposer;
+    // Two members with different critics: the obstacle-blind straight-line cost-to-go and a
+    // distance field around the wall. Each plan edge's value is one of the two members' Q for
+    // that action, and on a plan around the wall the two disagree somewhere.
+    let d = ToyDomain::new(ToyConfig::wall_with_gap()).unwrap();
+    let (mut blind, mut field) = (
+        ToyProposer::for_domain(&d),
+        ToyProposer::with_distance_field(&d, 0.05),
+    );
+    let e = Ensemble::new(
+        vec![
+            Box::new(ToyProposer::for_domain(&d)),
+            Box::new(ToyProposer::with_distance_field(&d, 0.05)),
+        ],
+        EnsembleQ::Own,
+    )
+    .unwrap();
+    let p = Locked::new(e);
+    let rep = run_algorithm(
+        Algorithm::Pachs,
+        &params(1, 5),
+        &d,
+        &p,
+        &Budget::edges(50_000),
+    )
+    .unwrap();
+    assert!(rep.outcome.is_solved());
+    let plan = rep.outcome.plan();
+    assert_eq!(rep.plan_heuristic.len(), plan.actions.len());
+    let mut obs = Vec::new();
+    let (mut from_blind, mut from_field) = (0, 0);
+    for (i, h) in rep.plan_heuristic.iter().enumerate() {
+        d.observe(&plan.states[i], &mut obs);
+        let qb = blind.q_values(&obs, 1, &plan.actions[i], 1).unwrap()[0] as f64;
+        let qf = field.q_values(&obs, 1, &plan.actions[i], 1).unwrap()[0] as f64;
+        let close = |q: f64| (h - q.max(0.0)).abs() < 1e-4 * (1.0 + h.abs());
+        assert!(
+            close(qb) || close(qf),
+            "edge {i}: {h} is neither {qb} nor {qf}"
+        );
+        if (qb - qf).abs() > 1e-3 {
+            from_blind += usize::from(close(qb));
+            from_field += usize::from(close(qf));
+        }
+    }
+    assert!(
+        from_blind + from_field > 0,
+        "the members never disagreed along the plan: the check above proved nothing"
+    );
 }

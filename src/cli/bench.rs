@@ -1162,7 +1162,8 @@ pub(crate) fn trained_rows<D: MotionPrimitives>(
                     critic.extend(q);
                     realised.extend(rest);
                 }
-                if !r.plan_heuristic.is_empty() {
+                // Only where the values ordered the search (the critic-off row has w = 0).
+                if params.w > 0.0 && r.plan_heuristic.len() == r.outcome.plan().actions.len() {
                     ranked.extend_from_slice(&r.plan_heuristic);
                     ranked_realised.extend(crate::train::eval::cost_to_go(r.outcome.plan()));
                 }
@@ -1178,9 +1179,10 @@ pub(crate) fn trained_rows<D: MotionPrimitives>(
                 // solutions (the action each takes).
                 "critic_spearman": crate::train::eval::spearman(&critic, &realised),
                 "critic_spearman_states": critic.len(),
-                // The same against the value the search ranked each solution edge by (with an
-                // ensemble in `own` mode, the proposing member's critic; the first member's
-                // above).
+                // The same against the value the search ranked each solution edge by
+                // (`plan_heuristic`: with an ensemble in `own` mode each edge's proposing
+                // member's critic, clamped at 0; `critic_spearman` scores every step with the
+                // first member's critic under `own`, the mean under `mean`). Null at w = 0.
                 "ranked_spearman": crate::train::eval::spearman(&ranked, &ranked_realised),
                 "ranked_spearman_states": ranked.len(),
             }),

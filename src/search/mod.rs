@@ -399,10 +399,13 @@ pub struct SearchReport<S> {
     pub outcome: Outcome<S>,
     /// What it did.
     pub stats: Stats,
-    /// The heuristic value each edge of the plan was ranked by, one per action: for PACHS the
-    /// cost-to-go `Q(s, a)` the proposer's critic gave it (with an ensemble in `own` mode, the
-    /// proposing member's), for ePA*SE the domain's heuristic. Empty where the algorithm ranks
-    /// no edges in an open list (the rollouts, beam search).
+    /// The heuristic `h` each edge of the plan was pushed onto OPEN with (priority
+    /// `g + w * h`), one per action: for PACHS the proposer's cost-to-go `Q(s, a)` clamped at 0
+    /// (an ensemble in `own` mode: the proposing member's critic; in `mean` mode: the members'
+    /// mean), for ePA*SE the domain's heuristic of the state the edge leaves, clamped at 0. With
+    /// `w = 0` the values were computed but did not order the search, and an epsilon-greedy
+    /// pick may have taken an edge regardless of them. Empty where the algorithm has no open
+    /// list (the rollouts, beam search).
     pub plan_heuristic: Vec<f64>,
 }
 

@@ -541,5 +541,20 @@ mod tests {
         // The heuristic along the path is the improving edge's, not the first or last offered.
         assert_eq!(g.path_heuristic(1), vec![3.5]);
         assert!(g.path_heuristic(0).is_empty());
+        // A goal reached in the closed cell 1 is kept as a detached node with its own edge's
+        // value, after the parent's.
+        let goal = g.add_goal(Arrival {
+            key: k(1),
+            state: 14,
+            g: 9.0,
+            parent: 1,
+            action: vec![],
+            cost: 8.0,
+            distance_to_goal: 0.0,
+            edge_h: 7.25,
+        });
+        assert_ne!(goal, 1, "a detached node, not the closed cell's");
+        assert_eq!(g.path(goal).states, vec![0, 12, 14]);
+        assert_eq!(g.path_heuristic(goal), vec![3.5, 7.25]);
     }
 }
