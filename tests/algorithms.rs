@@ -429,20 +429,30 @@ fn include_mean_puts_the_greedy_action_first() {
     assert_eq!(again, without);
 }
 
+/// PACHS with one thread on the toy's wall-with-gap instance, solved.
+fn solved_around_the_wall(
+    d: &ToyDomain,
+    p: &dyn pachs::policy::ProposerHandle,
+    seed: u64,
+) -> SearchReport<pachs::domain::toy::ToyState> {
+    let rep = run_algorithm(
+        Algorithm::Pachs,
+        &params(1, seed),
+        d,
+        p,
+        &Budget::edges(50_000),
+    )
+    .unwrap();
+    assert!(rep.outcome.is_solved());
+    rep
+}
+
 #[test]
 fn pachs_reports_the_critic_value_each_plan_edge_was_ranked_by() {
     // One thread, one proposer: the value along the plan is the proposer's own Q(s, a) for the
     // action the plan takes at each state (not a neighbour's, not the successor's).
     let (d, p) = toy(ToyConfig::wall_with_gap());
-    let rep = run_algorithm(
-        Algorithm::Pachs,
-        &params(1, 3),
-        &d,
-        &p,
-        &Budget::edges(50_000),
-    )
-    .unwrap();
-    assert!(rep.outcome.is_solved());
+    let rep = solved_around_the_wall(&d, &p, 3);
     let plan = rep.outcome.plan();
     assert!(plan.actions.len() > 3, "a plan with several edges to check");
     let mut obs = Vec::new();
@@ -486,16 +496,7 @@ fn an_own_mode_ensemble_ranks_each_plan_edge_by_its_proposers_critic() {
         EnsembleQ::Own,
     )
     .unwrap();
-    let p = Locked::new(e);
-    let rep = run_algorithm(
-        Algorithm::Pachs,
-        &params(1, 5),
-        &d,
-        &p,
-        &Budget::edges(50_000),
-    )
-    .unwrap();
-    assert!(rep.outcome.is_solved());
+    let rep = solved_around_the_wall(&d, &Locked::new(e), 5);
     let plan = rep.outcome.plan();
     assert_eq!(rep.plan_heuristic.len(), plan.actions.len());
     let mut obs = Vec::new();

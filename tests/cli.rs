@@ -1,28 +1,12 @@
 //! The `pachs` command line, run as a user would.
 
-use std::process::Command;
-
 mod common;
+
+use common::{json_ok, pachs};
+use std::process::Command;
 
 /// The shipped PushT model (its card lists the ensemble).
 const SHIPPED_PUSHT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/weights/pusht.safetensors");
-
-fn pachs(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_pachs"))
-        .args(args)
-        .output()
-        .expect("the binary runs")
-}
-
-/// Asserts that the command succeeded (its stderr in the message) and parses its JSON stdout.
-fn json_ok(out: &std::process::Output) -> serde_json::Value {
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).unwrap()
-}
 
 #[test]
 fn plan_json_has_the_documented_fields_and_a_replayable_plan() {
@@ -570,45 +554,24 @@ fn demos_collects_a_loadable_file_and_refuses_bad_arguments() {
         assert!(!bad.exists(), "{args:?} wrote a file");
     }
     // The sampling spread is a trained proposer's, and positive: each refusal says why.
-    for (args, why) in [
-        (
-            vec!["--domain", "toy", "--std-scale", "2"],
-            "is a trained proposer's",
-        ),
-        (
+    let mut refusals = vec![(
+        vec!["--domain", "toy", "--std-scale", "2"],
+        "is a trained proposer's",
+    )];
+    for v in ["0", "-1", "NaN"] {
+        refusals.push((
             vec![
                 "--domain",
                 "pusht",
                 "--proposer",
                 SHIPPED_PUSHT,
                 "--std-scale",
-                "0",
+                v,
             ],
             "must be finite and positive",
-        ),
-        (
-            vec![
-                "--domain",
-                "pusht",
-                "--proposer",
-                SHIPPED_PUSHT,
-                "--std-scale",
-                "-1",
-            ],
-            "must be finite and positive",
-        ),
-        (
-            vec![
-                "--domain",
-                "pusht",
-                "--proposer",
-                SHIPPED_PUSHT,
-                "--std-scale",
-                "NaN",
-            ],
-            "must be finite and positive",
-        ),
-    ] {
+        ));
+    }
+    for (args, why) in refusals {
         let out = pachs(&[&["demos"], &args[..], &["--out", b]].concat());
         assert_eq!(out.status.code(), Some(2), "{args:?}");
         let err = String::from_utf8_lossy(&out.stderr);

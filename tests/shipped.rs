@@ -1,6 +1,9 @@
 //! The models shipped in `weights/`: their cards agree with the domains and with what the
 //! weights do (the card's evaluation is recomputed), and PACHS plans with them.
 
+mod common;
+
+use common::{json_ok, pachs as pachs_cli};
 use pachs::dispatch::{Dispatcher, DispatcherConfig};
 use pachs::domain::Domain;
 use pachs::policy::backend::BackendChoice;
@@ -17,24 +20,6 @@ fn weights(name: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
         .join("weights")
         .join(format!("{name}.safetensors"))
-}
-
-/// Runs the `pachs` binary with `args`.
-fn pachs_cli(args: &[&str]) -> std::process::Output {
-    std::process::Command::new(env!("CARGO_BIN_EXE_pachs"))
-        .args(args)
-        .output()
-        .expect("the binary runs")
-}
-
-/// Asserts that the command succeeded (its stderr in the message) and parses its JSON stdout.
-fn json_ok(out: &std::process::Output) -> serde_json::Value {
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).expect("JSON on stdout")
 }
 
 fn load(name: &str) -> (NetworkProposer, ModelCard) {

@@ -44,6 +44,24 @@ impl Drop for Scratch {
     }
 }
 
+/// Runs the `pachs` binary with `args`.
+pub fn pachs(args: &[&str]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_pachs"))
+        .args(args)
+        .output()
+        .expect("the binary runs")
+}
+
+/// Asserts that the command succeeded (its stderr in the message) and parses its JSON stdout.
+pub fn json_ok(out: &std::process::Output) -> serde_json::Value {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("JSON on stdout")
+}
+
 /// Runs `f` on its own thread and fails the test if it does not finish within `limit`
 /// (a hang becomes a failure instead of a stuck CI job).
 pub fn watchdog<T: Send + 'static>(limit: Duration, f: impl FnOnce() -> T + Send + 'static) -> T {
