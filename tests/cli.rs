@@ -58,6 +58,13 @@ fn plan_json_has_the_documented_fields_and_a_replayable_plan() {
         }
         assert_eq!(v["status"], "solved", "{algo}");
         assert_eq!(v["solved"], true);
+        // The open-list searches give the value each edge was ranked by; the others none.
+        let ranked = v["plan"]["heuristic"].as_array().expect("plan.heuristic");
+        let edges = v["plan"]["actions"].as_array().unwrap().len();
+        match algo {
+            "pachs" | "epase" => assert_eq!(ranked.len(), edges, "{algo}"),
+            _ => assert!(ranked.is_empty(), "{algo}"),
+        }
         let states = v["plan"]["states"].as_array().unwrap();
         let actions = v["plan"]["actions"].as_array().unwrap();
         assert_eq!(states.len(), actions.len() + 1);

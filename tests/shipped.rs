@@ -188,6 +188,16 @@ fn the_cards_search_settings_are_the_defaults_of_bench_and_plan() {
         .map(|a| a["algorithm"].as_str().unwrap())
         .collect();
     assert_eq!(algos, ["single-rollout", "pachs"]);
+    // PACHS's row scores its solutions with the values it ranked by, one per solution state;
+    // the rollout has none to give.
+    let (single, pachs_row) = (&v["algorithms"][0], &v["algorithms"][1]);
+    assert!(pachs_row["solved"].as_u64().unwrap() > 0, "{pachs_row}");
+    assert_eq!(
+        pachs_row["ranked_spearman_states"],
+        pachs_row["critic_spearman_states"]
+    );
+    assert!(pachs_row["ranked_spearman_states"].as_u64().unwrap() > 0);
+    assert_eq!(single["ranked_spearman_states"], 0, "{single}");
     assert_eq!(
         v["k"].as_u64().unwrap() as usize,
         pachs::search::pachs::PachsConfig::default().k
@@ -219,6 +229,9 @@ fn the_cards_search_settings_are_the_defaults_of_bench_and_plan() {
             .sum()
     };
     let v = run(&["--algos", "pachs-critic-off"]);
+    // At w = 0 the critic's values ordered nothing: no ranked Spearman.
+    assert!(v["algorithms"][0]["ranked_spearman"].is_null(), "{v}");
+    assert_eq!(v["algorithms"][0]["ranked_spearman_states"], 0);
     assert_eq!(v["epsilon"].as_f64().unwrap(), 0.0);
     assert_eq!(picks(&v), 0);
     let v = run(&["--algos", "pachs-critic-off", "--epsilon", "1"]);

@@ -1156,16 +1156,21 @@ pub(crate) fn trained_rows<D: MotionPrimitives>(
             let r = experiments::run_algorithm(algo, &params, d, network, &Budget::edges(budget))
                 .map_err(|e| e.to_string())?;
             if r.outcome.is_solved() {
-                if let Some((q, rest)) =
-                    crate::train::eval::critic_along(d, r.outcome.plan(), network)
-                {
+                let plan = r.outcome.plan();
+                let (q, rest) = match crate::train::eval::critic_along(d, plan, network) {
+                    Some((q, rest)) => (Some(q), rest),
+                    None => (None, crate::train::eval::cost_to_go(plan)),
+                };
+                if let Some(q) = q {
                     critic.extend(q);
-                    realised.extend(rest);
+                    realised.extend_from_slice(&rest);
                 }
-                // Only where the values ordered the search (the critic-off row has w = 0).
-                if params.w > 0.0 && r.plan_heuristic.len() == r.outcome.plan().actions.len() {
+                // The open-list searches' ranking values (none from rollouts and beam search),
+                // where they ordered the search (not the critic-off row's w = 0).
+                if params.w > 0.0 && !r.plan_heuristic.is_empty() {
+                    debug_assert_eq!(r.plan_heuristic.len(), rest.len());
                     ranked.extend_from_slice(&r.plan_heuristic);
-                    ranked_realised.extend(crate::train::eval::cost_to_go(r.outcome.plan()));
+                    ranked_realised.extend(rest);
                 }
             }
             tally.add(&r);

@@ -98,19 +98,13 @@ pub fn demos_cmd(a: &DemosArgs) -> Result<(), String> {
         w: a.w,
         ..crate::search::pachs::PachsConfig::default()
     };
-    pachs_cfg.validate().map_err(|e| e.to_string())?;
-    if let Some(s) = a.std_scale {
-        if a.proposer == "hand" {
-            return Err(
-                "--std-scale is a trained proposer's: give --proposer a weights file".into(),
-            );
-        }
-        if !(s.is_finite() && s > 0.0) {
-            return Err(format!("--std-scale must be finite and positive, got {s}"));
-        }
+    if a.std_scale.is_some() && a.proposer == "hand" {
+        return Err("--std-scale is a trained proposer's: give --proposer a weights file".into());
     }
-    let (network, std_scale) = if a.proposer == "hand" {
-        (None, None)
+    // A trained proposer's dispatcher and sampling spread (the proposer refuses a spread that
+    // is not finite and positive).
+    let network = if a.proposer == "hand" {
+        None
     } else {
         let path = std::path::Path::new(&a.proposer);
         check_model_for(path, &a.domain)?;
@@ -119,8 +113,9 @@ pub fn demos_cmd(a: &DemosArgs) -> Result<(), String> {
         pachs_cfg.step_cost = card.step_cost;
         pachs_cfg.widen = card.widen;
         let std_scale = a.std_scale.unwrap_or(card.std_scale);
-        (Some(network_dispatcher(path, std_scale)?), Some(std_scale))
+        Some((network_dispatcher(path, std_scale)?, std_scale))
     };
+    pachs_cfg.validate().map_err(|e| e.to_string())?;
     let bar = indicatif::ProgressBar::new(a.instances as u64);
     bar.set_style(
         indicatif::ProgressStyle::with_template(
@@ -189,7 +184,7 @@ pub fn demos_cmd(a: &DemosArgs) -> Result<(), String> {
             &tasks::ToyTask,
             a,
             &pachs_cfg,
-            network.as_ref().zip(std_scale),
+            network.as_ref().map(|(n, s)| (n, *s)),
             &|d: &crate::domain::toy::ToyDomain| {
                 Ok(Box::new(Locked::new(toy_proposer(d, "euclidean")?)) as Box<dyn ProposerHandle>)
             },
@@ -199,7 +194,7 @@ pub fn demos_cmd(a: &DemosArgs) -> Result<(), String> {
             &tasks::PandaShelfTask::default(),
             a,
             &pachs_cfg,
-            network.as_ref().zip(std_scale),
+            network.as_ref().map(|(n, s)| (n, *s)),
             &|d: &PandaDomain| {
                 Ok(Box::new(Locked::new(panda_proposer(d, "field")?)) as Box<dyn ProposerHandle>)
             },
@@ -209,7 +204,7 @@ pub fn demos_cmd(a: &DemosArgs) -> Result<(), String> {
             &tasks::PushTTask::new(a.variant.parse()?),
             a,
             &pachs_cfg,
-            network.as_ref().zip(std_scale),
+            network.as_ref().map(|(n, s)| (n, *s)),
             &|d: &PushTDomain| {
                 Ok(Box::new(Locked::new(PushTHandProposer::new(d.config())))
                     as Box<dyn ProposerHandle>)
@@ -227,7 +222,7 @@ pub fn demos_cmd(a: &DemosArgs) -> Result<(), String> {
     let out = json!({
         "domain": a.domain,
         "proposer": a.proposer,
-        "std_scale": std_scale,
+        "std_scale": network.as_ref().map(|(_, s)| *s),
         "out": a.out.display().to_string(),
         "report": report,
         "episodes": demos.episodes(),

@@ -135,11 +135,7 @@ impl BeamSearch {
             parent: None,
         }];
         if domain.is_goal(&start) {
-            return Ok(SearchReport {
-                outcome: Outcome::Solved(Plan::at(start)),
-                stats,
-                plan_heuristic: Vec::new(),
-            });
+            return Ok(SearchReport::new(Outcome::Solved(Plan::at(start)), stats));
         }
         let mut seen: HashSet<StateKey> = HashSet::from([domain.state_key(&start)]);
         let mut beam = vec![0usize];
@@ -267,11 +263,7 @@ impl BeamSearch {
             }
             None => Outcome::new(status, path(&nodes, best)),
         };
-        Ok(SearchReport {
-            outcome,
-            stats,
-            plan_heuristic: Vec::new(),
-        })
+        Ok(SearchReport::new(outcome, stats))
     }
 }
 

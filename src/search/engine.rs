@@ -216,11 +216,10 @@ pub(crate) fn run<D: Domain, G: EdgeGenerator<D>>(
 
     if domain.is_goal(&start) {
         stats.wall_time_s = limits.start.elapsed().as_secs_f64();
-        return Ok(SearchReport {
-            outcome: Outcome::Solved(super::Plan::at(start)),
+        return Ok(SearchReport::new(
+            Outcome::Solved(super::Plan::at(start)),
             stats,
-            plan_heuristic: Vec::new(),
-        });
+        ));
     }
 
     let graph = SearchGraph::new(
@@ -270,19 +269,18 @@ pub(crate) fn run<D: Domain, G: EdgeGenerator<D>>(
         return Err(SearchError::WorkerPanicked(msg));
     }
     let end = match shared.stop {
+        Some(Stop::Error(e)) => return Err(e),
         Some(Stop::Goal(id)) => id,
         _ => shared.graph.best(),
     };
-    let plan_heuristic = shared.graph.path_heuristic(end);
+    let (plan, plan_heuristic) = shared.graph.path_and_heuristic(end);
     let outcome = match shared.stop {
-        Some(Stop::Error(e)) => return Err(e),
-        Some(Stop::Goal(id)) => {
-            let plan = shared.graph.path(id);
+        Some(Stop::Goal(_)) => {
             verify_plan(domain, &plan)?;
             Outcome::Solved(plan)
         }
-        Some(Stop::Status(st)) => Outcome::new(st, shared.graph.path(end)),
-        None => Outcome::NoSolution(shared.graph.path(end)),
+        Some(Stop::Status(st)) => Outcome::new(st, plan),
+        _ => Outcome::NoSolution(plan),
     };
     Ok(SearchReport {
         outcome,

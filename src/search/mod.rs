@@ -409,6 +409,17 @@ pub struct SearchReport<S> {
     pub plan_heuristic: Vec<f64>,
 }
 
+impl<S> SearchReport<S> {
+    /// A report without ranking values (the algorithms that have no open list).
+    pub fn new(outcome: Outcome<S>, stats: Stats) -> Self {
+        SearchReport {
+            outcome,
+            stats,
+            plan_heuristic: Vec::new(),
+        }
+    }
+}
+
 /// Why a search could not run or had to abort. Stopping on a budget is not an error: it is an
 /// [`Outcome`].
 #[derive(Debug, thiserror::Error, Clone, PartialEq)]

@@ -225,16 +225,15 @@ pub struct Node<S> {
     pub state: S,
     /// Best known cost from the start.
     pub g: f64,
-    /// Parent node and the edge's action and cost; `None` for the start.
-    pub parent: Option<(NodeId, Vec<f32>, f64)>,
+    /// Parent node and the edge's action, cost and the heuristic it was ranked by; `None` for
+    /// the start.
+    pub parent: Option<(NodeId, Vec<f32>, f64, f64)>,
     /// Whether the node has been expanded (CLOSED). A closed node's parent never changes.
     pub closed: bool,
     /// The domain's distance to goal, for choosing the best partial plan.
     pub distance_to_goal: f64,
     /// The heuristic its expansion edge was pushed with (for a re-expansion).
     pub h: f64,
-    /// The heuristic its parent edge was ranked by (0 for the start).
-    pub edge_h: f64,
     /// Progressive widening: evaluation edges of its latest expansion still unevaluated, how
     /// many of those created or improved a successor, and how many times it was re-expanded.
     pub widening: Widening,
@@ -295,7 +294,6 @@ impl<S: Clone> SearchGraph<S> {
                 closed: false,
                 distance_to_goal,
                 h: 0.0,
-                edge_h: 0.0,
                 widening: Widening::default(),
             }],
             index,
@@ -358,8 +356,7 @@ impl<S: Clone> SearchGraph<S> {
                 }
                 n.state = state;
                 n.g = g;
-                n.parent = Some((parent, action, cost));
-                n.edge_h = edge_h;
+                n.parent = Some((parent, action, cost, edge_h));
                 n.distance_to_goal = distance_to_goal;
                 self.consider_best(id);
                 Some(id)
@@ -369,11 +366,10 @@ impl<S: Clone> SearchGraph<S> {
                 self.nodes.push(Node {
                     state,
                     g,
-                    parent: Some((parent, action, cost)),
+                    parent: Some((parent, action, cost, edge_h)),
                     closed: false,
                     distance_to_goal,
                     h: 0.0,
-                    edge_h,
                     widening: Widening::default(),
                 });
                 self.index.insert(key, id);
@@ -391,11 +387,10 @@ impl<S: Clone> SearchGraph<S> {
         let detached = Node {
             state: r.state.clone(),
             g: r.g,
-            parent: Some((r.parent, r.action.clone(), r.cost)),
+            parent: Some((r.parent, r.action.clone(), r.cost, r.edge_h)),
             closed: true,
             distance_to_goal: r.distance_to_goal,
             h: 0.0,
-            edge_h: r.edge_h,
             widening: Widening::default(),
         };
         if let Some(id) = self.relax(r) {
@@ -409,9 +404,16 @@ impl<S: Clone> SearchGraph<S> {
 
     /// The plan from the start to node `id`, following parents.
     pub fn path(&self, id: NodeId) -> Plan<S> {
+        self.path_and_heuristic(id).0
+    }
+
+    /// [`SearchGraph::path`] with the heuristic each of its edges was ranked by (one per
+    /// action, start first).
+    pub fn path_and_heuristic(&self, id: NodeId) -> (Plan<S>, Vec<f64>) {
         let mut states = Vec::new();
         let mut actions = Vec::new();
         let mut costs = Vec::new();
+        let mut heuristic = Vec::new();
         let mut cur = id;
         // Parents always point to closed nodes, and closed nodes never change parent, so this
         // walk is acyclic; the bound is a guard against a bug turning it into a hang.
@@ -419,9 +421,10 @@ impl<S: Clone> SearchGraph<S> {
             let n = &self.nodes[cur];
             states.push(n.state.clone());
             match &n.parent {
-                Some((p, a, c)) => {
+                Some((p, a, c, h)) => {
                     actions.push(a.clone());
                     costs.push(*c);
+                    heuristic.push(*h);
                     cur = *p;
                 }
                 None => break,
@@ -430,30 +433,13 @@ impl<S: Clone> SearchGraph<S> {
         states.reverse();
         actions.reverse();
         costs.reverse();
-        Plan {
+        heuristic.reverse();
+        let plan = Plan {
             states,
             actions,
             costs,
-        }
-    }
-
-    /// The heuristic each edge of [`SearchGraph::path`]`(id)` was ranked by, start first (one
-    /// per action).
-    pub fn path_heuristic(&self, id: NodeId) -> Vec<f64> {
-        let mut h = Vec::new();
-        let mut cur = id;
-        for _ in 0..=self.nodes.len() {
-            let n = &self.nodes[cur];
-            match &n.parent {
-                Some((p, _, _)) => {
-                    h.push(n.edge_h);
-                    cur = *p;
-                }
-                None => break,
-            }
-        }
-        h.reverse();
-        h
+        };
+        (plan, heuristic)
     }
 }
 
@@ -539,8 +525,8 @@ mod tests {
         assert_eq!(p.states, vec![0, 12]);
         assert_eq!(p.cost(), 1.0);
         // The heuristic along the path is the improving edge's, not the first or last offered.
-        assert_eq!(g.path_heuristic(1), vec![3.5]);
-        assert!(g.path_heuristic(0).is_empty());
+        assert_eq!(g.path_and_heuristic(1).1, vec![3.5]);
+        assert!(g.path_and_heuristic(0).1.is_empty());
         // A goal reached in the closed cell 1 is kept as a detached node with its own edge's
         // value, after the parent's.
         let goal = g.add_goal(Arrival {
@@ -555,6 +541,6 @@ mod tests {
         });
         assert_ne!(goal, 1, "a detached node, not the closed cell's");
         assert_eq!(g.path(goal).states, vec![0, 12, 14]);
-        assert_eq!(g.path_heuristic(goal), vec![3.5, 7.25]);
+        assert_eq!(g.path_and_heuristic(goal).1, vec![3.5, 7.25]);
     }
 }

@@ -180,11 +180,10 @@ impl SingleRollout {
             ..Stats::default()
         };
         if domain.is_goal(&domain.start()) {
-            return Ok(SearchReport {
-                outcome: Outcome::Solved(Plan::at(domain.start())),
+            return Ok(SearchReport::new(
+                Outcome::Solved(Plan::at(domain.start())),
                 stats,
-                plan_heuristic: Vec::new(),
-            });
+            ));
         }
         let mut used = (0u64, 0u64);
         let (end, plan) = rollout(
@@ -215,11 +214,7 @@ impl SingleRollout {
             RolloutEnd::Failed => Outcome::NoSolution(best_prefix(domain, plan).1),
             RolloutEnd::Stopped(st) => Outcome::new(st, best_prefix(domain, plan).1),
         };
-        Ok(SearchReport {
-            outcome,
-            stats,
-            plan_heuristic: Vec::new(),
-        })
+        Ok(SearchReport::new(outcome, stats))
     }
 }
 
@@ -318,11 +313,10 @@ impl ParallelRollout {
             ..Stats::default()
         };
         if domain.is_goal(&domain.start()) {
-            return Ok(SearchReport {
-                outcome: Outcome::Solved(Plan::at(domain.start())),
+            return Ok(SearchReport::new(
+                Outcome::Solved(Plan::at(domain.start())),
                 stats,
-                plan_heuristic: Vec::new(),
-            });
+            ));
         }
         let shared = Mutex::new(RolloutShared {
             next_rollout: 0,
@@ -422,10 +416,6 @@ impl ParallelRollout {
                 .unwrap_or_else(|| Plan::at(domain.start()));
             Outcome::new(sh.stop.unwrap_or(Status::NoSolution), plan)
         };
-        Ok(SearchReport {
-            outcome,
-            stats,
-            plan_heuristic: Vec::new(),
-        })
+        Ok(SearchReport::new(outcome, stats))
     }
 }
