@@ -1,75 +1,226 @@
-//! A 10 Hz control loop on a long-lived [`Planner`]: every tick it observes the (simulated)
-//! robot, plans from the observed state with a deadline that leaves time to act, and sends the
-//! first action of the plan; it stops at the goal or after a number of ticks.
+//! A 10 Hz controller on a long-lived [`Planner`] that plans while it executes.
+//!
+//! Two threads share a queue of committed actions:
+//!
+//! * the **executor** keeps a real-time clock: every 100 ms tick it takes the next action from
+//!   the queue and sends it to the robot (a tick with an empty queue is a tick with no action
+//!   ready, counted), observes the robot, and checks the queue against the observation: the
+//!   queued actions are re-simulated from the observed state in the planning model, and when they
+//!   no longer reach the goal only the first few are kept (they are still valid moves) and the
+//!   planner is asked for a new continuation;
+//! * the **planner** plans, from the state the model *predicts* at the end of the queue (not the
+//!   state now), a continuation, and appends it, so the next plan is ready before the current
+//!   actions run out.
 //!
 //! ```sh
-//! cargo run --release --example controller            # PushT, fixed goal, instance 0
-//! cargo run --release --example controller -- 3 200   # instance 3, at most 200 ticks
+//! cargo run --release --example controller                 # PushT, fixed goal, instance 0
+//! cargo run --release --example controller -- 3 300        # instance 3, at most 300 ticks
+//! cargo run --release --example controller -- 3 300 harsh  # in the harsh world
 //! ```
 //!
-//! The robot here is PushT's dynamic execution world (rapier2d with momentum, perturbed
-//! friction and mass, pusher noise): the planner's quasi-static model is not the world it acts
-//! in, as on a real robot.
+//! The robot is PushT's dynamic execution world (`maniskill` by default: Coulomb table
+//! friction, ManiSkill's mass and stick, a lagging noisy pusher), not the planner's quasi-static
+//! model, as on a real robot. The last line reports the share of ticks with no action ready.
 
 use pachs::domain::execution::ExecutionWorld;
 use pachs::domain::pusht::execution::{PushTDynamicWorld, PushTMismatch};
-use pachs::domain::pusht::{instance, PushTDomain, Variant};
+use pachs::domain::pusht::{instance, PushTDomain, PushTState, Variant};
 use pachs::domain::Domain;
 use pachs::planner::{BudgetSpec, PlanRequest, Planner, PlannerConfig};
+use std::collections::VecDeque;
+use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
+
+/// What the two threads share.
+struct Shared {
+    /// The observed state and the committed actions from it.
+    observed: PushTState,
+    queue: VecDeque<Vec<f32>>,
+    /// Whether the queue's actions reach the goal (in the model, from `observed`).
+    complete: bool,
+    /// Bumped whenever the queue is cut, so a plan made for an older queue is dropped.
+    version: u64,
+    done: bool,
+    plans: usize,
+}
+
+/// Keep this many queued actions when the rest stops reaching the goal (the next plan is made
+/// from where they end, while they execute).
+const KEEP: usize = 4;
+
+/// The queue re-simulated from `s` in the model: the state it ends at, whether every action
+/// was accepted, and whether it reached the goal (cut there).
+fn predict(
+    domain: &PushTDomain,
+    s: &PushTState,
+    queue: &mut VecDeque<Vec<f32>>,
+) -> (PushTState, bool, bool) {
+    let mut at = *s;
+    for (i, a) in queue.iter().enumerate() {
+        if domain.is_goal(&at) {
+            queue.truncate(i);
+            return (at, true, true);
+        }
+        let t = domain.evaluate(&at, a);
+        if !t.valid {
+            queue.truncate(i);
+            return (at, false, false);
+        }
+        at = t.next;
+    }
+    let goal = domain.is_goal(&at);
+    (at, true, goal)
+}
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().collect();
     let id: u64 = args.get(1).map_or(Ok(0), |s| s.parse())?;
     let ticks: usize = args.get(2).map_or(Ok(300), |s| s.parse())?;
+    let world = args.get(3).map_or("maniskill", String::as_str);
+    let mismatch = PushTMismatch::preset(world).ok_or(format!("unknown world `{world}`"))?;
     let period = Duration::from_millis(100);
-    // Plan for at most 70 ms of each 100 ms tick: the rest is for acting and slack.
-    let deadline = 0.07;
+    // A continuation is planned within 0.5 s (five ticks), while the queue executes.
+    let plan_time = 0.5;
 
-    let planner = Planner::new(PlannerConfig::default())?;
+    let planner = Arc::new(Planner::new(PlannerConfig::default())?);
     let cfg = instance(Variant::Fixed, id);
-    let domain = PushTDomain::new(cfg.clone())?;
-    let mut robot = PushTDynamicWorld::new(PushTMismatch::default())?;
-    let mut state = robot.reset(&domain, &domain.start());
-    let mut late = 0;
-    for tick in 0..ticks {
-        let t0 = Instant::now();
-        if domain.is_goal(&state) {
-            println!("goal reached after {tick} ticks ({} late)", late);
-            return Ok(());
-        }
-        let mut req = PlanRequest::new("pusht");
-        req.pusht = Some(cfg.clone());
-        req.start = Some(domain.state_to_vec(&state));
-        req.params = Some(serde_json::json!({"threads": 2}));
-        req.budget = BudgetSpec {
-            time_limit_s: Some(deadline),
-            ..BudgetSpec::default()
-        };
-        let report = planner.plan(&req, None)?;
-        let actions: Vec<Vec<f32>> = serde_json::from_value(report["plan"]["actions"].clone())?;
-        let Some(a) = actions.first() else {
-            println!("tick {tick}: no action found, holding");
-            std::thread::sleep(period.saturating_sub(t0.elapsed()));
-            continue;
-        };
-        state = robot.execute(&domain, a)?.0;
-        if tick % 10 == 0 {
-            println!(
-                "tick {tick:3}: {} in {:.0} ms, overlap {:.3}",
-                report["status"].as_str().unwrap_or("?"),
-                report["planning_time_s"].as_f64().unwrap_or(0.0) * 1e3,
-                domain.overlap(&state)
-            );
-        }
-        match period.checked_sub(t0.elapsed()) {
-            Some(rest) => std::thread::sleep(rest),
-            None => late += 1,
+    let domain = Arc::new(PushTDomain::new(cfg.clone())?);
+    let mut robot = PushTDynamicWorld::new(mismatch)?;
+    let start = robot.reset(&domain, &domain.start());
+    let shared = Arc::new((
+        Mutex::new(Shared {
+            observed: start,
+            queue: VecDeque::new(),
+            complete: false,
+            version: 0,
+            done: false,
+            plans: 0,
+        }),
+        Condvar::new(),
+    ));
+
+    // The planner thread: plans a continuation from the end of the queue whenever the queue
+    // does not reach the goal.
+    let plan_thread = {
+        let (shared, planner, domain, cfg) =
+            (shared.clone(), planner.clone(), domain.clone(), cfg.clone());
+        std::thread::spawn(move || -> Result<(), String> {
+            let (lock, cv) = &*shared;
+            loop {
+                let (from, version) = {
+                    let mut sh = lock.lock().unwrap();
+                    while !sh.done && sh.complete {
+                        sh = cv.wait(sh).unwrap();
+                    }
+                    if sh.done {
+                        return Ok(());
+                    }
+                    let observed = sh.observed;
+                    let (end, _, _) = predict(&domain, &observed, &mut sh.queue);
+                    (end, sh.version)
+                };
+                let mut req = PlanRequest::new("pusht");
+                req.pusht = Some(cfg.clone());
+                req.start = Some(domain.state_to_vec(&from));
+                req.params = Some(serde_json::json!({"threads": 2}));
+                req.budget = BudgetSpec {
+                    time_limit_s: Some(plan_time),
+                    ..BudgetSpec::default()
+                };
+                let report = planner.plan(&req, None).map_err(|e| e.to_string())?;
+                let actions: Vec<Vec<f32>> =
+                    serde_json::from_value(report["plan"]["actions"].clone())
+                        .map_err(|e| e.to_string())?;
+                let solved = report["solved"].as_bool().unwrap_or(false);
+                let mut sh = lock.lock().unwrap();
+                sh.plans += 1;
+                if sh.version == version && !actions.is_empty() {
+                    // A partial plan contributes its first actions only, then is replanned.
+                    let n = if solved {
+                        actions.len()
+                    } else {
+                        actions.len().min(KEEP)
+                    };
+                    sh.queue.extend(actions.into_iter().take(n));
+                    sh.complete = solved;
+                }
+                cv.notify_all();
+            }
+        })
+    };
+
+    // The first plan before the clock starts (the robot is at rest).
+    {
+        let (lock, cv) = &*shared;
+        let mut sh = lock.lock().unwrap();
+        while sh.queue.is_empty() && sh.plans < 3 {
+            sh = cv.wait(sh).unwrap();
         }
     }
+    let (lock, cv) = &*shared;
+    let (mut empty_ticks, mut executed, mut cuts) = (0usize, 0usize, 0usize);
+    let mut reached = None;
+    let clock = Instant::now();
+    for tick in 0..ticks {
+        let next_tick = clock + period * (tick as u32 + 1);
+        let action = lock.lock().unwrap().queue.pop_front();
+        match action {
+            None => empty_ticks += 1,
+            Some(a) => {
+                let (s, _) = robot.execute(&domain, &a)?;
+                executed += 1;
+                let mut sh = lock.lock().unwrap();
+                sh.observed = s;
+                if domain.is_goal(&s) {
+                    reached = Some(tick + 1);
+                    break;
+                }
+                // Does the rest of the queue still reach the goal from here?
+                let mut q = std::mem::take(&mut sh.queue);
+                let before = q.len();
+                let (_, valid, goal) = predict(&domain, &s, &mut q);
+                if !(valid && goal) {
+                    q.truncate(KEEP);
+                    sh.complete = false;
+                }
+                if q.len() != before {
+                    // Cut: a continuation planned for the old queue's end no longer fits.
+                    cuts += 1;
+                    sh.version += 1;
+                }
+                sh.queue = q;
+                cv.notify_all();
+            }
+        }
+        if tick % 20 == 0 {
+            let sh = lock.lock().unwrap();
+            println!(
+                "tick {tick:3}: overlap {:.3}, {} actions queued, {} plans",
+                domain.overlap(&sh.observed),
+                sh.queue.len(),
+                sh.plans
+            );
+        }
+        std::thread::sleep(next_tick.saturating_duration_since(Instant::now()));
+    }
+    let plans = {
+        let mut sh = lock.lock().unwrap();
+        sh.done = true;
+        cv.notify_all();
+        sh.plans
+    };
+    plan_thread
+        .join()
+        .map_err(|_| "the planner thread panicked")??;
+    let total = reached.unwrap_or(ticks);
+    match reached {
+        Some(t) => println!("goal reached after {t} ticks ({executed} actions executed)"),
+        None => println!("stopped after {ticks} ticks without the goal"),
+    }
     println!(
-        "stopped after {ticks} ticks, overlap {:.3} ({late} ticks late)",
-        domain.overlap(&state)
+        "{} of {total} ticks had no action ready ({:.1}%); {plans} plans, {cuts} queues cut",
+        empty_ticks,
+        100.0 * empty_ticks as f64 / total.max(1) as f64
     );
     Ok(())
 }

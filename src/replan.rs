@@ -18,7 +18,17 @@
 //!    ([`crate::domain::execution::ModelWorld`]) a solved first plan is therefore executed to its end: the closed loop
 //!    reproduces the open-loop result exactly (same actions, steps and cost).
 //!
-//! Nothing else of the last plan is reused (no warm start of OPEN or of g values).
+//! 5. **commitment** ([`ReplanConfig::commit`]): when the observed state is off the plan's
+//!    prediction, the rest of a solved plan is re-simulated from the observed state in the
+//!    planning model ([`Domain::evaluate`], edge by edge, up to the first edge the model
+//!    refuses); when the re-simulated rest still reaches the goal, it is the plan from here (no
+//!    search), so the robot keeps following the plan it committed to while that plan still
+//!    works. [`Commit::Track`] (the default) checks after every action and follows the plan past
+//!    the horizon, searching as soon as its rest fails; [`Commit::Repair`] checks at each
+//!    horizon's end (a kept plan is recorded with status `repaired`); [`Commit::Replan`]
+//!    searches afresh every horizon (the paper's protocol).
+//!
+//! No search state (OPEN, g values) carries over between searches.
 
 use crate::domain::execution::{ExecutionError, ExecutionWorld, Rooted};
 use crate::domain::{Domain, DomainError};
@@ -48,6 +58,49 @@ pub struct ReplanConfig {
     /// Searches retried (each with a fresh seed) when one returns no action, before the
     /// episode ends with [`EpisodeEnd::NoPlan`].
     pub empty_retries: usize,
+    /// What happens to a solved plan when the observed state is off its prediction (see the
+    /// module docs).
+    pub commit: Commit,
+    /// How near the goal ([`Domain::distance_to_goal`] units; PushT: metres of pose distance,
+    /// the yaw error counted at 0.1 m/rad) the re-simulated rest of a committed plan may end
+    /// and still be followed: its last actions are then replanned when the robot gets there,
+    /// instead of the whole plan when the world first drifts (0: the rest must reach the goal).
+    pub track_slack: f64,
+    /// Warm-start each search with the rest of the committed plan it replaces (see
+    /// [`Replanner::run_warm`]; off by default: on the PushT fixed goal in the `maniskill`
+    /// world it solved 4 of 8 episodes where tracking alone solved 19 of 20).
+    pub warm_start: bool,
+}
+
+/// How a replanner treats a solved plan once the world has drifted from its prediction.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum Commit {
+    /// Search afresh from every off-track state.
+    Replan,
+    /// At each horizon's end, re-simulate the rest of the plan from the observed state; keep
+    /// it while it still reaches the goal in the planning model, else search.
+    Repair,
+    /// Track the plan: after every action re-simulate its rest from the observed state, and
+    /// follow it (past the horizon) while it still reaches the goal in the planning model;
+    /// search as soon as it does not. The horizon still bounds the actions taken from a plan
+    /// that did not reach the goal.
+    #[default]
+    Track,
+}
+
+impl std::str::FromStr for Commit {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "replan" => Ok(Commit::Replan),
+            "repair" => Ok(Commit::Repair),
+            "track" => Ok(Commit::Track),
+            _ => Err(format!(
+                "unknown commit policy `{s}` (replan, repair, track)"
+            )),
+        }
+    }
 }
 
 impl Default for ReplanConfig {
@@ -60,6 +113,9 @@ impl Default for ReplanConfig {
             max_wall_s: 600.0,
             track_tolerance: 1e-9,
             empty_retries: 2,
+            commit: Commit::default(),
+            track_slack: 0.0,
+            warm_start: false,
         }
     }
 }
@@ -87,6 +143,9 @@ impl ReplanConfig {
         }
         if self.track_tolerance.is_nan() {
             return bad("track_tolerance must not be NaN");
+        }
+        if !(self.track_slack.is_finite() && self.track_slack >= 0.0) {
+            return bad("track_slack must be finite and non-negative");
         }
         Ok(())
     }
@@ -156,7 +215,8 @@ impl EpisodeEnd {
 pub struct PlanRecord {
     /// Index of the first action executed from this plan.
     pub at_action: usize,
-    /// The search's status (`solved`, `budget-exhausted`, ...).
+    /// The search's status (`solved`, `budget-exhausted`, ...), or `repaired` for a plan
+    /// re-simulated from the observed state (no search; [`Commit::Repair`]).
     pub status: String,
     /// Planning wall time, seconds.
     pub planning_time_s: f64,
@@ -182,6 +242,9 @@ pub struct EpisodeReport {
     pub steps_executed: usize,
     /// Searches run.
     pub plans: usize,
+    /// Plans kept by re-simulating their rest from an off-track state ([`Commit::Repair`]).
+    #[serde(default)]
+    pub repairs: usize,
     /// Each plan.
     pub plan_records: Vec<PlanRecord>,
     /// Model cost of the executed actions.
@@ -201,12 +264,27 @@ pub struct EpisodeReport {
 }
 
 impl EpisodeReport {
-    /// Planning time of every plan, seconds.
+    /// Planning time of every search, seconds (repairs are not searches).
     pub fn planning_times(&self) -> Vec<f64> {
         self.plan_records
             .iter()
+            .filter(|p| p.status != "repaired")
             .map(|p| p.planning_time_s)
             .collect()
+    }
+
+    /// How well plans commit: the mean, over consecutive plans (searched or repaired) where
+    /// the first had actions executed, of (its steps - the next one's steps) / actions executed
+    /// from it. 1.0: each new plan is the old one's rest (the plan is followed); 0: plans do not
+    /// shrink as the robot acts. `None` with fewer than two plans.
+    pub fn plan_decrease_per_action(&self) -> Option<f64> {
+        let r = &self.plan_records;
+        let v: Vec<f64> = r
+            .windows(2)
+            .filter(|w| w[0].executed > 0)
+            .map(|w| (w[0].steps as f64 - w[1].steps as f64) / w[0].executed as f64)
+            .collect();
+        (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
     }
 }
 
@@ -245,6 +323,29 @@ impl Replanner {
         W: ExecutionWorld<D>,
         F: FnMut(&Rooted<'_, D>, &Budget) -> Result<SearchReport<D::State>, SearchError>,
     {
+        self.run_warm(domain, world, |r, b, _| plan(r, b))
+    }
+
+    /// [`Replanner::run`], with the plan function also given a warm start: the rest of the
+    /// solved plan being replaced (its actions from the observed state, each with the
+    /// cost-to-go the search ranked it by, [`SearchReport::plan_heuristic`]; empty when there is
+    /// none, or when the search did not report ranking values), for a search that can start
+    /// from it ([`crate::experiments::run_algorithm_warm`]).
+    pub fn run_warm<D, W, F>(
+        &self,
+        domain: &D,
+        world: &mut W,
+        mut plan: F,
+    ) -> Result<EpisodeReport, ReplanError>
+    where
+        D: Domain,
+        W: ExecutionWorld<D>,
+        F: FnMut(
+            &Rooted<'_, D>,
+            &Budget,
+            &[(Vec<f32>, f64)],
+        ) -> Result<SearchReport<D::State>, SearchError>,
+    {
         let cfg = &self.cfg;
         let t0 = Instant::now();
         let limit = Duration::from_secs_f64(cfg.max_wall_s);
@@ -255,6 +356,7 @@ impl Replanner {
             success: false,
             steps_executed: 0,
             plans: 0,
+            repairs: 0,
             plan_records: Vec::new(),
             executed_cost: 0.0,
             final_distance: 0.0,
@@ -264,8 +366,9 @@ impl Replanner {
             states: vec![domain.state_to_vec(&state)],
             wall_time_s: 0.0,
         };
-        // The plan being executed and the index of its next action.
-        let mut current: Option<(Plan<D::State>, usize)> = None;
+        // The plan being executed, the values its actions were ranked by (possibly none), and
+        // the index of its next action.
+        let mut current: Option<(Plan<D::State>, Vec<f64>, usize)> = None;
         // Consecutive searches that returned no action (each retried with a fresh seed).
         let mut empty = 0usize;
         let end = 'episode: loop {
@@ -278,10 +381,42 @@ impl Replanner {
             if t0.elapsed() >= limit {
                 break EpisodeEnd::TimeLimit;
             }
-            let keep = current.take().filter(|(p, next)| {
-                *next < p.actions.len() && on_track(domain, &state, &p.states[*next], cfg)
-            });
-            let (p, mut next) = match keep {
+            // The rest of the solved plan being replaced, as a warm start of the next search.
+            let mut warm: Vec<(Vec<f32>, f64)> = Vec::new();
+            let keep = match current.take() {
+                Some((p, h, next)) if next < p.actions.len() => {
+                    if on_track(domain, &state, &p.states[next], cfg) {
+                        Some((p, h, next))
+                    } else if cfg.commit != Commit::Replan && domain.is_goal(p.last()) {
+                        let t = Instant::now();
+                        let fixed = repair(domain, &state, &p.actions[next..], cfg.track_slack);
+                        if let Some((q, evaluated)) = fixed {
+                            rep.repairs += 1;
+                            rep.plan_records.push(PlanRecord {
+                                at_action: rep.steps_executed,
+                                status: "repaired".into(),
+                                planning_time_s: t.elapsed().as_secs_f64(),
+                                steps: q.steps(),
+                                edges_evaluated: evaluated,
+                                expansions: 0,
+                                executed: 0,
+                            });
+                            let hq = rest(&h, next);
+                            Some((q, hq, 0))
+                        } else {
+                            if cfg.warm_start {
+                                warm = warm_start(&p, &h, next);
+                            }
+                            None
+                        }
+                    } else {
+                        // Replan (or a plan that did not reach the goal): a fresh search.
+                        None
+                    }
+                }
+                _ => None,
+            };
+            let (p, h, mut next) = match keep {
                 Some(kept) => kept,
                 None => {
                     let rooted = match Rooted::new(domain, state.clone()) {
@@ -289,7 +424,7 @@ impl Replanner {
                         Err(e) => break EpisodeEnd::InvalidState(e.to_string()),
                     };
                     let budget = cfg.plan_budget(limit.saturating_sub(t0.elapsed()));
-                    let report = match plan(&rooted, &budget) {
+                    let report = match plan(&rooted, &budget, &warm) {
                         Ok(r) => r,
                         Err(e) if rep.plans == 0 => return Err(e.into()),
                         Err(e) => break EpisodeEnd::SearchFailed(e.to_string()),
@@ -314,12 +449,27 @@ impl Replanner {
                         continue;
                     }
                     empty = 0;
+                    // The values the plan's actions were ranked by, when the search reports
+                    // them for every action (PACHS, ePA*SE).
+                    let h = if report.plan_heuristic.len() == p.actions.len() {
+                        report.plan_heuristic.clone()
+                    } else {
+                        Vec::new()
+                    };
                     // Only solved plans are kept beyond the horizon.
                     let p = if solved { p } else { truncate(p, cfg.horizon) };
-                    (p, 0)
+                    (p, h, 0)
                 }
             };
-            let stop = (next + cfg.horizon).min(p.actions.len());
+            let (mut p, mut h) = (p, h);
+            let solved_plan = domain.is_goal(p.last());
+            // Tracking a solved plan: no horizon, the rest is checked after every action.
+            let tracking = cfg.commit == Commit::Track && solved_plan;
+            let mut stop = if tracking {
+                p.actions.len()
+            } else {
+                (next + cfg.horizon).min(p.actions.len())
+            };
             while next < stop {
                 let a = &p.actions[next];
                 match world.execute(domain, a) {
@@ -348,8 +498,26 @@ impl Replanner {
                 if t0.elapsed() >= limit {
                     break 'episode EpisodeEnd::TimeLimit;
                 }
+                if tracking
+                    && next < p.actions.len()
+                    && !on_track(domain, &state, &p.states[next], cfg)
+                {
+                    match repair(domain, &state, &p.actions[next..], cfg.track_slack) {
+                        Some((q, _)) => {
+                            rep.repairs += 1;
+                            h = rest(&h, next);
+                            p = q;
+                            next = 0;
+                            stop = p.actions.len();
+                        }
+                        // The rest no longer reaches the goal: search now.
+                        None => break,
+                    }
+                }
             }
-            current = Some((p, next));
+            // (Broken off while tracking: the top of the loop finds the plan off track, and
+            // searches from here, warm-started with its rest.)
+            current = Some((p, h, next));
         };
         rep.success = end == EpisodeEnd::Solved;
         rep.end = end;
@@ -358,6 +526,66 @@ impl Replanner {
         rep.wall_time_s = t0.elapsed().as_secs_f64();
         Ok(rep)
     }
+}
+
+/// The ranking values from action `next` on (none when there are none).
+fn rest(h: &[f64], next: usize) -> Vec<f64> {
+    h.get(next..).map(<[f64]>::to_vec).unwrap_or_default()
+}
+
+/// The rest of plan `p` from action `next`, each action with the value it was ranked by, as a
+/// search's warm start (empty when the values are missing).
+fn warm_start<S>(p: &Plan<S>, h: &[f64], next: usize) -> Vec<(Vec<f32>, f64)> {
+    if h.len() != p.actions.len() {
+        return Vec::new();
+    }
+    p.actions[next..]
+        .iter()
+        .cloned()
+        .zip(h[next..].iter().map(|v| v.max(0.0)))
+        .collect()
+}
+
+/// `actions` re-simulated from `state` in the planning model, up to the first edge the model
+/// refuses or the first state that reaches the goal; and whether it reached the goal.
+fn resimulate<D: Domain>(
+    domain: &D,
+    state: &D::State,
+    actions: &[Vec<f32>],
+) -> (Plan<D::State>, bool) {
+    let mut p = Plan::at(state.clone());
+    if domain.is_goal(state) {
+        return (p, true);
+    }
+    for a in actions {
+        let t = domain.evaluate(p.last(), a);
+        if !t.valid {
+            return (p, false);
+        }
+        let goal = domain.is_goal(&t.next);
+        p.states.push(t.next);
+        p.actions.push(a.clone());
+        p.costs.push(t.cost);
+        if goal {
+            return (p, true);
+        }
+    }
+    (p, false)
+}
+
+/// The rest of a plan re-simulated from `state` when it still reaches the goal, or ends within
+/// `slack` of it with every edge accepted (see [`resimulate`] and
+/// [`ReplanConfig::track_slack`]), with the edges evaluated.
+fn repair<D: Domain>(
+    domain: &D,
+    state: &D::State,
+    actions: &[Vec<f32>],
+    slack: f64,
+) -> Option<(Plan<D::State>, u64)> {
+    let (p, goal) = resimulate(domain, state, actions);
+    let n = p.steps();
+    let near = n == actions.len() && domain.distance_to_goal(p.last()) <= slack;
+    (goal || near).then_some((p, n as u64))
 }
 
 /// Whether the observed state is the predicted one (see [`ReplanConfig::track_tolerance`]).

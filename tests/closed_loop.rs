@@ -178,9 +178,12 @@ fn the_dynamic_pusht_world_keeps_momentum_and_is_seeded() {
     let still = PushTMismatch {
         friction_scale: 1.0,
         density_scale: 1.0,
+        table_friction: 0.0,
         linear_damping: 1e4,
         angular_damping: 1e4,
+        pusher_radius: None,
         pusher_noise: 0.0,
+        pusher_lag_s: 0.0,
         seed: 0,
     };
     let mut w = PushTDynamicWorld::new(still).unwrap();
@@ -189,9 +192,9 @@ fn the_dynamic_pusht_world_keeps_momentum_and_is_seeded() {
     assert!((s1.block.x - model.next.block.x).abs() < 1e-3);
     assert!((s1.block.y - model.next.block.y).abs() < 1e-3);
     assert!((c - model.cost).abs() < 1e-12);
-    // Default mismatch: after the push the block still moves; pulling the pusher away, the
-    // block coasts on while the model's block would stay.
-    let mut w = PushTDynamicWorld::new(PushTMismatch::default()).unwrap();
+    // The perturbed world (viscous table friction): after the push the block still moves;
+    // pulling the pusher away, the block coasts on while the model's block would stay.
+    let mut w = PushTDynamicWorld::new(PushTMismatch::perturbed()).unwrap();
     w.reset(&d, &s0);
     let (s1, _) = w.execute(&d, &push).unwrap();
     let (v, _) = w.block_velocity().unwrap();
@@ -251,37 +254,171 @@ fn the_dynamic_pusht_world_keeps_momentum_and_is_seeded() {
     ));
 }
 
-/// Every observed state of the dynamic world can start a search (the compliant pusher), over
-/// random pushes into the block and the walls.
+/// Every observed state of every named dynamic world satisfies the domain's one validity rule
+/// (so it can start a search): random pushes, mostly towards the block, drive it into walls and
+/// obstacles, and the block never ends deeper in either than the tolerance.
 #[test]
 fn observed_pusht_states_can_start_a_search() {
     use rand::{Rng, SeedableRng};
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
-    for id in 0..4 {
-        let d = PushTDomain::new(instance(Variant::Obstacles, id)).unwrap();
-        let mut w = PushTDynamicWorld::new(PushTMismatch {
-            seed: id,
-            ..PushTMismatch::default()
-        })
-        .unwrap();
-        let mut s = w.reset(&d, &d.start());
-        for _ in 0..60 {
-            // Towards the block's centre most of the time, so that it is pushed.
-            let to = [s.block.x - s.pusher[0], s.block.y - s.pusher[1]];
-            let n = (to[0] * to[0] + to[1] * to[1]).sqrt().max(1e-9);
-            let a = if rng.random_bool(0.7) {
-                [(to[0] / n) as f32, (to[1] / n) as f32]
-            } else {
-                [rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)]
-            };
-            s = w.execute(&d, &a).unwrap().0;
-            if let Err(e) = d.check_start(&s) {
-                // Only the block pushed through a wall or into an obstacle may not start.
-                let m = e.to_string();
-                assert!(!m.contains("pusher"), "{m}");
+    let mut capped = 0;
+    for (preset, m) in [
+        ("maniskill", PushTMismatch::maniskill()),
+        ("harsh", PushTMismatch::harsh()),
+        ("perturbed", PushTMismatch::perturbed()),
+    ] {
+        for id in 0..4 {
+            // Obstacle instances, and fixed-goal ones with the block near a wall.
+            let d = PushTDomain::new(instance(Variant::Obstacles, id)).unwrap();
+            let mut w = PushTDynamicWorld::new(PushTMismatch {
+                seed: id,
+                ..m.clone()
+            })
+            .unwrap();
+            let mut s = w.reset(&d, &d.start());
+            for step in 0..80 {
+                // Towards the block's centre most of the time, so that it is pushed, and in
+                // one direction for a while, so that it reaches a wall or an obstacle.
+                let to = [s.block.x - s.pusher[0], s.block.y - s.pusher[1]];
+                let n = (to[0] * to[0] + to[1] * to[1]).sqrt().max(1e-9);
+                let a = if step >= 40 {
+                    [-1.0, 0.3]
+                } else if rng.random_bool(0.7) {
+                    [(to[0] / n) as f32, (to[1] / n) as f32]
+                } else {
+                    [rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)]
+                };
+                s = w.execute(&d, &a).unwrap().0;
+                assert_eq!(
+                    d.violation(&s),
+                    None,
+                    "{preset}, obstacle instance {id}, step {step}: {s:?}"
+                );
+                d.check_start(&s).unwrap();
             }
+            capped += w.capped_substeps().0;
         }
     }
+    assert!(
+        capped > 0,
+        "no push ever reached the force cap: the test pushes too gently"
+    );
+}
+
+/// A full push from a block at rest, three actions, then five idle actions; the distance the
+/// block travels while idle, metres (no noise, so a preset's table friction alone decides).
+fn coast(m: PushTMismatch) -> (f64, f64) {
+    let d = PushTDomain::new(PushTConfig {
+        start: PushTState {
+            // 7 mm below the crossbar's lower edge (y = -0.0625 in the block frame).
+            pusher: [-0.156, -0.0795],
+            block: Pose2::new(-0.156, 0.0, 0.0),
+        },
+        ..PushTConfig::default()
+    })
+    .unwrap();
+    let mut w = PushTDynamicWorld::new(PushTMismatch {
+        pusher_noise: 0.0,
+        ..m
+    })
+    .unwrap();
+    let s0 = w.reset(&d, &d.start());
+    let mut s = s0;
+    for _ in 0..3 {
+        s = w.execute(&d, &[0.0, 1.0]).unwrap().0;
+    }
+    let pushed = s.block.y - s0.block.y;
+    let released = s;
+    for _ in 0..5 {
+        s = w.execute(&d, &[0.0, 0.0]).unwrap().0;
+    }
+    let coast =
+        ((s.block.x - released.block.x).powi(2) + (s.block.y - released.block.y).powi(2)).sqrt();
+    (pushed, coast)
+}
+
+/// The named worlds' coasts are what the module docs say: under 1 mm in `maniskill` (ManiSkill's
+/// Coulomb table friction, 16.1 m/s^2: the live simulator's 0-0.6 mm), about 6 mm in `harsh`
+/// (3 m/s^2), about 40 mm in `perturbed` (viscous damping 5 s^-1); and the block was pushed
+/// (about 5 cm: three 2 cm steps, less the lag and the contact gap).
+#[test]
+fn each_named_world_coasts_as_its_docs_say() {
+    let (pushed, c) = coast(PushTMismatch::maniskill());
+    assert!(pushed > 0.04, "maniskill: pushed only {pushed} m");
+    assert!(
+        c <= 0.001,
+        "maniskill coasts {c} m (at most 2 mm asked, under 1 mm documented)"
+    );
+    let (pushed, c) = coast(PushTMismatch::harsh());
+    assert!(pushed > 0.04, "harsh: pushed only {pushed} m");
+    assert!(
+        (0.003..=0.010).contains(&c),
+        "harsh coasts {c} m (about 6 mm documented)"
+    );
+    let (pushed, c) = coast(PushTMismatch::perturbed());
+    assert!(pushed > 0.04, "perturbed: pushed only {pushed} m");
+    assert!(
+        (0.025..=0.060).contains(&c),
+        "perturbed coasts {c} m (about 40 mm documented)"
+    );
+}
+
+/// `maniskill`'s constants are the live simulator's: the T weighs 0.70 kg (ManiSkill's
+/// `T_mass = 0.8` is never applied; density 1000 times the volume is), its friction against the
+/// stick is PhysX's average of 3 and 0.3, the stick's radius 8 mm.
+#[test]
+fn the_maniskill_world_has_the_live_simulators_constants() {
+    let m = PushTMismatch::maniskill();
+    assert_eq!(
+        m,
+        PushTMismatch::default(),
+        "maniskill is the default world"
+    );
+    assert!((0.5 * m.friction_scale - (3.0 + 0.3) / 2.0).abs() < 1e-12);
+    assert_eq!(m.pusher_radius, Some(0.008));
+    let d = PushTDomain::new(PushTConfig::default()).unwrap();
+    let mut w = PushTDynamicWorld::new(m).unwrap();
+    w.reset(&d, &d.start());
+    let mass = w.block_mass().unwrap();
+    assert!((mass - 0.70).abs() < 0.005, "the T weighs {mass} kg");
+    // The presets by name, and the world-choice names the CLI takes.
+    for name in ["maniskill", "harsh", "perturbed"] {
+        assert!(PushTMismatch::preset(name).is_some());
+        assert_eq!(name.parse::<WorldChoice>().unwrap().name(), name);
+    }
+    assert!("viscous".parse::<WorldChoice>().is_err());
+}
+
+/// The force cap no longer stalls a pusher already in contact: from 2.5 mm inside the contact
+/// distance (within the 3 mm tolerance), a full push into a free block moves it most of the
+/// commanded 2 cm (the cap used to test the target against the block's pose before the substep,
+/// and held the pusher whenever it started more than 1 mm deep).
+#[test]
+fn the_force_cap_does_not_stall_a_pusher_in_contact() {
+    let d = PushTDomain::new(PushTConfig {
+        start: PushTState {
+            // 7.5 mm below the crossbar (pusher radius 10 mm, tolerance 3 mm).
+            pusher: [-0.156, -0.07],
+            block: Pose2::new(-0.156, 0.0, 0.0),
+        },
+        ..PushTConfig::default()
+    })
+    .unwrap();
+    let mut w = PushTDynamicWorld::new(PushTMismatch {
+        pusher_noise: 0.0,
+        pusher_lag_s: 0.0,
+        pusher_radius: None,
+        ..PushTMismatch::maniskill()
+    })
+    .unwrap();
+    let s0 = w.reset(&d, &d.start());
+    let (s1, _) = w.execute(&d, &[0.0, 1.0]).unwrap();
+    let moved = s1.block.y - s0.block.y;
+    assert!(moved > 0.015, "the block moved {moved} m of 0.02");
+    assert!(
+        s1.pusher[1] - s0.pusher[1] > 0.015,
+        "the pusher stalled: {s1:?}"
+    );
 }
 
 /// Panda tracking noise: zero noise is the model; noise moves the executed configuration by a
@@ -466,4 +603,132 @@ fn toy_closed_loop_ends_as_it_says() {
     assert_eq!(e.end, EpisodeEnd::NoPlan);
     assert_eq!(e.steps_executed, 0);
     assert_eq!(e.plans, cfg.empty_retries + 1, "retried, then NoPlan");
+}
+
+/// One validity rule for starts, edges and execution: every state of at least 100 solved
+/// open-loop PushT plans (PACHS, shipped model, the three variants, one thread, 10k edges) is a
+/// valid start, and replaying each plan's actions from its start reproduces its states.
+#[test]
+fn every_state_of_solved_pusht_plans_is_a_valid_start() {
+    let pusht = network("pusht");
+    let card = models::card_search(models::shipped_for("pusht").as_deref());
+    let mut solved = [0usize; 3];
+    let mut states = 0usize;
+    for id in 0..60u64 {
+        for (k, v) in [Variant::Fixed, Variant::Random, Variant::Obstacles]
+            .into_iter()
+            .enumerate()
+        {
+            if solved.iter().sum::<usize>() >= 100 && solved[k] >= 20 {
+                continue;
+            }
+            let d = PushTDomain::new(instance(v, id)).unwrap();
+            let p = AlgoParams {
+                w: pachs::experiments::MODEL_W,
+                ..params(id, 200)
+            }
+            .with_card(&card);
+            let r =
+                run_algorithm(Algorithm::Pachs, &p, &d, &pusht, &Budget::edges(10_000)).unwrap();
+            if !r.outcome.is_solved() {
+                continue;
+            }
+            solved[k] += 1;
+            let plan = r.outcome.plan();
+            verify_plan(&d, plan).unwrap();
+            for (i, s) in plan.states.iter().enumerate() {
+                states += 1;
+                if let Err(e) = d.check_start(s) {
+                    panic!("{v:?} instance {id}: plan state {i} is not a valid start: {e}");
+                }
+            }
+        }
+        if solved.iter().sum::<usize>() >= 100 && solved.iter().all(|&n| n >= 20) {
+            break;
+        }
+    }
+    assert!(
+        solved.iter().sum::<usize>() >= 100 && solved.iter().all(|&n| n >= 20),
+        "too few solved plans (fixed / random / obstacles): {solved:?}"
+    );
+    assert!(states > 1000, "{states} states checked");
+}
+
+/// A toy world that drifts: each executed action lands `dx` to the right of the model's
+/// prediction.
+struct Drift {
+    state: Option<pachs::domain::toy::ToyState>,
+    dx: f64,
+}
+
+impl ExecutionWorld<ToyDomain> for Drift {
+    fn describe(&self) -> String {
+        "drift".into()
+    }
+    fn reset(
+        &mut self,
+        _: &ToyDomain,
+        start: &pachs::domain::toy::ToyState,
+    ) -> pachs::domain::toy::ToyState {
+        self.state = Some(*start);
+        *start
+    }
+    fn execute(
+        &mut self,
+        d: &ToyDomain,
+        a: &[f32],
+    ) -> Result<(pachs::domain::toy::ToyState, f64), ExecutionError> {
+        let t = d.evaluate(self.state.as_ref().unwrap(), a);
+        if !t.valid {
+            return Err(ExecutionError::Collision("model".into()));
+        }
+        let s = pachs::domain::toy::ToyState {
+            x: t.next.x + self.dx,
+            y: t.next.y,
+        };
+        self.state = Some(s);
+        Ok((s, t.cost))
+    }
+}
+
+/// Plans that commit: in a world that drifts a little from the model, tracking (re-simulating
+/// the plan's rest after every action, and following it while it still reaches the goal) keeps
+/// the first plan through the drift with fewer searches than replanning every horizon, and both
+/// reach the goal; with no slack, a plan whose rest misses the goal is searched again at once.
+#[test]
+fn tracking_commits_to_a_plan_through_small_drift() {
+    let toy = ToyDomain::new(ToyConfig::open_field()).unwrap();
+    let hand = Locked::new(pachs::domain::toy::ToyProposer::for_domain(&toy));
+    let run = |commit: pachs::replan::Commit, dx: f64| {
+        let r = Replanner::new(ReplanConfig {
+            horizon: 3,
+            commit,
+            ..deterministic(5_000)
+        })
+        .unwrap();
+        r.run(&toy, &mut Drift { state: None, dx }, |d, b| {
+            run_algorithm(Algorithm::Pachs, &params(0, 200), d, &hand, b)
+        })
+        .unwrap()
+    };
+    let track = run(pachs::replan::Commit::Track, 0.002);
+    let replan = run(pachs::replan::Commit::Replan, 0.002);
+    assert!(
+        track.success && replan.success,
+        "{:?} {:?}",
+        track.end,
+        replan.end
+    );
+    assert!(track.repairs > 0, "the plan was re-simulated and kept");
+    assert!(
+        track.plans < replan.plans,
+        "tracking searched {} times, replanning {}",
+        track.plans,
+        replan.plans
+    );
+    assert_eq!(replan.repairs, 0);
+    // Replanning: every plan after the first is searched from a drifted state (horizon 3).
+    assert!(replan.plan_records.iter().all(|p| p.executed <= 3));
+    let d = replan.plan_decrease_per_action().unwrap();
+    assert!(d.is_finite());
 }

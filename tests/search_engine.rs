@@ -245,6 +245,8 @@ fn progressive_widening_reexpands_a_state_whose_edges_all_landed_in_known_cells(
         threads: 1,
         k: 2,
         w: 1.0,
+        // Widening alone (recovery would re-expand the start too).
+        recover: false,
         ..PachsConfig::default()
     };
     // Without widening every expansion's edges are duplicates: nothing is left to search.
@@ -648,5 +650,161 @@ fn pachs_with_epsilon_solves_repeatably_and_refuses_epsilon_outside_0_1() {
             Err(SearchError::InvalidParameter { name, .. }) => assert_eq!(name, "epsilon"),
             other => panic!("epsilon {bad}: {other:?}"),
         }
+    }
+}
+
+/// Proposes `action` for every state, with Q = the distance to `goal`.
+struct Always {
+    action: f32,
+    goal: f64,
+}
+
+impl Proposer for Always {
+    fn name(&self) -> &str {
+        "always"
+    }
+    fn observation_dim(&self) -> usize {
+        1
+    }
+    fn action_dim(&self) -> usize {
+        1
+    }
+    fn propose(&mut self, req: &ProposeRequest<'_>) -> Result<Proposals, PolicyError> {
+        let n = req.batch * req.k;
+        let q = (0..n)
+            .map(|i| (self.goal as f32 - req.observations[i / req.k]).abs())
+            .collect();
+        Ok(Proposals {
+            batch: req.batch,
+            k: req.k,
+            action_dim: 1,
+            actions: vec![self.action; n],
+            q,
+        })
+    }
+    fn q_values(
+        &mut self,
+        o: &[f32],
+        b: usize,
+        _: &[f32],
+        n: usize,
+    ) -> Result<Vec<f32>, PolicyError> {
+        Ok((0..b * n)
+            .map(|i| (self.goal as f32 - o[i / n]).abs())
+            .collect())
+    }
+}
+
+fn always(action: f32) -> Locked<Always> {
+    Locked::new(Always { action, goal: 3.0 })
+}
+
+/// A search that always answers: when every proposal lands in a known cell OPEN runs empty
+/// after the first expansion; with recovery the start is expanded again with the domain's
+/// motion primitives mixed in and the search goes on to the goal; without a valid new move
+/// anywhere it still ends, with no solution, after one recovery round per state.
+#[test]
+fn recovery_mixes_in_the_motion_primitives_when_open_runs_empty() {
+    let cfg = PachsConfig {
+        threads: 1,
+        k: 2,
+        w: 1.0,
+        ..PachsConfig::default()
+    };
+    let d = line(2.9, 3.1, &[1.0, -1.0]);
+    let off = Pachs::new(PachsConfig {
+        recover: false,
+        ..cfg.clone()
+    })
+    .unwrap()
+    .plan_with_primitives(&d, &always(0.0), &Budget::edges(1000))
+    .unwrap();
+    assert_eq!(off.outcome.status(), Status::NoSolution);
+    assert_eq!(
+        off.stats.edges_evaluated, 2,
+        "only the start's two 'stay' edges"
+    );
+    let on = Pachs::new(cfg.clone())
+        .unwrap()
+        .plan_with_primitives(&d, &always(0.0), &Budget::edges(1000))
+        .unwrap();
+    assert_eq!(on.outcome.status(), Status::Solved, "{:?}", on.stats);
+    assert!(on.stats.recovery_expansions >= 3, "{:?}", on.stats);
+    assert!((on.outcome.plan().last() - 3.0).abs() < 1e-9);
+    pachs::search::verify_plan(&d, on.outcome.plan()).unwrap();
+    // Without primitives fresh samples are all there is; from a proposer that never changes its
+    // mind nothing is new, and the search proves it: every state recovered once, then no
+    // solution (`plan` has no primitives).
+    let none = Pachs::new(cfg)
+        .unwrap()
+        .plan(&d, &always(0.0), &Budget::edges(1000))
+        .unwrap();
+    assert_eq!(none.outcome.status(), Status::NoSolution);
+    assert_eq!(none.stats.recovery_expansions, 1);
+    assert_eq!(none.stats.expansions, 2);
+}
+
+/// A warm start (the rest of a previous plan) enters the graph before the search: one that
+/// reaches the goal is the plan at once, with no edge of the budget spent; one that stops short
+/// is continued from its deepest state; an edge the domain refuses ends it; a malformed one is
+/// refused.
+#[test]
+fn a_warm_start_is_continued_where_it_ends() {
+    let d = line(2.9, 3.1, &[]);
+    let pachs = Pachs::new(PachsConfig {
+        threads: 1,
+        k: 1,
+        w: 2.0,
+        recover: false,
+        ..PachsConfig::default()
+    })
+    .unwrap();
+    // Steps of +1 from 0, each with its true cost-to-go (3, 2, 1).
+    let warm = |n: usize| {
+        (0..n)
+            .map(|i| (vec![1.0f32], 3.0 - i as f64))
+            .collect::<Vec<_>>()
+    };
+    // Three steps reach 3.0: solved by the warm start alone.
+    let r = pachs
+        .plan_warm(&d, &always(0.0), &Budget::edges(1000), &warm(3))
+        .unwrap();
+    assert_eq!(r.outcome.status(), Status::Solved);
+    assert_eq!((r.stats.edges_evaluated, r.stats.warm_start_edges), (0, 3));
+    assert_eq!(r.outcome.plan().steps(), 3);
+    pachs::search::verify_plan(&d, r.outcome.plan()).unwrap();
+    // Two steps and a proposer that only stays: nothing but the warm start moves, so the
+    // search fails; with a proposer of +1 it ends the plan from 2.0 in one more edge
+    // (best-first: the deepest warm state has the lowest f).
+    let stuck = pachs
+        .plan_warm(&d, &always(0.0), &Budget::edges(1000), &warm(2))
+        .unwrap();
+    assert_eq!(stuck.outcome.status(), Status::NoSolution);
+    assert!(
+        (stuck.outcome.plan().last() - 2.0).abs() < 1e-9,
+        "best partial: the warm end"
+    );
+    let r = pachs
+        .plan_warm(&d, &always(1.0), &Budget::edges(1000), &warm(2))
+        .unwrap();
+    assert_eq!(r.outcome.status(), Status::Solved);
+    assert_eq!(r.outcome.plan().steps(), 3);
+    assert_eq!(r.stats.warm_start_edges, 2);
+    assert_eq!(r.stats.edges_evaluated, 1, "{:?}", r.stats);
+    // A refused first edge (below 0) ends the warm start there.
+    let r = pachs
+        .plan_warm(&d, &always(1.0), &Budget::edges(1000), &[(vec![-1.0], 1.0)])
+        .unwrap();
+    assert_eq!(r.outcome.status(), Status::Solved);
+    assert_eq!(r.stats.warm_start_edges, 1);
+    // Malformed: a wrong action length, a NaN value.
+    for bad in [
+        vec![(vec![1.0f32, 0.0], 1.0)],
+        vec![(vec![1.0f32], f64::NAN)],
+    ] {
+        assert!(matches!(
+            pachs.plan_warm(&d, &always(1.0), &Budget::edges(1000), &bad),
+            Err(SearchError::InvalidParameter { name: "warm", .. })
+        ));
     }
 }

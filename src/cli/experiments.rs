@@ -28,6 +28,14 @@ pub struct ClosedLoopArgs {
     /// Test-set index.
     #[arg(long, default_value_t = 0)]
     pub instance: u64,
+    /// A fresh PushT instance drawn with this seed (held out from the test set, as
+    /// `pachs plan --instance-seed` draws it), instead of `--instance`.
+    #[arg(long, conflicts_with_all = ["instance", "config"])]
+    pub instance_seed: Option<u64>,
+    /// A PushT problem as a JSON `PushTConfig` (as `pachs plan --config`), instead of
+    /// `--instance`.
+    #[arg(long, conflicts_with = "instance")]
+    pub config: Option<PathBuf>,
     /// Weights (default: the shipped model of the domain).
     #[arg(long)]
     pub weights: Option<PathBuf>,
@@ -49,17 +57,32 @@ pub struct ClosedLoopArgs {
     /// Wall-clock limit of the episode, seconds.
     #[arg(long, default_value_t = 600.0)]
     pub max_wall_s: f64,
-    /// Execution world: none (the planning model) or perturbed (the domain's default mismatch).
-    #[arg(long, default_value = "perturbed")]
+    /// Execution world: none (the planning model), maniskill (the default: ManiSkill
+    /// PushT-v1's constants; Panda: joint noise), harsh, perturbed (the first PushT world).
+    #[arg(long, default_value = "maniskill")]
     pub world: WorldChoice,
-    /// A mismatch as JSON (PushT: friction_scale, density_scale, linear_damping,
-    /// angular_damping, pusher_noise; Panda: joint_noise), instead of the default's.
+    /// A mismatch as JSON (PushT: friction_scale, density_scale, table_friction,
+    /// linear_damping, angular_damping, pusher_radius, pusher_noise, pusher_lag_s; Panda:
+    /// joint_noise): the knobs it names over the `--world` preset's.
     #[arg(long)]
     pub world_config: Option<PathBuf>,
     /// Keep a solved plan (no replanning) while every observed coordinate is within this of
     /// the plan's prediction (metres / radians; default: only an exact match).
     #[arg(long, default_value_t = ReplanConfig::default().track_tolerance)]
     pub track_tolerance: f64,
+    /// What happens to a solved plan once the world drifts from it: track (after every
+    /// action, re-simulate its rest from the observed state and follow it while it still
+    /// reaches the goal), repair (the same check at each horizon's end) or replan (search
+    /// afresh every horizon).
+    #[arg(long, default_value = "track")]
+    pub commit: crate::replan::Commit,
+    /// How near the goal (the domain's distance to goal; PushT: metres of pose distance) a
+    /// committed plan's re-simulated rest may end and still be followed.
+    #[arg(long, default_value_t = 0.0)]
+    pub track_slack: f64,
+    /// Warm-start each search with the rest of the committed plan it replaces (PACHS).
+    #[arg(long)]
+    pub warm_start: bool,
     /// Seed of the searches and of the execution noise.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -100,10 +123,16 @@ pub fn closed_loop(a: &ClosedLoopArgs) -> Result<(), String> {
             let text = std::fs::read_to_string(p)
                 .map_err(|e| format!("cannot read {}: {e}", p.display()))?;
             let bad = |e: serde_json::Error| format!("malformed mismatch {}: {e}", p.display());
+            let given: serde_json::Value = serde_json::from_str(&text).map_err(bad)?;
             if a.domain == "pusht" {
-                WorldChoice::PushT(serde_json::from_str::<PushTMismatch>(&text).map_err(bad)?)
+                let base = match &a.world {
+                    WorldChoice::Harsh => PushTMismatch::harsh(),
+                    WorldChoice::Perturbed => PushTMismatch::perturbed(),
+                    _ => PushTMismatch::maniskill(),
+                };
+                WorldChoice::PushT(overlay(&base, given).map_err(bad)?)
             } else {
-                WorldChoice::Panda(serde_json::from_str::<PandaMismatch>(&text).map_err(bad)?)
+                WorldChoice::Panda(overlay(&PandaMismatch::default(), given).map_err(bad)?)
             }
         }
     };
@@ -114,6 +143,9 @@ pub fn closed_loop(a: &ClosedLoopArgs) -> Result<(), String> {
         max_actions: a.max_actions,
         max_wall_s: a.max_wall_s,
         track_tolerance: a.track_tolerance,
+        commit: a.commit,
+        track_slack: a.track_slack,
+        warm_start: a.warm_start,
         ..ReplanConfig::default()
     };
     replan.validate().map_err(|e| e.to_string())?;
@@ -151,7 +183,23 @@ pub fn closed_loop(a: &ClosedLoopArgs) -> Result<(), String> {
     let n = a.instance as usize + 1;
     let (rep, describe, extra) = if a.domain == "pusht" {
         let v: Variant = a.variant.parse()?;
-        let d = PushTTask::new(v).test_set(n).pop().expect("n >= 1");
+        let d = match (&a.config, a.instance_seed) {
+            (Some(p), _) => {
+                let text = std::fs::read_to_string(p)
+                    .map_err(|e| format!("cannot read {}: {e}", p.display()))?;
+                let cfg: crate::domain::pusht::PushTConfig = serde_json::from_str(&text)
+                    .map_err(|e| format!("malformed PushT config {}: {e}", p.display()))?;
+                crate::domain::pusht::PushTDomain::new(cfg).map_err(|e| e.to_string())?
+            }
+            (None, Some(seed)) => {
+                let id = crate::planner::FRESH_PUSHT
+                    .checked_add(seed)
+                    .ok_or_else(|| format!("--instance-seed {seed} is too large"))?;
+                crate::domain::pusht::PushTDomain::new(crate::domain::pusht::instance(v, id))
+                    .map_err(|e| e.to_string())?
+            }
+            (None, None) => PushTTask::new(v).test_set(n).pop().expect("n >= 1"),
+        };
         let mut w = closed_loop::pusht_world(&world, a.seed)?;
         let desc = w.describe();
         let r = closed_loop::episode(&d, w.as_mut(), a.algo, &params, dispatcher, &replan)
@@ -167,6 +215,11 @@ pub fn closed_loop(a: &ClosedLoopArgs) -> Result<(), String> {
         let extra = json!({"final_overlap": d.overlap(&last), "goal": d.goal()});
         (r, desc, extra)
     } else {
+        if a.instance_seed.is_some() || a.config.is_some() {
+            return Err(
+                "--instance-seed and --config are PushT's (Panda-Shelf: --instance)".into(),
+            );
+        }
         let d = PandaShelfTask::default().test_set(n).pop().expect("n >= 1");
         let mut w = closed_loop::panda_world(&world, a.seed)?;
         let desc = w.describe();
@@ -176,6 +229,28 @@ pub fn closed_loop(a: &ClosedLoopArgs) -> Result<(), String> {
         (r, desc, extra)
     };
     print_episode(a, &rep, &describe, extra, dispatcher.stats().mean_batch())
+}
+
+/// `base` with the fields a JSON object names replaced (an unknown field or a value of the
+/// wrong type is refused).
+fn overlay<T: serde::Serialize + serde::de::DeserializeOwned>(
+    base: &T,
+    given: serde_json::Value,
+) -> Result<T, serde_json::Error> {
+    let mut v = serde_json::to_value(base)?;
+    match given {
+        serde_json::Value::Object(m) => {
+            for (k, x) in m {
+                v[k] = x;
+            }
+        }
+        other => {
+            return Err(serde::de::Error::custom(format!(
+                "expected a JSON object, got {other}"
+            )))
+        }
+    }
+    serde_json::from_value(v)
 }
 
 fn print_episode(
@@ -196,11 +271,13 @@ fn print_episode(
         v["domain"] = json!(a.domain);
         v["variant"] = json!(a.variant);
         v["instance"] = json!(a.instance);
+        v["instance_seed"] = json!(a.instance_seed);
         v["algorithm"] = json!(a.algo.name());
         v["world"] = json!(world);
         v["planning_time_s"] = json!(times);
         v["mean_planning_time_s"] = json!(mean);
         v["mean_batch"] = json!(mean_batch);
+        v["plan_decrease_per_action"] = json!(r.plan_decrease_per_action());
         v["budget_s"] = json!(a.budget_s);
         v["horizon"] = json!(a.horizon);
         for (k, x) in extra.as_object().into_iter().flatten() {
@@ -209,7 +286,7 @@ fn print_episode(
         println!("{}", serde_json::to_string(&v).map_err(|e| e.to_string())?);
     } else {
         println!(
-            "{} closed loop on {} {} #{} in {world}: {} — {} actions executed, {} plans (mean {:.3} s), final distance {:.4}",
+            "{} closed loop on {} {} #{} in {world}: {} — {} actions executed, {} searches (mean {:.3} s), {} repairs, final distance {:.4}",
             a.algo.name(),
             a.domain,
             a.variant,
@@ -218,6 +295,7 @@ fn print_episode(
             r.steps_executed,
             r.plans,
             mean,
+            r.repairs,
             r.final_distance
         );
     }
@@ -239,6 +317,14 @@ pub struct SuiteArgs {
     /// Search threads per run.
     #[arg(long, default_value_t = 2)]
     pub threads: usize,
+    /// Execution world of the closed-loop runs: none, maniskill, harsh, perturbed (part of
+    /// each run's id).
+    #[arg(long, default_value = suite::DEFAULT_WORLD)]
+    pub world: String,
+    /// Only these tables (open, closed, sweep) and/or algorithms, comma-separated (default:
+    /// every run of the suite); recorded in the manifest.
+    #[arg(long, value_delimiter = ',')]
+    pub only: Vec<String>,
 }
 
 impl SuiteArgs {
@@ -248,7 +334,12 @@ impl SuiteArgs {
             .shard
             .parse()
             .map_err(|e: suite::SuiteError| e.to_string())?;
-        let s = Suite::new(&self.suite, self.instances, self.threads).map_err(|e| e.to_string())?;
+        let mut s = Suite::new(&self.suite, self.instances, self.threads)
+            .and_then(|s| s.with_world(&self.world))
+            .map_err(|e| e.to_string())?;
+        if !self.only.is_empty() {
+            s = s.only(&self.only).map_err(|e| e.to_string())?;
+        }
         Ok((s, shard))
     }
 }

@@ -107,6 +107,11 @@ pub struct PlanArgs {
     /// workers go on evaluating edges (0: a worker waits for its expansion).
     #[arg(long, default_value_t = 0)]
     in_flight: usize,
+    /// PACHS: stop with `no_solution` as soon as OPEN runs empty, instead of expanding every
+    /// state once more with fresh samples and the motion primitives first (the default: a
+    /// search that answers; see `PachsConfig::recover`).
+    #[arg(long)]
+    no_recover: bool,
     /// PACHS: epsilon-greedy exploration, the probability in [0, 1] that a worker takes a
     /// random edge of OPEN instead of the best [default: 0, best-first]
     #[arg(long)]
@@ -301,6 +306,7 @@ pub(crate) fn request_of(args: &PlanArgs) -> Result<PlanRequest, String> {
         "horizon": args.horizon,
         "max_rollouts": (args.max_rollouts > 0).then_some(args.max_rollouts),
         "in_flight": args.in_flight,
+        "recover": !args.no_recover,
     });
     for (name, v) in [
         ("w", args.w.map(|w| json!(w))),

@@ -1,7 +1,7 @@
 //! Closed-loop episodes of any algorithm: the [`Replanner`] with [`run_algorithm`] as its
 //! planner, in each domain's execution world.
 
-use super::{run_algorithm, AlgoParams, Algorithm};
+use super::{run_algorithm_warm, AlgoParams, Algorithm};
 use crate::domain::execution::{ExecutionWorld, ModelWorld};
 use crate::domain::panda::execution::{PandaMismatch, PandaTrackingWorld};
 use crate::domain::panda::PandaDomain;
@@ -13,13 +13,19 @@ use crate::replan::{EpisodeReport, ReplanConfig, ReplanError, Replanner};
 use crate::search::mix_seed;
 use serde::{Deserialize, Serialize};
 
-/// Which execution world a closed-loop episode runs in.
+/// Which execution world a closed-loop episode runs in (`--world`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum WorldChoice {
     /// The planning model itself (no mismatch): closed loop reproduces open loop.
     None,
-    /// The domain's default mismatch ([`PushTMismatch::default`], [`PandaMismatch::default`]).
+    /// The default: PushT as ManiSkill's PushT-v1 ([`PushTMismatch::maniskill`]); Panda-Shelf's
+    /// joint-noise world ([`PandaMismatch::default`]).
+    Maniskill,
+    /// A harder mismatch: [`PushTMismatch::harsh`]; Panda-Shelf with twice the joint noise.
+    Harsh,
+    /// The project's first PushT world ([`PushTMismatch::perturbed`], viscous table friction);
+    /// Panda-Shelf's joint-noise world.
     Perturbed,
     /// PushT with a given mismatch.
     PushT(PushTMismatch),
@@ -32,17 +38,31 @@ impl std::str::FromStr for WorldChoice {
     fn from_str(s: &str) -> Result<Self, String> {
         match s {
             "none" => Ok(WorldChoice::None),
+            "maniskill" => Ok(WorldChoice::Maniskill),
+            "harsh" => Ok(WorldChoice::Harsh),
             "perturbed" => Ok(WorldChoice::Perturbed),
-            _ => Err(format!("unknown world `{s}` (none, perturbed)")),
+            _ => Err(format!(
+                "unknown world `{s}` (none, maniskill, harsh, perturbed)"
+            )),
         }
     }
 }
 
 impl WorldChoice {
+    /// The named worlds, mildest first.
+    pub const PRESETS: [WorldChoice; 4] = [
+        WorldChoice::None,
+        WorldChoice::Maniskill,
+        WorldChoice::Perturbed,
+        WorldChoice::Harsh,
+    ];
+
     /// The CLI / result-file name.
     pub fn name(&self) -> &'static str {
         match self {
             WorldChoice::None => "none",
+            WorldChoice::Maniskill => "maniskill",
+            WorldChoice::Harsh => "harsh",
             WorldChoice::Perturbed => "perturbed",
             WorldChoice::PushT(_) | WorldChoice::Panda(_) => "custom",
         }
@@ -54,17 +74,18 @@ pub fn pusht_world(
     choice: &WorldChoice,
     seed: u64,
 ) -> Result<Box<dyn ExecutionWorld<PushTDomain>>, String> {
-    Ok(match choice {
-        WorldChoice::None => Box::new(ModelWorld::new()),
-        WorldChoice::Perturbed => Box::new(PushTDynamicWorld::new(PushTMismatch {
-            seed,
-            ..PushTMismatch::default()
-        })?),
-        WorldChoice::PushT(m) => {
-            Box::new(PushTDynamicWorld::new(PushTMismatch { seed, ..m.clone() })?)
-        }
+    let m = match choice {
+        WorldChoice::None => return Ok(Box::new(ModelWorld::new())),
+        WorldChoice::Maniskill => PushTMismatch::maniskill(),
+        WorldChoice::Harsh => PushTMismatch::harsh(),
+        WorldChoice::Perturbed => PushTMismatch::perturbed(),
+        WorldChoice::PushT(m) => m.clone(),
         WorldChoice::Panda(_) => return Err("a Panda mismatch given for PushT".into()),
-    })
+    };
+    Ok(Box::new(PushTDynamicWorld::new(PushTMismatch {
+        seed,
+        ..m
+    })?))
 }
 
 /// The Panda-Shelf world for `choice`, its noise seeded with `seed`.
@@ -72,18 +93,20 @@ pub fn panda_world(
     choice: &WorldChoice,
     seed: u64,
 ) -> Result<Box<dyn ExecutionWorld<PandaDomain>>, String> {
-    Ok(match choice {
-        WorldChoice::None => Box::new(ModelWorld::new()),
-        WorldChoice::Perturbed => Box::new(PandaTrackingWorld::new(PandaMismatch {
-            seed,
+    let m = match choice {
+        WorldChoice::None => return Ok(Box::new(ModelWorld::new())),
+        WorldChoice::Maniskill | WorldChoice::Perturbed => PandaMismatch::default(),
+        WorldChoice::Harsh => PandaMismatch {
+            joint_noise: 2.0 * PandaMismatch::default().joint_noise,
             ..PandaMismatch::default()
-        })?),
-        WorldChoice::Panda(m) => Box::new(PandaTrackingWorld::new(PandaMismatch {
-            seed,
-            ..m.clone()
-        })?),
+        },
+        WorldChoice::Panda(m) => m.clone(),
         WorldChoice::PushT(_) => return Err("a PushT mismatch given for Panda-Shelf".into()),
-    })
+    };
+    Ok(Box::new(PandaTrackingWorld::new(PandaMismatch {
+        seed,
+        ..m
+    })?))
 }
 
 /// One closed-loop episode of `algo` on `domain` in `world`. The first plan searches with
@@ -99,7 +122,7 @@ pub fn episode<D: MotionPrimitives>(
 ) -> Result<EpisodeReport, ReplanError> {
     let replanner = Replanner::new(replan.clone())?;
     let mut i = 0u64;
-    replanner.run(domain, &mut WorldRef(world), |rooted, budget| {
+    replanner.run_warm(domain, &mut WorldRef(world), |rooted, budget, warm| {
         // The first plan searches with the run's own seed (as open loop does).
         let p = AlgoParams {
             seed: if i == 0 {
@@ -110,7 +133,7 @@ pub fn episode<D: MotionPrimitives>(
             ..params.clone()
         };
         i += 1;
-        run_algorithm(algo, &p, rooted, proposer, budget)
+        run_algorithm_warm(algo, &p, rooted, proposer, budget, warm)
     })
 }
 

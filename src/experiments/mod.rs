@@ -109,6 +109,8 @@ pub struct AlgoParams {
     pub in_flight: usize,
     /// Epsilon-greedy exploration (PACHS; 0: pure best-first).
     pub epsilon: f64,
+    /// Recovery expansions when OPEN runs empty before the budget (PACHS; default on).
+    pub recover: bool,
 }
 
 impl Default for AlgoParams {
@@ -127,6 +129,7 @@ impl Default for AlgoParams {
             widen: p.widen,
             in_flight: p.in_flight,
             epsilon: p.epsilon,
+            recover: p.recover,
         }
     }
 }
@@ -160,6 +163,20 @@ pub fn run_algorithm<D: MotionPrimitives>(
     proposer: &dyn ProposerHandle,
     budget: &Budget,
 ) -> Result<SearchReport<D::State>, SearchError> {
+    run_algorithm_warm(algo, params, domain, proposer, budget, &[])
+}
+
+/// [`run_algorithm`] with a warm start for PACHS ([`Pachs::plan_warm`]: actions from the start
+/// with the cost-to-go each was ranked by, e.g. the rest of a previous plan); the other
+/// algorithms ignore it.
+pub fn run_algorithm_warm<D: MotionPrimitives>(
+    algo: Algorithm,
+    params: &AlgoParams,
+    domain: &D,
+    proposer: &dyn ProposerHandle,
+    budget: &Budget,
+    warm: &[(Vec<f32>, f64)],
+) -> Result<SearchReport<D::State>, SearchError> {
     let p = params;
     match algo {
         Algorithm::Pachs => Pachs::new(PachsConfig {
@@ -172,8 +189,9 @@ pub fn run_algorithm<D: MotionPrimitives>(
             widen: p.widen,
             in_flight: p.in_flight,
             epsilon: p.epsilon,
+            recover: p.recover,
         })?
-        .plan(domain, proposer, budget),
+        .plan_warm(domain, proposer, budget, warm),
         Algorithm::Epase => Epase::new(EpaseConfig {
             threads: p.threads,
             w: p.w,

@@ -153,7 +153,16 @@ pub enum Mode {
         horizon: usize,
         /// Most actions per episode.
         max_actions: usize,
+        /// The execution world ([`WorldChoice`]'s name; results written before worlds were
+        /// named ran `perturbed`).
+        #[serde(default = "first_world")]
+        world: String,
     },
+}
+
+/// The world of closed-loop results written before the suite named its world.
+fn first_world() -> String {
+    "perturbed".into()
 }
 
 /// One run of a suite.
@@ -185,8 +194,12 @@ impl RunSpec {
                 budget_s,
                 plan_edges,
                 horizon,
+                world,
                 ..
-            } => format!("s{budget_s}-e{}-h{horizon}", plan_edges.unwrap_or(0)),
+            } => format!(
+                "s{budget_s}-e{}-h{horizon}-w{world}",
+                plan_edges.unwrap_or(0)
+            ),
         };
         // The sweep's runs at the open-loop budget are the open-loop runs themselves.
         let table = if self.table == "sweep" {
@@ -216,7 +229,14 @@ pub struct Suite {
     pub threads: usize,
     /// The runs (no two with the same id).
     pub runs: Vec<RunSpec>,
+    /// The closed-loop runs' execution world ([`Suite::with_world`]).
+    pub world: String,
+    /// The tables and algorithms kept ([`Suite::only`]; empty: all).
+    pub only: Vec<String>,
 }
+
+/// The closed-loop world of a suite unless `--world` names another.
+pub const DEFAULT_WORLD: &str = "maniskill";
 
 /// The edge budgets of the success-vs-budget sweep (log-spaced; the last is the open loop's).
 pub const PAPER_SWEEP: [u64; 5] = [1_000, 3_000, 10_000, 30_000, 100_000];
@@ -252,6 +272,7 @@ impl Suite {
                     plan_edges: None,
                     horizon: 10,
                     max_actions: 300,
+                    world: DEFAULT_WORLD.into(),
                 },
                 Algorithm::ALL.to_vec(),
                 vec![
@@ -269,6 +290,7 @@ impl Suite {
                     plan_edges: Some(300),
                     horizon: 10,
                     max_actions: 40,
+                    world: DEFAULT_WORLD.into(),
                 },
                 vec![Algorithm::Pachs, Algorithm::SingleRollout, Algorithm::Epase],
                 vec![Algorithm::Pachs, Algorithm::SingleRollout],
@@ -312,7 +334,9 @@ impl Suite {
                 }
             }
         }
-        for (domain, variant) in &cells[1..] {
+        // Closed loop on every cell: PushT in the named world, Panda-Shelf in its joint-noise
+        // world (what every non-`none` world means there).
+        for (domain, variant) in &cells {
             for &a in &closed_algos {
                 for i in 0..n as u64 {
                     runs.push(spec("closed", domain, variant, i, a, closed.clone()));
@@ -338,7 +362,50 @@ impl Suite {
             instances: n,
             threads,
             runs,
+            world: DEFAULT_WORLD.into(),
+            only: Vec::new(),
         })
+    }
+
+    /// The suite with its closed-loop runs in `world` (a [`WorldChoice`] preset name: `none`,
+    /// `maniskill`, the default, `harsh` or `perturbed`); the world is part of each run's id.
+    pub fn with_world(mut self, world: &str) -> Result<Suite, SuiteError> {
+        let w: WorldChoice = world.parse().map_err(SuiteError::InvalidOption)?;
+        for r in &mut self.runs {
+            if let Mode::Closed { world, .. } = &mut r.mode {
+                *world = w.name().into();
+            }
+        }
+        self.world = w.name().into();
+        Ok(self)
+    }
+
+    /// The suite cut to the runs whose table (`open`, `closed`, `sweep`) or algorithm is named
+    /// in `only` (tables and algorithms each filter when named: `closed,pachs` is PACHS's
+    /// closed-loop runs); an unknown name is refused. Recorded in the manifest.
+    pub fn only(mut self, only: &[String]) -> Result<Suite, SuiteError> {
+        let tables = ["open", "closed", "sweep"];
+        for o in only {
+            if !tables.contains(&o.as_str()) && o.parse::<Algorithm>().is_err() {
+                return Err(SuiteError::InvalidOption(format!(
+                    "--only `{o}` is neither a table (open, closed, sweep) nor an algorithm"
+                )));
+            }
+        }
+        let (t, a): (Vec<&String>, Vec<&String>) =
+            only.iter().partition(|o| tables.contains(&o.as_str()));
+        self.runs.retain(|r| {
+            (t.is_empty() || t.iter().any(|x| **x == r.table))
+                && (a.is_empty() || a.iter().any(|x| **x == r.algorithm.name()))
+        });
+        if self.runs.is_empty() {
+            return Err(SuiteError::InvalidOption(format!(
+                "--only {only:?} keeps no run of suite `{}`",
+                self.name
+            )));
+        }
+        self.only = only.to_vec();
+        Ok(self)
     }
 
     /// The runs of `shard`, in suite order.
@@ -393,6 +460,13 @@ pub struct Manifest {
     pub shard: Option<Shard>,
     /// [`Suite::fingerprint`].
     pub fingerprint: String,
+    /// The closed-loop world ([`Suite::world`]; absent in manifests written before it was
+    /// named: `perturbed`).
+    #[serde(default = "first_world")]
+    pub world: String,
+    /// [`Suite::only`] (absent: every run).
+    #[serde(default)]
+    pub only: Vec<String>,
     /// The weights of each domain: path and an FNV-1a hash of the file (a rerun with another
     /// model is refused).
     #[serde(default)]
@@ -422,15 +496,19 @@ impl Manifest {
             threads: suite.threads,
             shard,
             fingerprint: suite.fingerprint(),
+            world: suite.world.clone(),
+            only: suite.only.clone(),
         }
     }
 
     fn describe(&self) -> String {
         format!(
-            "suite `{}` ({} instances, {} threads, shard {}, models {:?})",
+            "suite `{}` ({} instances, {} threads, world {}, only {:?}, shard {}, models {:?})",
             self.suite,
             self.instances,
             self.threads,
+            self.world,
+            self.only,
             self.shard.map_or("all".into(), |s| s.to_string()),
             self.models
         )
@@ -488,6 +566,14 @@ pub struct RunResult {
     pub plan_times_s: Vec<f64>,
     /// Searches run (1 in open loop).
     pub plans: usize,
+    /// Closed loop: plans kept by re-simulating their rest from a drifted state
+    /// (`EpisodeReport::repairs`).
+    #[serde(default)]
+    pub repairs: usize,
+    /// Closed loop: how much each new plan is shorter than the last per executed action
+    /// (`EpisodeReport::plan_decrease_per_action`).
+    #[serde(default)]
+    pub plan_decrease_per_action: Option<f64>,
     /// Expansions (summed over plans).
     pub expansions: u64,
     /// Edges evaluated (summed over plans).
@@ -715,6 +801,8 @@ fn one<D: MotionPrimitives>(
         planning_time_s: 0.0,
         plan_times_s: Vec::new(),
         plans: 1,
+        repairs: 0,
+        plan_decrease_per_action: None,
         expansions: 0,
         edges_evaluated: 0,
         mean_batch: None,
@@ -751,8 +839,9 @@ fn one<D: MotionPrimitives>(
             plan_edges,
             horizon,
             max_actions,
+            world: world_name,
         } => {
-            let mut w = world(&WorldChoice::Perturbed, params.seed)?;
+            let mut w = world(&world_name.parse::<WorldChoice>()?, params.seed)?;
             let cfg = ReplanConfig {
                 plan_time_s: *budget_s,
                 plan_edges: *plan_edges,
@@ -773,6 +862,8 @@ fn one<D: MotionPrimitives>(
                 planning_time_s: times.iter().sum(),
                 plan_times_s: times,
                 plans: e.plans,
+                repairs: e.repairs,
+                plan_decrease_per_action: e.plan_decrease_per_action(),
                 expansions: e.plan_records.iter().map(|p| p.expansions).sum(),
                 edges_evaluated: e.plan_records.iter().map(|p| p.edges_evaluated).sum(),
                 final_distance: e.final_distance,
@@ -959,7 +1050,10 @@ pub fn merge(shards: &[PathBuf], out: &Path) -> Result<MergeSummary, SuiteError>
         first.get_or_insert(m);
     }
     let m = first.expect("at least one shard");
-    let suite = Suite::new(&m.suite, Some(m.instances), m.threads)?;
+    let mut suite = Suite::new(&m.suite, Some(m.instances), m.threads)?.with_world(&m.world)?;
+    if !m.only.is_empty() {
+        suite = suite.only(&m.only)?;
+    }
     if suite.fingerprint() != m.fingerprint {
         return Err(SuiteError::OtherSuite {
             dir: shards[0].display().to_string(),

@@ -55,6 +55,21 @@ pub trait EdgeGenerator<D: Domain>: Sync {
     /// cost `cost` (the domain's cost plus the search's per-edge `step_cost`).
     fn successor_h(&self, domain: &D, next: &D::State, edge_h: f64, cost: f64) -> f64;
 
+    /// Extra actions of a recovery expansion (OPEN ran empty before the budget, see
+    /// [`EngineParams::recover`]) of `state`, whose expansion edge had heuristic `h`: each with
+    /// its heuristic value. The default has none (the re-expansion then only draws fresh
+    /// actions from [`EdgeGenerator::generate`]).
+    fn recovery_actions(&self, _domain: &D, _state: &D::State, _h: f64) -> Edges {
+        Vec::new()
+    }
+
+    /// Whether a recovery expansion can produce anything new (a generator whose actions are
+    /// the same every round, and has no fallback actions, cannot: the search then stops when
+    /// OPEN is empty, as before).
+    fn can_recover(&self) -> bool {
+        false
+    }
+
     /// Starts generating the actions of an expansion and returns without waiting where they
     /// come later (asynchronous expansions, `EngineParams::in_flight > 0`). The default
     /// generates them now.
@@ -113,6 +128,13 @@ pub(crate) struct EngineParams {
     pub epsilon: f64,
     /// Seed of the exploration draws.
     pub seed: u64,
+    /// A search that always answers: when OPEN runs empty before the budget, every closed node
+    /// not yet recovered is expanded once more, in best-first order of its first priority
+    /// `g + w * h`, with fresh actions plus the generator's fallback actions
+    /// ([`EdgeGenerator::recovery_actions`]); only when OPEN runs empty again with every node
+    /// recovered does the search report no solution. Only for generators that
+    /// [`EdgeGenerator::can_recover`].
+    pub recover: bool,
 }
 
 enum Stop {
@@ -150,6 +172,8 @@ enum Work<S> {
         state: S,
         g: f64,
         round: u32,
+        /// A recovery expansion, with the node's heuristic.
+        recovery: Option<f64>,
     },
     Evaluate {
         node: NodeId,
@@ -199,11 +223,20 @@ fn wait_a_slice<'a, S>(
 
 /// Runs the edge-based search. Preconditions (checked by the callers): `threads >= 1`, `w`
 /// finite and non-negative, the start state valid.
+///
+/// `warm` (a warm start; empty: none) is a sequence of actions from the start, each with the
+/// heuristic value it was ranked by, e.g. the rest of a previous plan: before the workers start,
+/// it is evaluated edge by edge from the start, and every state it reaches enters the graph and
+/// OPEN as if the search had found it (its expansion edge at `g + w * h`), up to the first edge
+/// the domain refuses or that lands in a known cell. A warm-start state that reaches the goal
+/// ends the search at once. Its edges are counted in `Stats::warm_start_edges`, not in the
+/// budget.
 pub(crate) fn run<D: Domain, G: EdgeGenerator<D>>(
     domain: &D,
     generator: &G,
     params: &EngineParams,
     budget: &Budget,
+    warm: &[(Vec<f32>, f64)],
 ) -> Result<SearchReport<D::State>, SearchError> {
     let limits = Limits::new(budget);
     let start = domain.start();
@@ -222,20 +255,64 @@ pub(crate) fn run<D: Domain, G: EdgeGenerator<D>>(
         ));
     }
 
-    let graph = SearchGraph::new(
+    let mut graph = SearchGraph::new(
         start.clone(),
         domain.state_key(&start),
         domain.distance_to_goal(&start),
     );
     let mut open = OpenList::with_exploration(params.epsilon, params.seed);
     open.push(0.0, 0, EdgeKind::Expansion);
+    let mut stop = None;
+    let (mut at, mut g) = (0, 0.0);
+    for (action, h) in warm {
+        let t = domain.evaluate(&graph.node(at).state, action);
+        stats.warm_start_edges += 1;
+        if !(t.valid && t.cost.is_finite() && t.cost >= 0.0) {
+            break;
+        }
+        let cost = t.cost + params.step_cost;
+        let h_next = generator.successor_h(domain, &t.next, *h, cost);
+        let arrival = Arrival {
+            key: domain.state_key(&t.next),
+            distance_to_goal: domain.distance_to_goal(&t.next),
+            g: g + cost,
+            parent: at,
+            action: action.clone(),
+            cost: t.cost,
+            edge_h: *h,
+            state: t.next,
+        };
+        if domain.is_goal(&arrival.state) {
+            stop = Some(Stop::Goal(graph.add_goal(arrival)));
+            break;
+        }
+        match graph.relax(arrival) {
+            Some(id) => {
+                // The parent now has a child: like an expanded node it must not be improved
+                // (its state would change under the child), yet it keeps its expansion edge
+                // in OPEN for the proposer's actions (as a widening round does).
+                let n = graph.node_mut(at);
+                n.closed = true;
+                n.widening.reopened = true;
+                graph.node_mut(id).h = h_next;
+                let f = g + cost + params.w * h_next;
+                open.push(
+                    if f.is_nan() { f64::INFINITY } else { f },
+                    id,
+                    EdgeKind::Expansion,
+                );
+                (at, g) = (id, g + cost);
+            }
+            None => break,
+        }
+    }
     let shared = Mutex::new(Shared {
         open,
         graph,
         busy: 0,
         edges_reserved: 0,
         expansions_reserved: 0,
-        stop: None,
+        stop,
         published: None,
         in_flight: Default::default(),
         outstanding: 0,
@@ -379,7 +456,14 @@ fn worker<D: Domain, G: EdgeGenerator<D>>(
                     break Some(Work::Await(f));
                 }
                 if sh.busy == 0 {
-                    // OPEN is empty and nobody can push: the reachable space is exhausted.
+                    // OPEN is empty and nobody can push: recover once per node, else the
+                    // reachable space is exhausted.
+                    if params.recover
+                        && generator.can_recover()
+                        && recover_all(&mut sh, params, &mut local)
+                    {
+                        continue;
+                    }
                     set_stop(&mut sh, Stop::Status(Status::NoSolution), cv);
                     break None;
                 }
@@ -421,11 +505,13 @@ fn worker<D: Domain, G: EdgeGenerator<D>>(
                     let n = sh.graph.node_mut(node);
                     n.closed = true;
                     n.widening.reopened = false;
+                    let recovery = std::mem::take(&mut n.widening.recovery).then_some(n.h);
                     break Some(Work::Expand {
                         node,
                         state: n.state.clone(),
                         g: n.g,
                         round: n.widening.round,
+                        recovery,
                     });
                 }
                 EdgeKind::Evaluation { .. } => {
@@ -460,8 +546,29 @@ fn worker<D: Domain, G: EdgeGenerator<D>>(
                 state,
                 g,
                 round,
+                recovery,
             } => {
                 local.expansions += 1;
+                if let Some(h) = recovery {
+                    // A recovery expansion waits for its fresh actions (blocking, in either
+                    // mode) and adds the fallback ones.
+                    let result = catch_unwind(AssertUnwindSafe(|| {
+                        generator
+                            .generate(domain, &state, node, round, &mut local)
+                            .map(|mut edges| {
+                                edges.extend(generator.recovery_actions(domain, &state, h));
+                                edges
+                            })
+                    }))
+                    .map_err(|p| panic_message(p.as_ref()));
+                    let mut sh = lock(shared, &mut local.lock_wait_s);
+                    sh.busy -= 1;
+                    if params.in_flight > 0 {
+                        sh.outstanding -= 1;
+                    }
+                    expansion_done(&mut sh, node, g, result, params, &mut local, cv);
+                    continue;
+                }
                 if params.in_flight > 0 {
                     // Asynchronous: start it, park it in flight unless it answered already.
                     let started = catch_unwind(AssertUnwindSafe(|| {
@@ -691,6 +798,35 @@ fn edge_done<S: Clone>(
     if wd.pending == 0 && wd.fresh == 0 && maybe_widen(sh, node, params, local) {
         cv.notify_all();
     }
+}
+
+/// OPEN ran empty before the budget: every closed node not yet recovered goes back into OPEN
+/// with its first priority `g + w * h` for one recovery expansion (see
+/// [`EngineParams::recover`]). Returns whether any did.
+fn recover_all<S: Clone>(sh: &mut Shared<S>, params: &EngineParams, local: &mut Stats) -> bool {
+    if sh.stop.is_some() {
+        return false;
+    }
+    let mut any = false;
+    for id in 0..sh.graph.len() {
+        let n = sh.graph.node_mut(id);
+        if !n.closed || n.widening.recovered {
+            continue;
+        }
+        n.widening.recovered = true;
+        n.widening.recovery = true;
+        n.widening.reopened = true;
+        n.widening.round += 1;
+        let f = n.g + params.w * n.h;
+        local.recovery_expansions += 1;
+        sh.open.push(
+            if f.is_nan() { f64::INFINITY } else { f },
+            id,
+            EdgeKind::Expansion,
+        );
+        any = true;
+    }
+    any
 }
 
 /// Progressive widening: when a node's latest expansion produced nothing new (every edge

@@ -76,8 +76,10 @@ impl Epase {
             in_flight: 0,
             epsilon: 0.0,
             seed: 0,
+            // The primitives are the same every round: nothing new to recover.
+            recover: false,
         };
-        engine::run(domain, &generator, &params, budget)
+        engine::run(domain, &generator, &params, budget, &[])
     }
 }
 

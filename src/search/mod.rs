@@ -343,6 +343,14 @@ pub struct Stats {
     /// Progressive-widening re-expansions (PACHS with `widen > 0`).
     #[serde(default)]
     pub reexpansions: u64,
+    /// Recovery expansions: closed nodes expanded once more because OPEN ran empty before the
+    /// budget (PACHS; see `PachsConfig::recover`).
+    #[serde(default)]
+    pub recovery_expansions: u64,
+    /// Edges of a warm start evaluated before the search began (PACHS with a previous plan's
+    /// rest; not in the budget).
+    #[serde(default)]
+    pub warm_start_edges: u64,
     /// What the batching dispatcher did for this search (batch-size histogram, queue latency),
     /// when the proposer is one (`ProposerHandle::batch_stats`); counted from the search's start
     /// to its end, so other clients of the same dispatcher in that time are included.
@@ -388,6 +396,8 @@ impl Stats {
         self.evaluation_time_s += other.evaluation_time_s;
         self.rollouts += other.rollouts;
         self.reexpansions += other.reexpansions;
+        self.recovery_expansions += other.recovery_expansions;
+        self.warm_start_edges += other.warm_start_edges;
         self.random_picks += other.random_picks;
     }
 }

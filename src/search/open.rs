@@ -250,6 +250,11 @@ pub struct Widening {
     pub round: u32,
     /// Whether an expansion edge for another round is in OPEN.
     pub reopened: bool,
+    /// Whether the expansion edge in OPEN is a recovery expansion (OPEN ran empty before the
+    /// budget: fresh samples plus the generator's fallback actions).
+    pub recovery: bool,
+    /// Whether the node has had its one recovery expansion.
+    pub recovered: bool,
 }
 
 /// A successor reached by an evaluated edge, as [`SearchGraph::relax`] takes it.

@@ -22,7 +22,7 @@ use super::open::NodeId;
 use super::{
     check_dims, check_positive, check_weight, mix_seed, Budget, SearchError, SearchReport, Stats,
 };
-use crate::domain::Domain;
+use crate::domain::{Domain, MotionPrimitives};
 use crate::policy::{Proposals, ProposeRequest, ProposerHandle, Ticket};
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
@@ -60,6 +60,14 @@ pub struct PachsConfig {
     /// the paper's pure best-first order). The draws come from `seed`, so a one-thread search
     /// stays repeatable. How often it happened: [`Stats::random_picks`].
     pub epsilon: f64,
+    /// A search that always answers (default on): when OPEN runs empty before the budget, every
+    /// expanded state is expanded once more, best first by its first priority, with `K` fresh
+    /// samples plus the domain's motion primitives where the domain has them
+    /// ([`Pachs::plan_with_primitives`]), each primitive ranked by the state's own carried
+    /// heuristic `h(s)` (so the order stays best-first); the search reports no solution only
+    /// when OPEN runs empty again after every state had its recovery expansion. Counted in
+    /// [`Stats::recovery_expansions`].
+    pub recover: bool,
 }
 
 /// Which stream of `seed` the exploration draws come from (apart from the proposer's).
@@ -77,6 +85,7 @@ impl Default for PachsConfig {
             widen: 0,
             in_flight: 0,
             epsilon: 0.0,
+            recover: true,
         }
     }
 }
@@ -137,7 +146,39 @@ impl Pachs {
         proposer: &dyn ProposerHandle,
         budget: &Budget,
     ) -> Result<SearchReport<D::State>, SearchError> {
-        super::with_batching(proposer, || self.plan_unbatched(domain, proposer, budget))
+        super::with_batching(proposer, || {
+            self.plan_unbatched(domain, proposer, budget, Vec::new(), &[])
+        })
+    }
+
+    /// [`Pachs::plan`], with the domain's motion primitives as the fallback actions of a
+    /// recovery expansion (see [`PachsConfig::recover`]).
+    pub fn plan_with_primitives<D: MotionPrimitives>(
+        &self,
+        domain: &D,
+        proposer: &dyn ProposerHandle,
+        budget: &Budget,
+    ) -> Result<SearchReport<D::State>, SearchError> {
+        self.plan_warm(domain, proposer, budget, &[])
+    }
+
+    /// [`Pachs::plan_with_primitives`] with a warm start: `warm` is a sequence of actions
+    /// from the start, each with the cost-to-go it was ranked by (e.g. the rest of the previous
+    /// plan and its [`SearchReport::plan_heuristic`], as the closed loop passes it). Its states
+    /// enter the graph and OPEN before the search begins (up to its first refused edge), so the
+    /// search continues the old plan where that still pays and departs from it where it does not;
+    /// one that reaches the goal is the plan at once.
+    pub fn plan_warm<D: MotionPrimitives>(
+        &self,
+        domain: &D,
+        proposer: &dyn ProposerHandle,
+        budget: &Budget,
+        warm: &[(Vec<f32>, f64)],
+    ) -> Result<SearchReport<D::State>, SearchError> {
+        let primitives = domain.primitives();
+        super::with_batching(proposer, || {
+            self.plan_unbatched(domain, proposer, budget, primitives, warm)
+        })
     }
 
     fn plan_unbatched<D: Domain>(
@@ -145,13 +186,38 @@ impl Pachs {
         domain: &D,
         proposer: &dyn ProposerHandle,
         budget: &Budget,
+        primitives: Vec<Vec<f32>>,
+        warm: &[(Vec<f32>, f64)],
     ) -> Result<SearchReport<D::State>, SearchError> {
         check_dims(domain, proposer)?;
+        if let Some((a, h)) = warm
+            .iter()
+            .find(|(a, h)| a.len() != domain.action_dim() || !h.is_finite() || *h < 0.0)
+        {
+            return Err(SearchError::InvalidParameter {
+                name: "warm",
+                reason: format!(
+                    "a warm-start action must have {} values and a finite, non-negative value, got {a:?} with {h}",
+                    domain.action_dim()
+                ),
+            });
+        }
+        if let Some(p) = primitives.iter().find(|p| p.len() != domain.action_dim()) {
+            return Err(SearchError::InvalidParameter {
+                name: "primitives",
+                reason: format!(
+                    "a motion primitive has {} values, the domain's actions {}",
+                    p.len(),
+                    domain.action_dim()
+                ),
+            });
+        }
         let generator = PachsGenerator {
             proposer,
             k: self.config.k,
             include_mean: self.config.include_mean,
             seed: self.config.seed,
+            primitives,
         };
         let params = EngineParams {
             threads: self.config.threads,
@@ -162,8 +228,9 @@ impl Pachs {
             in_flight: self.config.in_flight,
             epsilon: self.config.epsilon,
             seed: mix_seed(self.config.seed, EXPLORATION_STREAM),
+            recover: self.config.recover,
         };
-        engine::run(domain, &generator, &params, budget)
+        engine::run(domain, &generator, &params, budget, warm)
     }
 }
 
@@ -172,6 +239,8 @@ struct PachsGenerator<'a> {
     k: usize,
     include_mean: bool,
     seed: u64,
+    /// The fallback actions of a recovery expansion (the domain's motion primitives, or none).
+    primitives: Vec<Vec<f32>>,
 }
 
 impl PachsGenerator<'_> {
@@ -271,6 +340,15 @@ impl<D: Domain> EdgeGenerator<D> for PachsGenerator<'_> {
         stats.proposer_time_s += t0.elapsed().as_secs_f64();
         stats.proposer_calls += 1;
         Box::new(PendingProposals { ticket, k: self.k })
+    }
+
+    fn recovery_actions(&self, _domain: &D, _state: &D::State, h: f64) -> Edges {
+        self.primitives.iter().map(|p| (p.clone(), h)).collect()
+    }
+
+    fn can_recover(&self) -> bool {
+        // Fresh samples are new each round, primitives or not.
+        true
     }
 
     fn successor_h(&self, _domain: &D, _next: &D::State, edge_h: f64, cost: f64) -> f64 {

@@ -1,32 +1,64 @@
-//! PushT's execution world: rapier2d with the dynamics kept between actions.
+//! PushT's execution worlds: rapier2d with the dynamics kept between actions.
 //!
 //! The planning model ([`super::physics::simulate`]) is quasi-static: it rebuilds the world
-//! for every action and zeroes the block's velocity after every substep. The execution world
-//! is one persistent rapier2d world per episode in which the block keeps its velocity from one
-//! substep and one action to the next (it slides after a push and is slowed by table friction,
-//! modelled as linear and angular damping), with the block's friction and mass perturbed and
-//! Gaussian noise on every commanded pusher displacement. This is the paper's "sim-to-sim"
-//! setting: the plan is made in one model of the world and executed in another.
+//! for every action and zeroes the block's velocity after every substep. An execution world is
+//! one persistent rapier2d world per episode in which the block keeps its velocity from one
+//! substep and one action to the next and is slowed by table friction, with the block's
+//! friction and mass, the stick's radius and the pusher's tracking different from the model's.
+//! This is the paper's "sim-to-sim" setting: the plan is made in one model of the world and
+//! executed in another.
 //!
-//! **The default mismatch** ([`PushTMismatch::default`]): friction x1.2, mass (density) x2,
-//! damping 5 s^-1 (linear) and 5 s^-1 (angular), pusher noise 1 mm (standard deviation per
-//! axis and action). Why these: the quasi-static model is exact only for a block that stops the
-//! moment it is released; ManiSkill's PushT-v1 simulates momentum (PhysX, a block on a table
-//! with friction), where a released block coasts. A damping of 5 s^-1 halves the velocity in
-//! 0.14 s (about one and a half control steps at 10 Hz), so a block released at 0.2 m/s coasts
-//! about 4 mm: the order of what an overlap of 0.9 tolerates, which makes open-loop execution
-//! drift without making the task a different one. The 1 mm pusher noise is a tracking error of
-//! the order of a position-controlled arm's. Friction and mass are perturbed so that the contact
-//! forces differ from the planner's, as between any two simulators.
+//! ## Named worlds ([`PushTMismatch`]'s presets)
 //!
-//! The pusher is a guarded, force-limited, compliant point: its noisy path stops at the last
-//! point clear of walls and obstacles; within an action it does not advance into the block
-//! beyond the domain's `penetration_tolerance`; and when the block turns into it, it backs off
-//! along the surface normal. So every observed state can start a search.
+//! | preset | table friction | pusher-T friction | T mass | stick | pusher | coast after 3 full pushes |
+//! |---|---|---|---|---|---|---|
+//! | [`maniskill`](PushTMismatch::maniskill) (default) | Coulomb, 16.1 m/s^2 | 1.65 | 0.70 kg | 8 mm | 1 mm noise, 10 ms lag | under 1 mm |
+//! | [`harsh`](PushTMismatch::harsh) | Coulomb, 3 m/s^2 | 0.75 (x1.5) | x2 | 10 mm | 2 mm noise, 10 ms lag | about 6 mm |
+//! | [`perturbed`](PushTMismatch::perturbed) (until 2026-12) | viscous damping 5 s^-1 | 0.6 (x1.2) | x2 | 10 mm | 1 mm noise | about 40 mm |
+//!
+//! (`none`, the planning model itself, is [`crate::domain::execution::ModelWorld`].) The
+//! coasts are measured by `tests/closed_loop.rs` (a block pushed three actions at full speed,
+//! then left alone).
+//!
+//! Sources of `maniskill`'s constants: ManiSkill PushT-v1 (`mani_skill/envs/tasks/tabletop/
+//! push_t.py`) gives the T friction 3 and the table and stick 0.3; PhysX combines them by
+//! averaging to 1.65, and a T given a velocity on the live simulator (mani-skill 3.0.1, PhysX
+//! CPU) decelerates at 16.1 m/s^2 (1.65 g). The T's live mass is 0.70 kg (density 1000 times its
+//! volume; `T_mass = 0.8` is never applied), the stick's collision radius 8 mm. The pusher's
+//! tracking is ours, not measured: a PD-driven arm follows its target with a first-order lag
+//! (10 ms time constant, so it trails a full-speed push by about 2 mm and realises about 90% of
+//! each commanded 2 cm step, the rest lost, as a `pd_ee_delta_pos` target relative to the
+//! current position loses it), plus 1 mm of Gaussian noise per action and axis.
+//!
+//! ## Table friction
+//!
+//! Coulomb friction on a planar body with uniform pressure: before every physics substep the
+//! block's speed drops by `table_friction * dt` (to 0 at most) and its spin by `table_friction *
+//! <r> / <r^2> * dt`, where `<r>` and `<r^2>` are the mean distance and squared distance of the T's
+//! area from its centre of mass (the ratio of the friction torque of a pure rotation to the
+//! inertia). A speed below `table_friction * dt` (0.16 m/s in `maniskill`) is removed in one
+//! substep, as in the live simulator.
+//!
+//! ## The pusher (a force-capped, compliant, guarded point)
+//!
+//! * Guarded: its noisy commanded path stops at the last point clear of walls and obstacles.
+//! * Force-capped: a substep that would leave the pusher deeper in the block than the domain's
+//!   `penetration_tolerance`, or the block deeper in a wall or an obstacle than it (the domain's
+//!   one validity rule, [`PushTDomain::violation`]), is undone and retried with half the move,
+//!   then a quarter, and else undone for good: the pusher holds and the block stops where the
+//!   substep found it (the check is on the state *after* the substep, so a block that gives way
+//!   does not stall the pusher; and since every substep ends in a valid state or in the valid
+//!   state before it, every state the world reports is valid).
+//! * Compliant: a pusher that ends a substep deeper in the block than the tolerance (the block
+//!   turning into it, or pinned) yields along the block's surface normal where it is free to;
+//!   where it is not, the substep is undone as above.
+//!
+//! So every state an execution world reports satisfies the domain's validity rule and can
+//! start a search.
 
-use super::geometry::{t_signed_distance, wrap_angle, Pose2};
+use super::geometry::{t_signed_distance, wrap_angle, Pose2, RECTS};
 use super::physics::{build_world, BlockBody};
-use super::{PushTDomain, PushTState};
+use super::{PushTDomain, PushTState, Violation};
 use crate::domain::execution::{ExecutionError, ExecutionWorld};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -34,50 +66,168 @@ use rand_distr::{Distribution, Normal};
 use rapier2d::prelude::*;
 use serde::{Deserialize, Serialize};
 
-/// How the execution world differs from the planning model.
+/// The planning model's T mass at density 1 (its area, kg), to express a mass as a density
+/// scale.
+const MODEL_MASS: f64 = super::geometry::AREA;
+
+/// How an execution world differs from the planning model. `Default` is the `maniskill`
+/// preset; the other presets are [`PushTMismatch::harsh`] and [`PushTMismatch::perturbed`].
+/// A JSON mismatch (`--world-config`) names the knobs it changes; the others are `maniskill`'s.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct PushTMismatch {
-    /// Block (and pusher) friction, as a multiple of the model's.
+    /// Pusher-block friction, as a multiple of the model's (`physics.friction`, 0.5).
     pub friction_scale: f64,
-    /// Block density (so mass and inertia), as a multiple of the model's.
+    /// Block density (so mass and inertia), as a multiple of the model's (density 1 over the
+    /// T's area: 0.0175 kg).
     pub density_scale: f64,
-    /// Linear damping of the block, 1/s (table friction).
+    /// Coulomb table friction: the block's deceleration while it slides, m/s^2 (`mu * g`;
+    /// 0: none). See the module docs.
+    pub table_friction: f64,
+    /// Viscous linear damping of the block, 1/s (the `perturbed` preset's table friction).
     pub linear_damping: f64,
-    /// Angular damping of the block, 1/s.
+    /// Viscous angular damping of the block, 1/s.
     pub angular_damping: f64,
+    /// The stick's collision radius, metres (`None`: the model's `physics.pusher_radius`).
+    pub pusher_radius: Option<f64>,
     /// Standard deviation of the noise on each commanded pusher displacement, metres per axis.
     pub pusher_noise: f64,
+    /// Time constant of the pusher's first-order tracking lag, seconds (0: exact tracking).
+    pub pusher_lag_s: f64,
     /// Seed of the noise.
     pub seed: u64,
 }
 
 impl Default for PushTMismatch {
     fn default() -> Self {
-        PushTMismatch {
-            friction_scale: 1.2,
-            density_scale: 2.0,
-            linear_damping: 5.0,
-            angular_damping: 5.0,
-            pusher_noise: 0.001,
-            seed: 0,
-        }
+        PushTMismatch::maniskill()
     }
 }
 
 impl PushTMismatch {
-    /// Checks every field (finite, positive scales, non-negative damping and noise).
+    /// ManiSkill PushT-v1 as measured on the live simulator (see the module docs for each
+    /// constant's source).
+    pub fn maniskill() -> Self {
+        PushTMismatch {
+            friction_scale: 1.65 / 0.5,
+            density_scale: 0.70 / MODEL_MASS,
+            table_friction: 16.1,
+            linear_damping: 0.0,
+            angular_damping: 0.0,
+            pusher_radius: Some(0.008),
+            pusher_noise: 0.001,
+            pusher_lag_s: 0.01,
+            seed: 0,
+        }
+    }
+
+    /// A harder mismatch: 2 mm pusher noise, friction x1.5, mass x2, Coulomb table friction of
+    /// only 3 m/s^2 (a block released at full push speed coasts about 6 mm).
+    pub fn harsh() -> Self {
+        PushTMismatch {
+            friction_scale: 1.5,
+            density_scale: 2.0,
+            table_friction: 3.0,
+            linear_damping: 0.0,
+            angular_damping: 0.0,
+            pusher_radius: None,
+            pusher_noise: 0.002,
+            pusher_lag_s: 0.01,
+            seed: 0,
+        }
+    }
+
+    /// The project's first execution world (the default until 2026-12): friction x1.2, mass x2,
+    /// viscous damping 5 s^-1 as table friction (a block released at full push speed coasts
+    /// about 40 mm), 1 mm pusher noise, exact tracking.
+    pub fn perturbed() -> Self {
+        PushTMismatch {
+            friction_scale: 1.2,
+            density_scale: 2.0,
+            table_friction: 0.0,
+            linear_damping: 5.0,
+            angular_damping: 5.0,
+            pusher_radius: None,
+            pusher_noise: 0.001,
+            pusher_lag_s: 0.0,
+            seed: 0,
+        }
+    }
+
+    /// The preset called `name` (`maniskill`, `harsh`, `perturbed`).
+    pub fn preset(name: &str) -> Option<Self> {
+        match name {
+            "maniskill" => Some(Self::maniskill()),
+            "harsh" => Some(Self::harsh()),
+            "perturbed" => Some(Self::perturbed()),
+            _ => None,
+        }
+    }
+
+    /// Checks every field (finite, positive scales and radius, non-negative friction, damping,
+    /// noise and lag).
     pub fn validate(&self) -> Result<(), String> {
         let pos = [self.friction_scale, self.density_scale];
-        let nonneg = [self.linear_damping, self.angular_damping, self.pusher_noise];
+        let nonneg = [
+            self.table_friction,
+            self.linear_damping,
+            self.angular_damping,
+            self.pusher_noise,
+            self.pusher_lag_s,
+        ];
         if !pos.iter().all(|v| v.is_finite() && *v > 0.0) {
             return Err("friction_scale and density_scale must be finite and positive".into());
         }
         if !nonneg.iter().all(|v| v.is_finite() && *v >= 0.0) {
-            return Err("damping and pusher_noise must be finite and non-negative".into());
+            return Err(
+                "table_friction, damping, pusher_noise and pusher_lag_s must be finite and non-negative"
+                    .into(),
+            );
+        }
+        if let Some(r) = self.pusher_radius {
+            if !(r.is_finite() && r > 0.0 && r <= 0.05) {
+                return Err(format!("pusher_radius must be in (0, 0.05] m, got {r}"));
+            }
         }
         Ok(())
     }
+}
+
+/// Mean distance and mean squared distance of the T's area from its centre of mass (the area
+/// centroid), metres and square metres: the spin deceleration of Coulomb table friction is
+/// `table_friction * mean / mean_sq`.
+fn t_area_moments() -> (f64, f64) {
+    // The centroid, then a 1 mm midpoint grid over both rectangles.
+    let area: f64 = RECTS.iter().map(|(_, h)| 4.0 * h[0] * h[1]).sum();
+    let cy: f64 = RECTS
+        .iter()
+        .map(|(c, h)| 4.0 * h[0] * h[1] * c[1])
+        .sum::<f64>()
+        / area;
+    let cx: f64 = RECTS
+        .iter()
+        .map(|(c, h)| 4.0 * h[0] * h[1] * c[0])
+        .sum::<f64>()
+        / area;
+    let step = 0.001;
+    let (mut n, mut r1, mut r2) = (0.0, 0.0, 0.0);
+    for (c, h) in RECTS {
+        let (nx, ny) = (
+            (2.0 * h[0] / step).round() as usize,
+            (2.0 * h[1] / step).round() as usize,
+        );
+        for i in 0..nx {
+            for j in 0..ny {
+                let x = c[0] - h[0] + (i as f64 + 0.5) * step - cx;
+                let y = c[1] - h[1] + (j as f64 + 0.5) * step - cy;
+                let d2 = x * x + y * y;
+                n += 1.0;
+                r1 += d2.sqrt();
+                r2 += d2;
+            }
+        }
+    }
+    (r1 / n, r2 / n)
 }
 
 /// A persistent rapier2d world executing PushT actions with dynamics (see the module docs).
@@ -85,21 +235,41 @@ pub struct PushTDynamicWorld {
     mismatch: PushTMismatch,
     rng: ChaCha8Rng,
     noise: Normal<f64>,
+    /// Spin deceleration per unit of `table_friction` (1/m).
+    spin_per_decel: f64,
     world: Option<(PhysicsWorld, RigidBodyHandle, RigidBodyHandle)>,
     pusher: [f64; 2],
+    /// Substeps undone by the force cap (or the walls) so far, and substeps run.
+    capped: (u64, u64),
+}
+
+/// What a substep may be undone to.
+#[derive(Clone, Copy)]
+struct Snapshot {
+    block: Pose,
+    linvel: Vector,
+    angvel: f32,
 }
 
 impl PushTDynamicWorld {
     /// A world with `mismatch` (refused when a field is out of range).
     pub fn new(mismatch: PushTMismatch) -> Result<Self, String> {
         mismatch.validate()?;
+        let (r1, r2) = t_area_moments();
         Ok(PushTDynamicWorld {
             rng: ChaCha8Rng::seed_from_u64(mismatch.seed),
             noise: Normal::new(0.0, mismatch.pusher_noise.max(0.0)).map_err(|e| e.to_string())?,
             mismatch,
+            spin_per_decel: r1 / r2,
             world: None,
             pusher: [0.0; 2],
+            capped: (0, 0),
         })
+    }
+
+    /// The mismatch this world runs.
+    pub fn mismatch(&self) -> &PushTMismatch {
+        &self.mismatch
     }
 
     /// The block's linear and angular velocity now (m/s, rad/s).
@@ -111,6 +281,19 @@ impl PushTDynamicWorld {
                 b.angvel() as f64,
             )
         })
+    }
+
+    /// The block's mass in this world, kg.
+    pub fn block_mass(&self) -> Option<f64> {
+        self.world
+            .as_ref()
+            .map(|(w, body, _)| w.bodies[*body].mass() as f64)
+    }
+
+    /// Substeps whose pusher move the force cap (or a wall) shortened or held, and substeps
+    /// run, since the world was made.
+    pub fn capped_substeps(&self) -> (u64, u64) {
+        self.capped
     }
 
     fn observe(&self) -> PushTState {
@@ -129,27 +312,79 @@ impl PushTDynamicWorld {
     }
 }
 
+fn block_pose(b: &RigidBody) -> Pose2 {
+    Pose2::new(
+        b.translation().x as f64,
+        b.translation().y as f64,
+        b.rotation().angle() as f64,
+    )
+}
+
+/// The pusher at `p`, moved out of the block at `pose` along the block's surface normal to
+/// signed distance `to`; `None` when that point is not free (a wall or an obstacle behind).
+fn back_off(domain: &PushTDomain, pose: &Pose2, p: [f64; 2], to: f64) -> Option<[f64; 2]> {
+    let sd = t_signed_distance(pose, p);
+    let h = 1e-5;
+    let g = [
+        t_signed_distance(pose, [p[0] + h, p[1]]) - t_signed_distance(pose, [p[0] - h, p[1]]),
+        t_signed_distance(pose, [p[0], p[1] + h]) - t_signed_distance(pose, [p[0], p[1] - h]),
+    ];
+    let gn = (g[0] * g[0] + g[1] * g[1]).sqrt().max(1e-12);
+    let push = to - sd;
+    let out = [p[0] + g[0] / gn * push, p[1] + g[1] / gn * push];
+    domain.pusher_free(out).then_some(out)
+}
+
+/// Coulomb table friction on the block for one substep (see the module docs).
+fn table_friction(b: &mut RigidBody, decel: f64, spin_decel: f64, dt: f64) {
+    if decel <= 0.0 {
+        return;
+    }
+    let v = b.linvel();
+    let speed = (v.x as f64).hypot(v.y as f64);
+    let keep = if speed > 0.0 {
+        ((speed - decel * dt).max(0.0) / speed) as f32
+    } else {
+        0.0
+    };
+    b.set_linvel(Vector::new(v.x * keep, v.y * keep), true);
+    let w = b.angvel() as f64;
+    let w2 = w.signum() * (w.abs() - spin_decel * dt).max(0.0);
+    b.set_angvel(w2 as f32, true);
+}
+
 impl ExecutionWorld<PushTDomain> for PushTDynamicWorld {
     fn describe(&self) -> String {
         let m = &self.mismatch;
         format!(
-            "rapier2d dynamic (friction x{}, mass x{}, damping {}/{} 1/s, pusher noise {} m)",
-            m.friction_scale, m.density_scale, m.linear_damping, m.angular_damping, m.pusher_noise
+            "rapier2d dynamic (pusher-T friction x{:.3}, mass x{:.3}, table friction {} m/s^2, damping {}/{} 1/s, stick radius {}, pusher noise {} m, lag {} s)",
+            m.friction_scale,
+            m.density_scale,
+            m.table_friction,
+            m.linear_damping,
+            m.angular_damping,
+            m.pusher_radius
+                .map_or_else(|| "the model's".to_string(), |r| format!("{r} m")),
+            m.pusher_noise,
+            m.pusher_lag_s
         )
     }
 
     fn reset(&mut self, domain: &PushTDomain, start: &PushTState) -> PushTState {
         let cfg = domain.config();
-        let p = &cfg.physics;
         let m = &self.mismatch;
+        let p = super::physics::PhysicsParams {
+            pusher_radius: m.pusher_radius.unwrap_or(cfg.physics.pusher_radius),
+            ..cfg.physics.clone()
+        };
         self.world = Some(build_world(
-            p,
+            &p,
             cfg.workspace,
             &cfg.obstacles,
             start.block,
             start.pusher,
             &BlockBody {
-                friction: p.friction * m.friction_scale,
+                friction: cfg.physics.friction * m.friction_scale,
                 density: m.density_scale,
                 linear_damping: m.linear_damping,
                 angular_damping: m.angular_damping,
@@ -166,6 +401,9 @@ impl ExecutionWorld<PushTDomain> for PushTDynamicWorld {
     ) -> Result<(PushTState, f64), ExecutionError> {
         if action.len() != 2 || !action.iter().all(|v| v.is_finite()) {
             return Err(ExecutionError::InvalidAction(format!("{action:?}")));
+        }
+        if self.world.is_none() {
+            return Err(ExecutionError::InvalidAction("execute before reset".into()));
         }
         let cfg = domain.config();
         let m = cfg.max_displacement;
@@ -194,51 +432,92 @@ impl ExecutionWorld<PushTDomain> for PushTDynamicWorld {
         }
         let d = [reach * d[0], reach * d[1]];
         let substeps = cfg.physics.substeps;
+        let dt = cfg.physics.dt;
         let (r, tol) = (cfg.physics.pusher_radius, cfg.penetration_tolerance);
-        let (world, body, tip) = self.world.as_mut().expect("reset first");
+        let mis = &self.mismatch;
+        let alpha = if mis.pusher_lag_s > 0.0 {
+            dt / (mis.pusher_lag_s + dt)
+        } else {
+            1.0
+        };
+        let (decel, spin) = (mis.table_friction, mis.table_friction * self.spin_per_decel);
+        let (world, body, tip) = self.world.as_mut().expect("checked above");
+        let (body, tip) = (*body, *tip);
         let mut at = from;
         for k in 1..=substeps {
             let f = k as f64 / substeps as f64;
             let target = [from[0] + f * d[0], from[1] + f * d[1]];
-            // Force-limited: the pusher does not drive into the block beyond the contact
-            // tolerance (a block pinned against a wall, or turning into the pusher).
-            let b = &world.bodies[*body];
-            let pose = Pose2::new(
-                b.translation().x as f64,
-                b.translation().y as f64,
-                b.rotation().angle() as f64,
-            );
-            if t_signed_distance(&pose, target) >= r - tol {
-                at = target;
-            }
-            world.bodies[*tip]
-                .set_next_kinematic_translation(Vector::new(at[0] as f32, at[1] as f32));
-            world.step();
-        }
-        // Compliance: a pusher left inside the block beyond the tolerance backs off along the
-        // block's surface normal (what the contact force of a compliant arm would do).
-        let b = &world.bodies[*body];
-        let pose = Pose2::new(
-            b.translation().x as f64,
-            b.translation().y as f64,
-            b.rotation().angle() as f64,
-        );
-        let sd = t_signed_distance(&pose, at);
-        if sd < r - tol {
-            let h = 1e-5;
-            let g = [
-                t_signed_distance(&pose, [at[0] + h, at[1]])
-                    - t_signed_distance(&pose, [at[0] - h, at[1]]),
-                t_signed_distance(&pose, [at[0], at[1] + h])
-                    - t_signed_distance(&pose, [at[0], at[1] - h]),
+            // The lagged pusher moves a share `alpha` of the way to the target (along the
+            // guarded segment, so it stays free).
+            let mut want = [
+                at[0] + alpha * (target[0] - at[0]),
+                at[1] + alpha * (target[1] - at[1]),
             ];
-            let gn = (g[0] * g[0] + g[1] * g[1]).sqrt().max(1e-12);
-            let push = r - tol / 2.0 - sd;
-            let out = [at[0] + g[0] / gn * push, at[1] + g[1] / gn * push];
-            if domain.pusher_free(out) {
-                at = out;
-                world.bodies[*tip].set_translation(Vector::new(at[0] as f32, at[1] as f32), true);
+            let b = &world.bodies[body];
+            let snap = Snapshot {
+                block: *b.position(),
+                linvel: b.linvel(),
+                angvel: b.angvel(),
+            };
+            self.capped.1 += 1;
+            // Force cap, checked after the substep: try the move, then half of it, then a
+            // quarter, else hold.
+            let mut tries = 0;
+            loop {
+                let b = &mut world.bodies[body];
+                table_friction(b, decel, spin, dt);
+                world.bodies[tip]
+                    .set_next_kinematic_translation(Vector::new(want[0] as f32, want[1] as f32));
+                world.step();
+                let pose = block_pose(&world.bodies[body]);
+                let mut bad = matches!(
+                    domain.violation(&PushTState {
+                        pusher: want,
+                        block: pose,
+                    }),
+                    Some(Violation::BlockInWall(_) | Violation::BlockInObstacle(..))
+                );
+                if !bad && t_signed_distance(&pose, want) < r - tol {
+                    // The pusher ended deeper in the block than the cap allows (the block
+                    // turned into it, or did not give way): it yields along the surface
+                    // normal where it is free to, else the substep is undone.
+                    match back_off(domain, &pose, want, r - tol / 2.0) {
+                        Some(out) => {
+                            want = out;
+                            world.bodies[tip]
+                                .set_translation(Vector::new(want[0] as f32, want[1] as f32), true);
+                        }
+                        None => bad = true,
+                    }
+                }
+                if !bad {
+                    break;
+                }
+                // Undo the substep.
+                let b = &mut world.bodies[body];
+                b.set_position(snap.block, true);
+                b.set_linvel(snap.linvel, true);
+                b.set_angvel(snap.angvel, true);
+                world.bodies[tip].set_translation(Vector::new(at[0] as f32, at[1] as f32), true);
+                tries += 1;
+                if tries == 1 {
+                    self.capped.0 += 1;
+                }
+                if tries == 3 {
+                    // Hold: the pusher stays, the block stops where it was (the state before
+                    // the substep, which was valid: so every state the world reports is).
+                    let b = &mut world.bodies[body];
+                    b.set_linvel(Vector::new(0.0, 0.0), true);
+                    b.set_angvel(0.0, true);
+                    want = at;
+                    break;
+                }
+                want = [
+                    at[0] + 0.5 * (want[0] - at[0]),
+                    at[1] + 0.5 * (want[1] - at[1]),
+                ];
             }
+            at = want;
         }
         self.pusher = at;
         let s = self.observe();

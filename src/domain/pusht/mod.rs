@@ -36,7 +36,7 @@ pub mod physics;
 pub mod proposer;
 
 use super::{ActionBounds, Domain, DomainError, Goal, MotionPrimitives, StateKey, Transition};
-use geometry::{overlap, t_polygons, t_signed_distance, wrap_angle, Pose2};
+use geometry::{overlap, t_polygons, t_signed_distance, wrap_angle, Pose2, RECTS};
 use physics::{simulate, Obstacle2, PhysicsParams};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -173,6 +173,123 @@ fn obstacle_to_t(o: &Obstacle2, b: &Pose2) -> f64 {
     d
 }
 
+/// Penetration depth (metres, `>= 0`; 0 when apart or touching) of two convex polygons, by the
+/// separating-axis theorem: the smallest overlap of their projections over both polygons' edge
+/// normals.
+fn convex_penetration(a: &[[f64; 2]], b: &[[f64; 2]]) -> f64 {
+    let mut depth = f64::INFINITY;
+    for poly in [a, b] {
+        let n = poly.len();
+        for i in 0..n {
+            let (p, q) = (poly[i], poly[(i + 1) % n]);
+            let (ex, ey) = (q[0] - p[0], q[1] - p[1]);
+            let len = (ex * ex + ey * ey).sqrt();
+            if len == 0.0 {
+                continue;
+            }
+            let axis = [-ey / len, ex / len];
+            let proj = |poly: &[[f64; 2]]| {
+                poly.iter()
+                    .map(|c| c[0] * axis[0] + c[1] * axis[1])
+                    .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+                        (lo.min(v), hi.max(v))
+                    })
+            };
+            let ((alo, ahi), (blo, bhi)) = (proj(a), proj(b));
+            let overlap = ahi.min(bhi) - alo.max(blo);
+            if overlap <= 0.0 {
+                return 0.0;
+            }
+            depth = depth.min(overlap);
+        }
+    }
+    if depth.is_finite() {
+        depth
+    } else {
+        0.0
+    }
+}
+
+/// How deep (metres, `>= 0`) the obstacle reaches into the block's T: the largest penetration
+/// depth over the T's two rectangles (exact for each rectangle: SAT for a box, the disc's
+/// radius minus its centre's signed distance for a disc).
+pub fn obstacle_penetration(o: &Obstacle2, b: &Pose2) -> f64 {
+    match *o {
+        Obstacle2::Disc { center, radius } => RECTS
+            .iter()
+            .map(|(c, h)| {
+                let l = b.inverse_apply(center);
+                let q = [(l[0] - c[0]).abs() - h[0], (l[1] - c[1]).abs() - h[1]];
+                let sd = (q[0].max(0.0).powi(2) + q[1].max(0.0).powi(2)).sqrt()
+                    + q[0].max(q[1]).min(0.0);
+                (radius - sd).max(0.0)
+            })
+            .fold(0.0, f64::max),
+        Obstacle2::Box { center, half, yaw } => {
+            let obox =
+                geometry::rect_corners(&Pose2::new(center[0], center[1], yaw), [0.0; 2], half);
+            t_polygons(b)
+                .iter()
+                .map(|r| convex_penetration(r, &obox))
+                .fold(0.0, f64::max)
+        }
+    }
+}
+
+/// How far (metres, `>= 0`) the block's T reaches beyond the workspace walls (exact: the
+/// deepest corner).
+pub fn wall_penetration(ws: &[f64; 4], b: &Pose2) -> f64 {
+    t_polygons(b)
+        .iter()
+        .flatten()
+        .map(|c| {
+            (ws[0] - c[0])
+                .max(c[0] - ws[2])
+                .max(ws[1] - c[1])
+                .max(c[1] - ws[3])
+        })
+        .fold(0.0, f64::max)
+}
+
+/// What makes a PushT state invalid, by [`PushTDomain::violation`], the domain's one validity
+/// rule.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Violation {
+    /// A coordinate is NaN or infinite.
+    NotFinite,
+    /// The block reaches this far (metres) beyond the workspace walls.
+    BlockInWall(f64),
+    /// The block reaches this far (metres) into obstacle `.0`.
+    BlockInObstacle(usize, f64),
+    /// The pusher disc leaves the workspace or enters an obstacle.
+    PusherBlocked,
+    /// The pusher disc reaches this far (metres) into the block.
+    PusherInBlock(f64),
+}
+
+impl std::fmt::Display for Violation {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Violation::NotFinite => write!(f, "a coordinate is not finite"),
+            Violation::BlockInWall(d) => {
+                write!(f, "the block reaches {:.2} mm into a wall", d * 1e3)
+            }
+            Violation::BlockInObstacle(i, d) => {
+                write!(f, "the block reaches {:.2} mm into obstacle {i}", d * 1e3)
+            }
+            Violation::PusherBlocked => {
+                write!(
+                    f,
+                    "the pusher is outside the workspace or inside an obstacle"
+                )
+            }
+            Violation::PusherInBlock(d) => {
+                write!(f, "the pusher reaches {:.2} mm into the block", d * 1e3)
+            }
+        }
+    }
+}
+
 impl PushTDomain {
     /// Validates `cfg` and builds the domain.
     ///
@@ -280,6 +397,42 @@ impl PushTDomain {
             && p[1] <= ws[3] - r
             && self.cfg.obstacles.iter().all(|o| o.signed_distance(p) >= r)
     }
+
+    /// The domain's one validity rule, for starts ([`Domain::check_start`]), edges
+    /// ([`Domain::evaluate`]'s successors) and the execution worlds alike: every coordinate
+    /// finite; the block at most `penetration_tolerance` beyond a wall and into any obstacle;
+    /// the pusher disc inside the workspace and clear of every obstacle (it is kinematic:
+    /// nothing pushes it back), and at most `penetration_tolerance` into the block. `None`:
+    /// valid. So every state of a plan, and every state an execution world reports, can start
+    /// a search.
+    pub fn violation(&self, s: &PushTState) -> Option<Violation> {
+        let b = s.block;
+        if ![b.x, b.y, b.yaw, s.pusher[0], s.pusher[1]]
+            .iter()
+            .all(|v| v.is_finite())
+        {
+            return Some(Violation::NotFinite);
+        }
+        let tol = self.cfg.penetration_tolerance;
+        let wall = wall_penetration(&self.cfg.workspace, &b);
+        if wall > tol {
+            return Some(Violation::BlockInWall(wall));
+        }
+        for (i, o) in self.cfg.obstacles.iter().enumerate() {
+            let d = obstacle_penetration(o, &b);
+            if d > tol {
+                return Some(Violation::BlockInObstacle(i, d));
+            }
+        }
+        if !self.pusher_free(s.pusher) {
+            return Some(Violation::PusherBlocked);
+        }
+        let into = self.cfg.physics.pusher_radius - t_signed_distance(&b, s.pusher);
+        if into > tol {
+            return Some(Violation::PusherInBlock(into));
+        }
+        None
+    }
 }
 
 impl Domain for PushTDomain {
@@ -294,48 +447,12 @@ impl Domain for PushTDomain {
     }
 
     fn check_start(&self, s: &PushTState) -> Result<(), DomainError> {
-        let b = s.block;
-        if ![b.x, b.y, b.yaw, s.pusher[0], s.pusher[1]]
-            .iter()
-            .all(|v| v.is_finite())
-        {
-            return Err(DomainError::InvalidStart(format!(
-                "start {s:?} is not finite"
-            )));
+        // The one validity rule (see `violation`): a state an edge reaches, or an execution
+        // world reports, can start a search.
+        match self.violation(s) {
+            None => Ok(()),
+            Some(v) => Err(DomainError::InvalidStart(format!("start {s:?}: {v}"))),
         }
-        if !block_inside(&self.cfg.workspace, &b, 0.0) {
-            return Err(DomainError::InvalidStart(format!(
-                "the block at {b:?} leaves the workspace {:?}",
-                self.cfg.workspace
-            )));
-        }
-        if let Some(i) = self
-            .cfg
-            .obstacles
-            .iter()
-            .position(|o| obstacle_to_t(o, &b) < 0.0)
-        {
-            return Err(DomainError::InvalidStart(format!(
-                "obstacle {i} overlaps the block at the start"
-            )));
-        }
-        if !self.pusher_free(s.pusher) {
-            return Err(DomainError::InvalidStart(format!(
-                "the pusher at {:?} is outside the workspace or inside an obstacle",
-                s.pusher
-            )));
-        }
-        // A pusher in contact may sit inside the block by up to the tolerance the domain's own
-        // edges accept (so a state reached by an edge, or observed in execution, can start).
-        if t_signed_distance(&b, s.pusher)
-            < self.cfg.physics.pusher_radius - self.cfg.penetration_tolerance
-        {
-            return Err(DomainError::InvalidStart(format!(
-                "the pusher at {:?} is inside the block",
-                s.pusher
-            )));
-        }
-        Ok(())
     }
 
     fn observation_dim(&self) -> usize {
@@ -421,6 +538,11 @@ impl Domain for PushTDomain {
                 ..r.block
             },
         };
+        // The successor must satisfy the one validity rule too (rapier's contact depths above
+        // are the physics' own; the rule is what starts and execution are held to).
+        if self.violation(&next).is_some() {
+            return invalid;
+        }
         Transition {
             next,
             cost: 1.0 + len / m,
