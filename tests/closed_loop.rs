@@ -732,3 +732,53 @@ fn tracking_commits_to_a_plan_through_small_drift() {
     let d = replan.plan_decrease_per_action().unwrap();
     assert!(d.is_finite());
 }
+
+/// A search that always answers, on recorded drifted states (`tests/fixtures/
+/// pusht_drifted_states.json`: observed in closed loop, where PACHS without recovery ran OPEN
+/// empty after a few edges): with recovery (the default) the same search re-expands with fresh
+/// samples and the motion primitives and solves.
+#[test]
+fn recovery_answers_from_recorded_drifted_pusht_states() {
+    let fixture: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/tests/fixtures/pusht_drifted_states.json"
+        ))
+        .unwrap(),
+    )
+    .unwrap();
+    let pusht = network("pusht");
+    let card = models::card_search(models::shipped_for("pusht").as_deref());
+    let id = fixture["instance"].as_u64().unwrap();
+    for v in fixture["states"].as_array().unwrap() {
+        let s: Vec<f64> = serde_json::from_value(v.clone()).unwrap();
+        let d = PushTDomain::new(PushTConfig {
+            start: PushTState {
+                pusher: [s[0], s[1]],
+                block: Pose2::new(s[2], s[3], s[4]),
+            },
+            ..instance(Variant::Fixed, id)
+        })
+        .unwrap();
+        let run = |recover: bool| {
+            let p = AlgoParams {
+                w: pachs::experiments::MODEL_W,
+                recover,
+                ..params(0, 200)
+            }
+            .with_card(&card);
+            run_algorithm(Algorithm::Pachs, &p, &d, &pusht, &Budget::edges(20_000)).unwrap()
+        };
+        let off = run(false);
+        assert_eq!(
+            off.outcome.status(),
+            pachs::Status::NoSolution,
+            "without recovery the search gives up from {s:?}"
+        );
+        assert!(off.stats.edges_evaluated < 20_000);
+        let on = run(true);
+        assert!(on.outcome.is_solved(), "{:?} from {s:?}: {:?}", on.outcome.status(), on.stats);
+        assert!(on.stats.recovery_expansions > 0);
+        verify_plan(&d, on.outcome.plan()).unwrap();
+    }
+}

@@ -379,6 +379,15 @@ pub enum ExperimentsCommand {
         /// The suite (or merged) directory.
         dir: PathBuf,
     },
+    /// Closed-loop success against the execution world: one suite directory per world (run
+    /// with `--world`), mildest first; writes an SVG plot and prints a markdown table.
+    Worlds {
+        /// The plot to write.
+        #[arg(long)]
+        out: PathBuf,
+        /// Suite directories, one per world.
+        dirs: Vec<PathBuf>,
+    },
     /// List a suite's runs (ids), optionally of one shard.
     List {
         /// Which runs.
@@ -451,6 +460,22 @@ pub fn experiments(cmd: &ExperimentsCommand) -> Result<(), String> {
             for f in files {
                 println!("{}", f.display());
             }
+            Ok(())
+        }
+        ExperimentsCommand::Worlds { out, dirs } => {
+            if dirs.is_empty() {
+                return Err("give one suite directory per world".into());
+            }
+            let mut suites = Vec::new();
+            for d in dirs {
+                let m = suite::Manifest::load(d)
+                    .map_err(|e| e.to_string())?
+                    .ok_or_else(|| format!("{} is not a suite directory", d.display()))?;
+                let (results, _, _) = suite::read_results(d).map_err(|e| e.to_string())?;
+                suites.push((m.world, results));
+            }
+            let md = report::success_vs_world(out, &suites).map_err(|e| e.to_string())?;
+            print!("{md}");
             Ok(())
         }
         ExperimentsCommand::List { which } => {

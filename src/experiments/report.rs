@@ -133,8 +133,10 @@ pub fn markdown(manifest: &Manifest, results: &[RunResult]) -> String {
         ),
         (
             "closed",
-            "Closed loop (replanning in the perturbed execution world): success %, ours (solved/runs) · paper"
-                .to_string(),
+            format!(
+                "Closed loop (replanning in the `{}` execution world): success %, ours (solved/runs) · paper",
+                manifest.world
+            ),
         ),
     ] {
         let rows: Vec<(String, String)> = {
@@ -180,6 +182,33 @@ pub fn markdown(manifest: &Manifest, results: &[RunResult]) -> String {
         }
         s.push('\n');
     }
+    let closed = closed_details(results);
+    if !closed.is_empty() {
+        s.push_str(&format!(
+            "**Closed loop in detail (`{}` world)**: how episodes ended, the median actions executed per solved episode, searches and plan repairs per episode, and how much each new plan is shorter than the last per executed action (1: plans are followed)\n\n| cell | algorithm | solved | ends | median actions (solved) | searches / episode | repairs / episode | plan decrease / action |\n|---|---|---|---|---|---|---|---|\n",
+            manifest.world
+        ));
+        for ((d, v, a), c) in &closed {
+            let ends = c
+                .ends
+                .iter()
+                .map(|(k, n)| format!("{k} {n}"))
+                .collect::<Vec<_>>()
+                .join(", ");
+            s.push_str(&format!(
+                "| {d} {v} | {} | {}/{} | {ends} | {} | {:.1} | {:.1} | {} |\n",
+                a.name(),
+                c.solved,
+                c.runs,
+                c.median_solved_steps
+                    .map_or("—".into(), |m| format!("{m:.0}")),
+                c.searches as f64 / c.runs as f64,
+                c.repairs as f64 / c.runs as f64,
+                c.decrease.map_or("—".into(), |m| format!("{m:.2}")),
+            ));
+        }
+        s.push('\n');
+    }
     let sweep = sweep(results);
     if !sweep.is_empty() {
         s.push_str("**Success % vs edge budget, PushT obstacles**\n\n| budget |");
@@ -204,6 +233,144 @@ pub fn markdown(manifest: &Manifest, results: &[RunResult]) -> String {
         s.push('\n');
     }
     s
+}
+
+/// The closed-loop runs of one (domain, variant, algorithm) cell, in detail.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct ClosedCell {
+    /// Episodes.
+    pub runs: usize,
+    /// Episodes that reached the goal.
+    pub solved: usize,
+    /// How episodes ended (`solved`, `action-limit`, `invalid-state`, ...), with counts.
+    pub ends: BTreeMap<String, usize>,
+    /// The median actions executed over the solved episodes.
+    pub median_solved_steps: Option<f64>,
+    /// Searches over all episodes.
+    pub searches: usize,
+    /// Plan repairs over all episodes.
+    pub repairs: usize,
+    /// The mean plan decrease per executed action over the episodes that report one.
+    pub decrease: Option<f64>,
+}
+
+/// The closed-loop cells of `results`, in detail.
+pub fn closed_details(results: &[RunResult]) -> BTreeMap<(String, String, Algorithm), ClosedCell> {
+    let mut out: BTreeMap<_, ClosedCell> = BTreeMap::new();
+    let mut steps: BTreeMap<(String, String, Algorithm), Vec<f64>> = BTreeMap::new();
+    let mut dec: BTreeMap<(String, String, Algorithm), Vec<f64>> = BTreeMap::new();
+    for r in results.iter().filter(|r| r.spec.table == "closed") {
+        let key = (r.spec.domain.clone(), r.spec.variant.clone(), r.spec.algorithm);
+        let c = out.entry(key.clone()).or_default();
+        c.runs += 1;
+        c.solved += r.success as usize;
+        *c.ends.entry(r.status.clone()).or_default() += 1;
+        c.searches += r.plans;
+        c.repairs += r.repairs;
+        if r.success {
+            steps.entry(key.clone()).or_default().push(r.steps as f64);
+        }
+        if let Some(d) = r.plan_decrease_per_action {
+            dec.entry(key).or_default().push(d);
+        }
+    }
+    for (k, c) in out.iter_mut() {
+        if let Some(v) = steps.get_mut(k) {
+            v.sort_by(f64::total_cmp);
+            c.median_solved_steps = median(v);
+        }
+        if let Some(v) = dec.get(k) {
+            c.decrease = Some(v.iter().sum::<f64>() / v.len() as f64);
+        }
+    }
+    out
+}
+
+/// The median of sorted values (`None` when empty).
+fn median(v: &[f64]) -> Option<f64> {
+    match v.len() {
+        0 => None,
+        n if n % 2 == 1 => Some(v[n / 2]),
+        n => Some((v[n / 2 - 1] + v[n / 2]) / 2.0),
+    }
+}
+
+/// Closed-loop success against the execution world's mismatch: one line per (algorithm,
+/// variant) over the worlds of `suites` (each a suite directory's world name and results), in
+/// the order given (mildest first). Writes an SVG to `path`; returns the markdown table.
+pub fn success_vs_world(
+    path: &Path,
+    suites: &[(String, Vec<RunResult>)],
+) -> Result<String, SuiteError> {
+    let worlds: Vec<&str> = suites.iter().map(|(w, _)| w.as_str()).collect();
+    // (algorithm, domain variant) -> world index -> cell
+    let mut lines: BTreeMap<(Algorithm, String), BTreeMap<usize, Cell>> = BTreeMap::new();
+    for (i, (_, results)) in suites.iter().enumerate() {
+        for r in results.iter().filter(|r| r.spec.table == "closed") {
+            let c = lines
+                .entry((r.spec.algorithm, format!("{} {}", r.spec.domain, r.spec.variant)))
+                .or_default()
+                .entry(i)
+                .or_default();
+            c.runs += 1;
+            c.solved += r.success as usize;
+        }
+    }
+    let mut md = format!("| algorithm | cell | {} |\n|---|---|", worlds.join(" | "));
+    md.push_str(&"---|".repeat(worlds.len()));
+    md.push('\n');
+    for ((a, cell), m) in &lines {
+        md.push_str(&format!("| {} | {cell} |", a.name()));
+        for i in 0..worlds.len() {
+            md.push_str(&m.get(&i).map_or(" — |".into(), |c| {
+                format!(" {:.0} ({}/{}) |", c.percent(), c.solved, c.runs)
+            }));
+        }
+        md.push('\n');
+    }
+    let e = plot_err(path);
+    let root = SVGBackend::new(path, (720, 440)).into_drawing_area();
+    root.fill(&WHITE).map_err(&e)?;
+    let n = worlds.len().max(1);
+    let labels: Vec<String> = worlds.iter().map(|w| w.to_string()).collect();
+    let mut c = ChartBuilder::on(&root)
+        .caption("Closed-loop success vs execution-world mismatch", ("sans-serif", 18))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(50)
+        .build_cartesian_2d(-0.3..(n as f64 - 0.7), 0.0..100.0)
+        .map_err(&e)?;
+    c.configure_mesh()
+        .disable_x_mesh()
+        .x_labels(n)
+        .x_label_formatter(&move |x| {
+            let i = x.round();
+            if (x - i).abs() < 0.01 && i >= 0.0 && (i as usize) < labels.len() {
+                labels[i as usize].clone()
+            } else {
+                String::new()
+            }
+        })
+        .x_desc("execution world (mildest first)")
+        .y_desc("success %")
+        .draw()
+        .map_err(&e)?;
+    let dashes = ["", "fixed", "random", "obstacles", "shelf"];
+    for ((a, cell), m) in &lines {
+        let pts: Vec<(f64, f64)> = m.iter().map(|(i, c)| (*i as f64, c.percent())).collect();
+        let col = color(*a);
+        // One shade per variant: fixed full, random lighter, obstacles lightest.
+        let k = dashes.iter().position(|d| cell.ends_with(d)).unwrap_or(0);
+        let shade = col.mix(1.0 - 0.22 * (k.saturating_sub(1)) as f64);
+        c.draw_series(LineSeries::new(pts.clone(), shade.stroke_width(2)))
+            .map_err(&e)?
+            .label(format!("{} {cell}", a.name()))
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], shade.stroke_width(2)));
+        c.draw_series(pts.into_iter().map(|p| Circle::new(p, 3, shade.filled())))
+            .map_err(&e)?;
+    }
+    finish(c, &root, SeriesLabelPosition::LowerLeft, path)?;
+    Ok(md)
 }
 
 /// Success per algorithm and edge budget on PushT obstacles (open loop, every budget).

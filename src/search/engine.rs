@@ -348,7 +348,13 @@ pub(crate) fn run<D: Domain, G: EdgeGenerator<D>>(
     let end = match shared.stop {
         Some(Stop::Error(e)) => return Err(e),
         Some(Stop::Goal(id)) => id,
-        _ => shared.graph.best(),
+        // The best partial plan; when that is the start itself (every state found is farther
+        // from the goal), the best one that moves, so that a search with any valid move
+        // answers with one.
+        _ => match (shared.graph.best(), shared.graph.best_moved()) {
+            (0, Some(m)) => m,
+            (b, _) => b,
+        },
     };
     let (plan, plan_heuristic) = shared.graph.path_and_heuristic(end);
     let outcome = match shared.stop {

@@ -284,6 +284,8 @@ pub struct SearchGraph<S> {
     nodes: Vec<Node<S>>,
     index: HashMap<StateKey, NodeId>,
     best: NodeId,
+    /// The node closest to the goal other than the start (`None` while there is none).
+    best_moved: Option<NodeId>,
 }
 
 impl<S: Clone> SearchGraph<S> {
@@ -303,6 +305,7 @@ impl<S: Clone> SearchGraph<S> {
             }],
             index,
             best: 0,
+            best_moved: None,
         }
     }
     /// The node `id`.
@@ -330,12 +333,27 @@ impl<S: Clone> SearchGraph<S> {
         self.best
     }
 
+    /// The node closest to the goal other than the start (ties: lower g), if any: the end of
+    /// the best partial plan that moves at all (a search from a state every move leads away
+    /// from still answers with a move).
+    pub fn best_moved(&self) -> Option<NodeId> {
+        self.best_moved
+    }
+
     fn consider_best(&mut self, id: NodeId) {
-        let (n, b) = (&self.nodes[id], &self.nodes[self.best]);
-        if n.distance_to_goal < b.distance_to_goal
-            || (n.distance_to_goal == b.distance_to_goal && n.g < b.g)
-        {
+        let better = |a: &Node<S>, b: &Node<S>| {
+            a.distance_to_goal < b.distance_to_goal
+                || (a.distance_to_goal == b.distance_to_goal && a.g < b.g)
+        };
+        if better(&self.nodes[id], &self.nodes[self.best]) {
             self.best = id;
+        }
+        if id != 0
+            && self
+                .best_moved
+                .is_none_or(|m| m == id || better(&self.nodes[id], &self.nodes[m]))
+        {
+            self.best_moved = Some(id);
         }
     }
 
