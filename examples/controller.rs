@@ -6,7 +6,7 @@
 //!   the queue and sends it to the robot (a tick with an empty queue is a tick with no action
 //!   ready, counted), observes the robot, and checks the queue against the observation: the
 //!   queued actions are re-simulated from the observed state in the planning model, and when they
-//!   no longer reach the goal only the first few are kept (they are still valid moves) and the
+//!   no longer reach the goal only the next four are kept (they are still valid moves) and the
 //!   planner is asked for a new continuation;
 //! * the **planner** plans, from the state the model *predicts* at the end of the queue (not the
 //!   state now), a continuation, and appends it, so the next plan is ready before the current
@@ -47,6 +47,9 @@ struct Shared {
 /// Keep this many queued actions when the rest stops reaching the goal (the next plan is made
 /// from where they end, while they execute).
 const KEEP: usize = 4;
+
+/// The actions taken from a plan that did not reach the goal.
+const PARTIAL: usize = 5;
 
 /// The queue re-simulated from `s` in the model: the state it ends at, whether every action
 /// was accepted, and whether it reached the goal (cut there).
@@ -135,11 +138,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 let mut sh = lock.lock().unwrap();
                 sh.plans += 1;
                 if sh.version == version && !actions.is_empty() {
-                    // A partial plan contributes its first actions only, then is replanned.
+                    // A partial plan contributes its first few actions only (enough to keep the
+                    // executor busy while the next continuation is planned).
                     let n = if solved {
                         actions.len()
                     } else {
-                        actions.len().min(KEEP)
+                        actions.len().min(PARTIAL)
                     };
                     sh.queue.extend(actions.into_iter().take(n));
                     sh.complete = solved;

@@ -688,6 +688,27 @@ fn closed_loop_prints_the_episode_and_refuses_bad_input() {
     if v["success"].as_bool().unwrap() {
         assert!(v["final_overlap"].as_f64().unwrap() >= 0.9);
     }
+    // A held-out instance, in the harsh world (a short episode).
+    let out = pachs(&[
+        "closed-loop",
+        "--domain",
+        "pusht",
+        "--instance-seed",
+        "5",
+        "--world",
+        "harsh",
+        "--budget-edges",
+        "2000",
+        "--threads",
+        "1",
+        "--max-actions",
+        "5",
+        "--json",
+    ]);
+    let v = json_ok(&out);
+    assert_eq!(v["instance_seed"], 5);
+    assert!(v["steps_executed"].as_u64().unwrap() <= 5);
+    assert!(v["world"].as_str().unwrap().contains("table friction 3 m/s^2"), "{}", v["world"]);
     let out = pachs(&[
         "closed-loop",
         "--domain",
@@ -753,6 +774,26 @@ fn closed_loop_prints_the_episode_and_refuses_bad_input() {
         (
             &["experiments", "report", "/nonexistent/dir"],
             "not a suite directory",
+        ),
+        (
+            &["closed-loop", "--domain", "pusht", "--commit", "sometimes"],
+            "unknown commit policy",
+        ),
+        (
+            &["closed-loop", "--domain", "panda-shelf", "--instance-seed", "3"],
+            "PushT's",
+        ),
+        (
+            &["closed-loop", "--domain", "pusht", "--track-slack", "-1"],
+            "track_slack",
+        ),
+        (
+            &["experiments", "run", "--out", "/tmp/x", "--only", "everything"],
+            "neither a table",
+        ),
+        (
+            &["experiments", "run", "--out", "/tmp/x", "--world", "moon"],
+            "unknown world",
         ),
     ];
     for (args, needle) in cases {

@@ -48,10 +48,46 @@ fn shards_parse_strictly_and_partition_the_suite() {
     ));
     assert!(Suite::new("quick", Some(0), 1).is_err());
     assert!(Suite::new("quick", None, 0).is_err());
-    // The paper suite has every cell: 4 open-loop rows x 5 algorithms, 3 closed-loop rows x 3,
-    // and the sweep's 4 other budgets x 5 algorithms, 100 instances each.
+    // The paper suite has every cell: 4 open-loop rows x 5 algorithms, 4 closed-loop rows
+    // (Panda-Shelf and the three PushT variants) x 3, and the sweep's 4 other budgets x 5
+    // algorithms, 100 instances each.
     let p = Suite::new("paper", None, 2).unwrap();
-    assert_eq!(p.runs.len(), (4 * 5 + 3 * 3 + 4 * 5) * 100);
+    assert_eq!(p.runs.len(), (4 * 5 + 4 * 3 + 4 * 5) * 100);
+    // The closed loop's world is part of every closed run's id (maniskill unless named), so
+    // results of two worlds never resume into each other; `only` keeps tables and algorithms.
+    assert_eq!(p.world, "maniskill");
+    let closed: Vec<String> = p
+        .runs
+        .iter()
+        .filter(|r| r.table == "closed")
+        .map(|r| r.id())
+        .collect();
+    assert!(closed.iter().all(|id| id.contains("-wmaniskill")), "{:?}", &closed[..2]);
+    let harsh = Suite::new("paper", None, 2)
+        .unwrap()
+        .with_world("harsh")
+        .unwrap();
+    assert!(harsh.runs.iter().any(|r| r.id().contains("-wharsh")));
+    assert_ne!(harsh.fingerprint(), p.fingerprint());
+    assert!(Suite::new("paper", None, 2).unwrap().with_world("moon").is_err());
+    let only = Suite::new("paper", Some(3), 2)
+        .unwrap()
+        .only(&["closed".into(), "pachs".into()])
+        .unwrap();
+    assert_eq!(only.runs.len(), 4 * 3);
+    assert!(only
+        .runs
+        .iter()
+        .all(|r| r.table == "closed" && r.algorithm == pachs::experiments::Algorithm::Pachs));
+    let fixed = Suite::new("paper", Some(3), 2)
+        .unwrap()
+        .only(&["closed".into(), "fixed".into()])
+        .unwrap();
+    assert_eq!(fixed.runs.len(), 3 * 3);
+    assert!(fixed.runs.iter().all(|r| r.variant == "fixed"));
+    for bad in [vec!["everything".to_string()], vec!["closed".into(), "epase".into()]] {
+        assert!(Suite::new("paper", Some(3), 2).unwrap().only(&bad).is_err(), "{bad:?}");
+    }
 }
 
 /// Three shards, merged, give the unsharded run's results (one thread, fixed seeds); a rerun

@@ -671,3 +671,100 @@ fn the_state_lattice_is_one_centimetre_and_six_degrees_unless_configured() {
         fine.state_key(&at(0.001, 0.01 + 4f64.to_radians()))
     );
 }
+
+/// The one validity rule's depths: the block up to the 3 mm tolerance beyond a wall, into a box
+/// or a disc, and the pusher up to it into the block are valid; past it each is its own
+/// violation, by the exact depth.
+#[test]
+fn the_validity_rule_measures_each_penetration_exactly() {
+    use pachs::domain::pusht::Violation;
+    let base = PushTConfig::default();
+    let d = PushTDomain::new(base.clone()).unwrap();
+    let ws = base.workspace;
+    // At yaw 0 the crossbar's left edge is at x - 0.1: put it 2 mm, then 4 mm, past the wall.
+    let at = |dx: f64| PushTState {
+        pusher: [0.0, 0.25],
+        block: Pose2::new(ws[0] + 0.1 - dx, 0.0, 0.0),
+    };
+    assert_eq!(d.violation(&at(0.002)), None);
+    match d.violation(&at(0.004)) {
+        Some(Violation::BlockInWall(x)) => assert!((x - 0.004).abs() < 1e-9, "{x}"),
+        v => panic!("{v:?}"),
+    }
+    // A box whose right face is 2 mm, then 4 mm, inside the crossbar's left edge.
+    let block = Pose2::new(-0.15, 0.0, 0.0);
+    for (depth, ok) in [(0.002, true), (0.004, false)] {
+        let o = Obstacle2::Box {
+            center: [-0.25 - 0.01 + depth, -0.0375],
+            half: [0.01, 0.01],
+            yaw: 0.0,
+        };
+        let dd = PushTDomain::new(PushTConfig {
+            obstacles: vec![o],
+            start: PushTState {
+                pusher: [0.0, 0.25],
+                block: Pose2::new(-0.15, 0.1, 0.0),
+            },
+            ..base.clone()
+        })
+        .unwrap();
+        let s = PushTState {
+            pusher: [0.0, 0.25],
+            block,
+        };
+        match (dd.violation(&s), ok) {
+            (None, true) => {}
+            (Some(Violation::BlockInObstacle(0, x)), false) => {
+                assert!((x - depth).abs() < 1e-9, "{x}")
+            }
+            (v, _) => panic!("box {depth}: {v:?}"),
+        }
+        // A disc as deep.
+        let disc = Obstacle2::Disc {
+            center: [-0.25 - 0.01 + depth, -0.0375],
+            radius: 0.01,
+        };
+        let dd = PushTDomain::new(PushTConfig {
+            obstacles: vec![disc],
+            ..dd.config().clone()
+        })
+        .unwrap();
+        assert_eq!(dd.violation(&s).is_none(), ok, "disc {depth}");
+    }
+    // The pusher 2 mm, then 4 mm, into the block (radius 10 mm: its centre 8 and 6 mm away).
+    let below = |gap: f64| PushTState {
+        pusher: [-0.15, -0.0625 - gap],
+        block,
+    };
+    assert_eq!(d.violation(&below(0.008)), None);
+    assert!(matches!(d.violation(&below(0.006)), Some(Violation::PusherInBlock(_))));
+    assert!(d.check_start(&below(0.006)).is_err());
+}
+
+/// Every successor the model accepts satisfies the validity rule (so it can start a search):
+/// random pushes from random contact states, near walls and obstacles.
+#[test]
+fn every_accepted_edge_ends_in_a_valid_start() {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+    let mut accepted = 0;
+    for id in 0..6 {
+        let d = PushTDomain::new(instance(Variant::Obstacles, id)).unwrap();
+        let mut s = d.start();
+        for _ in 0..150 {
+            let to = [s.block.x - s.pusher[0], s.block.y - s.pusher[1]];
+            let n = (to[0] * to[0] + to[1] * to[1]).sqrt().max(1e-9);
+            let a = if rng.random_bool(0.6) {
+                [(to[0] / n) as f32, (to[1] / n) as f32]
+            } else {
+                [rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)]
+            };
+            let t = d.evaluate(&s, &a);
+            if t.valid {
+                accepted += 1;
+                d.check_start(&t.next).unwrap();
+                s = t.next;
+            }
+        }
+    }
+    assert!(accepted > 300, "{accepted} edges accepted");
+}

@@ -180,6 +180,11 @@ fn an_edge_in_flight_that_reaches_the_goal_wins_over_the_edge_budget() {
     });
 }
 
+/// Q of `n` actions at each of `b` observations: the distance to `goal` (whatever the action).
+fn distance_q(goal: f64, o: &[f32], b: usize, n: usize) -> Vec<f32> {
+    (0..b * n).map(|i| (goal as f32 - o[i / n]).abs()).collect()
+}
+
 /// Proposes "stay" (action 0, landing in the state's own, closed cell) the first time it sees
 /// an observation and "+1" every later time: only a re-expansion makes progress.
 struct StayFirst {
@@ -225,9 +230,7 @@ impl Proposer for StayFirst {
         _: &[f32],
         n: usize,
     ) -> Result<Vec<f32>, PolicyError> {
-        Ok((0..b * n)
-            .map(|i| (self.goal as f32 - o[i / n]).abs())
-            .collect())
+        Ok(distance_q(self.goal, o, b, n))
     }
 }
 
@@ -671,9 +674,7 @@ impl Proposer for Always {
     }
     fn propose(&mut self, req: &ProposeRequest<'_>) -> Result<Proposals, PolicyError> {
         let n = req.batch * req.k;
-        let q = (0..n)
-            .map(|i| (self.goal as f32 - req.observations[i / req.k]).abs())
-            .collect();
+        let q = distance_q(self.goal, req.observations, req.batch, req.k);
         Ok(Proposals {
             batch: req.batch,
             k: req.k,
@@ -689,9 +690,7 @@ impl Proposer for Always {
         _: &[f32],
         n: usize,
     ) -> Result<Vec<f32>, PolicyError> {
-        Ok((0..b * n)
-            .map(|i| (self.goal as f32 - o[i / n]).abs())
-            .collect())
+        Ok(distance_q(self.goal, o, b, n))
     }
 }
 

@@ -78,7 +78,7 @@ pub struct ClosedLoopArgs {
     pub commit: crate::replan::Commit,
     /// How near the goal (the domain's distance to goal; PushT: metres of pose distance) a
     /// committed plan's re-simulated rest may end and still be followed.
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
     pub track_slack: f64,
     /// Warm-start each search with the rest of the committed plan it replaces (PACHS).
     #[arg(long)]
@@ -321,8 +321,9 @@ pub struct SuiteArgs {
     /// each run's id).
     #[arg(long, default_value = suite::DEFAULT_WORLD)]
     pub world: String,
-    /// Only these tables (open, closed, sweep) and/or algorithms, comma-separated (default:
-    /// every run of the suite); recorded in the manifest.
+    /// Only these tables (open, closed, sweep), variants (shelf, fixed, random, obstacles)
+    /// and/or algorithms, comma-separated (default: every run of the suite); recorded in the
+    /// manifest.
     #[arg(long, value_delimiter = ',')]
     pub only: Vec<String>,
 }

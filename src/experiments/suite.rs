@@ -380,22 +380,31 @@ impl Suite {
         Ok(self)
     }
 
-    /// The suite cut to the runs whose table (`open`, `closed`, `sweep`) or algorithm is named
-    /// in `only` (tables and algorithms each filter when named: `closed,pachs` is PACHS's
-    /// closed-loop runs); an unknown name is refused. Recorded in the manifest.
+    /// The suite cut to the runs whose table (`open`, `closed`, `sweep`), variant (`shelf`,
+    /// `fixed`, `random`, `obstacles`) or algorithm is named in `only` (each kind filters when
+    /// named: `closed,fixed,pachs` is PACHS's closed-loop runs on the fixed goal); an unknown
+    /// name is refused. Recorded in the manifest.
     pub fn only(mut self, only: &[String]) -> Result<Suite, SuiteError> {
         let tables = ["open", "closed", "sweep"];
+        let variants = ["shelf", "fixed", "random", "obstacles"];
         for o in only {
-            if !tables.contains(&o.as_str()) && o.parse::<Algorithm>().is_err() {
+            if !tables.contains(&o.as_str())
+                && !variants.contains(&o.as_str())
+                && o.parse::<Algorithm>().is_err()
+            {
                 return Err(SuiteError::InvalidOption(format!(
-                    "--only `{o}` is neither a table (open, closed, sweep) nor an algorithm"
+                    "--only `{o}` is neither a table (open, closed, sweep), a variant (shelf, fixed, random, obstacles) nor an algorithm"
                 )));
             }
         }
-        let (t, a): (Vec<&String>, Vec<&String>) =
-            only.iter().partition(|o| tables.contains(&o.as_str()));
+        let named = |kind: &[&str]| -> Vec<&String> {
+            only.iter().filter(|o| kind.contains(&o.as_str())).collect()
+        };
+        let (t, v) = (named(&tables), named(&variants));
+        let a: Vec<&String> = only.iter().filter(|o| o.parse::<Algorithm>().is_ok()).collect();
         self.runs.retain(|r| {
             (t.is_empty() || t.iter().any(|x| **x == r.table))
+                && (v.is_empty() || v.iter().any(|x| **x == r.variant))
                 && (a.is_empty() || a.iter().any(|x| **x == r.algorithm.name()))
         });
         if self.runs.is_empty() {

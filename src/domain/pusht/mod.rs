@@ -284,7 +284,7 @@ impl std::fmt::Display for Violation {
                 )
             }
             Violation::PusherInBlock(d) => {
-                write!(f, "the pusher reaches {:.2} mm into the block", d * 1e3)
+                write!(f, "the pusher is inside the block by {:.2} mm", d * 1e3)
             }
         }
     }
