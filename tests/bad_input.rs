@@ -309,8 +309,10 @@ fn nan_proposals_are_dropped_and_counted_not_pushed() {
     ] {
         // (Parallel rollouts restart until the budget ends by default: bounded here, so that
         // running out of rollouts, not of budget, ends it.)
+        // (PACHS without recovery: with it, the domain's primitives take over, below.)
         let params = AlgoParams {
             max_rollouts: Some(64),
+            recover: false,
             ..AlgoParams::default()
         };
         let rep = run_algorithm(algo, &params, &d, &all_nan, &Budget::edges(1000)).unwrap();
@@ -318,6 +320,24 @@ fn nan_proposals_are_dropped_and_counted_not_pushed() {
         assert_eq!(rep.stats.edges_evaluated, 0, "{}", algo.name());
         assert!(rep.stats.nan_proposals_dropped > 0, "{}", algo.name());
     }
+    // PACHS with recovery (the default): OPEN runs empty, the start is expanded again with the
+    // motion primitives, and the search goes on with finite actions only.
+    let rep = run_algorithm(
+        Algorithm::Pachs,
+        &AlgoParams::default(),
+        &d,
+        &all_nan,
+        &Budget::edges(1000),
+    )
+    .unwrap();
+    assert!(rep.stats.recovery_expansions > 0);
+    assert!(rep.stats.edges_evaluated > 0);
+    assert!(rep
+        .outcome
+        .plan()
+        .actions
+        .iter()
+        .all(|a| a.iter().all(|x| x.is_finite())));
 }
 
 #[test]

@@ -854,7 +854,7 @@ fn deploy_files_shard_the_suite_consistently() {
     }
     let all = pachs(&["experiments", "list", "--suite", "paper", "--threads", "8"]);
     assert_eq!(total, String::from_utf8_lossy(&all.stdout).lines().count());
-    assert_eq!(total, 4900);
+    assert_eq!(total, 5200);
 }
 
 #[cfg(feature = "wgpu")]
