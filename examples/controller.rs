@@ -6,7 +6,7 @@
 //!   the queue and sends it to the robot (a tick with an empty queue is a tick with no action
 //!   ready, counted), observes the robot, and checks the queue against the observation: the
 //!   queued actions are re-simulated from the observed state in the planning model, and when they
-//!   no longer reach the goal only the next four are kept (they are still valid moves) and the
+//!   no longer reach the goal only the next two are kept (they are still valid moves) and the
 //!   planner is asked for a new continuation;
 //! * the **planner** plans, from the state the model *predicts* at the end of the queue (not the
 //!   state now), a continuation, and appends it, so the next plan is ready before the current
@@ -46,7 +46,7 @@ struct Shared {
 
 /// Keep this many queued actions when the rest stops reaching the goal (the next plan is made
 /// from where they end, while they execute).
-const KEEP: usize = 4;
+const KEEP: usize = 2;
 
 /// The actions taken from a plan that did not reach the goal.
 const PARTIAL: usize = 5;
@@ -82,8 +82,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let world = args.get(3).map_or("maniskill", String::as_str);
     let mismatch = PushTMismatch::preset(world).ok_or(format!("unknown world `{world}`"))?;
     let period = Duration::from_millis(100);
-    // A continuation is planned within 0.5 s (five ticks), while the queue executes.
-    let plan_time = 0.5;
+    // A continuation is planned within 0.25 s, while the queue executes.
+    let plan_time = 0.25;
 
     let planner = Arc::new(Planner::new(PlannerConfig::default())?);
     let cfg = instance(Variant::Fixed, id);

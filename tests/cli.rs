@@ -708,7 +708,14 @@ fn closed_loop_prints_the_episode_and_refuses_bad_input() {
     let v = json_ok(&out);
     assert_eq!(v["instance_seed"], 5);
     assert!(v["steps_executed"].as_u64().unwrap() <= 5);
-    assert!(v["world"].as_str().unwrap().contains("table friction 3 m/s^2"), "{}", v["world"]);
+    assert!(
+        v["world"]
+            .as_str()
+            .unwrap()
+            .contains("table friction 3 m/s^2"),
+        "{}",
+        v["world"]
+    );
     let out = pachs(&[
         "closed-loop",
         "--domain",
@@ -780,7 +787,13 @@ fn closed_loop_prints_the_episode_and_refuses_bad_input() {
             "unknown commit policy",
         ),
         (
-            &["closed-loop", "--domain", "panda-shelf", "--instance-seed", "3"],
+            &[
+                "closed-loop",
+                "--domain",
+                "panda-shelf",
+                "--instance-seed",
+                "3",
+            ],
             "PushT's",
         ),
         (
@@ -788,7 +801,14 @@ fn closed_loop_prints_the_episode_and_refuses_bad_input() {
             "track_slack",
         ),
         (
-            &["experiments", "run", "--out", "/tmp/x", "--only", "everything"],
+            &[
+                "experiments",
+                "run",
+                "--out",
+                "/tmp/x",
+                "--only",
+                "everything",
+            ],
             "neither a table",
         ),
         (

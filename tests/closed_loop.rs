@@ -777,7 +777,12 @@ fn recovery_answers_from_recorded_drifted_pusht_states() {
         );
         assert!(off.stats.edges_evaluated < 20_000);
         let on = run(true);
-        assert!(on.outcome.is_solved(), "{:?} from {s:?}: {:?}", on.outcome.status(), on.stats);
+        assert!(
+            on.outcome.is_solved(),
+            "{:?} from {s:?}: {:?}",
+            on.outcome.status(),
+            on.stats
+        );
         assert!(on.stats.recovery_expansions > 0);
         verify_plan(&d, on.outcome.plan()).unwrap();
     }

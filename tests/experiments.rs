@@ -62,14 +62,21 @@ fn shards_parse_strictly_and_partition_the_suite() {
         .filter(|r| r.table == "closed")
         .map(|r| r.id())
         .collect();
-    assert!(closed.iter().all(|id| id.contains("-wmaniskill")), "{:?}", &closed[..2]);
+    assert!(
+        closed.iter().all(|id| id.contains("-wmaniskill")),
+        "{:?}",
+        &closed[..2]
+    );
     let harsh = Suite::new("paper", None, 2)
         .unwrap()
         .with_world("harsh")
         .unwrap();
     assert!(harsh.runs.iter().any(|r| r.id().contains("-wharsh")));
     assert_ne!(harsh.fingerprint(), p.fingerprint());
-    assert!(Suite::new("paper", None, 2).unwrap().with_world("moon").is_err());
+    assert!(Suite::new("paper", None, 2)
+        .unwrap()
+        .with_world("moon")
+        .is_err());
     let only = Suite::new("paper", Some(3), 2)
         .unwrap()
         .only(&["closed".into(), "pachs".into()])
@@ -85,8 +92,14 @@ fn shards_parse_strictly_and_partition_the_suite() {
         .unwrap();
     assert_eq!(fixed.runs.len(), 3 * 3);
     assert!(fixed.runs.iter().all(|r| r.variant == "fixed"));
-    for bad in [vec!["everything".to_string()], vec!["closed".into(), "epase".into()]] {
-        assert!(Suite::new("paper", Some(3), 2).unwrap().only(&bad).is_err(), "{bad:?}");
+    for bad in [
+        vec!["everything".to_string()],
+        vec!["closed".into(), "epase".into()],
+    ] {
+        assert!(
+            Suite::new("paper", Some(3), 2).unwrap().only(&bad).is_err(),
+            "{bad:?}"
+        );
     }
 }
 

@@ -737,7 +737,10 @@ fn the_validity_rule_measures_each_penetration_exactly() {
         block,
     };
     assert_eq!(d.violation(&below(0.008)), None);
-    assert!(matches!(d.violation(&below(0.006)), Some(Violation::PusherInBlock(_))));
+    assert!(matches!(
+        d.violation(&below(0.006)),
+        Some(Violation::PusherInBlock(_))
+    ));
     assert!(d.check_start(&below(0.006)).is_err());
 }
 

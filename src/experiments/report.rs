@@ -260,7 +260,11 @@ pub fn closed_details(results: &[RunResult]) -> BTreeMap<(String, String, Algori
     let mut steps: BTreeMap<(String, String, Algorithm), Vec<f64>> = BTreeMap::new();
     let mut dec: BTreeMap<(String, String, Algorithm), Vec<f64>> = BTreeMap::new();
     for r in results.iter().filter(|r| r.spec.table == "closed") {
-        let key = (r.spec.domain.clone(), r.spec.variant.clone(), r.spec.algorithm);
+        let key = (
+            r.spec.domain.clone(),
+            r.spec.variant.clone(),
+            r.spec.algorithm,
+        );
         let c = out.entry(key.clone()).or_default();
         c.runs += 1;
         c.solved += r.success as usize;
@@ -308,7 +312,10 @@ pub fn success_vs_world(
     for (i, (_, results)) in suites.iter().enumerate() {
         for r in results.iter().filter(|r| r.spec.table == "closed") {
             let c = lines
-                .entry((r.spec.algorithm, format!("{} {}", r.spec.domain, r.spec.variant)))
+                .entry((
+                    r.spec.algorithm,
+                    format!("{} {}", r.spec.domain, r.spec.variant),
+                ))
                 .or_default()
                 .entry(i)
                 .or_default();
@@ -334,7 +341,10 @@ pub fn success_vs_world(
     let n = worlds.len().max(1);
     let labels: Vec<String> = worlds.iter().map(|w| w.to_string()).collect();
     let mut c = ChartBuilder::on(&root)
-        .caption("Closed-loop success vs execution-world mismatch", ("sans-serif", 18))
+        .caption(
+            "Closed-loop success vs execution-world mismatch",
+            ("sans-serif", 18),
+        )
         .margin(12)
         .x_label_area_size(40)
         .y_label_area_size(50)
@@ -365,7 +375,9 @@ pub fn success_vs_world(
         c.draw_series(LineSeries::new(pts.clone(), shade.stroke_width(2)))
             .map_err(&e)?
             .label(format!("{} {cell}", a.name()))
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], shade.stroke_width(2)));
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 18, y)], shade.stroke_width(2))
+            });
         c.draw_series(pts.into_iter().map(|p| Circle::new(p, 3, shade.filled())))
             .map_err(&e)?;
     }

@@ -401,7 +401,10 @@ impl Suite {
             only.iter().filter(|o| kind.contains(&o.as_str())).collect()
         };
         let (t, v) = (named(&tables), named(&variants));
-        let a: Vec<&String> = only.iter().filter(|o| o.parse::<Algorithm>().is_ok()).collect();
+        let a: Vec<&String> = only
+            .iter()
+            .filter(|o| o.parse::<Algorithm>().is_ok())
+            .collect();
         self.runs.retain(|r| {
             (t.is_empty() || t.iter().any(|x| **x == r.table))
                 && (v.is_empty() || v.iter().any(|x| **x == r.variant))
