@@ -13,11 +13,11 @@
 //! | preset | table friction | pusher-T friction | T mass | stick | pusher | coast after 3 full pushes |
 //! |---|---|---|---|---|---|---|
 //! | [`maniskill`](PushTMismatch::maniskill) (default) | Coulomb, 16.1 m/s^2 | 1.65 | 0.70 kg | 8 mm | 1 mm noise, 10 ms lag | under 1 mm |
-//! | [`harsh`](PushTMismatch::harsh) | Coulomb, 3 m/s^2 | 0.75 (x1.5) | x2 | 10 mm | 2 mm noise, 10 ms lag | about 6 mm |
-//! | [`perturbed`](PushTMismatch::perturbed) (until 2026-12) | viscous damping 5 s^-1 | 0.6 (x1.2) | x2 | 10 mm | 1 mm noise | about 40 mm |
+//! | [`harsh`](PushTMismatch::harsh) | Coulomb, 3 m/s^2 | 0.75 (x1.5) | x2 | 10 mm | 2 mm noise, 10 ms lag | 3-10 mm |
+//! | [`perturbed`](PushTMismatch::perturbed) (until 2026-12) | viscous damping 5 s^-1 | 0.6 (x1.2) | x2 | 10 mm | 1 mm noise | 25-60 mm |
 //!
 //! (`none`, the planning model itself, is [`crate::domain::execution::ModelWorld`].) The
-//! coasts are measured by `tests/closed_loop.rs` (a block pushed three actions at full speed,
+//! coasts are bounded by `tests/closed_loop.rs` (a block pushed three actions at full speed,
 //! then left alone).
 //!
 //! Sources of `maniskill`'s constants: ManiSkill PushT-v1 (`mani_skill/envs/tasks/tabletop/
