@@ -7,7 +7,9 @@
 //! is the JSON object `pachs plan --json` prints (a [`serde_json::Value`]), plus the proposer's
 //! name and what the shared dispatcher did meanwhile.
 //!
-//! [`Planner::verify`] replays a reported plan (for a client that received one over the wire).
+//! [`Planner::verify`] replays a reported plan (for a client that received one over the wire);
+//! [`Planner::simulate`] replays actions from a state (a closed-loop client's check that the
+//! rest of its plan still works from where the robot is).
 //!
 //! Anytime access: [`Planner::plan_with_progress`] hands the search a
 //! [`crate::search::Progress`] slot, where PACHS and ePA*SE publish their best partial plan
@@ -616,6 +618,21 @@ impl Planner {
         self.with_problem(req, VerifyJob { report })
     }
 
+    /// Replays `actions` from the request's start (its `start`, else the instance's) through
+    /// the request's domain, edge by edge, up to the first edge the domain refuses: what a
+    /// closed-loop client needs to check whether the rest of a committed plan still works from
+    /// the state it observes (plan commitment, as [`crate::replan::Commit::Track`] does in
+    /// process). Errors: the request's own ([`PlannerError::BadRequest`],
+    /// [`PlannerError::Domain`] for a start that cannot start a search), an action of the wrong
+    /// length.
+    pub fn simulate(
+        &self,
+        req: &PlanRequest,
+        actions: &[Vec<f32>],
+    ) -> Result<Simulation, PlannerError> {
+        self.with_problem(req, SimulateJob { actions })
+    }
+
     /// Builds the request's problem (domain, start parser, hand-made proposer) and hands it to
     /// `job`.
     fn with_problem<J: Job>(&self, req: &PlanRequest, job: J) -> Result<J::Out, PlannerError> {
@@ -845,6 +862,76 @@ impl Job for PlanJob<'_> {
     ) -> Result<PlanAnswer, PlannerError> {
         let start = req.start.as_deref().map(parse).transpose()?;
         planner.run(req, domain, start, hand, self.budget, default_w)
+    }
+}
+
+/// What [`Planner::simulate`] found: the states reached (the start first), the cost of each
+/// accepted edge, and where the replay stopped.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Simulation {
+    /// The start, then the successor of every accepted edge
+    /// ([`crate::domain::Domain::state_to_vec`] layout).
+    pub states: Vec<Vec<f64>>,
+    /// Cost of each accepted edge.
+    pub costs: Vec<f64>,
+    /// The index of the first action the domain refused (`None`: all were accepted).
+    pub refused_at: Option<usize>,
+    /// The index into `states` of the first goal state (`None`: none is a goal).
+    pub goal_at: Option<usize>,
+    /// The domain's distance to the goal of every state in `states`.
+    pub distance_to_goal: Vec<f64>,
+}
+
+struct SimulateJob<'a> {
+    actions: &'a [Vec<f32>],
+}
+
+impl Job for SimulateJob<'_> {
+    type Out = Simulation;
+    fn run<D: MotionPrimitives>(
+        self,
+        _planner: &Planner,
+        req: &PlanRequest,
+        domain: &D,
+        parse: &Parse<D::State>,
+        _hand: &dyn ProposerHandle,
+        _default_w: f64,
+    ) -> Result<Simulation, PlannerError> {
+        let start = match req.start.as_deref() {
+            Some(v) => parse(v)?,
+            None => domain.start(),
+        };
+        domain.check_start(&start)?;
+        let dim = domain.action_dim();
+        let mut s = start;
+        let mut out = Simulation {
+            states: vec![domain.state_to_vec(&s)],
+            costs: Vec::new(),
+            refused_at: None,
+            goal_at: domain.is_goal(&s).then_some(0),
+            distance_to_goal: vec![domain.distance_to_goal(&s)],
+        };
+        for (i, a) in self.actions.iter().enumerate() {
+            if a.len() != dim {
+                return Err(bad(&format!(
+                    "action {i} has {} values; the domain's actions have {dim}",
+                    a.len()
+                )));
+            }
+            let t = domain.evaluate(&s, a);
+            if !t.valid {
+                out.refused_at = Some(i);
+                break;
+            }
+            s = t.next;
+            out.costs.push(t.cost);
+            out.states.push(domain.state_to_vec(&s));
+            out.distance_to_goal.push(domain.distance_to_goal(&s));
+            if out.goal_at.is_none() && domain.is_goal(&s) {
+                out.goal_at = Some(out.states.len() - 1);
+            }
+        }
+        Ok(out)
     }
 }
 

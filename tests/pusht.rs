@@ -589,9 +589,179 @@ fn the_pusht_cli_prints_overlap_and_plans() {
     assert!(out.status.success());
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert!(v["edges_evaluated"].as_u64().unwrap() <= 300);
+    // The instance `--instance-seed` draws is the one `plan --instance-seed` plans on.
+    let start = v["start"].clone();
+    let out = run(&[
+        "pusht",
+        "instances",
+        "--variant",
+        "obstacles",
+        "--instance-seed",
+        "12",
+    ]);
+    assert!(out.status.success());
+    let inst: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let inst: PushTConfig = serde_json::from_value(inst["instances"][0].clone()).unwrap();
+    let s = inst.start;
+    assert_eq!(
+        start,
+        serde_json::json!([s.pusher[0], s.pusher[1], s.block.x, s.block.y, s.block.yaw])
+    );
+    assert!(!inst.obstacles.is_empty());
+    // ManiSkill's raster rule on the command line.
+    let out = run(&[
+        "pusht",
+        "overlap",
+        "--pose",
+        "-0.156,-0.1,5.235987755982989",
+        "--rule",
+        "maniskill",
+        "--json",
+    ]);
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["overlap"], 782.0 / 825.0);
+    assert_eq!(v["rule"], "maniskill");
+    let out = run(&["pusht", "overlap", "--pose", "0,0,0", "--rule", "pixels"]);
+    assert_eq!(out.status.code(), Some(2));
     let out = run(&["plan", "--domain", "pusht", "--variant", "sideways"]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("unknown PushT variant"));
+}
+
+/// ManiSkill PushT-v1's success raster, as `push_t.py` (mani-skill 3.0.1) computes it: the goal
+/// T's boxes, scaled by 32 / 0.15 and offset by 32, truncate to column ranges 10..53 (crossbar)
+/// and 26..37 (stem) and row ranges 18..29 and 29..61 before the flip: 11 x 43 + 32 x 11 = 825
+/// pixels. The pixels' centres land one row up, so the T exactly on its goal covers 782 of them
+/// (ManiSkill, measured live: 0.948), and 1.0 is reached a few millimetres towards the crossbar.
+#[test]
+fn the_maniskill_rule_is_maniskills_raster() {
+    use pachs::domain::pusht::geometry::{maniskill_intersection, raster_mask, CENTROID};
+    use pachs::domain::pusht::SuccessRule;
+    let m = raster_mask();
+    let on = |rows: std::ops::Range<usize>, cols: std::ops::Range<usize>| {
+        rows.flat_map(|r| cols.clone().map(move |c| (r, c)))
+            .collect::<std::collections::BTreeSet<_>>()
+    };
+    // After the flip (row 63 - y): crossbar rows 35..46, stem rows 3..35.
+    let mut want = on(35..46, 10..53);
+    want.extend(on(3..35, 26..37));
+    let got: std::collections::BTreeSet<_> = (0..64)
+        .flat_map(|r| (0..64).map(move |c| (r, c)))
+        .filter(|&(r, c)| m[r][c])
+        .collect();
+    assert_eq!(got, want);
+    assert_eq!(got.len(), 825);
+    let g = FIXED_GOAL;
+    assert_eq!(maniskill_intersection(&g, &g), 782.0 / 825.0);
+    // One pixel (4.69 mm) towards the crossbar in the goal's frame (its -y): every pixel lands
+    // on itself.
+    let shift = |d: f64| {
+        let p = g.apply([0.0, -d]);
+        Pose2::new(p[0], p[1], g.yaw)
+    };
+    assert_eq!(maniskill_intersection(&shift(0.15 / 32.0), &g), 1.0);
+    assert!(maniskill_intersection(&shift(-0.01), &g) < 0.9);
+    // Far away: nothing.
+    assert_eq!(maniskill_intersection(&Pose2::new(0.1, 0.2, 0.3), &g), 0.0);
+    // Against the exact overlap on poses near the goal: the raster is within a few pixels'
+    // worth, and the success decisions agree on most (ManiSkill, measured live: 93 of 100).
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+    let (mut agree, n) = (0, 400);
+    for _ in 0..n {
+        let p = Pose2::new(
+            g.x + rng.random_range(-0.015..0.015),
+            g.y + rng.random_range(-0.015..0.015),
+            g.yaw + rng.random_range(-0.12..0.12),
+        );
+        let (r, e) = (maniskill_intersection(&p, &g), overlap(&p, &g));
+        assert!((r - e).abs() < 0.08, "{p:?}: raster {r}, exact {e}");
+        agree += usize::from((r >= 0.9) == (e >= 0.9));
+    }
+    assert!(agree >= n * 8 / 10 && agree < n, "{agree} of {n} agree");
+    // The domain's goal test follows the problem's rule.
+    let near = shift(-0.003);
+    let exact = PushTDomain::new(PushTConfig::default()).unwrap();
+    let raster = PushTDomain::new(PushTConfig {
+        success: SuccessRule::Maniskill,
+        ..PushTConfig::default()
+    })
+    .unwrap();
+    let s = PushTState {
+        pusher: [0.1, 0.25],
+        block: near,
+    };
+    assert_eq!(exact.overlap(&s), overlap(&near, &g));
+    assert_eq!(raster.overlap(&s), maniskill_intersection(&near, &g));
+    assert_eq!(raster.is_goal(&s), raster.overlap(&s) >= 0.9);
+    let cfg: PushTConfig = serde_json::from_str(r#"{"success": "maniskill"}"#).unwrap();
+    assert_eq!(cfg.success, SuccessRule::Maniskill);
+    assert!(serde_json::from_str::<PushTConfig>(r#"{"success": "pixels"}"#).is_err());
+    // The T's centre of mass (its area centroid) is 5.36 mm along the stem from the pose
+    // origin (ManiSkill's live T: (0, +0.00536)); rapier's, from the same two boxes, agrees.
+    assert!((CENTROID[1] - 0.005357).abs() < 1e-5, "{CENTROID:?}");
+}
+
+/// `physics.walls = false` (ManiSkill's open table): the block is not stopped by a wall; a
+/// push that carries it past the workspace bound is an invalid edge instead.
+#[test]
+fn without_walls_a_push_past_the_bound_is_refused_not_stopped() {
+    let ws = PushTConfig::default().workspace;
+    // The T's crossbar end 1 mm from the right bound (x = ws[2]), the pusher behind its left end.
+    let block = Pose2::new(ws[2] - 0.101, 0.0, 0.0);
+    let start = PushTState {
+        pusher: [block.x - 0.1 - 0.011, -0.0375],
+        block,
+    };
+    let walled = PushTDomain::new(PushTConfig {
+        start,
+        ..PushTConfig::default()
+    })
+    .unwrap();
+    let open = PushTDomain::new(PushTConfig {
+        start,
+        physics: PhysicsParams {
+            walls: false,
+            ..PhysicsParams::default()
+        },
+        ..PushTConfig::default()
+    })
+    .unwrap();
+    let push = [1.0f32, 0.0];
+    let reach = |b: &Pose2| {
+        t_polygons(b)
+            .iter()
+            .flatten()
+            .map(|c| c[0])
+            .fold(f64::NEG_INFINITY, f64::max)
+    };
+    let sim = |d: &PushTDomain| {
+        let c = d.config();
+        simulate(&c.physics, ws, &[], block, start.pusher, [0.02, 0.0])
+    };
+    let (w, o) = (sim(&walled), sim(&open));
+    // The kinematic pusher forces the block some millimetres into the wall (the validity rule
+    // refuses such an edge), but the wall holds it back; without it the block goes on.
+    assert!(
+        reach(&w.block) <= ws[2] + 0.01,
+        "the wall stops the block: {:?}",
+        w.block
+    );
+    assert!(
+        reach(&o.block) > ws[2] + 0.015,
+        "nothing stops it: {:?}",
+        o.block
+    );
+    assert!(reach(&o.block) > reach(&w.block) + 0.01);
+    let e = open.evaluate(&start, &push);
+    assert!(!e.valid, "past the bound is invalid: {:?}", e.next);
+    // Away from the bounds the two agree exactly.
+    let mid = PushTState {
+        pusher: [-0.3, -0.0375],
+        block: Pose2::new(-0.15, 0.0, 0.0),
+    };
+    let (a, b) = (walled.evaluate(&mid, &push), open.evaluate(&mid, &push));
+    assert!(a.valid && b.valid);
+    assert_eq!(a.next, b.next);
 }
 
 /// Hindsight relabelling on PushT: an observation relabelled with the block pose of another state

@@ -565,3 +565,102 @@ fn the_binary_stops_on_sigterm() {
     let rest: Vec<String> = lines.map_while(Result::ok).collect();
     assert!(rest.iter().any(|l| l.contains("SIGTERM")), "{rest:?}");
 }
+
+/// POST /v1/simulate: status and body.
+fn post_simulate(a: &ureq::Agent, base: &str, body: &str) -> (u16, serde_json::Value) {
+    let mut resp = a
+        .post(format!("{base}/v1/simulate"))
+        .content_type("application/json")
+        .send(body)
+        .expect("the server answers");
+    let status = resp.status().as_u16();
+    let text = resp.body_mut().read_to_string().unwrap();
+    (
+        status,
+        serde_json::from_str(&text).unwrap_or(serde_json::Value::String(text)),
+    )
+}
+
+#[test]
+fn simulate_replays_actions_from_a_start_and_stops_at_the_first_refused_edge() {
+    use pachs::domain::pusht::{self, PushTDomain, PushTState};
+    use pachs::domain::Domain;
+    use serde_json::json;
+    let s = start(2, ServeConfig::default());
+    let a = agent(Some(Duration::from_secs(30)));
+    // The pusher 3 cm left of the T's crossbar end, pushing +x: the block moves.
+    let cfg = pusht::PushTConfig {
+        start: PushTState {
+            pusher: [-0.3, -0.0375],
+            block: pusht::geometry::Pose2::new(-0.15, 0.0, 0.0),
+        },
+        ..pusht::PushTConfig::default()
+    };
+    let problem = json!({"domain": "pusht", "pusht": cfg});
+    let actions: Vec<[f32; 2]> = vec![[1.0, 0.0]; 4];
+    let (st, v) = post_simulate(
+        &a,
+        &s.base,
+        &json!({"problem": problem, "actions": actions}).to_string(),
+    );
+    assert_eq!(st, 200, "{v}");
+    // The same replay in process, edge by edge.
+    let d = PushTDomain::new(cfg.clone()).unwrap();
+    let mut state = d.start();
+    let states: Vec<Vec<f64>> = serde_json::from_value(v["states"].clone()).unwrap();
+    assert_eq!(states.len(), 5);
+    for (i, a) in actions.iter().enumerate() {
+        let t = d.evaluate(&state, a);
+        assert!(t.valid);
+        state = t.next;
+        assert_eq!(states[i + 1], d.state_to_vec(&state), "state {}", i + 1);
+    }
+    assert!(
+        states[4][2] > -0.15 + 0.005,
+        "the block was pushed: {:?}",
+        states[4]
+    );
+    assert_eq!(v["refused_at"], serde_json::Value::Null);
+    assert_eq!(v["goal_at"], serde_json::Value::Null);
+    assert_eq!(v["costs"].as_array().unwrap().len(), 4);
+    // A start given as `start` overrides the problem's; an action into the wall is refused
+    // and the replay stops there.
+    let problem2 = json!({"domain": "pusht", "pusht": cfg, "start": [0.135, 0.3, -0.15, 0.0, 0.0]});
+    let (st, v) = post_simulate(
+        &a,
+        &s.base,
+        &json!({"problem": problem2, "actions": [[0.0, -1.0], [1.0, 0.0], [0.0, -1.0]]})
+            .to_string(),
+    );
+    assert_eq!(st, 200, "{v}");
+    assert_eq!(v["refused_at"], json!(1), "{v}");
+    assert_eq!(v["states"].as_array().unwrap().len(), 2);
+    // From a goal state, goal_at is 0.
+    let g = pusht::FIXED_GOAL;
+    let problem3 = json!({"domain": "pusht", "pusht": cfg, "start": [0.1, 0.25, g.x, g.y, g.yaw]});
+    let (st, v) = post_simulate(
+        &a,
+        &s.base,
+        &json!({"problem": problem3, "actions": []}).to_string(),
+    );
+    assert_eq!((st, v["goal_at"].clone()), (200, json!(0)), "{v}");
+    // Bad input: an action of the wrong length, a start in the block, unknown fields.
+    for (body, kind) in [
+        (
+            json!({"problem": problem, "actions": [[1.0]]}),
+            "bad_request",
+        ),
+        (
+            json!({"problem": {"domain": "pusht", "pusht": cfg, "start": [-0.15, 0.0, -0.15, 0.0, 0.0]}, "actions": []}),
+            "invalid_problem",
+        ),
+        (
+            json!({"problem": problem, "actions": [], "extra": 1}),
+            "bad_request",
+        ),
+    ] {
+        let (st, v) = post_simulate(&a, &s.base, &body.to_string());
+        assert_eq!(st, 400, "{body}: {v}");
+        assert_eq!(v["error"]["kind"], kind, "{body}: {v}");
+    }
+}

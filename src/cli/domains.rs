@@ -41,6 +41,10 @@ pub enum PushtCommand {
         /// How many.
         #[arg(long, default_value_t = 100)]
         n: u64,
+        /// Print the one fresh instance this seed draws (what `plan --instance-seed` plans on,
+        /// never a test-set instance) instead of the test set.
+        #[arg(long, conflicts_with = "n")]
+        instance_seed: Option<u64>,
     },
     /// The overlap of the block's T at a pose with the goal's T.
     Overlap {
@@ -50,6 +54,10 @@ pub enum PushtCommand {
         /// Goal pose x,y,yaw (default: the fixed goal).
         #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
         goal: Option<Vec<f64>>,
+        /// How the overlap is measured: exact (polygon clipping) or maniskill (ManiSkill
+        /// PushT-v1's 64 x 64 raster, its success test).
+        #[arg(long, default_value = "exact")]
+        rule: pusht::SuccessRule,
         /// Print JSON.
         #[arg(long)]
         json: bool,
@@ -98,27 +106,48 @@ pub(crate) fn pose3(v: &[f64], what: &str) -> Result<Pose2, String> {
 /// Runs `pachs pusht`.
 pub fn pusht_cmd(which: PushtCommand) -> Result<(), String> {
     match which {
-        PushtCommand::Instances { variant, n } => {
+        PushtCommand::Instances {
+            variant,
+            n,
+            instance_seed,
+        } => {
+            let instances = match instance_seed {
+                Some(seed) => {
+                    let id = crate::planner::FRESH_PUSHT
+                        .checked_add(seed)
+                        .ok_or_else(|| {
+                            format!("--instance-seed must be below 2^64 - 2^40, got {seed}")
+                        })?;
+                    vec![pusht::instance(variant, id)]
+                }
+                None => pusht::test_set(variant, n),
+            };
             println!(
                 "{}",
-                serde_json::to_string_pretty(
-                    &json!({"variant": variant, "instances": pusht::test_set(variant, n)})
-                )
-                .map_err(|e| e.to_string())?
+                serde_json::to_string_pretty(&json!({"variant": variant, "instances": instances}))
+                    .map_err(|e| e.to_string())?
             );
             Ok(())
         }
-        PushtCommand::Overlap { pose, goal, json } => {
+        PushtCommand::Overlap {
+            pose,
+            goal,
+            rule,
+            json,
+        } => {
             let p = pose3(&pose, "--pose")?;
             let g = match goal {
                 Some(g) => pose3(&g, "--goal")?,
                 None => pusht::FIXED_GOAL,
             };
-            let o = overlap(&p, &g);
+            let o = match rule {
+                pusht::SuccessRule::Exact => overlap(&p, &g),
+                pusht::SuccessRule::Maniskill => pusht::geometry::maniskill_intersection(&p, &g),
+            };
             if json {
                 println!(
                     "{}",
-                    json!({"pose": [p.x, p.y, p.yaw], "goal": [g.x, g.y, g.yaw], "overlap": o, "success": o >= 0.9})
+                    json!({"pose": [p.x, p.y, p.yaw], "goal": [g.x, g.y, g.yaw], "rule": rule, "overlap": o, "success": o >= 0.9})
                 );
             } else {
                 println!("overlap {o:.6}");

@@ -2,8 +2,11 @@
 //!
 //! Geometry of ManiSkill's PushT-v1 task, in metres: a crossbar 0.20 x 0.05 and a stem
 //! 0.05 x 0.15, the stem centred on the crossbar. The block frame is ManiSkill's: its origin is
-//! the T's centre of mass, on the T's axis 0.0375 m from the crossbar's centre towards the stem,
-//! and at yaw 0 the crossbar lies along x and the stem points to **+y**. ManiSkill's
+//! on the T's axis 0.0375 m from the crossbar's centre towards the stem (the point
+//! `create_tee`'s comment calls the centre of mass), and at yaw 0 the crossbar lies along x and
+//! the stem points to **+y**. The T's true centre of mass (its area centroid, which both
+//! rapier here and PhysX in ManiSkill compute from the two boxes) is 5.36 mm further along the
+//! stem, at (0, +0.00536): measured on the live ManiSkill T, and [`CENTROID`] here. ManiSkill's
 //! `create_tee` (mani_skill/envs/tasks/tabletop/push_t.py) places the crossbar box at
 //! `(0, -com_y)` and the stem box at `(0, 4 * 0.025 - com_y)` with `com_y = 0.0375`, so the
 //! crossbar's centre is at (0, -0.0375) and the stem's at (0, +0.0625); the stem's tip is at
@@ -24,8 +27,8 @@ use serde::{Deserialize, Serialize};
 pub const CROSSBAR: [f64; 2] = [0.20, 0.05];
 /// Stem width (x) and length (y).
 pub const STEM: [f64; 2] = [0.05, 0.15];
-/// Distance from the crossbar's centre to the block origin (the centre of mass), towards the
-/// stem (ManiSkill's `com_y`).
+/// Distance from the crossbar's centre to the block origin, towards the stem (ManiSkill's
+/// `com_y`; not the centre of mass, see [`CENTROID`]).
 pub const ORIGIN_OFFSET: f64 = 0.0375;
 
 /// The two rectangles of the T in the block frame, (centre, half extents): the crossbar below
@@ -43,6 +46,13 @@ pub const RECTS: [([f64; 2], [f64; 2]); 2] = [
 
 /// Area of the T.
 pub const AREA: f64 = CROSSBAR[0] * CROSSBAR[1] + STEM[0] * STEM[1];
+
+/// The T's area centroid (its centre of mass at uniform density) in the block frame:
+/// (0, 0.00536). The block frame's origin is not the centre of mass (see the module docs).
+pub const CENTROID: [f64; 2] = [
+    0.0,
+    (CROSSBAR[0] * CROSSBAR[1] * RECTS[0].0[1] + STEM[0] * STEM[1] * RECTS[1].0[1]) / AREA,
+];
 
 /// A planar pose: position and yaw.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -232,4 +242,71 @@ pub fn support(pose: &Pose2, u: [f64; 2]) -> f64 {
         .flatten()
         .map(|c| (c[0] - pose.x) * u[0] + (c[1] - pose.y) * u[1])
         .fold(f64::NEG_INFINITY, f64::max)
+}
+
+/// Side of ManiSkill PushT-v1's success raster, pixels.
+pub const RASTER_RES: usize = 64;
+/// Half the side of the raster's square, metres (the raster covers 0.3 m x 0.3 m).
+pub const RASTER_HALF_WIDTH: f64 = 0.15;
+
+/// ManiSkill PushT-v1's success measure, `pseudo_render_intersection` (`push_t.py`, mani-skill
+/// 3.0.1), reimplemented from its description: the goal T is rasterised once into a 64 x 64
+/// mask over 0.3 m x 0.3 m of the goal frame (each box's corner coordinates scaled by
+/// 32 / 0.15, offset by 32 and truncated to integers; the boxes filled over the half-open index
+/// ranges; rows flipped), the centres of the mask's pixels are carried by the block's pose into
+/// the goal frame and truncated back to pixel indices, and the answer is
+/// `|marked & mask| / |mask|`. Its flip and truncation put every pixel one row above where it
+/// came from, so a block exactly on its goal scores 782 / 825 = 0.948, and 1.0 only a few
+/// millimetres towards the crossbar; ManiSkill calls `>= 0.9` success.
+pub fn maniskill_intersection(block: &Pose2, goal: &Pose2) -> f64 {
+    let mask = raster_mask();
+    let scale = (RASTER_RES / 2) as f64 / RASTER_HALF_WIDTH;
+    let half = (RASTER_RES / 2) as f64;
+    let mut marked = vec![false; RASTER_RES * RASTER_RES];
+    let mut goal_area = 0usize;
+    for (i, row) in mask.iter().enumerate() {
+        for (j, &on) in row.iter().enumerate() {
+            if !on {
+                continue;
+            }
+            goal_area += 1;
+            // The pixel's centre in the block frame (ManiSkill's `uv_grid`).
+            let u = (j as f64 - half + 0.5) / scale;
+            let v = (-(i as f64 - half) + 0.5) / scale;
+            let g = goal.inverse_apply(block.apply([u, v]));
+            // `.long()` truncates towards zero; out-of-range indices go to (0, 0), a pixel
+            // outside the mask.
+            let (xi, yi) = ((g[0] * scale + half) as i64, (g[1] * scale + half) as i64);
+            let n = RASTER_RES as i64;
+            if (0..n).contains(&xi) && (0..n).contains(&yi) {
+                marked[(RASTER_RES - 1 - yi as usize) * RASTER_RES + xi as usize] = true;
+            }
+        }
+    }
+    let hit = mask
+        .iter()
+        .enumerate()
+        .flat_map(|(i, row)| row.iter().enumerate().map(move |(j, &on)| (i, j, on)))
+        .filter(|&(i, j, on)| on && marked[i * RASTER_RES + j])
+        .count();
+    hit as f64 / goal_area as f64
+}
+
+/// The goal T's raster ([`maniskill_intersection`]), row-major, row 0 at the top (+y).
+pub fn raster_mask() -> [[bool; RASTER_RES]; RASTER_RES] {
+    let scale = (RASTER_RES / 2) as f64 / RASTER_HALF_WIDTH;
+    let half = (RASTER_RES / 2) as f64;
+    let idx = |v: f64| (v * scale + half) as i64 as usize;
+    let mut m = [[false; RASTER_RES]; RASTER_RES];
+    for (c, h) in RECTS {
+        let (x0, x1) = (idx(c[0] - h[0]), idx(c[0] + h[0]));
+        let (y0, y1) = (idx(c[1] - h[1]), idx(c[1] + h[1]));
+        for y in y0..y1 {
+            for x in x0..x1 {
+                // ManiSkill fills the transposed image, then flips its rows.
+                m[RASTER_RES - 1 - y][x] = true;
+            }
+        }
+    }
+    m
 }

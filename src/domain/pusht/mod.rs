@@ -10,7 +10,10 @@
 //!   kinematic pusher could otherwise force the block into a wall or an obstacle).
 //! * Cost per step: `1 + |displacement| / max_displacement` (between 1 and 2): a constant per
 //!   step (time) plus the pusher's travel, in units of a full step.
-//! * Goal: overlap of the block's T with the goal's T of at least `success_overlap` (0.90).
+//! * Goal: the block's T covers at least `success_overlap` (0.90) of the goal's T, measured by
+//!   [`SuccessRule`]: the exact overlap (`exact`, the default) or ManiSkill PushT-v1's 64 x 64
+//!   raster (`maniskill`, [`geometry::maniskill_intersection`]), so that a plan that ends
+//!   solved is solved in ManiSkill's own eyes.
 //! * State key: `(pusher x, pusher y, block x, block y, block yaw)` quantised by
 //!   `key_resolution` (metres, 1 cm: half a push) and `yaw_resolution` (radians, 6 degrees;
 //!   yaw taken modulo 2 pi). Measured, PACHS with the shipped models on the first 50
@@ -36,7 +39,9 @@ pub mod physics;
 pub mod proposer;
 
 use super::{ActionBounds, Domain, DomainError, Goal, MotionPrimitives, StateKey, Transition};
-use geometry::{overlap, t_polygons, t_signed_distance, wrap_angle, Pose2, RECTS};
+use geometry::{
+    maniskill_intersection, overlap, t_polygons, t_signed_distance, wrap_angle, Pose2, RECTS,
+};
 use physics::{simulate, Obstacle2, PhysicsParams};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -85,6 +90,28 @@ impl std::str::FromStr for Variant {
     }
 }
 
+/// How the goal test measures the block's cover of the goal T.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum SuccessRule {
+    /// The exact overlap area ([`geometry::overlap`]).
+    #[default]
+    Exact,
+    /// ManiSkill PushT-v1's raster ([`geometry::maniskill_intersection`]).
+    Maniskill,
+}
+
+impl std::str::FromStr for SuccessRule {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "exact" => Ok(SuccessRule::Exact),
+            "maniskill" => Ok(SuccessRule::Maniskill),
+            _ => Err(format!("unknown success rule `{s}` (exact, maniskill)")),
+        }
+    }
+}
+
 /// Everything that defines a PushT problem (serde: load it from JSON).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -103,6 +130,8 @@ pub struct PushTConfig {
     pub physics: PhysicsParams,
     /// Overlap needed for success.
     pub success_overlap: f64,
+    /// How the overlap is measured for the goal test (`exact` or `maniskill`).
+    pub success: SuccessRule,
     /// Largest penetration accepted at the end of an action, metres.
     pub penetration_tolerance: f64,
     /// State-key lattice for positions, metres (default 0.01; see the module docs).
@@ -126,6 +155,7 @@ impl Default for PushTConfig {
             max_displacement: 0.02,
             physics: PhysicsParams::default(),
             success_overlap: 0.9,
+            success: SuccessRule::Exact,
             penetration_tolerance: 0.003,
             key_resolution: 0.01,
             yaw_resolution: std::f64::consts::TAU / 60.0,
@@ -372,9 +402,13 @@ impl PushTDomain {
         &self.cfg
     }
 
-    /// The overlap of the block's T at `s` with the goal's T.
+    /// The overlap of the block's T at `s` with the goal's T, measured by the problem's
+    /// [`SuccessRule`] (what the goal test compares with `success_overlap`).
     pub fn overlap(&self, s: &PushTState) -> f64 {
-        overlap(&s.block, &self.cfg.goal)
+        match self.cfg.success {
+            SuccessRule::Exact => overlap(&s.block, &self.cfg.goal),
+            SuccessRule::Maniskill => maniskill_intersection(&s.block, &self.cfg.goal),
+        }
     }
 
     /// Pose distance of the block to the goal: position error plus `rotation_radius` times the

@@ -70,6 +70,11 @@ pub struct PhysicsParams {
     pub friction: f64,
     /// Extra distance within which the physics is run (below it the block cannot be touched).
     pub contact_margin: f64,
+    /// Whether the workspace bounds are walls the block collides with (`true`, the default:
+    /// our walled workspace) or only the limits of valid states (`false`: ManiSkill's open
+    /// table, where a push that would carry the block past a bound is an invalid edge by the
+    /// domain's validity rule instead of a push against a wall).
+    pub walls: bool,
 }
 
 impl Default for PhysicsParams {
@@ -80,6 +85,7 @@ impl Default for PhysicsParams {
             pusher_radius: 0.01,
             friction: 0.5,
             contact_margin: 0.005,
+            walls: true,
         }
     }
 }
@@ -240,15 +246,19 @@ pub(crate) fn build_world(
         ColliderBuilder::ball(p.pusher_radius as f32).friction(blk.friction as f32),
         Some(tip),
     );
-    // Walls (thick boxes just outside the workspace) and obstacles.
+    // Walls (thick boxes just outside the workspace; none on an open table) and obstacles.
     let [x0, y0, x1, y1] = walls;
     let t = 0.1;
+    let sides = if p.walls { 4 } else { 0 };
     for (cx, cy, hx, hy) in [
         ((x0 + x1) / 2.0, y0 - t, (x1 - x0) / 2.0 + 2.0 * t, t),
         ((x0 + x1) / 2.0, y1 + t, (x1 - x0) / 2.0 + 2.0 * t, t),
         (x0 - t, (y0 + y1) / 2.0, t, (y1 - y0) / 2.0 + 2.0 * t),
         (x1 + t, (y0 + y1) / 2.0, t, (y1 - y0) / 2.0 + 2.0 * t),
-    ] {
+    ]
+    .into_iter()
+    .take(sides)
+    {
         world.insert_collider(
             ColliderBuilder::cuboid(hx as f32, hy as f32)
                 .translation(Vector::new(cx as f32, cy as f32)),
