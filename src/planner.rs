@@ -160,6 +160,10 @@ pub struct PlanRequest {
     /// `instance_seed` or `variant` is refused).
     #[serde(default)]
     pub pusht: Option<PushTConfig>,
+    /// PushT: the goal test's rule (`exact`, `maniskill`) over the instance's or the
+    /// configuration's own.
+    #[serde(default)]
+    pub success: Option<pusht::SuccessRule>,
     /// Plan from this state instead of the instance's start ([`crate::domain::Domain::state_to_vec`]
     /// layout: toy x, y; Panda 7 joints; PushT pusher x, y, block x, y, yaw).
     #[serde(default)]
@@ -201,6 +205,7 @@ impl PlanRequest {
             (self.toy.is_some(), "toy", &["toy"][..]),
             (self.pusht.is_some(), "pusht", &["pusht"][..]),
             (self.variant.is_some(), "variant", &["pusht"][..]),
+            (self.success.is_some(), "success", &["pusht"][..]),
             (
                 self.instance_seed.is_some(),
                 "instance_seed",
@@ -246,6 +251,7 @@ impl PlanRequest {
             goal: None,
             toy: None,
             pusht: None,
+            success: None,
             start: None,
             algorithm: default_algorithm(),
             params: None,
@@ -678,7 +684,7 @@ impl Planner {
                     .unwrap_or("fixed")
                     .parse()
                     .map_err(|e: String| bad(&e))?;
-                let cfg = match (&req.pusht, req.instance_seed, req.instance) {
+                let mut cfg = match (&req.pusht, req.instance_seed, req.instance) {
                     // `check_fields` refused a config beside the fields that pick a problem,
                     // and an instance beside an instance seed.
                     (Some(c), _, _) => c.clone(),
@@ -694,6 +700,9 @@ impl Planner {
                     ),
                     (None, None, id) => pusht::instance(v, id.unwrap_or(0)),
                 };
+                if let Some(rule) = req.success {
+                    cfg.success = rule;
+                }
                 let d = PushTDomain::new(cfg)?;
                 let hand = Locked::new(PushTHandProposer::new(d.config()));
                 let parse = |v: &[f64]| match v {

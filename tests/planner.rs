@@ -517,3 +517,62 @@ fn the_time_limit_covers_the_problem_setup() {
         Err(PlannerError::BadRequest(_))
     ));
 }
+
+/// `success: "maniskill"` on a PushT request makes the goal test ManiSkill's raster: a block 3
+/// mm off its goal towards the stem covers 0.966 of the goal exactly (solved at the start) but
+/// 0.896 by the raster, so the same request with the raster rule has to push. The field is
+/// refused on another domain.
+#[test]
+fn a_pusht_request_takes_maniskills_success_rule() {
+    use pachs::domain::pusht::geometry::{maniskill_intersection, overlap, Pose2};
+    use pachs::domain::pusht::FIXED_GOAL;
+    let p = hand_planner();
+    let g = FIXED_GOAL;
+    let b = Pose2::new(g.x - g.yaw.sin() * 0.003, g.y + g.yaw.cos() * 0.003, g.yaw);
+    assert!(overlap(&b, &g) > 0.95 && maniskill_intersection(&b, &g) < 0.9);
+    let body = |rule: &str| {
+        format!(
+            r#"{{"domain": "pusht", "instance": 0, "success": "{rule}",
+                "start": [0.1, 0.25, {}, {}, {}], "budget": {{"max_edges": 3000}},
+                "params": {{"threads": 1}}}}"#,
+            b.x, b.y, b.yaw
+        )
+    };
+    let exact = p.plan(&request(&body("exact")), None).unwrap();
+    assert_eq!(
+        (exact["solved"].clone(), exact["steps"].clone()),
+        (true.into(), 0.into())
+    );
+    let raster = p.plan(&request(&body("maniskill")), None).unwrap();
+    assert!(
+        raster["steps"].as_u64().unwrap() > 0,
+        "{}",
+        raster["status"]
+    );
+    let last: Vec<f64> = serde_json::from_value(
+        raster["plan"]["states"]
+            .as_array()
+            .unwrap()
+            .last()
+            .unwrap()
+            .clone(),
+    )
+    .unwrap();
+    let end = Pose2::new(last[2], last[3], last[4]);
+    assert_eq!(
+        raster["solved"] == true,
+        maniskill_intersection(&end, &g) >= 0.9,
+        "{end:?}"
+    );
+    let e = p
+        .plan(
+            &request(r#"{"domain": "toy", "success": "maniskill"}"#),
+            None,
+        )
+        .unwrap_err();
+    assert!(matches!(e, PlannerError::Field(_)), "{e}");
+    assert!(e.to_string().contains("success"), "{e}");
+    assert!(
+        serde_json::from_str::<PlanRequest>(r#"{"domain": "pusht", "success": "pixels"}"#).is_err()
+    );
+}

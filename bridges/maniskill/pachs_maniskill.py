@@ -10,20 +10,24 @@ or after `--horizon` actions of a plan that did not reach the goal, plan again f
 observed state. ManiSkill's own `info["success"]` ends the episode, and so does its step
 limit (100 control steps).
 
-The mapping (see docs/maniskill.md for the measurements behind each choice):
+The mapping (docs/maniskill.md has the measurements behind each choice):
   * frames: ManiSkill's world x, y are the PushT domain's (the goal at (-0.156, -0.1), yaw
     5 pi / 3, the T's frame `create_tee`'s); the pusher is the stick's TCP, the block's yaw
     2 atan2(q_z, q_w) of the T's quaternion;
-  * time: one pachs action (a 2 cm pusher displacement) per 50 ms control step, the planning
-    model's physics set to 5 substeps of 10 ms (ManiSkill: 100 Hz physics, 20 Hz control);
-    actions whose pusher stays clear of the T ("free" moves, --free-per-step) may share a step;
-  * servo: `pd_ee_pose` (absolute TCP pose in the robot's root frame) with the stick held
-    vertical at a fixed height (--tcp-z), the xy target led by --servo-gain times the
-    tracking error: target = w + g (w - tcp). The stick's tilt under `pd_ee_delta_pos` is
-    what made pushes away from the robot (+x) jam;
-  * success: the planning problem's `success` is `maniskill` (the 64 x 64 raster ManiSkill's
-    own `pseudo_render_intersection` computes), so a plan that ends solved is solved in
-    ManiSkill's eyes.
+  * the planning model: the PushT domain with ManiSkill's constants (FAITHFUL_PHYSICS: 8 mm
+    stick, stick-T friction 1.65, no walls, 5 substeps of 10 ms per action) and ManiSkill's own
+    success raster (`success: maniskill`), so a plan that ends solved is solved in ManiSkill's
+    eyes; the trained model is unchanged;
+  * time: one pachs action (a 2 cm pusher displacement) per 50 ms control step when it pushes
+    the T; up to --free-per-step (3) actions per step while the pusher keeps clear of the T;
+  * servo: `pd_ee_pose` (absolute TCP pose in the robot's root frame) with the TCP held at
+    --tcp-z (5 mm) and the xy target led by the tracking error, target = w + g (w - tcp), with
+    g = --servo-gain (1.5) on free moves and --contact-gain (3) on pushes; the stick straight
+    down, except on pushes away from the robot (+x), where it leans by --push-tilt (0.3 rad)
+    about y: straight, such a push stalls (the tip dips and the stick wedges against the T);
+  * commitment: after every step the rest of a solved plan is re-simulated from the observed
+    state (POST /v1/simulate) and followed while it still reaches the goal; a plan that did
+    not reach the goal gives --horizon actions; then pachs plans again from the observed state.
 
 Variants: `fixed` is PushT-v1 as it is (seed k decides the T's start). `random` moves the goal
 T (its pose and the success raster's frame) to our random variant's goal for instance seed k;
@@ -47,8 +51,16 @@ import time
 import urllib.error
 import urllib.request
 
+# The planning model made faithful to the live PushT-v1 (docs/maniskill.md): one action per
+# 50 ms control step (5 substeps of 10 ms), the stick's 8 mm radius, PhysX's combined
+# stick-T friction 1.65 (T 3, stick 0.3, averaged), and an open table (no walls).
+FAITHFUL_PHYSICS = {"substeps": 5, "walls": False, "pusher_radius": 0.008, "friction": 1.65}
 ACTION_M = 0.02  # metres of pusher displacement per unit action (PushTConfig.max_displacement)
-WORKSPACE = [-0.46, -0.42, 0.16, 0.32]  # the PushT domain's, PushTConfig::default()
+# The planning workspace: the PushT domain's ([-0.46, -0.42, 0.16, 0.32], PushTConfig::default())
+# widened by 4 to 10 cm where the arm reaches, since ManiSkill's table has no walls and a T
+# pushed past our old bounds must still be a state the planner accepts.
+WORKSPACE = [-0.50, -0.52, 0.20, 0.42]
+CLIMB_Z = 0.02  # a TCP above this (the T is 4 cm tall) after a step: the stick rode onto the T
 
 
 # ---------------------------------------------------------------------------------------------
@@ -272,6 +284,7 @@ class Robot:
         self.args = args
         self.base = self.u.agent.robot.pose.p[0].numpy().astype(float)
         self.steps = 0
+        self.debt = [0.0, 0.0]
         self.success = False
         self.inter_area = 0.0
 
@@ -285,24 +298,55 @@ class Robot:
         b = t.p[0].numpy().astype(float)
         return [p[0], p[1], b[0], b[1], wrap(yaw_of(t.q[0].numpy()))]
 
+    def maniskill_tee(self) -> list:
+        """The T's (x, y, yaw) as ManiSkill itself reads it (`quat_to_z_euler`, in [0, 2 pi))."""
+        t = self.u.tee.pose
+        return [float(t.p[0, 0]), float(t.p[0, 1]), float(self.u.quat_to_z_euler(t.q)[0])]
+
+    def final_success(self) -> bool:
+        """ManiSkill's own `evaluate()` of the scene as it is now."""
+        return bool(self.u.evaluate()["success"][0])
+
     def block_tilt_deg(self) -> float:
         w, x, y, z = (float(v) for v in self.u.tee.pose.q[0].numpy())
         r22 = 1 - 2 * (x * x + y * y)
         return math.degrees(math.acos(max(-1.0, min(1.0, r22))))
 
-    def step_to(self, w) -> dict:
-        """One control step towards the planar waypoint `w` (world x, y)."""
+    def step_to(self, w, contact: bool = False) -> dict:
+        """One control step towards the planar waypoint `w` (world x, y). A `contact` step (the
+        planning model moves the block) servos harder and carries the motion the stick still owes
+        the plan from the last contact step (at most --debt-max): a stick that stalls against
+        the T, as pushes away from the robot do under PhysX's friction, is pushed on with a
+        growing force instead of being commanded 2 cm from wherever it stalled."""
         import numpy as np
         import torch
 
         cur = self.tcp()
-        g = self.args.servo_gain
+        if contact:
+            w = [w[0] + self.debt[0], w[1] + self.debt[1]]
+            g = self.args.contact_gain
+        else:
+            g = self.args.servo_gain
         tx = w[0] + g * (w[0] - cur[0])
         ty = w[1] + g * (w[1] - cur[1])
         target = np.array([tx, ty, self.args.tcp_z]) - self.base
-        a = np.concatenate([target, [math.pi, 0.0, 0.0]])  # the stick straight down
+        # The stick straight down; on a contact step with a push away from the robot (+x),
+        # leaned about y by up to --push-tilt (the pushing posture that keeps such a push from
+        # stalling: straight, the stick's tip dips and the push stalls against the T).
+        d = [w[0] - cur[0], w[1] - cur[1]]
+        ux = d[0] / (math.hypot(*d) or 1.0)
+        tilt = self.args.push_tilt * max(0.0, ux) if contact else 0.0
+        a = np.concatenate([target, [math.pi, tilt, 0.0]])
         _, _, term, trunc, info = self.env.step(torch.tensor(a, dtype=torch.float32)[None])
         self.steps += 1
+        self.debt = [0.0, 0.0]
+        if contact and self.args.debt_max > 0:
+            now = self.tcp()
+            d = [w[0] - now[0], w[1] - now[1]]
+            n = math.hypot(*d)
+            if n > self.args.debt_max:
+                d = [v * self.args.debt_max / n for v in d]
+            self.debt = d
         self.success = bool(info["success"][0])
         self.inter_area = float(self.u.pseudo_render_intersection()[0])
         return {"terminated": bool(term[0]), "truncated": bool(trunc[0])}
@@ -322,6 +366,22 @@ def problem_for(args, state: list, inst: dict | None) -> dict:
         "physics": dict(json.loads(args.physics)),
     }
     return {"domain": "pusht", "pusht": cfg}
+
+
+NUDGES = 10  # most 2 mm nudges of the pusher before the bridge gives up on a state
+
+
+def nudge(state: list, k: int) -> list:
+    """`state` with the pusher moved k * 2 mm away from the T's origin and clamped into the
+    workspace (the planning model's pusher radius, 1 cm, from each bound)."""
+    px, py, bx, by = state[:4]
+    dx, dy = px - bx, py - by
+    n = math.hypot(dx, dy) or 1.0
+    px, py = px + 0.002 * k * dx / n, py + 0.002 * k * dy / n
+    r = 0.0105
+    px = min(max(px, WORKSPACE[0] + r), WORKSPACE[2] - r)
+    py = min(max(py, WORKSPACE[1] + r), WORKSPACE[3] - r)
+    return [px, py, *state[2:]]
 
 
 def is_free(state: list, nxt: list) -> bool:
@@ -349,7 +409,13 @@ def run_episode(args, client: Pachs, seed: int, binary: str) -> dict:
             set_block(env, [b["x"], b["y"], b["yaw"]])
             env.unwrapped.scene.step()  # settle the T on the table for one physics step
         robot = Robot(env, args)
-        return closed_loop(args, client, robot, seed, inst)
+        e = closed_loop(args, client, robot, seed, inst)
+        if obstacles:
+            # Where the scene's obstacles are, read back from ManiSkill.
+            e["obstacles_in_scene"] = [
+                [float(b.pose.p[0, 0]), float(b.pose.p[0, 1])] for b in env.unwrapped.pachs_bodies
+            ]
+        return e
     finally:
         env.close()
 
@@ -368,12 +434,26 @@ def closed_loop(args, client: Pachs, robot: Robot, seed: int, inst) -> dict:
     step_success = []
     mapping_error = 0.0
 
+    nudges = 0
+    climbs = 0
+
     def search(state):
-        nonlocal plans, searches_solved, planning_time
-        problem = problem_for(args, state, inst)
+        nonlocal plans, searches_solved, planning_time, nudges
         params = {"threads": args.threads, "seed": seed * 1000 + plans}
         t0 = time.time()
-        rep = client.plan(problem, args.algo, args.budget_s, params)
+        for k in range(NUDGES + 1):
+            try:
+                rep = client.plan(problem_for(args, state, inst), args.algo, args.budget_s, params)
+                break
+            except PachsError as e:
+                # The stick can stand where the planning model's pusher may not (a disc of the
+                # model's radius that reaches into the T or past a workspace bound): plan from
+                # the nearest state the domain accepts, the pusher nudged away from the T's
+                # origin and into the workspace.
+                if e.status != 400 or '"invalid_problem"' not in e.body or k == NUDGES:
+                    raise
+                state = nudge(state, k + 1)
+                nudges += 1
         planning_time += time.time() - t0
         plans += 1
         searches_solved += bool(rep.get("solved"))
@@ -402,25 +482,38 @@ def closed_loop(args, client: Pachs, robot: Robot, seed: int, inst) -> dict:
                 ends = "no-plan"
                 break
         # One control step: the next action, and further free moves when allowed.
+        # (up to --free-per-step actions when all of them keep clear of the T, else up to
+        # --contact-per-step).
         n = 1
-        while (
-            n < args.free_per_step
-            and n < len(plan_actions)
-            and is_free(plan_states[n - 1], plan_states[n])
-            and is_free(plan_states[n], plan_states[n + 1])
-        ):
+        while n < len(plan_actions):
+            group_free = all(is_free(plan_states[j], plan_states[j + 1]) for j in range(n + 1))
+            if n + 1 > (args.free_per_step if group_free else args.contact_per_step):
+                break
             n += 1
+        step_free = all(is_free(plan_states[j], plan_states[j + 1]) for j in range(n))
         target = plan_states[n][0:2]
         predicted = plan_states[n]
-        robot.step_to(target)
+        robot.step_to(target, contact=not step_free)
         step_success.append(robot.success)
         observed = robot.state()
         trace.append({"target": target, "predicted": predicted, "observed": observed,
-                      "tcp_z": float(robot.tcp()[2]), "free": n > 1 or is_free(state, predicted)})
+                      "tcp_z": float(robot.tcp()[2]), "free": step_free,
+                      "actions": n, "executed": plan_actions[:n], "inter_area": robot.inter_area,
+                      "maniskill_tee": robot.maniskill_tee(), "success": robot.success})
         plan_actions = plan_actions[n:]
         plan_states = plan_states[n:]
         taken_from_plan += n
         state = observed
+        if robot.tcp()[2] > CLIMB_Z and not robot.success and robot.steps < args.max_steps:
+            # The stick rode up onto the T: one step back off it, away from the T's origin,
+            # then plan afresh from wherever that leaves the T.
+            p, b = observed[:2], observed[2:4]
+            d = math.hypot(p[0] - b[0], p[1] - b[1]) or 1.0
+            robot.step_to([p[0] + 0.025 * (p[0] - b[0]) / d, p[1] + 0.025 * (p[1] - b[1]) / d])
+            climbs += 1
+            state = robot.state()
+            plan_actions = []
+            continue
         if robot.success or not plan_actions:
             continue
         plan_states[0] = observed
@@ -432,9 +525,11 @@ def closed_loop(args, client: Pachs, robot: Robot, seed: int, inst) -> dict:
                 plan_actions = []  # the observed state cannot start a search: replan
                 continue
             simulate_calls += 1
-            if sim["goal_at"] is not None and sim["refused_at"] is None:
+            ends_near = sim["refused_at"] is None and sim["distance_to_goal"][-1] <= args.track_slack
+            if sim["goal_at"] is not None or ends_near:
                 # The rest still reaches the goal from here: follow it (to its first goal state).
-                plan_states = sim["states"][: sim["goal_at"] + 1]
+                end = sim["goal_at"] if sim["goal_at"] is not None else len(sim["states"]) - 1
+                plan_states = sim["states"][: end + 1]
                 plan_actions = plan_actions[: len(plan_states) - 1]
                 kept += 1
                 on_track = True
@@ -452,7 +547,11 @@ def closed_loop(args, client: Pachs, robot: Robot, seed: int, inst) -> dict:
         "solved_searches": searches_solved,
         "simulate_calls": simulate_calls,
         "plans_kept": kept,
+        "nudges": nudges,
+        "climbs": climbs,
         "inter_area": round(robot.inter_area, 4),
+        "maniskill_success_final": robot.final_success(),
+        "block_tilt_deg": round(robot.block_tilt_deg(), 2),
         "first_success_step": next((i + 1 for i, s in enumerate(step_success) if s), None),
         "state_mapping_error": mapping_error,
         "wall_s": round(time.time() - t_episode, 2),
@@ -485,14 +584,25 @@ def main(argv=None) -> int:
                          "none: execute each plan's horizon blind")
     ap.add_argument("--track-tolerance", type=float, default=1e-3,
                     help="observed-vs-predicted difference (m, rad) below which a plan is followed as is")
+    ap.add_argument("--track-slack", type=float, default=0.0,
+                    help="how near the goal (pose distance, m) a committed plan's re-simulated rest may end "
+                         "and still be followed (its last actions are replanned when the robot gets there)")
     ap.add_argument("--max-steps", type=int, default=100, help="ManiSkill's episode limit")
-    ap.add_argument("--free-per-step", type=int, default=1,
+    ap.add_argument("--free-per-step", type=int, default=3,
                     help="most pusher moves clear of the T executed in one control step")
+    ap.add_argument("--contact-per-step", type=int, default=1,
+                    help="most pusher moves that touch the T executed in one control step")
     ap.add_argument("--servo-gain", type=float, default=1.5)
-    ap.add_argument("--tcp-z", type=float, default=0.0185, help="the TCP's height, metres")
+    ap.add_argument("--contact-gain", type=float, default=3.0,
+                    help="the servo's lead in steps where the planning model moves the block")
+    ap.add_argument("--debt-max", type=float, default=0.0,
+                    help="most unrealised stick motion (m) carried from one contact step to the next")
+    ap.add_argument("--push-tilt", type=float, default=0.3,
+                    help="the stick's lean (rad, about y) on contact steps pushing +x, scaled by the push's x share")
+    ap.add_argument("--tcp-z", type=float, default=0.005, help="the TCP's height, metres")
     ap.add_argument("--success", choices=["maniskill", "exact"], default="maniskill",
                     help="the planning problem's success rule")
-    ap.add_argument("--physics", default='{"substeps": 5, "walls": false}',
+    ap.add_argument("--physics", default=json.dumps(FAITHFUL_PHYSICS),
                     help="the planning problem's PhysicsParams (JSON)")
     ap.add_argument("--threads", type=int, default=2, help="search threads")
     ap.add_argument("--server", help="a running `pachs serve` (default: start one)")

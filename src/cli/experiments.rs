@@ -36,6 +36,10 @@ pub struct ClosedLoopArgs {
     /// `--instance`.
     #[arg(long, conflicts_with = "instance")]
     pub config: Option<PathBuf>,
+    /// PushT: the goal test, `exact` or `maniskill` (ManiSkill PushT-v1's raster), over the
+    /// instance's or the configuration's.
+    #[arg(long)]
+    pub success: Option<crate::domain::pusht::SuccessRule>,
     /// Weights (default: the shipped model of the domain).
     #[arg(long)]
     pub weights: Option<PathBuf>,
@@ -183,23 +187,30 @@ pub fn closed_loop(a: &ClosedLoopArgs) -> Result<(), String> {
     let n = a.instance as usize + 1;
     let (rep, describe, extra) = if a.domain == "pusht" {
         let v: Variant = a.variant.parse()?;
-        let d = match (&a.config, a.instance_seed) {
+        let mut cfg = match (&a.config, a.instance_seed) {
             (Some(p), _) => {
                 let text = std::fs::read_to_string(p)
                     .map_err(|e| format!("cannot read {}: {e}", p.display()))?;
-                let cfg: crate::domain::pusht::PushTConfig = serde_json::from_str(&text)
-                    .map_err(|e| format!("malformed PushT config {}: {e}", p.display()))?;
-                crate::domain::pusht::PushTDomain::new(cfg).map_err(|e| e.to_string())?
+                serde_json::from_str::<crate::domain::pusht::PushTConfig>(&text)
+                    .map_err(|e| format!("malformed PushT config {}: {e}", p.display()))?
             }
             (None, Some(seed)) => {
                 let id = crate::planner::FRESH_PUSHT
                     .checked_add(seed)
                     .ok_or_else(|| format!("--instance-seed {seed} is too large"))?;
-                crate::domain::pusht::PushTDomain::new(crate::domain::pusht::instance(v, id))
-                    .map_err(|e| e.to_string())?
+                crate::domain::pusht::instance(v, id)
             }
-            (None, None) => PushTTask::new(v).test_set(n).pop().expect("n >= 1"),
+            (None, None) => PushTTask::new(v)
+                .test_set(n)
+                .pop()
+                .expect("n >= 1")
+                .config()
+                .clone(),
         };
+        if let Some(rule) = a.success {
+            cfg.success = rule;
+        }
+        let d = crate::domain::pusht::PushTDomain::new(cfg).map_err(|e| e.to_string())?;
         let mut w = closed_loop::pusht_world(&world, a.seed)?;
         let desc = w.describe();
         let r = closed_loop::episode(&d, w.as_mut(), a.algo, &params, dispatcher, &replan)
@@ -215,9 +226,10 @@ pub fn closed_loop(a: &ClosedLoopArgs) -> Result<(), String> {
         let extra = json!({"final_overlap": d.overlap(&last), "goal": d.goal()});
         (r, desc, extra)
     } else {
-        if a.instance_seed.is_some() || a.config.is_some() {
+        if a.instance_seed.is_some() || a.config.is_some() || a.success.is_some() {
             return Err(
-                "--instance-seed and --config are PushT's (Panda-Shelf: --instance)".into(),
+                "--instance-seed, --config and --success are PushT's (Panda-Shelf: --instance)"
+                    .into(),
             );
         }
         let d = PandaShelfTask::default().test_set(n).pop().expect("n >= 1");

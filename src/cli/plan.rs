@@ -59,6 +59,11 @@ pub struct PlanArgs {
     /// pusht: draw a fresh instance with this seed instead of a test-set instance.
     #[arg(long)]
     instance_seed: Option<u64>,
+    /// pusht: the goal test, `exact` (the T's exact overlap) or `maniskill` (ManiSkill
+    /// PushT-v1's 64 x 64 raster: a plan that ends solved is solved in ManiSkill's eyes), over
+    /// the instance's or the configuration's.
+    #[arg(long)]
+    success: Option<crate::domain::pusht::SuccessRule>,
     /// panda-shelf: a scene JSON instead of the shelf.
     #[arg(long)]
     scene: Option<std::path::PathBuf>,
@@ -264,6 +269,7 @@ pub(crate) fn request_of(args: &PlanArgs) -> Result<PlanRequest, String> {
     // beside a PushT `--config`) rather than ignoring it, for the command line as for HTTP.
     req.variant = args.variant.map(|v| variant_name(v).to_string());
     req.instance_seed = args.instance_seed;
+    req.success = args.success;
     req.scene = args
         .scene
         .as_deref()
@@ -394,6 +400,7 @@ fn flag_of(field: &str) -> String {
         "instance_seed" => "--instance-seed",
         "instance" => "--instance",
         "variant" => "--variant",
+        "success" => "--success",
         "scene" => "--scene",
         "goal" => "--goal",
         "pusht" | "toy" => "--config",
