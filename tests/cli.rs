@@ -1272,3 +1272,44 @@ fn render_draws_a_pusht_plan_of_the_shipped_ensemble_or_the_hand_proposer() {
         assert!(!out.exists(), "{args:?} wrote {o}");
     }
 }
+
+/// `--success` is PushT's: refused on the other domains with the flag's name; on PushT it
+/// changes the goal test (a block 3 mm off its goal towards the stem is solved at the start by
+/// the exact overlap, not by ManiSkill's raster).
+#[test]
+fn the_success_flag_is_pushts_and_changes_the_goal_test() {
+    let out = common::pachs(&["plan", "--domain", "toy", "--success", "maniskill"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--success"), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = common::pachs(&["closed-loop", "--domain", "panda-shelf", "--success", "maniskill"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--success"));
+    let out = common::pachs(&["plan", "--domain", "pusht", "--success", "pixels"]);
+    assert_eq!(out.status.code(), Some(2));
+    let g = pachs::domain::pusht::FIXED_GOAL;
+    let cfg = pachs::domain::pusht::PushTConfig {
+        start: pachs::domain::pusht::PushTState {
+            pusher: [0.1, 0.25],
+            block: pachs::domain::pusht::geometry::Pose2::new(
+                g.x - g.yaw.sin() * 0.003,
+                g.y + g.yaw.cos() * 0.003,
+                g.yaw,
+            ),
+        },
+        ..Default::default()
+    };
+    let dir = common::Scratch::new("pachs-success", "cfg");
+    let path = dir.join("near.json");
+    std::fs::write(&path, serde_json::to_string(&cfg).unwrap()).unwrap();
+    let p = path.to_str().unwrap();
+    let run = |rule: &str| {
+        common::json_ok(&common::pachs(&[
+            "plan", "--domain", "pusht", "--config", p, "--success", rule, "--budget-edges", "500",
+            "--threads", "1", "--json",
+        ]))
+    };
+    let exact = run("exact");
+    assert_eq!((exact["solved"].clone(), exact["steps"].clone()), (true.into(), 0.into()));
+    let raster = run("maniskill");
+    assert_ne!(raster["steps"], 0, "{raster}");
+}

@@ -368,6 +368,7 @@ def problem_for(args, state: list, inst: dict | None) -> dict:
     return {"domain": "pusht", "pusht": cfg}
 
 
+EMPTY_RETRIES = 2  # searches retried with a fresh seed when one returns no action
 NUDGES = 10  # most 2 mm nudges of the pusher before the bridge gives up on a state
 
 
@@ -436,6 +437,7 @@ def closed_loop(args, client: Pachs, robot: Robot, seed: int, inst) -> dict:
 
     nudges = 0
     climbs = 0
+    empty = 0
 
     def search(state):
         nonlocal plans, searches_solved, planning_time, nudges
@@ -479,8 +481,14 @@ def closed_loop(args, client: Pachs, robot: Robot, seed: int, inst) -> dict:
             taken_from_plan = 0
             on_track = True
             if not plan_actions:
-                ends = "no-plan"
-                break
+                # As `pachs closed-loop` does: a search that returned no action is retried with
+                # a fresh seed, twice, before the episode ends.
+                empty += 1
+                if empty > EMPTY_RETRIES:
+                    ends = "no-plan"
+                    break
+                continue
+            empty = 0
         # One control step: the next action, and further free moves when allowed.
         # (up to --free-per-step actions when all of them keep clear of the T, else up to
         # --contact-per-step).

@@ -18,6 +18,7 @@ import statistics
 
 VARIANTS = ["fixed", "random", "obstacles"]
 ALGOS = ["pachs", "parallel-rollout", "single-rollout"]
+COLORS = {"pachs": "tab:blue", "parallel-rollout": "tab:orange", "single-rollout": "tab:green"}
 PAPER = {  # the paper's closed-loop success, % (fixed / random / obstacles)
     "pachs": (100, 98, 37),
     "parallel-rollout": (87, 80, 21),
@@ -68,14 +69,16 @@ def plot(cells, path, limit):
                 continue
             n = len(eps)
             ys = [sum(1 for e in eps if e["success"] and e["steps"] <= t) / n for t in range(limit + 1)]
-            ax.plot(range(limit + 1), ys, label=f"{algo} ({n})")
+            ax.plot(range(limit + 1), ys, label=f"{algo} ({n})", color=COLORS[algo])
         ax.set_title(f"PushT-v1, {variant}")
         ax.set_xlabel("control step (50 ms)")
         ax.set_xlim(0, limit)
         ax.set_ylim(0, 1.0)
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("episodes solved (ManiSkill's flag)")
-    axes[0].legend(loc="upper left", fontsize=8)
+    for ax in axes:
+        if ax.lines:
+            ax.legend(loc="upper left", fontsize=8)
     fig.tight_layout()
     fig.savefig(path)
 
