@@ -1280,8 +1280,18 @@ fn render_draws_a_pusht_plan_of_the_shipped_ensemble_or_the_hand_proposer() {
 fn the_success_flag_is_pushts_and_changes_the_goal_test() {
     let out = common::pachs(&["plan", "--domain", "toy", "--success", "maniskill"]);
     assert!(!out.status.success());
-    assert!(String::from_utf8_lossy(&out.stderr).contains("--success"), "{}", String::from_utf8_lossy(&out.stderr));
-    let out = common::pachs(&["closed-loop", "--domain", "panda-shelf", "--success", "maniskill"]);
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("--success"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let out = common::pachs(&[
+        "closed-loop",
+        "--domain",
+        "panda-shelf",
+        "--success",
+        "maniskill",
+    ]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("--success"));
     let out = common::pachs(&["plan", "--domain", "pusht", "--success", "pixels"]);
@@ -1304,12 +1314,25 @@ fn the_success_flag_is_pushts_and_changes_the_goal_test() {
     let p = path.to_str().unwrap();
     let run = |rule: &str| {
         common::json_ok(&common::pachs(&[
-            "plan", "--domain", "pusht", "--config", p, "--success", rule, "--budget-edges", "500",
-            "--threads", "1", "--json",
+            "plan",
+            "--domain",
+            "pusht",
+            "--config",
+            p,
+            "--success",
+            rule,
+            "--budget-edges",
+            "500",
+            "--threads",
+            "1",
+            "--json",
         ]))
     };
     let exact = run("exact");
-    assert_eq!((exact["solved"].clone(), exact["steps"].clone()), (true.into(), 0.into()));
+    assert_eq!(
+        (exact["solved"].clone(), exact["steps"].clone()),
+        (true.into(), 0.into())
+    );
     let raster = run("maniskill");
     assert_ne!(raster["steps"], 0, "{raster}");
 }

@@ -754,6 +754,10 @@ fn without_walls_a_push_past_the_bound_is_refused_not_stopped() {
     assert!(reach(&o.block) > reach(&w.block) + 0.01);
     let e = open.evaluate(&start, &push);
     assert!(!e.valid, "past the bound is invalid: {:?}", e.next);
+    // A misspelt physics field is refused, not ignored (`"wall": false` would plan with walls).
+    assert!(serde_json::from_str::<PushTConfig>(r#"{"physics": {"wall": false}}"#).is_err());
+    let p: PushTConfig = serde_json::from_str(r#"{"physics": {"walls": false}}"#).unwrap();
+    assert!(!p.physics.walls);
     // Away from the bounds the two agree exactly.
     let mid = PushTState {
         pusher: [-0.3, -0.0375],

@@ -370,6 +370,17 @@ fn a_full_server_refuses_with_503_and_a_delete_cancels() {
     let (status, v, _, retry) = post(&a, &s.base, r#"{"domain": "toy"}"#, None);
     assert_eq!(status, 503, "{v}");
     assert_eq!(retry.as_deref(), Some("1"));
+    // A simulation takes a slot too: refused while the one slot is taken.
+    let (status, v) = post_simulate(
+        &a,
+        &s.base,
+        r#"{"problem": {"domain": "toy"}, "actions": [[0.1, 0.0]]}"#,
+    );
+    assert_eq!(
+        (status, v["error"]["kind"].clone()),
+        (503, "busy".into()),
+        "{v}"
+    );
     // Anytime access: its best partial plan while it runs.
     wait_until(Duration::from_secs(20), "a published partial plan", || {
         let (st, body) = get(&a, &format!("{}/v1/plan/long", s.base));
@@ -404,6 +415,14 @@ fn a_full_server_refuses_with_503_and_a_delete_cancels() {
         None,
     );
     assert_eq!(status, 200, "{v}");
+    let (status, v) = post_simulate(
+        &a,
+        &s.base,
+        r#"{"problem": {"domain": "toy"}, "actions": [[0.1, 0.0]]}"#,
+    );
+    assert_eq!(status, 200, "{v}");
+    let n = v["states"].as_array().unwrap().len();
+    assert_eq!(n, if v["refused_at"].is_null() { 2 } else { 1 }, "{v}");
     let (_, m) = get(&a, &format!("{}/metrics", s.base));
     assert_eq!(metric(&m, "pachs_requests_total{status=\"503\"}"), 1.0);
     assert_eq!(

@@ -110,6 +110,18 @@ class Pachs:
         return self.post("/v1/simulate", {"problem": problem, "actions": actions})
 
 
+def _die_with_parent():
+    """In the server's process before exec (Linux): SIGTERM when the bridge dies, however it
+    dies, so that a killed bridge leaves no `pachs serve` behind."""
+    try:
+        import ctypes
+        import signal
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except OSError:
+        pass
+
+
 class Server:
     """`pachs serve` on 127.0.0.1 (any free port), started and stopped by the bridge."""
 
@@ -118,21 +130,22 @@ class Server:
         if weights:
             cmd += ["--weights", f"pusht={weights}"]
         self.log = open(log_path, "w") if log_path else subprocess.DEVNULL
-        self.proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                                     preexec_fn=_die_with_parent)
         self.url = None
-        t0 = time.time()
+        seen = []
         for line in self.proc.stderr:
+            seen.append(line)
             if self.log is not subprocess.DEVNULL:
                 self.log.write(line)
                 self.log.flush()
             if "listening on " in line:
                 self.url = line.split("listening on ")[1].split()[0]
                 break
-            if time.time() - t0 > 120:
-                break
         if self.url is None:
             self.stop()
-            raise RuntimeError(f"`{' '.join(cmd)}` did not start listening")
+            rest = self.proc.stderr.read() if self.proc.stderr else ""
+            raise RuntimeError(f"`{' '.join(cmd)}` did not start listening:\n{''.join(seen)}{rest}")
         # Keep draining its stderr so that it never blocks on a full pipe.
         import threading
 
@@ -261,6 +274,7 @@ def set_goal(env, goal: list):
     t[0, 0], t[0, 1], t[1, 0], t[1, 1] = math.cos(yaw), -math.sin(yaw), math.sin(yaw), math.cos(yaw)
     t[0, 2], t[1, 2] = x, y
     u.world_to_goal_trans = torch.linalg.inv(t).to(u.device)
+    u.goal_z_rot = yaw  # what its dense reward compares with (success uses the transform)
 
 
 def set_block(env, pose: list):
@@ -284,6 +298,7 @@ class Robot:
         self.args = args
         self.base = self.u.agent.robot.pose.p[0].numpy().astype(float)
         self.steps = 0
+        self.first_success_step = None
         self.debt = [0.0, 0.0]
         self.success = False
         self.inter_area = 0.0
@@ -339,6 +354,8 @@ class Robot:
         a = np.concatenate([target, [math.pi, tilt, 0.0]])
         _, _, term, trunc, info = self.env.step(torch.tensor(a, dtype=torch.float32)[None])
         self.steps += 1
+        if info["success"][0] and self.first_success_step is None:
+            self.first_success_step = self.steps
         self.debt = [0.0, 0.0]
         if contact and self.args.debt_max > 0:
             now = self.tcp()
@@ -356,13 +373,14 @@ class Robot:
 # the closed loop
 
 
-def problem_for(args, state: list, inst: dict | None) -> dict:
+def problem_for(args, state: list, inst: dict | None, margin: float = 0.0) -> dict:
     cfg = {
         "workspace": WORKSPACE,
         "start": {"pusher": state[0:2], "block": {"x": state[2], "y": state[3], "yaw": state[4]}},
         "goal": inst["goal"] if inst else {"x": -0.156, "y": -0.1, "yaw": 5 * math.pi / 3},
         "obstacles": inst["obstacles"] if inst and args.variant == "obstacles" else [],
         "success": args.success,
+        "success_overlap": 0.9 + margin,
         "physics": dict(json.loads(args.physics)),
     }
     return {"domain": "pusht", "pusht": cfg}
@@ -421,63 +439,80 @@ def run_episode(args, client: Pachs, seed: int, binary: str) -> dict:
         env.close()
 
 
+def free_flags(states: list) -> list:
+    """Per action of a plan (its model states): whether the planning model leaves the block
+    where it is (the pusher keeps clear of the T)."""
+    return [is_free(states[j], states[j + 1]) for j in range(len(states) - 1)]
+
+
+def parallel(a: list, b: list) -> bool:
+    """Two actions in nearly the same direction (within about 18 degrees)."""
+    na, nb = math.hypot(*a), math.hypot(*b)
+    return na > 0 and nb > 0 and (a[0] * b[0] + a[1] * b[1]) / (na * nb) >= 0.95
+
+
 def closed_loop(args, client: Pachs, robot: Robot, seed: int, inst) -> dict:
     t_episode = time.time()
     plans, searches_solved, planning_time = 0, 0, 0.0
-    simulate_calls, kept = 0, 0
+    simulate_calls, simulate_errors, kept = 0, [], 0
+    nudges, climbs, empty, model_goals = 0, 0, 0, 0
     ends = None
     trace = []
+    # The plan being followed: its actions, the planning model's states along them (the first
+    # is the state it was planned or re-simulated from) and each action's free flag.
     plan_actions: list = []
     plan_states: list = []
+    plan_free: list = []
     plan_solved = False
     taken_from_plan = 0
     state = robot.state()
-    step_success = []
     mapping_error = 0.0
 
-    nudges = 0
-    climbs = 0
-    empty = 0
-
-    def search(state):
-        nonlocal plans, searches_solved, planning_time, nudges
+    def search(state, margin=0.0):
+        nonlocal plans, searches_solved, planning_time, nudges, mapping_error
         params = {"threads": args.threads, "seed": seed * 1000 + plans}
         t0 = time.time()
+        sent = state
         for k in range(NUDGES + 1):
             try:
-                rep = client.plan(problem_for(args, state, inst), args.algo, args.budget_s, params)
+                rep = client.plan(problem_for(args, sent, inst, margin), args.algo, args.budget_s, params)
                 break
             except PachsError as e:
                 # The stick can stand where the planning model's pusher may not (a disc of the
                 # model's radius that reaches into the T or past a workspace bound): plan from
-                # the nearest state the domain accepts, the pusher nudged away from the T's
-                # origin and into the workspace.
+                # the nearest state the domain accepts, the pusher nudged 2 mm further each
+                # time away from the T's origin and into the workspace.
                 if e.status != 400 or '"invalid_problem"' not in e.body or k == NUDGES:
                     raise
-                state = nudge(state, k + 1)
+                sent = nudge(state, k + 1)
                 nudges += 1
         planning_time += time.time() - t0
         plans += 1
         searches_solved += bool(rep.get("solved"))
         p = rep["plan"]
-        # The plan's first state is the state we sent: the state mapping holds.
-        nonlocal mapping_error
-        mapping_error = max(mapping_error, max(abs(a - b) for a, b in zip(p["states"][0], state)))
-        return p["actions"], p["states"], bool(rep.get("solved")), rep
+        # The plan's first state is the state sent: the state mapping holds over the wire.
+        mapping_error = max(mapping_error, max(abs(a - b) for a, b in zip(p["states"][0], sent)))
+        return p["actions"], p["states"], bool(rep.get("solved"))
 
-    on_track = True  # the last observation matched the plan's prediction
+    on_track = True  # every observation since the plan began matched the model's prediction
     while robot.steps < args.max_steps and not robot.success:
-        # A fresh search when there is no plan; when a plan that did not reach the goal has had
-        # its horizon; and when a solved plan has had its horizon off its prediction under
-        # `replan` (under `track` a solved plan is checked after every step instead).
-        horizon_over = taken_from_plan >= args.horizon and (not plan_solved or (
-            args.commit != "track" and not on_track))
+        # A fresh search when there is no plan, and when a plan has had its horizon: a plan
+        # that did not reach the goal always, a solved one under `replan` when it went off its
+        # prediction (under `track` a solved plan is checked after every step instead).
+        horizon_over = taken_from_plan >= args.horizon and (
+            not plan_solved or (args.commit == "replan" and not on_track))
         if not plan_actions or horizon_over:
             try:
-                plan_actions, plan_states, plan_solved, rep = search(state)
+                plan_actions, plan_states, plan_solved = search(state)
+                if plan_solved and not plan_actions:
+                    # The model's goal test passes where ManiSkill's did not (the raster's 0.9
+                    # boundary, float32, a tilted T): ask for a little more overlap.
+                    model_goals += 1
+                    plan_actions, plan_states, plan_solved = search(state, margin=0.03)
             except PachsError as e:
                 ends = f"plan-refused: {e.body[:200]}"
                 break
+            plan_free = free_flags(plan_states)
             taken_from_plan = 0
             on_track = True
             if not plan_actions:
@@ -489,27 +524,27 @@ def closed_loop(args, client: Pachs, robot: Robot, seed: int, inst) -> dict:
                     break
                 continue
             empty = 0
-        # One control step: the next action, and further free moves when allowed.
-        # (up to --free-per-step actions when all of them keep clear of the T, else up to
-        # --contact-per-step).
+        # One control step: the next action, and with it further actions while every one of
+        # them keeps clear of the T and runs in the first one's direction (so the straight
+        # chord the servo drives stays on the planned path), up to --free-per-step; actions
+        # that push the T: up to --contact-per-step.
         n = 1
         while n < len(plan_actions):
-            group_free = all(is_free(plan_states[j], plan_states[j + 1]) for j in range(n + 1))
-            if n + 1 > (args.free_per_step if group_free else args.contact_per_step):
+            free = all(plan_free[: n + 1]) and all(parallel(plan_actions[0], a) for a in plan_actions[1: n + 1])
+            if n + 1 > (args.free_per_step if free else args.contact_per_step):
                 break
             n += 1
-        step_free = all(is_free(plan_states[j], plan_states[j + 1]) for j in range(n))
+        step_free = all(plan_free[:n])
         target = plan_states[n][0:2]
         predicted = plan_states[n]
+        before = state
         robot.step_to(target, contact=not step_free)
-        step_success.append(robot.success)
         observed = robot.state()
-        trace.append({"target": target, "predicted": predicted, "observed": observed,
+        trace.append({"before": before, "target": target, "predicted": predicted, "observed": observed,
                       "tcp_z": float(robot.tcp()[2]), "free": step_free,
                       "actions": n, "executed": plan_actions[:n], "inter_area": robot.inter_area,
                       "maniskill_tee": robot.maniskill_tee(), "success": robot.success})
-        plan_actions = plan_actions[n:]
-        plan_states = plan_states[n:]
+        plan_actions, plan_states, plan_free = plan_actions[n:], plan_states[n:], plan_free[n:]
         taken_from_plan += n
         state = observed
         if robot.tcp()[2] > CLIMB_Z and not robot.success and robot.steps < args.max_steps:
@@ -520,17 +555,21 @@ def closed_loop(args, client: Pachs, robot: Robot, seed: int, inst) -> dict:
             robot.step_to([p[0] + 0.025 * (p[0] - b[0]) / d, p[1] + 0.025 * (p[1] - b[1]) / d])
             climbs += 1
             state = robot.state()
+            trace.append({"before": observed, "back_off": True, "observed": state, "actions": 0,
+                          "tcp_z": float(robot.tcp()[2]), "inter_area": robot.inter_area,
+                          "maniskill_tee": robot.maniskill_tee(), "success": robot.success})
             plan_actions = []
             continue
         if robot.success or not plan_actions:
             continue
-        plan_states[0] = observed
         on_track = on_track and not off(observed, predicted, args.track_tolerance)
         if not on_track and plan_solved and args.commit == "track":
             try:
                 sim = client.simulate(problem_for(args, observed, inst), plan_actions)
-            except PachsError:
-                plan_actions = []  # the observed state cannot start a search: replan
+            except PachsError as e:
+                # The observed state cannot start a search (or the service failed): replan.
+                simulate_errors.append(e.body[:200])
+                plan_actions = []
                 continue
             simulate_calls += 1
             ends_near = sim["refused_at"] is None and sim["distance_to_goal"][-1] <= args.track_slack
@@ -539,6 +578,7 @@ def closed_loop(args, client: Pachs, robot: Robot, seed: int, inst) -> dict:
                 end = sim["goal_at"] if sim["goal_at"] is not None else len(sim["states"]) - 1
                 plan_states = sim["states"][: end + 1]
                 plan_actions = plan_actions[: len(plan_states) - 1]
+                plan_free = free_flags(plan_states)
                 kept += 1
                 on_track = True
             else:
@@ -554,13 +594,15 @@ def closed_loop(args, client: Pachs, robot: Robot, seed: int, inst) -> dict:
         "end": ends,
         "solved_searches": searches_solved,
         "simulate_calls": simulate_calls,
+        "simulate_errors": simulate_errors,
         "plans_kept": kept,
         "nudges": nudges,
         "climbs": climbs,
+        "model_goals": model_goals,
         "inter_area": round(robot.inter_area, 4),
         "maniskill_success_final": robot.final_success(),
         "block_tilt_deg": round(robot.block_tilt_deg(), 2),
-        "first_success_step": next((i + 1 for i, s in enumerate(step_success) if s), None),
+        "first_success_step": robot.first_success_step,
         "state_mapping_error": mapping_error,
         "wall_s": round(time.time() - t_episode, 2),
         "trace": trace if args.trace else None,
@@ -568,6 +610,25 @@ def closed_loop(args, client: Pachs, robot: Robot, seed: int, inst) -> dict:
 
 
 # ---------------------------------------------------------------------------------------------
+
+
+RUN_SETTINGS = ("variant", "algo", "budget_s", "horizon", "commit", "track_tolerance", "track_slack",
+                "max_steps", "free_per_step", "contact_per_step", "servo_gain", "contact_gain",
+                "debt_max", "push_tilt", "tcp_z", "success", "physics", "threads", "weights")
+
+
+def run_key(args) -> str:
+    """A digest of what decides an episode: this driver's source, the pachs binary and the
+    settings (not the seeds, the output or the logging)."""
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(os.path.abspath(__file__), "rb") as f:
+        h.update(f.read())
+    with open(args.pachs, "rb") as f:
+        h.update(hashlib.sha256(f.read()).digest())
+    h.update(json.dumps({k: getattr(args, k) for k in RUN_SETTINGS}, sort_keys=True).encode())
+    return h.hexdigest()[:16]
 
 
 def parse_seeds(s: str) -> list:
@@ -586,10 +647,10 @@ def main(argv=None) -> int:
     ap.add_argument("--budget-s", type=float, default=3.0, help="wall-clock budget per plan")
     ap.add_argument("--horizon", type=int, default=10,
                     help="actions taken from a plan that does not reach the goal before replanning")
-    ap.add_argument("--commit", choices=["track", "replan", "none"], default="track",
-                    help="track: follow a solved plan while its re-simulated rest reaches the goal; "
-                         "replan: plan again whenever the observed state is off the prediction; "
-                         "none: execute each plan's horizon blind")
+    ap.add_argument("--commit", choices=["track", "replan"], default="track",
+                    help="track: after every step, follow a solved plan while its re-simulated rest "
+                         "reaches the goal; replan: plan again after each horizon unless every "
+                         "observation matched the prediction (the paper's protocol)")
     ap.add_argument("--track-tolerance", type=float, default=1e-3,
                     help="observed-vs-predicted difference (m, rad) below which a plan is followed as is")
     ap.add_argument("--track-slack", type=float, default=0.0,
@@ -625,13 +686,29 @@ def main(argv=None) -> int:
     if args.variant == "obstacles":
         register_obstacle_env()
 
+    # Episodes already in --out are reused only when they were run by the same driver, the
+    # same pachs binary and the same settings (the key below); a file of another key is
+    # refused rather than mixed into this run's results.
+    key = run_key(args)
     done = {}
     if args.out and os.path.exists(args.out):
         with open(args.out) as f:
-            for line in f:
-                if line.strip():
-                    e = json.loads(line)
-                    done[e["seed"]] = e
+            lines = f.read().split("\n")
+        for i, line in enumerate(lines):
+            if not line.strip():
+                continue
+            try:
+                e = json.loads(line)
+            except json.JSONDecodeError:
+                if i >= len(lines) - 2:
+                    break  # a last line cut short (a stopped run): run that seed again
+                raise
+            if e.get("key") != key:
+                print(f"{args.out} holds episodes of another driver, binary or settings "
+                      f"(key {e.get('key')}, this run's {key}): move it away or pick another --out",
+                      file=sys.stderr)
+                return 2
+            done[e["seed"]] = e
     server = None
     url = args.server
     if url is None:
@@ -646,7 +723,7 @@ def main(argv=None) -> int:
                 episodes.append(done[seed])
                 continue
             e = run_episode(args, client, seed, args.pachs)
-            e = {k: v for k, v in e.items() if v is not None}
+            e = {k: v for k, v in e.items() if v is not None} | {"key": key}
             episodes.append(e)
             if args.out:
                 with open(args.out, "a") as f:

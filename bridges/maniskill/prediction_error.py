@@ -19,7 +19,7 @@ import math
 import sys
 
 sys.path.insert(0, __import__("os").path.dirname(__file__))
-from pachs_maniskill import Pachs, problem_for, wrap  # noqa: E402
+from pachs_maniskill import Pachs, PachsError, problem_for, wrap  # noqa: E402
 
 
 def quantile(v, q):
@@ -37,11 +37,15 @@ def direction(s0, s1):
 def measure(client, steps, problem_of):
     """steps: (state before, action, state observed after, goal/obstacles instance)."""
     pos, yaw, ratio = [], [], {"+x": [], "-x": [], "+y": [], "-y": []}
+    refused = 0
     for s0, a, s1, inst in steps:
         try:
             sim = client.simulate(problem_of(s0, inst), [a])
-        except Exception:
-            continue  # a state the planning model refuses (none is expected)
+        except PachsError as e:
+            if e.status != 400:
+                raise
+            refused += 1  # a state the planning model refuses
+            continue
         if sim["refused_at"] is not None:
             continue
         p = sim["states"][1]
@@ -56,6 +60,7 @@ def measure(client, steps, problem_of):
             ratio[direction(s0, p)].append(along / moved_pred)
     return {
         "contact_steps": len(pos),
+        "refused_states": refused,
         "block_position_error_m": {"median": quantile(pos, 0.5), "p90": quantile(pos, 0.9)},
         "block_yaw_error_rad": {"median": quantile(yaw, 0.5), "p90": quantile(yaw, 0.9)},
         "realised_over_predicted": {k: {"n": len(v), "median": quantile(v, 0.5)} for k, v in ratio.items()},
@@ -75,14 +80,9 @@ def main():
         cfg = d["config"]
         args = argparse.Namespace(variant=cfg["variant"], success=cfg["success"], physics=cfg["physics"])
         for e in d["episodes"]:
-            prev = e["trace"][0]["observed"] if False else None
-            tr = e["trace"]
-            for i in range(1, len(tr)):
-                t = tr[i]
-                if t["actions"] != 1:
-                    continue
-                steps.append((tr[i - 1]["observed"], t["executed"][0], t["observed"], None))
-            _ = prev
+            for t in e["trace"]:
+                if t.get("actions") == 1:
+                    steps.append((t["before"], t["executed"][0], t["observed"], None))
         out = measure(client, steps, lambda s, _i: problem_for(args, s, None))
         out["source"] = f"ManiSkill PushT-v1 ({a.bridge})"
     else:
@@ -92,7 +92,7 @@ def main():
             for i, act in enumerate(ac):
                 steps.append((st[i], act, st[i + 1], None))
         args = argparse.Namespace(variant="fixed", success="exact", physics='{}')
-        out = measure(client, steps, lambda s, _i: problem_for(args, s, None) | {})
+        out = measure(client, steps, lambda s, _i: problem_for(args, s, None))
         out["source"] = f"pachs closed-loop ({len(a.closed_loop)} episodes)"
     print(json.dumps(out))
 

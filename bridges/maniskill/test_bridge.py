@@ -58,26 +58,33 @@ def raster(pose, goal):
 
 def check_episode(e, goal, free_per_step):
     assert e["steps"] >= 1 and e["plans"] >= 1, e
-    assert e["state_mapping_error"] < 1e-9, f"the plan does not start at the state sent: {e['state_mapping_error']}"
+    assert e["state_mapping_error"] < 1e-9, f"a plan does not start at the state sent: {e['state_mapping_error']}"
     free_err = []
     for i, t in enumerate(e["trace"]):
         ms, ob = t["maniskill_tee"], t["observed"]
+        # The state mapping, on every step: the T's pose the bridge reads is ManiSkill's own.
         assert abs(ms[0] - ob[2]) < 1e-6 and abs(ms[1] - ob[3]) < 1e-6, (ms, ob)
         assert abs(wrap(ms[2] - ob[4])) < 1e-3, f"yaw: ManiSkill {ms[2]}, the bridge {ob[4]}"
-        if i % 4 == 0:
+        # Our raster against ManiSkill's `pseudo_render_intersection` (every 4th step and the
+        # last: each check is a process), and its success decision against ManiSkill's flag.
+        if i % 4 == 0 or i == len(e["trace"]) - 1:
             ours = raster(ob[2:5], goal)
             assert abs(ours - t["inter_area"]) <= 2 / 825 + 1e-9, f"raster: ours {ours}, ManiSkill {t['inter_area']} at {ob}"
-        assert t["success"] == (t["inter_area"] >= 0.9)
-        if t["free"] and i > 0:
+            if abs(ours - 0.9) > 2 / 825:
+                assert (ours >= 0.9) == t["success"], (ours, t)
+        if t.get("free") and t["actions"] > 0:
             # How far the TCP ends from the planned pusher path of its step (the segment from
             # where the step began to its target): the cross-track error of a free move.
-            free_err.append(segment_distance(ob[0:2], e["trace"][i - 1]["observed"][0:2], t["target"]))
+            free_err.append(segment_distance(ob[0:2], t["before"][0:2], t["target"]))
     assert free_err, "no free move to measure the tracking on"
     med = statistics.median(free_err)
     assert med < TRACK_TOLERANCE[free_per_step], f"the TCP misses the planned pusher path by {med * 1e3:.1f} mm (median)"
-    assert e["success"] == e["maniskill_success_final"], e
-    assert e["success"] == (e["inter_area"] >= 0.9), e
+    # The episode's result is ManiSkill's own flag: the last step's `info["success"]` and
+    # `evaluate()` of the final scene.
+    assert e["success"] == e["trace"][-1]["success"] == e["maniskill_success_final"], e
     assert e["end"] in ("success", "step-limit"), e
+    if e["success"]:
+        assert e["first_success_step"] == e["steps"], e
     return med
 
 

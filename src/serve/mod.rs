@@ -7,7 +7,7 @@
 //! | `POST /v1/plan` | `200` the plan report (the JSON `pachs plan --json` prints, plus `request_id`); `400` malformed JSON, unknown fields, out-of-range values or an invalid problem, with the error text; `409` a request id already planning; `413` a body over the limit; `503` + `Retry-After` when `max_concurrent` requests are planning or the server is shutting down; `500` a failed search |
 //! | `GET /v1/plan/{id}` | `200` `{"request_id", "running": true, "best_so_far": null or {elapsed_s, edges_reserved, expansions, distance_to_goal, plan: {states, actions, costs}}}`: the running search's best partial plan (PACHS, ePA*SE; anytime access); `404` none such |
 //! | `DELETE /v1/plan/{id}` | `202` the running request `id` is cancelled (it answers `200` with its best partial plan, status `cancelled`); `404` none such |
-//! | `POST /v1/simulate` | `200` `{"states", "costs", "refused_at", "goal_at", "distance_to_goal"}` ([`crate::planner::Simulation`]): body `{"problem": <a plan request>, "actions": [[...], ...]}`, the actions replayed from the problem's start through its domain up to the first refused edge (no search, no slot); `400` as for `/v1/plan` |
+//! | `POST /v1/simulate` | `200` `{"states", "costs", "refused_at", "goal_at", "distance_to_goal"}` ([`crate::planner::Simulation`]): body `{"problem": <a plan request>, "actions": [[...], ...]}` (at most 10,000), the actions replayed from the problem's start through its domain up to the first refused edge (no search; it takes a slot while it runs); `400` as for `/v1/plan`; `503` + `Retry-After` when every slot is taken or the server is shutting down |
 //! | `GET /healthz` | `200` `{"status": "ok", ...}`; `503` while shutting down |
 //! | `GET /metrics` | Prometheus text: requests by status and outcome, planning-time histogram, requests in flight, per shared dispatcher the batch-size histogram and queue latency |
 //!
@@ -384,42 +384,63 @@ struct SimulateBody {
 const MAX_SIMULATE_ACTIONS: usize = 10_000;
 
 async fn simulate(State(svc): State<Arc<Service>>, body: Bytes) -> Response {
-    // Not a planning request: the planning metrics do not count it.
-    let finish = |r: Response| r;
+    // Not a planning request (the planning metrics do not count it), but it takes one of the
+    // service's slots while it runs and is refused while shutting down, as a plan is.
+    let busy = || {
+        let mut r = error_response(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "busy",
+            "every slot is taken or the server is shutting down; retry".into(),
+        );
+        r.headers_mut().insert(
+            header::RETRY_AFTER,
+            HeaderValue::from(svc.cfg.retry_after_s),
+        );
+        r
+    };
+    if svc.shutting_down.load(Ordering::SeqCst) {
+        return busy();
+    }
     let req: SimulateBody = match serde_json::from_slice(&body) {
         Ok(r) => r,
         Err(e) => {
-            return finish(error_response(
+            return error_response(
                 StatusCode::BAD_REQUEST,
                 "bad_request",
                 format!("malformed simulate request: {e}"),
-            ))
+            )
         }
     };
     if req.actions.len() > MAX_SIMULATE_ACTIONS {
-        return finish(error_response(
+        return error_response(
             StatusCode::BAD_REQUEST,
             "bad_request",
             format!(
                 "{} actions: at most {MAX_SIMULATE_ACTIONS} per request",
                 req.actions.len()
             ),
-        ));
+        );
     }
+    let Ok(permit) = svc.slots.clone().try_acquire_owned() else {
+        return busy();
+    };
     let planner = svc.planner.clone();
-    let task =
-        tokio::task::spawn_blocking(move || planner.simulate(&req.problem, &req.actions)).await;
+    let task = tokio::task::spawn_blocking(move || {
+        let _permit = permit;
+        planner.simulate(&req.problem, &req.actions)
+    })
+    .await;
     match task {
-        Ok(Ok(sim)) => finish(axum::Json(sim).into_response()),
+        Ok(Ok(sim)) => axum::Json(sim).into_response(),
         Ok(Err(e)) => {
             let (status, kind) = planner_error(&e);
-            finish(error_response(status, kind, e.to_string()))
+            error_response(status, kind, e.to_string())
         }
-        Err(_) => finish(error_response(
+        Err(_) => error_response(
             StatusCode::INTERNAL_SERVER_ERROR,
             "internal",
             "the simulation panicked; the service goes on".into(),
-        )),
+        ),
     }
 }
 

@@ -58,7 +58,7 @@ impl Obstacle2 {
 
 /// Parameters of the simulation.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct PhysicsParams {
     /// Physics substeps per action.
     pub substeps: usize,
