@@ -525,12 +525,13 @@ def closed_loop(args, client: Pachs, robot: Robot, seed: int, inst) -> dict:
                 continue
             empty = 0
         # One control step: the next action, and with it further actions while every one of
-        # them keeps clear of the T and runs in the first one's direction (so the straight
-        # chord the servo drives stays on the planned path), up to --free-per-step; actions
-        # that push the T: up to --contact-per-step.
+        # them keeps clear of the T (with --straight-groups, also in the first one's direction,
+        # so that the straight chord the servo drives is the planned path), up to
+        # --free-per-step; actions that push the T: up to --contact-per-step.
         n = 1
         while n < len(plan_actions):
-            free = all(plan_free[: n + 1]) and all(parallel(plan_actions[0], a) for a in plan_actions[1: n + 1])
+            free = all(plan_free[: n + 1]) and (not args.straight_groups or all(
+                parallel(plan_actions[0], a) for a in plan_actions[1: n + 1]))
             if n + 1 > (args.free_per_step if free else args.contact_per_step):
                 break
             n += 1
@@ -613,7 +614,7 @@ def closed_loop(args, client: Pachs, robot: Robot, seed: int, inst) -> dict:
 
 
 RUN_SETTINGS = ("variant", "algo", "budget_s", "horizon", "commit", "track_tolerance", "track_slack",
-                "max_steps", "free_per_step", "contact_per_step", "servo_gain", "contact_gain",
+                "max_steps", "free_per_step", "straight_groups", "contact_per_step", "servo_gain", "contact_gain",
                 "debt_max", "push_tilt", "tcp_z", "success", "physics", "threads", "weights")
 
 
@@ -659,6 +660,9 @@ def main(argv=None) -> int:
     ap.add_argument("--max-steps", type=int, default=100, help="ManiSkill's episode limit")
     ap.add_argument("--free-per-step", type=int, default=3,
                     help="most pusher moves clear of the T executed in one control step")
+    ap.add_argument("--straight-groups", type=int, default=0,
+                    help="1: group free moves into one step only when they run in one direction "
+                         "(measured: 31/40 on the fixed goal, against 34/40 without)")
     ap.add_argument("--contact-per-step", type=int, default=1,
                     help="most pusher moves that touch the T executed in one control step")
     ap.add_argument("--servo-gain", type=float, default=1.5)
