@@ -697,7 +697,7 @@ fn the_maniskill_rule_is_maniskills_raster() {
     assert_eq!(cfg.success, SuccessRule::Maniskill);
     assert!(serde_json::from_str::<PushTConfig>(r#"{"success": "pixels"}"#).is_err());
     // The T's centre of mass (its area centroid) is 5.36 mm along the stem from the pose
-    // origin (ManiSkill's live T: (0, +0.00536)); rapier's, from the same two boxes, agrees.
+    // origin: the constant against the figure measured on ManiSkill's live T (0, +0.00536).
     assert!((CENTROID[1] - 0.005357).abs() < 1e-5, "{CENTROID:?}");
 }
 

@@ -25,8 +25,8 @@ def wrap(a):
 
 
 # Median cross-track error allowed on free moves: at pachs's own pace (one 2 cm action per
-# 50 ms step) the servo keeps within about 2-3 mm; with the default 3 free actions (6 cm) per step,
-# the arm's limit, 7.6 mm (median over 40 fixed-goal episodes; docs/maniskill.md).
+# 50 ms step) the servo keeps within about 1-3 mm; with the default 3 free actions (6 cm) per step,
+# the arm's limit, about 10 mm (this test's obstacle episode, measured 8-10 mm).
 TRACK_TOLERANCE = {1: 0.005, 3: 0.015}
 
 

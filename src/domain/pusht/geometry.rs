@@ -259,37 +259,39 @@ pub const RASTER_HALF_WIDTH: f64 = 0.15;
 /// came from, so a block exactly on its goal scores 782 / 825 = 0.948, and 1.0 only a few
 /// millimetres towards the crossbar; ManiSkill calls `>= 0.9` success.
 pub fn maniskill_intersection(block: &Pose2, goal: &Pose2) -> f64 {
-    let mask = raster_mask();
+    // The mask and its pixels are constants: built once (the goal test runs on every edge).
+    static MASK: std::sync::OnceLock<([[bool; RASTER_RES]; RASTER_RES], Vec<(usize, usize)>)> =
+        std::sync::OnceLock::new();
+    let (mask, pixels) = MASK.get_or_init(|| {
+        let m = raster_mask();
+        let on = (0..RASTER_RES)
+            .flat_map(|i| (0..RASTER_RES).map(move |j| (i, j)))
+            .filter(|&(i, j)| m[i][j])
+            .collect();
+        (m, on)
+    });
     let scale = (RASTER_RES / 2) as f64 / RASTER_HALF_WIDTH;
     let half = (RASTER_RES / 2) as f64;
-    let mut marked = vec![false; RASTER_RES * RASTER_RES];
-    let mut goal_area = 0usize;
-    for (i, row) in mask.iter().enumerate() {
-        for (j, &on) in row.iter().enumerate() {
-            if !on {
-                continue;
-            }
-            goal_area += 1;
-            // The pixel's centre in the block frame (ManiSkill's `uv_grid`).
-            let u = (j as f64 - half + 0.5) / scale;
-            let v = (-(i as f64 - half) + 0.5) / scale;
-            let g = goal.inverse_apply(block.apply([u, v]));
-            // `.long()` truncates towards zero; out-of-range indices go to (0, 0), a pixel
-            // outside the mask.
-            let (xi, yi) = ((g[0] * scale + half) as i64, (g[1] * scale + half) as i64);
-            let n = RASTER_RES as i64;
-            if (0..n).contains(&xi) && (0..n).contains(&yi) {
-                marked[(RASTER_RES - 1 - yi as usize) * RASTER_RES + xi as usize] = true;
+    let n = RASTER_RES as i64;
+    let mut marked = [[false; RASTER_RES]; RASTER_RES];
+    let mut hit = 0usize;
+    for &(i, j) in pixels {
+        // The pixel's centre in the block frame (ManiSkill's `uv_grid`).
+        let u = (j as f64 - half + 0.5) / scale;
+        let v = (-(i as f64 - half) + 0.5) / scale;
+        let g = goal.inverse_apply(block.apply([u, v]));
+        // `.long()` truncates towards zero; out-of-range indices go to (0, 0), a pixel
+        // outside the mask.
+        let (xi, yi) = ((g[0] * scale + half) as i64, (g[1] * scale + half) as i64);
+        if (0..n).contains(&xi) && (0..n).contains(&yi) {
+            let (r, c) = (RASTER_RES - 1 - yi as usize, xi as usize);
+            if !marked[r][c] {
+                marked[r][c] = true;
+                hit += usize::from(mask[r][c]);
             }
         }
     }
-    let hit = mask
-        .iter()
-        .enumerate()
-        .flat_map(|(i, row)| row.iter().enumerate().map(move |(j, &on)| (i, j, on)))
-        .filter(|&(i, j, on)| on && marked[i * RASTER_RES + j])
-        .count();
-    hit as f64 / goal_area as f64
+    hit as f64 / pixels.len() as f64
 }
 
 /// The goal T's raster ([`maniskill_intersection`]), row-major, row 0 at the top (+y).

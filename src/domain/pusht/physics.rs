@@ -249,7 +249,7 @@ pub(crate) fn build_world(
     // Walls (thick boxes just outside the workspace; none on an open table) and obstacles.
     let [x0, y0, x1, y1] = walls;
     let t = 0.1;
-    let sides = if p.walls { 4 } else { 0 };
+    let sides = if p.walls { 4 } else { 0 }; // an open table: none
     for (cx, cy, hx, hy) in [
         ((x0 + x1) / 2.0, y0 - t, (x1 - x0) / 2.0 + 2.0 * t, t),
         ((x0 + x1) / 2.0, y1 + t, (x1 - x0) / 2.0 + 2.0 * t, t),
