@@ -55,7 +55,6 @@ import urllib.request
 # 50 ms control step (5 substeps of 10 ms), the stick's 8 mm radius, PhysX's combined
 # stick-T friction 1.65 (T 3, stick 0.3, averaged), and an open table (no walls).
 FAITHFUL_PHYSICS = {"substeps": 5, "walls": False, "pusher_radius": 0.008, "friction": 1.65}
-ACTION_M = 0.02  # metres of pusher displacement per unit action (PushTConfig.max_displacement)
 # The planning workspace: the PushT domain's ([-0.46, -0.42, 0.16, 0.32], PushTConfig::default())
 # widened by 4 to 10 cm where the arm reaches, since ManiSkill's table has no walls and a T
 # pushed past our old bounds must still be a state the planner accepts.
@@ -382,6 +381,7 @@ def problem_for(args, state: list, inst: dict | None, margin: float = 0.0) -> di
         "success": args.success,
         "success_overlap": 0.9 + margin,
         "physics": dict(json.loads(args.physics)),
+        "max_displacement": args.max_displacement,
     }
     return {"domain": "pusht", "pusht": cfg}
 
@@ -456,6 +456,7 @@ def closed_loop(args, client: Pachs, robot: Robot, seed: int, inst) -> dict:
     plans, searches_solved, planning_time = 0, 0, 0.0
     simulate_calls, simulate_errors, kept = 0, [], 0
     nudges, climbs, empty, model_goals = 0, 0, 0, 0
+    solved_lengths = []  # actions of each solved search's plan, in order
     ends = None
     trace = []
     # The plan being followed: its actions, the planning model's states along them (the first
@@ -490,6 +491,8 @@ def closed_loop(args, client: Pachs, robot: Robot, seed: int, inst) -> dict:
         plans += 1
         searches_solved += bool(rep.get("solved"))
         p = rep["plan"]
+        if rep.get("solved"):
+            solved_lengths.append(len(p["actions"]))
         # The plan's first state is the state sent: the state mapping holds over the wire.
         mapping_error = max(mapping_error, max(abs(a - b) for a, b in zip(p["states"][0], sent)))
         return p["actions"], p["states"], bool(rep.get("solved"))
@@ -597,6 +600,8 @@ def closed_loop(args, client: Pachs, robot: Robot, seed: int, inst) -> dict:
         "simulate_calls": simulate_calls,
         "simulate_errors": simulate_errors,
         "plans_kept": kept,
+        "first_solved_plan_actions": solved_lengths[0] if solved_lengths else None,
+        "median_solved_plan_actions": sorted(solved_lengths)[len(solved_lengths) // 2] if solved_lengths else None,
         "nudges": nudges,
         "climbs": climbs,
         "model_goals": model_goals,
@@ -615,7 +620,7 @@ def closed_loop(args, client: Pachs, robot: Robot, seed: int, inst) -> dict:
 
 RUN_SETTINGS = ("variant", "algo", "budget_s", "horizon", "commit", "track_tolerance", "track_slack",
                 "max_steps", "free_per_step", "straight_groups", "contact_per_step", "servo_gain", "contact_gain",
-                "debt_max", "push_tilt", "tcp_z", "success", "physics", "threads", "weights")
+                "debt_max", "push_tilt", "tcp_z", "max_displacement", "success", "physics", "threads", "weights")
 
 
 def run_key(args) -> str:
@@ -672,6 +677,9 @@ def main(argv=None) -> int:
                     help="most unrealised stick motion (m) carried from one contact step to the next")
     ap.add_argument("--push-tilt", type=float, default=0.3,
                     help="the stick's lean (rad, about y) on contact steps pushing +x, scaled by the push's x share")
+    ap.add_argument("--max-displacement", type=float, default=0.02,
+                    help="the planning model's pusher travel per unit action, metres (PushTConfig's; "
+                         "the model was trained at 0.02)")
     ap.add_argument("--tcp-z", type=float, default=0.005, help="the TCP's height, metres")
     ap.add_argument("--success", choices=["maniskill", "exact"], default="maniskill",
                     help="the planning problem's success rule")
