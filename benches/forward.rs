@@ -16,8 +16,8 @@
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
-use pachs::dispatch::{Dispatcher, DispatcherConfig};
 use pachs::policy::backend::{select, BackendChoice};
+use pachs::policy::dispatch::{Dispatcher, DispatcherConfig};
 use pachs::policy::network::NetworkProposer;
 use pachs::policy::sac::{SacConfig, SacModel};
 use pachs::policy::{ProposeRequest, Proposer, ProposerHandle};

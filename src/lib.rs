@@ -7,12 +7,12 @@
 //! `f = g(s) + w * Q(s, a)`. Edge evaluation (physics, collision checks) runs with no lock held
 //! on many threads.
 //!
-//! The crate is layered (see `DESIGN.md`): [`domain`] (what a state is, how an edge is
+//! The crate is layered (see `docs/architecture.md`): [`domain`] (what a state is, how an edge is
 //! evaluated: the toy domain, Panda-Shelf on parry-checked spheres, PushT on rapier2d),
 //! [`policy`] (where actions and cost-to-go estimates come from: hand-made proposers, and the
 //! Burn SAC actor and twin critic with their weights, from safetensors or PyTorch checkpoints,
-//! and backends), [`dispatch`] (the thread that owns a proposer and folds many workers'
-//! requests into batched calls), [`search`] (the
+//! and backends, and [`policy::dispatch`], the thread that owns a proposer and folds many
+//! workers' requests into batched calls), [`search`] (the algorithm registry and the
 //! algorithms, which know only the [`domain::Domain`] and [`policy::ProposerHandle`] traits), and
 //! [`train`] (SAC in Burn with autodiff, which made the models shipped in `weights/`). On top:
 //! [`planner`] (a long-lived [`planner::Planner`] owning the models, one shared dispatcher per
@@ -47,7 +47,6 @@
 #![warn(missing_docs)]
 
 pub mod cli;
-pub mod dispatch;
 pub mod domain;
 pub mod experiments;
 pub mod planner;
@@ -57,6 +56,7 @@ pub mod search;
 #[cfg(feature = "serve")]
 pub mod serve;
 pub mod train;
+pub mod util;
 
 pub use domain::{Domain, MotionPrimitives, StateKey, Transition};
 pub use policy::{Proposer, ProposerHandle};

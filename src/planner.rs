@@ -15,7 +15,6 @@
 //! [`crate::search::Progress`] slot, where PACHS and ePA*SE publish their best partial plan
 //! while they run.
 
-use crate::dispatch::{Dispatcher, DispatcherConfig};
 use crate::domain::execution::Rooted;
 use crate::domain::panda::collision::CollisionChecker;
 use crate::domain::panda::proposer::PandaHandProposer;
@@ -26,12 +25,12 @@ use crate::domain::pusht::proposer::PushTHandProposer;
 use crate::domain::pusht::{self, PushTConfig, PushTDomain, PushTState};
 use crate::domain::toy::{ToyConfig, ToyDomain, ToyProposer};
 use crate::domain::{Domain, DomainError, MotionPrimitives};
-use crate::experiments::{
-    models, report_json, report_summary, run_algorithm, AlgoParams, Algorithm,
-};
 use crate::policy::backend::BackendChoice;
+use crate::policy::dispatch::{Dispatcher, DispatcherConfig};
+use crate::policy::models;
 use crate::policy::weights::{Layout, SearchDefaults};
 use crate::policy::{Locked, ProposerHandle};
+use crate::search::{report_json, report_summary, run_algorithm, AlgoParams, Algorithm};
 use crate::search::{Budget, Cancel, Progress, SearchError};
 use serde::{Deserialize, Serialize};
 use serde_json::json;
@@ -675,7 +674,7 @@ impl Planner {
                     <[f64; 7]>::try_from(v)
                         .map_err(|_| bad("a panda-shelf state takes 7 joint values"))
                 };
-                job.run(self, req, d, &parse, &hand, crate::experiments::MODEL_W)
+                job.run(self, req, d, &parse, &hand, crate::policy::weights::MODEL_W)
             }
             "pusht" => {
                 let v: pusht::Variant = req
@@ -714,7 +713,14 @@ impl Planner {
                         "a pusht state takes 5 values (pusher x, y, block x, y, yaw)",
                     )),
                 };
-                job.run(self, req, &d, &parse, &hand, crate::experiments::MODEL_W)
+                job.run(
+                    self,
+                    req,
+                    &d,
+                    &parse,
+                    &hand,
+                    crate::policy::weights::MODEL_W,
+                )
             }
             _ => unreachable!("the domain was checked above"),
         }
@@ -776,7 +782,7 @@ impl Planner {
         let mut base = serde_json::to_value(
             AlgoParams {
                 w: default_w,
-                horizon: crate::experiments::default_horizon(&req.domain),
+                horizon: crate::domain::default_horizon(&req.domain),
                 ..AlgoParams::default()
             }
             .with_card(&card),

@@ -308,7 +308,7 @@ impl Replanner {
 
     /// Runs one episode from `domain`'s start in `world`; `plan` is called with the domain
     /// re-rooted at each observed state and the budget of that plan (any search fits, e.g.
-    /// [`crate::experiments::run_algorithm`]). A retry after a search that returned no action
+    /// [`crate::search::run_algorithm`]). A retry after a search that returned no action
     /// calls `plan` again from the same state: a closure that should then sample differently
     /// varies its seed per call (as [`crate::experiments::closed_loop::episode`] does). Errors only when the first search cannot run;
     /// everything that goes wrong later ends the episode with its reason.
@@ -330,7 +330,7 @@ impl Replanner {
     /// solved plan being replaced (its actions from the observed state, each with the
     /// cost-to-go the search ranked it by, [`SearchReport::plan_heuristic`]; empty when there is
     /// none, or when the search did not report ranking values), for a search that can start
-    /// from it ([`crate::experiments::run_algorithm_warm`]).
+    /// from it ([`crate::search::run_algorithm_warm`]).
     pub fn run_warm<D, W, F>(
         &self,
         domain: &D,

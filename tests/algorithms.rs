@@ -6,9 +6,9 @@ mod common;
 use common::{toy, watchdog};
 use pachs::domain::toy::{ToyConfig, ToyDomain, ToyProposer};
 use pachs::domain::{Domain, MotionPrimitives, SyntheticWork};
-use pachs::experiments::{run_algorithm, AlgoParams, Algorithm};
 use pachs::policy::Locked;
 use pachs::search::pachs::{Pachs, PachsConfig};
+use pachs::search::{run_algorithm, AlgoParams, Algorithm};
 use pachs::search::{verify_plan, Budget, Cancel, SearchReport, Status};
 use std::time::{Duration, Instant};
 

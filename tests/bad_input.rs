@@ -3,10 +3,9 @@
 mod common;
 
 use common::{toy, watchdog, NanProposer, PanickingProposer, ShortProposer, Wrapped};
-use pachs::dispatch::{Dispatcher, DispatcherConfig};
 use pachs::domain::toy::{Disc, ToyConfig, ToyDomain, ToyProposer, ToyState};
 use pachs::domain::{Domain, DomainError};
-use pachs::experiments::{run_algorithm, AlgoParams, Algorithm};
+use pachs::policy::dispatch::{Dispatcher, DispatcherConfig};
 use pachs::policy::{Locked, PolicyError, ProposeRequest, ProposerHandle};
 use pachs::search::beam::{BeamConfig, BeamSearch};
 use pachs::search::epase::{Epase, EpaseConfig};
@@ -14,6 +13,7 @@ use pachs::search::pachs::{Pachs, PachsConfig};
 use pachs::search::rollout::{
     ParallelRollout, ParallelRolloutConfig, SingleRollout, SingleRolloutConfig,
 };
+use pachs::search::{run_algorithm, AlgoParams, Algorithm};
 use pachs::search::{Budget, SearchError, Status};
 use std::time::Duration;
 

@@ -102,6 +102,46 @@ fn plan_without_json_prints_a_summary() {
     assert!(text.contains("pachs on toy: solved"), "{text}");
 }
 
+/// With no budget flag, every algorithm returns on its own: on the toy `wall` instance,
+/// which no rollout of the hand proposer solves, parallel rollout (which restarts until its
+/// budget ends) stops at the default edge budget.
+#[test]
+fn every_algorithm_returns_with_default_flags() {
+    for algo in [
+        "pachs",
+        "epase",
+        "single-rollout",
+        "parallel-rollout",
+        "beam",
+    ] {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_pachs"))
+            .args(["plan", "--instance", "wall", "--algo", algo, "--json"])
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .expect("the binary runs");
+        let t0 = std::time::Instant::now();
+        while child.try_wait().unwrap().is_none() {
+            if t0.elapsed() > std::time::Duration::from_secs(300) {
+                child.kill().unwrap();
+                panic!("{algo}: `pachs plan` with default flags ran past 300 s");
+            }
+            std::thread::sleep(std::time::Duration::from_millis(50));
+        }
+        let v = json_ok(&child.wait_with_output().unwrap());
+        let edges = v["edges_evaluated"].as_u64().unwrap();
+        assert!(edges <= 100_000 + 1_000, "{algo}: {edges} edges");
+        if algo == "parallel-rollout" {
+            assert_eq!(
+                v["solved"], false,
+                "the instance is one rollouts do not solve"
+            );
+            assert_eq!(v["status"], "budget_exhausted", "{algo}");
+            assert!(edges >= 100_000, "{algo} stopped early: {edges} edges");
+        }
+    }
+}
+
 #[test]
 fn budgets_show_in_the_status() {
     let out = pachs(&[
@@ -917,6 +957,16 @@ fn the_fused_backend_without_an_adapter_is_a_clear_error_and_auto_falls_back() {
         "one log line: {err}"
     );
     assert!(err.contains("cpu"), "{err}");
+    // The CPU fallback is a choice with its reason, not an error.
+    let line = err
+        .lines()
+        .find(|l| l.contains("pachs: backend auto"))
+        .unwrap();
+    assert!(
+        line.starts_with("pachs: backend auto -> cpu (flex): no usable wgpu adapter"),
+        "{line}"
+    );
+    assert!(!line.to_lowercase().contains("error"), "{line}");
     // An unknown kernel layout is the caller's error, also under auto (not a silent fallback
     // to another backend), with an adapter or without one (it is read before the adapter).
     for (backend, hide_adapters) in [("auto", false), ("fused", false), ("auto", true)] {
@@ -1174,10 +1224,9 @@ fn render_draws_a_pusht_plan_of_the_shipped_ensemble_or_the_hand_proposer() {
     let svg = std::fs::read_to_string(&out).unwrap();
     assert!(svg.starts_with("<svg"), "{svg:.200}");
     let title = svg.lines().nth(1).unwrap();
-    let members =
-        pachs::experiments::models::ensemble_members("weights/pusht.safetensors".as_ref())
-            .unwrap()
-            .len();
+    let members = pachs::policy::models::ensemble_members("weights/pusht.safetensors".as_ref())
+        .unwrap()
+        .len();
     assert!(members > 0, "the shipped PushT model is an ensemble");
     assert!(
         title.contains(&format!("(pusht.safetensors + {members} ensemble members)")),

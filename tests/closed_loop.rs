@@ -1,7 +1,6 @@
 //! Closed-loop execution: the Replanner, the execution worlds, and the `none` world reproducing
 //! open loop exactly.
 
-use pachs::dispatch::{Dispatcher, DispatcherConfig};
 use pachs::domain::execution::{ExecutionError, ExecutionWorld, ModelWorld, Rooted};
 use pachs::domain::panda::execution::{PandaMismatch, PandaTrackingWorld};
 use pachs::domain::pusht::execution::{PushTDynamicWorld, PushTMismatch};
@@ -10,10 +9,12 @@ use pachs::domain::pusht::{instance, PushTConfig, PushTDomain, PushTState, Varia
 use pachs::domain::toy::{ToyConfig, ToyDomain};
 use pachs::domain::Domain;
 use pachs::experiments::closed_loop::{self, WorldChoice};
-use pachs::experiments::{models, run_algorithm, AlgoParams, Algorithm};
 use pachs::policy::backend::BackendChoice;
+use pachs::policy::dispatch::{Dispatcher, DispatcherConfig};
+use pachs::policy::models;
 use pachs::policy::Locked;
 use pachs::replan::{EpisodeEnd, ReplanConfig, ReplanError, Replanner};
+use pachs::search::{run_algorithm, AlgoParams, Algorithm};
 use pachs::search::{verify_plan, Budget};
 use pachs::train::tasks::{PandaShelfTask, PushTTask, Task};
 
@@ -624,7 +625,7 @@ fn every_state_of_solved_pusht_plans_is_a_valid_start() {
             }
             let d = PushTDomain::new(instance(v, id)).unwrap();
             let p = AlgoParams {
-                w: pachs::experiments::MODEL_W,
+                w: pachs::policy::weights::MODEL_W,
                 ..params(id, 200)
             }
             .with_card(&card);
@@ -762,7 +763,7 @@ fn recovery_answers_from_recorded_drifted_pusht_states() {
         .unwrap();
         let run = |recover: bool| {
             let p = AlgoParams {
-                w: pachs::experiments::MODEL_W,
+                w: pachs::policy::weights::MODEL_W,
                 recover,
                 ..params(0, 200)
             }

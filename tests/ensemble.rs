@@ -4,10 +4,10 @@
 mod common;
 
 use burn::tensor::Device;
-use pachs::experiments::models::{check_model_for, ensemble_members, network_proposer};
 use pachs::planner::{PlanRequest, Planner, PlannerConfig, PlannerError};
 use pachs::policy::backend::BackendChoice;
 use pachs::policy::ensemble::{Ensemble, EnsembleQ};
+use pachs::policy::models::{check_model_for, ensemble_members, network_proposer};
 use pachs::policy::network::NetworkProposer;
 use pachs::policy::sac::{SacConfig, SacModel};
 use pachs::policy::weights::{self, Layout, ModelCard, QSign, SearchDefaults};

@@ -85,7 +85,7 @@ fn shards_parse_strictly_and_partition_the_suite() {
     assert!(only
         .runs
         .iter()
-        .all(|r| r.table == "closed" && r.algorithm == pachs::experiments::Algorithm::Pachs));
+        .all(|r| r.table == "closed" && r.algorithm == pachs::search::Algorithm::Pachs));
     let fixed = Suite::new("paper", Some(3), 2)
         .unwrap()
         .only(&["closed".into(), "fixed".into()])

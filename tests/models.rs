@@ -4,8 +4,8 @@
 mod common;
 
 use burn::tensor::Device;
-use pachs::dispatch::{Dispatcher, DispatcherConfig};
 use pachs::policy::backend::{BackendChoice, SelectedDevice};
+use pachs::policy::dispatch::{Dispatcher, DispatcherConfig};
 use pachs::policy::network::NetworkProposer;
 use pachs::policy::sac::{SacConfig, SacModel};
 use pachs::policy::weights::{self, Layout, ModelCard, QSign, WeightsError};

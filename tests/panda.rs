@@ -11,8 +11,8 @@ use pachs::domain::panda::scene::{Obstacle, Scene, SceneError};
 use pachs::domain::panda::shelf::{test_set, ShelfConfig};
 use pachs::domain::panda::{PandaConfig, PandaDomain};
 use pachs::domain::{Domain, DomainError, MotionPrimitives};
-use pachs::experiments::{run_algorithm, AlgoParams, Algorithm};
 use pachs::policy::Locked;
+use pachs::search::{run_algorithm, AlgoParams, Algorithm};
 use pachs::search::{verify_plan, Budget};
 use rand::{Rng, SeedableRng};
 

@@ -9,8 +9,8 @@ use pachs::domain::pusht::{
     instance, test_set, PushTConfig, PushTDomain, PushTState, Variant, FIXED_GOAL,
 };
 use pachs::domain::{Domain, DomainError, MotionPrimitives};
-use pachs::experiments::{run_algorithm, AlgoParams, Algorithm};
 use pachs::policy::Locked;
+use pachs::search::{run_algorithm, AlgoParams, Algorithm};
 use pachs::search::{verify_plan, Budget};
 use rand::{Rng, SeedableRng};
 

@@ -7,9 +7,10 @@
 use pachs::domain::pusht::physics::Obstacle2;
 use pachs::domain::pusht::{self, geometry::Pose2, PushTState, Variant};
 use pachs::domain::toy::{Disc, ToyConfig};
-use pachs::experiments::{reliability, Algorithm};
+use pachs::experiments::reliability;
 use pachs::planner::{PlanRequest, Planner, PlannerConfig, PlannerError};
 use pachs::policy::weights::{self, Layout, ModelCard};
+use pachs::search::Algorithm;
 use proptest::prelude::*;
 use rand::{Rng, SeedableRng};
 use std::collections::BTreeMap;

@@ -373,12 +373,17 @@ fn a_running_search_publishes_its_best_partial_plan() {
 
 // ---- asynchronous expansions ------------------------------------------------------------------
 
-fn toy_dispatcher(delay: Duration) -> (pachs::domain::toy::ToyDomain, pachs::dispatch::Dispatcher) {
+fn toy_dispatcher(
+    delay: Duration,
+) -> (
+    pachs::domain::toy::ToyDomain,
+    pachs::policy::dispatch::Dispatcher,
+) {
     use pachs::domain::toy::{ToyConfig, ToyDomain, ToyProposer};
     let domain = ToyDomain::new(ToyConfig::wall_with_gap()).unwrap();
     let inner = ToyProposer::for_domain(&domain);
-    let d = pachs::dispatch::Dispatcher::spawn(
-        pachs::dispatch::DispatcherConfig::default(),
+    let d = pachs::policy::dispatch::Dispatcher::spawn(
+        pachs::policy::dispatch::DispatcherConfig::default(),
         move || Ok(pachs::policy::Latency { inner, delay }),
     )
     .unwrap();
@@ -458,7 +463,7 @@ fn a_proposer_failure_in_flight_stops_the_search_with_its_error() {
     use pachs::domain::toy::{ToyConfig, ToyDomain, ToyProposer};
     let domain = ToyDomain::new(ToyConfig::wall_with_gap()).unwrap();
     let toy = ToyProposer::for_domain(&domain);
-    let d = pachs::dispatch::Dispatcher::spawn(Default::default(), move || {
+    let d = pachs::policy::dispatch::Dispatcher::spawn(Default::default(), move || {
         Ok(pachs::policy::Latency {
             inner: common::FailingProposer {
                 inner: toy,

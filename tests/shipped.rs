@@ -4,9 +4,9 @@
 mod common;
 
 use common::{json_ok, pachs as pachs_cli};
-use pachs::dispatch::{Dispatcher, DispatcherConfig};
 use pachs::domain::Domain;
 use pachs::policy::backend::BackendChoice;
+use pachs::policy::dispatch::{Dispatcher, DispatcherConfig};
 use pachs::policy::network::NetworkProposer;
 use pachs::policy::weights::{Layout, ModelCard};
 use pachs::search::pachs::{Pachs, PachsConfig};
@@ -255,7 +255,7 @@ fn the_cards_search_settings_are_the_defaults_of_bench_and_plan() {
 
 #[test]
 fn the_shipped_pusht_ensemble_loads_as_its_card_says_and_plans() {
-    use pachs::experiments::models::{check_model_for, ensemble_members, network_proposer};
+    use pachs::policy::models::{check_model_for, ensemble_members, network_proposer};
     let path = weights("pusht");
     let card = ModelCard::load(&ModelCard::path_for(&path)).unwrap();
     let search = card

@@ -224,8 +224,8 @@ fn the_distance_field_critic_knows_about_obstacles() {
 
 #[test]
 fn a_critic_that_knows_the_obstacles_cuts_the_edges_pachs_evaluates() {
-    use pachs::experiments::{run_algorithm, AlgoParams, Algorithm};
     use pachs::search::Budget;
+    use pachs::search::{run_algorithm, AlgoParams, Algorithm};
     // Deterministic (one thread, fixed seeds): counts, not times.
     let (mut field_edges, mut blind_edges, mut epase_edges) = (0, 0, 0);
     for seed in 0..6 {

@@ -1,8 +1,6 @@
 //! `pachs bench`: benchmarks that print JSON.
 
 use super::plan::network_dispatcher;
-use crate::dispatch::Dispatcher;
-use crate::dispatch::DispatcherConfig;
 use crate::domain::panda::collision::CollisionChecker;
 use crate::domain::panda::kinematics::forward;
 use crate::domain::panda::proposer::PandaHandProposer;
@@ -14,20 +12,21 @@ use crate::domain::pusht::proposer::PushTHandProposer;
 use crate::domain::pusht::PushTDomain;
 use crate::domain::pusht::Variant;
 use crate::domain::MotionPrimitives;
-use crate::experiments;
-use crate::experiments::models::card_search;
-use crate::experiments::models::check_model_for;
-use crate::experiments::models::machine_description;
-use crate::experiments::models::shipped_weights;
 use crate::experiments::threads;
-use crate::experiments::AlgoParams;
-use crate::experiments::Algorithm;
 use crate::policy::backend::BackendChoice;
+use crate::policy::dispatch::Dispatcher;
+use crate::policy::dispatch::DispatcherConfig;
+use crate::policy::models::card_search;
+use crate::policy::models::check_model_for;
+use crate::policy::models::machine_description;
+use crate::policy::models::shipped_weights;
 use crate::policy::network::NetworkProposer;
 use crate::policy::sac::SacConfig;
 use crate::policy::sac::SacModel;
 use crate::policy::Locked;
 use crate::policy::ProposerHandle;
+use crate::search::AlgoParams;
+use crate::search::Algorithm;
 use crate::search::Budget;
 use clap::Subcommand;
 use serde_json::json;
@@ -68,7 +67,7 @@ pub enum BenchCommand {
         w: Option<f64>,
         /// Actions per PACHS expansion and samples per beam state (ePA*SE expands the domain's
         /// motion primitives).
-        #[arg(long, default_value_t = crate::experiments::AlgoParams::default().k)]
+        #[arg(long, default_value_t = crate::search::AlgoParams::default().k)]
         k: usize,
         /// Worker threads.
         #[arg(long, default_value_t = 2)]
@@ -622,7 +621,7 @@ pub(crate) fn bench_pusht(json: bool, instances: u64, budget: u64) -> Result<(),
                         ..AlgoParams::default()
                     };
                     let r =
-                        experiments::run_algorithm(algo, &params, &d, &p, &Budget::edges(budget))
+                        crate::search::run_algorithm(algo, &params, &d, &p, &Budget::edges(budget))
                             .map_err(|e| e.to_string())?;
                     tally.add(&r);
                     bar.inc(1);
@@ -728,8 +727,9 @@ pub(crate) fn bench_panda(json: bool, n: usize, instances: u64) -> Result<(), St
                     w: 5.0,
                     ..AlgoParams::default()
                 };
-                let r = experiments::run_algorithm(algo, &params, &d, &p, &Budget::edges(100_000))
-                    .map_err(|e| e.to_string())?;
+                let r =
+                    crate::search::run_algorithm(algo, &params, &d, &p, &Budget::edges(100_000))
+                        .map_err(|e| e.to_string())?;
                 tally.add(&r);
                 bar.inc(1);
             }
@@ -827,7 +827,7 @@ pub struct AsyncBench {
 }
 
 fn bench_async(b: &AsyncBench) -> Result<(), String> {
-    use crate::dispatch::{Dispatcher, DispatcherConfig};
+    use crate::policy::dispatch::{Dispatcher, DispatcherConfig};
     use crate::policy::Latency;
     use crate::train::tasks::{self, Task};
     if b.instances == 0 || b.budget == 0 || b.threads.contains(&0) {
@@ -840,11 +840,11 @@ fn bench_async(b: &AsyncBench) -> Result<(), String> {
     // The shipped model of a model domain, checked and its card read once.
     let model = match b.domain.as_str() {
         name @ ("pusht" | "panda-shelf") => {
-            let path = crate::experiments::models::shipped_for(name).ok_or(format!(
+            let path = crate::policy::models::shipped_for(name).ok_or(format!(
                 "weights/{}.safetensors not found",
                 name.replace('-', "_")
             ))?;
-            crate::experiments::models::check_model_for(&path, name)?;
+            crate::policy::models::check_model_for(&path, name)?;
             let card = card_search(Some(&path));
             let backend = BackendChoice::from_env().map_err(|e| e.to_string())?;
             Some((path, card, backend))
@@ -860,7 +860,7 @@ fn bench_async(b: &AsyncBench) -> Result<(), String> {
             .map(|(path, card, backend)| {
                 let (path, std_scale, backend) = (path.clone(), card.std_scale, *backend);
                 Dispatcher::spawn(DispatcherConfig::default(), move || {
-                    let inner = crate::experiments::models::network_proposer(
+                    let inner = crate::policy::models::network_proposer(
                         &path,
                         crate::policy::weights::Layout::Pachs,
                         std_scale,
@@ -903,7 +903,7 @@ fn bench_async(b: &AsyncBench) -> Result<(), String> {
                                 Ok(Latency { inner, delay })
                             })
                             .map_err(|e| e.to_string())?;
-                            let r = crate::experiments::run_algorithm(
+                            let r = crate::search::run_algorithm(
                                 Algorithm::Pachs,
                                 &params,
                                 &d,
@@ -920,7 +920,7 @@ fn bench_async(b: &AsyncBench) -> Result<(), String> {
                             unreachable!("a model domain has its model");
                         };
                         params = AlgoParams {
-                            w: crate::experiments::MODEL_W,
+                            w: crate::policy::weights::MODEL_W,
                             ..params
                         }
                         .with_card(card);
@@ -996,7 +996,7 @@ fn pachs_on_set<D: MotionPrimitives>(
     each: &mut dyn FnMut(&crate::search::Stats),
 ) -> Result<(), String> {
     for d in set {
-        let r = crate::experiments::run_algorithm(Algorithm::Pachs, params, d, handle, budget)
+        let r = crate::search::run_algorithm(Algorithm::Pachs, params, d, handle, budget)
             .map_err(|e| e.to_string())?;
         each(&r.stats);
         tally.add(&r);
@@ -1037,7 +1037,7 @@ pub(crate) fn bench_trained(b: &TrainedBench) -> Result<(), String> {
     let card_params = AlgoParams {
         threads: b.threads,
         k: b.k,
-        w: crate::experiments::MODEL_W,
+        w: crate::policy::weights::MODEL_W,
         horizon,
         epsilon: b.epsilon,
         ..AlgoParams::default()
@@ -1050,7 +1050,7 @@ pub(crate) fn bench_trained(b: &TrainedBench) -> Result<(), String> {
         ..card_params
     };
     let dispatcher = network_dispatcher(&path, std_scale)?;
-    let members: Vec<String> = crate::experiments::models::ensemble_members(&path)?
+    let members: Vec<String> = crate::policy::models::ensemble_members(&path)?
         .iter()
         .map(|m| m.display().to_string())
         .collect();
@@ -1153,7 +1153,7 @@ pub(crate) fn trained_rows<D: MotionPrimitives>(
         let (mut critic, mut realised) = (Vec::new(), Vec::new());
         let (mut ranked, mut ranked_realised) = (Vec::new(), Vec::new());
         for d in set {
-            let r = experiments::run_algorithm(algo, &params, d, network, &Budget::edges(budget))
+            let r = crate::search::run_algorithm(algo, &params, d, network, &Budget::edges(budget))
                 .map_err(|e| e.to_string())?;
             if r.outcome.is_solved() {
                 let plan = r.outcome.plan();

@@ -18,12 +18,11 @@ use crate::domain::pusht::proposer::PushTHandProposer;
 use crate::domain::pusht::PushTDomain;
 use crate::domain::pusht::Variant;
 use crate::domain::toy::ToyDomain;
-use crate::experiments;
-use crate::experiments::AlgoParams;
-use crate::experiments::Algorithm;
 use crate::policy::weights::SearchDefaults;
 use crate::policy::Locked;
 use crate::policy::ProposerHandle;
+use crate::search::AlgoParams;
+use crate::search::Algorithm;
 use crate::search::Budget;
 use crate::search::SearchReport;
 use clap::Args;
@@ -232,7 +231,7 @@ pub fn panda_cmd(which: PandaCommand) -> Result<(), String> {
 /// proposer `hand` makes; prints the one-line summary.
 fn render_pachs<D: crate::domain::MotionPrimitives>(
     domain: &D,
-    network: Option<&(crate::dispatch::Dispatcher, SearchDefaults)>,
+    network: Option<&(crate::policy::dispatch::Dispatcher, SearchDefaults)>,
     hand: impl FnOnce() -> Result<Box<dyn ProposerHandle>, String>,
     seed: u64,
     budget: u64,
@@ -240,8 +239,8 @@ fn render_pachs<D: crate::domain::MotionPrimitives>(
     let base = AlgoParams {
         threads: 2,
         seed,
-        w: experiments::MODEL_W,
-        horizon: experiments::default_horizon(domain.name()),
+        w: crate::policy::weights::MODEL_W,
+        horizon: crate::domain::default_horizon(domain.name()),
         ..AlgoParams::default()
     };
     let own;
@@ -252,7 +251,7 @@ fn render_pachs<D: crate::domain::MotionPrimitives>(
             (own.as_ref(), base)
         }
     };
-    let r = experiments::run_algorithm(
+    let r = crate::search::run_algorithm(
         Algorithm::Pachs,
         &params,
         domain,
@@ -260,7 +259,7 @@ fn render_pachs<D: crate::domain::MotionPrimitives>(
         &Budget::edges(budget),
     )
     .map_err(|e| e.to_string())?;
-    println!("{}", experiments::report_summary(domain, &r));
+    println!("{}", crate::search::report_summary(domain, &r));
     Ok(r)
 }
 
@@ -294,10 +293,10 @@ pub(crate) fn render(a: &RenderArgs) -> Result<(), String> {
     // who proposed, for the picture's title.
     let (network, who) = match &a.weights {
         Some(path) => {
-            crate::experiments::models::check_model_for(path, domain)?;
-            let card = crate::experiments::models::card_search(Some(path));
+            crate::policy::models::check_model_for(path, domain)?;
+            let card = crate::policy::models::card_search(Some(path));
             let dispatcher = super::plan::network_dispatcher(path, card.std_scale)?;
-            let members = crate::experiments::models::ensemble_members(path)?.len();
+            let members = crate::policy::models::ensemble_members(path)?.len();
             let file = path.file_name().map_or_else(
                 || path.display().to_string(),
                 |f| f.to_string_lossy().into(),
@@ -324,7 +323,7 @@ pub(crate) fn render(a: &RenderArgs) -> Result<(), String> {
             let colors = ["#d1495b", "#edae49", "#00798c"];
             let mut reports = Vec::new();
             for algo in [Algorithm::Pachs, Algorithm::Epase, Algorithm::SingleRollout] {
-                let r = experiments::run_algorithm(
+                let r = crate::search::run_algorithm(
                     algo,
                     &params,
                     &domain,
@@ -332,13 +331,13 @@ pub(crate) fn render(a: &RenderArgs) -> Result<(), String> {
                     &Budget::edges(100_000),
                 )
                 .map_err(|e| e.to_string())?;
-                println!("{}", experiments::report_summary(&domain, &r));
+                println!("{}", crate::search::report_summary(&domain, &r));
                 reports.push(r);
             }
             let traces: Vec<_> = reports
                 .iter()
                 .zip(colors)
-                .map(|(r, color)| experiments::svg::Trace {
+                .map(|(r, color)| crate::experiments::svg::Trace {
                     label: format!(
                         "{}: {}, cost {:.2}, {} edges evaluated",
                         r.stats.algorithm,
@@ -350,7 +349,7 @@ pub(crate) fn render(a: &RenderArgs) -> Result<(), String> {
                     plan: r.outcome.plan(),
                 })
                 .collect();
-            experiments::svg::toy_svg(&domain, &traces, 48.0)
+            crate::experiments::svg::toy_svg(&domain, &traces, 48.0)
         }
         "panda-shelf" => {
             let domain = panda_domain(a.instance.as_deref())?;
@@ -367,7 +366,7 @@ pub(crate) fn render(a: &RenderArgs) -> Result<(), String> {
                 r.outcome.plan().cost(),
                 r.stats.edges_evaluated
             );
-            experiments::svg::panda_svg(&domain, r.outcome.plan(), &title)
+            crate::experiments::svg::panda_svg(&domain, r.outcome.plan(), &title)
         }
         "pusht" => {
             let id: u64 = a
@@ -398,7 +397,7 @@ pub(crate) fn render(a: &RenderArgs) -> Result<(), String> {
                 domain.overlap(r.outcome.plan().last()),
                 r.stats.edges_evaluated
             );
-            experiments::svg::pusht_svg(&domain, r.outcome.plan(), &title)
+            crate::experiments::svg::pusht_svg(&domain, r.outcome.plan(), &title)
         }
         other => {
             return Err(format!(

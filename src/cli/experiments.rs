@@ -5,12 +5,13 @@ use crate::domain::pusht::execution::PushTMismatch;
 use crate::domain::pusht::Variant;
 use crate::domain::Domain;
 use crate::experiments::closed_loop::{self, WorldChoice};
-use crate::experiments::models;
+use crate::experiments::report;
 use crate::experiments::suite::{self, RunContext, Shard, Suite};
-use crate::experiments::{report, AlgoParams, Algorithm};
 use crate::planner::{ModelOptions, Planner, PlannerConfig};
 use crate::policy::backend::BackendChoice;
+use crate::policy::models;
 use crate::replan::{EpisodeReport, ReplanConfig};
+use crate::search::{AlgoParams, Algorithm};
 use crate::train::tasks::{PandaShelfTask, PushTTask, Task};
 use clap::{Args, Subcommand};
 use serde_json::json;
@@ -156,9 +157,9 @@ pub fn closed_loop(a: &ClosedLoopArgs) -> Result<(), String> {
     let mut params = AlgoParams {
         threads: a.threads,
         k: a.k,
-        w: crate::experiments::MODEL_W,
+        w: crate::policy::weights::MODEL_W,
         seed: a.seed,
-        horizon: crate::experiments::default_horizon(&a.domain),
+        horizon: crate::domain::default_horizon(&a.domain),
         ..AlgoParams::default()
     }
     .with_card(&card);

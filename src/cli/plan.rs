@@ -1,7 +1,5 @@
 //! `pachs plan` (one instance, one algorithm) and `pachs demo`.
 
-use crate::dispatch::Dispatcher;
-use crate::dispatch::DispatcherConfig;
 use crate::domain::panda::proposer::PandaHandProposer;
 use crate::domain::panda::scene::Scene;
 use crate::domain::panda::PandaDomain;
@@ -15,20 +13,21 @@ use crate::domain::toy::ToyDomain;
 use crate::domain::toy::ToyProposer;
 use crate::domain::MotionPrimitives;
 use crate::domain::SyntheticWork;
-use crate::experiments;
-use crate::experiments::models::card_search;
-use crate::experiments::models::check_model_for;
-use crate::experiments::models::shipped_weights;
-use crate::experiments::AlgoParams;
-use crate::experiments::Algorithm;
 use crate::planner::{
     panda_problem, BudgetSpec, HandCritic, ModelOptions, PlanRequest, Planner, PlannerConfig,
     PlannerError, ProposerChoice,
 };
 use crate::policy::backend::BackendChoice;
+use crate::policy::dispatch::Dispatcher;
+use crate::policy::dispatch::DispatcherConfig;
+use crate::policy::models::card_search;
+use crate::policy::models::check_model_for;
+use crate::policy::models::shipped_weights;
 use crate::policy::weights::Layout;
 use crate::policy::Locked;
 use crate::policy::ProposerHandle;
+use crate::search::AlgoParams;
+use crate::search::Algorithm;
 use crate::search::Budget;
 use clap::Args;
 use serde_json::json;
@@ -121,7 +120,9 @@ pub struct PlanArgs {
     /// random edge of OPEN instead of the best [default: 0, best-first]
     #[arg(long)]
     epsilon: Option<f64>,
-    /// Most edges evaluated.
+    /// Most edges evaluated [default: 100000 when neither --budget-expansions nor --time-limit
+    /// is given, so that every algorithm returns on its own: parallel rollout restarts until
+    /// its budget ends].
     #[arg(long)]
     budget_edges: Option<u64>,
     /// Most expansions.
@@ -147,7 +148,7 @@ pub struct PlanArgs {
     #[arg(long, default_value_t = 256)]
     max_batch: usize,
     /// With --weights: multiplier of the actor's sampling standard deviation (1 = the policy's
-    /// own; wider proposals help the search, see the README). Default: the model card's
+    /// own; wider proposals help the search, see docs/models.md). Default: the model card's
     /// `search.std_scale`, else 1.
     #[arg(long, allow_hyphen_values = true)]
     std_scale: Option<f32>,
@@ -187,12 +188,7 @@ pub(crate) fn network_dispatcher(
     std_scale: f32,
 ) -> Result<Dispatcher, String> {
     let backend = BackendChoice::from_env().map_err(|e| e.to_string())?;
-    crate::experiments::models::network_dispatcher(
-        path,
-        std_scale,
-        backend,
-        DispatcherConfig::default(),
-    )
+    crate::policy::models::network_dispatcher(path, std_scale, backend, DispatcherConfig::default())
 }
 
 /// The request `pachs plan`'s flags describe (problem, algorithm and settings, budget,
@@ -332,8 +328,15 @@ pub(crate) fn request_of(args: &PlanArgs) -> Result<PlanRequest, String> {
             ));
         }
     }
+    let unbounded = args.budget_edges.is_none()
+        && args.budget_expansions.is_none()
+        && args.time_limit.is_none();
     req.budget = BudgetSpec {
-        max_edges: args.budget_edges,
+        max_edges: if unbounded {
+            Some(DEFAULT_BUDGET_EDGES)
+        } else {
+            args.budget_edges
+        },
         max_expansions: args.budget_expansions,
         time_limit_s: args.time_limit,
     };
@@ -419,6 +422,9 @@ fn flag_error(e: PlannerError) -> String {
 }
 
 /// "No limit" for a command-line search: ten years.
+/// The edge budget of `pachs plan` when it is given no budget at all.
+pub(crate) const DEFAULT_BUDGET_EDGES: u64 = 100_000;
+
 const NO_TIME_LIMIT: Duration = Duration::from_secs(10 * 365 * 24 * 3600);
 
 fn variant_name(v: Variant) -> &'static str {
@@ -529,11 +535,11 @@ pub(crate) fn demo_runs<D: MotionPrimitives>(
     runs.push(("hand-made", Algorithm::Pachs, hand, params));
     runs.push(("primitives", Algorithm::Epase, hand, params));
     for (label, algo, proposer, params) in runs {
-        let report = experiments::run_algorithm(algo, params, domain, proposer, &budget())
+        let report = crate::search::run_algorithm(algo, params, domain, proposer, &budget())
             .map_err(|e| e.to_string())?;
         println!(
             "  [{label}] {}{}",
-            experiments::report_summary(domain, &report),
+            crate::search::report_summary(domain, &report),
             extra(report.outcome.plan().last())
         );
     }
@@ -562,9 +568,9 @@ pub fn demo() -> Result<(), String> {
         ..AlgoParams::default()
     };
     for algo in [Algorithm::SingleRollout, Algorithm::Pachs, Algorithm::Epase] {
-        let report = experiments::run_algorithm(algo, &params, &domain, &proposer, &budget())
+        let report = crate::search::run_algorithm(algo, &params, &domain, &proposer, &budget())
             .map_err(|e| e.to_string())?;
-        println!("  {}", experiments::report_summary(&domain, &report));
+        println!("  {}", crate::search::report_summary(&domain, &report));
     }
 
     println!("\n[panda-shelf] Franka Panda, TCP into a shelf cell (test-set instance 1).");
@@ -576,7 +582,7 @@ pub fn demo() -> Result<(), String> {
     let hand = Locked::new(PandaHandProposer::for_domain(&domain));
     let params = AlgoParams {
         threads: 2,
-        w: experiments::MODEL_W,
+        w: crate::policy::weights::MODEL_W,
         horizon: 100,
         ..AlgoParams::default()
     };
@@ -593,7 +599,7 @@ pub fn demo() -> Result<(), String> {
     let hand = Locked::new(PushTHandProposer::new(domain.config()));
     let params = AlgoParams {
         threads: 2,
-        w: experiments::MODEL_W,
+        w: crate::policy::weights::MODEL_W,
         horizon: 400,
         ..AlgoParams::default()
     };

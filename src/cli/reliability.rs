@@ -1,9 +1,9 @@
 //! `pachs bench serve`, `pachs bench overshoot` and `pachs bench stress`: the reliability
-//! figures of the README (each prints JSON with `--json`).
+//! figures of docs/service.md (each prints JSON with `--json`).
 
-use crate::experiments::models::machine_description;
 use crate::experiments::reliability;
 use crate::planner::{Planner, PlannerConfig};
+use crate::policy::models::machine_description;
 #[cfg(feature = "serve")]
 use crate::serve::load::{self, LoadConfig};
 use clap::Args;

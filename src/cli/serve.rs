@@ -1,8 +1,8 @@
 //! `pachs serve`: the HTTP service ([`crate::serve`]) on one long-lived [`Planner`].
 
-use crate::dispatch::DispatcherConfig;
 use crate::planner::{Planner, PlannerConfig};
 use crate::policy::backend::BackendChoice;
+use crate::policy::dispatch::DispatcherConfig;
 use crate::serve::{self, ServeConfig, Service};
 use clap::Args;
 use std::collections::BTreeMap;
@@ -22,8 +22,9 @@ pub struct ServeArgs {
     /// Load no models: every request uses the domain's hand-made proposer.
     #[arg(long)]
     pub no_models: bool,
-    /// The networks' backend: cpu, fused, wgpu or auto.
-    #[arg(long, default_value = "cpu")]
+    /// The networks' backend: cpu, fused, wgpu or auto (the fused kernel or Burn's wgpu on a
+    /// hardware GPU, else the CPU; the choice and its reason in one line on stderr).
+    #[arg(long, default_value = "auto")]
     pub backend: BackendChoice,
     /// Batch-invariant network answers: a request plans the same whatever else shares the
     /// dispatcher's batches (one-thread seeded requests repeat exactly under load).

@@ -170,6 +170,16 @@ pub trait Domain: Send + Sync {
     fn goal(&self) -> Goal;
 }
 
+/// The rollout horizon of a domain's searches unless a request sets one: 200 steps on PushT,
+/// 100 on the toy and on Panda-Shelf (one place for the planner, the commands and the suite).
+pub fn default_horizon(domain: &str) -> usize {
+    if domain == "pusht" {
+        200
+    } else {
+        100
+    }
+}
+
 /// The hand-made side of a domain, for ePA*SE-style baselines: a discrete action set and a
 /// hand-made heuristic.
 pub trait MotionPrimitives: Domain {

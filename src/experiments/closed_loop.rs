@@ -1,7 +1,6 @@
 //! Closed-loop episodes of any algorithm: the [`Replanner`] with [`run_algorithm`] as its
 //! planner, in each domain's execution world.
 
-use super::{run_algorithm_warm, AlgoParams, Algorithm};
 use crate::domain::execution::{ExecutionWorld, ModelWorld};
 use crate::domain::panda::execution::{PandaMismatch, PandaTrackingWorld};
 use crate::domain::panda::PandaDomain;
@@ -11,6 +10,7 @@ use crate::domain::MotionPrimitives;
 use crate::policy::ProposerHandle;
 use crate::replan::{EpisodeReport, ReplanConfig, ReplanError, Replanner};
 use crate::search::mix_seed;
+use crate::search::{run_algorithm_warm, AlgoParams, Algorithm};
 use serde::{Deserialize, Serialize};
 
 /// Which execution world a closed-loop episode runs in (`--world`).

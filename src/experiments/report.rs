@@ -3,7 +3,7 @@
 //! planning-time distribution).
 
 use super::suite::{read_results, Manifest, Mode, RunResult, SuiteError};
-use super::Algorithm;
+use crate::search::Algorithm;
 use plotters::prelude::*;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};

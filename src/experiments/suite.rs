@@ -13,16 +13,16 @@
 //! Kubernetes indexed-Job completion index `i`), and [`merge`] joins them.
 
 use super::closed_loop::{self, WorldChoice};
-use super::models;
-use super::{run_algorithm, AlgoParams, Algorithm};
-use crate::dispatch::{Dispatcher, DispatcherConfig};
 use crate::domain::panda::PandaDomain;
 use crate::domain::pusht::{PushTDomain, Variant};
 use crate::domain::MotionPrimitives;
 use crate::policy::backend::BackendChoice;
+use crate::policy::dispatch::{Dispatcher, DispatcherConfig};
+use crate::policy::models;
 use crate::policy::ProposerHandle;
 use crate::replan::ReplanConfig;
 use crate::search::Budget;
+use crate::search::{run_algorithm, AlgoParams, Algorithm};
 use crate::train::tasks::{PandaShelfTask, PushTTask, Task};
 use serde::{Deserialize, Serialize};
 use std::collections::{HashMap, HashSet};
@@ -718,9 +718,9 @@ impl Models {
         let card = models::card_search(path.as_deref());
         AlgoParams {
             threads: spec.threads,
-            w: super::MODEL_W,
+            w: crate::policy::weights::MODEL_W,
             seed: spec.instance,
-            horizon: super::default_horizon(&spec.domain),
+            horizon: crate::domain::default_horizon(&spec.domain),
             ..AlgoParams::default()
         }
         .with_card(&card)

@@ -6,11 +6,11 @@
 //! spends exactly its edge budget; each thread count is measured `repeats` times and the best
 //! run is kept (background load only ever slows a run down).
 
-use super::{run_algorithm, AlgoParams, Algorithm};
 use crate::domain::toy::{ToyConfig, ToyDomain, ToyProposer};
 use crate::domain::SyntheticWork;
 use crate::policy::Locked;
 use crate::search::Budget;
+use crate::search::{run_algorithm, AlgoParams, Algorithm};
 use serde::{Deserialize, Serialize};
 use std::time::Duration;
 

@@ -74,7 +74,7 @@ fn try_wgpu() -> Result<Device, PolicyError> {
     r.map_err(|p| {
         PolicyError::Backend(format!(
             "no usable wgpu adapter: {}",
-            crate::search::panic_message(p.as_ref())
+            crate::util::panic_message(p.as_ref())
         ))
     })
 }
@@ -84,6 +84,20 @@ fn try_wgpu() -> Result<Device, PolicyError> {
     Err(PolicyError::Backend(
         "this build has no wgpu backend (build with `--features wgpu`)".into(),
     ))
+}
+
+/// Says on stderr that `auto` chose the CPU, and why: the normal outcome on a machine without a
+/// GPU, so in the words of a choice, not of a failure (`--backend wgpu` or `fused` report the
+/// adapter's own message as the error it then is).
+pub(crate) fn auto_fallback(why: &dyn std::fmt::Display) {
+    let why = why.to_string();
+    let why = why.strip_prefix("backend error: ").unwrap_or(&why);
+    // The adapter's own message (a wgpu or Burn panic) is for `--backend wgpu` to show.
+    let why = match why.find(": ") {
+        Some(i) if why.starts_with("no usable wgpu adapter") => &why[..i],
+        _ => why,
+    };
+    eprintln!("pachs: backend auto -> cpu (flex): {why}");
 }
 
 /// Resolves `choice` to a Burn device. `Auto` logs its decision to stderr. `Fused` is not a
@@ -124,7 +138,7 @@ pub fn select(choice: BackendChoice) -> Result<SelectedDevice, PolicyError> {
                 })
             }
             Err(e) => {
-                eprintln!("pachs: backend auto -> cpu (flex) ({e})");
+                auto_fallback(&e);
                 Ok(SelectedDevice {
                     device: Device::flex(),
                     name: "cpu (flex)",

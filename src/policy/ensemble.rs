@@ -3,7 +3,7 @@
 //!
 //! Two models trained on the same task from different seeds or data fail on different
 //! instances (on PushT's random goals, stage 5's and stage 7's PACHS solve 50 each and 65
-//! between them, while two runs of one model solve 53 between them; README): proposals from
+//! between them, while two runs of one model solve 53 between them; docs/results.md): proposals from
 //! both in one search reach states either would. The search sees one proposer, so nothing in
 //! `search` changes and the dispatcher batches the members' calls together.
 //!
@@ -125,7 +125,7 @@ fn member_seed(seed: u64, m: usize) -> u64 {
     if m == 0 {
         seed
     } else {
-        crate::search::splitmix_finalise(seed ^ (m as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15))
+        crate::util::splitmix_finalise(seed ^ (m as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15))
     }
 }
 

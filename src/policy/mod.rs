@@ -13,11 +13,11 @@
 //! do not depend on which thread asked or how requests were batched.
 
 pub mod backend;
+pub mod dispatch;
 pub mod ensemble;
 #[cfg(feature = "wgpu")]
 pub mod fused;
-#[cfg(feature = "wgpu")]
-mod fused_tiled;
+pub mod models;
 pub mod network;
 pub mod sac;
 pub mod weights;

@@ -91,7 +91,7 @@ impl NetworkProposer {
     /// Multiplies the sampling distribution's standard deviation by `scale` (1 = the policy's
     /// own spread, the default). A trained SAC actor is nearly deterministic; a search gains
     /// from wider proposals: on Panda-Shelf with the shipped model, 10 raised beam search from
-    /// 71 to 78 and PACHS from 68-69 to 73 solved test instances of 100 (20k edges; README). The
+    /// 71 to 78 and PACHS from 68-69 to 73 solved test instances of 100 (20k edges; docs/results.md). The
     /// mean action (`include_mean`) is unchanged. `scale` must be finite and positive.
     pub fn with_std_scale(mut self, scale: f32) -> Result<Self, PolicyError> {
         if !(scale.is_finite() && scale > 0.0) {
@@ -179,7 +179,7 @@ impl NetworkProposer {
                     return Ok(());
                 }
                 Err(e) => {
-                    eprintln!("pachs: backend auto -> cpu (flex) ({e})");
+                    super::backend::auto_fallback(&e);
                     return Ok(());
                 }
                 Ok((_, false)) => {}
@@ -204,7 +204,7 @@ impl NetworkProposer {
                 // the kernel cannot hold, else the CPU; `select` says which. (The adapter gone
                 // since: the CPU.)
                 if matches!(e, super::fused::FusedError::NoAdapter(_)) {
-                    eprintln!("pachs: backend auto -> cpu (flex) ({e})");
+                    super::backend::auto_fallback(&e);
                     return Ok(());
                 }
                 eprintln!("pachs: backend auto: not fused ({e})");

@@ -320,7 +320,7 @@ pub struct SearchDefaults {
     /// ([`crate::policy::ensemble::Ensemble`]): weights files, relative to this card's folder
     /// unless absolute, each with its own card (same domain, observation layout and
     /// `step_cost`, no ensemble of its own), each listed once and none this model itself
-    /// ([`crate::experiments::models::check_model_for`]). Empty: this model alone.
+    /// ([`crate::policy::models::check_model_for`]). Empty: this model alone.
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub ensemble: Vec<String>,
     /// How the ensemble's members' critics score the proposals (`mean` of all, or each
@@ -340,6 +340,10 @@ impl Default for SearchDefaults {
         }
     }
 }
+
+/// The heuristic weight a trained model's searches use when neither its card
+/// ([`SearchDefaults::w`]) nor the caller names one.
+pub const MODEL_W: f64 = 5.0;
 
 impl SearchDefaults {
     /// Rejects values the search cannot use.

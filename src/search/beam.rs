@@ -10,8 +10,8 @@
 //! layer are evaluated up to the budget.
 
 use super::{
-    check_dims, check_positive, check_weight, mix_seed, panic_message, verify_plan, Budget, Limits,
-    Outcome, Plan, SearchError, SearchReport, Stats, Status,
+    check_positive, check_weight, mix_seed, panic_message, Budget, Limits, Outcome, Plan,
+    SearchError, SearchReport, Stats, Status,
 };
 use crate::domain::{Domain, StateKey};
 use crate::policy::{ProposeRequest, ProposerHandle};
@@ -110,7 +110,9 @@ impl BeamSearch {
         proposer: &dyn ProposerHandle,
         budget: &Budget,
     ) -> Result<SearchReport<D::State>, SearchError> {
-        super::with_batching(proposer, || self.plan_unbatched(domain, proposer, budget))
+        super::drive(domain, Some(proposer), || {
+            self.plan_unbatched(domain, proposer, budget)
+        })
     }
 
     fn plan_unbatched<D: Domain>(
@@ -119,9 +121,7 @@ impl BeamSearch {
         proposer: &dyn ProposerHandle,
         budget: &Budget,
     ) -> Result<SearchReport<D::State>, SearchError> {
-        check_dims(domain, proposer)?;
         let start = domain.start();
-        domain.check_start(&start)?;
         let cfg = &self.config;
         let limits = Limits::new(budget);
         let mut stats = Stats {
@@ -256,11 +256,7 @@ impl BeamSearch {
         }
         stats.wall_time_s = limits.start.elapsed().as_secs_f64();
         let outcome = match solution {
-            Some(id) => {
-                let plan = path(&nodes, id);
-                verify_plan(domain, &plan)?;
-                Outcome::Solved(plan)
-            }
+            Some(id) => Outcome::Solved(path(&nodes, id)),
             None => Outcome::new(status, path(&nodes, best)),
         };
         Ok(SearchReport::new(outcome, stats))

@@ -9,7 +9,7 @@
 //! * ePA*SE: a fixed set of motion primitives, all with the state's hand-made `h(s)`; a
 //!   successor gets `h(s')`.
 //!
-//! The loop, run by `threads` workers (numbers refer to the steps in DESIGN.md):
+//! The loop, run by `threads` workers (the numbers are the steps of Algorithm 1 of the paper):
 //!
 //! 1. lock; pop the best edge; unlock.
 //! 2. expansion edge `(s, dummy)`: mark `s` closed; with no lock held, generate its actions;
@@ -25,9 +25,7 @@
 //! [`SearchError::WorkerPanicked`] once every worker has been joined.
 
 use super::open::{Arrival, EdgeKind, NodeId, OpenList, SearchGraph};
-use super::{
-    panic_message, verify_plan, Budget, Limits, Outcome, SearchError, SearchReport, Stats, Status,
-};
+use super::{panic_message, Budget, Limits, Outcome, SearchError, SearchReport, Stats, Status};
 use crate::domain::Domain;
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::{Condvar, Mutex, MutexGuard, PoisonError};
@@ -239,8 +237,8 @@ pub(crate) fn run<D: Domain, G: EdgeGenerator<D>>(
     warm: &[(Vec<f32>, f64)],
 ) -> Result<SearchReport<D::State>, SearchError> {
     let limits = Limits::new(budget);
+    // The start was checked by the driver (`super::drive`), and a solved plan is replayed there.
     let start = domain.start();
-    domain.check_start(&start)?;
     let mut stats = Stats {
         algorithm: params.algorithm.to_string(),
         threads: params.threads,
@@ -358,10 +356,7 @@ pub(crate) fn run<D: Domain, G: EdgeGenerator<D>>(
     };
     let (plan, plan_heuristic) = shared.graph.path_and_heuristic(end);
     let outcome = match shared.stop {
-        Some(Stop::Goal(_)) => {
-            verify_plan(domain, &plan)?;
-            Outcome::Solved(plan)
-        }
+        Some(Stop::Goal(_)) => Outcome::Solved(plan),
         Some(Stop::Status(st)) => Outcome::new(st, plan),
         _ => Outcome::NoSolution(plan),
     };

@@ -79,7 +79,9 @@ impl Epase {
             // The primitives are the same every round: nothing new to recover.
             recover: false,
         };
-        engine::run(domain, &generator, &params, budget, &[])
+        super::drive(domain, None, || {
+            engine::run(domain, &generator, &params, budget, &[])
+        })
     }
 }
 

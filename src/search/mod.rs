@@ -11,15 +11,27 @@
 //! plan is reported as [`Outcome::Solved`] only after [`verify_plan`] has replayed its edges
 //! through the domain.
 //!
+//! [`algorithm`] is the registry: every algorithm by name, its configuration, and
+//! [`algorithm::run`]. Every algorithm's `plan` runs through one driver that checks the
+//! proposer's and the domain's dimensions and the start state, records the batching statistics
+//! and replays a solved plan before it is reported.
+//!
 //! This module knows the [`Domain`] and [`ProposerHandle`](crate::policy::ProposerHandle) traits only: no network library, no
 //! physics engine.
 
+pub mod algorithm;
 pub mod beam;
 pub mod engine;
 pub mod epase;
 pub mod open;
 pub mod pachs;
+pub mod report;
 pub mod rollout;
+
+pub use algorithm::{
+    run, run_algorithm, run_algorithm_warm, AlgoParams, Algorithm, AlgorithmConfig,
+};
+pub use report::{report_json, report_summary};
 
 use crate::domain::{Domain, DomainError};
 use crate::policy::PolicyError;
@@ -465,14 +477,25 @@ pub enum SearchError {
     },
 }
 
-/// Runs `f` and records the proposer's batching statistics over it into the report's stats.
-pub(crate) fn with_batching<S>(
-    proposer: &dyn crate::policy::ProposerHandle,
-    f: impl FnOnce() -> Result<SearchReport<S>, SearchError>,
-) -> Result<SearchReport<S>, SearchError> {
-    let before = proposer.batch_stats();
-    let mut report = f()?;
-    if let (Some(b), Some(a)) = (before, proposer.batch_stats()) {
+/// The steps every algorithm shares, done once here: the proposer's dimensions against the
+/// domain's (when the algorithm has a proposer), the start state, the proposer's batching
+/// statistics recorded over the run into the report's stats, and the replay of a solved plan
+/// through the domain ([`verify_plan`]) before it is reported as solved.
+pub(crate) fn drive<D: Domain>(
+    domain: &D,
+    proposer: Option<&dyn crate::policy::ProposerHandle>,
+    search: impl FnOnce() -> Result<SearchReport<D::State>, SearchError>,
+) -> Result<SearchReport<D::State>, SearchError> {
+    if let Some(p) = proposer {
+        check_dims(domain, p)?;
+    }
+    domain.check_start(&domain.start())?;
+    let before = proposer.and_then(|p| p.batch_stats());
+    let mut report = search()?;
+    if let Outcome::Solved(plan) = &report.outcome {
+        verify_plan(domain, plan)?;
+    }
+    if let (Some(b), Some(a)) = (before, proposer.and_then(|p| p.batch_stats())) {
         report.stats.batching = Some(a.since(&b));
     }
     Ok(report)
@@ -597,7 +620,7 @@ pub(crate) fn check_positive(name: &'static str, v: usize) -> Result<(), SearchE
 }
 
 /// Checks that proposer and domain agree on dimensions.
-pub(crate) fn check_dims<D: Domain>(
+fn check_dims<D: Domain>(
     domain: &D,
     proposer: &dyn crate::policy::ProposerHandle,
 ) -> Result<(), SearchError> {
@@ -622,30 +645,5 @@ pub(crate) fn check_dims<D: Domain>(
     Ok(())
 }
 
-/// Turns a panic payload into a message.
-pub(crate) fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
-    if let Some(s) = payload.downcast_ref::<&str>() {
-        (*s).to_string()
-    } else if let Some(s) = payload.downcast_ref::<String>() {
-        s.clone()
-    } else {
-        "non-string panic payload".to_string()
-    }
-}
-
-/// Mixes a seed with a counter into a new seed (splitmix64): the searches' per-node sampling
-/// seeds, and the trainer's per-round instance seeds.
-pub fn mix_seed(seed: u64, n: u64) -> u64 {
-    splitmix_finalise(
-        seed ^ n
-            .wrapping_mul(0x9E37_79B9_7F4A_7C15)
-            .wrapping_add(0x632B_E59B_D9B4_E019),
-    )
-}
-
-/// SplitMix64's finaliser: a bijection of `u64` that spreads every input bit over the output.
-pub fn splitmix_finalise(mut z: u64) -> u64 {
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
+pub(crate) use crate::util::panic_message;
+pub use crate::util::{mix_seed, splitmix_finalise};

@@ -19,9 +19,7 @@
 
 use super::engine::{self, EdgeGenerator, Edges, EngineParams, PendingActions};
 use super::open::NodeId;
-use super::{
-    check_dims, check_positive, check_weight, mix_seed, Budget, SearchError, SearchReport, Stats,
-};
+use super::{check_positive, check_weight, mix_seed, Budget, SearchError, SearchReport, Stats};
 use crate::domain::{Domain, MotionPrimitives};
 use crate::policy::{Proposals, ProposeRequest, ProposerHandle, Ticket};
 use serde::{Deserialize, Serialize};
@@ -146,7 +144,7 @@ impl Pachs {
         proposer: &dyn ProposerHandle,
         budget: &Budget,
     ) -> Result<SearchReport<D::State>, SearchError> {
-        super::with_batching(proposer, || {
+        super::drive(domain, Some(proposer), || {
             self.plan_unbatched(domain, proposer, budget, Vec::new(), &[])
         })
     }
@@ -176,7 +174,7 @@ impl Pachs {
         warm: &[(Vec<f32>, f64)],
     ) -> Result<SearchReport<D::State>, SearchError> {
         let primitives = domain.primitives();
-        super::with_batching(proposer, || {
+        super::drive(domain, Some(proposer), || {
             self.plan_unbatched(domain, proposer, budget, primitives, warm)
         })
     }
@@ -189,7 +187,6 @@ impl Pachs {
         primitives: Vec<Vec<f32>>,
         warm: &[(Vec<f32>, f64)],
     ) -> Result<SearchReport<D::State>, SearchError> {
-        check_dims(domain, proposer)?;
         if let Some((a, h)) = warm
             .iter()
             .find(|(a, h)| a.len() != domain.action_dim() || !h.is_finite() || *h < 0.0)

@@ -6,8 +6,8 @@
 //! on a non-finite proposal, or at the horizon. Each step counts as one expansion and one edge.
 
 use super::{
-    check_dims, check_positive, mix_seed, panic_message, verify_plan, Budget, Limits, Outcome,
-    Plan, SearchError, SearchReport, Stats, Status,
+    check_positive, mix_seed, panic_message, Budget, Limits, Outcome, Plan, SearchError,
+    SearchReport, Stats, Status,
 };
 use crate::domain::Domain;
 use crate::policy::{ProposeRequest, ProposerHandle};
@@ -162,7 +162,9 @@ impl SingleRollout {
         proposer: &dyn ProposerHandle,
         budget: &Budget,
     ) -> Result<SearchReport<D::State>, SearchError> {
-        super::with_batching(proposer, || self.plan_unbatched(domain, proposer, budget))
+        super::drive(domain, Some(proposer), || {
+            self.plan_unbatched(domain, proposer, budget)
+        })
     }
 
     fn plan_unbatched<D: Domain>(
@@ -171,8 +173,6 @@ impl SingleRollout {
         proposer: &dyn ProposerHandle,
         budget: &Budget,
     ) -> Result<SearchReport<D::State>, SearchError> {
-        check_dims(domain, proposer)?;
-        domain.check_start(&domain.start())?;
         let limits = Limits::new(budget);
         let mut stats = Stats {
             algorithm: "single-rollout".into(),
@@ -207,10 +207,7 @@ impl SingleRollout {
         )?;
         stats.wall_time_s = limits.start.elapsed().as_secs_f64();
         let outcome = match end {
-            RolloutEnd::Goal => {
-                verify_plan(domain, &plan)?;
-                Outcome::Solved(plan)
-            }
+            RolloutEnd::Goal => Outcome::Solved(plan),
             RolloutEnd::Failed => Outcome::NoSolution(best_prefix(domain, plan).1),
             RolloutEnd::Stopped(st) => Outcome::new(st, best_prefix(domain, plan).1),
         };
@@ -284,7 +281,9 @@ impl ParallelRollout {
         proposer: &dyn ProposerHandle,
         budget: &Budget,
     ) -> Result<SearchReport<D::State>, SearchError> {
-        super::with_batching(proposer, || self.plan_unbatched(domain, proposer, budget))
+        super::drive(domain, Some(proposer), || {
+            self.plan_unbatched(domain, proposer, budget)
+        })
     }
 
     fn plan_unbatched<D: Domain>(
@@ -293,8 +292,6 @@ impl ParallelRollout {
         proposer: &dyn ProposerHandle,
         budget: &Budget,
     ) -> Result<SearchReport<D::State>, SearchError> {
-        check_dims(domain, proposer)?;
-        domain.check_start(&domain.start())?;
         if self.config.max_rollouts.is_none()
             && budget.max_edges.is_none()
             && budget.max_expansions.is_none()
@@ -407,7 +404,6 @@ impl ParallelRollout {
             return Err(e);
         }
         let outcome = if let Some(plan) = sh.solution {
-            verify_plan(domain, &plan)?;
             Outcome::Solved(plan)
         } else {
             let plan = sh

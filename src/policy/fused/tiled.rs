@@ -12,17 +12,17 @@
 //! A call of more pairs than an activation texture holds (the adapter's largest 2-D texture)
 //! is split into calls of whole observations.
 
-use super::fused::{grid, io_buffers, submit_and_read_back, FusedError, NONE};
-use super::sac::{to_vec, SacConfig, SacModel};
-use super::weights::ObsNorm;
+use super::gpu::{grid, io_buffers, submit_and_read_back, FusedError, NONE};
+use crate::policy::sac::{to_vec, SacConfig, SacModel};
+use crate::policy::weights::ObsNorm;
 use burn::nn::Linear;
 
-const SHADER: &str = include_str!("../../shaders/propose_tiled.wgsl");
+const SHADER: &str = include_str!("../../../shaders/propose_tiled.wgsl");
 /// Threads per workgroup (the shader's `@workgroup_size`).
 pub(crate) const WG: usize = 64;
 /// Rows of a dense tile (the shader's `TR`): texture heights are multiples of it. The shader's
 /// `dense` has exactly 8 named row accumulators, so this must be 8 (checked at compile time).
-/// Measured on lavapipe against 4 rows: 38k vs 27k pairs/s at 64 states (README).
+/// Measured on lavapipe against 4 rows: 38k vs 27k pairs/s at 64 states (docs/networks.md).
 pub(crate) const TILE_ROWS: usize = 8;
 const _: () = assert!(
     TILE_ROWS == 8,

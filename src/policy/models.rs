@@ -1,8 +1,8 @@
 //! Loading trained models for experiments: shipped weights, their cards' search settings, the
 //! domain check, and a batching dispatcher that owns the network.
 
-use crate::dispatch::{Dispatcher, DispatcherConfig};
 use crate::policy::backend::BackendChoice;
+use crate::policy::dispatch::{Dispatcher, DispatcherConfig};
 use crate::policy::ensemble::Ensemble;
 use crate::policy::network::NetworkProposer;
 use crate::policy::weights::{Layout, ModelCard, SearchDefaults};

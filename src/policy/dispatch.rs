@@ -13,7 +13,7 @@
 //! at once. When the [`Dispatcher`] is dropped, its channel closes and the thread ends (joined in
 //! `drop`). A worker whose dispatcher is gone gets an error, never a hang.
 //!
-//! burn-rl's `AsyncPolicy` (an autobatching inference thread, per shared/FACTS.md) serves a
+//! burn-rl's `AsyncPolicy` (an autobatching inference thread) serves a
 //! `Policy` that maps an observation to one action; a PACHS expansion needs K samples plus Q
 //! for each, per-observation seeds, grouping by K and batch statistics, and the dispatcher must
 //! serve any `Proposer` (hand-made ones too), so this is our own. Its source was not compiled
