@@ -1,9 +1,8 @@
 //! Algorithm properties on the toy domain: solves what is solvable, never fakes a plan,
 //! replays, is deterministic with one thread, never deadlocks with many, honours budgets.
 
-mod common;
 
-use common::{toy, watchdog};
+use crate::common::{toy, watchdog};
 use pachs::domain::toy::{ToyConfig, ToyDomain, ToyProposer};
 use pachs::domain::{Domain, MotionPrimitives, SyntheticWork};
 use pachs::policy::Locked;

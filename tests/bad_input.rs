@@ -1,8 +1,7 @@
 //! Bad input gets a typed error, never a panic, and leaves nothing corrupted.
 
-mod common;
 
-use common::{toy, watchdog, NanProposer, PanickingProposer, ShortProposer, Wrapped};
+use crate::common::{toy, watchdog, NanProposer, PanickingProposer, ShortProposer, Wrapped};
 use pachs::domain::toy::{Disc, ToyConfig, ToyDomain, ToyProposer, ToyState};
 use pachs::domain::{Domain, DomainError};
 use pachs::policy::dispatch::{Dispatcher, DispatcherConfig};

@@ -1,8 +1,7 @@
 //! The `pachs` command line, run as a user would.
 
-mod common;
 
-use common::{json_ok, pachs};
+use crate::common::{json_ok, pachs};
 use std::process::Command;
 
 /// The shipped PushT model (its card lists the ensemble).
@@ -371,7 +370,7 @@ fn bad_input_is_a_clear_error_with_exit_code_2() {
 
 #[test]
 fn a_toy_config_file_is_read_and_validated() {
-    let dir = common::Scratch::new("pachs-cli", "toy-config");
+    let dir = crate::common::Scratch::new("pachs-cli", "toy-config");
     let good = dir.join("good.json");
     std::fs::write(
         &good,
@@ -419,7 +418,7 @@ fn demo_runs_and_says_what_it_did() {
 
 #[test]
 fn train_and_eval_commands_work_end_to_end_and_refuse_bad_input() {
-    let dir = common::Scratch::new("pachs-cli", "train");
+    let dir = crate::common::Scratch::new("pachs-cli", "train");
     let cfg = dir.join("cfg.json");
     std::fs::write(&cfg, r#"{"eval_episodes": 5, "log_every": 250}"#).unwrap();
     let d = dir.to_str().unwrap();
@@ -510,7 +509,7 @@ fn train_and_eval_commands_work_end_to_end_and_refuse_bad_input() {
 
 #[test]
 fn demos_collects_a_loadable_file_and_refuses_bad_arguments() {
-    let dir = common::Scratch::new("pachs-cli", "demos");
+    let dir = crate::common::Scratch::new("pachs-cli", "demos");
     let file = dir.join("toy.demos");
     let f = file.to_str().unwrap();
     let out = pachs(&[
@@ -1104,7 +1103,7 @@ fn plan_is_a_planner_request() {
     );
     // A PushT config file is the whole problem (no variant is sent beside it).
     let cfg = pachs::domain::pusht::instance(pachs::domain::pusht::Variant::Random, 5);
-    let scratch = common::Scratch::new("pachs-cli", "pusht-config");
+    let scratch = crate::common::Scratch::new("pachs-cli", "pusht-config");
     let file = scratch.join("instance.json");
     std::fs::write(&file, serde_json::to_string(&cfg).unwrap()).unwrap();
     let out = pachs(&[
@@ -1201,7 +1200,7 @@ fn bench_overshoot_reports_its_domains_and_models() {
 
 #[test]
 fn render_draws_a_pusht_plan_of_the_shipped_ensemble_or_the_hand_proposer() {
-    let dir = common::Scratch::new("pachs-cli", "render");
+    let dir = crate::common::Scratch::new("pachs-cli", "render");
     let out = dir.join("t.svg");
     let o = out.to_str().unwrap();
     // The shipped model (an ensemble) on a random-goal test instance, a small budget.
@@ -1327,14 +1326,14 @@ fn render_draws_a_pusht_plan_of_the_shipped_ensemble_or_the_hand_proposer() {
 /// the exact overlap, not by ManiSkill's raster).
 #[test]
 fn the_success_flag_is_pushts_and_changes_the_goal_test() {
-    let out = common::pachs(&["plan", "--domain", "toy", "--success", "maniskill"]);
+    let out = crate::common::pachs(&["plan", "--domain", "toy", "--success", "maniskill"]);
     assert!(!out.status.success());
     assert!(
         String::from_utf8_lossy(&out.stderr).contains("--success"),
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let out = common::pachs(&[
+    let out = crate::common::pachs(&[
         "closed-loop",
         "--domain",
         "panda-shelf",
@@ -1343,7 +1342,7 @@ fn the_success_flag_is_pushts_and_changes_the_goal_test() {
     ]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("--success"));
-    let out = common::pachs(&["plan", "--domain", "pusht", "--success", "pixels"]);
+    let out = crate::common::pachs(&["plan", "--domain", "pusht", "--success", "pixels"]);
     assert_eq!(out.status.code(), Some(2));
     let g = pachs::domain::pusht::FIXED_GOAL;
     let cfg = pachs::domain::pusht::PushTConfig {
@@ -1357,12 +1356,12 @@ fn the_success_flag_is_pushts_and_changes_the_goal_test() {
         },
         ..Default::default()
     };
-    let dir = common::Scratch::new("pachs-success", "cfg");
+    let dir = crate::common::Scratch::new("pachs-success", "cfg");
     let path = dir.join("near.json");
     std::fs::write(&path, serde_json::to_string(&cfg).unwrap()).unwrap();
     let p = path.to_str().unwrap();
     let run = |rule: &str| {
-        common::json_ok(&common::pachs(&[
+        crate::common::json_ok(&crate::common::pachs(&[
             "plan",
             "--domain",
             "pusht",

@@ -3,10 +3,9 @@
 //! a resumed run that equals an uninterrupted one bit for bit (networks, target critics, Adam
 //! moments, replay and demonstration buffers, environments mid-episode).
 
-mod common;
 
 use burn::tensor::Device;
-use common::Scratch;
+use crate::common::Scratch;
 use pachs::domain::toy::{ToyConfig, ToyDomain, ToyProposer};
 use pachs::policy::sac::SacConfig;
 use pachs::policy::Locked;

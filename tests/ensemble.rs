@@ -1,7 +1,6 @@
 //! Several trained models in one search: how an ensemble splits `K`, seeds its members and
 //! scores, the card that lists the members, and every way such a card can be wrong.
 
-mod common;
 
 use burn::tensor::Device;
 use pachs::planner::{PlanRequest, Planner, PlannerConfig, PlannerError};
@@ -245,8 +244,8 @@ fn write_model(path: &Path, seed: u64, ensemble: &[&str], domain: &str) {
     card.save(&ModelCard::path_for(path)).unwrap();
 }
 
-fn scratch(name: &str) -> common::Scratch {
-    let d = common::Scratch::new("pachs-ensemble", name);
+fn scratch(name: &str) -> crate::common::Scratch {
+    let d = crate::common::Scratch::new("pachs-ensemble", name);
     std::fs::create_dir_all(d.join("members")).unwrap();
     d
 }

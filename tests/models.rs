@@ -1,7 +1,6 @@
 //! The Burn SAC networks, weights I/O (ours, CleanRL's and ManiSkill's layouts), the model card
 //! and the batching dispatcher.
 
-mod common;
 
 use burn::tensor::Device;
 use pachs::policy::backend::{BackendChoice, SelectedDevice};
@@ -282,7 +281,7 @@ fn save_then_load_gives_the_same_outputs_and_sampling_is_seeded() {
         ..SacConfig::default()
     };
     let model = SacModel::init(&cfg, &Device::flex());
-    let dir = common::Scratch::new("pachs-models", "card");
+    let dir = crate::common::Scratch::new("pachs-models", "card");
     let path = dir.join("model.safetensors");
     weights::save(&model, &path).unwrap();
     let card = ModelCard {
@@ -463,7 +462,7 @@ fn bad_weight_files_are_each_a_clear_error() {
         Err(WeightsError::Card(_))
     ));
     // A malformed card file, an unknown layout, a missing file.
-    let dir = common::Scratch::new("pachs-models", "badcard");
+    let dir = crate::common::Scratch::new("pachs-models", "badcard");
     std::fs::write(dir.join("m.json"), "{\"domain\": 3}").unwrap();
     assert!(matches!(
         ModelCard::load(&dir.join("m.json")),
@@ -854,7 +853,7 @@ fn the_same_checkpoint_agrees_on_wgpu_and_cpu() {
 #[test]
 fn the_cli_inspects_weights_and_plans_with_them() {
     let bin = env!("CARGO_BIN_EXE_pachs");
-    let dir = common::Scratch::new("pachs-models", "cli");
+    let dir = crate::common::Scratch::new("pachs-models", "cli");
     let path = dir.join("toy.safetensors");
     let cfg = SacConfig {
         obs_dim: 6,

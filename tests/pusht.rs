@@ -1,6 +1,5 @@
 //! The PushT domain: exact overlap, quasi-static physics, determinism, variants, bad input.
 
-mod common;
 
 use pachs::domain::pusht::geometry::{overlap, t_polygons, t_signed_distance, Pose2, AREA};
 use pachs::domain::pusht::physics::{simulate, Obstacle2, PhysicsParams};
@@ -116,7 +115,7 @@ fn a_model_of_the_old_frame_is_refused_with_the_reason() {
     card.check_for("pusht", ("pusht", 2)).unwrap();
     assert!(card.check_for("panda-shelf", ("panda-shelf", 1)).is_err());
     // Through the CLI: a copy of the shipped weights with a v1 card is refused, exit 2.
-    let dir = common::Scratch::new("pachs-pusht", "v1");
+    let dir = crate::common::Scratch::new("pachs-pusht", "v1");
     let w = dir.join("old.safetensors");
     std::fs::copy(
         concat!(env!("CARGO_MANIFEST_DIR"), "/weights/pusht.safetensors"),

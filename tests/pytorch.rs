@@ -2,7 +2,6 @@
 //! layouts, against outputs PyTorch computed (tests/fixtures/pt, made by
 //! `scripts/make_pt_fixtures.py`, which says how), and each bad file refused by name.
 
-mod common;
 
 use burn::tensor::Device;
 use pachs::policy::backend::BackendChoice;
@@ -248,7 +247,7 @@ fn a_nan_weight_is_named() {
 
 #[test]
 fn truncated_garbage_and_wrong_layouts_are_clear_errors() {
-    let dir = common::Scratch::new("pachs-pt", "cut");
+    let dir = crate::common::Scratch::new("pachs-pt", "cut");
     let bytes = std::fs::read(fixture("maniskill_old.pt")).unwrap();
     for cut in [bytes.len() / 2, bytes.len() - 30, 600] {
         let p = dir.join(format!("cut{cut}.pt"));

@@ -10,7 +10,6 @@
 //! * epsilon-greedy OPEN: random picks at their rate, every edge out once, peek agrees with pop,
 //!   repeatable per seed; PACHS with it solves, replays and refuses epsilon outside [0, 1].
 
-mod common;
 
 use pachs::domain::{
     ActionBounds, Domain, DomainError, Goal, MotionPrimitives, StateKey, Transition,
@@ -144,7 +143,7 @@ fn a_goal_in_a_closed_cell_is_a_solution_not_a_duplicate() {
 fn an_edge_in_flight_that_reaches_the_goal_wins_over_a_time_limit() {
     // One edge, into the goal, held for 300 ms; the other worker sees the 40-ms deadline pass
     // and stops the search meanwhile. The edge was started within the limit: its goal counts.
-    common::watchdog(Duration::from_secs(20), || {
+    crate::common::watchdog(Duration::from_secs(20), || {
         let d = Line {
             slow_goal: Duration::from_millis(300),
             ..line(0.9, 1.1, &[1.0])
@@ -165,7 +164,7 @@ fn an_edge_in_flight_that_reaches_the_goal_wins_over_a_time_limit() {
 fn an_edge_in_flight_that_reaches_the_goal_wins_over_the_edge_budget() {
     // Budget: one edge. Worker A takes the +1 edge (into the goal, slow); worker B finds the
     // budget spent when it tries the +0.2 edge and stops the search; A's goal still wins.
-    common::watchdog(Duration::from_secs(20), || {
+    crate::common::watchdog(Duration::from_secs(20), || {
         let d = Line {
             slow_goal: Duration::from_millis(300),
             ..line(0.9, 1.1, &[1.0, 0.2])
@@ -465,7 +464,7 @@ fn a_proposer_failure_in_flight_stops_the_search_with_its_error() {
     let toy = ToyProposer::for_domain(&domain);
     let d = pachs::policy::dispatch::Dispatcher::spawn(Default::default(), move || {
         Ok(pachs::policy::Latency {
-            inner: common::FailingProposer {
+            inner: crate::common::FailingProposer {
                 inner: toy,
                 calls: 0,
                 fail_at: 4,

@@ -1,9 +1,8 @@
 //! The models shipped in `weights/`: their cards agree with the domains and with what the
 //! weights do (the card's evaluation is recomputed), and PACHS plans with them.
 
-mod common;
 
-use common::{json_ok, pachs as pachs_cli};
+use crate::common::{json_ok, pachs as pachs_cli};
 use pachs::domain::Domain;
 use pachs::policy::backend::BackendChoice;
 use pachs::policy::dispatch::{Dispatcher, DispatcherConfig};

@@ -1,10 +1,9 @@
 //! The SAC trainer: a short run on the toy domain must learn, runs are reproducible and
 //! resumable, and bad configs are refused.
 
-mod common;
 
 use burn::tensor::Device;
-use common::Scratch;
+use crate::common::Scratch;
 use pachs::policy::backend::SelectedDevice;
 use pachs::policy::network::NetworkProposer;
 use pachs::policy::sac::{SacConfig, SacModel};

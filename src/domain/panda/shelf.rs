@@ -4,7 +4,7 @@
 //! 0.02 m and 3 horizontal boards (so 2 cells, one above the other). The robot base stands on the
 //! table top (z = 0). The shelf's front face is at `x = front_x` (0.4 m by default), centred on
 //! `y = center_y`, so that most of each cell's front half is within the arm's reach
-//! (`cargo test --test panda -- --nocapture reach` prints the fraction measured by IK).
+//! (`cargo test --test core -- --nocapture reach` prints the fraction measured by IK).
 //! Everything is a parameter, so other shelves are a config away.
 
 use super::collision::CollisionChecker;

@@ -1,0 +1,17 @@
+//! Integration tests, the library without trained models: the algorithms and their properties, the engine's stopping rules, bad input, the domains, the Planner, suites and reports, property/mutation/stress tests, closed loop and execution worlds.
+//!
+//! One test binary per group (each links Burn, rapier and the rest once); each module is one
+//! file of `tests/`.
+
+mod common;
+
+mod algorithms;
+mod bad_input;
+mod search_engine;
+mod toy_domain;
+mod panda;
+mod pusht;
+mod planner;
+mod experiments;
+mod reliability;
+mod closed_loop;
