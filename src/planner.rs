@@ -24,7 +24,7 @@ use crate::domain::panda::PandaDomain;
 use crate::domain::pusht::proposer::PushTHandProposer;
 use crate::domain::pusht::{self, PushTConfig, PushTDomain, PushTState};
 use crate::domain::toy::{ToyConfig, ToyDomain, ToyProposer};
-use crate::domain::{Domain, DomainError, MotionPrimitives};
+use crate::domain::{Domain, DomainError, DomainKind, MotionPrimitives};
 use crate::policy::backend::BackendChoice;
 use crate::policy::dispatch::{Dispatcher, DispatcherConfig};
 use crate::policy::models;
@@ -75,9 +75,9 @@ pub struct PlannerConfig {
 
 impl Default for PlannerConfig {
     fn default() -> Self {
-        let weights = ["panda-shelf", "pusht"]
+        let weights = DomainKind::ALL
             .into_iter()
-            .filter_map(|d| models::shipped_for(d).map(|p| (d.to_string(), p)))
+            .filter_map(|d| models::shipped_for(d.name()).map(|p| (d.name().to_string(), p)))
             .collect();
         PlannerConfig {
             weights,
@@ -585,8 +585,8 @@ impl Planner {
     /// (microseconds) and have nothing to prepare. Returns how many problems this call built
     /// (those built already are kept). An unknown domain is a [`PlannerError::BadRequest`].
     pub fn prepare(&self, domain: &str) -> Result<usize, PlannerError> {
-        match domain {
-            "panda-shelf" => {
+        match known_domain(domain)? {
+            DomainKind::PandaShelf => {
                 let workers = std::thread::available_parallelism().map_or(1, |n| n.get());
                 let next = AtomicUsize::new(0);
                 let built = AtomicUsize::new(0);
@@ -606,7 +606,7 @@ impl Planner {
                 });
                 Ok(built.into_inner())
             }
-            other => known_domain(other).map(|()| 0),
+            DomainKind::Toy | DomainKind::Pusht => Ok(0),
         }
     }
 
@@ -641,12 +641,12 @@ impl Planner {
     /// Builds the request's problem (domain, start parser, hand-made proposer) and hands it to
     /// `job`.
     fn with_problem<J: Job>(&self, req: &PlanRequest, job: J) -> Result<J::Out, PlannerError> {
-        known_domain(&req.domain)?;
+        let kind = known_domain(&req.domain)?;
         // Fields of another domain are refused, not ignored: a client that sends them meant
         // something this request would not do.
         req.check_fields()?;
-        match req.domain.as_str() {
-            "toy" => {
+        match kind {
+            DomainKind::Toy => {
                 let cfg = req.toy.clone().unwrap_or_else(ToyConfig::wall_with_gap);
                 let d = ToyDomain::new(cfg)?;
                 let hand = Locked::new(req.hand_critic.unwrap_or(HandCritic::Euclidean).toy(&d));
@@ -656,7 +656,7 @@ impl Planner {
                 };
                 job.run(self, req, &d, &parse, &hand, 2.0)
             }
-            "panda-shelf" => {
+            DomainKind::PandaShelf => {
                 let id = req.instance.unwrap_or(0);
                 let built;
                 let d = match (&req.scene, req.goal, id) {
@@ -676,7 +676,7 @@ impl Planner {
                 };
                 job.run(self, req, d, &parse, &hand, crate::policy::weights::MODEL_W)
             }
-            "pusht" => {
+            DomainKind::Pusht => {
                 let v: pusht::Variant = req
                     .variant
                     .as_deref()
@@ -722,7 +722,6 @@ impl Planner {
                     crate::policy::weights::MODEL_W,
                 )
             }
-            _ => unreachable!("the domain was checked above"),
         }
     }
 
@@ -1014,14 +1013,9 @@ impl Job for VerifyJob<'_> {
     }
 }
 
-/// `Ok` for the domains a planner plans on, else a [`PlannerError::BadRequest`] naming them.
-fn known_domain(domain: &str) -> Result<(), PlannerError> {
-    match domain {
-        "toy" | "panda-shelf" | "pusht" => Ok(()),
-        other => Err(bad(&format!(
-            "unknown domain `{other}` (toy, panda-shelf, pusht)"
-        ))),
-    }
+/// The domain of a request, else a [`PlannerError::BadRequest`] naming the known ones.
+fn known_domain(domain: &str) -> Result<DomainKind, PlannerError> {
+    domain.parse().map_err(|e: String| bad(&e))
 }
 
 /// Panda-Shelf test instance `id` (`0..PANDA_TESTS`), as the planner keeps it.

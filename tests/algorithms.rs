@@ -1,7 +1,6 @@
 //! Algorithm properties on the toy domain: solves what is solvable, never fakes a plan,
 //! replays, is deterministic with one thread, never deadlocks with many, honours budgets.
 
-
 use crate::common::{toy, watchdog};
 use pachs::domain::toy::{ToyConfig, ToyDomain, ToyProposer};
 use pachs::domain::{Domain, MotionPrimitives, SyntheticWork};

@@ -1,6 +1,5 @@
 //! Bad input gets a typed error, never a panic, and leaves nothing corrupted.
 
-
 use crate::common::{toy, watchdog, NanProposer, PanickingProposer, ShortProposer, Wrapped};
 use pachs::domain::toy::{Disc, ToyConfig, ToyDomain, ToyProposer, ToyState};
 use pachs::domain::{Domain, DomainError};

@@ -1,6 +1,5 @@
 //! The `pachs` command line, run as a user would.
 
-
 use crate::common::{json_ok, pachs};
 use std::process::Command;
 

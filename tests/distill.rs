@@ -3,9 +3,8 @@
 //! a resumed run that equals an uninterrupted one bit for bit (networks, target critics, Adam
 //! moments, replay and demonstration buffers, environments mid-episode).
 
-
-use burn::tensor::Device;
 use crate::common::Scratch;
+use burn::tensor::Device;
 use pachs::domain::toy::{ToyConfig, ToyDomain, ToyProposer};
 use pachs::policy::sac::SacConfig;
 use pachs::policy::Locked;

@@ -1,7 +1,6 @@
 //! Several trained models in one search: how an ensemble splits `K`, seeds its members and
 //! scores, the card that lists the members, and every way such a card can be wrong.
 
-
 use burn::tensor::Device;
 use pachs::planner::{PlanRequest, Planner, PlannerConfig, PlannerError};
 use pachs::policy::backend::BackendChoice;

@@ -1,7 +1,6 @@
 //! The Burn SAC networks, weights I/O (ours, CleanRL's and ManiSkill's layouts), the model card
 //! and the batching dispatcher.
 
-
 use burn::tensor::Device;
 use pachs::policy::backend::{BackendChoice, SelectedDevice};
 use pachs::policy::dispatch::{Dispatcher, DispatcherConfig};

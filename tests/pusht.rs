@@ -1,6 +1,5 @@
 //! The PushT domain: exact overlap, quasi-static physics, determinism, variants, bad input.
 
-
 use pachs::domain::pusht::geometry::{overlap, t_polygons, t_signed_distance, Pose2, AREA};
 use pachs::domain::pusht::physics::{simulate, Obstacle2, PhysicsParams};
 use pachs::domain::pusht::proposer::PushTHandProposer;

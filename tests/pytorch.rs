@@ -2,7 +2,6 @@
 //! layouts, against outputs PyTorch computed (tests/fixtures/pt, made by
 //! `scripts/make_pt_fixtures.py`, which says how), and each bad file refused by name.
 
-
 use burn::tensor::Device;
 use pachs::policy::backend::BackendChoice;
 use pachs::policy::network::NetworkProposer;

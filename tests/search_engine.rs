@@ -10,7 +10,6 @@
 //! * epsilon-greedy OPEN: random picks at their rate, every edge out once, peek agrees with pop,
 //!   repeatable per seed; PACHS with it solves, replays and refuses epsilon outside [0, 1].
 
-
 use pachs::domain::{
     ActionBounds, Domain, DomainError, Goal, MotionPrimitives, StateKey, Transition,
 };

@@ -1,7 +1,6 @@
 //! The models shipped in `weights/`: their cards agree with the domains and with what the
 //! weights do (the card's evaluation is recomputed), and PACHS plans with them.
 
-
 use crate::common::{json_ok, pachs as pachs_cli};
 use pachs::domain::Domain;
 use pachs::policy::backend::BackendChoice;

@@ -6,5 +6,5 @@
 mod common;
 
 mod cli;
-mod serve;
 mod maniskill;
+mod serve;

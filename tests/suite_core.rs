@@ -7,11 +7,11 @@ mod common;
 
 mod algorithms;
 mod bad_input;
+mod closed_loop;
+mod experiments;
+mod panda;
+mod planner;
+mod pusht;
+mod reliability;
 mod search_engine;
 mod toy_domain;
-mod panda;
-mod pusht;
-mod planner;
-mod experiments;
-mod reliability;
-mod closed_loop;

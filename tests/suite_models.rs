@@ -5,10 +5,10 @@
 
 mod common;
 
-mod models;
-mod shipped;
-mod ensemble;
-mod pytorch;
-mod train;
 mod distill;
+mod ensemble;
 mod fused;
+mod models;
+mod pytorch;
+mod shipped;
+mod train;

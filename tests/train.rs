@@ -1,9 +1,8 @@
 //! The SAC trainer: a short run on the toy domain must learn, runs are reproducible and
 //! resumable, and bad configs are refused.
 
-
-use burn::tensor::Device;
 use crate::common::Scratch;
+use burn::tensor::Device;
 use pachs::policy::backend::SelectedDevice;
 use pachs::policy::network::NetworkProposer;
 use pachs::policy::sac::{SacConfig, SacModel};

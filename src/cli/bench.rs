@@ -11,6 +11,7 @@ use crate::domain::pusht;
 use crate::domain::pusht::proposer::PushTHandProposer;
 use crate::domain::pusht::PushTDomain;
 use crate::domain::pusht::Variant;
+use crate::domain::DomainKind;
 use crate::domain::MotionPrimitives;
 use crate::experiments::threads;
 use crate::policy::backend::BackendChoice;
@@ -838,18 +839,18 @@ fn bench_async(b: &AsyncBench) -> Result<(), String> {
         (b.latency_us.len() * b.threads.len() * b.in_flight.len() * b.instances) as u64,
     );
     // The shipped model of a model domain, checked and its card read once.
-    let model = match b.domain.as_str() {
-        name @ ("pusht" | "panda-shelf") => {
-            let path = crate::policy::models::shipped_for(name).ok_or(format!(
-                "weights/{}.safetensors not found",
-                name.replace('-', "_")
-            ))?;
+    let kind: DomainKind = b.domain.parse()?;
+    let model = match kind.shipped_model() {
+        Some(stem) => {
+            let name = kind.name();
+            let path = crate::policy::models::shipped_for(name)
+                .ok_or(format!("weights/{stem}.safetensors not found"))?;
             crate::policy::models::check_model_for(&path, name)?;
             let card = card_search(Some(&path));
             let backend = BackendChoice::from_env().map_err(|e| e.to_string())?;
             Some((path, card, backend))
         }
-        _ => None,
+        None => None,
     };
     for &lat in &b.latency_us {
         let delay = std::time::Duration::from_micros(lat);
@@ -891,8 +892,8 @@ fn bench_async(b: &AsyncBench) -> Result<(), String> {
                     }
                     bar.inc(1);
                 };
-                match b.domain.as_str() {
-                    "toy" => {
+                match kind {
+                    DomainKind::Toy => {
                         for d in tasks::ToyTask.test_set(b.instances) {
                             let mut cfg = d.config().clone();
                             cfg.work = crate::domain::SyntheticWork { iterations: b.work };
@@ -915,7 +916,7 @@ fn bench_async(b: &AsyncBench) -> Result<(), String> {
                             t.add(&r);
                         }
                     }
-                    name @ ("pusht" | "panda-shelf") => {
+                    DomainKind::Pusht | DomainKind::PandaShelf => {
                         let (Some((_, card, _)), Some(disp)) = (&model, &model_disp) else {
                             unreachable!("a model domain has its model");
                         };
@@ -924,18 +925,13 @@ fn bench_async(b: &AsyncBench) -> Result<(), String> {
                             ..params
                         }
                         .with_card(card);
-                        if name == "pusht" {
+                        if kind == DomainKind::Pusht {
                             let set = tasks::PushTTask::new(Variant::Fixed).test_set(b.instances);
                             pachs_on_set(&set, &params, disp, &budget, &mut t, &mut record)?;
                         } else {
                             let set = tasks::PandaShelfTask::default().test_set(b.instances);
                             pachs_on_set(&set, &params, disp, &budget, &mut t, &mut record)?;
                         }
-                    }
-                    other => {
-                        return Err(format!(
-                            "unknown domain `{other}` (toy, pusht, panda-shelf)"
-                        ))
                     }
                 }
                 let mut row = t.json();
@@ -1009,10 +1005,11 @@ pub(crate) fn bench_trained(b: &TrainedBench) -> Result<(), String> {
     if b.instances == 0 || b.budget == 0 || b.threads == 0 || b.k == 0 {
         return Err("--instances, --budget, --k and --threads must be positive".into());
     }
-    let (name, horizon) = match b.domain.as_str() {
-        "panda-shelf" => ("panda_shelf", 100),
-        "pusht" => ("pusht", 200),
-        other => return Err(format!("unknown domain `{other}` (panda-shelf, pusht)")),
+    let kind: DomainKind = b.domain.parse()?;
+    let (Some(name), horizon) = (kind.shipped_model(), kind.default_horizon()) else {
+        return Err(format!(
+            "`{kind}` has no trained model: bench trained takes panda-shelf or pusht"
+        ));
     };
     let path = match &b.weights {
         Some(p) => p.clone(),
@@ -1055,16 +1052,17 @@ pub(crate) fn bench_trained(b: &TrainedBench) -> Result<(), String> {
         .map(|m| m.display().to_string())
         .collect();
     let lattice = b.key_resolution.is_some() || b.yaw_resolution.is_some();
-    if lattice && b.domain != "pusht" {
+    if lattice && kind != DomainKind::Pusht {
         return Err("--key-resolution and --yaw-resolution apply to pusht only".into());
     }
     let mut lattice_cells = None;
-    let rows = match b.domain.as_str() {
-        "panda-shelf" => {
+    let rows = match kind {
+        DomainKind::PandaShelf => {
             let set = tasks::PandaShelfTask::default().test_set(b.instances);
             trained_rows(&set, &dispatcher, b.budget, &params, &runs)?
         }
-        _ => {
+        DomainKind::Toy => unreachable!("the toy has no trained model (refused above)"),
+        DomainKind::Pusht => {
             let v: Variant = b.variant.parse()?;
             let mut set = tasks::PushTTask::new(v).test_set(b.instances);
             if lattice {

@@ -18,6 +18,7 @@ use crate::domain::pusht::proposer::PushTHandProposer;
 use crate::domain::pusht::PushTDomain;
 use crate::domain::pusht::Variant;
 use crate::domain::toy::ToyDomain;
+use crate::domain::DomainKind;
 use crate::policy::weights::SearchDefaults;
 use crate::policy::Locked;
 use crate::policy::ProposerHandle;
@@ -265,23 +266,24 @@ fn render_pachs<D: crate::domain::MotionPrimitives>(
 
 pub(crate) fn render(a: &RenderArgs) -> Result<(), String> {
     let domain = a.domain.as_str();
-    let budget = match (a.budget, domain) {
-        (Some(_), "toy") => {
+    let kind: DomainKind = a.domain.parse()?;
+    let budget = match (a.budget, kind) {
+        (Some(_), DomainKind::Toy) => {
             return Err("--budget applies to panda-shelf and pusht (the toy picture runs three algorithms at 100k edges)".into())
         }
         (Some(0), _) => return Err("--budget must be positive".into()),
         (b, _) => b.unwrap_or(100_000),
     };
-    if a.critic.is_some() && domain == "pusht" {
+    if a.critic.is_some() && kind == DomainKind::Pusht {
         return Err(
             "--critic applies to toy and panda-shelf (PushT's hand-made proposer has one critic)"
                 .into(),
         );
     }
-    if a.variant.is_some() && domain != "pusht" {
+    if a.variant.is_some() && kind != DomainKind::Pusht {
         return Err("--variant applies to pusht only".into());
     }
-    if a.weights.is_some() && domain == "toy" {
+    if a.weights.is_some() && kind == DomainKind::Toy {
         return Err(
             "--weights applies to panda-shelf and pusht (the toy has no trained model)".into(),
         );
@@ -309,8 +311,8 @@ pub(crate) fn render(a: &RenderArgs) -> Result<(), String> {
         }
         None => (None, "hand-made proposer".to_string()),
     };
-    let svg = match domain {
-        "toy" => {
+    let svg = match kind {
+        DomainKind::Toy => {
             let domain = ToyDomain::new(toy_instance(a.instance.as_deref().unwrap_or("wall"))?)
                 .map_err(|e| e.to_string())?;
             let critic = a.critic.as_deref().unwrap_or("euclidean");
@@ -351,7 +353,7 @@ pub(crate) fn render(a: &RenderArgs) -> Result<(), String> {
                 .collect();
             crate::experiments::svg::toy_svg(&domain, &traces, 48.0)
         }
-        "panda-shelf" => {
+        DomainKind::PandaShelf => {
             let domain = panda_domain(a.instance.as_deref())?;
             let critic = a.critic.as_deref().unwrap_or("field");
             let hand = || -> Result<Box<dyn ProposerHandle>, String> {
@@ -368,7 +370,7 @@ pub(crate) fn render(a: &RenderArgs) -> Result<(), String> {
             );
             crate::experiments::svg::panda_svg(&domain, r.outcome.plan(), &title)
         }
-        "pusht" => {
+        DomainKind::Pusht => {
             let id: u64 = a
                 .instance
                 .as_deref()
@@ -398,11 +400,6 @@ pub(crate) fn render(a: &RenderArgs) -> Result<(), String> {
                 r.stats.edges_evaluated
             );
             crate::experiments::svg::pusht_svg(&domain, r.outcome.plan(), &title)
-        }
-        other => {
-            return Err(format!(
-                "unknown domain `{other}` (available: toy, panda-shelf, pusht)"
-            ))
         }
     };
     std::fs::write(&a.out, svg).map_err(|e| format!("cannot write {}: {e}", a.out.display()))?;

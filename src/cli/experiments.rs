@@ -4,6 +4,7 @@ use crate::domain::panda::execution::PandaMismatch;
 use crate::domain::pusht::execution::PushTMismatch;
 use crate::domain::pusht::Variant;
 use crate::domain::Domain;
+use crate::domain::DomainKind;
 use crate::experiments::closed_loop::{self, WorldChoice};
 use crate::experiments::report;
 use crate::experiments::suite::{self, RunContext, Shard, Suite};
@@ -110,17 +111,15 @@ pub struct ClosedLoopArgs {
 
 /// Runs `pachs closed-loop`.
 pub fn closed_loop(a: &ClosedLoopArgs) -> Result<(), String> {
+    let kind: DomainKind = a.domain.parse()?;
+    if kind == DomainKind::Toy {
+        return Err("closed-loop plans with a trained model: panda-shelf or pusht, not toy".into());
+    }
     let path = match &a.weights {
         Some(p) => p.clone(),
         None => models::shipped_for(&a.domain)
             .ok_or_else(|| format!("no shipped weights for domain `{}`", a.domain))?,
     };
-    if !matches!(a.domain.as_str(), "panda-shelf" | "pusht") {
-        return Err(format!(
-            "unknown domain `{}` (panda-shelf, pusht)",
-            a.domain
-        ));
-    }
     let card = models::card_search(Some(&path));
     let world = match &a.world_config {
         None => a.world.clone(),
@@ -129,7 +128,7 @@ pub fn closed_loop(a: &ClosedLoopArgs) -> Result<(), String> {
                 .map_err(|e| format!("cannot read {}: {e}", p.display()))?;
             let bad = |e: serde_json::Error| format!("malformed mismatch {}: {e}", p.display());
             let given: serde_json::Value = serde_json::from_str(&text).map_err(bad)?;
-            if a.domain == "pusht" {
+            if kind == DomainKind::Pusht {
                 let base = match &a.world {
                     WorldChoice::Harsh => PushTMismatch::harsh(),
                     WorldChoice::Perturbed => PushTMismatch::perturbed(),
@@ -186,7 +185,7 @@ pub fn closed_loop(a: &ClosedLoopArgs) -> Result<(), String> {
         .dispatcher(&a.domain)
         .expect("the planner loaded this domain's model");
     let n = a.instance as usize + 1;
-    let (rep, describe, extra) = if a.domain == "pusht" {
+    let (rep, describe, extra) = if kind == DomainKind::Pusht {
         let v: Variant = a.variant.parse()?;
         let mut cfg = match (&a.config, a.instance_seed) {
             (Some(p), _) => {

@@ -11,6 +11,7 @@ use crate::domain::pusht::Variant;
 use crate::domain::toy::ToyConfig;
 use crate::domain::toy::ToyDomain;
 use crate::domain::toy::ToyProposer;
+use crate::domain::DomainKind;
 use crate::domain::MotionPrimitives;
 use crate::domain::SyntheticWork;
 use crate::planner::{
@@ -203,7 +204,8 @@ pub(crate) fn request_of(args: &PlanArgs) -> Result<PlanRequest, String> {
                 .into(),
         );
     }
-    if args.config.is_some() && args.domain == "panda-shelf" {
+    let kind: DomainKind = args.domain.parse()?;
+    if args.config.is_some() && kind == DomainKind::PandaShelf {
         return Err(
             "--config is a toy or PushT configuration; panda-shelf takes --scene and --goal".into(),
         );
@@ -222,7 +224,7 @@ pub(crate) fn request_of(args: &PlanArgs) -> Result<PlanRequest, String> {
             }
         }
     }
-    if args.work_ms != 0.0 && args.domain != "toy" {
+    if args.work_ms != 0.0 && kind != DomainKind::Toy {
         return Err(format!(
             "--work-ms is the toy domain's synthetic edge cost; {} edges cost what their \
              physics costs",
@@ -237,10 +239,10 @@ pub(crate) fn request_of(args: &PlanArgs) -> Result<PlanRequest, String> {
             .map(Some)
             .map_err(|e| format!("--instance for {} is a test-set index: {e}", args.domain))
     };
-    match args.domain.as_str() {
-        "toy" => req.toy = Some(toy_config_of(args)?),
-        "panda-shelf" => req.instance = index()?,
-        "pusht" => match (&args.config, args.instance_seed) {
+    match kind {
+        DomainKind::Toy => req.toy = Some(toy_config_of(args)?),
+        DomainKind::PandaShelf => req.instance = index()?,
+        DomainKind::Pusht => match (&args.config, args.instance_seed) {
             (Some(path), _) => {
                 let text = std::fs::read_to_string(path)
                     .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
@@ -254,11 +256,6 @@ pub(crate) fn request_of(args: &PlanArgs) -> Result<PlanRequest, String> {
             (None, Some(_)) => req.instance = Some(index().ok().flatten().unwrap_or(0)),
             (None, None) => req.instance = index()?,
         },
-        other => {
-            return Err(format!(
-                "unknown domain `{other}` (available: toy, panda-shelf, pusht)"
-            ))
-        }
     }
     // Every other problem flag goes into the request as given, on every domain: the planner
     // refuses a field of another domain (a Panda `--scene` on the toy, a PushT `--variant`

@@ -7,6 +7,7 @@ use crate::domain::panda::PandaDomain;
 use crate::domain::pusht::proposer::PushTHandProposer;
 use crate::domain::pusht::PushTDomain;
 use crate::domain::pusht::Variant;
+use crate::domain::DomainKind;
 use crate::policy::backend::BackendChoice;
 use crate::policy::dispatch::Dispatcher;
 use crate::policy::models::card_search;
@@ -179,8 +180,8 @@ pub fn demos_cmd(a: &DemosArgs) -> Result<(), String> {
             .map_err(|e| e.to_string())?;
         Ok((d, r))
     }
-    let (demos, report) = match a.domain.as_str() {
-        "toy" => run(
+    let (demos, report) = match a.domain.parse::<DomainKind>()? {
+        DomainKind::Toy => run(
             &tasks::ToyTask,
             a,
             &pachs_cfg,
@@ -190,7 +191,7 @@ pub fn demos_cmd(a: &DemosArgs) -> Result<(), String> {
             },
             &bar,
         )?,
-        "panda-shelf" => run(
+        DomainKind::PandaShelf => run(
             &tasks::PandaShelfTask::default(),
             a,
             &pachs_cfg,
@@ -200,7 +201,7 @@ pub fn demos_cmd(a: &DemosArgs) -> Result<(), String> {
             },
             &bar,
         )?,
-        "pusht" => run(
+        DomainKind::Pusht => run(
             &tasks::PushTTask::new(a.variant.parse()?),
             a,
             &pachs_cfg,
@@ -211,11 +212,6 @@ pub fn demos_cmd(a: &DemosArgs) -> Result<(), String> {
             },
             &bar,
         )?,
-        other => {
-            return Err(format!(
-                "unknown domain `{other}` (toy, panda-shelf, pusht)"
-            ))
-        }
     };
     bar.finish_and_clear();
     demos.save(&a.out).map_err(|e| e.to_string())?;
@@ -319,10 +315,10 @@ pub(crate) fn train_cmd(
         device_name: dev.name.to_string(),
         provenance,
     };
-    let summary = match domain {
-        "toy" => train::train(&tasks::ToyTask, &cfg, &opts),
-        "panda-shelf" => train::train(&tasks::PandaShelfTask::default(), &cfg, &opts),
-        "pusht" => train::train(
+    let summary = match domain.parse::<DomainKind>()? {
+        DomainKind::Toy => train::train(&tasks::ToyTask, &cfg, &opts),
+        DomainKind::PandaShelf => train::train(&tasks::PandaShelfTask::default(), &cfg, &opts),
+        DomainKind::Pusht => train::train(
             &tasks::PushTTask {
                 // `mixed`: half of the training instances with the fixed goal, half random.
                 variant: if cfg.variant == "mixed" {
@@ -336,7 +332,6 @@ pub(crate) fn train_cmd(
             &cfg,
             &opts,
         ),
-        other => return Err(format!("unknown domain `{other}`")),
     }
     .map_err(|e| e.to_string())?;
     println!(
@@ -393,14 +388,14 @@ pub(crate) fn eval_cmd(
             .and_then(|v| v.as_u64())
             .map_or(200, |v| v as usize)
     });
-    let report = match domain {
-        "toy" => eval::evaluate(&tasks::ToyTask.test_set(episodes), p, horizon),
-        "panda-shelf" => eval::evaluate(
+    let report = match domain.parse::<DomainKind>()? {
+        DomainKind::Toy => eval::evaluate(&tasks::ToyTask.test_set(episodes), p, horizon),
+        DomainKind::PandaShelf => eval::evaluate(
             &tasks::PandaShelfTask::default().test_set(episodes),
             p,
             horizon,
         ),
-        "pusht" => {
+        DomainKind::Pusht => {
             let variant: Variant = variant.parse()?;
             eval::evaluate(
                 &tasks::PushTTask::new(variant).test_set(episodes),
@@ -408,7 +403,6 @@ pub(crate) fn eval_cmd(
                 horizon,
             )
         }
-        other => return Err(format!("unknown domain `{other}`")),
     };
     if json_out {
         println!("{}", serde_json::to_string_pretty(&report).expect("report"));

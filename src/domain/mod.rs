@@ -170,14 +170,83 @@ pub trait Domain: Send + Sync {
     fn goal(&self) -> Goal;
 }
 
-/// The rollout horizon of a domain's searches unless a request sets one: 200 steps on PushT,
-/// 100 on the toy and on Panda-Shelf (one place for the planner, the commands and the suite).
-pub fn default_horizon(domain: &str) -> usize {
-    if domain == "pusht" {
-        200
-    } else {
-        100
+/// The domains of this crate, by name: the one place a domain's name string is read
+/// (`"toy"`, `"panda-shelf"`, `"pusht"` in JSON, on the command line and in model cards), and
+/// what belongs to a domain as a whole rather than to one problem of it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum DomainKind {
+    /// [`toy::ToyDomain`]: a point mass among discs.
+    Toy,
+    /// [`panda::PandaDomain`]: a 7-DoF Franka Panda reaching into a shelf.
+    PandaShelf,
+    /// [`pusht::PushTDomain`]: pushing a T-shaped block onto a goal pose.
+    Pusht,
+}
+
+impl DomainKind {
+    /// Every domain, in a fixed order.
+    pub const ALL: [DomainKind; 3] = [DomainKind::Toy, DomainKind::PandaShelf, DomainKind::Pusht];
+
+    /// The name (`toy`, `panda-shelf`, `pusht`).
+    pub fn name(self) -> &'static str {
+        match self {
+            DomainKind::Toy => "toy",
+            DomainKind::PandaShelf => "panda-shelf",
+            DomainKind::Pusht => "pusht",
+        }
     }
+
+    /// The rollout horizon of the domain's searches unless a request sets one: 200 steps on
+    /// PushT, 100 on the toy and on Panda-Shelf.
+    pub fn default_horizon(self) -> usize {
+        match self {
+            DomainKind::Pusht => 200,
+            DomainKind::Toy | DomainKind::PandaShelf => 100,
+        }
+    }
+
+    /// The observation layout this build's domain gives a model: (name, version).
+    pub fn observation_layout(self) -> (&'static str, u32) {
+        match self {
+            DomainKind::Toy => ("toy", 1),
+            DomainKind::PandaShelf => ("panda-shelf", panda::OBSERVATION_VERSION),
+            DomainKind::Pusht => ("pusht", pusht::OBSERVATION_VERSION),
+        }
+    }
+
+    /// The file stem of the domain's shipped model in `weights/` (`panda_shelf`), if it has one.
+    pub fn shipped_model(self) -> Option<&'static str> {
+        match self {
+            DomainKind::Toy => None,
+            DomainKind::PandaShelf => Some("panda_shelf"),
+            DomainKind::Pusht => Some("pusht"),
+        }
+    }
+}
+
+impl std::fmt::Display for DomainKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for DomainKind {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        DomainKind::ALL
+            .into_iter()
+            .find(|d| d.name() == s)
+            .ok_or_else(|| format!("unknown domain `{s}` (toy, panda-shelf, pusht)"))
+    }
+}
+
+/// The rollout horizon of a domain's searches unless a request sets one
+/// ([`DomainKind::default_horizon`]; an unknown name: 100).
+pub fn default_horizon(domain: &str) -> usize {
+    domain
+        .parse::<DomainKind>()
+        .map_or(100, DomainKind::default_horizon)
 }
 
 /// The hand-made side of a domain, for ePA*SE-style baselines: a discrete action set and a

@@ -33,9 +33,10 @@ pub fn overshoot_request(domain: &str, i: usize, limit_s: f64, threads: usize) -
         "params": {"threads": threads, "seed": i},
         "budget": {"time_limit_s": limit_s},
     });
-    match domain {
-        "toy" => v["toy"] = serde_json::to_value(endless_toy(2_000)).expect("serialises"),
-        _ => v["instance"] = serde_json::json!(i % 100),
+    if domain.parse() == Ok(crate::domain::DomainKind::Toy) {
+        v["toy"] = serde_json::to_value(endless_toy(2_000)).expect("serialises");
+    } else {
+        v["instance"] = serde_json::json!(i % 100);
     }
     serde_json::from_value(v).expect("a valid request")
 }

@@ -3,6 +3,7 @@
 //! planning-time distribution).
 
 use super::suite::{read_results, Manifest, Mode, RunResult, SuiteError};
+use crate::domain::DomainKind;
 use crate::search::Algorithm;
 use plotters::prelude::*;
 use std::collections::BTreeMap;
@@ -389,7 +390,7 @@ pub fn success_vs_world(
 pub fn sweep(results: &[RunResult]) -> BTreeMap<Algorithm, BTreeMap<u64, Cell>> {
     let mut out: BTreeMap<Algorithm, BTreeMap<u64, Cell>> = BTreeMap::new();
     for r in results {
-        if r.spec.domain != "pusht" || r.spec.variant != "obstacles" {
+        if r.spec.domain != DomainKind::Pusht.name() || r.spec.variant != "obstacles" {
             continue;
         }
         if let Some(b) = budget_of(r) {
@@ -505,11 +506,8 @@ fn plot_bars(path: &Path, results: &[RunResult]) -> Result<bool, SuiteError> {
     let labels: Vec<String> = groups
         .iter()
         .map(|(t, d, v)| {
-            let d = if d == "panda-shelf" {
-                "panda"
-            } else {
-                d.as_str()
-            };
+            // Short labels: `panda` for panda-shelf.
+            let d = d.strip_suffix("-shelf").unwrap_or(d);
             format!("{d} {v} ({t})")
         })
         .collect();

@@ -15,7 +15,7 @@
 use super::closed_loop::{self, WorldChoice};
 use crate::domain::panda::PandaDomain;
 use crate::domain::pusht::{PushTDomain, Variant};
-use crate::domain::MotionPrimitives;
+use crate::domain::{DomainKind, MotionPrimitives};
 use crate::policy::backend::BackendChoice;
 use crate::policy::dispatch::{Dispatcher, DispatcherConfig};
 use crate::policy::models;
@@ -767,22 +767,27 @@ fn execute(
     };
     let proposer = models.get(&spec.domain)?;
     let before = proposer.stats();
-    let mut res = match spec.domain.as_str() {
-        "panda-shelf" => {
+    let kind: DomainKind = spec.domain.parse().map_err(err)?;
+    let mut res = match kind {
+        DomainKind::Toy => {
+            return Err(err(
+                "the suite runs trained models: panda-shelf or pusht".into()
+            ))
+        }
+        DomainKind::PandaShelf => {
             let set = instances.panda(n);
             let d = set
                 .get(spec.instance as usize)
                 .ok_or_else(|| err("no such instance".into()))?;
             one(spec, d, proposer, &params, closed_loop::panda_world)
         }
-        "pusht" => {
+        DomainKind::Pusht => {
             let set = instances.pusht(&spec.variant, n).map_err(err)?;
             let d = set
                 .get(spec.instance as usize)
                 .ok_or_else(|| err("no such instance".into()))?;
             one(spec, d, proposer, &params, closed_loop::pusht_world)
         }
-        other => return Err(err(format!("unknown domain {other}"))),
     }
     .map_err(err)?;
     let used = proposer.stats().since(&before);

@@ -1,6 +1,7 @@
 //! Loading trained models for experiments: shipped weights, their cards' search settings, the
 //! domain check, and a batching dispatcher that owns the network.
 
+use crate::domain::DomainKind;
 use crate::policy::backend::BackendChoice;
 use crate::policy::dispatch::{Dispatcher, DispatcherConfig};
 use crate::policy::ensemble::Ensemble;
@@ -16,19 +17,18 @@ pub fn shipped_weights(name: &str) -> Option<PathBuf> {
     [rel, src].into_iter().find(|p| p.exists())
 }
 
-/// The shipped model of a domain (`panda-shelf` → `weights/panda_shelf.safetensors`).
+/// The shipped model of a domain (`panda-shelf` → `weights/panda_shelf.safetensors`), if the
+/// domain has one and the file is there.
 pub fn shipped_for(domain: &str) -> Option<PathBuf> {
-    shipped_weights(&domain.replace('-', "_"))
+    shipped_weights(domain.parse::<DomainKind>().ok()?.shipped_model()?)
 }
 
-/// The observation layout this build's `domain` gives (name, version).
+/// The observation layout this build's `domain` gives (name, version); `None`: no such domain.
 pub fn domain_layout(domain: &str) -> Option<(&'static str, u32)> {
-    match domain {
-        "toy" => Some(("toy", 1)),
-        "panda-shelf" => Some(("panda-shelf", crate::domain::panda::OBSERVATION_VERSION)),
-        "pusht" => Some(("pusht", crate::domain::pusht::OBSERVATION_VERSION)),
-        _ => None,
-    }
+    domain
+        .parse::<DomainKind>()
+        .ok()
+        .map(DomainKind::observation_layout)
 }
 
 /// The search settings of the model card beside `weights`, if it has any.

@@ -389,7 +389,9 @@ impl ModelCard {
             )));
         }
         if self.observation_version != layout.1 {
-            let why = if domain == "pusht" && self.observation_version == 1 {
+            let why = if domain == crate::domain::DomainKind::Pusht.name()
+                && self.observation_version == 1
+            {
                 ": layout v1 had the T block turned by half a turn against ManiSkill's frame (v2), so its poses name other placements; retrain on v2"
             } else {
                 ""

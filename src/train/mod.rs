@@ -201,8 +201,11 @@ impl TrainConfig {
     /// The defaults of a task (`toy`, `panda-shelf`, `pusht`): the shipped runs use these.
     pub fn for_task(task: &str) -> Result<TrainConfig, TrainError> {
         let base = TrainConfig::default();
-        Ok(match task {
-            "toy" => TrainConfig {
+        let kind: crate::domain::DomainKind = task
+            .parse()
+            .map_err(|_| TrainError::Config(format!("unknown task `{task}`")))?;
+        Ok(match kind {
+            crate::domain::DomainKind::Toy => TrainConfig {
                 total_steps: 4_000,
                 num_envs: 4,
                 learning_starts: 500,
@@ -220,7 +223,7 @@ impl TrainConfig {
                 eval_episodes: 50,
                 ..base
             },
-            "panda-shelf" => TrainConfig {
+            crate::domain::DomainKind::PandaShelf => TrainConfig {
                 total_steps: 500_000,
                 max_episode_steps: 100,
                 collision_cost: 1.0,
@@ -232,7 +235,7 @@ impl TrainConfig {
                 updates_per_step: 0.5,
                 ..base
             },
-            "pusht" => TrainConfig {
+            crate::domain::DomainKind::Pusht => TrainConfig {
                 total_steps: 500_000,
                 max_episode_steps: 200,
                 reward_scale: 0.1,
@@ -248,7 +251,6 @@ impl TrainConfig {
                 },
                 ..base
             },
-            other => return Err(TrainError::Config(format!("unknown task `{other}`"))),
         })
     }
 

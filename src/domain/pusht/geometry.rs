@@ -260,8 +260,8 @@ pub const RASTER_HALF_WIDTH: f64 = 0.15;
 /// millimetres towards the crossbar; ManiSkill calls `>= 0.9` success.
 pub fn maniskill_intersection(block: &Pose2, goal: &Pose2) -> f64 {
     // The mask and its pixels are constants: built once (the goal test runs on every edge).
-    static MASK: std::sync::OnceLock<([[bool; RASTER_RES]; RASTER_RES], Vec<(usize, usize)>)> =
-        std::sync::OnceLock::new();
+    type Mask = ([[bool; RASTER_RES]; RASTER_RES], Vec<(usize, usize)>);
+    static MASK: std::sync::OnceLock<Mask> = std::sync::OnceLock::new();
     let (mask, pixels) = MASK.get_or_init(|| {
         let m = raster_mask();
         let on = (0..RASTER_RES)
@@ -304,10 +304,8 @@ pub fn raster_mask() -> [[bool; RASTER_RES]; RASTER_RES] {
         let (x0, x1) = (idx(c[0] - h[0]), idx(c[0] + h[0]));
         let (y0, y1) = (idx(c[1] - h[1]), idx(c[1] + h[1]));
         for y in y0..y1 {
-            for x in x0..x1 {
-                // ManiSkill fills the transposed image, then flips its rows.
-                m[RASTER_RES - 1 - y][x] = true;
-            }
+            // ManiSkill fills the transposed image, then flips its rows.
+            m[RASTER_RES - 1 - y][x0..x1].fill(true);
         }
     }
     m
