@@ -46,9 +46,11 @@
 
 #![warn(missing_docs)]
 
+#[cfg(feature = "cli")]
 pub mod cli;
 pub mod domain;
 pub mod experiments;
+pub mod models;
 pub mod planner;
 pub mod policy;
 pub mod replan;

@@ -100,6 +100,60 @@ fn plan_without_json_prints_a_summary() {
     assert!(text.contains("pachs on toy: solved"), "{text}");
 }
 
+/// A controller that embeds the library with `default-features = false` builds none of the
+/// application's crates: no command line (clap), progress bars (indicatif), plots (plotters)
+/// or HTTP service (axum, tokio, ureq) in its dependency tree.
+#[test]
+fn the_library_without_default_features_has_no_application_crates() {
+    let tree = |features: &[&str]| {
+        let out = Command::new(env!("CARGO"))
+            .args([
+                "tree",
+                "--locked",
+                "--offline",
+                "-e",
+                "normal",
+                "--prefix",
+                "none",
+            ])
+            .args(features)
+            .current_dir(env!("CARGO_MANIFEST_DIR"))
+            .output()
+            .expect("cargo runs");
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8(out.stdout).unwrap()
+    };
+    let crates = |t: &str| -> Vec<String> {
+        t.lines()
+            .filter_map(|l| l.split_whitespace().next().map(str::to_string))
+            .collect()
+    };
+    let app = ["clap", "indicatif", "plotters", "axum", "tokio", "ureq"];
+    let lean = crates(&tree(&["--no-default-features"]));
+    assert!(
+        lean.iter().any(|c| c == "burn"),
+        "the tree was read: {lean:?}"
+    );
+    for c in app {
+        assert!(
+            !lean.iter().any(|l| l == c),
+            "{c} in the lean library's tree"
+        );
+    }
+    // The default build has them (so the check above reads the names right).
+    let full = crates(&tree(&[]));
+    for c in app {
+        assert!(
+            full.iter().any(|l| l == c),
+            "{c} missing from the default tree"
+        );
+    }
+}
+
 /// With no budget flag, every algorithm returns on its own: on the toy `wall` instance,
 /// which no rollout of the hand proposer solves, parallel rollout (which restarts until its
 /// budget ends) stops at the default edge budget.
@@ -1222,7 +1276,7 @@ fn render_draws_a_pusht_plan_of_the_shipped_ensemble_or_the_hand_proposer() {
     let svg = std::fs::read_to_string(&out).unwrap();
     assert!(svg.starts_with("<svg"), "{svg:.200}");
     let title = svg.lines().nth(1).unwrap();
-    let members = pachs::policy::models::ensemble_members("weights/pusht.safetensors".as_ref())
+    let members = pachs::models::ensemble_members("weights/pusht.safetensors".as_ref())
         .unwrap()
         .len();
     assert!(members > 0, "the shipped PushT model is an ensemble");

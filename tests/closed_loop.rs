@@ -9,9 +9,9 @@ use pachs::domain::pusht::{instance, PushTConfig, PushTDomain, PushTState, Varia
 use pachs::domain::toy::{ToyConfig, ToyDomain};
 use pachs::domain::Domain;
 use pachs::experiments::closed_loop::{self, WorldChoice};
+use pachs::models;
 use pachs::policy::backend::BackendChoice;
 use pachs::policy::dispatch::{Dispatcher, DispatcherConfig};
-use pachs::policy::models;
 use pachs::policy::Locked;
 use pachs::replan::{EpisodeEnd, ReplanConfig, ReplanError, Replanner};
 use pachs::search::{run_algorithm, AlgoParams, Algorithm};

@@ -2,10 +2,10 @@
 //! scores, the card that lists the members, and every way such a card can be wrong.
 
 use burn::tensor::Device;
+use pachs::models::{check_model_for, ensemble_members, network_proposer};
 use pachs::planner::{PlanRequest, Planner, PlannerConfig, PlannerError};
 use pachs::policy::backend::BackendChoice;
 use pachs::policy::ensemble::{Ensemble, EnsembleQ};
-use pachs::policy::models::{check_model_for, ensemble_members, network_proposer};
 use pachs::policy::network::NetworkProposer;
 use pachs::policy::sac::{SacConfig, SacModel};
 use pachs::policy::weights::{self, Layout, ModelCard, QSign, SearchDefaults};

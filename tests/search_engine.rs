@@ -521,8 +521,9 @@ fn a_time_limit_holds_while_expansions_wait_on_a_slow_proposer() {
             "in flight {in_flight}"
         );
         // The first proposer call is already under way when the limit passes (it is not
-        // interrupted in blocking mode): allow it to finish, nothing more.
-        let bound = if in_flight == 0 { 450 } else { 200 };
+        // interrupted in blocking mode): allow it to finish, nothing more. Asynchronous, the
+        // search must not wait for an answer (300 ms) at all.
+        let bound = if in_flight == 0 { 450 } else { 290 };
         assert!(
             took < Duration::from_millis(bound),
             "in flight {in_flight}: {took:?}"

@@ -253,7 +253,7 @@ fn the_cards_search_settings_are_the_defaults_of_bench_and_plan() {
 
 #[test]
 fn the_shipped_pusht_ensemble_loads_as_its_card_says_and_plans() {
-    use pachs::policy::models::{check_model_for, ensemble_members, network_proposer};
+    use pachs::models::{check_model_for, ensemble_members, network_proposer};
     let path = weights("pusht");
     let card = ModelCard::load(&ModelCard::path_for(&path)).unwrap();
     let search = card

@@ -188,9 +188,12 @@ def wrap(a: float) -> float:
 
 
 def yaw_of(q) -> float:
-    """Yaw of a (w, x, y, z) quaternion about world z."""
-    w, x, y, z = (float(v) for v in q)
-    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    """The T's yaw from its (w, x, y, z) quaternion as ManiSkill reads it, the angle its success
+    raster turns the T by (`PushTEnv.quat_to_z_euler` in mani_skill/envs/tasks/tabletop/push_t.py:
+    2 acos(q_w sign(q_z)), in [0, 2 pi)): equal to the yaw about world z for a T flat on the table,
+    and ManiSkill's own reading when the stick has tipped it."""
+    w, z = float(q[0]), float(q[3])
+    return 2 * math.acos(max(-1.0, min(1.0, w * (-1.0 if z < 0 else 1.0))))
 
 
 def make_env(variant: str, obstacles: list, control_mode: str = "pd_ee_pose"):

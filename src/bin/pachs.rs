@@ -5,7 +5,7 @@
 /// activations, megabytes at a few hundred states) back to the OS, and the next forward then
 /// page-faults them in again: under glibc, a 16384x256x256 matmul on flex took twice as long
 /// (`cargo run --release --example matmul_probe`). A library cannot pick the allocator, so
-/// embedders should do the same (README, "CPU speed").
+/// embedders should do the same (docs/networks.md, "CPU speed").
 #[cfg(feature = "mimalloc")]
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;

@@ -14,13 +14,13 @@ use crate::domain::pusht::Variant;
 use crate::domain::DomainKind;
 use crate::domain::MotionPrimitives;
 use crate::experiments::threads;
+use crate::models::card_search;
+use crate::models::check_model_for;
+use crate::models::machine_description;
+use crate::models::shipped_weights;
 use crate::policy::backend::BackendChoice;
 use crate::policy::dispatch::Dispatcher;
 use crate::policy::dispatch::DispatcherConfig;
-use crate::policy::models::card_search;
-use crate::policy::models::check_model_for;
-use crate::policy::models::machine_description;
-use crate::policy::models::shipped_weights;
 use crate::policy::network::NetworkProposer;
 use crate::policy::sac::SacConfig;
 use crate::policy::sac::SacModel;
@@ -843,9 +843,9 @@ fn bench_async(b: &AsyncBench) -> Result<(), String> {
     let model = match kind.shipped_model() {
         Some(stem) => {
             let name = kind.name();
-            let path = crate::policy::models::shipped_for(name)
+            let path = crate::models::shipped_for(name)
                 .ok_or(format!("weights/{stem}.safetensors not found"))?;
-            crate::policy::models::check_model_for(&path, name)?;
+            crate::models::check_model_for(&path, name)?;
             let card = card_search(Some(&path));
             let backend = BackendChoice::from_env().map_err(|e| e.to_string())?;
             Some((path, card, backend))
@@ -861,7 +861,7 @@ fn bench_async(b: &AsyncBench) -> Result<(), String> {
             .map(|(path, card, backend)| {
                 let (path, std_scale, backend) = (path.clone(), card.std_scale, *backend);
                 Dispatcher::spawn(DispatcherConfig::default(), move || {
-                    let inner = crate::policy::models::network_proposer(
+                    let inner = crate::models::network_proposer(
                         &path,
                         crate::policy::weights::Layout::Pachs,
                         std_scale,
@@ -1047,7 +1047,7 @@ pub(crate) fn bench_trained(b: &TrainedBench) -> Result<(), String> {
         ..card_params
     };
     let dispatcher = network_dispatcher(&path, std_scale)?;
-    let members: Vec<String> = crate::policy::models::ensemble_members(&path)?
+    let members: Vec<String> = crate::models::ensemble_members(&path)?
         .iter()
         .map(|m| m.display().to_string())
         .collect();

@@ -295,10 +295,10 @@ pub(crate) fn render(a: &RenderArgs) -> Result<(), String> {
     // who proposed, for the picture's title.
     let (network, who) = match &a.weights {
         Some(path) => {
-            crate::policy::models::check_model_for(path, domain)?;
-            let card = crate::policy::models::card_search(Some(path));
+            crate::models::check_model_for(path, domain)?;
+            let card = crate::models::card_search(Some(path));
             let dispatcher = super::plan::network_dispatcher(path, card.std_scale)?;
-            let members = crate::policy::models::ensemble_members(path)?.len();
+            let members = crate::models::ensemble_members(path)?.len();
             let file = path.file_name().map_or_else(
                 || path.display().to_string(),
                 |f| f.to_string_lossy().into(),

@@ -14,6 +14,9 @@ use crate::domain::toy::ToyProposer;
 use crate::domain::DomainKind;
 use crate::domain::MotionPrimitives;
 use crate::domain::SyntheticWork;
+use crate::models::card_search;
+use crate::models::check_model_for;
+use crate::models::shipped_weights;
 use crate::planner::{
     panda_problem, BudgetSpec, HandCritic, ModelOptions, PlanRequest, Planner, PlannerConfig,
     PlannerError, ProposerChoice,
@@ -21,9 +24,6 @@ use crate::planner::{
 use crate::policy::backend::BackendChoice;
 use crate::policy::dispatch::Dispatcher;
 use crate::policy::dispatch::DispatcherConfig;
-use crate::policy::models::card_search;
-use crate::policy::models::check_model_for;
-use crate::policy::models::shipped_weights;
 use crate::policy::weights::Layout;
 use crate::policy::Locked;
 use crate::policy::ProposerHandle;
@@ -189,7 +189,7 @@ pub(crate) fn network_dispatcher(
     std_scale: f32,
 ) -> Result<Dispatcher, String> {
     let backend = BackendChoice::from_env().map_err(|e| e.to_string())?;
-    crate::policy::models::network_dispatcher(path, std_scale, backend, DispatcherConfig::default())
+    crate::models::network_dispatcher(path, std_scale, backend, DispatcherConfig::default())
 }
 
 /// The request `pachs plan`'s flags describe (problem, algorithm and settings, budget,
@@ -418,10 +418,10 @@ fn flag_error(e: PlannerError) -> String {
     }
 }
 
-/// "No limit" for a command-line search: ten years.
 /// The edge budget of `pachs plan` when it is given no budget at all.
 pub(crate) const DEFAULT_BUDGET_EDGES: u64 = 100_000;
 
+/// "No limit" for a command-line search: ten years.
 const NO_TIME_LIMIT: Duration = Duration::from_secs(10 * 365 * 24 * 3600);
 
 fn variant_name(v: Variant) -> &'static str {

@@ -2,8 +2,8 @@
 //! figures of docs/service.md (each prints JSON with `--json`).
 
 use crate::experiments::reliability;
+use crate::models::machine_description;
 use crate::planner::{Planner, PlannerConfig};
-use crate::policy::models::machine_description;
 #[cfg(feature = "serve")]
 use crate::serve::load::{self, LoadConfig};
 use clap::Args;

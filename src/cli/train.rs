@@ -8,11 +8,11 @@ use crate::domain::pusht::proposer::PushTHandProposer;
 use crate::domain::pusht::PushTDomain;
 use crate::domain::pusht::Variant;
 use crate::domain::DomainKind;
+use crate::models::card_search;
+use crate::models::check_model_for;
+use crate::models::machine_description;
 use crate::policy::backend::BackendChoice;
 use crate::policy::dispatch::Dispatcher;
-use crate::policy::models::card_search;
-use crate::policy::models::check_model_for;
-use crate::policy::models::machine_description;
 use crate::policy::network::NetworkProposer;
 use crate::policy::weights::Layout;
 use crate::policy::Locked;
@@ -176,7 +176,7 @@ pub fn demos_cmd(a: &DemosArgs) -> Result<(), String> {
             seed: a.seed,
             starts,
         };
-        let r = collect_demos(task, proposer, &collect, &mut d, Some(bar))
+        let r = collect_demos(task, proposer, &collect, &mut d, Some(&|| bar.inc(1)))
             .map_err(|e| e.to_string())?;
         Ok((d, r))
     }

@@ -1,8 +1,10 @@
-//! Suites that run the algorithms side by side: one entry point per algorithm name, JSON
-//! reports, and the benchmarks behind `pachs bench`.
+//! The paper's experiments: suites that run the algorithms side by side (sharded, resumable),
+//! their reports and figures, closed-loop episodes, and the threads and reliability benches
+//! behind `pachs bench`. (The algorithms by name and a search's JSON are `crate::search`'s.)
 
 pub mod closed_loop;
 pub mod reliability;
+#[cfg(feature = "cli")]
 pub mod report;
 pub mod suite;
 pub mod svg;

@@ -14,27 +14,28 @@ use std::path::{Path, PathBuf};
 /// horizon.
 pub fn paper_success(table: &str, domain: &str, variant: &str, algo: Algorithm) -> Option<f64> {
     use Algorithm::*;
-    let v = match (table, domain, variant, algo) {
-        ("open", "panda-shelf", _, Pachs) => 100.0,
-        ("open", "panda-shelf", _, Epase) => 100.0,
-        ("open", "panda-shelf", _, ParallelRollout) => 54.0,
-        ("open", "panda-shelf", _, Beam) => 39.0,
-        ("open", "pusht", "fixed", SingleRollout) => 93.0,
-        ("open", "pusht", "fixed", Pachs) => 100.0,
-        ("open", "pusht", "random", SingleRollout) => 20.0,
-        ("open", "pusht", "random", Pachs) => 100.0,
-        ("open", "pusht", "obstacles", SingleRollout) => 7.0,
-        ("open", "pusht", "obstacles", ParallelRollout) => 37.0,
-        ("open", "pusht", "obstacles", Pachs) => 57.0,
-        ("closed", "pusht", "fixed", Pachs) => 100.0,
-        ("closed", "pusht", "random", Pachs) => 98.0,
-        ("closed", "pusht", "obstacles", Pachs) => 37.0,
-        ("closed", "pusht", "fixed", ParallelRollout) => 87.0,
-        ("closed", "pusht", "random", ParallelRollout) => 80.0,
-        ("closed", "pusht", "obstacles", ParallelRollout) => 21.0,
-        ("closed", "pusht", "fixed", SingleRollout) => 90.0,
-        ("closed", "pusht", "random", SingleRollout) => 22.0,
-        ("closed", "pusht", "obstacles", SingleRollout) => 10.0,
+    use DomainKind::{PandaShelf, Pusht};
+    let v = match (table, domain.parse::<DomainKind>().ok()?, variant, algo) {
+        ("open", PandaShelf, _, Pachs) => 100.0,
+        ("open", PandaShelf, _, Epase) => 100.0,
+        ("open", PandaShelf, _, ParallelRollout) => 54.0,
+        ("open", PandaShelf, _, Beam) => 39.0,
+        ("open", Pusht, "fixed", SingleRollout) => 93.0,
+        ("open", Pusht, "fixed", Pachs) => 100.0,
+        ("open", Pusht, "random", SingleRollout) => 20.0,
+        ("open", Pusht, "random", Pachs) => 100.0,
+        ("open", Pusht, "obstacles", SingleRollout) => 7.0,
+        ("open", Pusht, "obstacles", ParallelRollout) => 37.0,
+        ("open", Pusht, "obstacles", Pachs) => 57.0,
+        ("closed", Pusht, "fixed", Pachs) => 100.0,
+        ("closed", Pusht, "random", Pachs) => 98.0,
+        ("closed", Pusht, "obstacles", Pachs) => 37.0,
+        ("closed", Pusht, "fixed", ParallelRollout) => 87.0,
+        ("closed", Pusht, "random", ParallelRollout) => 80.0,
+        ("closed", Pusht, "obstacles", ParallelRollout) => 21.0,
+        ("closed", Pusht, "fixed", SingleRollout) => 90.0,
+        ("closed", Pusht, "random", SingleRollout) => 22.0,
+        ("closed", Pusht, "obstacles", SingleRollout) => 10.0,
         _ => return None,
     };
     Some(v)
@@ -42,8 +43,8 @@ pub fn paper_success(table: &str, domain: &str, variant: &str, algo: Algorithm) 
 
 /// The order of the paper's rows: Panda-Shelf, then PushT fixed, random, obstacles.
 fn rank(domain: &str, variant: &str) -> usize {
-    match (domain, variant) {
-        ("panda-shelf", _) => 0,
+    match (domain.parse::<DomainKind>(), variant) {
+        (Ok(DomainKind::PandaShelf), _) => 0,
         (_, "fixed") => 1,
         (_, "random") => 2,
         (_, "obstacles") => 3,

@@ -17,7 +17,6 @@ pub mod dispatch;
 pub mod ensemble;
 #[cfg(feature = "wgpu")]
 pub mod fused;
-pub mod models;
 pub mod network;
 pub mod sac;
 pub mod weights;

@@ -320,7 +320,7 @@ pub struct SearchDefaults {
     /// ([`crate::policy::ensemble::Ensemble`]): weights files, relative to this card's folder
     /// unless absolute, each with its own card (same domain, observation layout and
     /// `step_cost`, no ensemble of its own), each listed once and none this model itself
-    /// ([`crate::policy::models::check_model_for`]). Empty: this model alone.
+    /// ([`crate::models::check_model_for`]). Empty: this model alone.
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub ensemble: Vec<String>,
     /// How the ensemble's members' critics score the proposals (`mean` of all, or each
@@ -389,9 +389,7 @@ impl ModelCard {
             )));
         }
         if self.observation_version != layout.1 {
-            let why = if domain == crate::domain::DomainKind::Pusht.name()
-                && self.observation_version == 1
-            {
+            let why = if layout.0 == "pusht" && self.observation_version == 1 {
                 ": layout v1 had the T block turned by half a turn against ManiSkill's frame (v2), so its poses name other placements; retrain on v2"
             } else {
                 ""

@@ -1,6 +1,7 @@
 //! The training log as CSV, and its plot (return and success rate against steps) as SVG.
 
 use super::LogRow;
+#[cfg(feature = "cli")]
 use plotters::prelude::*;
 use std::path::Path;
 
@@ -67,6 +68,7 @@ pub fn read_csv(path: &Path) -> std::io::Result<Vec<LogRow>> {
         .collect()
 }
 
+#[cfg(feature = "cli")]
 /// Two panels: the mean return of the last 100 episodes, and their success rate, against steps.
 pub fn plot(path: &Path, rows: &[LogRow], title: &str) -> std::io::Result<()> {
     let err = |e: String| std::io::Error::other(e);

@@ -25,6 +25,7 @@
 //! (`step_cost` per step, recorded in the card: its critic estimates cost plus that), and the
 //! PushT run, whose pushes take 50-150 steps of cost 1-2, uses `gamma = 0.995`.
 
+mod bar;
 pub mod curves;
 pub mod demos;
 pub mod eval;
@@ -959,21 +960,7 @@ pub fn train<T: Task>(
         .checked_div(cfg.distill.every)
         .map_or(u64::MAX, |n| (n + 1) * cfg.distill.every);
 
-    let bar = if opts.progress {
-        let b = indicatif::ProgressBar::new(cfg.total_steps);
-        b.set_style(
-            indicatif::ProgressStyle::with_template(
-                "{spinner} train {prefix} [{bar:30}] {pos}/{len} steps {msg} (eta {eta})",
-            )
-            .expect("template")
-            .progress_chars("=> "),
-        );
-        b.set_prefix(task.name());
-        b.set_position(progress.step);
-        b
-    } else {
-        indicatif::ProgressBar::hidden()
-    };
+    let bar = bar::Bar::new(opts.progress, cfg.total_steps, task.name(), progress.step);
 
     let start = Instant::now();
     let mut recent: VecDeque<(bool, f64)> = std::mem::take(&mut progress.recent).into();
@@ -1267,7 +1254,11 @@ pub fn train<T: Task>(
     card.provenance = prov;
     card.save(&ModelCard::path_for(&path))?;
     let svg = opts.out.join(format!("{}_curves.svg", opts.name));
+    // The curves' SVG needs plotters (the `cli` feature); the CSV log is written either way.
+    #[cfg(feature = "cli")]
     curves::plot(&svg, &log, task.name()).map_err(io(&svg))?;
+    #[cfg(not(feature = "cli"))]
+    let _ = &svg;
     Ok(TrainSummary {
         steps: progress.step,
         updates: learner.updates(),
@@ -1482,7 +1473,7 @@ pub fn collect_demos<T: Task>(
     proposer: DemoProposer<'_, T::D>,
     cfg: &CollectConfig,
     out: &mut demos::Demos,
-    bar: Option<&indicatif::ProgressBar>,
+    on_instance: Option<&dyn Fn()>,
 ) -> Result<CollectReport, TrainError> {
     use crate::domain::execution::Rooted;
     cfg.starts.check()?;
@@ -1540,8 +1531,8 @@ pub fn collect_demos<T: Task>(
                 }
             }
         }
-        if let Some(b) = bar {
-            b.inc(1);
+        if let Some(f) = on_instance {
+            f();
         }
     }
     r.wall_s = t0.elapsed().as_secs_f64();

@@ -7,7 +7,7 @@
 use crate::domain::panda::{self, shelf, PandaDomain};
 use crate::domain::pusht::{self, PushTDomain, Variant};
 use crate::domain::toy::{ToyConfig, ToyDomain};
-use crate::domain::Domain;
+use crate::domain::{Domain, DomainKind};
 use crate::policy::weights::{ObsNorm, Potential, PotentialTerm};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
@@ -94,7 +94,8 @@ impl Task for ToyTask {
         "toy"
     }
     fn observation_layout(&self) -> (String, u32) {
-        ("toy".into(), 1)
+        let (name, version) = DomainKind::Toy.observation_layout();
+        (name.into(), version)
     }
     fn sample(&self, rng: &mut ChaCha8Rng) -> ToyDomain {
         ToyTask::instance(rng)
@@ -154,7 +155,8 @@ impl Task for PandaShelfTask {
         "panda-shelf"
     }
     fn observation_layout(&self) -> (String, u32) {
-        ("panda-shelf".into(), panda::OBSERVATION_VERSION)
+        let (name, version) = DomainKind::PandaShelf.observation_layout();
+        (name.into(), version)
     }
     fn sample(&self, rng: &mut ChaCha8Rng) -> PandaDomain {
         let id = TRAIN_ID_BASE + rng.random_range(0..1u64 << 32);
@@ -222,7 +224,8 @@ impl Task for PushTTask {
         "pusht"
     }
     fn observation_layout(&self) -> (String, u32) {
-        ("pusht".into(), pusht::OBSERVATION_VERSION)
+        let (name, version) = DomainKind::Pusht.observation_layout();
+        (name.into(), version)
     }
     fn distillation_task(&self, cfg: &super::DistillConfig) -> Option<Self> {
         (!cfg.curriculum || cfg.random_share.is_some()).then(|| PushTTask {

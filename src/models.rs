@@ -1,5 +1,7 @@
-//! Loading trained models for experiments: shipped weights, their cards' search settings, the
-//! domain check, and a batching dispatcher that owns the network.
+//! Trained models for the domains: the shipped weights of each domain, their cards' search
+//! settings, the check that a model fits the domain it is asked for (its observation layout),
+//! and a batching dispatcher that owns the network. It stands above `policy` (the networks,
+//! weights and dispatcher) and `domain` (the layouts): neither imports the other's side of it.
 
 use crate::domain::DomainKind;
 use crate::policy::backend::BackendChoice;
