@@ -159,13 +159,7 @@ fn the_library_without_default_features_has_no_application_crates() {
 /// budget ends) stops at the default edge budget.
 #[test]
 fn every_algorithm_returns_with_default_flags() {
-    for algo in [
-        "pachs",
-        "epase",
-        "single-rollout",
-        "parallel-rollout",
-        "beam",
-    ] {
+    for algo in pachs::search::Algorithm::ALL.map(|a| a.name()) {
         let mut child = Command::new(env!("CARGO_BIN_EXE_pachs"))
             .args(["plan", "--instance", "wall", "--algo", algo, "--json"])
             .stdout(std::process::Stdio::piped())

@@ -13,7 +13,7 @@ limit (100 control steps).
 The mapping (docs/maniskill.md has the measurements behind each choice):
   * frames: ManiSkill's world x, y are the PushT domain's (the goal at (-0.156, -0.1), yaw
     5 pi / 3, the T's frame `create_tee`'s); the pusher is the stick's TCP, the block's yaw
-    2 atan2(q_z, q_w) of the T's quaternion;
+    ManiSkill's own `quat_to_z_euler` of the T's quaternion (what its success raster uses);
   * the planning model: the PushT domain with ManiSkill's constants (FAITHFUL_PHYSICS: 8 mm
     stick, stick-T friction 1.65, no walls, 5 substeps of 10 ms per action) and ManiSkill's own
     success raster (`success: maniskill`), so a plan that ends solved is solved in ManiSkill's
@@ -187,15 +187,6 @@ def wrap(a: float) -> float:
     return (a + math.pi) % (2 * math.pi) - math.pi
 
 
-def yaw_of(q) -> float:
-    """The T's yaw from its (w, x, y, z) quaternion as ManiSkill reads it, the angle its success
-    raster turns the T by (`PushTEnv.quat_to_z_euler` in mani_skill/envs/tasks/tabletop/push_t.py:
-    2 acos(q_w sign(q_z)), in [0, 2 pi)): equal to the yaw about world z for a T flat on the table,
-    and ManiSkill's own reading when the stick has tipped it."""
-    w, z = float(q[0]), float(q[3])
-    return 2 * math.acos(max(-1.0, min(1.0, w * (-1.0 if z < 0 else 1.0))))
-
-
 def make_env(variant: str, obstacles: list, control_mode: str = "pd_ee_pose"):
     import gymnasium as gym
     import mani_skill.envs  # noqa: F401  (registers PushT-v1)
@@ -311,9 +302,10 @@ class Robot:
     def state(self) -> list:
         """(pusher x, y, block x, y, yaw): the PushT domain's state layout."""
         p = self.tcp()
-        t = self.u.tee.pose
-        b = t.p[0].numpy().astype(float)
-        return [p[0], p[1], b[0], b[1], wrap(yaw_of(t.q[0].numpy()))]
+        # The yaw as ManiSkill's success raster turns the T (`quat_to_z_euler`, 2 acos(q_w sign(q_z))):
+        # the yaw about world z for a T flat on the table, ManiSkill's own reading of a tipped one.
+        b = self.maniskill_tee()
+        return [p[0], p[1], b[0], b[1], wrap(b[2])]
 
     def maniskill_tee(self) -> list:
         """The T's (x, y, yaw) as ManiSkill itself reads it (`quat_to_z_euler`, in [0, 2 pi))."""

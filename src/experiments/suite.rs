@@ -487,8 +487,10 @@ pub struct Manifest {
 
 impl Manifest {
     fn of(suite: &Suite, shard: Option<Shard>, ctx: &RunContext) -> Manifest {
-        let models = ["panda-shelf", "pusht"]
+        let models = crate::domain::DomainKind::ALL
             .into_iter()
+            .filter(|d| d.shipped_model().is_some())
+            .map(|d| d.name())
             .filter_map(|d| {
                 let path = ctx
                     .weights

@@ -56,12 +56,6 @@ impl Algorithm {
             Algorithm::Beam => "beam",
         }
     }
-
-    /// Whether the algorithm asks a proposer for actions or values (all but ePA*SE, which
-    /// plans with the domain's motion primitives and hand-made heuristic).
-    pub fn uses_proposer(&self) -> bool {
-        !matches!(self, Algorithm::Epase)
-    }
 }
 
 impl std::fmt::Display for Algorithm {
@@ -254,13 +248,7 @@ pub fn run_algorithm<D: MotionPrimitives>(
     proposer: &dyn ProposerHandle,
     budget: &Budget,
 ) -> Result<SearchReport<D::State>, SearchError> {
-    run(
-        &AlgorithmConfig::from_params(algo, params),
-        domain,
-        proposer,
-        budget,
-        &[],
-    )
+    run_algorithm_warm(algo, params, domain, proposer, budget, &[])
 }
 
 /// [`run_algorithm`] with PACHS's warm start (see [`run`]).

@@ -212,6 +212,16 @@ where
     }
 }
 
+/// `503` `busy` with `Retry-After`: every slot taken, or the server shutting down.
+fn busy_response(svc: &Service, message: String) -> Response {
+    let mut r = error_response(StatusCode::SERVICE_UNAVAILABLE, "busy", message);
+    r.headers_mut().insert(
+        header::RETRY_AFTER,
+        HeaderValue::from(svc.cfg.retry_after_s),
+    );
+    r
+}
+
 fn error_response(status: StatusCode, kind: &str, message: String) -> Response {
     (
         status,
@@ -259,19 +269,13 @@ impl Drop for Running {
 async fn plan(State(svc): State<Arc<Service>>, headers: HeaderMap, body: Bytes) -> Response {
     let t0 = Instant::now();
     let retry = || {
-        let mut r = error_response(
-            StatusCode::SERVICE_UNAVAILABLE,
-            "busy",
+        busy_response(
+            &svc,
             format!(
                 "{} requests are planning (the limit) or the server is shutting down; retry",
                 svc.planner.config().max_concurrent
             ),
-        );
-        r.headers_mut().insert(
-            header::RETRY_AFTER,
-            HeaderValue::from(svc.cfg.retry_after_s),
-        );
-        r
+        )
     };
     let finish = |mut r: Response, id: Option<&str>, outcome: Option<&str>| {
         svc.metrics
@@ -387,16 +391,10 @@ async fn simulate(State(svc): State<Arc<Service>>, body: Bytes) -> Response {
     // Not a planning request (the planning metrics do not count it), but it takes one of the
     // service's slots while it runs and is refused while shutting down, as a plan is.
     let busy = || {
-        let mut r = error_response(
-            StatusCode::SERVICE_UNAVAILABLE,
-            "busy",
+        busy_response(
+            &svc,
             "every slot is taken or the server is shutting down; retry".into(),
-        );
-        r.headers_mut().insert(
-            header::RETRY_AFTER,
-            HeaderValue::from(svc.cfg.retry_after_s),
-        );
-        r
+        )
     };
     if svc.shutting_down.load(Ordering::SeqCst) {
         return busy();
