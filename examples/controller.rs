@@ -27,6 +27,7 @@ use pachs::domain::pusht::execution::{PushTDynamicWorld, PushTMismatch};
 use pachs::domain::pusht::{instance, PushTDomain, PushTState, Variant};
 use pachs::domain::Domain;
 use pachs::planner::{BudgetSpec, PlanRequest, Planner, PlannerConfig};
+use pachs::problem::PushTProblem;
 use std::collections::VecDeque;
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
@@ -122,8 +123,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     let (end, _, _) = predict(&domain, &observed, &mut sh.queue);
                     (end, sh.version)
                 };
-                let mut req = PlanRequest::new("pusht");
-                req.pusht = Some(cfg.clone());
+                let mut req = PlanRequest::new(PushTProblem::config(cfg.clone()));
                 req.start = Some(domain.state_to_vec(&from));
                 req.params = Some(serde_json::json!({"threads": 2}));
                 req.budget = BudgetSpec {

@@ -53,6 +53,7 @@ pub mod experiments;
 pub mod models;
 pub mod planner;
 pub mod policy;
+pub mod problem;
 pub mod replan;
 pub mod search;
 #[cfg(feature = "serve")]

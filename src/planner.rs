@@ -16,20 +16,14 @@
 //! while they run.
 
 use crate::domain::execution::Rooted;
-use crate::domain::panda::collision::CollisionChecker;
-use crate::domain::panda::proposer::PandaHandProposer;
-use crate::domain::panda::scene::Scene;
-use crate::domain::panda::shelf::{self, ShelfConfig};
-use crate::domain::panda::PandaDomain;
-use crate::domain::pusht::proposer::PushTHandProposer;
-use crate::domain::pusht::{self, PushTConfig, PushTDomain, PushTState};
-use crate::domain::toy::{ToyConfig, ToyDomain, ToyProposer};
+use crate::domain::spec::{ProblemSpec, SpecError};
 use crate::domain::{Domain, DomainError, DomainKind, MotionPrimitives};
 use crate::models;
 use crate::policy::backend::BackendChoice;
 use crate::policy::dispatch::{Dispatcher, DispatcherConfig};
 use crate::policy::weights::{Layout, SearchDefaults};
-use crate::policy::{Locked, ProposerHandle};
+use crate::policy::ProposerHandle;
+use crate::problem::{Problem, ProblemCache, ProblemVisitor};
 use crate::search::{report_json, report_summary, run_algorithm, AlgoParams, Algorithm};
 use crate::search::{Budget, Cancel, Progress, SearchError};
 use serde::{Deserialize, Serialize};
@@ -39,12 +33,9 @@ use std::path::PathBuf;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Duration;
 
-/// Panda-Shelf test-set size (instances `0..PANDA_TESTS` are built once per planner).
-const PANDA_TESTS: u64 = 100;
-
-/// PushT instances drawn by `instance_seed` are instance `FRESH_PUSHT + seed` of the variant's
-/// generator: far above every test id.
-pub const FRESH_PUSHT: u64 = 1 << 40;
+pub use crate::domain::panda::problem::problem as panda_problem;
+pub use crate::domain::pusht::problem::FRESH_PUSHT;
+pub use crate::domain::spec::{FieldError, HandCritic};
 
 /// How a [`Planner`] is built.
 #[derive(Clone, Debug)]
@@ -128,200 +119,89 @@ pub struct BudgetSpec {
     pub time_limit_s: Option<f64>,
 }
 
-/// One planning request (JSON, or [`PlanRequest::new`] and its fields: the type is
-/// `non_exhaustive`, so fields added later do not break a caller).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+/// One planning request: the problem ([`Problem`], typed by domain) and how to plan it. JSON:
+/// one flat object, the problem's `"domain"` tag and its spec's fields beside the algorithm,
+/// settings, budget and proposer (`{"domain": "pusht", "instance": 3, "algorithm": "pachs"}`);
+/// a field of another domain's spec is refused by name. In Rust: [`PlanRequest::new`] and its
+/// fields (the type is `non_exhaustive`, so fields added later do not break a caller).
+#[derive(Clone, Debug, PartialEq, Serialize)]
 #[non_exhaustive]
 pub struct PlanRequest {
-    /// `toy`, `panda-shelf` or `pusht`.
-    pub domain: String,
-    /// Test-set index (Panda-Shelf, PushT) when no configuration is given.
-    #[serde(default)]
-    pub instance: Option<u64>,
-    /// PushT variant of `instance` (`fixed`, `random`, `obstacles`).
-    #[serde(default)]
-    pub variant: Option<String>,
-    /// PushT: a fresh instance of `variant` drawn with this seed (never a test-set instance)
-    /// instead of the test-set `instance`.
-    #[serde(default)]
-    pub instance_seed: Option<u64>,
-    /// Panda-Shelf: plan among these obstacles instead of the shelf.
-    #[serde(default)]
-    pub scene: Option<Scene>,
-    /// Panda-Shelf: the goal TCP position (metres, base frame) instead of the instance's.
-    #[serde(default)]
-    pub goal: Option<[f64; 3]>,
-    /// A toy configuration.
-    #[serde(default)]
-    pub toy: Option<ToyConfig>,
-    /// A PushT configuration: the whole problem (a request that also names `instance`,
-    /// `instance_seed` or `variant` is refused).
-    #[serde(default)]
-    pub pusht: Option<PushTConfig>,
-    /// PushT: the goal test's rule (`exact`, `maniskill`) over the instance's or the
-    /// configuration's own.
-    #[serde(default)]
-    pub success: Option<pusht::SuccessRule>,
-    /// Plan from this state instead of the instance's start ([`crate::domain::Domain::state_to_vec`]
+    /// The problem.
+    #[serde(flatten)]
+    pub problem: Problem,
+    /// Plan from this state instead of the problem's start ([`crate::domain::Domain::state_to_vec`]
     /// layout: toy x, y; Panda 7 joints; PushT pusher x, y, block x, y, yaw).
-    #[serde(default)]
     pub start: Option<Vec<f64>>,
     /// The algorithm.
-    #[serde(default = "default_algorithm")]
     pub algorithm: Algorithm,
     /// Algorithm settings (fields not given: the model card's search settings, else defaults).
-    #[serde(default)]
     pub params: Option<serde_json::Value>,
     /// The budget.
-    #[serde(default)]
     pub budget: BudgetSpec,
     /// The proposer.
-    #[serde(default)]
     pub proposer: ProposerChoice,
-    /// The critic of the hand-made proposer (toy, Panda-Shelf; `None`: the domain's default,
-    /// Euclidean on the toy, the distance field on the Panda).
+}
+
+/// The JSON form of a [`PlanRequest`]: the fields of every request, the problem's left as an
+/// object for [`Problem::from_json`] (which names a field of another domain).
+#[derive(Deserialize)]
+struct WireRequest {
     #[serde(default)]
-    pub hand_critic: Option<HandCritic>,
+    start: Option<Vec<f64>>,
+    #[serde(default = "default_algorithm")]
+    algorithm: Algorithm,
+    #[serde(default)]
+    params: Option<serde_json::Value>,
+    #[serde(default)]
+    budget: BudgetSpec,
+    #[serde(default)]
+    proposer: ProposerChoice,
+    #[serde(flatten)]
+    problem: serde_json::Map<String, serde_json::Value>,
+}
+
+impl<'de> Deserialize<'de> for PlanRequest {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let w = WireRequest::deserialize(d)?;
+        Ok(PlanRequest {
+            problem: Problem::from_json(w.problem).map_err(serde::de::Error::custom)?,
+            start: w.start,
+            algorithm: w.algorithm,
+            params: w.params,
+            budget: w.budget,
+            proposer: w.proposer,
+        })
+    }
 }
 
 impl PlanRequest {
-    /// The checks of fields that do not go together, which need no model and no domain (a
-    /// front end runs them before it loads a model; every plan and verify runs them too): a
-    /// field of another domain, a PushT config beside `instance`, `instance_seed` or `variant`,
-    /// and `instance` beside `instance_seed`. An unknown domain is the planner's to refuse
-    /// (here any field on it is `OtherDomain`).
+    /// The fields of the problem that do not go together, found without a model or a domain (a
+    /// front end runs this before it loads a model; every plan, simulate and verify runs it
+    /// too): a PushT config beside `instance`, `instance_seed` or `variant`, and `instance`
+    /// beside `instance_seed` ([`ProblemSpec::check`]). A field of another domain cannot be
+    /// held by the typed problem: JSON with one is refused when it is read.
     pub fn check_fields(&self) -> Result<(), FieldError> {
-        let domain = self.domain.as_str();
-        for (present, field, domains) in [
-            (
-                self.instance.is_some(),
-                "instance",
-                &["panda-shelf", "pusht"][..],
-            ),
-            (self.scene.is_some(), "scene", &["panda-shelf"][..]),
-            (self.goal.is_some(), "goal", &["panda-shelf"][..]),
-            (self.toy.is_some(), "toy", &["toy"][..]),
-            (self.pusht.is_some(), "pusht", &["pusht"][..]),
-            (self.variant.is_some(), "variant", &["pusht"][..]),
-            (self.success.is_some(), "success", &["pusht"][..]),
-            (
-                self.instance_seed.is_some(),
-                "instance_seed",
-                &["pusht"][..],
-            ),
-            (
-                self.hand_critic.is_some(),
-                "hand_critic",
-                &["toy", "panda-shelf"][..],
-            ),
-        ] {
-            if present && !domains.contains(&domain) {
-                return Err(FieldError::OtherDomain {
-                    field,
-                    domains,
-                    domain: domain.to_string(),
-                });
-            }
-        }
-        if self.pusht.is_some()
-            && (self.instance.is_some() || self.instance_seed.is_some() || self.variant.is_some())
-        {
-            return Err(FieldError::ProblemGiven {
-                config: "pusht",
-                beside: &["instance", "instance_seed", "variant"],
-            });
-        }
-        if self.instance.is_some() && self.instance_seed.is_some() {
-            return Err(FieldError::Exclusive("instance", "instance_seed"));
-        }
-        Ok(())
+        self.problem.check()
     }
 
-    /// A request for `domain` with every other field at its default (test-set instance 0,
-    /// PACHS, the planner's time limit, the automatic proposer).
-    pub fn new(domain: &str) -> PlanRequest {
+    /// A request for `problem` with every other field at its default (PACHS, the planner's
+    /// time limit, the automatic proposer): `PlanRequest::new(PushTProblem::test(Variant::Random, 3))`.
+    pub fn new(problem: impl Into<Problem>) -> PlanRequest {
         PlanRequest {
-            domain: domain.to_string(),
-            instance: None,
-            variant: None,
-            instance_seed: None,
-            scene: None,
-            goal: None,
-            toy: None,
-            pusht: None,
-            success: None,
+            problem: problem.into(),
             start: None,
             algorithm: default_algorithm(),
             params: None,
             budget: BudgetSpec::default(),
             proposer: ProposerChoice::Auto,
-            hand_critic: None,
-        }
-    }
-}
-
-/// The critic of a hand-made proposer.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum HandCritic {
-    /// Straight-line distance to the goal (obstacle-blind).
-    Euclidean,
-    /// An obstacle-aware distance field (a stand-in for a trained critic).
-    Field,
-}
-
-impl std::str::FromStr for HandCritic {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "euclidean" => Ok(HandCritic::Euclidean),
-            "field" => Ok(HandCritic::Field),
-            other => Err(format!("unknown critic `{other}` (euclidean, field)")),
-        }
-    }
-}
-
-impl HandCritic {
-    /// The toy domain's hand-made proposer with this critic.
-    pub fn toy(self, d: &ToyDomain) -> ToyProposer {
-        match self {
-            HandCritic::Euclidean => ToyProposer::for_domain(d),
-            HandCritic::Field => ToyProposer::with_distance_field(d, 0.1),
         }
     }
 
-    /// The Panda's hand-made proposer with this critic.
-    pub fn panda(self, d: &PandaDomain) -> PandaHandProposer {
-        match self {
-            HandCritic::Euclidean => PandaHandProposer::new(d.config().clone()),
-            HandCritic::Field => PandaHandProposer::for_domain(d),
-        }
+    /// A request for `kind`'s default problem (the toy's wall, test instance 0 of the others).
+    pub fn for_domain(kind: DomainKind) -> PlanRequest {
+        PlanRequest::new(Problem::default_for(kind))
     }
-}
-
-/// A Panda-Shelf problem: shelf instance `id` (any index; `0..100` is the test set), optionally
-/// among the obstacles of `scene` instead of the shelf and towards `goal` instead of the
-/// instance's goal. The start is the neutral configuration.
-pub fn panda_problem(
-    id: u64,
-    scene: Option<Scene>,
-    goal: Option<[f64; 3]>,
-) -> Result<PandaDomain, DomainError> {
-    let shelf_cfg = ShelfConfig::default();
-    let goal = match goal {
-        Some(g) => g,
-        None => shelf::instance(&shelf_cfg, &CollisionChecker::new(&shelf_cfg.scene()), id).goal,
-    };
-    let scene = scene.unwrap_or_else(|| shelf_cfg.scene());
-    PandaDomain::new(
-        scene,
-        crate::domain::panda::kinematics::clamp_to_limits(
-            &crate::domain::panda::kinematics::NEUTRAL,
-        ),
-        goal,
-        Default::default(),
-    )
 }
 
 /// What [`Planner::plan_answer`] returns: the JSON report and its one-line summary.
@@ -336,85 +216,6 @@ pub struct PlanAnswer {
 fn default_algorithm() -> Algorithm {
     Algorithm::Pachs
 }
-
-/// A request's fields that do not go together, by the fields' names (a front end names them
-/// in its own words: `pachs plan` says `--instance-seed` for `instance_seed`, see
-/// [`FieldError::describe`]). Found without a model or a domain ([`PlanRequest::check_fields`]).
-#[derive(Clone, Debug, PartialEq, Eq)]
-#[non_exhaustive]
-pub enum FieldError {
-    /// `field` belongs to requests of `domains`, not to this request's `domain`.
-    OtherDomain {
-        /// The field given.
-        field: &'static str,
-        /// The domains it applies to.
-        domains: &'static [&'static str],
-        /// The request's domain.
-        domain: String,
-    },
-    /// `config` is the whole problem, and `beside` (fields that would pick another) were given
-    /// with it: they are refused rather than silently ignored.
-    ProblemGiven {
-        /// The field that holds the problem (`pusht`).
-        config: &'static str,
-        /// The fields that may not be given beside it.
-        beside: &'static [&'static str],
-    },
-    /// Two fields that each pick the problem.
-    Exclusive(&'static str, &'static str),
-}
-
-impl FieldError {
-    /// The fields the error is about.
-    pub fn fields(&self) -> Vec<&'static str> {
-        match self {
-            FieldError::OtherDomain { field, .. } => vec![*field],
-            FieldError::ProblemGiven { config, beside } => std::iter::once(*config)
-                .chain(beside.iter().copied())
-                .collect(),
-            FieldError::Exclusive(a, b) => vec![*a, *b],
-        }
-    }
-
-    /// The error in words, each field as `name` writes it (the [`Display`](std::fmt::Display)
-    /// form uses the JSON field names in backticks).
-    pub fn describe(&self, name: impl Fn(&str) -> String) -> String {
-        match self {
-            FieldError::OtherDomain {
-                field,
-                domains,
-                domain,
-            } => format!(
-                "{} applies to {} requests, not {domain}",
-                name(field),
-                domains.join(" and ")
-            ),
-            FieldError::ProblemGiven { config, beside } => {
-                let list: Vec<String> = beside.iter().map(|f| name(f)).collect();
-                let list = match list.split_last() {
-                    Some((last, [])) => last.clone(),
-                    Some((last, rest)) => format!("{} or {last}", rest.join(", ")),
-                    None => String::new(),
-                };
-                format!(
-                    "{} names the whole problem: give it without {list}",
-                    name(config)
-                )
-            }
-            FieldError::Exclusive(a, b) => {
-                format!("give either {} or {}, not both", name(a), name(b))
-            }
-        }
-    }
-}
-
-impl std::fmt::Display for FieldError {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(&self.describe(|field| format!("`{field}`")))
-    }
-}
-
-impl std::error::Error for FieldError {}
 
 /// Why a request was not planned (`non_exhaustive`: a match needs a catch-all arm).
 #[derive(Debug, thiserror::Error)]
@@ -452,9 +253,9 @@ pub struct Planner {
     cfg: PlannerConfig,
     models: BTreeMap<String, Model>,
     in_flight: AtomicUsize,
-    /// Test-set instance `i` of the Panda-Shelf, built on first use (each takes a
-    /// reachability search and a voxel heuristic).
-    panda_tests: Vec<std::sync::OnceLock<PandaDomain>>,
+    /// The problems built once and kept (the Panda-Shelf test set, each instance on first
+    /// use: a reachability search and a voxel heuristic).
+    problems: ProblemCache,
 }
 
 /// Decrements the in-flight count when a request ends (also on a panic).
@@ -500,9 +301,7 @@ impl Planner {
             cfg,
             models: m,
             in_flight: AtomicUsize::new(0),
-            panda_tests: (0..PANDA_TESTS)
-                .map(|_| std::sync::OnceLock::new())
-                .collect(),
+            problems: ProblemCache::default(),
         })
     }
 
@@ -585,29 +384,8 @@ impl Planner {
     /// (microseconds) and have nothing to prepare. Returns how many problems this call built
     /// (those built already are kept). An unknown domain is a [`PlannerError::BadRequest`].
     pub fn prepare(&self, domain: &str) -> Result<usize, PlannerError> {
-        match known_domain(domain)? {
-            DomainKind::PandaShelf => {
-                let workers = std::thread::available_parallelism().map_or(1, |n| n.get());
-                let next = AtomicUsize::new(0);
-                let built = AtomicUsize::new(0);
-                std::thread::scope(|s| {
-                    for _ in 0..workers.min(self.panda_tests.len()) {
-                        s.spawn(|| loop {
-                            let i = next.fetch_add(1, Ordering::Relaxed);
-                            let Some(cell) = self.panda_tests.get(i) else {
-                                break;
-                            };
-                            cell.get_or_init(|| {
-                                built.fetch_add(1, Ordering::Relaxed);
-                                panda_test_problem(i as u64)
-                            });
-                        });
-                    }
-                });
-                Ok(built.into_inner())
-            }
-            DomainKind::Toy | DomainKind::Pusht => Ok(0),
-        }
+        let kind: DomainKind = domain.parse().map_err(|e: String| bad(&e))?;
+        Ok(self.problems.prepare(kind))
     }
 
     /// Replays the plan of `report` (what [`Planner::plan`] answered to `req`, possibly after
@@ -638,91 +416,16 @@ impl Planner {
         self.with_problem(req, SimulateJob { actions })
     }
 
-    /// Builds the request's problem (domain, start parser, hand-made proposer) and hands it to
-    /// `job`.
+    /// Builds the request's problem (domain, hand-made proposer) and hands it to `job`.
     fn with_problem<J: Job>(&self, req: &PlanRequest, job: J) -> Result<J::Out, PlannerError> {
-        let kind = known_domain(&req.domain)?;
-        // Fields of another domain are refused, not ignored: a client that sends them meant
-        // something this request would not do.
-        req.check_fields()?;
-        match kind {
-            DomainKind::Toy => {
-                let cfg = req.toy.clone().unwrap_or_else(ToyConfig::wall_with_gap);
-                let d = ToyDomain::new(cfg)?;
-                let hand = Locked::new(req.hand_critic.unwrap_or(HandCritic::Euclidean).toy(&d));
-                let parse = |v: &[f64]| match v {
-                    [x, y] => Ok(crate::domain::toy::ToyState { x: *x, y: *y }),
-                    _ => Err(bad("a toy state takes 2 values")),
-                };
-                job.run(self, req, &d, &parse, &hand, 2.0)
-            }
-            DomainKind::PandaShelf => {
-                let id = req.instance.unwrap_or(0);
-                let built;
-                let d = match (&req.scene, req.goal, id) {
-                    // The test set: each instance built once, on first use.
-                    (None, None, 0..PANDA_TESTS) => {
-                        self.panda_tests[id as usize].get_or_init(|| panda_test_problem(id))
-                    }
-                    _ => {
-                        built = panda_problem(id, req.scene.clone(), req.goal)?;
-                        &built
-                    }
-                };
-                let hand = Locked::new(req.hand_critic.unwrap_or(HandCritic::Field).panda(d));
-                let parse = |v: &[f64]| {
-                    <[f64; 7]>::try_from(v)
-                        .map_err(|_| bad("a panda-shelf state takes 7 joint values"))
-                };
-                job.run(self, req, d, &parse, &hand, crate::policy::weights::MODEL_W)
-            }
-            DomainKind::Pusht => {
-                let v: pusht::Variant = req
-                    .variant
-                    .as_deref()
-                    .unwrap_or("fixed")
-                    .parse()
-                    .map_err(|e: String| bad(&e))?;
-                let mut cfg = match (&req.pusht, req.instance_seed, req.instance) {
-                    // `check_fields` refused a config beside the fields that pick a problem,
-                    // and an instance beside an instance seed.
-                    (Some(c), _, _) => c.clone(),
-                    (None, Some(_), Some(_)) => unreachable!("refused by check_fields"),
-                    // Fresh instances live far above the test ids (as in `pachs plan`).
-                    (None, Some(seed), None) => pusht::instance(
-                        v,
-                        FRESH_PUSHT.checked_add(seed).ok_or_else(|| {
-                            bad(&format!(
-                                "instance_seed must be below 2^64 - 2^40, got {seed}"
-                            ))
-                        })?,
-                    ),
-                    (None, None, id) => pusht::instance(v, id.unwrap_or(0)),
-                };
-                if let Some(rule) = req.success {
-                    cfg.success = rule;
-                }
-                let d = PushTDomain::new(cfg)?;
-                let hand = Locked::new(PushTHandProposer::new(d.config()));
-                let parse = |v: &[f64]| match v {
-                    [px, py, bx, by, yaw] => Ok(PushTState {
-                        pusher: [*px, *py],
-                        block: pusht::geometry::Pose2::new(*bx, *by, *yaw),
-                    }),
-                    _ => Err(bad(
-                        "a pusht state takes 5 values (pusher x, y, block x, y, yaw)",
-                    )),
-                };
-                job.run(
-                    self,
-                    req,
-                    &d,
-                    &parse,
-                    &hand,
-                    crate::policy::weights::MODEL_W,
-                )
-            }
-        }
+        req.problem.visit(
+            &self.problems,
+            JobVisitor {
+                planner: self,
+                req,
+                job,
+            },
+        )?
     }
 
     fn budget(
@@ -759,6 +462,7 @@ impl Planner {
         })
     }
 
+    #[allow(clippy::too_many_arguments)]
     fn run<D: MotionPrimitives>(
         &self,
         req: &PlanRequest,
@@ -768,20 +472,21 @@ impl Planner {
         budget: &Budget,
         default_w: f64,
     ) -> Result<PlanAnswer, PlannerError> {
-        let model = self.models.get(&req.domain);
+        let kind = req.problem.kind();
+        let model = self.models.get(kind.name());
         let (proposer, card): (&dyn ProposerHandle, SearchDefaults) = match (req.proposer, model) {
             (ProposerChoice::Hand, _) | (ProposerChoice::Auto, None) => {
                 (hand, SearchDefaults::default())
             }
             (_, Some(m)) => (&m.dispatcher, m.card.clone()),
             (ProposerChoice::Model, None) => {
-                return Err(bad(&format!("no model loaded for `{}`", req.domain)))
+                return Err(bad(&format!("no model loaded for `{kind}`")))
             }
         };
         let mut base = serde_json::to_value(
             AlgoParams {
                 w: default_w,
-                horizon: crate::domain::default_horizon(&req.domain),
+                horizon: kind.default_horizon(),
                 ..AlgoParams::default()
             }
             .with_card(&card),
@@ -843,6 +548,37 @@ impl From<SearchError> for PlannerError {
 
 /// Reads a state from its [`Domain::state_to_vec`] layout.
 type Parse<S> = dyn Fn(&[f64]) -> Result<S, PlannerError>;
+
+/// Hands a built problem to a [`Job`], with the spec's start parser and default weight.
+struct JobVisitor<'a, J> {
+    planner: &'a Planner,
+    req: &'a PlanRequest,
+    job: J,
+}
+
+impl<J: Job> ProblemVisitor for JobVisitor<'_, J> {
+    type Out = Result<J::Out, PlannerError>;
+    fn visit<S: ProblemSpec>(
+        self,
+        _spec: &S,
+        domain: &S::Domain,
+        hand: &dyn ProposerHandle,
+    ) -> Self::Out {
+        let parse = |v: &[f64]| S::parse_state(v).map_err(|e| bad(&e));
+        self.job
+            .run(self.planner, self.req, domain, &parse, hand, S::DEFAULT_W)
+    }
+}
+
+impl From<SpecError> for PlannerError {
+    fn from(e: SpecError) -> Self {
+        match e {
+            SpecError::Invalid(m) => PlannerError::BadRequest(m),
+            SpecError::Field(f) => PlannerError::Field(f),
+            SpecError::Domain(d) => PlannerError::Domain(d),
+        }
+    }
+}
 
 /// What is done with a request's problem once it is built: plan it, or verify a plan of it.
 trait Job {
@@ -1011,16 +747,6 @@ impl Job for VerifyJob<'_> {
             }
         }
     }
-}
-
-/// The domain of a request, else a [`PlannerError::BadRequest`] naming the known ones.
-fn known_domain(domain: &str) -> Result<DomainKind, PlannerError> {
-    domain.parse().map_err(|e: String| bad(&e))
-}
-
-/// Panda-Shelf test instance `id` (`0..PANDA_TESTS`), as the planner keeps it.
-fn panda_test_problem(id: u64) -> PandaDomain {
-    panda_problem(id, None, None).expect("shelf instances are valid")
 }
 
 fn bad(m: &str) -> PlannerError {

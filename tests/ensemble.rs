@@ -340,7 +340,7 @@ fn a_card_listing_members_loads_them_as_one_proposer_that_plans() {
         ..PlannerConfig::default()
     })
     .unwrap();
-    let mut req = PlanRequest::new("toy");
+    let mut req = PlanRequest::for_domain(pachs::domain::DomainKind::Toy);
     req.budget.max_edges = Some(300);
     let v = planner.plan(&req, None).unwrap();
     assert!(

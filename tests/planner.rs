@@ -108,8 +108,44 @@ fn bad_requests_are_typed_errors() {
     assert!(
         serde_json::from_str::<PlanRequest>(r#"{"domain": "toy", "algorithm": "astar"}"#).is_err()
     );
+    // The problem is typed by its domain: a field of another domain's problem, an unknown
+    // domain or a bad variant is refused when the request is read, naming it.
+    for (json, needle) in [
+        (r#"{"domain": "mars"}"#, "unknown domain `mars`"),
+        (r#"{"instance": 3}"#, "missing field `domain`"),
+        (
+            r#"{"domain": "toy", "goal": [0.5, 0.0, 0.5]}"#,
+            "`goal` applies to panda-shelf requests, not toy",
+        ),
+        (
+            r#"{"domain": "toy", "scene": {"obstacles": []}}"#,
+            "`scene` applies to panda-shelf requests, not toy",
+        ),
+        (
+            r#"{"domain": "panda-shelf", "instance_seed": 3}"#,
+            "`instance_seed` applies to pusht requests, not panda-shelf",
+        ),
+        (
+            r#"{"domain": "pusht", "hand_critic": "field"}"#,
+            "`hand_critic` applies to toy and panda-shelf requests, not pusht",
+        ),
+        (
+            r#"{"domain": "toy", "instance": 3}"#,
+            "`instance` applies to panda-shelf and pusht requests, not toy",
+        ),
+        (
+            r#"{"domain": "pusht", "variant": "sideways"}"#,
+            "unknown variant `sideways`",
+        ),
+        (r#"{"domain": "toy", "wings": 2}"#, "unknown field `wings`"),
+    ] {
+        let e = serde_json::from_str::<PlanRequest>(json).unwrap_err();
+        assert!(
+            e.to_string().contains(needle),
+            "{json}: `{e}` lacks `{needle}`"
+        );
+    }
     let cases = [
-        (r#"{"domain": "mars"}"#, "unknown domain"),
         (r#"{"domain": "toy", "params": {"kk": 3}}"#, "unknown field"),
         (
             r#"{"domain": "toy", "params": {"threads": "two"}}"#,
@@ -126,32 +162,14 @@ fn bad_requests_are_typed_errors() {
         ),
         (r#"{"domain": "toy", "start": [1, 2, 3]}"#, "2 values"),
         (
-            r#"{"domain": "toy", "goal": [0.5, 0.0, 0.5]}"#,
-            "`goal` applies to panda-shelf",
-        ),
-        (
-            r#"{"domain": "toy", "scene": {"obstacles": []}}"#,
-            "`scene` applies to panda-shelf",
-        ),
-        (
-            r#"{"domain": "panda-shelf", "instance_seed": 3}"#,
-            "`instance_seed` applies to pusht",
-        ),
-        (
-            r#"{"domain": "pusht", "hand_critic": "field"}"#,
-            "`hand_critic` applies to toy and panda-shelf",
-        ),
-        (
             r#"{"domain": "pusht", "instance": 2, "instance_seed": 3}"#,
             "not both",
         ),
-        (r#"{"domain": "toy", "instance": 3}"#, "`instance` applies"),
         (
             r#"{"domain": "pusht", "instance_seed": 18446744073709551615}"#,
             "instance_seed must be below",
         ),
         (r#"{"domain": "panda-shelf", "start": [0, 0]}"#, "7 joint"),
-        (r#"{"domain": "pusht", "variant": "sideways"}"#, "variant"),
         (r#"{"domain": "toy", "proposer": "model"}"#, "no model"),
     ];
     for (json, needle) in cases {
@@ -434,15 +452,20 @@ fn check_fields_names_the_fields_that_clash() {
     use pachs::planner::FieldError;
     let req = |json: &str| -> PlanRequest { serde_json::from_str(json).unwrap() };
     let cfg = serde_json::to_string(&instance(Variant::Fixed, 0)).unwrap();
+    // A field of another domain cannot be held by a typed problem: the registry names it.
+    assert_eq!(
+        pachs::problem::check_owner(pachs::domain::DomainKind::Toy, "variant"),
+        Err(FieldError::OtherDomain {
+            field: "variant",
+            domains: vec![pachs::domain::DomainKind::Pusht],
+            domain: pachs::domain::DomainKind::Toy,
+        })
+    );
+    assert_eq!(
+        pachs::problem::check_owner(pachs::domain::DomainKind::Pusht, "variant"),
+        Ok(())
+    );
     let cases: Vec<(String, FieldError)> = vec![
-        (
-            r#"{"domain": "toy", "variant": "random"}"#.into(),
-            FieldError::OtherDomain {
-                field: "variant",
-                domains: &["pusht"],
-                domain: "toy".into(),
-            },
-        ),
         (
             r#"{"domain": "pusht", "instance": 1, "instance_seed": 2}"#.into(),
             FieldError::Exclusive("instance", "instance_seed"),

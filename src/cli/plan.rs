@@ -1,16 +1,20 @@
 //! `pachs plan` (one instance, one algorithm) and `pachs demo`.
 
+use crate::domain::panda::problem::PandaProblem;
 use crate::domain::panda::proposer::PandaHandProposer;
 use crate::domain::panda::scene::Scene;
 use crate::domain::panda::PandaDomain;
 use crate::domain::pusht;
+use crate::domain::pusht::problem::PushTProblem;
 use crate::domain::pusht::proposer::PushTHandProposer;
 use crate::domain::pusht::PushTConfig;
 use crate::domain::pusht::PushTDomain;
 use crate::domain::pusht::Variant;
+use crate::domain::spec::ProblemSpec;
 use crate::domain::toy::ToyConfig;
 use crate::domain::toy::ToyDomain;
 use crate::domain::toy::ToyProposer;
+use crate::domain::toy_problem::ToyProblem;
 use crate::domain::DomainKind;
 use crate::domain::MotionPrimitives;
 use crate::domain::SyntheticWork;
@@ -27,6 +31,7 @@ use crate::policy::dispatch::DispatcherConfig;
 use crate::policy::weights::Layout;
 use crate::policy::Locked;
 use crate::policy::ProposerHandle;
+use crate::problem::{self, Problem};
 use crate::search::AlgoParams;
 use crate::search::Algorithm;
 use crate::search::Budget;
@@ -231,58 +236,7 @@ pub(crate) fn request_of(args: &PlanArgs) -> Result<PlanRequest, String> {
             args.domain
         ));
     }
-    let mut req = PlanRequest::new(&args.domain);
-    // A test-set index (default 0) on the Panda and PushT.
-    let index = || -> Result<Option<u64>, String> {
-        let id = args.instance.as_deref().unwrap_or("0");
-        id.parse()
-            .map(Some)
-            .map_err(|e| format!("--instance for {} is a test-set index: {e}", args.domain))
-    };
-    match kind {
-        DomainKind::Toy => req.toy = Some(toy_config_of(args)?),
-        DomainKind::PandaShelf => req.instance = index()?,
-        DomainKind::Pusht => match (&args.config, args.instance_seed) {
-            (Some(path), _) => {
-                let text = std::fs::read_to_string(path)
-                    .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
-                let cfg: PushTConfig = serde_json::from_str(&text)
-                    .map_err(|e| format!("malformed PushT config {}: {e}", path.display()))?;
-                req.pusht = Some(cfg);
-            }
-            (None, Some(_)) if args.instance.is_none() => {}
-            // An index beside a seed goes in too, even one that does not parse: the planner
-            // refuses the pair, and the pair is the mistake to name.
-            (None, Some(_)) => req.instance = Some(index().ok().flatten().unwrap_or(0)),
-            (None, None) => req.instance = index()?,
-        },
-    }
-    // Every other problem flag goes into the request as given, on every domain: the planner
-    // refuses a field of another domain (a Panda `--scene` on the toy, a PushT `--variant`
-    // beside a PushT `--config`) rather than ignoring it, for the command line as for HTTP.
-    req.variant = args.variant.map(|v| variant_name(v).to_string());
-    req.instance_seed = args.instance_seed;
-    req.success = args.success;
-    req.scene = args
-        .scene
-        .as_deref()
-        .map(Scene::from_file)
-        .transpose()
-        .map_err(|e| e.to_string())?;
-    req.goal = args
-        .goal
-        .as_deref()
-        .map(|g| {
-            <[f64; 3]>::try_from(g)
-                .map_err(|_| format!("--goal takes 3 values x,y,z, got {}", g.len()))
-        })
-        .transpose()?;
-    // The hand-made proposer's critic (toy and Panda; PushT's hand-made proposer has one).
-    req.hand_critic = args
-        .critic
-        .as_deref()
-        .map(str::parse::<HandCritic>)
-        .transpose()?;
+    let mut req = PlanRequest::new(problem_of(args, kind)?);
     req.algorithm = args.algo;
     // JSON carries no NaN or infinity: refuse them here, with the search's own wording.
     for (name, v) in [
@@ -342,6 +296,85 @@ pub(crate) fn request_of(args: &PlanArgs) -> Result<PlanRequest, String> {
         None => ProposerChoice::Hand,
     };
     Ok(req)
+}
+
+/// The problem `pachs plan`'s flags name, typed by `kind`: a flag of another domain's problem
+/// is refused by name (as the planner refuses such a field of a JSON request), not ignored.
+fn problem_of(args: &PlanArgs, kind: DomainKind) -> Result<Problem, String> {
+    // The hand-made proposer's critic (toy and Panda): an unknown one is named on every domain.
+    let hand_critic = args
+        .critic
+        .as_deref()
+        .map(str::parse::<HandCritic>)
+        .transpose()?;
+    for (field, given) in [
+        ("variant", args.variant.is_some()),
+        ("instance_seed", args.instance_seed.is_some()),
+        ("success", args.success.is_some()),
+        ("scene", args.scene.is_some()),
+        ("goal", args.goal.is_some()),
+        ("hand_critic", hand_critic.is_some()),
+    ] {
+        if given {
+            problem::check_owner(kind, field).map_err(|e| e.describe(flag_of))?;
+        }
+    }
+    // A test-set index (default 0) on the Panda and PushT.
+    let index = || -> Result<Option<u64>, String> {
+        let id = args.instance.as_deref().unwrap_or("0");
+        id.parse()
+            .map(Some)
+            .map_err(|e| format!("--instance for {} is a test-set index: {e}", args.domain))
+    };
+    Ok(match kind {
+        DomainKind::Toy => ToyProblem {
+            toy: Some(toy_config_of(args)?),
+            hand_critic,
+        }
+        .into(),
+        DomainKind::PandaShelf => PandaProblem {
+            instance: index()?,
+            scene: args
+                .scene
+                .as_deref()
+                .map(Scene::from_file)
+                .transpose()
+                .map_err(|e| e.to_string())?,
+            goal: args
+                .goal
+                .as_deref()
+                .map(|g| {
+                    <[f64; 3]>::try_from(g)
+                        .map_err(|_| format!("--goal takes 3 values x,y,z, got {}", g.len()))
+                })
+                .transpose()?,
+            hand_critic,
+        }
+        .into(),
+        DomainKind::Pusht => {
+            let mut p = PushTProblem {
+                variant: args.variant,
+                instance_seed: args.instance_seed,
+                success: args.success,
+                ..PushTProblem::default()
+            };
+            match (&args.config, args.instance_seed) {
+                (Some(path), _) => {
+                    let text = std::fs::read_to_string(path)
+                        .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+                    let cfg: PushTConfig = serde_json::from_str(&text)
+                        .map_err(|e| format!("malformed PushT config {}: {e}", path.display()))?;
+                    p.pusht = Some(cfg);
+                }
+                (None, Some(_)) if args.instance.is_none() => {}
+                // An index beside a seed goes in too, even one that does not parse: the spec
+                // refuses the pair, and the pair is the mistake to name.
+                (None, Some(_)) => p.instance = Some(index().ok().flatten().unwrap_or(0)),
+                (None, None) => p.instance = index()?,
+            }
+            p.into()
+        }
+    })
 }
 
 /// The planner `pachs plan` runs its one request on: the model of `--weights` (if any) behind
@@ -424,14 +457,6 @@ pub(crate) const DEFAULT_BUDGET_EDGES: u64 = 100_000;
 /// "No limit" for a command-line search: ten years.
 const NO_TIME_LIMIT: Duration = Duration::from_secs(10 * 365 * 24 * 3600);
 
-fn variant_name(v: Variant) -> &'static str {
-    match v {
-        Variant::Fixed => "fixed",
-        Variant::Random => "random",
-        Variant::Obstacles => "obstacles",
-    }
-}
-
 /// Runs `pachs plan`: one request on a [`Planner`] of its own.
 pub fn plan(args: PlanArgs) -> Result<(), String> {
     let req = request_of(&args)?;
@@ -496,11 +521,19 @@ pub(crate) fn panda_proposer(
     domain: &PandaDomain,
     critic: &str,
 ) -> Result<PandaHandProposer, String> {
-    Ok(critic.parse::<HandCritic>()?.panda(domain))
+    let spec = PandaProblem {
+        hand_critic: Some(critic.parse()?),
+        ..PandaProblem::default()
+    };
+    Ok(spec.hand_proposer(domain))
 }
 
 pub(crate) fn toy_proposer(domain: &ToyDomain, critic: &str) -> Result<ToyProposer, String> {
-    Ok(critic.parse::<HandCritic>()?.toy(domain))
+    let spec = ToyProblem {
+        hand_critic: Some(critic.parse()?),
+        toy: None,
+    };
+    Ok(spec.hand_proposer(domain))
 }
 
 /// The shipped weights `weights/NAME.safetensors` (from the working directory, else the source

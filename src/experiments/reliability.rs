@@ -1,7 +1,13 @@
 //! The reliability benches (`pachs bench overshoot`, `pachs bench stress`): wall-clock limits
 //! that hold, and one [`Planner`] under many threads at once with a watchdog.
 
+use crate::domain::panda::problem::PandaProblem;
+use crate::domain::pusht::problem::PushTProblem;
+use crate::domain::pusht::Variant;
+use crate::domain::toy_problem::ToyProblem;
+use crate::domain::DomainKind;
 use crate::planner::{PlanRequest, Planner, PlannerError};
+use crate::problem::Problem;
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
@@ -28,17 +34,16 @@ pub fn endless_toy(work: u64) -> crate::domain::toy::ToyConfig {
 /// problem the limit interrupts (toy: [`endless_toy`]; PushT and Panda: test instances, whose
 /// searches rarely finish within a few tens of milliseconds).
 pub fn overshoot_request(domain: &str, i: usize, limit_s: f64, threads: usize) -> PlanRequest {
-    let mut v = serde_json::json!({
-        "domain": domain,
-        "params": {"threads": threads, "seed": i},
-        "budget": {"time_limit_s": limit_s},
+    let kind: DomainKind = domain.parse().expect("a known domain");
+    let id = (i % 100) as u64;
+    let mut req = PlanRequest::new(match kind {
+        DomainKind::Toy => Problem::from(ToyProblem::config(endless_toy(2_000))),
+        DomainKind::PandaShelf => PandaProblem::test(id).into(),
+        DomainKind::Pusht => PushTProblem::test(Variant::Fixed, id).into(),
     });
-    if domain.parse() == Ok(crate::domain::DomainKind::Toy) {
-        v["toy"] = serde_json::to_value(endless_toy(2_000)).expect("serialises");
-    } else {
-        v["instance"] = serde_json::json!(i % 100);
-    }
-    serde_json::from_value(v).expect("a valid request")
+    req.params = Some(serde_json::json!({"threads": threads, "seed": i}));
+    req.budget.time_limit_s = Some(limit_s);
+    req
 }
 
 /// Overshoot of one domain's searches past their wall-clock limit.
@@ -120,21 +125,16 @@ pub fn overshoot(
 /// Request `i` of the stress bench: small searches on every domain, one search thread each,
 /// fixed seeds, edge budgets (so a request's answer does not depend on the machine's speed).
 pub fn stress_request(i: usize) -> PlanRequest {
-    let v = match i % 3 {
-        0 => serde_json::json!({
-            "domain": "toy", "params": {"threads": 1, "seed": i % 7},
-            "budget": {"max_edges": 3000}
-        }),
-        1 => serde_json::json!({
-            "domain": "pusht", "instance": i % 10, "params": {"threads": 1, "seed": i % 7},
-            "budget": {"max_edges": 1500}
-        }),
-        _ => serde_json::json!({
-            "domain": "panda-shelf", "instance": i % 10, "params": {"threads": 1, "seed": i % 7},
-            "budget": {"max_edges": 1500}
-        }),
+    let id = (i % 10) as u64;
+    let (problem, edges) = match i % 3 {
+        0 => (Problem::from(ToyProblem::default()), 3000),
+        1 => (PushTProblem::test(Variant::Fixed, id).into(), 1500),
+        _ => (PandaProblem::test(id).into(), 1500),
     };
-    serde_json::from_value(v).expect("a valid request")
+    let mut req = PlanRequest::new(problem);
+    req.params = Some(serde_json::json!({"threads": 1, "seed": i % 7}));
+    req.budget.max_edges = Some(edges);
+    req
 }
 
 /// What the stress bench saw.
@@ -260,7 +260,7 @@ pub fn stress(
                                     *differing_by
                                         .lock()
                                         .unwrap_or_else(PoisonError::into_inner)
-                                        .entry(req.domain.clone())
+                                        .entry(req.problem.kind().name().to_string())
                                         .or_default() += 1;
                                 }
                                 *outcomes

@@ -22,6 +22,7 @@ pub mod collision;
 pub mod execution;
 pub mod heuristic;
 pub mod kinematics;
+pub mod problem;
 pub mod proposer;
 pub mod scene;
 pub mod shelf;

@@ -36,6 +36,7 @@
 pub mod execution;
 pub mod geometry;
 pub mod physics;
+pub mod problem;
 pub mod proposer;
 
 use super::{ActionBounds, Domain, DomainError, Goal, MotionPrimitives, StateKey, Transition};
