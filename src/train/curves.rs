@@ -1,9 +1,39 @@
-//! The training log as CSV, and its plot (return and success rate against steps) as SVG.
+//! The training log: its rows ([`LogRow`]), as CSV, and their plot (return and success rate
+//! against steps) as SVG.
 
-use super::LogRow;
 #[cfg(feature = "cli")]
 use plotters::prelude::*;
+use serde::{Deserialize, Serialize};
 use std::path::Path;
+
+/// One CSV row of the training log.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LogRow {
+    /// Transitions so far.
+    pub step: u64,
+    /// Gradient updates so far.
+    pub updates: u64,
+    /// Episodes finished so far.
+    pub episodes: u64,
+    /// Wall time, seconds (this process; a resumed run adds to the checkpoint's).
+    pub wall_s: f64,
+    /// Episodes per second over the last interval.
+    pub episodes_per_s: f64,
+    /// Updates per second over the last interval.
+    pub updates_per_s: f64,
+    /// Mean return (negated unshaped cost) of the last 100 episodes.
+    pub recent_return: f64,
+    /// Success rate of the last 100 episodes.
+    pub recent_success: f64,
+    /// Mean critic loss over the interval.
+    pub q_loss: f64,
+    /// Mean actor loss over the interval.
+    pub actor_loss: f64,
+    /// Temperature.
+    pub alpha: f64,
+    /// Policy entropy estimate.
+    pub entropy: f64,
+}
 
 const HEADER: &str = "step,updates,episodes,wall_s,episodes_per_s,updates_per_s,recent_return,recent_success,q_loss,actor_loss,alpha,entropy";
 
