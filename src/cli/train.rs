@@ -80,9 +80,21 @@ impl DemosArgs {
 
 /// Runs `pachs demos`.
 pub fn demos_cmd(a: &DemosArgs) -> Result<(), String> {
-    use crate::train::{
-        collect_demos, demos::Demos, tasks, CollectConfig, DemoProposer, DemoStarts,
-    };
+    let (pachs_cfg, network) = demos_settings(a)?;
+    let bar = demos_bar(a.instances);
+    let (demos, report) = generate_demos(a, &pachs_cfg, network.as_ref(), &bar)?;
+    bar.finish_and_clear();
+    demos.save(&a.out).map_err(|e| e.to_string())?;
+    demos_report(a, network.as_ref().map(|(_, s)| *s), &demos, &report);
+    Ok(())
+}
+
+/// Checks `pachs demos`' flags and makes the searches' PACHS settings and, with a weights file,
+/// the trained proposer's dispatcher and sampling spread (the proposer refuses a spread that
+/// is not finite and positive).
+fn demos_settings(
+    a: &DemosArgs,
+) -> Result<(crate::search::pachs::PachsConfig, Option<(Dispatcher, f32)>), String> {
     if a.instances == 0 || a.budget == 0 || a.rollout_horizon == Some(0) {
         return Err("--instances, --budget and --rollout-horizon must be positive".into());
     }
@@ -102,8 +114,6 @@ pub fn demos_cmd(a: &DemosArgs) -> Result<(), String> {
     if a.std_scale.is_some() && a.proposer == "hand" {
         return Err("--std-scale is a trained proposer's: give --proposer a weights file".into());
     }
-    // A trained proposer's dispatcher and sampling spread (the proposer refuses a spread that
-    // is not finite and positive).
     let network = if a.proposer == "hand" {
         None
     } else {
@@ -117,7 +127,12 @@ pub fn demos_cmd(a: &DemosArgs) -> Result<(), String> {
         Some((network_dispatcher(path, std_scale)?, std_scale))
     };
     pachs_cfg.validate().map_err(|e| e.to_string())?;
-    let bar = indicatif::ProgressBar::new(a.instances as u64);
+    Ok((pachs_cfg, network))
+}
+
+/// The progress bar of `instances` demonstration instances.
+fn demos_bar(instances: usize) -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::new(instances as u64);
     bar.set_style(
         indicatif::ProgressStyle::with_template(
             "{spinner} demos [{bar:30}] {pos}/{len} (eta {eta})",
@@ -125,100 +140,129 @@ pub fn demos_cmd(a: &DemosArgs) -> Result<(), String> {
         .expect("template")
         .progress_chars("=> "),
     );
-    fn run<T: tasks::Task>(
-        task: &T,
-        a: &DemosArgs,
-        cfg: &crate::search::pachs::PachsConfig,
-        network: Option<(&Dispatcher, f32)>,
-        hand: &crate::train::ProposerFactory<T::D>,
-        bar: &indicatif::ProgressBar,
-    ) -> Result<(Demos, crate::train::CollectReport), String> {
-        use crate::domain::Domain;
-        let probe =
-            task.sample(&mut <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(0));
-        let who = match network {
-            Some((_, s)) => format!("{} (sampling spread x {s})", a.proposer),
-            None => "the hand-made proposer".to_string(),
-        };
-        let mut source = format!(
-            "pachs demos: PACHS with {who} on {} training instances, seed {}",
-            a.instances, a.seed
-        );
-        if a.from_rollout > 0 {
-            source += &format!(
-                ", {} searches from each failed {}-step mean-action rollout",
-                a.from_rollout,
-                a.horizon()
-            );
-        }
-        let mut d = Demos::new(
-            task.name(),
-            task.observation_layout(),
-            probe.observation_dim(),
-            probe.action_dim(),
-            &source,
-        );
-        let proposer = match network {
-            Some((n, _)) => DemoProposer::Shared(n),
-            None => DemoProposer::PerInstance(hand),
-        };
-        let starts = match a.from_rollout {
-            0 => DemoStarts::Start,
-            n => DemoStarts::Rollout {
-                per_instance: n,
-                horizon: a.horizon(),
-            },
-        };
-        let collect = CollectConfig {
-            pachs: cfg.clone(),
-            budget_edges: a.budget,
-            instances: a.instances,
-            seed: a.seed,
-            starts,
-        };
-        let r = collect_demos(task, proposer, &collect, &mut d, Some(&|| bar.inc(1)))
-            .map_err(|e| e.to_string())?;
-        Ok((d, r))
-    }
-    let (demos, report) = match a.domain.parse::<DomainKind>()? {
-        DomainKind::Toy => run(
+    bar
+}
+
+/// Collects the demonstrations on `a.domain`'s training task, with the trained proposer of
+/// `network` or else the domain's hand-made one (made for each instance).
+fn generate_demos(
+    a: &DemosArgs,
+    pachs_cfg: &crate::search::pachs::PachsConfig,
+    network: Option<&(Dispatcher, f32)>,
+    bar: &indicatif::ProgressBar,
+) -> Result<(crate::train::demos::Demos, crate::train::CollectReport), String> {
+    use crate::train::tasks;
+    let network = network.map(|(n, s)| (n, *s));
+    Ok(match a.domain.parse::<DomainKind>()? {
+        DomainKind::Toy => collect_on(
             &tasks::ToyTask,
             a,
-            &pachs_cfg,
-            network.as_ref().map(|(n, s)| (n, *s)),
+            pachs_cfg,
+            network,
             &|d: &crate::domain::toy::ToyDomain| {
                 Ok(Box::new(Locked::new(toy_proposer(d, "euclidean")?)) as Box<dyn ProposerHandle>)
             },
-            &bar,
+            bar,
         )?,
-        DomainKind::PandaShelf => run(
+        DomainKind::PandaShelf => collect_on(
             &tasks::PandaShelfTask::default(),
             a,
-            &pachs_cfg,
-            network.as_ref().map(|(n, s)| (n, *s)),
+            pachs_cfg,
+            network,
             &|d: &PandaDomain| {
                 Ok(Box::new(Locked::new(panda_proposer(d, "field")?)) as Box<dyn ProposerHandle>)
             },
-            &bar,
+            bar,
         )?,
-        DomainKind::Pusht => run(
+        DomainKind::Pusht => collect_on(
             &tasks::PushTTask::new(a.variant.parse()?),
             a,
-            &pachs_cfg,
-            network.as_ref().map(|(n, s)| (n, *s)),
+            pachs_cfg,
+            network,
             &|d: &PushTDomain| {
                 Ok(Box::new(Locked::new(PushTHandProposer::new(d.config())))
                     as Box<dyn ProposerHandle>)
             },
-            &bar,
+            bar,
         )?,
+    })
+}
+
+/// Runs the demonstration searches of `a` on `task` into a new demonstration file (its source
+/// line says who searched where), one tick of `bar` per instance.
+fn collect_on<T: crate::train::tasks::Task>(
+    task: &T,
+    a: &DemosArgs,
+    cfg: &crate::search::pachs::PachsConfig,
+    network: Option<(&Dispatcher, f32)>,
+    hand: &crate::train::ProposerFactory<T::D>,
+    bar: &indicatif::ProgressBar,
+) -> Result<(crate::train::demos::Demos, crate::train::CollectReport), String> {
+    use crate::domain::Domain;
+    use crate::train::{collect_demos, demos::Demos, CollectConfig, DemoProposer, DemoStarts};
+    let probe = task.sample(&mut <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(0));
+    let mut d = Demos::new(
+        task.name(),
+        task.observation_layout(),
+        probe.observation_dim(),
+        probe.action_dim(),
+        &demos_source(a, network.map(|(_, s)| s)),
+    );
+    let proposer = match network {
+        Some((n, _)) => DemoProposer::Shared(n),
+        None => DemoProposer::PerInstance(hand),
     };
-    bar.finish_and_clear();
-    demos.save(&a.out).map_err(|e| e.to_string())?;
+    let starts = match a.from_rollout {
+        0 => DemoStarts::Start,
+        n => DemoStarts::Rollout {
+            per_instance: n,
+            horizon: a.horizon(),
+        },
+    };
+    let collect = CollectConfig {
+        pachs: cfg.clone(),
+        budget_edges: a.budget,
+        instances: a.instances,
+        seed: a.seed,
+        starts,
+    };
+    let r = collect_demos(task, proposer, &collect, &mut d, Some(&|| bar.inc(1)))
+        .map_err(|e| e.to_string())?;
+    Ok((d, r))
+}
+
+/// The demonstration file's source line: the proposer (with the trained one's sampling
+/// spread `std_scale`), the instances and seed, and the rollout starts.
+fn demos_source(a: &DemosArgs, std_scale: Option<f32>) -> String {
+    let who = match std_scale {
+        Some(s) => format!("{} (sampling spread x {s})", a.proposer),
+        None => "the hand-made proposer".to_string(),
+    };
+    let mut source = format!(
+        "pachs demos: PACHS with {who} on {} training instances, seed {}",
+        a.instances, a.seed
+    );
+    if a.from_rollout > 0 {
+        source += &format!(
+            ", {} searches from each failed {}-step mean-action rollout",
+            a.from_rollout,
+            a.horizon()
+        );
+    }
+    source
+}
+
+/// Prints what `pachs demos` did: JSON with `--json`, else a line (two with rollout starts).
+fn demos_report(
+    a: &DemosArgs,
+    std_scale: Option<f32>,
+    demos: &crate::train::demos::Demos,
+    report: &crate::train::CollectReport,
+) {
     let out = json!({
         "domain": a.domain,
         "proposer": a.proposer,
-        "std_scale": network.as_ref().map(|(_, s)| *s),
+        "std_scale": std_scale,
         "out": a.out.display().to_string(),
         "report": report,
         "episodes": demos.episodes(),
@@ -243,7 +287,6 @@ pub fn demos_cmd(a: &DemosArgs) -> Result<(), String> {
             report.wall_s
         );
     }
-    Ok(())
 }
 
 #[allow(clippy::too_many_arguments)]
