@@ -117,151 +117,26 @@ impl Cooperative {
         cfg: &SacConfig,
         norm: &ObsNorm,
     ) -> Result<(Self, usize, usize, usize), FusedError> {
-        let widest = cfg
-            .actor_hidden
-            .iter()
-            .chain(&cfg.critic_hidden)
-            .copied()
-            .chain([cfg.obs_dim + cfg.act_dim])
-            .max()
-            .unwrap_or(1);
-        let max_width = widest.div_ceil(WORKGROUP) * WORKGROUP;
-        let limit = device.limits().max_compute_workgroup_storage_size as usize;
-        let bytes = |p: usize| 4 * (2 * p * max_width + 3 * p);
-        // Rows come in groups of 4 (one vec4 of activations per unit).
-        let mut rows = MAX_ROWS_PER_GROUP;
-        while rows > 4 && bytes(rows) > limit {
-            rows /= 2;
-        }
-        if bytes(rows) > limit {
-            return Err(FusedError::Unsupported(format!(
-                "a layer of width {widest} needs {} bytes of workgroup memory for 4 rows, the \
-                 adapter has {limit}",
-                bytes(rows)
-            )));
-        }
-        // The weights, in the order of the shader's layer table.
-        let mut pk = Packer { data: Vec::new() };
-        let a = &model.actor;
-        let mut table: Vec<u32> = vec![
-            a.hidden.len() as u32,
-            model.qf1.hidden.len() as u32,
-            pk.push(&norm.mean),
-            pk.push(&norm.std),
-            pk.push(&to_vec(a.action_scale.val())),
-            pk.push(&to_vec(a.action_bias.val())),
-            0,
-            0,
-        ];
-        for l in a.hidden.iter().chain([&a.mean, &a.log_std]) {
-            table.extend(pk.linear(l));
-        }
-        for q in [&model.qf1, &model.qf2] {
-            if q.hidden.len() != model.qf1.hidden.len() {
-                return Err(FusedError::Unsupported(
-                    "the two Q networks differ in depth".into(),
-                ));
-            }
-            for (i, l) in q.hidden.iter().enumerate() {
-                table.extend(pk.linear(l));
-                table.extend(pk.norm(q.norms.get(i)));
-            }
-            table.extend(pk.linear(&q.out));
-            table.extend([NONE, NONE]);
-        }
-        // Every layer's shapes within the kernel's layout (a loaded model's are checked against
-        // the card already; this guards the kernel itself).
-        let layer_ok = |e: &[u32]| (e[2] as usize) <= max_width && (e[3] as usize) <= max_width;
-        let actor_layers = a.hidden.len() + 2;
-        if !table[8..8 + 4 * actor_layers].chunks(4).all(layer_ok)
-            || !table[8 + 4 * actor_layers..].chunks(6).all(layer_ok)
-        {
-            return Err(FusedError::Unsupported(
-                "a layer wider than the kernel layout".into(),
-            ));
-        }
-        if pk.data.iter().any(|v| !v.is_finite()) {
-            return Err(FusedError::Unsupported("non-finite weights".into()));
-        }
-
-        let src = SHADER
-            .replace("{WG}", &WORKGROUP.to_string())
-            .replace("{P}", &rows.to_string())
-            .replace("{MAXW}", &max_width.to_string());
-        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-            label: Some("propose.wgsl"),
-            source: wgpu::ShaderSource::Wgsl(src.into()),
-        });
-        let storage = |binding: u32, read_only: bool| wgpu::BindGroupLayoutEntry {
-            binding,
-            visibility: wgpu::ShaderStages::COMPUTE,
-            ty: wgpu::BindingType::Buffer {
-                ty: wgpu::BufferBindingType::Storage { read_only },
-                has_dynamic_offset: false,
-                min_binding_size: None,
-            },
-            count: None,
-        };
-        let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-            label: Some("pachs fused"),
-            entries: &[
-                wgpu::BindGroupLayoutEntry {
-                    binding: 0,
-                    visibility: wgpu::ShaderStages::COMPUTE,
-                    ty: wgpu::BindingType::Buffer {
-                        ty: wgpu::BufferBindingType::Uniform,
-                        has_dynamic_offset: false,
-                        min_binding_size: None,
-                    },
-                    count: None,
-                },
-                storage(1, true),
-                storage(2, true),
-                storage(3, true),
-                storage(4, true),
-                storage(5, false),
-                storage(6, false),
-            ],
-        });
-        let pl = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-            label: Some("pachs fused"),
-            bind_group_layouts: &[Some(&layout)],
-            immediate_size: 0,
-        });
-        let pipeline = |entry: &str| {
-            device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-                label: Some(entry),
-                layout: Some(&pl),
-                module: &module,
-                entry_point: Some(entry),
-                compilation_options: Default::default(),
-                cache: None,
-            })
-        };
-        let actor = pipeline("actor");
-        let critic = pipeline("critic");
-        let upload = |label: &str, bytes: &[u8], usage: wgpu::BufferUsages| {
-            let b = device.create_buffer(&wgpu::BufferDescriptor {
-                label: Some(label),
-                size: (bytes.len() as u64).max(16).next_multiple_of(4),
-                usage: usage | wgpu::BufferUsages::COPY_DST,
-                mapped_at_creation: false,
-            });
-            queue.write_buffer(&b, 0, bytes);
-            b
-        };
+        let (rows, max_width) = rows_per_group(device, cfg)?;
+        let (pk, table) = pack(model, norm, max_width)?;
+        let (layout, actor, critic) = pipelines(device, rows, max_width);
         let weights = upload(
+            device,
+            queue,
             "weights",
             bytemuck::cast_slice(&pk.data),
             wgpu::BufferUsages::STORAGE,
         );
         let table_buf = upload(
+            device,
+            queue,
             "table",
             bytemuck::cast_slice(&table),
             wgpu::BufferUsages::STORAGE,
         );
-        let actor_params = upload("actor params", &[0; 32], wgpu::BufferUsages::UNIFORM);
-        let critic_params = upload("critic params", &[0; 32], wgpu::BufferUsages::UNIFORM);
+        let uniform = wgpu::BufferUsages::UNIFORM;
+        let actor_params = upload(device, queue, "actor params", &[0; 32], uniform);
+        let critic_params = upload(device, queue, "critic params", &[0; 32], uniform);
         let c = Cooperative {
             actor,
             critic,
@@ -273,7 +148,7 @@ impl Cooperative {
             bufs: None,
             rows,
         };
-        Ok((c, rows, max_width, bytes(rows)))
+        Ok((c, rows, max_width, workgroup_bytes(rows, max_width)))
     }
 
     pub(super) fn ensure(
@@ -418,4 +293,182 @@ impl Cooperative {
             read_ad,
         )
     }
+}
+
+/// Bytes of workgroup memory the shader uses for `rows` rows per workgroup and layers up to
+/// `max_width` wide.
+fn workgroup_bytes(rows: usize, max_width: usize) -> usize {
+    4 * (2 * rows * max_width + 3 * rows)
+}
+
+/// Rows per workgroup (the most, halved down to 4, whose activations fit the adapter's
+/// workgroup memory) and the widest layer rounded up to the workgroup; `Unsupported` where
+/// even 4 rows do not fit.
+fn rows_per_group(device: &wgpu::Device, cfg: &SacConfig) -> Result<(usize, usize), FusedError> {
+    let widest = cfg
+        .actor_hidden
+        .iter()
+        .chain(&cfg.critic_hidden)
+        .copied()
+        .chain([cfg.obs_dim + cfg.act_dim])
+        .max()
+        .unwrap_or(1);
+    let max_width = widest.div_ceil(WORKGROUP) * WORKGROUP;
+    let limit = device.limits().max_compute_workgroup_storage_size as usize;
+    let bytes = |p: usize| workgroup_bytes(p, max_width);
+    // Rows come in groups of 4 (one vec4 of activations per unit).
+    let mut rows = MAX_ROWS_PER_GROUP;
+    while rows > 4 && bytes(rows) > limit {
+        rows /= 2;
+    }
+    if bytes(rows) > limit {
+        return Err(FusedError::Unsupported(format!(
+            "a layer of width {widest} needs {} bytes of workgroup memory for 4 rows, the \
+             adapter has {limit}",
+            bytes(rows)
+        )));
+    }
+    Ok((rows, max_width))
+}
+
+/// Packs the weights in the order of the shader's layer table and builds the table (counts,
+/// scalar offsets, then per layer its offsets and shape); `Unsupported` where the critics
+/// differ in depth, a layer is wider than `max_width`, or a weight is not finite.
+fn pack(
+    model: &SacModel,
+    norm: &ObsNorm,
+    max_width: usize,
+) -> Result<(Packer, Vec<u32>), FusedError> {
+    // The weights, in the order of the shader's layer table.
+    let mut pk = Packer { data: Vec::new() };
+    let a = &model.actor;
+    let mut table: Vec<u32> = vec![
+        a.hidden.len() as u32,
+        model.qf1.hidden.len() as u32,
+        pk.push(&norm.mean),
+        pk.push(&norm.std),
+        pk.push(&to_vec(a.action_scale.val())),
+        pk.push(&to_vec(a.action_bias.val())),
+        0,
+        0,
+    ];
+    for l in a.hidden.iter().chain([&a.mean, &a.log_std]) {
+        table.extend(pk.linear(l));
+    }
+    for q in [&model.qf1, &model.qf2] {
+        if q.hidden.len() != model.qf1.hidden.len() {
+            return Err(FusedError::Unsupported(
+                "the two Q networks differ in depth".into(),
+            ));
+        }
+        for (i, l) in q.hidden.iter().enumerate() {
+            table.extend(pk.linear(l));
+            table.extend(pk.norm(q.norms.get(i)));
+        }
+        table.extend(pk.linear(&q.out));
+        table.extend([NONE, NONE]);
+    }
+    // Every layer's shapes within the kernel's layout (a loaded model's are checked against
+    // the card already; this guards the kernel itself).
+    let layer_ok = |e: &[u32]| (e[2] as usize) <= max_width && (e[3] as usize) <= max_width;
+    let actor_layers = a.hidden.len() + 2;
+    if !table[8..8 + 4 * actor_layers].chunks(4).all(layer_ok)
+        || !table[8 + 4 * actor_layers..].chunks(6).all(layer_ok)
+    {
+        return Err(FusedError::Unsupported(
+            "a layer wider than the kernel layout".into(),
+        ));
+    }
+    if pk.data.iter().any(|v| !v.is_finite()) {
+        return Err(FusedError::Unsupported("non-finite weights".into()));
+    }
+    Ok((pk, table))
+}
+
+/// The shader for `rows` rows per workgroup and layers up to `max_width`, its bind group layout
+/// and its two pipelines (actor, critic).
+fn pipelines(
+    device: &wgpu::Device,
+    rows: usize,
+    max_width: usize,
+) -> (
+    wgpu::BindGroupLayout,
+    wgpu::ComputePipeline,
+    wgpu::ComputePipeline,
+) {
+    let src = SHADER
+        .replace("{WG}", &WORKGROUP.to_string())
+        .replace("{P}", &rows.to_string())
+        .replace("{MAXW}", &max_width.to_string());
+    let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+        label: Some("propose.wgsl"),
+        source: wgpu::ShaderSource::Wgsl(src.into()),
+    });
+    let storage = |binding: u32, read_only: bool| wgpu::BindGroupLayoutEntry {
+        binding,
+        visibility: wgpu::ShaderStages::COMPUTE,
+        ty: wgpu::BindingType::Buffer {
+            ty: wgpu::BufferBindingType::Storage { read_only },
+            has_dynamic_offset: false,
+            min_binding_size: None,
+        },
+        count: None,
+    };
+    let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+        label: Some("pachs fused"),
+        entries: &[
+            wgpu::BindGroupLayoutEntry {
+                binding: 0,
+                visibility: wgpu::ShaderStages::COMPUTE,
+                ty: wgpu::BindingType::Buffer {
+                    ty: wgpu::BufferBindingType::Uniform,
+                    has_dynamic_offset: false,
+                    min_binding_size: None,
+                },
+                count: None,
+            },
+            storage(1, true),
+            storage(2, true),
+            storage(3, true),
+            storage(4, true),
+            storage(5, false),
+            storage(6, false),
+        ],
+    });
+    let pl = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+        label: Some("pachs fused"),
+        bind_group_layouts: &[Some(&layout)],
+        immediate_size: 0,
+    });
+    let pipeline = |entry: &str| {
+        device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            label: Some(entry),
+            layout: Some(&pl),
+            module: &module,
+            entry_point: Some(entry),
+            compilation_options: Default::default(),
+            cache: None,
+        })
+    };
+    let actor = pipeline("actor");
+    let critic = pipeline("critic");
+    (layout, actor, critic)
+}
+
+/// A buffer of `bytes` (at least 16, a multiple of 4) for `usage`, written through `queue`.
+fn upload(
+    device: &wgpu::Device,
+    queue: &wgpu::Queue,
+    label: &str,
+    bytes: &[u8],
+    usage: wgpu::BufferUsages,
+) -> wgpu::Buffer {
+    let b = device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some(label),
+        size: (bytes.len() as u64).max(16).next_multiple_of(4),
+        usage: usage | wgpu::BufferUsages::COPY_DST,
+        mapped_at_creation: false,
+    });
+    queue.write_buffer(&b, 0, bytes);
+    b
 }

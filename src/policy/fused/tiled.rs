@@ -11,11 +11,17 @@
 //!
 //! A call of more pairs than an activation texture holds (the adapter's largest 2-D texture)
 //! is split into calls of whole observations.
+//!
+//! The host-side packing and upload of the weights is in `tiled/pack.rs`, the dispatches of a
+//! call in `tiled/plan.rs`.
 
-use super::gpu::{grid, io_buffers, submit_and_read_back, FusedError, NONE};
-use crate::policy::sac::{to_vec, SacConfig, SacModel};
+mod pack;
+mod plan;
+
+use self::pack::{check_fit, pack, upload_weights, Layer};
+use super::gpu::{grid, io_buffers, submit_and_read_back, FusedError};
+use crate::policy::sac::{SacConfig, SacModel};
 use crate::policy::weights::ObsNorm;
-use burn::nn::Linear;
 
 const SHADER: &str = include_str!("../../../shaders/propose_tiled.wgsl");
 /// Threads per workgroup (the shader's `@workgroup_size`).
@@ -30,78 +36,6 @@ const _: () = assert!(
 );
 /// Words of the shader's `Params`.
 const PARAM_WORDS: usize = 24;
-
-/// One layer's place in the weight texture and the float buffer (net 0's copy for critics).
-#[derive(Clone, Copy, Debug)]
-struct Layer {
-    n_in: u32,
-    n_out: u32,
-    /// First row in the weight texture.
-    w_y: u32,
-    /// Offsets in floats (`NONE`: absent).
-    bias: u32,
-    gamma: u32,
-    beta: u32,
-}
-
-/// What the host packs: the weight texture's texels and the float buffer, and the layers.
-struct Packing {
-    texels: Vec<[f32; 4]>,
-    /// Texels per row of the weight texture.
-    width: usize,
-    rows: usize,
-    floats: Vec<f32>,
-}
-
-impl Packing {
-    /// Appends units `0..n_out` of the given `[n_in][n_out]` matrices (side by side: the actor's
-    /// two heads become one layer of `2 x act` units) transposed, rows padded to 4; returns the
-    /// first row.
-    fn matrices(&mut self, mats: &[(&[f32], usize)], n_in: usize) -> u32 {
-        let y = self.rows as u32;
-        let n_out: usize = mats.iter().map(|m| m.1).sum();
-        let padded = n_out.next_multiple_of(4);
-        self.texels
-            .resize((self.rows + padded) * self.width, [0.0; 4]);
-        let mut unit = 0;
-        for &(w, cols) in mats {
-            for j in 0..cols {
-                let row = self.rows + unit;
-                for i in 0..n_in {
-                    self.texels[row * self.width + i / 4][i % 4] = w[i * cols + j];
-                }
-                unit += 1;
-            }
-        }
-        self.rows += padded;
-        y
-    }
-    fn push(&mut self, v: &[f32]) -> u32 {
-        let off = self.floats.len() as u32;
-        self.floats.extend_from_slice(v);
-        off
-    }
-    fn opt(&mut self, v: Option<Vec<f32>>) -> u32 {
-        match v {
-            Some(v) => self.push(&v),
-            None => NONE,
-        }
-    }
-    fn linear(&mut self, l: &Linear) -> Layer {
-        let [n_in, n_out] = l.weight.val().dims();
-        let w = to_vec(l.weight.val());
-        let w_y = self.matrices(&[(&w, n_out)], n_in);
-        let bias = self.opt(l.bias.as_ref().map(|b| to_vec(b.val())));
-        Layer {
-            n_in: n_in as u32,
-            n_out: n_out as u32,
-            w_y,
-            bias,
-            gamma: NONE,
-            beta: NONE,
-        }
-    }
-}
 
 /// The per-call resources, sized for `pair_cap` pairs.
 struct Buffers {
@@ -172,247 +106,15 @@ impl Tiled {
     ) -> Result<Self, FusedError> {
         let limits = device.limits();
         let max_tex = limits.max_texture_dimension_2d as usize;
-        let a = &model.actor;
-        let (od, ad) = (cfg.obs_dim, cfg.act_dim);
-        let widths: Vec<usize> = a
-            .hidden
-            .iter()
-            .chain(&model.qf1.hidden)
-            .chain(&model.qf2.hidden)
-            .flat_map(|l| l.weight.val().dims())
-            .chain([od, od + ad, 2 * ad])
-            .collect();
-        let widest = widths.iter().copied().max().unwrap_or(1);
-        let width4 = widest.div_ceil(4);
-        if 2 * width4 > max_tex {
-            return Err(FusedError::Unsupported(format!(
-                "a layer of width {widest} needs activation textures {} texels wide, the \
-                 adapter allows {max_tex}",
-                2 * width4
-            )));
-        }
-        // The weight texture's rows (every layer's units padded to 4; the critics twice), known
-        // before anything is packed: a model too large is refused without allocating it.
-        let units = |l: &Linear| l.weight.val().dims()[1].next_multiple_of(4);
-        let rows: usize = a.hidden.iter().map(units).sum::<usize>()
-            + (2 * ad).next_multiple_of(4)
-            + [&model.qf1, &model.qf2]
-                .iter()
-                .map(|q| q.hidden.iter().map(units).sum::<usize>() + units(&q.out))
-                .sum::<usize>();
-        if rows > max_tex {
-            return Err(FusedError::Unsupported(format!(
-                "the weights need a texture of {rows} rows (widest layer {widest}), the adapter \
-                 allows {max_tex}"
-            )));
-        }
-        if model.qf2.hidden.len() != model.qf1.hidden.len() {
-            return Err(FusedError::Unsupported(
-                "the two Q networks differ in depth".into(),
-            ));
-        }
-        let mut pk = Packing {
-            texels: Vec::new(),
-            width: width4,
-            rows: 0,
-            floats: Vec::new(),
-        };
-        let scalars = [
-            pk.push(&norm.mean),
-            pk.push(&norm.std),
-            pk.push(&to_vec(a.action_scale.val())),
-            pk.push(&to_vec(a.action_bias.val())),
-        ];
-        let actor_hidden: Vec<Layer> = a.hidden.iter().map(|l| pk.linear(l)).collect();
-        let head_in = a.mean.weight.val().dims()[0];
-        let (wm, ws) = (to_vec(a.mean.weight.val()), to_vec(a.log_std.weight.val()));
-        let w_y = pk.matrices(&[(&wm, ad), (&ws, ad)], head_in);
-        let bias = match (&a.mean.bias, &a.log_std.bias) {
-            (Some(m), Some(s)) => {
-                let off = pk.push(&to_vec(m.val()));
-                pk.push(&to_vec(s.val()));
-                off
-            }
-            (None, None) => NONE,
-            _ => {
-                return Err(FusedError::Unsupported(
-                    "one actor head has a bias and the other not".into(),
-                ))
-            }
-        };
-        let actor_head = Layer {
-            n_in: head_in as u32,
-            n_out: 2 * ad as u32,
-            w_y,
-            bias,
-            gamma: NONE,
-            beta: NONE,
-        };
-        // The two critics, packed the same way one after the other: net 1's copy of a layer is
-        // `w_net` rows and `p_net` floats after net 0's.
-        let mut nets: Vec<(Vec<Layer>, Layer)> = Vec::new();
-        let (rows0, floats0) = (pk.rows, pk.floats.len());
-        let mut strides = (0u32, 0u32);
-        for (c, qn) in [&model.qf1, &model.qf2].into_iter().enumerate() {
-            if c == 1 {
-                strides = ((pk.rows - rows0) as u32, (pk.floats.len() - floats0) as u32);
-            }
-            let mut hidden = Vec::new();
-            for (i, l) in qn.hidden.iter().enumerate() {
-                let mut layer = pk.linear(l);
-                if let Some(n) = qn.norms.get(i) {
-                    layer.gamma = pk.push(&to_vec(n.gamma.val()));
-                    layer.beta = pk.opt(n.beta.as_ref().map(|b| to_vec(b.val())));
-                }
-                hidden.push(layer);
-            }
-            let head = pk.linear(&qn.out);
-            nets.push((hidden, head));
-        }
-        let (w_net, p_net) = strides;
-        let same = |x: &Layer, y: &Layer| {
-            let off = |o: u32| if o == NONE { NONE } else { o + p_net };
-            x.n_in == y.n_in
-                && x.n_out == y.n_out
-                && x.w_y + w_net == y.w_y
-                && off(x.bias) == y.bias
-                && off(x.gamma) == y.gamma
-                && off(x.beta) == y.beta
-        };
-        let (h0, q0) = &nets[0];
-        let (h1, q1) = &nets[1];
-        if !(h0.iter().zip(h1).all(|(x, y)| same(x, y)) && same(q0, q1)) {
-            return Err(FusedError::Unsupported(
-                "the two Q networks differ in shape".into(),
-            ));
-        }
-        debug_assert_eq!(pk.rows, rows);
-        if pk.floats.iter().any(|v| !v.is_finite())
-            || pk.texels.iter().flatten().any(|v| !v.is_finite())
-        {
-            return Err(FusedError::Unsupported("non-finite weights".into()));
-        }
-        let (critic_hidden, critic_head) = nets.swap_remove(0);
-
-        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-            label: Some("propose_tiled.wgsl"),
-            source: wgpu::ShaderSource::Wgsl(
-                SHADER
-                    .replace("{TR}", &TILE_ROWS.to_string())
-                    .replace("{WG}", &WG.to_string())
-                    .into(),
-            ),
-        });
-        let buffer =
-            |binding: u32, ty: wgpu::BufferBindingType, dynamic: bool| wgpu::BindGroupLayoutEntry {
-                binding,
-                visibility: wgpu::ShaderStages::COMPUTE,
-                ty: wgpu::BindingType::Buffer {
-                    ty,
-                    has_dynamic_offset: dynamic,
-                    min_binding_size: None,
-                },
-                count: None,
-            };
-        let sampled = |binding: u32| wgpu::BindGroupLayoutEntry {
-            binding,
-            visibility: wgpu::ShaderStages::COMPUTE,
-            ty: wgpu::BindingType::Texture {
-                sample_type: wgpu::TextureSampleType::Float { filterable: false },
-                view_dimension: wgpu::TextureViewDimension::D2,
-                multisampled: false,
-            },
-            count: None,
-        };
-        use wgpu::BufferBindingType as B;
-        let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-            label: Some("pachs fused tiled"),
-            entries: &[
-                buffer(0, B::Uniform, true),
-                buffer(1, B::Storage { read_only: true }, false),
-                sampled(2),
-                sampled(3),
-                wgpu::BindGroupLayoutEntry {
-                    binding: 4,
-                    visibility: wgpu::ShaderStages::COMPUTE,
-                    ty: wgpu::BindingType::StorageTexture {
-                        access: wgpu::StorageTextureAccess::WriteOnly,
-                        format: wgpu::TextureFormat::Rgba32Float,
-                        view_dimension: wgpu::TextureViewDimension::D2,
-                    },
-                    count: None,
-                },
-                buffer(5, B::Storage { read_only: true }, false),
-                buffer(6, B::Storage { read_only: false }, false),
-                buffer(7, B::Storage { read_only: false }, false),
-            ],
-        });
-        let pl = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-            label: Some("pachs fused tiled"),
-            bind_group_layouts: &[Some(&layout)],
-            immediate_size: 0,
-        });
-        let pipeline = |entry: &str| {
-            device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-                label: Some(entry),
-                layout: Some(&pl),
-                module: &module,
-                entry_point: Some(entry),
-                compilation_options: Default::default(),
-                cache: None,
-            })
-        };
-        let pipes = Pipelines {
-            load_obs: pipeline("load_obs"),
-            load_pairs: pipeline("load_pairs"),
-            dense: pipeline("dense"),
-            layer_norm: pipeline("layer_norm"),
-            head_q: pipeline("head_q"),
-            q_min: pipeline("q_min"),
-            sample: pipeline("sample"),
-        };
-        let floats = device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("weights (floats)"),
-            size: (4 * pk.floats.len() as u64).max(16),
-            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: false,
-        });
-        queue.write_buffer(&floats, 0, bytemuck::cast_slice(&pk.floats));
-        let size = wgpu::Extent3d {
-            width: width4 as u32,
-            height: pk.rows.max(1) as u32,
-            depth_or_array_layers: 1,
-        };
-        let wt = device.create_texture(&wgpu::TextureDescriptor {
-            label: Some("weights (texture)"),
-            size,
-            mip_level_count: 1,
-            sample_count: 1,
-            dimension: wgpu::TextureDimension::D2,
-            format: wgpu::TextureFormat::Rgba32Float,
-            usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
-            view_formats: &[],
-        });
-        if pk.rows > 0 {
-            queue.write_texture(
-                wgpu::TexelCopyTextureInfo {
-                    texture: &wt,
-                    mip_level: 0,
-                    origin: wgpu::Origin3d::ZERO,
-                    aspect: wgpu::TextureAspect::All,
-                },
-                bytemuck::cast_slice(&pk.texels),
-                wgpu::TexelCopyBufferLayout {
-                    offset: 0,
-                    bytes_per_row: Some(16 * width4 as u32),
-                    rows_per_image: None,
-                },
-                size,
-            );
-        }
+        let (width4, rows) = check_fit(model, cfg, max_tex)?;
+        let packed = pack(model, cfg, norm, width4, rows)?;
+        let module = shader_module(device);
+        let layout = bind_group_layout(device);
+        let pipes = pipelines(device, &module, &layout);
+        let (floats, wt) = upload_weights(device, queue, &packed.pk, width4);
         let stride =
             (4 * PARAM_WORDS).next_multiple_of(limits.min_uniform_buffer_offset_alignment as usize);
-        let most = 8 + 2 * (a.hidden.len() + model.qf1.hidden.len()) + 2;
+        let most = 8 + 2 * (model.actor.hidden.len() + model.qf1.hidden.len()) + 2;
         let params = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("dispatch params"),
             size: (stride * most) as u64,
@@ -426,13 +128,13 @@ impl Tiled {
             wt_view: wt.create_view(&Default::default()),
             params,
             stride,
-            actor_hidden,
-            actor_head,
-            critic_hidden,
-            critic_head,
-            w_net,
-            p_net,
-            scalars,
+            actor_hidden: packed.actor_hidden,
+            actor_head: packed.actor_head,
+            critic_hidden: packed.critic_hidden,
+            critic_head: packed.critic_head,
+            w_net: packed.w_net,
+            p_net: packed.p_net,
+            scalars: packed.scalars,
             width4: width4 as u32,
             row_cap: max_tex / TILE_ROWS * TILE_ROWS,
             bufs: None,
@@ -465,6 +167,8 @@ impl Tiled {
         self.bufs = None;
     }
 
+    /// Makes the per-call buffers, textures and bind groups hold `obs_rows` observations and
+    /// `pairs` pairs (kept while they do; grown to powers of two otherwise).
     fn ensure(
         &mut self,
         device: &wgpu::Device,
@@ -510,7 +214,24 @@ impl Tiled {
             2 * pair_cap,
             pair_cap * (ad + 1),
         );
-        let views: Vec<wgpu::TextureView> = (0..3)
+        let views = self.activation_views(device, pair_cap);
+        let groups = self.bind_groups(device, &views, [&obs, &actions, &q]);
+        self.bufs = Some(Buffers {
+            obs_cap,
+            pair_cap,
+            obs,
+            actions,
+            q,
+            staging,
+            groups,
+        });
+        Ok(())
+    }
+
+    /// The three activation textures of a call of up to `pair_cap` pairs (a dispatch reads one
+    /// and writes another).
+    fn activation_views(&self, device: &wgpu::Device, pair_cap: usize) -> Vec<wgpu::TextureView> {
+        (0..3)
             .map(|_| {
                 device
                     .create_texture(&wgpu::TextureDescriptor {
@@ -531,8 +252,18 @@ impl Tiled {
                     })
                     .create_view(&Default::default())
             })
-            .collect();
-        let groups = (0..3)
+            .collect()
+    }
+
+    /// The bind groups of a call, `groups[s][d]` reading activation texture `s` and writing `d`
+    /// (`None` where `s == d`), over the call's observation, action and Q buffers.
+    fn bind_groups(
+        &self,
+        device: &wgpu::Device,
+        views: &[wgpu::TextureView],
+        [obs, actions, q]: [&wgpu::Buffer; 3],
+    ) -> Vec<Vec<Option<wgpu::BindGroup>>> {
+        (0..3)
             .map(|s| {
                 (0..3)
                     .map(|d| {
@@ -568,164 +299,7 @@ impl Tiled {
                     })
                     .collect()
             })
-            .collect();
-        self.bufs = Some(Buffers {
-            obs_cap,
-            pair_cap,
-            obs,
-            actions,
-            q,
-            staging,
-            groups,
-        });
-        Ok(())
-    }
-
-    /// The dispatches of one call of `batch` observations and `k` actions each.
-    fn plan(&self, batch: usize, k: usize, actor: bool, std_scale: f32) -> Vec<Dispatch> {
-        let cfg = &self.cfg;
-        let (od, ad) = (cfg.obs_dim as u32, cfg.act_dim as u32);
-        let pairs = batch * k;
-        let base = |rows: usize, nets: u32, l: &Layer| {
-            let mut w = [0u32; PARAM_WORDS];
-            w[..21].copy_from_slice(&[
-                rows as u32,
-                k as u32,
-                od,
-                ad,
-                l.n_in,
-                l.n_out,
-                nets,
-                0, // groups_x, set when encoding
-                l.w_y,
-                self.w_net,
-                l.bias,
-                l.gamma,
-                l.beta,
-                self.p_net,
-                0,
-                self.width4,
-                0,
-                self.scalars[0],
-                self.scalars[1],
-                self.scalars[2],
-                self.scalars[3],
-            ]);
-            w[21] = std_scale.to_bits();
-            w[22] = cfg.log_std_min.to_bits();
-            w[23] = cfg.log_std_max.to_bits();
-            w
-        };
-        let tiles = |rows: usize, nets: usize, l: &Layer| {
-            nets * rows.div_ceil(TILE_ROWS) * (l.n_out as usize).div_ceil(4)
-        };
-        let none = Layer {
-            n_in: 0,
-            n_out: 0,
-            w_y: 0,
-            bias: NONE,
-            gamma: NONE,
-            beta: NONE,
-        };
-        let mut out = Vec::new();
-        if actor {
-            out.push(Dispatch {
-                pipe: |p| &p.load_obs,
-                params: base(batch, 1, &none),
-                src: 1,
-                dst: 0,
-                threads: batch * (od as usize).div_ceil(4),
-            });
-            let mut src = 0;
-            for l in &self.actor_hidden {
-                let mut w = base(batch, 1, l);
-                w[16] = 1; // ReLU
-                out.push(Dispatch {
-                    pipe: |p| &p.dense,
-                    params: w,
-                    src,
-                    dst: 1 - src,
-                    threads: tiles(batch, 1, l),
-                });
-                src = 1 - src;
-            }
-            out.push(Dispatch {
-                pipe: |p| &p.dense,
-                params: base(batch, 1, &self.actor_head),
-                src,
-                dst: 1 - src,
-                threads: tiles(batch, 1, &self.actor_head),
-            });
-            out.push(Dispatch {
-                pipe: |p| &p.sample,
-                params: base(batch, 1, &none),
-                src: 1 - src,
-                dst: src,
-                threads: pairs * ad as usize,
-            });
-        }
-        out.push(Dispatch {
-            pipe: |p| &p.load_pairs,
-            params: base(pairs, 1, &none),
-            src: 1,
-            dst: 0,
-            threads: pairs * (od + ad).div_ceil(4) as usize,
-        });
-        let mut src = 0;
-        for (i, l) in self.critic_hidden.iter().enumerate() {
-            let mut w = base(pairs, 2, l);
-            // Layer 0 reads the input both critics share.
-            w[14] = if i == 0 { 0 } else { self.width4 };
-            if l.gamma == NONE {
-                w[16] = 1;
-                out.push(Dispatch {
-                    pipe: |p| &p.dense,
-                    params: w,
-                    src,
-                    dst: 1 - src,
-                    threads: tiles(pairs, 2, l),
-                });
-            } else {
-                out.push(Dispatch {
-                    pipe: |p| &p.dense,
-                    params: w,
-                    src,
-                    dst: 2,
-                    threads: tiles(pairs, 2, l),
-                });
-                let mut n = base(pairs, 2, l);
-                n[14] = self.width4;
-                out.push(Dispatch {
-                    pipe: |p| &p.layer_norm,
-                    params: n,
-                    src: 2,
-                    dst: 1 - src,
-                    threads: 2 * pairs,
-                });
-            }
-            src = 1 - src;
-        }
-        let mut w = base(pairs, 2, &self.critic_head);
-        w[14] = if self.critic_hidden.is_empty() {
-            0
-        } else {
-            self.width4
-        };
-        out.push(Dispatch {
-            pipe: |p| &p.head_q,
-            params: w,
-            src,
-            dst: 1 - src,
-            threads: 2 * pairs,
-        });
-        out.push(Dispatch {
-            pipe: |p| &p.q_min,
-            params: base(pairs, 2, &none),
-            src,
-            dst: 1 - src,
-            threads: pairs,
-        });
-        out
+            .collect()
     }
 
     /// Runs the kernel; see `FusedNet::run` (`noise` and `given` as there).
@@ -828,5 +402,100 @@ impl Tiled {
             pairs,
             read_ad,
         )
+    }
+}
+
+/// The tiled shader, with its tile rows and workgroup size filled in.
+fn shader_module(device: &wgpu::Device) -> wgpu::ShaderModule {
+    device.create_shader_module(wgpu::ShaderModuleDescriptor {
+        label: Some("propose_tiled.wgsl"),
+        source: wgpu::ShaderSource::Wgsl(
+            SHADER
+                .replace("{TR}", &TILE_ROWS.to_string())
+                .replace("{WG}", &WG.to_string())
+                .into(),
+        ),
+    })
+}
+
+/// The one bind group layout every dispatch uses: its parameter block (a dynamic offset), the
+/// weights (floats and texture), the activation textures read and written, and the call's
+/// observations, actions and Q values.
+fn bind_group_layout(device: &wgpu::Device) -> wgpu::BindGroupLayout {
+    let buffer =
+        |binding: u32, ty: wgpu::BufferBindingType, dynamic: bool| wgpu::BindGroupLayoutEntry {
+            binding,
+            visibility: wgpu::ShaderStages::COMPUTE,
+            ty: wgpu::BindingType::Buffer {
+                ty,
+                has_dynamic_offset: dynamic,
+                min_binding_size: None,
+            },
+            count: None,
+        };
+    let sampled = |binding: u32| wgpu::BindGroupLayoutEntry {
+        binding,
+        visibility: wgpu::ShaderStages::COMPUTE,
+        ty: wgpu::BindingType::Texture {
+            sample_type: wgpu::TextureSampleType::Float { filterable: false },
+            view_dimension: wgpu::TextureViewDimension::D2,
+            multisampled: false,
+        },
+        count: None,
+    };
+    use wgpu::BufferBindingType as B;
+    device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+        label: Some("pachs fused tiled"),
+        entries: &[
+            buffer(0, B::Uniform, true),
+            buffer(1, B::Storage { read_only: true }, false),
+            sampled(2),
+            sampled(3),
+            wgpu::BindGroupLayoutEntry {
+                binding: 4,
+                visibility: wgpu::ShaderStages::COMPUTE,
+                ty: wgpu::BindingType::StorageTexture {
+                    access: wgpu::StorageTextureAccess::WriteOnly,
+                    format: wgpu::TextureFormat::Rgba32Float,
+                    view_dimension: wgpu::TextureViewDimension::D2,
+                },
+                count: None,
+            },
+            buffer(5, B::Storage { read_only: true }, false),
+            buffer(6, B::Storage { read_only: false }, false),
+            buffer(7, B::Storage { read_only: false }, false),
+        ],
+    })
+}
+
+/// The seven entry points of `module` as compute pipelines on `layout`.
+fn pipelines(
+    device: &wgpu::Device,
+    module: &wgpu::ShaderModule,
+    layout: &wgpu::BindGroupLayout,
+) -> Pipelines {
+    let pl = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+        label: Some("pachs fused tiled"),
+        bind_group_layouts: &[Some(layout)],
+        immediate_size: 0,
+    });
+    let pipeline = |entry: &str| {
+        device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            label: Some(entry),
+            layout: Some(&pl),
+            module,
+            entry_point: Some(entry),
+            compilation_options: Default::default(),
+            cache: None,
+        })
+    };
+    Pipelines {
+        load_obs: pipeline("load_obs"),
+        load_pairs: pipeline("load_pairs"),
+        dense: pipeline("dense"),
+        layer_norm: pipeline("layer_norm"),
+        head_q: pipeline("head_q"),
+        q_min: pipeline("q_min"),
+        sample: pipeline("sample"),
     }
 }
