@@ -272,8 +272,21 @@ struct Pending {
     abandoned: Arc<std::sync::atomic::AtomicBool>,
 }
 
+/// The dispatcher thread's proposer and what it knows of it.
+struct Served<'a, P> {
+    proposer: P,
+    obs_dim: usize,
+    act_dim: usize,
+    /// Why every request is refused, once the proposer has panicked.
+    broken: Option<String>,
+    /// Raised with `broken`, for [`Dispatcher::is_broken`].
+    broken_flag: &'a std::sync::atomic::AtomicBool,
+}
+
+/// The dispatcher thread's loop: gathers a batch, makes one proposer call per group of it,
+/// answers each request and records the statistics; ends when every sender is gone.
 fn run<P: Proposer>(
-    mut proposer: P,
+    proposer: P,
     cfg: DispatcherConfig,
     rx: Receiver<Msg>,
     stats: Arc<Mutex<DispatchStats>>,
@@ -281,20 +294,83 @@ fn run<P: Proposer>(
 ) {
     let obs_dim = proposer.observation_dim();
     let act_dim = proposer.action_dim();
+    let mut served = Served {
+        proposer,
+        obs_dim,
+        act_dim,
+        broken: None,
+        broken_flag,
+    };
     let max_wait = Duration::from_micros(cfg.max_wait_us);
-    let mut broken: Option<String> = None;
     let mut expected = 1.0f64; // running estimate of how many requests come together
     loop {
         let Some(first) = crate::policy::spin_then_recv(&rx) else {
             return; // every sender is gone: shut down
         };
+        let pending = served.collect(first, &rx, cfg.max_batch, max_wait, expected);
+        if pending.is_empty() {
+            continue;
+        }
+        expected = 0.8 * expected + 0.2 * pending.len() as f64;
+        // One proposer call per (k, include_mean) group.
+        let mut groups: BTreeMap<(usize, bool), Vec<Pending>> = BTreeMap::new();
+        for p in pending {
+            groups.entry((p.k, p.include_mean)).or_default().push(p);
+        }
+        for ((k, include_mean), group) in groups {
+            let (result, total, spent) = served.propose_group(&group, k, include_mean);
+            deliver(&stats, group, &result, total, spent, k, act_dim);
+        }
+    }
+}
+
+impl<P: Proposer> Served<'_, P> {
+    /// Gathers a batch from `first` on: every request already queued, then more (up to
+    /// `max_wait` after the first) while fewer have come than the recent batches' size
+    /// (`expected`) and fewer than `max_batch` observations. Q-value requests are answered as
+    /// they come; proposal requests whose caller has given up are dropped.
+    fn collect(
+        &mut self,
+        first: Msg,
+        rx: &Receiver<Msg>,
+        max_batch: usize,
+        max_wait: Duration,
+        expected: f64,
+    ) -> Vec<Pending> {
         let mut pending: Vec<Pending> = Vec::new();
         let mut observations = 0usize;
-        let handle = |m: Msg,
-                      pending: &mut Vec<Pending>,
-                      observations: &mut usize,
-                      proposer: &mut P,
-                      broken: &Option<String>| match m {
+        self.handle(first, &mut pending, &mut observations);
+        let start = Instant::now();
+        while observations < max_batch {
+            match rx.try_recv() {
+                Ok(m) => {
+                    self.handle(m, &mut pending, &mut observations);
+                    continue;
+                }
+                Err(_) => {
+                    // Nothing queued: wait only if the load says more is coming.
+                    if (pending.len() as f64) + 0.5 >= expected || start.elapsed() >= max_wait {
+                        break;
+                    }
+                    match rx.recv_timeout(max_wait.saturating_sub(start.elapsed())) {
+                        Ok(m) => self.handle(m, &mut pending, &mut observations),
+                        Err(RecvTimeoutError::Timeout) => break,
+                        Err(RecvTimeoutError::Disconnected) => break,
+                    }
+                }
+            }
+        }
+        // Requests whose caller has given up (a finished search's expansions in flight) are
+        // dropped unanswered rather than computed.
+        pending.retain(|p| !p.abandoned.load(std::sync::atomic::Ordering::Relaxed));
+        pending
+    }
+
+    /// Takes one message: a proposal request joins `pending` (its observations counted), a
+    /// Q-value request is answered at once (refused once the proposer is broken; a panic
+    /// answered as unavailable).
+    fn handle(&mut self, m: Msg, pending: &mut Vec<Pending>, observations: &mut usize) {
+        match m {
             Msg::Propose {
                 obs,
                 batch,
@@ -324,10 +400,10 @@ fn run<P: Proposer>(
                 n,
                 reply,
             } => {
-                let r = match broken {
+                let r = match &self.broken {
                     Some(b) => Err(PolicyError::Unavailable(b.clone())),
                     None => catch_unwind(AssertUnwindSafe(|| {
-                        proposer.q_values(&obs, batch, &actions, n)
+                        self.proposer.q_values(&obs, batch, &actions, n)
                     }))
                     .unwrap_or_else(|_| {
                         Err(PolicyError::Unavailable("the proposer panicked".into()))
@@ -335,106 +411,94 @@ fn run<P: Proposer>(
                 };
                 let _ = reply.send(r);
             }
-        };
-        handle(
-            first,
-            &mut pending,
-            &mut observations,
-            &mut proposer,
-            &broken,
-        );
-        let start = Instant::now();
-        while observations < cfg.max_batch {
-            match rx.try_recv() {
-                Ok(m) => {
-                    handle(m, &mut pending, &mut observations, &mut proposer, &broken);
-                    continue;
-                }
+        }
+    }
+
+    /// One proposer call on the requests of `group` (all of `k` samples and the same
+    /// `include_mean`), their observations and seeds concatenated; returns the result (its
+    /// shape checked), the group's observations and the seconds the call took. A panic breaks
+    /// the dispatcher for good.
+    fn propose_group(
+        &mut self,
+        group: &[Pending],
+        k: usize,
+        include_mean: bool,
+    ) -> (ProposeReply, usize, f64) {
+        let total: usize = group.iter().map(|p| p.batch).sum();
+        let mut obs = Vec::with_capacity(total * self.obs_dim);
+        let mut seeds = Vec::with_capacity(total);
+        for p in group {
+            obs.extend_from_slice(&p.obs);
+            seeds.extend_from_slice(&p.seeds);
+        }
+        let act_dim = self.act_dim;
+        let t0 = Instant::now();
+        let result = match &self.broken {
+            Some(b) => Err(PolicyError::Unavailable(b.clone())),
+            None => match catch_unwind(AssertUnwindSafe(|| {
+                self.proposer.propose(&ProposeRequest {
+                    observations: &obs,
+                    batch: total,
+                    k,
+                    include_mean,
+                    seeds: &seeds,
+                })
+            })) {
+                Ok(r) => r.and_then(|p| p.check_shape(total, k, act_dim).map(|_| p)),
                 Err(_) => {
-                    // Nothing queued: wait only if the load says more is coming.
-                    if (pending.len() as f64) + 0.5 >= expected || start.elapsed() >= max_wait {
-                        break;
-                    }
-                    match rx.recv_timeout(max_wait.saturating_sub(start.elapsed())) {
-                        Ok(m) => handle(m, &mut pending, &mut observations, &mut proposer, &broken),
-                        Err(RecvTimeoutError::Timeout) => break,
-                        Err(RecvTimeoutError::Disconnected) => break,
-                    }
+                    self.broken = Some(
+                        "the proposer panicked; the dispatcher refuses further requests".into(),
+                    );
+                    self.broken_flag
+                        .store(true, std::sync::atomic::Ordering::SeqCst);
+                    Err(PolicyError::Unavailable("the proposer panicked".into()))
                 }
+            },
+        };
+        let spent = t0.elapsed().as_secs_f64();
+        (result, total, spent)
+    }
+}
+
+/// Answers each request of `group` with its slice of `result` (or the error), and records the
+/// call in `stats` (one submission, its requests, `total` observations, `spent` seconds, each
+/// request's queueing latency) under one lock held while answering.
+fn deliver(
+    stats: &Mutex<DispatchStats>,
+    group: Vec<Pending>,
+    result: &ProposeReply,
+    total: usize,
+    spent: f64,
+    k: usize,
+    act_dim: usize,
+) {
+    let now = Instant::now();
+    let mut st = stats.lock().unwrap_or_else(PoisonError::into_inner);
+    st.submissions += 1;
+    st.requests += group.len() as u64;
+    st.observations += total as u64;
+    *st.batch_histogram.entry(group.len()).or_insert(0) += 1;
+    st.proposer_time_s += spent;
+    let mut offset = 0;
+    for p in group {
+        let lat = now.duration_since(p.arrived).as_secs_f64();
+        st.queue_latency_s += lat;
+        st.max_queue_latency_s = st.max_queue_latency_s.max(lat);
+        let answer = match result {
+            Ok(all) => {
+                let (a0, a1) = (offset * k * act_dim, (offset + p.batch) * k * act_dim);
+                let (q0, q1) = (offset * k, (offset + p.batch) * k);
+                Ok(Proposals {
+                    batch: p.batch,
+                    k,
+                    action_dim: act_dim,
+                    actions: all.actions[a0..a1].to_vec(),
+                    q: all.q[q0..q1].to_vec(),
+                })
             }
-        }
-        // Requests whose caller has given up (a finished search's expansions in flight) are
-        // dropped unanswered rather than computed.
-        pending.retain(|p| !p.abandoned.load(std::sync::atomic::Ordering::Relaxed));
-        if pending.is_empty() {
-            continue;
-        }
-        expected = 0.8 * expected + 0.2 * pending.len() as f64;
-        // One proposer call per (k, include_mean) group.
-        let mut groups: BTreeMap<(usize, bool), Vec<Pending>> = BTreeMap::new();
-        for p in pending {
-            groups.entry((p.k, p.include_mean)).or_default().push(p);
-        }
-        for ((k, include_mean), group) in groups {
-            let total: usize = group.iter().map(|p| p.batch).sum();
-            let mut obs = Vec::with_capacity(total * obs_dim);
-            let mut seeds = Vec::with_capacity(total);
-            for p in &group {
-                obs.extend_from_slice(&p.obs);
-                seeds.extend_from_slice(&p.seeds);
-            }
-            let t0 = Instant::now();
-            let result = match &broken {
-                Some(b) => Err(PolicyError::Unavailable(b.clone())),
-                None => match catch_unwind(AssertUnwindSafe(|| {
-                    proposer.propose(&ProposeRequest {
-                        observations: &obs,
-                        batch: total,
-                        k,
-                        include_mean,
-                        seeds: &seeds,
-                    })
-                })) {
-                    Ok(r) => r.and_then(|p| p.check_shape(total, k, act_dim).map(|_| p)),
-                    Err(_) => {
-                        broken = Some(
-                            "the proposer panicked; the dispatcher refuses further requests".into(),
-                        );
-                        broken_flag.store(true, std::sync::atomic::Ordering::SeqCst);
-                        Err(PolicyError::Unavailable("the proposer panicked".into()))
-                    }
-                },
-            };
-            let spent = t0.elapsed().as_secs_f64();
-            let now = Instant::now();
-            let mut st = stats.lock().unwrap_or_else(PoisonError::into_inner);
-            st.submissions += 1;
-            st.requests += group.len() as u64;
-            st.observations += total as u64;
-            *st.batch_histogram.entry(group.len()).or_insert(0) += 1;
-            st.proposer_time_s += spent;
-            let mut offset = 0;
-            for p in group {
-                let lat = now.duration_since(p.arrived).as_secs_f64();
-                st.queue_latency_s += lat;
-                st.max_queue_latency_s = st.max_queue_latency_s.max(lat);
-                let answer = match &result {
-                    Ok(all) => {
-                        let (a0, a1) = (offset * k * act_dim, (offset + p.batch) * k * act_dim);
-                        let (q0, q1) = (offset * k, (offset + p.batch) * k);
-                        Ok(Proposals {
-                            batch: p.batch,
-                            k,
-                            action_dim: act_dim,
-                            actions: all.actions[a0..a1].to_vec(),
-                            q: all.q[q0..q1].to_vec(),
-                        })
-                    }
-                    Err(e) => Err(e.clone()),
-                };
-                offset += p.batch;
-                let _ = p.reply.send(answer);
-            }
-        }
+            Err(e) => Err(e.clone()),
+        };
+        offset += p.batch;
+        let _ = p.reply.send(answer);
     }
 }
