@@ -264,9 +264,27 @@ fn render_pachs<D: crate::domain::MotionPrimitives>(
     Ok(r)
 }
 
+/// The trained model of `--weights` with its card's search settings, if one is given.
+type RenderNetwork = Option<(crate::policy::dispatch::Dispatcher, SearchDefaults)>;
+
+/// `pachs render`: checks the flags, plans and writes the domain's picture to `--out`.
 pub(crate) fn render(a: &RenderArgs) -> Result<(), String> {
-    let domain = a.domain.as_str();
     let kind: DomainKind = a.domain.parse()?;
+    let budget = render_budget(a, kind)?;
+    let (network, who) = render_network(a)?;
+    let svg = match kind {
+        DomainKind::Toy => render_toy(a)?,
+        DomainKind::PandaShelf => render_panda(a, network.as_ref(), &who, budget)?,
+        DomainKind::Pusht => render_pusht(a, network.as_ref(), &who, budget)?,
+    };
+    std::fs::write(&a.out, svg).map_err(|e| format!("cannot write {}: {e}", a.out.display()))?;
+    println!("wrote {}", a.out.display());
+    Ok(())
+}
+
+/// Checks that `render`'s flags fit the domain `kind` and one another; the edge budget of
+/// the panda-shelf and pusht searches (default 100000).
+fn render_budget(a: &RenderArgs, kind: DomainKind) -> Result<u64, String> {
     let budget = match (a.budget, kind) {
         (Some(_), DomainKind::Toy) => {
             return Err("--budget applies to panda-shelf and pusht (the toy picture runs three algorithms at 100k edges)".into())
@@ -291,9 +309,14 @@ pub(crate) fn render(a: &RenderArgs) -> Result<(), String> {
     if a.weights.is_some() && a.critic.is_some() {
         return Err("--critic is the hand-made proposer's: give it without --weights".into());
     }
-    // The trained model of --weights (with its ensemble) and its card's search settings, and
-    // who proposed, for the picture's title.
-    let (network, who) = match &a.weights {
+    Ok(budget)
+}
+
+/// The trained model of --weights (with its ensemble) and its card's search settings, and
+/// who proposed, for the picture's title.
+fn render_network(a: &RenderArgs) -> Result<(RenderNetwork, String), String> {
+    let domain = a.domain.as_str();
+    Ok(match &a.weights {
         Some(path) => {
             crate::models::check_model_for(path, domain)?;
             let card = crate::models::card_search(Some(path));
@@ -310,101 +333,122 @@ pub(crate) fn render(a: &RenderArgs) -> Result<(), String> {
             (Some((dispatcher, card)), who)
         }
         None => (None, "hand-made proposer".to_string()),
+    })
+}
+
+/// The toy picture: PACHS, E-PASE and single rollout at 100k edges on one instance with the
+/// hand-made proposer, each plan traced in its colour.
+fn render_toy(a: &RenderArgs) -> Result<String, String> {
+    let domain = ToyDomain::new(toy_instance(a.instance.as_deref().unwrap_or("wall"))?)
+        .map_err(|e| e.to_string())?;
+    let critic = a.critic.as_deref().unwrap_or("euclidean");
+    let proposer = Locked::new(toy_proposer(&domain, critic)?);
+    let params = AlgoParams {
+        threads: 1,
+        seed: a.seed,
+        ..AlgoParams::default()
     };
-    let svg = match kind {
-        DomainKind::Toy => {
-            let domain = ToyDomain::new(toy_instance(a.instance.as_deref().unwrap_or("wall"))?)
-                .map_err(|e| e.to_string())?;
-            let critic = a.critic.as_deref().unwrap_or("euclidean");
-            let proposer = Locked::new(toy_proposer(&domain, critic)?);
-            let params = AlgoParams {
-                threads: 1,
-                seed: a.seed,
-                ..AlgoParams::default()
-            };
-            let colors = ["#d1495b", "#edae49", "#00798c"];
-            let mut reports = Vec::new();
-            for algo in [Algorithm::Pachs, Algorithm::Epase, Algorithm::SingleRollout] {
-                let r = crate::search::run_algorithm(
-                    algo,
-                    &params,
-                    &domain,
-                    &proposer,
-                    &Budget::edges(100_000),
-                )
-                .map_err(|e| e.to_string())?;
-                println!("{}", crate::search::report_summary(&domain, &r));
-                reports.push(r);
-            }
-            let traces: Vec<_> = reports
-                .iter()
-                .zip(colors)
-                .map(|(r, color)| crate::experiments::svg::Trace {
-                    label: format!(
-                        "{}: {}, cost {:.2}, {} edges evaluated",
-                        r.stats.algorithm,
-                        r.outcome.status().as_str(),
-                        r.outcome.plan().cost(),
-                        r.stats.edges_evaluated
-                    ),
-                    color,
-                    plan: r.outcome.plan(),
-                })
-                .collect();
-            crate::experiments::svg::toy_svg(&domain, &traces, 48.0)
-        }
-        DomainKind::PandaShelf => {
-            let domain = panda_domain(a.instance.as_deref())?;
-            let critic = a.critic.as_deref().unwrap_or("field");
-            let hand = || -> Result<Box<dyn ProposerHandle>, String> {
-                Ok(Box::new(Locked::new(panda_proposer(&domain, critic)?)))
-            };
-            let r = render_pachs(&domain, network.as_ref(), hand, a.seed, budget)?;
-            let title = format!(
-                "PACHS ({}) on panda-shelf instance {}: {}, cost {:.2} rad, {} edges evaluated",
-                who,
-                a.instance.as_deref().unwrap_or("0"),
+    let colors = ["#d1495b", "#edae49", "#00798c"];
+    let mut reports = Vec::new();
+    for algo in [Algorithm::Pachs, Algorithm::Epase, Algorithm::SingleRollout] {
+        let r = crate::search::run_algorithm(
+            algo,
+            &params,
+            &domain,
+            &proposer,
+            &Budget::edges(100_000),
+        )
+        .map_err(|e| e.to_string())?;
+        println!("{}", crate::search::report_summary(&domain, &r));
+        reports.push(r);
+    }
+    let traces: Vec<_> = reports
+        .iter()
+        .zip(colors)
+        .map(|(r, color)| crate::experiments::svg::Trace {
+            label: format!(
+                "{}: {}, cost {:.2}, {} edges evaluated",
+                r.stats.algorithm,
                 r.outcome.status().as_str(),
                 r.outcome.plan().cost(),
                 r.stats.edges_evaluated
-            );
-            crate::experiments::svg::panda_svg(&domain, r.outcome.plan(), &title)
-        }
-        DomainKind::Pusht => {
-            let id: u64 = a
-                .instance
-                .as_deref()
-                .unwrap_or("0")
-                .parse()
-                .map_err(|e| format!("--instance for pusht is a test-set index: {e}"))?;
-            let variant: Variant = a.variant.as_deref().unwrap_or("fixed").parse()?;
-            let domain =
-                PushTDomain::new(pusht::instance(variant, id)).map_err(|e| e.to_string())?;
-            let hand = || -> Result<Box<dyn ProposerHandle>, String> {
-                Ok(Box::new(Locked::new(PushTHandProposer::new(
-                    domain.config(),
-                ))))
-            };
-            let r = render_pachs(&domain, network.as_ref(), hand, a.seed, budget)?;
-            let title = format!(
-                "PACHS ({}), PushT {} #{id}: {}, {} steps, overlap {:.2}, {} edges",
-                who,
-                match variant {
-                    Variant::Fixed => "fixed goal",
-                    Variant::Random => "random goal",
-                    Variant::Obstacles => "obstacles",
-                },
-                r.outcome.status().as_str(),
-                r.outcome.plan().steps(),
-                domain.overlap(r.outcome.plan().last()),
-                r.stats.edges_evaluated
-            );
-            crate::experiments::svg::pusht_svg(&domain, r.outcome.plan(), &title)
-        }
+            ),
+            color,
+            plan: r.outcome.plan(),
+        })
+        .collect();
+    Ok(crate::experiments::svg::toy_svg(&domain, &traces, 48.0))
+}
+
+/// The panda-shelf picture: one PACHS plan (by `network` or the hand-made proposer) in
+/// three views.
+fn render_panda(
+    a: &RenderArgs,
+    network: Option<&(crate::policy::dispatch::Dispatcher, SearchDefaults)>,
+    who: &str,
+    budget: u64,
+) -> Result<String, String> {
+    let domain = panda_domain(a.instance.as_deref())?;
+    let critic = a.critic.as_deref().unwrap_or("field");
+    let hand = || -> Result<Box<dyn ProposerHandle>, String> {
+        Ok(Box::new(Locked::new(panda_proposer(&domain, critic)?)))
     };
-    std::fs::write(&a.out, svg).map_err(|e| format!("cannot write {}: {e}", a.out.display()))?;
-    println!("wrote {}", a.out.display());
-    Ok(())
+    let r = render_pachs(&domain, network, hand, a.seed, budget)?;
+    let title = format!(
+        "PACHS ({}) on panda-shelf instance {}: {}, cost {:.2} rad, {} edges evaluated",
+        who,
+        a.instance.as_deref().unwrap_or("0"),
+        r.outcome.status().as_str(),
+        r.outcome.plan().cost(),
+        r.stats.edges_evaluated
+    );
+    Ok(crate::experiments::svg::panda_svg(
+        &domain,
+        r.outcome.plan(),
+        &title,
+    ))
+}
+
+/// The pusht picture: one PACHS plan (by `network` or the hand-made proposer) on a test-set
+/// instance of `--variant`, from above.
+fn render_pusht(
+    a: &RenderArgs,
+    network: Option<&(crate::policy::dispatch::Dispatcher, SearchDefaults)>,
+    who: &str,
+    budget: u64,
+) -> Result<String, String> {
+    let id: u64 = a
+        .instance
+        .as_deref()
+        .unwrap_or("0")
+        .parse()
+        .map_err(|e| format!("--instance for pusht is a test-set index: {e}"))?;
+    let variant: Variant = a.variant.as_deref().unwrap_or("fixed").parse()?;
+    let domain = PushTDomain::new(pusht::instance(variant, id)).map_err(|e| e.to_string())?;
+    let hand = || -> Result<Box<dyn ProposerHandle>, String> {
+        Ok(Box::new(Locked::new(PushTHandProposer::new(
+            domain.config(),
+        ))))
+    };
+    let r = render_pachs(&domain, network, hand, a.seed, budget)?;
+    let title = format!(
+        "PACHS ({}), PushT {} #{id}: {}, {} steps, overlap {:.2}, {} edges",
+        who,
+        match variant {
+            Variant::Fixed => "fixed goal",
+            Variant::Random => "random goal",
+            Variant::Obstacles => "obstacles",
+        },
+        r.outcome.status().as_str(),
+        r.outcome.plan().steps(),
+        domain.overlap(r.outcome.plan().last()),
+        r.stats.edges_evaluated
+    );
+    Ok(crate::experiments::svg::pusht_svg(
+        &domain,
+        r.outcome.plan(),
+        &title,
+    ))
 }
 
 /// Flags of `pachs render`.

@@ -121,25 +121,7 @@ pub fn closed_loop(a: &ClosedLoopArgs) -> Result<(), String> {
             .ok_or_else(|| format!("no shipped weights for domain `{}`", a.domain))?,
     };
     let card = models::card_search(Some(&path));
-    let world = match &a.world_config {
-        None => a.world.clone(),
-        Some(p) => {
-            let text = std::fs::read_to_string(p)
-                .map_err(|e| format!("cannot read {}: {e}", p.display()))?;
-            let bad = |e: serde_json::Error| format!("malformed mismatch {}: {e}", p.display());
-            let given: serde_json::Value = serde_json::from_str(&text).map_err(bad)?;
-            if kind == DomainKind::Pusht {
-                let base = match &a.world {
-                    WorldChoice::Harsh => PushTMismatch::harsh(),
-                    WorldChoice::Perturbed => PushTMismatch::perturbed(),
-                    _ => PushTMismatch::maniskill(),
-                };
-                WorldChoice::PushT(overlay(&base, given).map_err(bad)?)
-            } else {
-                WorldChoice::Panda(overlay(&PandaMismatch::default(), given).map_err(bad)?)
-            }
-        }
-    };
+    let world = episode_world(a, kind)?;
     let replan = ReplanConfig {
         plan_time_s: a.budget_s,
         plan_edges: a.budget_edges,
@@ -184,63 +166,119 @@ pub fn closed_loop(a: &ClosedLoopArgs) -> Result<(), String> {
     let dispatcher = planner
         .dispatcher(&a.domain)
         .expect("the planner loaded this domain's model");
-    let n = a.instance as usize + 1;
     let (rep, describe, extra) = if kind == DomainKind::Pusht {
-        let v: Variant = a.variant.parse()?;
-        let mut cfg = match (&a.config, a.instance_seed) {
-            (Some(p), _) => {
-                let text = std::fs::read_to_string(p)
-                    .map_err(|e| format!("cannot read {}: {e}", p.display()))?;
-                serde_json::from_str::<crate::domain::pusht::PushTConfig>(&text)
-                    .map_err(|e| format!("malformed PushT config {}: {e}", p.display()))?
-            }
-            (None, Some(seed)) => {
-                let id = crate::planner::FRESH_PUSHT
-                    .checked_add(seed)
-                    .ok_or_else(|| format!("--instance-seed {seed} is too large"))?;
-                crate::domain::pusht::instance(v, id)
-            }
-            (None, None) => PushTTask::new(v)
-                .test_set(n)
-                .pop()
-                .expect("n >= 1")
-                .config()
-                .clone(),
-        };
-        if let Some(rule) = a.success {
-            cfg.success = rule;
-        }
-        let d = crate::domain::pusht::PushTDomain::new(cfg).map_err(|e| e.to_string())?;
-        let mut w = closed_loop::pusht_world(&world, a.seed)?;
-        let desc = w.describe();
-        let r = closed_loop::episode(&d, w.as_mut(), a.algo, &params, dispatcher, &replan)
-            .map_err(|e| e.to_string())?;
-        let last = crate::domain::pusht::PushTState {
-            pusher: [r.final_state[0], r.final_state[1]],
-            block: crate::domain::pusht::geometry::Pose2::new(
-                r.final_state[2],
-                r.final_state[3],
-                r.final_state[4],
-            ),
-        };
-        let extra = json!({"final_overlap": d.overlap(&last), "goal": d.goal()});
-        (r, desc, extra)
+        pusht_episode(a, &world, &params, dispatcher, &replan)?
     } else {
-        if a.instance_seed.is_some() || a.config.is_some() || a.success.is_some() {
-            return Err(
-                "--instance-seed, --config and --success are PushT's (Panda-Shelf: --instance)"
-                    .into(),
-            );
-        }
-        let d = PandaShelfTask::default().test_set(n).pop().expect("n >= 1");
-        let mut w = closed_loop::panda_world(&world, a.seed)?;
-        let desc = w.describe();
-        let r = closed_loop::episode(&d, w.as_mut(), a.algo, &params, dispatcher, &replan)
-            .map_err(|e| e.to_string())?;
-        let extra = json!({"final_distance_m": r.final_distance, "goal": d.goal()});
-        (r, desc, extra)
+        panda_episode(a, &world, &params, dispatcher, &replan)?
     };
     print_episode(a, &rep, &describe, extra, dispatcher.stats().mean_batch())
+}
+
+/// The execution world of `--world`, with the knobs `--world-config` names over the preset's.
+fn episode_world(a: &ClosedLoopArgs, kind: DomainKind) -> Result<WorldChoice, String> {
+    Ok(match &a.world_config {
+        None => a.world.clone(),
+        Some(p) => {
+            let text = std::fs::read_to_string(p)
+                .map_err(|e| format!("cannot read {}: {e}", p.display()))?;
+            let bad = |e: serde_json::Error| format!("malformed mismatch {}: {e}", p.display());
+            let given: serde_json::Value = serde_json::from_str(&text).map_err(bad)?;
+            if kind == DomainKind::Pusht {
+                let base = match &a.world {
+                    WorldChoice::Harsh => PushTMismatch::harsh(),
+                    WorldChoice::Perturbed => PushTMismatch::perturbed(),
+                    _ => PushTMismatch::maniskill(),
+                };
+                WorldChoice::PushT(overlay(&base, given).map_err(bad)?)
+            } else {
+                WorldChoice::Panda(overlay(&PandaMismatch::default(), given).map_err(bad)?)
+            }
+        }
+    })
+}
+
+/// One episode's report, its world's description and the domain's extra JSON fields.
+type Episode = (EpisodeReport, String, serde_json::Value);
+
+/// The PushT problem of `closed-loop`: `--config`, a fresh instance of `--instance-seed`, or
+/// the test-set instance `--instance`, with `--success` over its goal test.
+fn pusht_problem(a: &ClosedLoopArgs) -> Result<crate::domain::pusht::PushTConfig, String> {
+    let n = a.instance as usize + 1;
+    let v: Variant = a.variant.parse()?;
+    let mut cfg = match (&a.config, a.instance_seed) {
+        (Some(p), _) => {
+            let text = std::fs::read_to_string(p)
+                .map_err(|e| format!("cannot read {}: {e}", p.display()))?;
+            serde_json::from_str::<crate::domain::pusht::PushTConfig>(&text)
+                .map_err(|e| format!("malformed PushT config {}: {e}", p.display()))?
+        }
+        (None, Some(seed)) => {
+            let id = crate::planner::FRESH_PUSHT
+                .checked_add(seed)
+                .ok_or_else(|| format!("--instance-seed {seed} is too large"))?;
+            crate::domain::pusht::instance(v, id)
+        }
+        (None, None) => PushTTask::new(v)
+            .test_set(n)
+            .pop()
+            .expect("n >= 1")
+            .config()
+            .clone(),
+    };
+    if let Some(rule) = a.success {
+        cfg.success = rule;
+    }
+    Ok(cfg)
+}
+
+/// A PushT episode in `world`; the extra fields are the final overlap and the goal.
+fn pusht_episode(
+    a: &ClosedLoopArgs,
+    world: &WorldChoice,
+    params: &AlgoParams,
+    dispatcher: &crate::policy::dispatch::Dispatcher,
+    replan: &ReplanConfig,
+) -> Result<Episode, String> {
+    let cfg = pusht_problem(a)?;
+    let d = crate::domain::pusht::PushTDomain::new(cfg).map_err(|e| e.to_string())?;
+    let mut w = closed_loop::pusht_world(world, a.seed)?;
+    let desc = w.describe();
+    let r = closed_loop::episode(&d, w.as_mut(), a.algo, params, dispatcher, replan)
+        .map_err(|e| e.to_string())?;
+    let last = crate::domain::pusht::PushTState {
+        pusher: [r.final_state[0], r.final_state[1]],
+        block: crate::domain::pusht::geometry::Pose2::new(
+            r.final_state[2],
+            r.final_state[3],
+            r.final_state[4],
+        ),
+    };
+    let extra = json!({"final_overlap": d.overlap(&last), "goal": d.goal()});
+    Ok((r, desc, extra))
+}
+
+/// A Panda-Shelf episode on the test-set instance `--instance` in `world`; the extra fields
+/// are the final distance and the goal.
+fn panda_episode(
+    a: &ClosedLoopArgs,
+    world: &WorldChoice,
+    params: &AlgoParams,
+    dispatcher: &crate::policy::dispatch::Dispatcher,
+    replan: &ReplanConfig,
+) -> Result<Episode, String> {
+    if a.instance_seed.is_some() || a.config.is_some() || a.success.is_some() {
+        return Err(
+            "--instance-seed, --config and --success are PushT's (Panda-Shelf: --instance)".into(),
+        );
+    }
+    let n = a.instance as usize + 1;
+    let d = PandaShelfTask::default().test_set(n).pop().expect("n >= 1");
+    let mut w = closed_loop::panda_world(world, a.seed)?;
+    let desc = w.describe();
+    let r = closed_loop::episode(&d, w.as_mut(), a.algo, params, dispatcher, replan)
+        .map_err(|e| e.to_string())?;
+    let extra = json!({"final_distance_m": r.final_distance, "goal": d.goal()});
+    Ok((r, desc, extra))
 }
 
 /// `base` with the fields a JSON object names replaced (an unknown field or a value of the

@@ -141,49 +141,69 @@ pub fn markdown(manifest: &Manifest, results: &[RunResult]) -> String {
             ),
         ),
     ] {
-        let rows: Vec<(String, String)> = {
-            let mut v: Vec<(String, String)> = cells
-                .keys()
-                .filter(|k| k.0 == table)
-                .map(|k| (k.1.clone(), k.2.clone()))
-                .collect();
-            v.dedup();
-            v.sort_by_key(|(d, var)| rank(d, var));
-            v
-        };
-        if rows.is_empty() {
-            continue;
-        }
-        let algos: Vec<Algorithm> = Algorithm::ALL
-            .into_iter()
-            .filter(|a| cells.keys().any(|k| k.0 == table && k.3 == *a))
+        success_table(&mut s, &cells, table, &title);
+    }
+    closed_detail_table(&mut s, manifest, results);
+    sweep_table(&mut s, results);
+    s
+}
+
+/// Appends the success table of `table` (`open` or `closed`) under `title`: one row per
+/// (domain, variant) in the paper's order, one column per algorithm run, ours beside the
+/// paper's; nothing when the table has no cell.
+fn success_table(
+    s: &mut String,
+    cells: &BTreeMap<(String, String, String, Algorithm), Cell>,
+    table: &str,
+    title: &str,
+) {
+    let rows: Vec<(String, String)> = {
+        let mut v: Vec<(String, String)> = cells
+            .keys()
+            .filter(|k| k.0 == table)
+            .map(|k| (k.1.clone(), k.2.clone()))
             .collect();
-        s.push_str(&format!("**{title}**\n\n| | "));
-        s.push_str(
-            &algos
-                .iter()
-                .map(|a| a.name().to_string())
-                .collect::<Vec<_>>()
-                .join(" | "),
-        );
-        s.push_str(" |\n|---|");
-        s.push_str(&"---|".repeat(algos.len()));
-        s.push('\n');
-        for (domain, variant) in rows {
-            s.push_str(&format!("| {domain} {variant} |"));
-            for a in &algos {
-                let key = (table.to_string(), domain.clone(), variant.clone(), *a);
-                let ours = cells.get(&key).map_or("—".into(), |c| {
-                    format!("{:.0} ({}/{})", c.percent(), c.solved, c.runs)
-                });
-                let paper = paper_success(table, &domain, &variant, *a)
-                    .map_or("—".into(), |p| format!("{p:.0}"));
-                s.push_str(&format!(" {ours} · {paper} |"));
-            }
-            s.push('\n');
+        v.dedup();
+        v.sort_by_key(|(d, var)| rank(d, var));
+        v
+    };
+    if rows.is_empty() {
+        return;
+    }
+    let algos: Vec<Algorithm> = Algorithm::ALL
+        .into_iter()
+        .filter(|a| cells.keys().any(|k| k.0 == table && k.3 == *a))
+        .collect();
+    s.push_str(&format!("**{title}**\n\n| | "));
+    s.push_str(
+        &algos
+            .iter()
+            .map(|a| a.name().to_string())
+            .collect::<Vec<_>>()
+            .join(" | "),
+    );
+    s.push_str(" |\n|---|");
+    s.push_str(&"---|".repeat(algos.len()));
+    s.push('\n');
+    for (domain, variant) in rows {
+        s.push_str(&format!("| {domain} {variant} |"));
+        for a in &algos {
+            let key = (table.to_string(), domain.clone(), variant.clone(), *a);
+            let ours = cells.get(&key).map_or("—".into(), |c| {
+                format!("{:.0} ({}/{})", c.percent(), c.solved, c.runs)
+            });
+            let paper = paper_success(table, &domain, &variant, *a)
+                .map_or("—".into(), |p| format!("{p:.0}"));
+            s.push_str(&format!(" {ours} · {paper} |"));
         }
         s.push('\n');
     }
+    s.push('\n');
+}
+
+/// Appends the closed-loop detail table (how episodes ended, actions, searches, repairs, plan
+/// decrease per cell and algorithm); nothing without closed-loop runs.
+fn closed_detail_table(s: &mut String, manifest: &Manifest, results: &[RunResult]) {
     let closed = closed_details(results);
     if !closed.is_empty() {
         s.push_str(&format!(
@@ -211,6 +231,11 @@ pub fn markdown(manifest: &Manifest, results: &[RunResult]) -> String {
         }
         s.push('\n');
     }
+}
+
+/// Appends the success-vs-edge-budget table of the sweep (PushT obstacles), one row per
+/// budget; nothing without sweep runs.
+fn sweep_table(s: &mut String, results: &[RunResult]) {
     let sweep = sweep(results);
     if !sweep.is_empty() {
         s.push_str("**Success % vs edge budget, PushT obstacles**\n\n| budget |");
@@ -234,7 +259,6 @@ pub fn markdown(manifest: &Manifest, results: &[RunResult]) -> String {
         }
         s.push('\n');
     }
-    s
 }
 
 /// The closed-loop runs of one (domain, variant, algorithm) cell, in detail.

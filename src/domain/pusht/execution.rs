@@ -353,6 +353,121 @@ fn table_friction(b: &mut RigidBody, decel: f64, spin_decel: f64, dt: f64) {
     b.set_angvel(w2 as f32, true);
 }
 
+/// The displacement `d` from `from`, cut where a guarded move stops: the noisy path stops at
+/// its last free point (a wall or an obstacle stops the pusher; the planner's commanded path
+/// was free in the model).
+fn guarded_move(domain: &PushTDomain, from: [f64; 2], d: [f64; 2]) -> [f64; 2] {
+    let len = (d[0] * d[0] + d[1] * d[1]).sqrt();
+    let n = ((len / 0.002).ceil() as usize).max(1);
+    let mut reach = 0.0;
+    for k in 1..=n {
+        let t = k as f64 / n as f64;
+        if !domain.pusher_free([from[0] + t * d[0], from[1] + t * d[1]]) {
+            break;
+        }
+        reach = t;
+    }
+    [reach * d[0], reach * d[1]]
+}
+
+/// The constants of one action's substeps: the step, the table friction's linear and spin
+/// decelerations, the pusher radius and the penetration tolerance.
+#[derive(Clone, Copy)]
+struct SubstepParams {
+    dt: f64,
+    decel: f64,
+    spin: f64,
+    r: f64,
+    tol: f64,
+}
+
+/// One force-capped substep of the pusher from `at` towards `want` (see the module docs):
+/// the move, else half of it, else a quarter, else hold; counts the substep and, when cut,
+/// the cut in `capped`. Returns where the pusher ended.
+fn capped_substep(
+    domain: &PushTDomain,
+    sim: &mut (PhysicsWorld, RigidBodyHandle, RigidBodyHandle),
+    at: [f64; 2],
+    mut want: [f64; 2],
+    sp: &SubstepParams,
+    capped: &mut (u64, u64),
+) -> [f64; 2] {
+    let SubstepParams {
+        dt,
+        decel,
+        spin,
+        r,
+        tol,
+    } = *sp;
+    let (world, body, tip) = sim;
+    let (body, tip) = (*body, *tip);
+    let b = &world.bodies[body];
+    let snap = Snapshot {
+        block: *b.position(),
+        linvel: b.linvel(),
+        angvel: b.angvel(),
+    };
+    capped.1 += 1;
+    // Force cap, checked after the substep: try the move, then half of it, then a
+    // quarter, else hold.
+    let mut tries = 0;
+    loop {
+        let b = &mut world.bodies[body];
+        table_friction(b, decel, spin, dt);
+        world.bodies[tip]
+            .set_next_kinematic_translation(Vector::new(want[0] as f32, want[1] as f32));
+        world.step();
+        let pose = block_pose(&world.bodies[body]);
+        let mut bad = matches!(
+            domain.violation(&PushTState {
+                pusher: want,
+                block: pose,
+            }),
+            Some(Violation::BlockInWall(_) | Violation::BlockInObstacle(..))
+        );
+        if !bad && t_signed_distance(&pose, want) < r - tol {
+            // The pusher ended deeper in the block than the cap allows (the block
+            // turned into it, or did not give way): it yields along the surface
+            // normal where it is free to, else the substep is undone.
+            match back_off(domain, &pose, want, r - tol / 2.0) {
+                Some(out) => {
+                    want = out;
+                    world.bodies[tip]
+                        .set_translation(Vector::new(want[0] as f32, want[1] as f32), true);
+                }
+                None => bad = true,
+            }
+        }
+        if !bad {
+            break;
+        }
+        // Undo the substep.
+        let b = &mut world.bodies[body];
+        b.set_position(snap.block, true);
+        b.set_linvel(snap.linvel, true);
+        b.set_angvel(snap.angvel, true);
+        world.bodies[tip].set_translation(Vector::new(at[0] as f32, at[1] as f32), true);
+        tries += 1;
+        if tries == 1 {
+            capped.0 += 1;
+        }
+        if tries == 3 {
+            // Hold: the pusher stays, the block stops where it was (the state before
+            // the substep, which was valid: so every state the world reports is).
+            let b = &mut world.bodies[body];
+            b.set_linvel(Vector::new(0.0, 0.0), true);
+            b.set_angvel(0.0, true);
+            want = at;
+            break;
+        }
+        want = [
+            at[0] + 0.5 * (want[0] - at[0]),
+            at[1] + 0.5 * (want[1] - at[1]),
+        ];
+    }
+    want
+}
+
 impl ExecutionWorld<PushTDomain> for PushTDynamicWorld {
     fn describe(&self) -> String {
         let m = &self.mismatch;
@@ -418,19 +533,7 @@ impl ExecutionWorld<PushTDomain> for PushTDynamicWorld {
             cmd[1] + self.noise.sample(&mut self.rng),
         ];
         let from = self.pusher;
-        // A guarded move: the noisy path stops at its last free point (a wall or an obstacle
-        // stops the pusher; the planner's commanded path was free in the model).
-        let len = (d[0] * d[0] + d[1] * d[1]).sqrt();
-        let n = ((len / 0.002).ceil() as usize).max(1);
-        let mut reach = 0.0;
-        for k in 1..=n {
-            let t = k as f64 / n as f64;
-            if !domain.pusher_free([from[0] + t * d[0], from[1] + t * d[1]]) {
-                break;
-            }
-            reach = t;
-        }
-        let d = [reach * d[0], reach * d[1]];
+        let d = guarded_move(domain, from, d);
         let substeps = cfg.physics.substeps;
         let dt = cfg.physics.dt;
         let (r, tol) = (cfg.physics.pusher_radius, cfg.penetration_tolerance);
@@ -441,83 +544,25 @@ impl ExecutionWorld<PushTDomain> for PushTDynamicWorld {
             1.0
         };
         let (decel, spin) = (mis.table_friction, mis.table_friction * self.spin_per_decel);
-        let (world, body, tip) = self.world.as_mut().expect("checked above");
-        let (body, tip) = (*body, *tip);
+        let sp = SubstepParams {
+            dt,
+            decel,
+            spin,
+            r,
+            tol,
+        };
+        let sim = self.world.as_mut().expect("checked above");
         let mut at = from;
         for k in 1..=substeps {
             let f = k as f64 / substeps as f64;
             let target = [from[0] + f * d[0], from[1] + f * d[1]];
             // The lagged pusher moves a share `alpha` of the way to the target (along the
             // guarded segment, so it stays free).
-            let mut want = [
+            let want = [
                 at[0] + alpha * (target[0] - at[0]),
                 at[1] + alpha * (target[1] - at[1]),
             ];
-            let b = &world.bodies[body];
-            let snap = Snapshot {
-                block: *b.position(),
-                linvel: b.linvel(),
-                angvel: b.angvel(),
-            };
-            self.capped.1 += 1;
-            // Force cap, checked after the substep: try the move, then half of it, then a
-            // quarter, else hold.
-            let mut tries = 0;
-            loop {
-                let b = &mut world.bodies[body];
-                table_friction(b, decel, spin, dt);
-                world.bodies[tip]
-                    .set_next_kinematic_translation(Vector::new(want[0] as f32, want[1] as f32));
-                world.step();
-                let pose = block_pose(&world.bodies[body]);
-                let mut bad = matches!(
-                    domain.violation(&PushTState {
-                        pusher: want,
-                        block: pose,
-                    }),
-                    Some(Violation::BlockInWall(_) | Violation::BlockInObstacle(..))
-                );
-                if !bad && t_signed_distance(&pose, want) < r - tol {
-                    // The pusher ended deeper in the block than the cap allows (the block
-                    // turned into it, or did not give way): it yields along the surface
-                    // normal where it is free to, else the substep is undone.
-                    match back_off(domain, &pose, want, r - tol / 2.0) {
-                        Some(out) => {
-                            want = out;
-                            world.bodies[tip]
-                                .set_translation(Vector::new(want[0] as f32, want[1] as f32), true);
-                        }
-                        None => bad = true,
-                    }
-                }
-                if !bad {
-                    break;
-                }
-                // Undo the substep.
-                let b = &mut world.bodies[body];
-                b.set_position(snap.block, true);
-                b.set_linvel(snap.linvel, true);
-                b.set_angvel(snap.angvel, true);
-                world.bodies[tip].set_translation(Vector::new(at[0] as f32, at[1] as f32), true);
-                tries += 1;
-                if tries == 1 {
-                    self.capped.0 += 1;
-                }
-                if tries == 3 {
-                    // Hold: the pusher stays, the block stops where it was (the state before
-                    // the substep, which was valid: so every state the world reports is).
-                    let b = &mut world.bodies[body];
-                    b.set_linvel(Vector::new(0.0, 0.0), true);
-                    b.set_angvel(0.0, true);
-                    want = at;
-                    break;
-                }
-                want = [
-                    at[0] + 0.5 * (want[0] - at[0]),
-                    at[1] + 0.5 * (want[1] - at[1]),
-                ];
-            }
-            at = want;
+            at = capped_substep(domain, sim, at, want, &sp, &mut self.capped);
         }
         self.pusher = at;
         let s = self.observe();
