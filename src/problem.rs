@@ -12,7 +12,7 @@ pub use crate::domain::panda::problem::PandaProblem;
 use crate::domain::panda::problem::TestSet;
 pub use crate::domain::pusht::problem::PushTProblem;
 pub use crate::domain::spec::{FieldError, HandCritic, ProblemSpec, SpecError};
-pub use crate::domain::toy_problem::ToyProblem;
+pub use crate::domain::toy::problem::ToyProblem;
 use crate::domain::DomainKind;
 use crate::policy::{Locked, ProposerHandle};
 use serde::{Deserialize, Serialize};

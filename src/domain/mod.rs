@@ -21,7 +21,6 @@ pub mod panda;
 pub mod pusht;
 pub mod spec;
 pub mod toy;
-pub mod toy_problem;
 
 use serde::{Deserialize, Serialize};
 use std::fmt::Debug;

@@ -1,5 +1,5 @@
 //! A domain's problem as a request names it: the [`ProblemSpec`] trait that each domain's
-//! spec type implements in its own folder ([`super::toy_problem::ToyProblem`],
+//! spec type implements in its own folder ([`super::toy::problem::ToyProblem`],
 //! [`super::panda::problem::PandaProblem`], [`super::pusht::problem::PushTProblem`]), and the
 //! error for a spec whose fields do not go together. The registry that holds one spec of any
 //! domain is [`crate::problem::Problem`].

@@ -4,7 +4,7 @@
 use crate::domain::panda::problem::PandaProblem;
 use crate::domain::pusht::problem::PushTProblem;
 use crate::domain::pusht::Variant;
-use crate::domain::toy_problem::ToyProblem;
+use crate::domain::toy::problem::ToyProblem;
 use crate::domain::DomainKind;
 use crate::planner::{PlanRequest, Planner, PlannerError};
 use crate::problem::Problem;

@@ -59,8 +59,8 @@ pub use config::{DistillConfig, TrainConfig, TrainOptions};
 pub use curves::LogRow;
 pub use env::{random_transitions, EnvCheckpoint, RngState};
 pub use error::TrainError;
-pub use run::TrainSummary;
 use run::Run;
+pub use run::TrainSummary;
 
 /// Trains a SAC model on `task`, writing the model (and its card), the log, the curves and
 /// checkpoints under `opts.out`.

@@ -23,6 +23,7 @@
 
 mod domain;
 mod instances;
+pub mod problem;
 mod proposer;
 
 pub use domain::ToyDomain;

@@ -1,9 +1,9 @@
 //! A toy problem as a request names it ([`ToyProblem`]): a configuration, by default the wall
 //! with a gap.
 
-use super::spec::{HandCritic, ProblemSpec, SpecError};
-use super::toy::{ToyConfig, ToyDomain, ToyProposer, ToyState};
-use super::DomainKind;
+use super::{ToyConfig, ToyDomain, ToyProposer, ToyState};
+use crate::domain::spec::{HandCritic, ProblemSpec, SpecError};
+use crate::domain::DomainKind;
 use serde::{Deserialize, Serialize};
 
 /// A toy problem (JSON: the fields beside `"domain": "toy"` of a request).
