@@ -136,13 +136,13 @@ def main(out):
     a, q1, q2 = (randomise(m, gen) for m in (CleanrlActor(), CleanrlQ(), CleanrlQ()))
     tup = os.path.join(out, "cleanrl_tuple.cleanrl_model")
     torch.save((a.state_dict(), q1.state_dict(), q2.state_dict()), tup)
-    # The conversion documented in src/policy/weights.rs (CLEANRL_TUPLE_CONVERSION).
+    # The conversion documented in src/policy/weights/torch.rs (CLEANRL_TUPLE_CONVERSION).
     torch.save(
         dict(zip(["actor", "qf1", "qf2"], torch.load(tup))),
         os.path.join(out, "cleanrl_dict.pt"),
     )
     ref["cleanrl_dict.pt"] = outputs(a, q1, q2, obs, act)
-    # The safetensors conversion documented in src/policy/weights.rs, verbatim.
+    # The safetensors conversion documented in src/policy/weights/mod.rs, verbatim.
     import safetensors.torch as st
 
     a_, q1_, q2_ = torch.load(tup)
