@@ -102,6 +102,28 @@ pub fn run(
     cfg: &LoadConfig,
     progress: &(dyn Fn() + Sync),
 ) -> std::io::Result<LoadReport> {
+    validate(cfg)?;
+    let before: BTreeMap<String, crate::policy::BatchStats> = planner
+        .model_domains()
+        .into_iter()
+        .filter_map(|d| planner.dispatcher(&d).map(|x| (d, x.stats())))
+        .collect();
+    let server = start_server(&planner)?;
+    let counts = Counts::new(cfg.requests);
+    let t0 = Instant::now();
+    let bound = Duration::from_secs_f64(cfg.time_bound_s.clamp(0.0, 86_400.0));
+    std::thread::scope(|s| {
+        for _ in 0..cfg.concurrency {
+            s.spawn(|| client(cfg, &server.url, &counts, t0, bound, progress));
+        }
+    });
+    let wall_s = t0.elapsed().as_secs_f64();
+    server.stop()?;
+    Ok(report(&planner, cfg, &before, counts, wall_s))
+}
+
+/// Refuses infinite time bounds and zero requests or clients.
+fn validate(cfg: &LoadConfig) -> std::io::Result<()> {
     if !(cfg.time_bound_s.is_finite() && cfg.request_timeout_s.is_finite()) {
         return Err(std::io::Error::new(
             std::io::ErrorKind::InvalidInput,
@@ -114,115 +136,177 @@ pub fn run(
             "requests and concurrency must be positive",
         ));
     }
-    let before: BTreeMap<String, crate::policy::BatchStats> = planner
-        .model_domains()
-        .into_iter()
-        .filter_map(|d| planner.dispatcher(&d).map(|x| (d, x.stats())))
-        .collect();
+    Ok(())
+}
+
+/// The service on its own thread and tokio runtime, listening on a loopback port.
+struct Server {
+    /// `http://127.0.0.1:<port>/v1/plan`.
+    url: String,
+    stop_tx: tokio::sync::oneshot::Sender<()>,
+    thread: std::thread::JoinHandle<std::io::Result<()>>,
+}
+
+/// Binds 127.0.0.1 on any free port and serves `planner` there (default limits) on a
+/// two-worker runtime until stopped.
+fn start_server(planner: &Arc<Planner>) -> std::io::Result<Server> {
     let service = Service::new(planner.clone(), ServeConfig::default());
     let listener = std::net::TcpListener::bind("127.0.0.1:0")?;
     listener.set_nonblocking(true)?;
     let url = format!("http://{}/v1/plan", listener.local_addr()?);
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-    let svc = service.clone();
-    let server = std::thread::spawn(move || -> std::io::Result<()> {
+    let thread = std::thread::spawn(move || -> std::io::Result<()> {
         let rt = tokio::runtime::Builder::new_multi_thread()
             .worker_threads(2)
             .enable_all()
             .build()?;
         rt.block_on(async move {
             let l = tokio::net::TcpListener::from_std(listener)?;
-            serve(l, svc, async {
+            serve(l, service, async {
                 let _ = stop_rx.await;
             })
             .await
             .map(|_| ())
         })
     });
+    Ok(Server {
+        url,
+        stop_tx,
+        thread,
+    })
+}
 
-    let next = AtomicUsize::new(0);
-    let latencies = Mutex::new(Vec::with_capacity(cfg.requests));
-    let statuses = Mutex::new(BTreeMap::<u16, usize>::new());
-    let outcomes = Mutex::new(BTreeMap::<String, usize>::new());
-    let transport = AtomicUsize::new(0);
-    let skipped = AtomicUsize::new(0);
-    let t0 = Instant::now();
-    let bound = Duration::from_secs_f64(cfg.time_bound_s.clamp(0.0, 86_400.0));
-    std::thread::scope(|s| {
-        for _ in 0..cfg.concurrency {
-            s.spawn(|| {
-                let agent: ureq::Agent = ureq::Agent::config_builder()
-                    .http_status_as_error(false)
-                    .timeout_global(Some(Duration::from_secs_f64(
-                        cfg.request_timeout_s.clamp(0.001, 86_400.0),
-                    )))
-                    .build()
-                    .into();
-                loop {
-                    let i = next.fetch_add(1, Ordering::Relaxed);
-                    if i >= cfg.requests {
-                        break;
-                    }
-                    if t0.elapsed() > bound {
-                        skipped.fetch_add(1, Ordering::Relaxed);
-                        continue;
-                    }
-                    let body = (cfg.body)(i).to_string();
-                    let t = Instant::now();
-                    let r = agent
-                        .post(&url)
-                        .content_type("application/json")
-                        .send(body.as_str());
-                    match r {
-                        Ok(mut resp) => {
-                            let status = resp.status().as_u16();
-                            let text = resp.body_mut().read_to_string().unwrap_or_default();
-                            let dt = t.elapsed().as_secs_f64();
-                            latencies
-                                .lock()
-                                .unwrap_or_else(PoisonError::into_inner)
-                                .push(dt);
-                            *statuses
-                                .lock()
-                                .unwrap_or_else(PoisonError::into_inner)
-                                .entry(status)
-                                .or_default() += 1;
-                            if status == 200 {
-                                let o = serde_json::from_str::<serde_json::Value>(&text)
-                                    .ok()
-                                    .and_then(|v| v["status"].as_str().map(str::to_string))
-                                    .unwrap_or_else(|| "unparsed".into());
-                                *outcomes
-                                    .lock()
-                                    .unwrap_or_else(PoisonError::into_inner)
-                                    .entry(o)
-                                    .or_default() += 1;
-                            }
-                        }
-                        Err(_) => {
-                            transport.fetch_add(1, Ordering::Relaxed);
-                        }
-                    }
-                    progress();
-                }
-            });
+impl Server {
+    /// Tells the server to shut down and waits for its thread; its error, if any.
+    fn stop(self) -> std::io::Result<()> {
+        let _ = self.stop_tx.send(());
+        self.thread
+            .join()
+            .map_err(|_| std::io::Error::other("the server thread panicked"))?
+    }
+}
+
+/// What the clients count, shared between their threads.
+struct Counts {
+    /// The index of the next request to send.
+    next: AtomicUsize,
+    /// Client-side latency of every response, seconds.
+    latencies: Mutex<Vec<f64>>,
+    statuses: Mutex<BTreeMap<u16, usize>>,
+    /// Search status of each 200 response (`unparsed` when its body had none).
+    outcomes: Mutex<BTreeMap<String, usize>>,
+    /// Requests with no response.
+    transport: AtomicUsize,
+    /// Requests not sent because the time bound had passed.
+    skipped: AtomicUsize,
+}
+
+impl Counts {
+    /// Empty counts, room for `requests` latencies.
+    fn new(requests: usize) -> Self {
+        Counts {
+            next: AtomicUsize::new(0),
+            latencies: Mutex::new(Vec::with_capacity(requests)),
+            statuses: Mutex::new(BTreeMap::new()),
+            outcomes: Mutex::new(BTreeMap::new()),
+            transport: AtomicUsize::new(0),
+            skipped: AtomicUsize::new(0),
         }
-    });
-    let wall_s = t0.elapsed().as_secs_f64();
-    let _ = stop_tx.send(());
-    let served = server
-        .join()
-        .map_err(|_| std::io::Error::other("the server thread panicked"))?;
-    served?;
+    }
+}
 
-    let mut lat = latencies
+/// One client thread: its own connection, taking the next request index until all are
+/// taken, skipping (and counting) those past the time bound, posting the others to `url`.
+fn client(
+    cfg: &LoadConfig,
+    url: &str,
+    counts: &Counts,
+    t0: Instant,
+    bound: Duration,
+    progress: &(dyn Fn() + Sync),
+) {
+    let agent: ureq::Agent = ureq::Agent::config_builder()
+        .http_status_as_error(false)
+        .timeout_global(Some(Duration::from_secs_f64(
+            cfg.request_timeout_s.clamp(0.001, 86_400.0),
+        )))
+        .build()
+        .into();
+    loop {
+        let i = counts.next.fetch_add(1, Ordering::Relaxed);
+        if i >= cfg.requests {
+            break;
+        }
+        if t0.elapsed() > bound {
+            counts.skipped.fetch_add(1, Ordering::Relaxed);
+            continue;
+        }
+        let body = (cfg.body)(i).to_string();
+        let t = Instant::now();
+        let r = agent
+            .post(url)
+            .content_type("application/json")
+            .send(body.as_str());
+        match r {
+            Ok(mut resp) => {
+                let status = resp.status().as_u16();
+                let text = resp.body_mut().read_to_string().unwrap_or_default();
+                let dt = t.elapsed().as_secs_f64();
+                record_response(counts, status, &text, dt);
+            }
+            Err(_) => {
+                counts.transport.fetch_add(1, Ordering::Relaxed);
+            }
+        }
+        progress();
+    }
+}
+
+/// Counts one response: its latency, its status and, for a 200, the search status in its body.
+fn record_response(counts: &Counts, status: u16, text: &str, dt: f64) {
+    counts
+        .latencies
+        .lock()
+        .unwrap_or_else(PoisonError::into_inner)
+        .push(dt);
+    *counts
+        .statuses
+        .lock()
+        .unwrap_or_else(PoisonError::into_inner)
+        .entry(status)
+        .or_default() += 1;
+    if status == 200 {
+        let o = serde_json::from_str::<serde_json::Value>(text)
+            .ok()
+            .and_then(|v| v["status"].as_str().map(str::to_string))
+            .unwrap_or_else(|| "unparsed".into());
+        *counts
+            .outcomes
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .entry(o)
+            .or_default() += 1;
+    }
+}
+
+/// The report from the clients' counts and what each shared dispatcher did since `before`.
+fn report(
+    planner: &Planner,
+    cfg: &LoadConfig,
+    before: &BTreeMap<String, crate::policy::BatchStats>,
+    counts: Counts,
+    wall_s: f64,
+) -> LoadReport {
+    let mut lat = counts
+        .latencies
         .into_inner()
         .unwrap_or_else(PoisonError::into_inner);
     lat.sort_by(f64::total_cmp);
-    let by_status = statuses
+    let by_status = counts
+        .statuses
         .into_inner()
         .unwrap_or_else(PoisonError::into_inner);
-    let transport_errors = transport.into_inner();
+    let transport_errors = counts.transport.into_inner();
     let ok = by_status.get(&200).copied().unwrap_or(0);
     let answered: usize = by_status.values().sum();
     let dispatchers = before
@@ -240,15 +324,16 @@ pub fn run(
             ))
         })
         .collect();
-    Ok(LoadReport {
+    LoadReport {
         sent: answered + transport_errors,
-        skipped: skipped.into_inner(),
+        skipped: counts.skipped.into_inner(),
         concurrency: cfg.concurrency,
         max_concurrent: planner.config().max_concurrent,
         unexpected_errors: answered - ok + transport_errors,
         by_status,
         transport_errors,
-        by_outcome: outcomes
+        by_outcome: counts
+            .outcomes
             .into_inner()
             .unwrap_or_else(PoisonError::into_inner),
         wall_s,
@@ -258,5 +343,5 @@ pub fn run(
         latency_p99_s: percentile(&lat, 0.99),
         latency_max_s: lat.last().copied().unwrap_or(f64::NAN),
         dispatchers,
-    })
+    }
 }

@@ -72,148 +72,171 @@ impl Metrics {
     pub fn render(&self, planner: &Planner) -> String {
         let m = self.inner.lock().unwrap_or_else(PoisonError::into_inner);
         let mut o = String::new();
-        let head = |o: &mut String, name: &str, kind: &str, help: &str| {
-            let _ = writeln!(o, "# HELP {name} {help}\n# TYPE {name} {kind}");
-        };
-        head(
-            &mut o,
-            "pachs_requests_total",
-            "counter",
-            "Answered /v1/plan requests by HTTP status.",
-        );
-        for (s, n) in &m.by_status {
-            let _ = writeln!(o, "pachs_requests_total{{status=\"{s}\"}} {n}");
-        }
-        head(
-            &mut o,
-            "pachs_plan_outcomes_total",
-            "counter",
-            "Planned requests by the search's status.",
-        );
-        for (s, n) in &m.by_outcome {
-            let _ = writeln!(o, "pachs_plan_outcomes_total{{outcome=\"{s}\"}} {n}");
-        }
-        head(
-            &mut o,
-            "pachs_requests_cancelled_total",
-            "counter",
-            "Requests cancelled (DELETE, dropped client, shutdown).",
-        );
-        let _ = writeln!(o, "pachs_requests_cancelled_total {}", m.cancelled);
-        head(
-            &mut o,
-            "pachs_requests_refused_total",
-            "counter",
-            "Requests refused with 503 (full or shutting down).",
-        );
-        let _ = writeln!(o, "pachs_requests_refused_total {}", m.refused_busy);
-        head(
-            &mut o,
-            "pachs_requests_in_flight",
-            "gauge",
-            "Requests planning now.",
-        );
-        let _ = writeln!(o, "pachs_requests_in_flight {}", planner.in_flight());
-        head(
-            &mut o,
-            "pachs_planning_seconds",
-            "histogram",
-            "Wall time of planned requests.",
-        );
-        let mut cum = 0;
-        for (b, n) in PLANNING_BUCKETS_S.iter().zip(m.planning_counts) {
-            cum += n;
-            let _ = writeln!(o, "pachs_planning_seconds_bucket{{le=\"{b}\"}} {cum}");
-        }
-        cum += m.planning_over;
-        let _ = writeln!(o, "pachs_planning_seconds_bucket{{le=\"+Inf\"}} {cum}");
-        let _ = writeln!(o, "pachs_planning_seconds_sum {}", m.planning_sum_s);
-        let _ = writeln!(o, "pachs_planning_seconds_count {cum}");
+        render_requests(&mut o, &m, planner);
+        render_planning(&mut o, &m);
         drop(m);
-
-        let models = planner.model_domains();
-        head(
-            &mut o,
-            "pachs_dispatcher_batch_requests",
-            "histogram",
-            "Requests folded into one network submission, per shared dispatcher.",
-        );
-        let stats: Vec<_> = models
-            .iter()
-            .filter_map(|d| planner.dispatcher(d).map(|x| (d, x.stats())))
-            .collect();
-        for (d, s) in &stats {
-            let mut cum = 0u64;
-            let mut it = s.batch_histogram.iter().peekable();
-            for b in BATCH_BUCKETS {
-                while let Some((k, n)) = it.next_if(|(k, _)| **k <= b) {
-                    let _ = k;
-                    cum += n;
-                }
-                let _ = writeln!(
-                    o,
-                    "pachs_dispatcher_batch_requests_bucket{{model=\"{d}\",le=\"{b}\"}} {cum}"
-                );
-            }
-            let total: u64 = s.batch_histogram.values().sum();
-            let _ = writeln!(
-                o,
-                "pachs_dispatcher_batch_requests_bucket{{model=\"{d}\",le=\"+Inf\"}} {total}"
-            );
-            let summed: u64 = s.batch_histogram.iter().map(|(k, n)| *k as u64 * n).sum();
-            let _ = writeln!(
-                o,
-                "pachs_dispatcher_batch_requests_sum{{model=\"{d}\"}} {summed}"
-            );
-            let _ = writeln!(
-                o,
-                "pachs_dispatcher_batch_requests_count{{model=\"{d}\"}} {total}"
-            );
-        }
-        head(
-            &mut o,
-            "pachs_dispatcher_observations_total",
-            "counter",
-            "Observations answered by each shared dispatcher.",
-        );
-        for (d, s) in &stats {
-            let _ = writeln!(
-                o,
-                "pachs_dispatcher_observations_total{{model=\"{d}\"}} {}",
-                s.observations
-            );
-        }
-        head(
-            &mut o,
-            "pachs_dispatcher_queue_latency_seconds",
-            "summary",
-            "Time from a request's arrival at a dispatcher to its answer.",
-        );
-        for (d, s) in &stats {
-            let _ = writeln!(
-                o,
-                "pachs_dispatcher_queue_latency_seconds_sum{{model=\"{d}\"}} {}",
-                s.queue_latency_s
-            );
-            let _ = writeln!(
-                o,
-                "pachs_dispatcher_queue_latency_seconds_count{{model=\"{d}\"}} {}",
-                s.requests
-            );
-        }
-        head(
-            &mut o,
-            "pachs_dispatcher_queue_latency_max_seconds",
-            "gauge",
-            "Longest queue latency seen by each shared dispatcher.",
-        );
-        for (d, s) in &stats {
-            let _ = writeln!(
-                o,
-                "pachs_dispatcher_queue_latency_max_seconds{{model=\"{d}\"}} {}",
-                s.max_queue_latency_s
-            );
-        }
+        render_dispatchers(&mut o, planner);
         o
     }
+}
+
+/// Writes the `# HELP` and `# TYPE` lines of a metric.
+fn head(o: &mut String, name: &str, kind: &str, help: &str) {
+    let _ = writeln!(o, "# HELP {name} {help}\n# TYPE {name} {kind}");
+}
+
+/// The request counters (by status, by outcome, cancelled, refused) and the planner's
+/// requests in flight.
+fn render_requests(o: &mut String, m: &Inner, planner: &Planner) {
+    head(
+        o,
+        "pachs_requests_total",
+        "counter",
+        "Answered /v1/plan requests by HTTP status.",
+    );
+    for (s, n) in &m.by_status {
+        let _ = writeln!(o, "pachs_requests_total{{status=\"{s}\"}} {n}");
+    }
+    head(
+        o,
+        "pachs_plan_outcomes_total",
+        "counter",
+        "Planned requests by the search's status.",
+    );
+    for (s, n) in &m.by_outcome {
+        let _ = writeln!(o, "pachs_plan_outcomes_total{{outcome=\"{s}\"}} {n}");
+    }
+    head(
+        o,
+        "pachs_requests_cancelled_total",
+        "counter",
+        "Requests cancelled (DELETE, dropped client, shutdown).",
+    );
+    let _ = writeln!(o, "pachs_requests_cancelled_total {}", m.cancelled);
+    head(
+        o,
+        "pachs_requests_refused_total",
+        "counter",
+        "Requests refused with 503 (full or shutting down).",
+    );
+    let _ = writeln!(o, "pachs_requests_refused_total {}", m.refused_busy);
+    head(
+        o,
+        "pachs_requests_in_flight",
+        "gauge",
+        "Requests planning now.",
+    );
+    let _ = writeln!(o, "pachs_requests_in_flight {}", planner.in_flight());
+}
+
+/// The planning-time histogram (cumulative buckets, sum, count).
+fn render_planning(o: &mut String, m: &Inner) {
+    head(
+        o,
+        "pachs_planning_seconds",
+        "histogram",
+        "Wall time of planned requests.",
+    );
+    let mut cum = 0;
+    for (b, n) in PLANNING_BUCKETS_S.iter().zip(m.planning_counts) {
+        cum += n;
+        let _ = writeln!(o, "pachs_planning_seconds_bucket{{le=\"{b}\"}} {cum}");
+    }
+    cum += m.planning_over;
+    let _ = writeln!(o, "pachs_planning_seconds_bucket{{le=\"+Inf\"}} {cum}");
+    let _ = writeln!(o, "pachs_planning_seconds_sum {}", m.planning_sum_s);
+    let _ = writeln!(o, "pachs_planning_seconds_count {cum}");
+}
+
+/// Every shared dispatcher's statistics: batch sizes, observations, queue latency.
+fn render_dispatchers(o: &mut String, planner: &Planner) {
+    let models = planner.model_domains();
+    head(
+        o,
+        "pachs_dispatcher_batch_requests",
+        "histogram",
+        "Requests folded into one network submission, per shared dispatcher.",
+    );
+    let stats: Vec<_> = models
+        .iter()
+        .filter_map(|d| planner.dispatcher(d).map(|x| (d, x.stats())))
+        .collect();
+    for (d, s) in &stats {
+        render_batch_histogram(o, d, s);
+    }
+    head(
+        o,
+        "pachs_dispatcher_observations_total",
+        "counter",
+        "Observations answered by each shared dispatcher.",
+    );
+    for (d, s) in &stats {
+        let _ = writeln!(
+            o,
+            "pachs_dispatcher_observations_total{{model=\"{d}\"}} {}",
+            s.observations
+        );
+    }
+    head(
+        o,
+        "pachs_dispatcher_queue_latency_seconds",
+        "summary",
+        "Time from a request's arrival at a dispatcher to its answer.",
+    );
+    for (d, s) in &stats {
+        let _ = writeln!(
+            o,
+            "pachs_dispatcher_queue_latency_seconds_sum{{model=\"{d}\"}} {}",
+            s.queue_latency_s
+        );
+        let _ = writeln!(
+            o,
+            "pachs_dispatcher_queue_latency_seconds_count{{model=\"{d}\"}} {}",
+            s.requests
+        );
+    }
+    head(
+        o,
+        "pachs_dispatcher_queue_latency_max_seconds",
+        "gauge",
+        "Longest queue latency seen by each shared dispatcher.",
+    );
+    for (d, s) in &stats {
+        let _ = writeln!(
+            o,
+            "pachs_dispatcher_queue_latency_max_seconds{{model=\"{d}\"}} {}",
+            s.max_queue_latency_s
+        );
+    }
+}
+
+/// One dispatcher's batch-size histogram: cumulative counts at each of `BATCH_BUCKETS`, then
+/// +Inf, the sum of the batch sizes and the count.
+fn render_batch_histogram(o: &mut String, d: &str, s: &crate::policy::BatchStats) {
+    let mut cum = 0u64;
+    let mut it = s.batch_histogram.iter().peekable();
+    for b in BATCH_BUCKETS {
+        while let Some((k, n)) = it.next_if(|(k, _)| **k <= b) {
+            let _ = k;
+            cum += n;
+        }
+        let _ = writeln!(
+            o,
+            "pachs_dispatcher_batch_requests_bucket{{model=\"{d}\",le=\"{b}\"}} {cum}"
+        );
+    }
+    let total: u64 = s.batch_histogram.values().sum();
+    let _ = writeln!(
+        o,
+        "pachs_dispatcher_batch_requests_bucket{{model=\"{d}\",le=\"+Inf\"}} {total}"
+    );
+    let summed: u64 = s.batch_histogram.iter().map(|(k, n)| *k as u64 * n).sum();
+    let _ = writeln!(
+        o,
+        "pachs_dispatcher_batch_requests_sum{{model=\"{d}\"}} {summed}"
+    );
+    let _ = writeln!(
+        o,
+        "pachs_dispatcher_batch_requests_count{{model=\"{d}\"}} {total}"
+    );
 }
