@@ -102,6 +102,29 @@ pub struct ThreadsBenchReport {
 /// Runs the bench. `progress` is told each finished step (for a progress bar).
 pub fn run(cfg: &ThreadsBenchConfig, mut progress: impl FnMut(&str)) -> ThreadsBenchReport {
     let work = SyntheticWork::calibrate(Duration::from_secs_f64(cfg.work_ms / 1e3));
+    let points = throughput(cfg, work, &mut progress);
+    let comparison = compare(cfg, &mut progress);
+    let epe = |name: &str| edges_per_expansion(&comparison, name);
+    ThreadsBenchReport {
+        config: cfg.clone(),
+        available_cores: std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1),
+        work_iterations: work.iterations,
+        pachs: points,
+        epase_over_pachs_edges_per_expansion: epe("epase") / epe("pachs"),
+        epase_over_pachs_field_edges_per_expansion: epe("epase") / epe("pachs-field-critic"),
+        comparison,
+    }
+}
+
+/// PACHS's best edges/s over `repeats` runs at each thread count on the enclosed-goal toy
+/// instance with `work` per edge, and each count's parallel efficiency against 1 thread.
+fn throughput(
+    cfg: &ThreadsBenchConfig,
+    work: SyntheticWork,
+    progress: &mut impl FnMut(&str),
+) -> Vec<ThreadPoint> {
     let mut toy = ToyConfig::enclosed_goal();
     toy.work = work;
     let domain = ToyDomain::new(toy).expect("the enclosed-goal instance is valid");
@@ -150,7 +173,12 @@ pub fn run(cfg: &ThreadsBenchConfig, mut progress: impl FnMut(&str)) -> ThreadsB
             p.parallel_efficiency = p.edges_per_s / (p.threads as f64 * one);
         }
     }
+    points
+}
 
+/// Every algorithm, plus PACHS with the distance-field critic, on `instances` cluttered and
+/// `instances` trap toy instances (1 thread, 50,000 edges each).
+fn compare(cfg: &ThreadsBenchConfig, progress: &mut impl FnMut(&str)) -> Vec<AlgoSummary> {
     let mut comparison = Vec::new();
     for (group, make) in [
         (
@@ -168,73 +196,80 @@ pub fn run(cfg: &ThreadsBenchConfig, mut progress: impl FnMut(&str)) -> ThreadsB
             .collect();
         variants.insert(1, ("pachs-field-critic".into(), Algorithm::Pachs, true));
         for (label, algo, field) in variants {
-            let (mut solved, mut edges, mut exps, mut cost) = (0usize, 0u64, 0u64, 0.0);
-            for d in &instances {
-                let p = Locked::new(if field {
-                    ToyProposer::with_distance_field(d, 0.1)
-                } else {
-                    ToyProposer::for_domain(d)
-                });
-                let params = AlgoParams {
-                    threads: 1,
-                    ..AlgoParams::default()
-                };
-                let rep = run_algorithm(algo, &params, d, &p, &Budget::edges(50_000))
-                    .expect("comparison search runs");
-                edges += rep.stats.edges_evaluated;
-                exps += rep.stats.expansions;
-                if rep.outcome.is_solved() {
-                    solved += 1;
-                    cost += rep.outcome.plan().cost();
-                }
-            }
-            let n = instances.len().max(1) as f64;
-            comparison.push(AlgoSummary {
-                instance_set: group.to_string(),
-                algorithm: label.clone(),
-                solved,
-                instances: instances.len(),
-                edges_per_expansion: if exps > 0 {
-                    edges as f64 / exps as f64
-                } else {
-                    0.0
-                },
-                mean_edges_evaluated: edges as f64 / n,
-                mean_expansions: exps as f64 / n,
-                mean_cost_solved: if solved > 0 {
-                    cost / solved as f64
-                } else {
-                    f64::NAN
-                },
-            });
+            let summary = summarise(group, &label, algo, field, &instances);
             progress(&format!(
-                "{label} on {} {group} instances: {solved} solved",
-                instances.len()
+                "{label} on {} {group} instances: {} solved",
+                instances.len(),
+                summary.solved
             ));
+            comparison.push(summary);
         }
     }
-    let epe = |name: &str| {
-        let (e, x) = comparison
-            .iter()
-            .filter(|c| c.algorithm == name)
-            .fold((0.0, 0.0), |(e, x), c| {
-                (e + c.mean_edges_evaluated, x + c.mean_expansions)
-            });
-        if x > 0.0 {
-            e / x
+    comparison
+}
+
+/// `algo` on every one of `instances` (with the distance-field critic when `field`), summed
+/// into one row labelled `label`.
+fn summarise(
+    group: &str,
+    label: &str,
+    algo: Algorithm,
+    field: bool,
+    instances: &[ToyDomain],
+) -> AlgoSummary {
+    let (mut solved, mut edges, mut exps, mut cost) = (0usize, 0u64, 0u64, 0.0);
+    for d in instances {
+        let p = Locked::new(if field {
+            ToyProposer::with_distance_field(d, 0.1)
+        } else {
+            ToyProposer::for_domain(d)
+        });
+        let params = AlgoParams {
+            threads: 1,
+            ..AlgoParams::default()
+        };
+        let rep = run_algorithm(algo, &params, d, &p, &Budget::edges(50_000))
+            .expect("comparison search runs");
+        edges += rep.stats.edges_evaluated;
+        exps += rep.stats.expansions;
+        if rep.outcome.is_solved() {
+            solved += 1;
+            cost += rep.outcome.plan().cost();
+        }
+    }
+    let n = instances.len().max(1) as f64;
+    AlgoSummary {
+        instance_set: group.to_string(),
+        algorithm: label.to_string(),
+        solved,
+        instances: instances.len(),
+        edges_per_expansion: if exps > 0 {
+            edges as f64 / exps as f64
+        } else {
+            0.0
+        },
+        mean_edges_evaluated: edges as f64 / n,
+        mean_expansions: exps as f64 / n,
+        mean_cost_solved: if solved > 0 {
+            cost / solved as f64
         } else {
             f64::NAN
-        }
-    };
-    ThreadsBenchReport {
-        config: cfg.clone(),
-        available_cores: std::thread::available_parallelism()
-            .map(|n| n.get())
-            .unwrap_or(1),
-        work_iterations: work.iterations,
-        pachs: points,
-        epase_over_pachs_edges_per_expansion: epe("epase") / epe("pachs"),
-        epase_over_pachs_field_edges_per_expansion: epe("epase") / epe("pachs-field-critic"),
-        comparison,
+        },
+    }
+}
+
+/// Summed mean edges over summed mean expansions of the rows of algorithm `name` across both
+/// instance sets (NaN with no expansions).
+fn edges_per_expansion(comparison: &[AlgoSummary], name: &str) -> f64 {
+    let (e, x) = comparison
+        .iter()
+        .filter(|c| c.algorithm == name)
+        .fold((0.0, 0.0), |(e, x), c| {
+            (e + c.mean_edges_evaluated, x + c.mean_expansions)
+        });
+    if x > 0.0 {
+        e / x
+    } else {
+        f64::NAN
     }
 }
