@@ -541,6 +541,19 @@ fn train_and_eval_commands_work_end_to_end_and_refuse_bad_input() {
     ]);
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("total_steps"));
+    // A zero logging interval is refused, not a division by zero in the run.
+    std::fs::write(&cfg, r#"{"log_every": 0}"#).unwrap();
+    let out = pachs(&[
+        "train",
+        "--domain",
+        "toy",
+        "--out",
+        d,
+        "--config",
+        cfg.to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("log_every must be positive"));
     std::fs::write(&cfg, r#"{"total_stepz": 10}"#).unwrap();
     let out = pachs(&[
         "train",

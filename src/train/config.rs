@@ -242,6 +242,9 @@ impl TrainConfig {
         if self.max_episode_steps == 0 {
             return bad("max_episode_steps must be positive");
         }
+        if self.log_every == 0 {
+            return bad("log_every must be positive");
+        }
         if !(self.updates_per_step.is_finite() && self.updates_per_step >= 0.0) {
             return bad("updates_per_step must be finite and non-negative");
         }
