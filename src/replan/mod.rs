@@ -30,10 +30,14 @@
 //!
 //! No search state (OPEN, g values) carries over between searches.
 
-use crate::domain::execution::{ExecutionError, ExecutionWorld, Rooted};
+mod episode;
+
+use crate::domain::execution::{ExecutionWorld, Rooted};
 use crate::domain::{Domain, DomainError};
-use crate::search::{Budget, Plan, SearchError, SearchReport};
+use crate::search::{Budget, SearchError, SearchReport};
+use episode::{Episode, Searched};
 use serde::{Deserialize, Serialize};
+use std::ops::ControlFlow;
 use std::time::{Duration, Instant};
 
 /// How the closed loop runs.
@@ -350,267 +354,31 @@ impl Replanner {
         let t0 = Instant::now();
         let limit = Duration::from_secs_f64(cfg.max_wall_s);
         domain.check_start(&domain.start())?;
-        let mut state = world.reset(domain, &domain.start());
-        let mut rep = EpisodeReport {
-            end: EpisodeEnd::NoPlan,
-            success: false,
-            steps_executed: 0,
-            plans: 0,
-            repairs: 0,
-            plan_records: Vec::new(),
-            executed_cost: 0.0,
-            final_distance: 0.0,
-            final_state: Vec::new(),
-            actions: Vec::new(),
-            costs: Vec::new(),
-            states: vec![domain.state_to_vec(&state)],
-            wall_time_s: 0.0,
-        };
+        let state = world.reset(domain, &domain.start());
+        let mut ep = Episode::new(cfg, domain, t0, limit, state);
         // The plan being executed, the values its actions were ranked by (possibly none), and
         // the index of its next action.
-        let mut current: Option<(Plan<D::State>, Vec<f64>, usize)> = None;
+        let mut current = None;
         // Consecutive searches that returned no action (each retried with a fresh seed).
         let mut empty = 0usize;
-        let end = 'episode: loop {
-            if domain.is_goal(&state) {
-                break EpisodeEnd::Solved;
+        let end = loop {
+            if let Some(end) = ep.over() {
+                break end;
             }
-            if rep.steps_executed >= cfg.max_actions {
-                break EpisodeEnd::ActionLimit;
-            }
-            if t0.elapsed() >= limit {
-                break EpisodeEnd::TimeLimit;
-            }
-            // The rest of the solved plan being replaced, as a warm start of the next search.
-            let mut warm: Vec<(Vec<f32>, f64)> = Vec::new();
-            let keep = match current.take() {
-                Some((p, h, next)) if next < p.actions.len() => {
-                    if on_track(domain, &state, &p.states[next], cfg) {
-                        Some((p, h, next))
-                    } else if cfg.commit != Commit::Replan && domain.is_goal(p.last()) {
-                        let t = Instant::now();
-                        let fixed = repair(domain, &state, &p.actions[next..], cfg.track_slack);
-                        if let Some((q, evaluated)) = fixed {
-                            rep.repairs += 1;
-                            rep.plan_records.push(PlanRecord {
-                                at_action: rep.steps_executed,
-                                status: "repaired".into(),
-                                planning_time_s: t.elapsed().as_secs_f64(),
-                                steps: q.steps(),
-                                edges_evaluated: evaluated,
-                                expansions: 0,
-                                executed: 0,
-                            });
-                            let hq = rest(&h, next);
-                            Some((q, hq, 0))
-                        } else {
-                            if cfg.warm_start {
-                                warm = warm_start(&p, &h, next);
-                            }
-                            None
-                        }
-                    } else {
-                        // Replan (or a plan that did not reach the goal): a fresh search.
-                        None
-                    }
-                }
-                _ => None,
-            };
-            let (p, h, mut next) = match keep {
+            let (keep, warm) = ep.reuse(current.take());
+            let kept = match keep {
                 Some(kept) => kept,
-                None => {
-                    let rooted = match Rooted::new(domain, state.clone()) {
-                        Ok(r) => r,
-                        Err(e) => break EpisodeEnd::InvalidState(e.to_string()),
-                    };
-                    let budget = cfg.plan_budget(limit.saturating_sub(t0.elapsed()));
-                    let report = match plan(&rooted, &budget, &warm) {
-                        Ok(r) => r,
-                        Err(e) if rep.plans == 0 => return Err(e.into()),
-                        Err(e) => break EpisodeEnd::SearchFailed(e.to_string()),
-                    };
-                    rep.plans += 1;
-                    let solved = report.outcome.is_solved();
-                    let p = report.outcome.plan().clone();
-                    rep.plan_records.push(PlanRecord {
-                        at_action: rep.steps_executed,
-                        status: report.outcome.status().as_str().into(),
-                        planning_time_s: report.stats.wall_time_s,
-                        steps: p.steps(),
-                        edges_evaluated: report.stats.edges_evaluated,
-                        expansions: report.stats.expansions,
-                        executed: 0,
-                    });
-                    if p.actions.is_empty() {
-                        empty += 1;
-                        if empty > cfg.empty_retries {
-                            break EpisodeEnd::NoPlan;
-                        }
-                        continue;
-                    }
-                    empty = 0;
-                    // The values the plan's actions were ranked by, when the search reports
-                    // them for every action (PACHS, ePA*SE).
-                    let h = if report.plan_heuristic.len() == p.actions.len() {
-                        report.plan_heuristic.clone()
-                    } else {
-                        Vec::new()
-                    };
-                    // Only solved plans are kept beyond the horizon.
-                    let p = if solved { p } else { truncate(p, cfg.horizon) };
-                    (p, h, 0)
-                }
+                None => match ep.search(&mut plan, &warm, &mut empty)? {
+                    Searched::Plan(fresh) => fresh,
+                    Searched::Retry => continue,
+                    Searched::End(end) => break end,
+                },
             };
-            let (mut p, mut h) = (p, h);
-            let solved_plan = domain.is_goal(p.last());
-            // Tracking a solved plan: no horizon, the rest is checked after every action.
-            let tracking = cfg.commit == Commit::Track && solved_plan;
-            let mut stop = if tracking {
-                p.actions.len()
-            } else {
-                (next + cfg.horizon).min(p.actions.len())
-            };
-            while next < stop {
-                let a = &p.actions[next];
-                match world.execute(domain, a) {
-                    Ok((s, c)) => {
-                        rep.executed_cost += c;
-                        rep.actions.push(a.clone());
-                        rep.costs.push(c);
-                        rep.states.push(domain.state_to_vec(&s));
-                        rep.steps_executed += 1;
-                        if let Some(last) = rep.plan_records.last_mut() {
-                            last.executed += 1;
-                        }
-                        state = s;
-                        next += 1;
-                    }
-                    Err(ExecutionError::Collision(m)) | Err(ExecutionError::InvalidAction(m)) => {
-                        break 'episode EpisodeEnd::ExecutionFailed(m)
-                    }
-                }
-                if domain.is_goal(&state) {
-                    break 'episode EpisodeEnd::Solved;
-                }
-                if rep.steps_executed >= cfg.max_actions {
-                    break 'episode EpisodeEnd::ActionLimit;
-                }
-                if t0.elapsed() >= limit {
-                    break 'episode EpisodeEnd::TimeLimit;
-                }
-                if tracking
-                    && next < p.actions.len()
-                    && !on_track(domain, &state, &p.states[next], cfg)
-                {
-                    match repair(domain, &state, &p.actions[next..], cfg.track_slack) {
-                        Some((q, _)) => {
-                            rep.repairs += 1;
-                            h = rest(&h, next);
-                            p = q;
-                            next = 0;
-                            stop = p.actions.len();
-                        }
-                        // The rest no longer reaches the goal: search now.
-                        None => break,
-                    }
-                }
+            match ep.execute(world, kept) {
+                ControlFlow::Continue(rest) => current = Some(rest),
+                ControlFlow::Break(end) => break end,
             }
-            // (Broken off while tracking: the top of the loop finds the plan off track, and
-            // searches from here, warm-started with its rest.)
-            current = Some((p, h, next));
         };
-        rep.success = end == EpisodeEnd::Solved;
-        rep.end = end;
-        rep.final_distance = domain.distance_to_goal(&state);
-        rep.final_state = domain.state_to_vec(&state);
-        rep.wall_time_s = t0.elapsed().as_secs_f64();
-        Ok(rep)
+        Ok(ep.finish(end))
     }
-}
-
-/// The ranking values from action `next` on (none when there are none).
-fn rest(h: &[f64], next: usize) -> Vec<f64> {
-    h.get(next..).map(<[f64]>::to_vec).unwrap_or_default()
-}
-
-/// The rest of plan `p` from action `next`, each action with the value it was ranked by, as a
-/// search's warm start (empty when the values are missing).
-fn warm_start<S>(p: &Plan<S>, h: &[f64], next: usize) -> Vec<(Vec<f32>, f64)> {
-    if h.len() != p.actions.len() {
-        return Vec::new();
-    }
-    p.actions[next..]
-        .iter()
-        .cloned()
-        .zip(h[next..].iter().map(|v| v.max(0.0)))
-        .collect()
-}
-
-/// `actions` re-simulated from `state` in the planning model, up to the first edge the model
-/// refuses or the first state that reaches the goal; and whether it reached the goal.
-fn resimulate<D: Domain>(
-    domain: &D,
-    state: &D::State,
-    actions: &[Vec<f32>],
-) -> (Plan<D::State>, bool) {
-    let mut p = Plan::at(state.clone());
-    if domain.is_goal(state) {
-        return (p, true);
-    }
-    for a in actions {
-        let t = domain.evaluate(p.last(), a);
-        if !t.valid {
-            return (p, false);
-        }
-        let goal = domain.is_goal(&t.next);
-        p.states.push(t.next);
-        p.actions.push(a.clone());
-        p.costs.push(t.cost);
-        if goal {
-            return (p, true);
-        }
-    }
-    (p, false)
-}
-
-/// The rest of a plan re-simulated from `state` when it still reaches the goal, or ends within
-/// `slack` of it with every edge accepted (see [`resimulate`] and
-/// [`ReplanConfig::track_slack`]), with the edges evaluated.
-fn repair<D: Domain>(
-    domain: &D,
-    state: &D::State,
-    actions: &[Vec<f32>],
-    slack: f64,
-) -> Option<(Plan<D::State>, u64)> {
-    let (p, goal) = resimulate(domain, state, actions);
-    let n = p.steps();
-    let near = n == actions.len() && domain.distance_to_goal(p.last()) <= slack;
-    (goal || near).then_some((p, n as u64))
-}
-
-/// Whether the observed state is the predicted one (see [`ReplanConfig::track_tolerance`]).
-fn on_track<D: Domain>(
-    domain: &D,
-    observed: &D::State,
-    predicted: &D::State,
-    cfg: &ReplanConfig,
-) -> bool {
-    let (a, b) = (
-        domain.state_to_vec(observed),
-        domain.state_to_vec(predicted),
-    );
-    a.len() == b.len()
-        && a.iter()
-            .zip(&b)
-            .all(|(x, y)| (x - y).abs() <= cfg.track_tolerance)
-}
-
-/// The first `n` actions of `p`.
-fn truncate<S>(mut p: Plan<S>, n: usize) -> Plan<S> {
-    if p.actions.len() > n {
-        p.actions.truncate(n);
-        p.costs.truncate(n);
-        p.states.truncate(n + 1);
-    }
-    p
 }
