@@ -139,8 +139,8 @@ impl BeamSearch {
         }
         let mut seen: HashSet<StateKey> = HashSet::from([domain.state_key(&start)]);
         let mut beam = vec![0usize];
-        let (mut best, mut best_d) = (0usize, domain.distance_to_goal(&start));
-        let obs_dim = domain.observation_dim();
+        // The node closest to the goal, and its distance.
+        let mut best = (0usize, domain.distance_to_goal(&start));
         let mut status = Status::NoSolution;
         let mut solution = None;
 
@@ -155,45 +155,8 @@ impl BeamSearch {
                 status = Status::BudgetExhausted;
                 break;
             }
-            // One batched proposer call for the whole beam.
-            let mut obs = Vec::with_capacity(beam.len() * obs_dim);
-            let mut one = Vec::with_capacity(obs_dim);
-            for &id in &beam {
-                domain.observe(&nodes[id].state, &mut one);
-                obs.extend_from_slice(&one);
-            }
-            let seeds: Vec<u64> = beam
-                .iter()
-                .map(|&id| mix_seed(cfg.seed, (layer as u64) << 32 | id as u64))
-                .collect();
-            let req = ProposeRequest {
-                observations: &obs,
-                batch: beam.len(),
-                k: cfg.k,
-                include_mean: cfg.include_mean,
-                seeds: &seeds,
-            };
-            let t0 = Instant::now();
-            let props = proposer.propose(&req);
-            stats.proposer_time_s += t0.elapsed().as_secs_f64();
-            stats.proposer_calls += 1;
-            let props = props?;
-            stats.expansions += beam.len() as u64;
-            // Candidates ranked by Q (non-finite proposals dropped).
-            let mut cands: Vec<(f64, usize, Vec<f32>)> = Vec::with_capacity(beam.len() * cfg.k);
-            for (i, &id) in beam.iter().enumerate() {
-                for j in 0..cfg.k {
-                    let (a, q) = (props.action(i, j), props.q(i, j));
-                    if !q.is_finite() || !a.iter().all(|x| x.is_finite()) {
-                        stats.nan_proposals_dropped += 1;
-                        continue;
-                    }
-                    let rank = (q as f64).max(0.0) + cfg.g_weight * nodes[id].g;
-                    cands.push((rank, id, a.to_vec()));
-                }
-            }
-            stats.edges_generated += cands.len() as u64;
-            cands.sort_by(|a, b| a.0.total_cmp(&b.0));
+            let mut cands =
+                self.propose_layer(domain, proposer, &nodes, &beam, layer, &mut stats)?;
             let mut truncated = false;
             if let Some(m) = limits.max_edges {
                 let left = (m - stats.edges_evaluated) as usize;
@@ -207,39 +170,14 @@ impl BeamSearch {
             let results = evaluate_all(domain, &nodes, &cands, cfg.threads)?;
             stats.evaluation_time_s += t0.elapsed().as_secs_f64();
             stats.edges_evaluated += cands.len() as u64;
-            let mut next_beam = Vec::with_capacity(cfg.width);
-            let mut goal: Option<(f64, usize)> = None;
-            for ((_, parent, action), t) in cands.into_iter().zip(results) {
-                let Some(t) = t else {
-                    stats.invalid_edges += 1;
-                    continue;
-                };
-                let key = domain.state_key(&t.next);
-                let is_goal = domain.is_goal(&t.next);
-                if !is_goal && (next_beam.len() >= cfg.width || seen.contains(&key)) {
-                    stats.duplicate_successors += 1;
-                    continue;
-                }
-                let g = nodes[parent].g + t.cost;
-                let d = domain.distance_to_goal(&t.next);
-                nodes.push(BeamNode {
-                    state: t.next,
-                    g,
-                    parent: Some((parent, action, t.cost)),
-                });
-                let id = nodes.len() - 1;
-                if d < best_d {
-                    (best, best_d) = (id, d);
-                }
-                if is_goal {
-                    if goal.is_none_or(|(gg, _)| g < gg) {
-                        goal = Some((g, id));
-                    }
-                    continue;
-                }
-                seen.insert(key);
-                next_beam.push(id);
-            }
+            let (next_beam, goal) = self.admit_layer(
+                domain,
+                &mut nodes,
+                &mut seen,
+                &mut best,
+                cands.into_iter().zip(results),
+                &mut stats,
+            );
             if let Some((_, id)) = goal {
                 solution = Some(id);
                 break 'layers;
@@ -257,11 +195,119 @@ impl BeamSearch {
         stats.wall_time_s = limits.start.elapsed().as_secs_f64();
         let outcome = match solution {
             Some(id) => Outcome::Solved(path(&nodes, id)),
-            None => Outcome::new(status, path(&nodes, best)),
+            None => Outcome::new(status, path(&nodes, best.0)),
         };
         Ok(SearchReport::new(outcome, stats))
     }
+
+    /// One layer's candidate edges: one batched proposer call for the whole beam (layer
+    /// `layer`), each finite proposal ranked by `max(Q, 0) + g_weight * g` of its parent, best
+    /// first (non-finite proposals dropped).
+    fn propose_layer<D: Domain>(
+        &self,
+        domain: &D,
+        proposer: &dyn ProposerHandle,
+        nodes: &[BeamNode<D::State>],
+        beam: &[usize],
+        layer: usize,
+        stats: &mut Stats,
+    ) -> Result<Vec<Candidate>, SearchError> {
+        let cfg = &self.config;
+        let obs_dim = domain.observation_dim();
+        let mut obs = Vec::with_capacity(beam.len() * obs_dim);
+        let mut one = Vec::with_capacity(obs_dim);
+        for &id in beam {
+            domain.observe(&nodes[id].state, &mut one);
+            obs.extend_from_slice(&one);
+        }
+        let seeds: Vec<u64> = beam
+            .iter()
+            .map(|&id| mix_seed(cfg.seed, (layer as u64) << 32 | id as u64))
+            .collect();
+        let req = ProposeRequest {
+            observations: &obs,
+            batch: beam.len(),
+            k: cfg.k,
+            include_mean: cfg.include_mean,
+            seeds: &seeds,
+        };
+        let t0 = Instant::now();
+        let props = proposer.propose(&req);
+        stats.proposer_time_s += t0.elapsed().as_secs_f64();
+        stats.proposer_calls += 1;
+        let props = props?;
+        stats.expansions += beam.len() as u64;
+        // Candidates ranked by Q (non-finite proposals dropped).
+        let mut cands: Vec<Candidate> = Vec::with_capacity(beam.len() * cfg.k);
+        for (i, &id) in beam.iter().enumerate() {
+            for j in 0..cfg.k {
+                let (a, q) = (props.action(i, j), props.q(i, j));
+                if !q.is_finite() || !a.iter().all(|x| x.is_finite()) {
+                    stats.nan_proposals_dropped += 1;
+                    continue;
+                }
+                let rank = (q as f64).max(0.0) + cfg.g_weight * nodes[id].g;
+                cands.push((rank, id, a.to_vec()));
+            }
+        }
+        stats.edges_generated += cands.len() as u64;
+        cands.sort_by(|a, b| a.0.total_cmp(&b.0));
+        Ok(cands)
+    }
+
+    /// Admits a layer's candidates, each with its evaluation, best first: a goal always, any
+    /// other successor while the next beam has room and its cell is new. Returns the next beam
+    /// and the cheapest goal reached (its `g` and node); `best` follows the node closest to the
+    /// goal (and its distance).
+    fn admit_layer<D: Domain>(
+        &self,
+        domain: &D,
+        nodes: &mut Vec<BeamNode<D::State>>,
+        seen: &mut HashSet<StateKey>,
+        best: &mut (usize, f64),
+        layer: impl IntoIterator<Item = (Candidate, Evaluated<D::State>)>,
+        stats: &mut Stats,
+    ) -> (Vec<usize>, Option<(f64, usize)>) {
+        let cfg = &self.config;
+        let mut next_beam = Vec::with_capacity(cfg.width);
+        let mut goal: Option<(f64, usize)> = None;
+        for ((_, parent, action), t) in layer {
+            let Some(t) = t else {
+                stats.invalid_edges += 1;
+                continue;
+            };
+            let key = domain.state_key(&t.next);
+            let is_goal = domain.is_goal(&t.next);
+            if !is_goal && (next_beam.len() >= cfg.width || seen.contains(&key)) {
+                stats.duplicate_successors += 1;
+                continue;
+            }
+            let g = nodes[parent].g + t.cost;
+            let d = domain.distance_to_goal(&t.next);
+            nodes.push(BeamNode {
+                state: t.next,
+                g,
+                parent: Some((parent, action, t.cost)),
+            });
+            let id = nodes.len() - 1;
+            if d < best.1 {
+                *best = (id, d);
+            }
+            if is_goal {
+                if goal.is_none_or(|(gg, _)| g < gg) {
+                    goal = Some((g, id));
+                }
+                continue;
+            }
+            seen.insert(key);
+            next_beam.push(id);
+        }
+        (next_beam, goal)
+    }
 }
+
+/// A candidate edge of a layer: its rank, its parent node, its action.
+type Candidate = (f64, usize, Vec<f32>);
 
 type Evaluated<S> = Option<crate::domain::Transition<S>>;
 

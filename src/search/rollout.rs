@@ -315,81 +315,12 @@ impl ParallelRollout {
                 stats,
             ));
         }
-        let shared = Mutex::new(RolloutShared {
-            next_rollout: 0,
-            edges: 0,
-            expansions: 0,
-            stop: None,
-            solution: None,
-            best: None,
-            error: None,
-        });
+        let shared = Mutex::new(RolloutShared::new());
         let cfg = &self.config;
-        let worker = || {
-            let mut local = Stats::default();
-            loop {
-                let index = {
-                    let mut sh = shared.lock().unwrap_or_else(PoisonError::into_inner);
-                    if sh.stop.is_some() {
-                        break;
-                    }
-                    if cfg.max_rollouts.is_some_and(|m| sh.next_rollout >= m) {
-                        break;
-                    }
-                    sh.next_rollout += 1;
-                    sh.next_rollout - 1
-                };
-                let result = rollout(
-                    domain,
-                    proposer,
-                    cfg.horizon,
-                    false,
-                    mix_seed(cfg.seed, index),
-                    &mut local,
-                    || {
-                        let mut sh = shared.lock().unwrap_or_else(PoisonError::into_inner);
-                        if let Some(st) = sh.stop {
-                            return Some(st);
-                        }
-                        let stop = limits.external_stop().or_else(|| {
-                            (!limits.edges_left(sh.edges) || !limits.expansions_left(sh.expansions))
-                                .then_some(Status::BudgetExhausted)
-                        });
-                        if let Some(st) = stop {
-                            sh.stop = Some(st);
-                            return Some(st);
-                        }
-                        sh.edges += 1;
-                        sh.expansions += 1;
-                        None
-                    },
-                );
-                let mut sh = shared.lock().unwrap_or_else(PoisonError::into_inner);
-                match result {
-                    Err(e) => {
-                        sh.error.get_or_insert(e);
-                        sh.stop.get_or_insert(Status::Cancelled);
-                        break;
-                    }
-                    Ok((RolloutEnd::Goal, plan)) => {
-                        if sh.solution.is_none() {
-                            sh.solution = Some(plan);
-                            sh.stop.get_or_insert(Status::Solved);
-                        }
-                        break;
-                    }
-                    Ok((_, plan)) => {
-                        let (d, prefix) = best_prefix(domain, plan);
-                        if sh.best.as_ref().is_none_or(|(bd, _)| d < *bd) {
-                            sh.best = Some((d, prefix));
-                        }
-                    }
-                }
-            }
-            local
-        };
         let results: Vec<_> = std::thread::scope(|s| {
-            let hs: Vec<_> = (0..cfg.threads).map(|_| s.spawn(worker)).collect();
+            let hs: Vec<_> = (0..cfg.threads)
+                .map(|_| s.spawn(|| rollout_worker(cfg, domain, proposer, &limits, &shared)))
+                .collect();
             hs.into_iter().map(|h| h.join()).collect()
         });
         for r in results {
@@ -400,18 +331,135 @@ impl ParallelRollout {
         }
         stats.wall_time_s = limits.start.elapsed().as_secs_f64();
         let sh = shared.into_inner().unwrap_or_else(PoisonError::into_inner);
-        if let Some(e) = sh.error {
-            return Err(e);
-        }
-        let outcome = if let Some(plan) = sh.solution {
-            Outcome::Solved(plan)
-        } else {
-            let plan = sh
-                .best
-                .map(|(_, p)| p)
-                .unwrap_or_else(|| Plan::at(domain.start()));
-            Outcome::new(sh.stop.unwrap_or(Status::NoSolution), plan)
-        };
+        let outcome = parallel_outcome(domain, sh)?;
         Ok(SearchReport::new(outcome, stats))
     }
+}
+
+impl<S> RolloutShared<S> {
+    /// Before the first rollout: nothing claimed, reserved or found.
+    fn new() -> Self {
+        RolloutShared {
+            next_rollout: 0,
+            edges: 0,
+            expansions: 0,
+            stop: None,
+            solution: None,
+            best: None,
+            error: None,
+        }
+    }
+}
+
+/// One worker of [`ParallelRollout`]: runs the rollouts it claims until the search stops or
+/// every rollout is claimed; returns its statistics.
+fn rollout_worker<D: Domain>(
+    cfg: &ParallelRolloutConfig,
+    domain: &D,
+    proposer: &dyn ProposerHandle,
+    limits: &Limits,
+    shared: &Mutex<RolloutShared<D::State>>,
+) -> Stats {
+    let mut local = Stats::default();
+    while let Some(index) = claim_rollout(cfg, shared) {
+        let result = rollout(
+            domain,
+            proposer,
+            cfg.horizon,
+            false,
+            mix_seed(cfg.seed, index),
+            &mut local,
+            || reserve_step(limits, shared),
+        );
+        if !record_rollout(domain, shared, result) {
+            break;
+        }
+    }
+    local
+}
+
+/// The index of the next rollout, claimed under the lock; `None` when the search has stopped or
+/// `max_rollouts` are claimed.
+fn claim_rollout<S>(cfg: &ParallelRolloutConfig, shared: &Mutex<RolloutShared<S>>) -> Option<u64> {
+    let mut sh = shared.lock().unwrap_or_else(PoisonError::into_inner);
+    if sh.stop.is_some() {
+        return None;
+    }
+    if cfg.max_rollouts.is_some_and(|m| sh.next_rollout >= m) {
+        return None;
+    }
+    sh.next_rollout += 1;
+    Some(sh.next_rollout - 1)
+}
+
+/// Reserves one step (an edge and an expansion) of the shared budget before a rollout's edge;
+/// returns the status to stop with when the search stopped or a limit is reached (recording it).
+fn reserve_step<S>(limits: &Limits, shared: &Mutex<RolloutShared<S>>) -> Option<Status> {
+    let mut sh = shared.lock().unwrap_or_else(PoisonError::into_inner);
+    if let Some(st) = sh.stop {
+        return Some(st);
+    }
+    let stop = limits.external_stop().or_else(|| {
+        (!limits.edges_left(sh.edges) || !limits.expansions_left(sh.expansions))
+            .then_some(Status::BudgetExhausted)
+    });
+    if let Some(st) = stop {
+        sh.stop = Some(st);
+        return Some(st);
+    }
+    sh.edges += 1;
+    sh.expansions += 1;
+    None
+}
+
+/// Records a finished rollout: an error or a goal stops the search (the first one found is
+/// kept); a failed or stopped rollout's best prefix may become the best partial plan. Returns
+/// whether the worker goes on.
+fn record_rollout<D: Domain>(
+    domain: &D,
+    shared: &Mutex<RolloutShared<D::State>>,
+    result: Result<(RolloutEnd, Plan<D::State>), SearchError>,
+) -> bool {
+    let mut sh = shared.lock().unwrap_or_else(PoisonError::into_inner);
+    match result {
+        Err(e) => {
+            sh.error.get_or_insert(e);
+            sh.stop.get_or_insert(Status::Cancelled);
+            false
+        }
+        Ok((RolloutEnd::Goal, plan)) => {
+            if sh.solution.is_none() {
+                sh.solution = Some(plan);
+                sh.stop.get_or_insert(Status::Solved);
+            }
+            false
+        }
+        Ok((_, plan)) => {
+            let (d, prefix) = best_prefix(domain, plan);
+            if sh.best.as_ref().is_none_or(|(bd, _)| d < *bd) {
+                sh.best = Some((d, prefix));
+            }
+            true
+        }
+    }
+}
+
+/// The outcome once every worker has been joined: the error a worker hit, the solution, or the
+/// best partial plan (the start when there is none) with the status the search stopped with.
+fn parallel_outcome<D: Domain>(
+    domain: &D,
+    sh: RolloutShared<D::State>,
+) -> Result<Outcome<D::State>, SearchError> {
+    if let Some(e) = sh.error {
+        return Err(e);
+    }
+    Ok(if let Some(plan) = sh.solution {
+        Outcome::Solved(plan)
+    } else {
+        let plan = sh
+            .best
+            .map(|(_, p)| p)
+            .unwrap_or_else(|| Plan::at(domain.start()));
+        Outcome::new(sh.stop.unwrap_or(Status::NoSolution), plan)
+    })
 }
