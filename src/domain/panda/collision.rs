@@ -2,7 +2,7 @@
 
 use super::kinematics::{first_limit_violation, forward, Frames, DOF};
 use super::scene::{Prepared, Scene};
-use super::spheres::{Sphere, ARM_SPHERES, BODIES, BODY_NAMES};
+use super::spheres::{Sphere, ARM_SPHERES, ARM_SPHERE_COUNT, BODIES, BODY_NAMES};
 use glam::DVec3;
 use serde::Serialize;
 
@@ -167,7 +167,7 @@ impl CollisionChecker {
         let frames = forward(q);
         // Body bounding spheres first: most (body, obstacle) and (body, body) pairs are far
         // apart and are rejected without touching their spheres.
-        let mut centers = [DVec3::ZERO; ARM_SPHERES.len()];
+        let mut centers = [DVec3::ZERO; ARM_SPHERE_COUNT];
         let mut bound = [DVec3::ZERO; BODIES];
         for (b, (range, c, _)) in self.bodies.iter().enumerate() {
             let pose = body_pose(&frames, b);
@@ -284,7 +284,7 @@ mod tests {
     /// that the neutral configuration is valid in free space.
     #[test]
     fn report_self_overlaps() {
-        let spheres = ARM_SPHERES;
+        let spheres = *ARM_SPHERES;
         let mut counts = [[0u32; BODIES]; BODIES];
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
         let n = 2000;
