@@ -1,15 +1,16 @@
 #!/usr/bin/env python3
-"""Fit the Panda collision spheres of src/domain/panda/spheres.rs (dev-only; not run by CI).
+"""Fit the Panda collision spheres of src/domain/panda/spheres.csv (dev-only; not run by CI).
 
 Needs `pip install example-robot-data trimesh numpy scipy`. Reads the collision meshes
 (link0..link7, hand) and the fingers' collision boxes of the Panda URDF that example-robot-data
 installs, samples points on their surfaces (in each link's own frame, which is the modified-DH
 frame of src/domain/panda/kinematics.rs), clusters them with k-means, and gives every cluster the
 sphere that contains all of its points, plus a margin. Then it checks coverage on a fresh,
-denser sample and prints Rust source for the table. Nothing of the meshes is committed: only
+denser sample and prints the table's rows (CSV, with the coverage report as `#` comments; the
+file's provenance header above them is kept by hand). Nothing of the meshes is committed: only
 the fitted spheres (our own numbers).
 
-Usage: python3 scripts/fit_panda_spheres.py > /tmp/spheres.rs
+Usage: python3 scripts/fit_panda_spheres.py > /tmp/spheres.csv
 """
 import math
 import os
@@ -110,13 +111,13 @@ def main():
         spheres = fit(pts, COUNTS[link], seed=link + 1)
         check = link_points(link, 40000, rng)
         frac, worst = coverage(check, spheres)
-        report.append(f"// link {link}: {len(spheres)} spheres, covers {100 * frac:.3f}% of a fresh 40k-point sample (worst miss {1000 * max(worst, 0):.2f} mm)")
+        report.append(f"# link {link}: {len(spheres)} spheres, covers {100 * frac:.3f}% of a fresh 40k-point sample (worst miss {1000 * max(worst, 0):.2f} mm)")
         for c, r in spheres:
-            rows.append(f"    Sphere {{ link: {link}, center: [{c[0]:.4f}, {c[1]:.4f}, {c[2]:.4f}], radius: {r:.4f} }},")
+            rows.append(f"{link},{c[0]:.4f},{c[1]:.4f},{c[2]:.4f},{r:.4f}")
     print("\n".join(report))
-    print(f"pub const ARM_SPHERES: [Sphere; {len(rows)}] = [")
+    print("#")
+    print("link,x,y,z,radius")
     print("\n".join(rows))
-    print("];")
 
 
 if __name__ == "__main__":
