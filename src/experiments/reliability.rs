@@ -198,38 +198,16 @@ pub fn stress(
             e.insert(fingerprint(&planner.plan(&stress_request(i), None)?));
         }
     }
-    let answered = AtomicUsize::new(0);
-    let replayed = AtomicUsize::new(0);
-    let differing = AtomicUsize::new(0);
-    let differing_by = Mutex::new(BTreeMap::<String, usize>::new());
-    let outcomes = Mutex::new(BTreeMap::<String, usize>::new());
-    let errors = Mutex::new(BTreeMap::<String, usize>::new());
+    let tally = StressTally::default();
     let done = AtomicBool::new(false);
     let fired = AtomicBool::new(false);
     let cancel = crate::search::Cancel::new();
     let t0 = Instant::now();
     std::thread::scope(|s| {
-        s.spawn(|| {
-            while !done.load(Ordering::SeqCst) {
-                if t0.elapsed() > watchdog && !fired.swap(true, Ordering::SeqCst) {
-                    cancel.cancel();
-                }
-                if t0.elapsed() > watchdog + Duration::from_secs(10) {
-                    eprintln!(
-                        "stress: searches still running 10 s after the watchdog cancelled them \
-                         (a deadlock?); aborting"
-                    );
-                    std::process::abort();
-                }
-                std::thread::sleep(Duration::from_millis(20));
-            }
-        });
+        s.spawn(|| watch(t0, watchdog, &done, &fired, &cancel));
         let workers: Vec<_> = (0..threads)
             .map(|t| {
-                let (answered, replayed, differing, outcomes, errors, lone) =
-                    (&answered, &replayed, &differing, &outcomes, &errors, &lone);
-                let differing_by = &differing_by;
-                let (fired, cancel) = (&fired, &cancel);
+                let (tally, lone, fired, cancel) = (&tally, &lone, &fired, &cancel);
                 s.spawn(move || {
                     for j in 0..per_thread {
                         if fired.load(Ordering::SeqCst) {
@@ -237,46 +215,8 @@ pub fn stress(
                         }
                         let i = t * per_thread + j;
                         let req = stress_request(i);
-                        match planner.plan(&req, Some(cancel.clone())) {
-                            Ok(v) => {
-                                answered.fetch_add(1, Ordering::Relaxed);
-                                let st = v["status"].as_str().unwrap_or("?").to_string();
-                                if v["solved"] == true {
-                                    match planner.verify(&req, &v) {
-                                        Ok(()) => {
-                                            replayed.fetch_add(1, Ordering::Relaxed);
-                                        }
-                                        Err(e) => {
-                                            *errors
-                                                .lock()
-                                                .unwrap_or_else(PoisonError::into_inner)
-                                                .entry(format!("replay: {e}"))
-                                                .or_default() += 1;
-                                        }
-                                    }
-                                }
-                                if lone.get(&stress_key(i)) != Some(&fingerprint(&v)) {
-                                    differing.fetch_add(1, Ordering::Relaxed);
-                                    *differing_by
-                                        .lock()
-                                        .unwrap_or_else(PoisonError::into_inner)
-                                        .entry(req.problem.kind().name().to_string())
-                                        .or_default() += 1;
-                                }
-                                *outcomes
-                                    .lock()
-                                    .unwrap_or_else(PoisonError::into_inner)
-                                    .entry(st)
-                                    .or_default() += 1;
-                            }
-                            Err(e) => {
-                                *errors
-                                    .lock()
-                                    .unwrap_or_else(PoisonError::into_inner)
-                                    .entry(e.to_string())
-                                    .or_default() += 1;
-                            }
-                        }
+                        let answer = planner.plan(&req, Some(cancel.clone()));
+                        tally.record(planner, &req, lone.get(&stress_key(i)), answer);
                         progress();
                     }
                 })
@@ -287,22 +227,103 @@ pub fn stress(
         }
         done.store(true, Ordering::SeqCst);
     });
-    Ok(StressReport {
-        threads,
-        searches_per_thread: per_thread,
-        answered: answered.into_inner(),
-        by_outcome: outcomes
-            .into_inner()
-            .unwrap_or_else(PoisonError::into_inner),
-        replayed: replayed.into_inner(),
-        differing_from_lone: differing.into_inner(),
-        differing_by_domain: differing_by
-            .into_inner()
-            .unwrap_or_else(PoisonError::into_inner),
-        errors: errors.into_inner().unwrap_or_else(PoisonError::into_inner),
-        watchdog_fired: fired.into_inner(),
-        wall_s: t0.elapsed().as_secs_f64(),
-    })
+    Ok(tally.report(threads, per_thread, fired.into_inner(), t0))
+}
+
+/// The stress bench's watchdog: cancels every running search once `watchdog` has passed, and
+/// aborts the process when they have not returned 10 s later (a deadlock), until `done`.
+fn watch(
+    t0: Instant,
+    watchdog: Duration,
+    done: &AtomicBool,
+    fired: &AtomicBool,
+    cancel: &crate::search::Cancel,
+) {
+    while !done.load(Ordering::SeqCst) {
+        if t0.elapsed() > watchdog && !fired.swap(true, Ordering::SeqCst) {
+            cancel.cancel();
+        }
+        if t0.elapsed() > watchdog + Duration::from_secs(10) {
+            eprintln!(
+                "stress: searches still running 10 s after the watchdog cancelled them \
+                 (a deadlock?); aborting"
+            );
+            std::process::abort();
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// What the stress bench's client threads saw, counted as they go.
+#[derive(Default)]
+struct StressTally {
+    answered: AtomicUsize,
+    replayed: AtomicUsize,
+    differing: AtomicUsize,
+    differing_by: Mutex<BTreeMap<String, usize>>,
+    outcomes: Mutex<BTreeMap<String, usize>>,
+    errors: Mutex<BTreeMap<String, usize>>,
+}
+
+/// Adds one to `key`'s count in `map` (a poisoned lock is taken over: counts only grow).
+fn count(map: &Mutex<BTreeMap<String, usize>>, key: String) {
+    *map.lock()
+        .unwrap_or_else(PoisonError::into_inner)
+        .entry(key)
+        .or_default() += 1;
+}
+
+impl StressTally {
+    /// Counts one answer to `req`: its status, its replay when solved, and whether it differs
+    /// from the lone run's `lone` fingerprint.
+    fn record(
+        &self,
+        planner: &Planner,
+        req: &PlanRequest,
+        lone: Option<&String>,
+        answer: Result<serde_json::Value, PlannerError>,
+    ) {
+        let v = match answer {
+            Ok(v) => v,
+            Err(e) => return count(&self.errors, e.to_string()),
+        };
+        self.answered.fetch_add(1, Ordering::Relaxed);
+        if v["solved"] == true {
+            match planner.verify(req, &v) {
+                Ok(()) => {
+                    self.replayed.fetch_add(1, Ordering::Relaxed);
+                }
+                Err(e) => count(&self.errors, format!("replay: {e}")),
+            }
+        }
+        if lone != Some(&fingerprint(&v)) {
+            self.differing.fetch_add(1, Ordering::Relaxed);
+            count(&self.differing_by, req.problem.kind().name().to_string());
+        }
+        count(
+            &self.outcomes,
+            v["status"].as_str().unwrap_or("?").to_string(),
+        );
+    }
+
+    /// The report of the counts.
+    fn report(self, threads: usize, per_thread: usize, fired: bool, t0: Instant) -> StressReport {
+        let take = |m: Mutex<BTreeMap<String, usize>>| {
+            m.into_inner().unwrap_or_else(PoisonError::into_inner)
+        };
+        StressReport {
+            threads,
+            searches_per_thread: per_thread,
+            answered: self.answered.into_inner(),
+            by_outcome: take(self.outcomes),
+            replayed: self.replayed.into_inner(),
+            differing_from_lone: self.differing.into_inner(),
+            differing_by_domain: take(self.differing_by),
+            errors: take(self.errors),
+            watchdog_fired: fired,
+            wall_s: t0.elapsed().as_secs_f64(),
+        }
+    }
 }
 
 /// Requests `i` and `j` are the same request when their keys are equal.
