@@ -587,14 +587,14 @@ fn a_pusht_request_takes_maniskills_success_rule() {
         maniskill_intersection(&end, &g) >= 0.9,
         "{end:?}"
     );
-    let e = p
-        .plan(
-            &request(r#"{"domain": "toy", "success": "maniskill"}"#),
-            None,
-        )
+    // The rule belongs to PushT problems: a toy request with one is refused when it is read.
+    let e = serde_json::from_str::<PlanRequest>(r#"{"domain": "toy", "success": "maniskill"}"#)
         .unwrap_err();
-    assert!(matches!(e, PlannerError::Field(_)), "{e}");
-    assert!(e.to_string().contains("success"), "{e}");
+    assert!(
+        e.to_string()
+            .contains("`success` applies to pusht requests, not toy"),
+        "{e}"
+    );
     assert!(
         serde_json::from_str::<PlanRequest>(r#"{"domain": "pusht", "success": "pixels"}"#).is_err()
     );
