@@ -50,10 +50,102 @@ pub static ARM_SPHERES: LazyLock<[Sphere; ARM_SPHERE_COUNT]> = LazyLock::new(|| 
     parse_table(SPHERES_CSV).unwrap_or_else(|e| panic!("src/domain/panda/spheres.csv: {e}"))
 });
 
+/// Why the sphere table did not parse (lines counted from 1, comments and blank lines
+/// included).
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum SpheresError {
+    /// The first line that is not blank or a comment is not the header.
+    #[error("line {line}: expected the header `link,x,y,z,radius`, found `{found}`")]
+    Header {
+        /// The line.
+        line: usize,
+        /// What it holds.
+        found: String,
+    },
+    /// Only blank lines and comments.
+    #[error("no header `link,x,y,z,radius`")]
+    NoHeader,
+    /// A row that is not a sphere.
+    #[error("line {line}: {error}")]
+    Row {
+        /// The line.
+        line: usize,
+        /// What is wrong with it.
+        error: RowError,
+    },
+    /// A row of a lower link after a row of a higher one.
+    #[error("line {line}: link {link} after link {after}: rows must be grouped by link")]
+    Ungrouped {
+        /// The line.
+        line: usize,
+        /// Its link.
+        link: usize,
+        /// The previous row's link.
+        after: usize,
+    },
+    /// Not [`ARM_SPHERE_COUNT`] rows.
+    #[error("{found} spheres, expected {ARM_SPHERE_COUNT}")]
+    Count {
+        /// The rows found.
+        found: usize,
+    },
+}
+
+/// Why one row `link,x,y,z,radius` is not a sphere.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum RowError {
+    /// Not five comma-separated fields.
+    #[error("expected 5 fields (link,x,y,z,radius), found {found}")]
+    Fields {
+        /// The fields found.
+        found: usize,
+    },
+    /// A link that is not an index.
+    #[error("link `{text}`: {error}")]
+    Link {
+        /// The field.
+        text: String,
+        /// Why it is not an index.
+        error: std::num::ParseIntError,
+    },
+    /// A link index of no body.
+    #[error("link {link} out of range (0..{BODIES})")]
+    LinkRange {
+        /// The index.
+        link: usize,
+    },
+    /// A coordinate or radius that is infinite or NaN.
+    #[error("{field} `{text}` is not finite")]
+    NotFinite {
+        /// `x`, `y`, `z` or `radius`.
+        field: &'static str,
+        /// The field's text.
+        text: String,
+    },
+    /// A coordinate or radius that is not a number.
+    #[error("{field} `{text}`: {error}")]
+    Number {
+        /// `x`, `y`, `z` or `radius`.
+        field: &'static str,
+        /// The field's text.
+        text: String,
+        /// Why it is not a number.
+        error: std::num::ParseFloatError,
+    },
+    /// A radius that is not positive.
+    #[error("radius `{radius}` must be positive")]
+    Radius {
+        /// The radius.
+        radius: f64,
+    },
+}
+
 /// Parses the sphere table: blank lines and `#` comments skipped, the header
 /// `link,x,y,z,radius`, then one sphere per row, rows grouped by link in increasing order;
 /// exactly [`ARM_SPHERE_COUNT`] of them.
-fn parse_table(text: &str) -> Result<[Sphere; ARM_SPHERE_COUNT], String> {
+fn parse_table(text: &str) -> Result<[Sphere; ARM_SPHERE_COUNT], SpheresError> {
     let mut rows = text
         .lines()
         .enumerate()
@@ -62,53 +154,63 @@ fn parse_table(text: &str) -> Result<[Sphere; ARM_SPHERE_COUNT], String> {
     match rows.next() {
         Some((_, "link,x,y,z,radius")) => {}
         Some((n, l)) => {
-            return Err(format!(
-                "line {n}: expected the header `link,x,y,z,radius`, found `{l}`"
-            ))
+            return Err(SpheresError::Header {
+                line: n,
+                found: l.to_string(),
+            })
         }
-        None => return Err("no header `link,x,y,z,radius`".into()),
+        None => return Err(SpheresError::NoHeader),
     }
     let mut spheres = Vec::with_capacity(ARM_SPHERE_COUNT);
     for (n, l) in rows {
-        let s = parse_row(l).map_err(|e| format!("line {n}: {e}"))?;
+        let s = parse_row(l).map_err(|error| SpheresError::Row { line: n, error })?;
         if spheres.last().is_some_and(|p: &Sphere| p.link > s.link) {
-            return Err(format!(
-                "line {n}: link {} after link {}: rows must be grouped by link",
-                s.link,
-                spheres.last().map_or(0, |p: &Sphere| p.link)
-            ));
+            return Err(SpheresError::Ungrouped {
+                line: n,
+                link: s.link,
+                after: spheres.last().map_or(0, |p: &Sphere| p.link),
+            });
         }
         spheres.push(s);
     }
     let found = spheres.len();
     spheres
         .try_into()
-        .map_err(|_| format!("{found} spheres, expected {ARM_SPHERE_COUNT}"))
+        .map_err(|_| SpheresError::Count { found })
 }
 
 /// One row `link,x,y,z,radius`: a link index below [`BODIES`], a finite centre and a finite
 /// positive radius.
-fn parse_row(line: &str) -> Result<Sphere, String> {
+fn parse_row(line: &str) -> Result<Sphere, RowError> {
     let fields: Vec<&str> = line.split(',').map(str::trim).collect();
     let [link, x, y, z, radius] = fields[..] else {
-        return Err(format!(
-            "expected 5 fields (link,x,y,z,radius), found {}",
-            fields.len()
-        ));
+        return Err(RowError::Fields {
+            found: fields.len(),
+        });
     };
-    let link: usize = link.parse().map_err(|e| format!("link `{link}`: {e}"))?;
+    let link: usize = link.parse().map_err(|error| RowError::Link {
+        text: link.to_string(),
+        error,
+    })?;
     if link >= BODIES {
-        return Err(format!("link {link} out of range (0..{BODIES})"));
+        return Err(RowError::LinkRange { link });
     }
-    let number = |name: &str, s: &str| match s.parse::<f64>() {
+    let number = |field: &'static str, s: &str| match s.parse::<f64>() {
         Ok(v) if v.is_finite() => Ok(v),
-        Ok(_) => Err(format!("{name} `{s}` is not finite")),
-        Err(e) => Err(format!("{name} `{s}`: {e}")),
+        Ok(_) => Err(RowError::NotFinite {
+            field,
+            text: s.to_string(),
+        }),
+        Err(error) => Err(RowError::Number {
+            field,
+            text: s.to_string(),
+            error,
+        }),
     };
     let center = [number("x", x)?, number("y", y)?, number("z", z)?];
     let radius = number("radius", radius)?;
     if radius <= 0.0 {
-        return Err(format!("radius `{radius}` must be positive"));
+        return Err(RowError::Radius { radius });
     }
     Ok(Sphere {
         link,
@@ -181,13 +283,43 @@ mod tests {
             ("0,0,0,NaN,0.1", "line 3: z `NaN` is not finite"),
         ] {
             let e = parse_table(&format!("{header}{row}\n")).unwrap_err();
-            assert!(e.contains(needle), "{row}: {e}");
+            assert!(
+                matches!(e, SpheresError::Row { line: 3, .. }),
+                "{row}: {e:?}"
+            );
+            assert!(e.to_string().contains(needle), "{row}: {e}");
         }
+        let e = parse_table(&format!("{header}9,0,0,0,0.1\n")).unwrap_err();
+        assert!(matches!(
+            e,
+            SpheresError::Row {
+                error: RowError::LinkRange { link: 9 },
+                ..
+            }
+        ));
+        let e = parse_table(&format!("{header}0,0,0,NaN,0.1\n")).unwrap_err();
+        assert!(matches!(
+            e,
+            SpheresError::Row {
+                error: RowError::NotFinite { field: "z", .. },
+                ..
+            }
+        ));
         let e = parse_table("0,0,0,0,0.1\n").unwrap_err();
-        assert!(e.contains("expected the header"), "{e}");
+        assert!(matches!(e, SpheresError::Header { line: 1, .. }));
+        assert!(e.to_string().contains("expected the header"), "{e}");
         let e = parse_table(&format!("{header}1,0,0,0,0.1\n0,0,0,0,0.1\n")).unwrap_err();
-        assert!(e.contains("line 4: link 0 after link 1"), "{e}");
+        assert!(matches!(
+            e,
+            SpheresError::Ungrouped {
+                line: 4,
+                link: 0,
+                after: 1
+            }
+        ));
+        assert!(e.to_string().contains("line 4: link 0 after link 1"), "{e}");
         let e = parse_table(&format!("{header}0,0,0,0,0.1\n")).unwrap_err();
-        assert!(e.contains("1 spheres, expected 71"), "{e}");
+        assert_eq!(e, SpheresError::Count { found: 1 });
+        assert!(e.to_string().contains("1 spheres, expected 71"), "{e}");
     }
 }
