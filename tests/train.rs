@@ -344,7 +344,7 @@ fn the_proposer_adds_the_shaping_potential_back() {
     let expect = -(10.0 + std::f32::consts::FRAC_PI_2 + 0.5);
     assert!((p.phi(&obs) - expect).abs() < 1e-5);
     assert!(p.check(4).is_ok());
-    assert!(p.check(3).unwrap_err().contains("outside"));
+    assert!(p.check(3).unwrap_err().to_string().contains("outside"));
 
     let sac = SacConfig {
         obs_dim: 4,

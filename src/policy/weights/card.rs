@@ -90,35 +90,69 @@ impl Potential {
     }
 
     /// Every index below `obs_dim`, every weight finite and non-negative.
-    pub fn check(&self, obs_dim: usize) -> Result<(), String> {
+    pub fn check(&self, obs_dim: usize) -> Result<(), CardError> {
         for t in &self.terms {
             let (idx, w): (Vec<usize>, f32) = match t {
                 PotentialTerm::Norm { indices, weight } => (indices.clone(), *weight),
                 PotentialTerm::NormDiff { a, b, weight } => {
                     if a.len() != b.len() {
-                        return Err(format!(
-                            "norm_diff term with {} and {} indices",
-                            a.len(),
-                            b.len()
-                        ));
+                        return Err(CardError::NormDiffLengths {
+                            a: a.len(),
+                            b: b.len(),
+                        });
                     }
                     (a.iter().chain(b).copied().collect(), *weight)
                 }
                 PotentialTerm::Angle { cos, sin, weight } => (vec![*cos, *sin], *weight),
             };
             if let Some(i) = idx.iter().find(|i| **i >= obs_dim) {
-                return Err(format!(
-                    "potential index {i} is outside the observation (length {obs_dim})"
-                ));
+                return Err(CardError::PotentialIndex { index: *i, obs_dim });
             }
             if !(w.is_finite() && w >= 0.0) {
-                return Err(format!(
-                    "potential weight {w} must be finite and non-negative"
-                ));
+                return Err(CardError::PotentialWeight(w));
             }
         }
         Ok(())
     }
+}
+
+/// Why a card's potential ([`Potential::check`]) or search settings
+/// ([`SearchDefaults::check`]) were refused; [`ModelCard::check`] reports it as a
+/// [`WeightsError::Card`] with the same message.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum CardError {
+    /// A `norm_diff` term whose index lists differ in length.
+    #[error("norm_diff term with {a} and {b} indices")]
+    NormDiffLengths {
+        /// Indices in `a`.
+        a: usize,
+        /// Indices in `b`.
+        b: usize,
+    },
+    /// A potential index past the observation.
+    #[error("potential index {index} is outside the observation (length {obs_dim})")]
+    PotentialIndex {
+        /// The index.
+        index: usize,
+        /// The observation's length.
+        obs_dim: usize,
+    },
+    /// A potential weight that is negative or not finite.
+    #[error("potential weight {0} must be finite and non-negative")]
+    PotentialWeight(f32),
+    /// A `search.std_scale` that is not finite and positive.
+    #[error("search.std_scale must be finite and positive, got {0}")]
+    StdScale(f32),
+    /// A `search.step_cost` that is negative or not finite.
+    #[error("search.step_cost must be finite and non-negative, got {0}")]
+    StepCost(f64),
+    /// A `search.w` that is negative or not finite.
+    #[error("search.w must be finite and non-negative, got {0}")]
+    W(f64),
+    /// A `search.ensemble` entry that is empty.
+    #[error("search.ensemble names an empty path")]
+    EmptyMember,
 }
 
 /// The JSON model card that sits beside a weights file (`model.safetensors` →
@@ -203,26 +237,20 @@ pub const MODEL_W: f64 = 5.0;
 
 impl SearchDefaults {
     /// Rejects values the search cannot use.
-    pub fn check(&self) -> Result<(), String> {
+    pub fn check(&self) -> Result<(), CardError> {
         if !(self.std_scale.is_finite() && self.std_scale > 0.0) {
-            return Err(format!(
-                "search.std_scale must be finite and positive, got {}",
-                self.std_scale
-            ));
+            return Err(CardError::StdScale(self.std_scale));
         }
         if !(self.step_cost.is_finite() && self.step_cost >= 0.0) {
-            return Err(format!(
-                "search.step_cost must be finite and non-negative, got {}",
-                self.step_cost
-            ));
+            return Err(CardError::StepCost(self.step_cost));
         }
         if let Some(w) = self.w {
             if !(w.is_finite() && w >= 0.0) {
-                return Err(format!("search.w must be finite and non-negative, got {w}"));
+                return Err(CardError::W(w));
             }
         }
         if self.ensemble.iter().any(|m| m.trim().is_empty()) {
-            return Err("search.ensemble names an empty path".into());
+            return Err(CardError::EmptyMember);
         }
         Ok(())
     }
@@ -304,10 +332,11 @@ impl ModelCard {
             )));
         }
         if let Some(p) = &self.potential {
-            p.check(s.obs_dim).map_err(WeightsError::Card)?;
+            p.check(s.obs_dim)
+                .map_err(|e| WeightsError::Card(e.to_string()))?;
         }
         if let Some(d) = &self.search {
-            d.check().map_err(WeightsError::Card)?;
+            d.check().map_err(|e| WeightsError::Card(e.to_string()))?;
         }
         if let Some(n) = &self.obs_norm {
             if n.mean.len() != s.obs_dim || n.std.len() != s.obs_dim {
@@ -327,5 +356,42 @@ impl ModelCard {
             }
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bad_search_settings_and_potentials_are_refused_with_the_value() {
+        let negative = SearchDefaults {
+            w: Some(-1.0),
+            ..SearchDefaults::default()
+        };
+        assert_eq!(negative.check(), Err(CardError::W(-1.0)));
+        assert_eq!(
+            negative.check().unwrap_err().to_string(),
+            "search.w must be finite and non-negative, got -1"
+        );
+        let past = Potential {
+            terms: vec![PotentialTerm::Angle {
+                cos: 0,
+                sin: 3,
+                weight: 1.0,
+            }],
+        };
+        let e = past.check(3).unwrap_err();
+        assert_eq!(
+            e,
+            CardError::PotentialIndex {
+                index: 3,
+                obs_dim: 3
+            }
+        );
+        assert_eq!(
+            e.to_string(),
+            "potential index 3 is outside the observation (length 3)"
+        );
     }
 }

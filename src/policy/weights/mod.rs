@@ -52,7 +52,7 @@ mod safetensors;
 mod torch;
 
 pub use self::card::{
-    ModelCard, ObsNorm, Potential, PotentialTerm, QSign, SearchDefaults, MODEL_W,
+    CardError, ModelCard, ObsNorm, Potential, PotentialTerm, QSign, SearchDefaults, MODEL_W,
 };
 pub use self::layout::Layout;
 pub use self::safetensors::{save, seeded_model, to_bytes};
