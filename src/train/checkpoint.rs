@@ -164,7 +164,9 @@ impl Start {
         );
         learner.restore_state(progress.learner.clone());
         if ckpt.join("param_ids.json").exists() {
-            learner.load_optimizers(ckpt).map_err(TrainError::Io)?;
+            learner
+                .load_optimizers(ckpt)
+                .map_err(|e| TrainError::Io(e.to_string()))?;
         }
         let buffer =
             ReplayBuffer::load(&ckpt.join("replay.bin"), setup.od, setup.ad).map_err(io(ckpt))?;
@@ -193,7 +195,9 @@ pub(super) fn save(
     std::fs::create_dir_all(dir).map_err(io(dir))?;
     weights::save(&learner.snapshot(), &dir.join("online.safetensors"))?;
     weights::save(&learner.target_snapshot(), &dir.join("target.safetensors"))?;
-    learner.save_optimizers(dir).map_err(TrainError::Io)?;
+    learner
+        .save_optimizers(dir)
+        .map_err(|e| TrainError::Io(e.to_string()))?;
     buffer.save(&dir.join("replay.bin")).map_err(io(dir))?;
     demo_buf.save(&dir.join("demos.bin")).map_err(io(dir))?;
     let text = serde_json::to_string_pretty(progress).expect("progress");

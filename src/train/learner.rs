@@ -119,6 +119,42 @@ pub struct LearnerState {
     pub noise_word_pos: u128,
 }
 
+/// Why [`Learner::save_optimizers`] or [`Learner::load_optimizers`] failed.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum OptimizerStateError {
+    /// `param_ids.json` (or, on saving, its folder) could not be read or written.
+    #[error("{}: {source}", .path.display())]
+    Io {
+        /// The file read (on saving: the folder written to).
+        path: std::path::PathBuf,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// `param_ids.json` is not the ids' JSON.
+    #[error("param_ids.json: {0}")]
+    ParamIds(serde_json::Error),
+    /// `param_ids.json` lists other numbers of parameters (actor/qf1/qf2) than the networks have.
+    #[error(
+        "param_ids.json lists {}/{}/{} parameters, the networks have {}/{}/{}",
+        .saved.0, .saved.1, .saved.2, .networks.0, .networks.1, .networks.2
+    )]
+    ParamCount {
+        /// Actor, qf1 and qf2 parameters listed.
+        saved: (usize, usize, usize),
+        /// Actor, qf1 and qf2 parameters of the networks.
+        networks: (usize, usize, usize),
+    },
+    /// An optimiser's record could not be written or read.
+    #[error("{}: {error:?}", .path.display())]
+    Record {
+        /// The record file.
+        path: std::path::PathBuf,
+        /// Burn's error.
+        error: burn::store::RecordError,
+    },
+}
+
 /// Networks, targets and optimisers.
 pub struct Learner {
     /// Shapes.
@@ -306,7 +342,7 @@ impl Learner {
     /// Writes the three Adam optimisers' moments (burnpack files `opt_actor.bpk`, `opt_qf1.bpk`,
     /// `opt_qf2.bpk`) and the networks' parameter ids they are keyed by (`param_ids.json`) into
     /// `dir`, so that [`Learner::load_optimizers`] continues exactly where this learner is.
-    pub fn save_optimizers(&self, dir: &Path) -> Result<(), String> {
+    pub fn save_optimizers(&self, dir: &Path) -> Result<(), OptimizerStateError> {
         let ids = ParamIds {
             actor: ids_of(self.actor.as_ref().expect("actor")),
             qf1: ids_of(self.qf1.as_ref().expect("qf1")),
@@ -316,14 +352,20 @@ impl Learner {
             dir.join("param_ids.json"),
             serde_json::to_string(&ids).expect("ids"),
         )
-        .map_err(|e| format!("{}: {e}", dir.display()))?;
+        .map_err(|source| OptimizerStateError::Io {
+            path: dir.to_path_buf(),
+            source,
+        })?;
         for (name, opt) in [
             ("opt_actor.bpk", &self.opt_actor),
             ("opt_qf1.bpk", &self.opt_q1),
             ("opt_qf2.bpk", &self.opt_q2),
         ] {
             opt.save(dir.join(name))
-                .map_err(|e| format!("{}: {e:?}", dir.join(name).display()))?;
+                .map_err(|error| OptimizerStateError::Record {
+                    path: dir.join(name),
+                    error,
+                })?;
         }
         Ok(())
     }
@@ -335,30 +377,33 @@ impl Learner {
     /// GPUs first; `BURN_DEVICE` overrides) and moves them to the parameters' device at the next
     /// step: a CPU-only embedder of a build with the `wgpu` feature sets `BURN_DEVICE=flex`
     /// (as `pachs train --backend cpu` does).
-    pub fn load_optimizers(&mut self, dir: &Path) -> Result<(), String> {
-        let text = std::fs::read_to_string(dir.join("param_ids.json"))
-            .map_err(|e| format!("{}: {e}", dir.join("param_ids.json").display()))?;
-        let ids: ParamIds =
-            serde_json::from_str(&text).map_err(|e| format!("param_ids.json: {e}"))?;
+    pub fn load_optimizers(&mut self, dir: &Path) -> Result<(), OptimizerStateError> {
+        let text = std::fs::read_to_string(dir.join("param_ids.json")).map_err(|source| {
+            OptimizerStateError::Io {
+                path: dir.join("param_ids.json"),
+                source,
+            }
+        })?;
+        let ids: ParamIds = serde_json::from_str(&text).map_err(OptimizerStateError::ParamIds)?;
         let counts = (
             ids_of(self.actor.as_ref().expect("actor")).len(),
             ids_of(self.qf1.as_ref().expect("qf1")).len(),
             ids_of(self.qf2.as_ref().expect("qf2")).len(),
         );
-        if counts != (ids.actor.len(), ids.qf1.len(), ids.qf2.len()) {
-            return Err(format!(
-                "param_ids.json lists {}/{}/{} parameters, the networks have {}/{}/{}",
-                ids.actor.len(),
-                ids.qf1.len(),
-                ids.qf2.len(),
-                counts.0,
-                counts.1,
-                counts.2
-            ));
+        let saved = (ids.actor.len(), ids.qf1.len(), ids.qf2.len());
+        if counts != saved {
+            return Err(OptimizerStateError::ParamCount {
+                saved,
+                networks: counts,
+            });
         }
         let load = |name: &str| {
-            burn::optim::OptimizerRecord::load(dir.join(name))
-                .map_err(|e| format!("{}: {e:?}", dir.join(name).display()))
+            burn::optim::OptimizerRecord::load(dir.join(name)).map_err(|error| {
+                OptimizerStateError::Record {
+                    path: dir.join(name),
+                    error,
+                }
+            })
         };
         let (ra, r1, r2) = (
             load("opt_actor.bpk")?,
@@ -596,4 +641,36 @@ pub fn act(
         mean + log_std.exp() * eps
     };
     to_vec(actor.squash(u))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn optimiser_state_that_is_missing_or_malformed_is_refused() {
+        let cfg = SacConfig {
+            obs_dim: 2,
+            act_dim: 1,
+            actor_hidden: vec![4],
+            critic_hidden: vec![4],
+            ..SacConfig::default()
+        };
+        let mut learner = Learner::new(cfg, SacHyper::default(), &Device::flex(), 0);
+        let dir = std::env::temp_dir().join(format!("pachs-learner-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let e = learner.load_optimizers(&dir).unwrap_err();
+        assert!(
+            matches!(&e, OptimizerStateError::Io { path, .. } if path.ends_with("param_ids.json")),
+            "{e:?}"
+        );
+        assert!(e
+            .to_string()
+            .starts_with(&format!("{}: ", dir.join("param_ids.json").display())));
+        std::fs::write(dir.join("param_ids.json"), "[").unwrap();
+        let e = learner.load_optimizers(&dir).unwrap_err();
+        assert!(matches!(e, OptimizerStateError::ParamIds(_)), "{e:?}");
+        assert!(e.to_string().starts_with("param_ids.json: "), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }
