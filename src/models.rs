@@ -8,9 +8,98 @@ use crate::policy::backend::BackendChoice;
 use crate::policy::dispatch::{Dispatcher, DispatcherConfig};
 use crate::policy::ensemble::Ensemble;
 use crate::policy::network::NetworkProposer;
-use crate::policy::weights::{Layout, ModelCard, SearchDefaults};
-use crate::policy::Proposer;
+use crate::policy::weights::{Layout, ModelCard, SearchDefaults, WeightsError};
+use crate::policy::{PolicyError, Proposer};
 use std::path::{Path, PathBuf};
+
+/// Why a model was refused for a domain ([`check_model_for`], [`ensemble_members`]) or its
+/// dispatcher did not start ([`network_dispatcher`]). `path` is the model asked for; `member`
+/// an ensemble member its card lists, resolved against the card's folder, and `entry` that
+/// member as the card writes it.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum ModelError {
+    /// A model card that cannot be read or is malformed (the model's or a member's).
+    #[error(transparent)]
+    Card(WeightsError),
+    /// The model's card is of another domain or observation layout.
+    #[error("{}: {error}", .path.display())]
+    OtherDomain {
+        /// The model.
+        path: PathBuf,
+        /// What its card says ([`ModelCard::check_for`]).
+        error: WeightsError,
+    },
+    /// A member's card is of another domain or observation layout.
+    #[error("{}: ensemble member {}: {error}", .path.display(), .member.display())]
+    MemberOtherDomain {
+        /// The model.
+        path: PathBuf,
+        /// The member.
+        member: PathBuf,
+        /// What its card says ([`ModelCard::check_for`]).
+        error: WeightsError,
+    },
+    /// A member that is not there.
+    #[error("{}: ensemble member `{entry}` not found ({})", .path.display(), .member.display())]
+    MemberMissing {
+        /// The model.
+        path: PathBuf,
+        /// The member as the card lists it.
+        entry: String,
+        /// The member.
+        member: PathBuf,
+    },
+    /// A member that is the model itself.
+    #[error("{}: ensemble member `{entry}` is the model itself", .path.display())]
+    MemberIsModel {
+        /// The model.
+        path: PathBuf,
+        /// The member as the card lists it.
+        entry: String,
+    },
+    /// A member listed twice.
+    #[error("{}: ensemble member {} is listed twice", .path.display(), .member.display())]
+    MemberTwice {
+        /// The model.
+        path: PathBuf,
+        /// The member.
+        member: PathBuf,
+    },
+    /// A member without a card (nothing says what it was trained on).
+    #[error("{}: ensemble member {} has no model card ({})", .path.display(), .member.display(), .card.display())]
+    MemberWithoutCard {
+        /// The model.
+        path: PathBuf,
+        /// The member.
+        member: PathBuf,
+        /// Where its card would be.
+        card: PathBuf,
+    },
+    /// A member trained with another step cost (its costs-to-go in other units).
+    #[error("{}: ensemble member {} was trained with step cost {member_step_cost}, this model with {step_cost}: their costs-to-go are not in the same units", .path.display(), .member.display())]
+    MemberStepCost {
+        /// The model.
+        path: PathBuf,
+        /// The member.
+        member: PathBuf,
+        /// The member's `search.step_cost`.
+        member_step_cost: f64,
+        /// The model's `search.step_cost`.
+        step_cost: f64,
+    },
+    /// A member that is an ensemble itself.
+    #[error("{}: ensemble member {} is an ensemble itself (its card lists members); list every model in the first card", .path.display(), .member.display())]
+    MemberIsEnsemble {
+        /// The model.
+        path: PathBuf,
+        /// The member.
+        member: PathBuf,
+    },
+    /// The dispatcher did not start.
+    #[error(transparent)]
+    Dispatcher(#[from] PolicyError),
+}
 
 /// `weights/<name>.safetensors` relative to the working directory, else in the source tree.
 pub fn shipped_weights(name: &str) -> Option<PathBuf> {
@@ -43,20 +132,34 @@ pub fn card_search(weights: Option<&Path>) -> SearchDefaults {
         .unwrap_or_default()
 }
 
+/// The message, for a front end that reports errors as text (the CLI's `?`).
+impl From<ModelError> for String {
+    fn from(e: ModelError) -> String {
+        e.to_string()
+    }
+}
+
 /// Refuses a model whose card (when it has one) is of another domain or observation layout,
 /// and an ensemble ([`SearchDefaults::ensemble`]) with a member of another domain or layout
 /// or one [`ensemble_members`] refuses.
-pub fn check_model_for(path: &Path, domain: &str) -> Result<(), String> {
+pub fn check_model_for(path: &Path, domain: &str) -> Result<(), ModelError> {
     let card_path = ModelCard::path_for(path);
     let (Some(layout), true) = (domain_layout(domain), card_path.exists()) else {
         return Ok(());
     };
-    let card = ModelCard::load(&card_path).map_err(|e| e.to_string())?;
+    let card = ModelCard::load(&card_path).map_err(ModelError::Card)?;
     card.check_for(domain, layout)
-        .map_err(|e| format!("{}: {e}", path.display()))?;
+        .map_err(|error| ModelError::OtherDomain {
+            path: path.to_path_buf(),
+            error,
+        })?;
     for (m, c) in members_with_cards(path)? {
         c.check_for(domain, layout)
-            .map_err(|e| format!("{}: ensemble member {}: {e}", path.display(), m.display()))?;
+            .map_err(|error| ModelError::MemberOtherDomain {
+                path: path.to_path_buf(),
+                member: m,
+                error,
+            })?;
     }
     Ok(())
 }
@@ -65,7 +168,7 @@ pub fn check_model_for(path: &Path, domain: &str) -> Result<(), String> {
 /// the card's folder); empty without a card or an ensemble. Refused, naming the member: one
 /// that is missing, without a card, of another `search.step_cost`, an ensemble itself, listed
 /// twice, or the model itself.
-pub fn ensemble_members(path: &Path) -> Result<Vec<PathBuf>, String> {
+pub fn ensemble_members(path: &Path) -> Result<Vec<PathBuf>, ModelError> {
     Ok(members_with_cards(path)?
         .into_iter()
         .map(|(p, _)| p)
@@ -73,12 +176,12 @@ pub fn ensemble_members(path: &Path) -> Result<Vec<PathBuf>, String> {
 }
 
 /// [`ensemble_members`] with each member's card.
-fn members_with_cards(path: &Path) -> Result<Vec<(PathBuf, ModelCard)>, String> {
+fn members_with_cards(path: &Path) -> Result<Vec<(PathBuf, ModelCard)>, ModelError> {
     let card_path = ModelCard::path_for(path);
     if !card_path.exists() {
         return Ok(Vec::new());
     }
-    let card = ModelCard::load(&card_path).map_err(|e| e.to_string())?;
+    let card = ModelCard::load(&card_path).map_err(ModelError::Card)?;
     let own_step_cost = card.search.as_ref().map_or(0.0, |s| s.step_cost);
     let dir = card_path.parent().unwrap_or(Path::new("."));
     let same = |a: &Path, b: &Path| match (a.canonicalize(), b.canonicalize()) {
@@ -88,37 +191,46 @@ fn members_with_cards(path: &Path) -> Result<Vec<(PathBuf, ModelCard)>, String> 
     let mut out: Vec<(PathBuf, ModelCard)> = Vec::new();
     for entry in card.search.map(|s| s.ensemble).unwrap_or_default() {
         let m = dir.join(&entry);
-        let refuse = |why: String| Err(format!("{}: ensemble member {why}", path.display()));
+        let model = path.to_path_buf();
         if !m.exists() {
-            return refuse(format!("`{entry}` not found ({})", m.display()));
+            return Err(ModelError::MemberMissing {
+                path: model,
+                entry,
+                member: m,
+            });
         }
         if same(&m, path) {
-            return refuse(format!("`{entry}` is the model itself"));
+            return Err(ModelError::MemberIsModel { path: model, entry });
         }
         if out.iter().any(|(o, _)| same(o, &m)) {
-            return refuse(format!("{} is listed twice", m.display()));
+            return Err(ModelError::MemberTwice {
+                path: model,
+                member: m,
+            });
         }
         let member_card = ModelCard::path_for(&m);
         if !member_card.exists() {
-            return refuse(format!(
-                "{} has no model card ({})",
-                m.display(),
-                member_card.display()
-            ));
+            return Err(ModelError::MemberWithoutCard {
+                path: model,
+                member: m,
+                card: member_card,
+            });
         }
-        let c = ModelCard::load(&member_card).map_err(|e| e.to_string())?;
+        let c = ModelCard::load(&member_card).map_err(ModelError::Card)?;
         let step_cost = c.search.as_ref().map_or(0.0, |s| s.step_cost);
         if step_cost != own_step_cost {
-            return refuse(format!(
-                "{} was trained with step cost {step_cost}, this model with {own_step_cost}: their costs-to-go are not in the same units",
-                m.display()
-            ));
+            return Err(ModelError::MemberStepCost {
+                path: model,
+                member: m,
+                member_step_cost: step_cost,
+                step_cost: own_step_cost,
+            });
         }
         if c.search.as_ref().is_some_and(|s| !s.ensemble.is_empty()) {
-            return refuse(format!(
-                "{} is an ensemble itself (its card lists members); list every model in the first card",
-                m.display()
-            ));
+            return Err(ModelError::MemberIsEnsemble {
+                path: model,
+                member: m,
+            });
         }
         out.push((m, c));
     }
@@ -132,7 +244,7 @@ pub fn network_dispatcher(
     std_scale: f32,
     backend: BackendChoice,
     cfg: DispatcherConfig,
-) -> Result<Dispatcher, String> {
+) -> Result<Dispatcher, ModelError> {
     network_dispatcher_layout(path, Layout::Pachs, std_scale, backend, cfg, false)
 }
 
@@ -145,12 +257,11 @@ pub fn network_dispatcher_layout(
     backend: BackendChoice,
     cfg: DispatcherConfig,
     batch_invariant: bool,
-) -> Result<Dispatcher, String> {
+) -> Result<Dispatcher, ModelError> {
     let path = path.to_path_buf();
-    Dispatcher::spawn(cfg, move || {
+    Ok(Dispatcher::spawn(cfg, move || {
         network_proposer(&path, layout, std_scale, backend, batch_invariant)
-    })
-    .map_err(|e| e.to_string())
+    })?)
 }
 
 /// The network proposer of `path` (what the dispatchers above own; built on their thread):
@@ -163,15 +274,15 @@ pub fn network_proposer(
     std_scale: f32,
     backend: BackendChoice,
     batch_invariant: bool,
-) -> Result<Box<dyn Proposer>, crate::policy::PolicyError> {
-    use crate::policy::weights::WeightsError;
-    let finish = |n: Result<NetworkProposer, WeightsError>| -> Result<NetworkProposer, crate::policy::PolicyError> {
-        Ok(n.map_err(|e| crate::policy::PolicyError::Backend(e.to_string()))?
-            .with_std_scale(std_scale)?
-            .with_batch_invariant(batch_invariant))
-    };
+) -> Result<Box<dyn Proposer>, PolicyError> {
+    let finish =
+        |n: Result<NetworkProposer, WeightsError>| -> Result<NetworkProposer, PolicyError> {
+            Ok(n.map_err(|e| PolicyError::Backend(e.to_string()))?
+                .with_std_scale(std_scale)?
+                .with_batch_invariant(batch_invariant))
+        };
     let primary = finish(NetworkProposer::load(path, layout, backend))?;
-    let members = ensemble_members(path).map_err(crate::policy::PolicyError::InvalidOption)?;
+    let members = ensemble_members(path).map_err(|e| PolicyError::InvalidOption(e.to_string()))?;
     if members.is_empty() {
         return Ok(Box::new(primary));
     }
@@ -219,11 +330,11 @@ pub fn network_proposer(
 /// model landed off the CPU, and the failure is a backend refusal (a fused kernel too small for
 /// the member, say). A malformed member is reported as it is.
 pub(crate) fn retry_member_on_auto(
-    err: &crate::policy::weights::WeightsError,
+    err: &WeightsError,
     asked: BackendChoice,
     resolved: BackendChoice,
 ) -> bool {
-    matches!(err, crate::policy::weights::WeightsError::Backend(_))
+    matches!(err, WeightsError::Backend(_))
         && asked == BackendChoice::Auto
         && resolved != BackendChoice::Cpu
 }
@@ -248,7 +359,51 @@ pub fn machine_description() -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::policy::weights::WeightsError;
+    use crate::policy::sac::SacConfig;
+    use crate::policy::weights::QSign;
+
+    #[test]
+    fn an_ensemble_member_that_is_not_there_is_refused_by_name() {
+        let dir = std::env::temp_dir().join(format!("pachs-models-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("a.safetensors");
+        let (layout, version) = domain_layout("toy").unwrap();
+        ModelCard {
+            domain: "toy".into(),
+            observation_layout: layout.into(),
+            observation_version: version,
+            sac: SacConfig {
+                obs_dim: 4,
+                act_dim: 2,
+                ..SacConfig::default()
+            },
+            q_sign: QSign::NegatedCost,
+            q_scale: 1.0,
+            obs_norm: None,
+            potential: None,
+            search: Some(SearchDefaults {
+                ensemble: vec!["gone.safetensors".into()],
+                ..SearchDefaults::default()
+            }),
+            provenance: Default::default(),
+        }
+        .save(&ModelCard::path_for(&path))
+        .unwrap();
+        let e = ensemble_members(&path).unwrap_err();
+        assert!(
+            matches!(&e, ModelError::MemberMissing { entry, .. } if entry == "gone.safetensors"),
+            "{e:?}"
+        );
+        assert_eq!(
+            e.to_string(),
+            format!(
+                "{}: ensemble member `gone.safetensors` not found ({})",
+                path.display(),
+                dir.join("gone.safetensors").display()
+            )
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 
     #[test]
     fn only_a_backend_refusal_under_auto_off_the_cpu_is_retried() {

@@ -280,7 +280,8 @@ impl Planner {
             if models::domain_layout(domain).is_none() {
                 return Err(PlannerError::Model(format!("unknown domain `{domain}`")));
             }
-            models::check_model_for(path, domain).map_err(PlannerError::Model)?;
+            models::check_model_for(path, domain)
+                .map_err(|e| PlannerError::Model(e.to_string()))?;
             let mut card = models::card_search(Some(path));
             let opts = cfg.model_options.get(domain).cloned().unwrap_or_default();
             if let Some(s) = opts.std_scale {
@@ -294,7 +295,7 @@ impl Planner {
                 cfg.dispatcher.clone(),
                 cfg.batch_invariant,
             )
-            .map_err(PlannerError::Model)?;
+            .map_err(|e| PlannerError::Model(e.to_string()))?;
             m.insert(domain.clone(), Model { dispatcher, card });
         }
         Ok(Planner {
@@ -384,7 +385,9 @@ impl Planner {
     /// (microseconds) and have nothing to prepare. Returns how many problems this call built
     /// (those built already are kept). An unknown domain is a [`PlannerError::BadRequest`].
     pub fn prepare(&self, domain: &str) -> Result<usize, PlannerError> {
-        let kind: DomainKind = domain.parse().map_err(|e: String| bad(&e))?;
+        let kind: DomainKind = domain
+            .parse()
+            .map_err(|e: crate::util::UnknownName| bad(&e.to_string()))?;
         Ok(self.problems.prepare(kind))
     }
 
@@ -564,7 +567,7 @@ impl<J: Job> ProblemVisitor for JobVisitor<'_, J> {
         domain: &S::Domain,
         hand: &dyn ProposerHandle,
     ) -> Self::Out {
-        let parse = |v: &[f64]| S::parse_state(v).map_err(|e| bad(&e));
+        let parse = |v: &[f64]| S::parse_state(v).map_err(|e| bad(&e.to_string()));
         self.job
             .run(self.planner, self.req, domain, &parse, hand, S::DEFAULT_W)
     }

@@ -11,7 +11,7 @@
 pub use crate::domain::panda::problem::PandaProblem;
 use crate::domain::panda::problem::TestSet;
 pub use crate::domain::pusht::problem::PushTProblem;
-pub use crate::domain::spec::{FieldError, HandCritic, ProblemSpec, SpecError};
+pub use crate::domain::spec::{FieldError, HandCritic, ProblemSpec, SpecError, StateError};
 pub use crate::domain::toy::problem::ToyProblem;
 use crate::domain::DomainKind;
 use crate::policy::{Locked, ProposerHandle};
@@ -106,7 +106,9 @@ impl Problem {
     pub fn from_json(object: Map<String, Value>) -> Result<Problem, SpecError> {
         let kind: DomainKind = match object.get("domain") {
             None => return Err(SpecError::Invalid("missing field `domain`".into())),
-            Some(Value::String(s)) => s.parse().map_err(SpecError::Invalid)?,
+            Some(Value::String(s)) => s
+                .parse()
+                .map_err(|e: crate::util::UnknownName| SpecError::Invalid(e.to_string()))?,
             Some(other) => {
                 return Err(SpecError::Invalid(format!(
                     "`domain` must be a string, got {other}"

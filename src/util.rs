@@ -1,5 +1,6 @@
-//! Small helpers every layer uses: a panic payload as text, and the seed mixing that makes the
-//! searches' and the trainer's sampling independent of threads and batching.
+//! Small helpers every layer uses: a panic payload as text, the seed mixing that makes the
+//! searches' and the trainer's sampling independent of threads and batching, and the error of
+//! a name that is none of the known ones ([`UnknownName`]).
 
 /// Turns a panic payload into a message.
 pub(crate) fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
@@ -27,4 +28,52 @@ pub fn splitmix_finalise(mut z: u64) -> u64 {
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
     z ^ (z >> 31)
+}
+
+/// A name that is none of the known ones: what `FromStr` of the crate's named choices refuses
+/// (a domain, an algorithm, a PushT variant, a commit policy, a world, ...). It prints
+/// ``unknown {what} `{name}` ({choices})``.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("unknown {what} `{name}` ({choices})")]
+#[non_exhaustive]
+pub struct UnknownName {
+    /// What was named (`domain`, `algorithm`, `PushT variant`, ...).
+    pub what: &'static str,
+    /// The name given.
+    pub name: String,
+    /// The known names, as the message lists them.
+    pub choices: &'static str,
+}
+
+impl UnknownName {
+    /// `name` refused as a `what`, the known names being `choices`.
+    pub fn new(what: &'static str, name: &str, choices: &'static str) -> Self {
+        UnknownName {
+            what,
+            name: name.to_string(),
+            choices,
+        }
+    }
+}
+
+/// The message, for a front end that reports errors as text (the CLI's `?`).
+impl From<UnknownName> for String {
+    fn from(e: UnknownName) -> String {
+        e.to_string()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_unknown_domain_names_itself_and_the_choices() {
+        let e = "chess".parse::<crate::domain::DomainKind>().unwrap_err();
+        assert!(matches!(&e, UnknownName { what: "domain", name, .. } if name == "chess"));
+        assert_eq!(
+            e.to_string(),
+            "unknown domain `chess` (toy, panda-shelf, pusht)"
+        );
+    }
 }

@@ -359,7 +359,7 @@ fn a_bad_ensemble_card_is_refused_before_anything_loads() {
     let a = dir.join("a.safetensors");
     let refused = |what: &str| {
         let e = check_model_for(&a, "toy").unwrap_err();
-        assert!(e.contains(what), "{what}: {e}");
+        assert!(e.to_string().contains(what), "{what}: {e}");
         match Planner::new(PlannerConfig {
             weights: [("toy".to_string(), a.clone())].into_iter().collect(),
             ..PlannerConfig::default()

@@ -194,7 +194,12 @@ pub(crate) fn network_dispatcher(
     std_scale: f32,
 ) -> Result<Dispatcher, String> {
     let backend = BackendChoice::from_env().map_err(|e| e.to_string())?;
-    crate::models::network_dispatcher(path, std_scale, backend, DispatcherConfig::default())
+    Ok(crate::models::network_dispatcher(
+        path,
+        std_scale,
+        backend,
+        DispatcherConfig::default(),
+    )?)
 }
 
 /// The request `pachs plan`'s flags describe (problem, algorithm and settings, budget,

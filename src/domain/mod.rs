@@ -233,12 +233,12 @@ impl std::fmt::Display for DomainKind {
 }
 
 impl std::str::FromStr for DomainKind {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
+    type Err = crate::util::UnknownName;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
         DomainKind::ALL
             .into_iter()
             .find(|d| d.name() == s)
-            .ok_or_else(|| format!("unknown domain `{s}` (toy, panda-shelf, pusht)"))
+            .ok_or_else(|| crate::util::UnknownName::new("domain", s, "toy, panda-shelf, pusht"))
     }
 }
 

@@ -38,7 +38,32 @@ pub trait ProblemSpec: Clone + Default + Serialize + DeserializeOwned + Send + S
     fn hand_proposer(&self, domain: &Self::Domain) -> Self::Hand;
 
     /// Reads a state from its [`super::Domain::state_to_vec`] layout (a request's `start`).
-    fn parse_state(values: &[f64]) -> Result<<Self::Domain as super::Domain>::State, String>;
+    fn parse_state(values: &[f64]) -> Result<<Self::Domain as super::Domain>::State, StateError>;
+}
+
+/// Why a request's `start` is not a state of the domain ([`ProblemSpec::parse_state`]).
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
+pub enum StateError {
+    /// Not as many values as the domain's state layout has.
+    #[error("a {domain} state takes {expected} {}", state_values(*.domain))]
+    WrongLength {
+        /// The domain.
+        domain: DomainKind,
+        /// The values its state layout has.
+        expected: usize,
+        /// The values given.
+        got: usize,
+    },
+}
+
+/// What a state's values are, as [`StateError::WrongLength`] names them after their count.
+fn state_values(domain: DomainKind) -> &'static str {
+    match domain {
+        DomainKind::Toy => "values",
+        DomainKind::PandaShelf => "joint values",
+        DomainKind::Pusht => "values (pusher x, y, block x, y, yaw)",
+    }
 }
 
 /// Why a spec did not build.
@@ -149,12 +174,68 @@ pub enum HandCritic {
 }
 
 impl std::str::FromStr for HandCritic {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
+    type Err = crate::util::UnknownName;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
         match s {
             "euclidean" => Ok(HandCritic::Euclidean),
             "field" => Ok(HandCritic::Field),
-            other => Err(format!("unknown critic `{other}` (euclidean, field)")),
+            other => Err(crate::util::UnknownName::new(
+                "critic",
+                other,
+                "euclidean, field",
+            )),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::domain::panda::problem::PandaProblem;
+    use crate::domain::pusht::problem::PushTProblem;
+    use crate::domain::toy::problem::ToyProblem;
+
+    #[test]
+    fn a_start_of_the_wrong_length_is_refused_with_the_layout() {
+        let e = ToyProblem::parse_state(&[0.0; 3]).unwrap_err();
+        assert_eq!(
+            e,
+            StateError::WrongLength {
+                domain: DomainKind::Toy,
+                expected: 2,
+                got: 3
+            }
+        );
+        assert_eq!(e.to_string(), "a toy state takes 2 values");
+        let e = PushTProblem::parse_state(&[0.0; 2]).unwrap_err();
+        assert!(matches!(
+            e,
+            StateError::WrongLength {
+                expected: 5,
+                got: 2,
+                ..
+            }
+        ));
+        assert_eq!(
+            e.to_string(),
+            "a pusht state takes 5 values (pusher x, y, block x, y, yaw)"
+        );
+        let e = PandaProblem::parse_state(&[]).unwrap_err();
+        assert!(matches!(
+            e,
+            StateError::WrongLength {
+                expected: 7,
+                got: 0,
+                ..
+            }
+        ));
+        assert_eq!(e.to_string(), "a panda-shelf state takes 7 joint values");
+    }
+
+    #[test]
+    fn an_unknown_critic_is_refused_by_name() {
+        let e = "learned".parse::<HandCritic>().unwrap_err();
+        assert_eq!(e.name, "learned");
+        assert_eq!(e.to_string(), "unknown critic `learned` (euclidean, field)");
     }
 }

@@ -2,9 +2,9 @@
 //! planner, in each domain's execution world.
 
 use crate::domain::execution::{ExecutionWorld, ModelWorld};
-use crate::domain::panda::execution::{PandaMismatch, PandaTrackingWorld};
+use crate::domain::panda::execution::{PandaMismatch, PandaMismatchError, PandaTrackingWorld};
 use crate::domain::panda::PandaDomain;
-use crate::domain::pusht::execution::{PushTDynamicWorld, PushTMismatch};
+use crate::domain::pusht::execution::{PushTDynamicWorld, PushTMismatch, PushTMismatchError};
 use crate::domain::pusht::PushTDomain;
 use crate::domain::MotionPrimitives;
 use crate::policy::ProposerHandle;
@@ -34,15 +34,17 @@ pub enum WorldChoice {
 }
 
 impl std::str::FromStr for WorldChoice {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
+    type Err = crate::util::UnknownName;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
         match s {
             "none" => Ok(WorldChoice::None),
             "maniskill" => Ok(WorldChoice::Maniskill),
             "harsh" => Ok(WorldChoice::Harsh),
             "perturbed" => Ok(WorldChoice::Perturbed),
-            _ => Err(format!(
-                "unknown world `{s}` (none, maniskill, harsh, perturbed)"
+            _ => Err(crate::util::UnknownName::new(
+                "world",
+                s,
+                "none, maniskill, harsh, perturbed",
             )),
         }
     }
@@ -69,18 +71,43 @@ impl WorldChoice {
     }
 }
 
+/// Why [`pusht_world`] or [`panda_world`] made no world.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum WorldError {
+    /// A Panda-Shelf mismatch ([`WorldChoice::Panda`]) given for PushT.
+    #[error("a Panda mismatch given for PushT")]
+    PandaMismatchForPushT,
+    /// A PushT mismatch ([`WorldChoice::PushT`]) given for Panda-Shelf.
+    #[error("a PushT mismatch given for Panda-Shelf")]
+    PushTMismatchForPanda,
+    /// The PushT mismatch was refused.
+    #[error(transparent)]
+    PushT(#[from] PushTMismatchError),
+    /// The Panda-Shelf mismatch was refused.
+    #[error(transparent)]
+    Panda(#[from] PandaMismatchError),
+}
+
+/// The message, for a front end that reports errors as text (the CLI's `?`).
+impl From<WorldError> for String {
+    fn from(e: WorldError) -> String {
+        e.to_string()
+    }
+}
+
 /// The PushT world for `choice`, its noise seeded with `seed`.
 pub fn pusht_world(
     choice: &WorldChoice,
     seed: u64,
-) -> Result<Box<dyn ExecutionWorld<PushTDomain>>, String> {
+) -> Result<Box<dyn ExecutionWorld<PushTDomain>>, WorldError> {
     let m = match choice {
         WorldChoice::None => return Ok(Box::new(ModelWorld::new())),
         WorldChoice::Maniskill => PushTMismatch::maniskill(),
         WorldChoice::Harsh => PushTMismatch::harsh(),
         WorldChoice::Perturbed => PushTMismatch::perturbed(),
         WorldChoice::PushT(m) => m.clone(),
-        WorldChoice::Panda(_) => return Err("a Panda mismatch given for PushT".into()),
+        WorldChoice::Panda(_) => return Err(WorldError::PandaMismatchForPushT),
     };
     Ok(Box::new(PushTDynamicWorld::new(PushTMismatch {
         seed,
@@ -92,7 +119,7 @@ pub fn pusht_world(
 pub fn panda_world(
     choice: &WorldChoice,
     seed: u64,
-) -> Result<Box<dyn ExecutionWorld<PandaDomain>>, String> {
+) -> Result<Box<dyn ExecutionWorld<PandaDomain>>, WorldError> {
     let m = match choice {
         WorldChoice::None => return Ok(Box::new(ModelWorld::new())),
         WorldChoice::Maniskill | WorldChoice::Perturbed => PandaMismatch::default(),
@@ -101,7 +128,7 @@ pub fn panda_world(
             ..PandaMismatch::default()
         },
         WorldChoice::Panda(m) => m.clone(),
-        WorldChoice::PushT(_) => return Err("a PushT mismatch given for Panda-Shelf".into()),
+        WorldChoice::PushT(_) => return Err(WorldError::PushTMismatchForPanda),
     };
     Ok(Box::new(PandaTrackingWorld::new(PandaMismatch {
         seed,
@@ -153,5 +180,38 @@ impl<D: MotionPrimitives> ExecutionWorld<D> for WorldRef<'_, D> {
         action: &[f32],
     ) -> Result<(D::State, f64), crate::domain::execution::ExecutionError> {
         self.0.execute(domain, action)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_mismatch_of_the_other_domain_or_out_of_range_is_refused() {
+        let panda = WorldChoice::Panda(PandaMismatch::default());
+        let e = pusht_world(&panda, 0).err().expect("refused");
+        assert!(matches!(e, WorldError::PandaMismatchForPushT));
+        assert_eq!(e.to_string(), "a Panda mismatch given for PushT");
+        let e = panda_world(&WorldChoice::PushT(PushTMismatch::default()), 0)
+            .err()
+            .expect("refused");
+        assert!(matches!(e, WorldError::PushTMismatchForPanda));
+        let noisy = WorldChoice::Panda(PandaMismatch {
+            joint_noise: f64::NAN,
+            ..PandaMismatch::default()
+        });
+        let e = panda_world(&noisy, 0).err().expect("refused");
+        assert!(matches!(
+            e,
+            WorldError::Panda(PandaMismatchError::JointNoise(_))
+        ));
+        assert_eq!(e.to_string(), "joint_noise must be finite and non-negative");
+        let e = "viscous".parse::<WorldChoice>().unwrap_err();
+        assert_eq!(e.name, "viscous");
+        assert_eq!(
+            e.to_string(),
+            "unknown world `viscous` (none, maniskill, harsh, perturbed)"
+        );
     }
 }

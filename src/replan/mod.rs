@@ -94,14 +94,16 @@ pub enum Commit {
 }
 
 impl std::str::FromStr for Commit {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
+    type Err = crate::util::UnknownName;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
         match s {
             "replan" => Ok(Commit::Replan),
             "repair" => Ok(Commit::Repair),
             "track" => Ok(Commit::Track),
-            _ => Err(format!(
-                "unknown commit policy `{s}` (replan, repair, track)"
+            _ => Err(crate::util::UnknownName::new(
+                "commit policy",
+                s,
+                "replan, repair, track",
             )),
         }
     }

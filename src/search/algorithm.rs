@@ -65,12 +65,18 @@ impl std::fmt::Display for Algorithm {
 }
 
 impl std::str::FromStr for Algorithm {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
+    type Err = crate::util::UnknownName;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
         Algorithm::ALL
             .into_iter()
             .find(|a| a.name() == s)
-            .ok_or_else(|| format!("unknown algorithm `{s}` (expected one of: pachs, epase, single-rollout, parallel-rollout, beam)"))
+            .ok_or_else(|| {
+                crate::util::UnknownName::new(
+                    "algorithm",
+                    s,
+                    "expected one of: pachs, epase, single-rollout, parallel-rollout, beam",
+                )
+            })
     }
 }
 
@@ -283,7 +289,10 @@ mod tests {
             );
         }
         let e = "astar".parse::<Algorithm>().unwrap_err();
-        assert!(e.contains("unknown algorithm `astar`"), "{e}");
+        assert!(
+            matches!(&e, crate::util::UnknownName { what: "algorithm", name, .. } if name == "astar")
+        );
+        assert!(e.to_string().contains("unknown algorithm `astar`"), "{e}");
     }
 
     #[test]

@@ -37,6 +37,18 @@ impl Default for PandaMismatch {
     }
 }
 
+/// Why a [`PandaMismatch`] was refused ([`PandaTrackingWorld::new`]).
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum PandaMismatchError {
+    /// A joint noise that is not finite and non-negative (the value given).
+    #[error("joint_noise must be finite and non-negative")]
+    JointNoise(f64),
+    /// The noise's distribution could not be made.
+    #[error(transparent)]
+    Noise(#[from] rand_distr::NormalError),
+}
+
 /// Executes Panda-Shelf actions with joint tracking noise, collision-checked in `scene_domain`
 /// (see the module docs).
 pub struct PandaTrackingWorld {
@@ -49,13 +61,13 @@ pub struct PandaTrackingWorld {
 
 impl PandaTrackingWorld {
     /// A world with `mismatch`, checking collisions in the planning domain's own scene.
-    pub fn new(mismatch: PandaMismatch) -> Result<Self, String> {
+    pub fn new(mismatch: PandaMismatch) -> Result<Self, PandaMismatchError> {
         if !(mismatch.joint_noise.is_finite() && mismatch.joint_noise >= 0.0) {
-            return Err("joint_noise must be finite and non-negative".into());
+            return Err(PandaMismatchError::JointNoise(mismatch.joint_noise));
         }
         Ok(PandaTrackingWorld {
             rng: ChaCha8Rng::seed_from_u64(mismatch.seed),
-            noise: Normal::new(0.0, mismatch.joint_noise).map_err(|e| e.to_string())?,
+            noise: Normal::new(0.0, mismatch.joint_noise)?,
             mismatch,
             q: [0.0; DOF],
             scene: None,
@@ -113,5 +125,22 @@ impl ExecutionWorld<PandaDomain> for PandaTrackingWorld {
             .sqrt();
         self.q = reached;
         Ok((reached, cost))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_negative_joint_noise_is_refused() {
+        let e = PandaTrackingWorld::new(PandaMismatch {
+            joint_noise: -0.1,
+            ..PandaMismatch::default()
+        })
+        .err()
+        .expect("refused");
+        assert!(matches!(e, PandaMismatchError::JointNoise(n) if n == -0.1));
+        assert_eq!(e.to_string(), "joint_noise must be finite and non-negative");
     }
 }

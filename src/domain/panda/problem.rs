@@ -9,7 +9,7 @@ use super::proposer::PandaHandProposer;
 use super::scene::Scene;
 use super::shelf::{self, ShelfConfig};
 use super::PandaDomain;
-use crate::domain::spec::{HandCritic, ProblemSpec, SpecError};
+use crate::domain::spec::{HandCritic, ProblemSpec, SpecError, StateError};
 use crate::domain::{DomainError, DomainKind};
 use serde::{Deserialize, Serialize};
 use std::sync::OnceLock;
@@ -92,9 +92,12 @@ impl ProblemSpec for PandaProblem {
         }
     }
 
-    fn parse_state(values: &[f64]) -> Result<[f64; DOF], String> {
-        <[f64; DOF]>::try_from(values)
-            .map_err(|_| "a panda-shelf state takes 7 joint values".into())
+    fn parse_state(values: &[f64]) -> Result<[f64; DOF], StateError> {
+        <[f64; DOF]>::try_from(values).map_err(|_| StateError::WrongLength {
+            domain: Self::KIND,
+            expected: DOF,
+            got: values.len(),
+        })
     }
 }
 

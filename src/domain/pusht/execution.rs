@@ -166,7 +166,7 @@ impl PushTMismatch {
 
     /// Checks every field (finite, positive scales and radius, non-negative friction, damping,
     /// noise and lag).
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), PushTMismatchError> {
         let pos = [self.friction_scale, self.density_scale];
         let nonneg = [
             self.table_friction,
@@ -176,21 +176,38 @@ impl PushTMismatch {
             self.pusher_lag_s,
         ];
         if !pos.iter().all(|v| v.is_finite() && *v > 0.0) {
-            return Err("friction_scale and density_scale must be finite and positive".into());
+            return Err(PushTMismatchError::Scale);
         }
         if !nonneg.iter().all(|v| v.is_finite() && *v >= 0.0) {
-            return Err(
-                "table_friction, damping, pusher_noise and pusher_lag_s must be finite and non-negative"
-                    .into(),
-            );
+            return Err(PushTMismatchError::Negative);
         }
         if let Some(r) = self.pusher_radius {
             if !(r.is_finite() && r > 0.0 && r <= 0.05) {
-                return Err(format!("pusher_radius must be in (0, 0.05] m, got {r}"));
+                return Err(PushTMismatchError::PusherRadius(r));
             }
         }
         Ok(())
     }
+}
+
+/// Why a [`PushTMismatch`] was refused ([`PushTMismatch::validate`], [`PushTDynamicWorld::new`]).
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum PushTMismatchError {
+    /// A friction or density scale that is not finite and positive.
+    #[error("friction_scale and density_scale must be finite and positive")]
+    Scale,
+    /// A table friction, damping, pusher noise or lag that is not finite and non-negative.
+    #[error(
+        "table_friction, damping, pusher_noise and pusher_lag_s must be finite and non-negative"
+    )]
+    Negative,
+    /// A pusher radius outside (0, 0.05] m (the value given).
+    #[error("pusher_radius must be in (0, 0.05] m, got {0}")]
+    PusherRadius(f64),
+    /// The pusher noise's distribution could not be made.
+    #[error(transparent)]
+    Noise(#[from] rand_distr::NormalError),
 }
 
 /// Mean distance and mean squared distance of the T's area from its centre of mass (the area
@@ -253,12 +270,12 @@ struct Snapshot {
 
 impl PushTDynamicWorld {
     /// A world with `mismatch` (refused when a field is out of range).
-    pub fn new(mismatch: PushTMismatch) -> Result<Self, String> {
+    pub fn new(mismatch: PushTMismatch) -> Result<Self, PushTMismatchError> {
         mismatch.validate()?;
         let (r1, r2) = t_area_moments();
         Ok(PushTDynamicWorld {
             rng: ChaCha8Rng::seed_from_u64(mismatch.seed),
-            noise: Normal::new(0.0, mismatch.pusher_noise.max(0.0)).map_err(|e| e.to_string())?,
+            noise: Normal::new(0.0, mismatch.pusher_noise.max(0.0))?,
             mismatch,
             spin_per_decel: r1 / r2,
             world: None,
@@ -575,5 +592,37 @@ impl ExecutionWorld<PushTDomain> for PushTDynamicWorld {
             ));
         }
         Ok((s, cost))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_mismatch_out_of_range_is_refused_by_field() {
+        let wide = PushTMismatch {
+            pusher_radius: Some(0.1),
+            ..PushTMismatch::default()
+        };
+        let e = PushTDynamicWorld::new(wide).err().expect("refused");
+        assert!(matches!(e, PushTMismatchError::PusherRadius(r) if r == 0.1));
+        assert_eq!(
+            e.to_string(),
+            "pusher_radius must be in (0, 0.05] m, got 0.1"
+        );
+        let frozen = PushTMismatch {
+            friction_scale: 0.0,
+            ..PushTMismatch::default()
+        };
+        assert!(matches!(frozen.validate(), Err(PushTMismatchError::Scale)));
+        let lagging = PushTMismatch {
+            pusher_lag_s: -1.0,
+            ..PushTMismatch::default()
+        };
+        assert!(matches!(
+            lagging.validate(),
+            Err(PushTMismatchError::Negative)
+        ));
     }
 }

@@ -78,14 +78,16 @@ pub enum Variant {
 }
 
 impl std::str::FromStr for Variant {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
+    type Err = crate::util::UnknownName;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
         match s {
             "fixed" => Ok(Variant::Fixed),
             "random" => Ok(Variant::Random),
             "obstacles" => Ok(Variant::Obstacles),
-            _ => Err(format!(
-                "unknown PushT variant `{s}` (fixed, random, obstacles)"
+            _ => Err(crate::util::UnknownName::new(
+                "PushT variant",
+                s,
+                "fixed, random, obstacles",
             )),
         }
     }
@@ -103,12 +105,16 @@ pub enum SuccessRule {
 }
 
 impl std::str::FromStr for SuccessRule {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
+    type Err = crate::util::UnknownName;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
         match s {
             "exact" => Ok(SuccessRule::Exact),
             "maniskill" => Ok(SuccessRule::Maniskill),
-            _ => Err(format!("unknown success rule `{s}` (exact, maniskill)")),
+            _ => Err(crate::util::UnknownName::new(
+                "success rule",
+                s,
+                "exact, maniskill",
+            )),
         }
     }
 }

@@ -3,7 +3,7 @@
 
 use super::proposer::PushTHandProposer;
 use super::{geometry::Pose2, PushTConfig, PushTDomain, PushTState, SuccessRule, Variant};
-use crate::domain::spec::{FieldError, ProblemSpec, SpecError};
+use crate::domain::spec::{FieldError, ProblemSpec, SpecError, StateError};
 use crate::domain::DomainKind;
 use serde::{Deserialize, Serialize};
 
@@ -117,13 +117,17 @@ impl ProblemSpec for PushTProblem {
         PushTHandProposer::new(domain.config())
     }
 
-    fn parse_state(values: &[f64]) -> Result<PushTState, String> {
+    fn parse_state(values: &[f64]) -> Result<PushTState, StateError> {
         match values {
             [px, py, bx, by, yaw] => Ok(PushTState {
                 pusher: [*px, *py],
                 block: Pose2::new(*bx, *by, *yaw),
             }),
-            _ => Err("a pusht state takes 5 values (pusher x, y, block x, y, yaw)".into()),
+            _ => Err(StateError::WrongLength {
+                domain: Self::KIND,
+                expected: 5,
+                got: values.len(),
+            }),
         }
     }
 }

@@ -2,7 +2,7 @@
 //! with a gap.
 
 use super::{ToyConfig, ToyDomain, ToyProposer, ToyState};
-use crate::domain::spec::{HandCritic, ProblemSpec, SpecError};
+use crate::domain::spec::{HandCritic, ProblemSpec, SpecError, StateError};
 use crate::domain::DomainKind;
 use serde::{Deserialize, Serialize};
 
@@ -48,10 +48,14 @@ impl ProblemSpec for ToyProblem {
         }
     }
 
-    fn parse_state(values: &[f64]) -> Result<ToyState, String> {
+    fn parse_state(values: &[f64]) -> Result<ToyState, StateError> {
         match values {
             [x, y] => Ok(ToyState { x: *x, y: *y }),
-            _ => Err("a toy state takes 2 values".into()),
+            _ => Err(StateError::WrongLength {
+                domain: Self::KIND,
+                expected: 2,
+                got: values.len(),
+            }),
         }
     }
 }

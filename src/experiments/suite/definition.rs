@@ -158,7 +158,9 @@ impl Suite {
     /// The suite with its closed-loop runs in `world` (a [`WorldChoice`] preset name: `none`,
     /// `maniskill`, the default, `harsh` or `perturbed`); the world is part of each run's id.
     pub fn with_world(mut self, world: &str) -> Result<Suite, SuiteError> {
-        let w: WorldChoice = world.parse().map_err(SuiteError::InvalidOption)?;
+        let w: WorldChoice = world
+            .parse()
+            .map_err(|e: crate::util::UnknownName| SuiteError::InvalidOption(e.to_string()))?;
         for r in &mut self.runs {
             if let Mode::Closed { world, .. } = &mut r.mode {
                 *world = w.name().into();

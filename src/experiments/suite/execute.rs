@@ -6,15 +6,16 @@ use super::{RunResult, SuiteError};
 use crate::domain::panda::PandaDomain;
 use crate::domain::pusht::{PushTDomain, Variant};
 use crate::domain::{DomainKind, MotionPrimitives};
-use crate::experiments::closed_loop::{self, WorldChoice};
+use crate::experiments::closed_loop::{self, WorldChoice, WorldError};
 use crate::models;
 use crate::policy::backend::BackendChoice;
 use crate::policy::dispatch::{Dispatcher, DispatcherConfig};
 use crate::policy::ProposerHandle;
-use crate::replan::ReplanConfig;
-use crate::search::Budget;
+use crate::replan::{ReplanConfig, ReplanError};
 use crate::search::{run_algorithm, AlgoParams};
+use crate::search::{Budget, SearchError};
 use crate::train::tasks::{PandaShelfTask, PushTTask, Task};
+use crate::util::UnknownName;
 use std::collections::HashMap;
 use std::path::PathBuf;
 
@@ -51,7 +52,7 @@ impl Models {
                 None => models::shipped_for(domain)
                     .ok_or_else(|| SuiteError::Model(format!("no shipped weights for {domain}")))?,
             };
-            models::check_model_for(&path, domain).map_err(SuiteError::Model)?;
+            models::check_model_for(&path, domain).map_err(|e| SuiteError::Model(e.to_string()))?;
             let card = models::card_search(Some(&path));
             let d = models::network_dispatcher(
                 &path,
@@ -59,7 +60,7 @@ impl Models {
                 self.ctx.backend,
                 DispatcherConfig::default(),
             )
-            .map_err(SuiteError::Model)?;
+            .map_err(|e| SuiteError::Model(e.to_string()))?;
             self.loaded.insert(domain.to_string(), d);
         }
         Ok(&self.loaded[domain])
@@ -101,7 +102,7 @@ impl Instances {
         &self.panda
     }
     /// The first `n` PushT test instances of `variant` (built once per variant).
-    fn pusht(&mut self, variant: &str, n: usize) -> Result<&[PushTDomain], String> {
+    fn pusht(&mut self, variant: &str, n: usize) -> Result<&[PushTDomain], UnknownName> {
         let v: Variant = variant.parse()?;
         let e = self.pusht.entry(variant.to_string()).or_default();
         if e.len() < n {
@@ -127,7 +128,10 @@ pub(super) fn execute(
     };
     let proposer = models.get(&spec.domain)?;
     let before = proposer.stats();
-    let kind: DomainKind = spec.domain.parse().map_err(err)?;
+    let kind: DomainKind = spec
+        .domain
+        .parse()
+        .map_err(|e: UnknownName| err(e.to_string()))?;
     let mut res = match kind {
         DomainKind::Toy => {
             return Err(err(
@@ -142,19 +146,38 @@ pub(super) fn execute(
             one(spec, d, proposer, &params, closed_loop::panda_world)
         }
         DomainKind::Pusht => {
-            let set = instances.pusht(&spec.variant, n).map_err(err)?;
+            let set = instances
+                .pusht(&spec.variant, n)
+                .map_err(|e| err(e.to_string()))?;
             let d = set
                 .get(spec.instance as usize)
                 .ok_or_else(|| err("no such instance".into()))?;
             one(spec, d, proposer, &params, closed_loop::pusht_world)
         }
     }
-    .map_err(err)?;
+    .map_err(|e| err(e.to_string()))?;
     let used = proposer.stats().since(&before);
     res.mean_batch = (used.submissions > 0).then(|| used.mean_batch());
     res.suite = suite.into();
     res.machine = machine.into();
     Ok(res)
+}
+
+/// Why one run of a spec failed once its model and instance were there ([`one`]).
+#[derive(Debug, thiserror::Error)]
+enum RunError {
+    /// The closed-loop world's name is unknown.
+    #[error(transparent)]
+    WorldName(#[from] UnknownName),
+    /// The world could not be made.
+    #[error(transparent)]
+    World(#[from] WorldError),
+    /// The open-loop search failed.
+    #[error(transparent)]
+    Search(#[from] SearchError),
+    /// The closed-loop episode failed.
+    #[error(transparent)]
+    Episode(#[from] ReplanError),
 }
 
 /// Runs `spec` on one instance `domain`: one search (open loop) or one episode in `world`
@@ -167,8 +190,8 @@ fn one<D: MotionPrimitives>(
     world: impl Fn(
         &WorldChoice,
         u64,
-    ) -> Result<Box<dyn crate::domain::execution::ExecutionWorld<D>>, String>,
-) -> Result<RunResult, String> {
+    ) -> Result<Box<dyn crate::domain::execution::ExecutionWorld<D>>, WorldError>,
+) -> Result<RunResult, RunError> {
     let base = RunResult {
         suite: String::new(),
         id: spec.id(),
@@ -198,8 +221,7 @@ fn one<D: MotionPrimitives>(
                 domain,
                 proposer,
                 &Budget::edges(*budget_edges),
-            )
-            .map_err(|e| e.to_string())?;
+            )?;
             let plan = r.outcome.plan();
             Ok(RunResult {
                 status: r.outcome.status().as_str().into(),
@@ -230,8 +252,7 @@ fn one<D: MotionPrimitives>(
                 ..ReplanConfig::default()
             };
             let e =
-                closed_loop::episode(domain, w.as_mut(), spec.algorithm, params, proposer, &cfg)
-                    .map_err(|e| e.to_string())?;
+                closed_loop::episode(domain, w.as_mut(), spec.algorithm, params, proposer, &cfg)?;
             let times = e.planning_times();
             Ok(RunResult {
                 status: e.end.as_str().into(),
@@ -249,5 +270,47 @@ fn one<D: MotionPrimitives>(
                 ..base
             })
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::domain::execution::ModelWorld;
+    use crate::domain::toy::{ToyConfig, ToyDomain, ToyProposer};
+    use crate::policy::Locked;
+    use crate::search::Algorithm;
+
+    #[test]
+    fn a_closed_loop_run_in_an_unknown_world_is_refused_by_name() {
+        let domain = ToyDomain::new(ToyConfig::wall_with_gap()).unwrap();
+        let proposer = Locked::new(ToyProposer::for_domain(&domain));
+        let spec = RunSpec {
+            table: "closed".into(),
+            domain: "toy".into(),
+            variant: String::new(),
+            instance: 0,
+            algorithm: Algorithm::Pachs,
+            mode: Mode::Closed {
+                budget_s: 0.1,
+                plan_edges: Some(100),
+                horizon: 5,
+                max_actions: 10,
+                world: "viscous".into(),
+            },
+            threads: 1,
+        };
+        let world = |_: &WorldChoice, _: u64| {
+            Ok(Box::new(ModelWorld::new())
+                as Box<
+                    dyn crate::domain::execution::ExecutionWorld<ToyDomain>,
+                >)
+        };
+        let e = one(&spec, &domain, &proposer, &AlgoParams::default(), world).unwrap_err();
+        assert!(matches!(&e, RunError::WorldName(UnknownName { name, .. }) if name == "viscous"));
+        assert_eq!(
+            e.to_string(),
+            "unknown world `viscous` (none, maniskill, harsh, perturbed)"
+        );
     }
 }
