@@ -651,6 +651,7 @@ fn a_mixed_pusht_task_draws_fixed_and_random_goals() {
             variant: Variant::Fixed,
             near_goal: 0.0,
             random_share,
+            lattice: None,
         };
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         (0..40)
@@ -673,6 +674,7 @@ fn distillation_can_search_other_instances_than_training_draws() {
         variant: Variant::Fixed,
         near_goal: 1.0,
         random_share: 0.5,
+        lattice: None,
     };
     // As in training unless told otherwise.
     assert!(train.distillation_task(&DistillConfig::default()).is_none());

@@ -54,6 +54,12 @@ enum Command {
     /// Train a SAC model (Burn, autodiff) on a domain; writes model.safetensors + card, log.csv,
     /// curves.svg and a resumable checkpoint under --out.
     Train(cli::train::TrainArgs),
+    /// Rebuild a shipped model from the repository alone: check a recipe (recipes/*.json: every
+    /// input tracked in git or made by an earlier step), run it, or edit a model card.
+    Recipe {
+        #[command(subcommand)]
+        which: cli::recipe::RecipeCommand,
+    },
     /// Redraw a training log's curves (return and success against steps) as SVG.
     Curves(cli::train::CurvesArgs),
     /// Evaluate a model: the actor's single rollout (mean action) on the fixed test instances,
@@ -88,6 +94,7 @@ fn main() -> ExitCode {
         Command::Inspect(a) => cli::inspect::run(&a),
         Command::Demos(a) => cli::train::demos_cmd(&a),
         Command::Train(a) => cli::train::train(&a),
+        Command::Recipe { which } => cli::recipe::recipe_cmd(&which),
         Command::Curves(a) => cli::train::curves(&a),
         Command::Eval(a) => cli::train::eval(&a),
         Command::ClosedLoop(a) => cli::experiments::closed_loop(&a),

@@ -6,6 +6,7 @@ pub mod domains;
 pub mod experiments;
 pub mod inspect;
 pub mod plan;
+pub mod recipe;
 pub mod reliability;
 #[cfg(feature = "serve")]
 pub mod serve;

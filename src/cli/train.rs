@@ -63,6 +63,13 @@ pub struct DemosArgs {
     /// `search.std_scale`, else 1); only with a weights file.
     #[arg(long, allow_hyphen_values = true)]
     pub std_scale: Option<f32>,
+    /// PushT: the duplicate-detection lattice's cell in metres (pusher and block position;
+    /// default: the domain's, 0.01), as `bench trained --key-resolution`.
+    #[arg(long)]
+    pub key_resolution: Option<f64>,
+    /// PushT: the lattice's cell in block yaw, radians (default: the domain's, 2 pi / 60).
+    #[arg(long)]
+    pub yaw_resolution: Option<f64>,
     /// Output file (written only when everything succeeded).
     #[arg(long)]
     pub out: std::path::PathBuf,
@@ -111,6 +118,18 @@ fn demos_settings(
         w: a.w,
         ..crate::search::pachs::PachsConfig::default()
     };
+    if a.key_resolution.is_some() || a.yaw_resolution.is_some() {
+        if a.domain != "pusht" {
+            return Err("--key-resolution and --yaw-resolution apply to pusht only".into());
+        }
+        if [a.key_resolution, a.yaw_resolution]
+            .iter()
+            .flatten()
+            .any(|r| !(r.is_finite() && *r > 0.0))
+        {
+            return Err("--key-resolution and --yaw-resolution must be finite and positive".into());
+        }
+    }
     if a.std_scale.is_some() && a.proposer == "hand" {
         return Err("--std-scale is a trained proposer's: give --proposer a weights file".into());
     }
@@ -175,7 +194,10 @@ fn generate_demos(
             bar,
         )?,
         DomainKind::Pusht => collect_on(
-            &tasks::PushTTask::new(a.variant.parse()?),
+            &tasks::PushTTask {
+                lattice: lattice_of(a.key_resolution, a.yaw_resolution),
+                ..tasks::PushTTask::new(a.variant.parse()?)
+            },
             a,
             pachs_cfg,
             network,
@@ -249,6 +271,9 @@ fn demos_source(a: &DemosArgs, std_scale: Option<f32>) -> String {
             a.horizon()
         );
     }
+    if let Some((key, yaw)) = lattice_of(a.key_resolution, a.yaw_resolution) {
+        source += &format!(", state-key lattice {key} m / {yaw} rad");
+    }
     source
 }
 
@@ -263,6 +288,8 @@ fn demos_report(
         "domain": a.domain,
         "proposer": a.proposer,
         "std_scale": std_scale,
+        "key_resolution": a.key_resolution,
+        "yaw_resolution": a.yaw_resolution,
         "out": a.out.display().to_string(),
         "report": report,
         "episodes": demos.episodes(),
@@ -324,6 +351,9 @@ pub(crate) fn train_cmd(
         cfg.total_steps = s;
     }
     cfg.check().map_err(|e| e.to_string())?;
+    if (cfg.key_resolution.is_some() || cfg.yaw_resolution.is_some()) && domain != "pusht" {
+        return Err("key_resolution and yaw_resolution apply to pusht only".into());
+    }
     if print_config {
         println!(
             "{}",
@@ -349,6 +379,7 @@ pub(crate) fn train_cmd(
     );
     provenance.insert("machine".into(), json!(machine_description()));
     provenance.insert("pachs_version".into(), json!(env!("CARGO_PKG_VERSION")));
+    provenance.extend(crate::train::git_provenance(std::path::Path::new(".")));
     let opts = TrainOptions {
         out: out.to_path_buf(),
         name: name.to_string(),
@@ -371,6 +402,7 @@ pub(crate) fn train_cmd(
                 },
                 near_goal: cfg.curriculum,
                 random_share: if cfg.variant == "mixed" { 0.5 } else { 0.0 },
+                lattice: lattice_of(cfg.key_resolution, cfg.yaw_resolution),
             },
             &cfg,
             &opts,
@@ -393,7 +425,19 @@ pub(crate) fn train_cmd(
     Ok(())
 }
 
-/// CPU model and core count, for model cards.
+/// PushT's state-key lattice from a config's or the command line's `key_resolution` and
+/// `yaw_resolution` (`None` when neither is given; a missing one keeps the domain's).
+pub(crate) fn lattice_of(key: Option<f64>, yaw: Option<f64>) -> Option<(f64, f64)> {
+    let d = crate::domain::pusht::PushTConfig::default();
+    (key.is_some() || yaw.is_some()).then(|| {
+        (
+            key.unwrap_or(d.key_resolution),
+            yaw.unwrap_or(d.yaw_resolution),
+        )
+    })
+}
+
+/// Evaluates a model's single rollout and critic on the test instances (`pachs eval`).
 pub(crate) fn eval_cmd(
     weights_path: &std::path::Path,
     domain: &str,

@@ -130,3 +130,28 @@ pub fn load_model(
     let (m, c) = weights::load(path, Layout::Pachs, Some(&card), device)?;
     Ok((m, c, card))
 }
+
+/// Which source the run was trained from, for its card: `git_commit` (`git rev-parse HEAD` in
+/// `dir`) and `git_dirty` (whether tracked files differ from that commit, `git status
+/// --porcelain --untracked-files=no`); empty outside a git checkout or without git.
+pub fn git_provenance(dir: &Path) -> std::collections::BTreeMap<String, serde_json::Value> {
+    let git = |args: &[&str]| {
+        std::process::Command::new("git")
+            .arg("-C")
+            .arg(dir)
+            .args(args)
+            .output()
+            .ok()
+            .filter(|o| o.status.success())
+            .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+    };
+    let mut out = std::collections::BTreeMap::new();
+    let Some(commit) = git(&["rev-parse", "HEAD"]).filter(|c| !c.is_empty()) else {
+        return out;
+    };
+    out.insert("git_commit".into(), serde_json::json!(commit));
+    if let Some(status) = git(&["status", "--porcelain", "--untracked-files=no"]) {
+        out.insert("git_dirty".into(), serde_json::json!(!status.is_empty()));
+    }
+    out
+}

@@ -77,6 +77,12 @@ pub struct TrainConfig {
     /// Search distillation: PACHS with the current networks on training instances every so
     /// often, its solutions into the demonstration buffer.
     pub distill: DistillConfig,
+    /// PushT only: the state-key lattice's position cell of the run's instances, metres
+    /// (`None`: the domain's, 0.01). Only the distillation searches read it; the shipped
+    /// PushT models were distilled on the lattice of their day, 5 mm and 3 degrees.
+    pub key_resolution: Option<f64>,
+    /// PushT only: the lattice's yaw cell, radians (`None`: the domain's, 2 pi / 60).
+    pub yaw_resolution: Option<f64>,
 }
 
 /// Search-distilled training: every `every` transitions, PACHS with the current networks plans
@@ -156,6 +162,8 @@ impl Default for TrainConfig {
             demo_capacity: 200_000,
             demo_ratio: 0.5,
             distill: DistillConfig::default(),
+            key_resolution: None,
+            yaw_resolution: None,
         }
     }
 }
@@ -268,6 +276,13 @@ impl TrainConfig {
         }
         if !(0.0..=1.0).contains(&self.demo_ratio) || self.demo_capacity == 0 {
             return bad("demo_ratio must be in [0, 1] and demo_capacity positive");
+        }
+        if [self.key_resolution, self.yaw_resolution]
+            .iter()
+            .flatten()
+            .any(|r| !(r.is_finite() && *r > 0.0))
+        {
+            return bad("key_resolution and yaw_resolution must be finite and positive");
         }
         self.check_actor()?;
         if self.distill.every > 0 {

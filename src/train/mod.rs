@@ -50,7 +50,7 @@ pub mod replay;
 mod run;
 pub mod tasks;
 
-pub use card::{load_model, model_path};
+pub use card::{git_provenance, load_model, model_path};
 pub use checkpoint::Progress;
 pub use collect::{
     collect_demos, CollectConfig, CollectReport, DemoProposer, DemoStarts, ProposerFactory,

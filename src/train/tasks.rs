@@ -205,6 +205,10 @@ pub struct PushTTask {
     /// Fraction of training instances drawn from the `random` variant instead (random goal
     /// poses; 0: only `variant`'s). One model then serves the fixed and the random goal.
     pub random_share: f64,
+    /// The state-key lattice of every instance (position cell in metres, yaw cell in radians;
+    /// `None`: the domain's, [`pusht::PushTConfig::key_resolution`] and `yaw_resolution`).
+    /// Only searches read it (distillation rounds, demonstrations); the physics does not.
+    pub lattice: Option<(f64, f64)>,
 }
 
 impl PushTTask {
@@ -214,7 +218,17 @@ impl PushTTask {
             variant,
             near_goal: 0.0,
             random_share: 0.0,
+            lattice: None,
         }
+    }
+
+    /// `cfg` on this task's lattice (unchanged when the task keeps the domain's).
+    fn on_lattice(&self, mut cfg: pusht::PushTConfig) -> pusht::PushTConfig {
+        if let Some((key, yaw)) = self.lattice {
+            cfg.key_resolution = key;
+            cfg.yaw_resolution = yaw;
+        }
+        cfg
     }
 }
 
@@ -232,6 +246,7 @@ impl Task for PushTTask {
             variant: self.variant,
             near_goal: if cfg.curriculum { self.near_goal } else { 0.0 },
             random_share: cfg.random_share.unwrap_or(self.random_share),
+            lattice: self.lattice,
         })
     }
     fn sample(&self, rng: &mut ChaCha8Rng) -> PushTDomain {
@@ -241,7 +256,7 @@ impl Task for PushTTask {
         } else {
             self.variant
         };
-        let cfg = pusht::instance(variant, id);
+        let cfg = self.on_lattice(pusht::instance(variant, id));
         if self.near_goal > 0.0 && rng.random_bool(self.near_goal.min(1.0)) {
             // The goal pose moved by up to 8 cm and 0.8 rad (scaled by a uniform factor), the
             // pusher where the instance put it; redrawn until the start is valid and not solved.
@@ -266,7 +281,7 @@ impl Task for PushTTask {
     fn test_set(&self, n: usize) -> Vec<PushTDomain> {
         pusht::test_set(self.variant, n as u64)
             .into_iter()
-            .map(|c| PushTDomain::new(c).expect("instances are valid"))
+            .map(|c| PushTDomain::new(self.on_lattice(c)).expect("instances are valid"))
             .collect()
     }
     fn potential(&self) -> Option<Potential> {
