@@ -146,7 +146,10 @@ fn a_recipe_reading_an_untracked_path_is_refused_naming_step_and_path() {
             "args": ["eval", "--domain", "pusht", "--weights", "weights/pusht.safetensors"],
         })),
     );
-    refused(&out, &["step 1 (`undeclared`)", "weights/pusht.safetensors"]);
+    refused(
+        &out,
+        &["step 1 (`undeclared`)", "weights/pusht.safetensors"],
+    );
     // Writing over the shipped models.
     let out = check_scratch(
         &dir,
@@ -157,7 +160,14 @@ fn a_recipe_reading_an_untracked_path_is_refused_naming_step_and_path() {
             "writes": ["weights/x.demos"],
         })),
     );
-    refused(&out, &["step 1 (`overwrite`)", "weights/x.demos", "outside the run directory"]);
+    refused(
+        &out,
+        &[
+            "step 1 (`overwrite`)",
+            "weights/x.demos",
+            "outside the run directory",
+        ],
+    );
     // A training config's warm start and demonstration files must be declared reads
     // (configs/pusht.json, stage 3's historic config, starts from runs/p7/pusht.safetensors).
     let out = check_scratch(
@@ -171,7 +181,10 @@ fn a_recipe_reading_an_untracked_path_is_refused_naming_step_and_path() {
             "writes": ["runs/recipe-scratch/p8/pusht.safetensors", "runs/recipe-scratch/p8/pusht.json"],
         })),
     );
-    refused(&out, &["step 1 (`historic config`)", "runs/p7/pusht.safetensors"]);
+    refused(
+        &out,
+        &["step 1 (`historic config`)", "runs/p7/pusht.safetensors"],
+    );
 }
 
 /// Removes a folder of the repository when dropped.
@@ -240,7 +253,9 @@ fn recipe_run_resumes_and_its_cards_record_the_git_commit() {
     let card: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(root.join(format!("{model}.json"))).unwrap())
             .unwrap();
-    let commit = card["provenance"]["git_commit"].as_str().expect("git_commit");
+    let commit = card["provenance"]["git_commit"]
+        .as_str()
+        .expect("git_commit");
     assert_eq!(commit.len(), 40, "{commit}");
     assert!(commit.chars().all(|c| c.is_ascii_hexdigit()));
     assert!(card["provenance"]["git_dirty"].is_boolean());
@@ -272,11 +287,103 @@ fn a_card_trained_outside_git_has_no_commit() {
     }
     let out = pachs_in(
         &dir,
-        &["train", "--domain", "toy", "--out", "m", "--name", "toy", "--steps", "200"],
+        &[
+            "train", "--domain", "toy", "--out", "m", "--name", "toy", "--steps", "200",
+        ],
     );
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let card: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("m/toy.json")).unwrap()).unwrap();
     assert!(card["provenance"].get("git_commit").is_none());
     assert!(card["provenance"].get("git_dirty").is_none());
+}
+
+#[test]
+fn pusht_searches_can_run_on_the_lattice_the_shipped_models_were_distilled_on() {
+    use pachs::domain::pusht::Variant;
+    use pachs::train::tasks::{PushTTask, Task};
+    use pachs::train::DistillConfig;
+    use rand::SeedableRng;
+    let old = (0.005, std::f64::consts::TAU / 120.0);
+    let task = PushTTask {
+        lattice: Some(old),
+        ..PushTTask::new(Variant::Random)
+    };
+    let draw = |t: &PushTTask| t.sample(&mut rand_chacha::ChaCha8Rng::seed_from_u64(3));
+    let (on, off) = (draw(&task), draw(&PushTTask::new(Variant::Random)));
+    // The same instance, on the other lattice.
+    assert_eq!(on.config().goal, off.config().goal);
+    assert_eq!(on.config().start, off.config().start);
+    let c = on.config();
+    assert_eq!((c.key_resolution, c.yaw_resolution), old);
+    assert_eq!(off.config().key_resolution, 0.01);
+    for d in task.test_set(2) {
+        assert_eq!(d.config().key_resolution, 0.005);
+    }
+    // Distillation rounds on other instances keep it.
+    let other = task
+        .distillation_task(&DistillConfig {
+            curriculum: false,
+            random_share: Some(1.0),
+            ..DistillConfig::default()
+        })
+        .expect("another task");
+    assert_eq!(other.lattice, Some(old));
+    // `pachs demos` takes it and says so in the file's source line.
+    let dir = Scratch::new("pachs-recipe", "lattice");
+    let file = dir.join("d.demos");
+    let out = pachs_in(
+        &dir,
+        &[
+            "demos",
+            "--domain",
+            "pusht",
+            "--variant",
+            "random",
+            "--instances",
+            "1",
+            "--budget",
+            "500",
+            "--threads",
+            "1",
+            "--key-resolution",
+            "0.005",
+            "--yaw-resolution",
+            "0.05",
+            "--out",
+            file.to_str().unwrap(),
+            "--json",
+        ],
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["key_resolution"], 0.005);
+    let demos = pachs::train::demos::Demos::load(&file).unwrap();
+    assert!(
+        demos.source.contains("lattice 0.005 m / 0.05 rad"),
+        "{}",
+        demos.source
+    );
+    // Other domains have no such lattice.
+    let out = pachs_in(
+        &dir,
+        &[
+            "demos",
+            "--domain",
+            "toy",
+            "--key-resolution",
+            "0.005",
+            "--out",
+            "x.demos",
+        ],
+    );
+    assert_eq!(out.status.code(), Some(2));
 }

@@ -12,22 +12,23 @@
 //! stopped. `pachs recipe set-card` edits a model card (search settings chosen after training,
 //! an ensemble's members): the one thing the shipped models' history did by hand.
 
-use crate::policy::weights::ModelCard;
+//!
+//! Files: this one (the command, the recipe format, the step list), `recipe/check.rs` (the dry
+//! run), `recipe/run.rs` (running and resuming), `recipe/card.rs` (`set-card`).
+
+mod card;
+mod check;
+mod run;
+
+pub use check::{check, Checkout};
+
 use clap::{Args, Subcommand};
-use serde::{Deserialize, Serialize};
-use serde_json::{json, Value};
-use std::collections::{BTreeMap, HashSet};
+use serde::Deserialize;
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 /// The `format` line of a recipe this build reads.
 pub const FORMAT: &str = "pachs-recipe 1";
-
-/// The `pachs` subcommands a recipe step may run.
-const STEP_COMMANDS: [&str; 6] = ["demos", "train", "eval", "curves", "bench", "recipe"];
-
-/// Top-level folders whose paths a command line may name only as declared reads or writes.
-const DATA_FOLDERS: [&str; 4] = ["runs/", "weights/", "configs/", "recipes/"];
-
 /// `pachs recipe ...`.
 #[derive(Subcommand, Debug)]
 pub enum RecipeCommand {
@@ -117,56 +118,6 @@ pub struct Step {
     pub note: Option<String>,
 }
 
-/// The git checkout recipes are relative to: its root and its tracked files.
-pub struct Checkout {
-    /// The repository's root (`git rev-parse --show-toplevel`).
-    pub root: PathBuf,
-    /// Its tracked files (`git ls-files`), relative to the root.
-    tracked: HashSet<String>,
-}
-
-impl Checkout {
-    /// The checkout around the current directory.
-    pub fn find() -> Result<Checkout, String> {
-        let top = git(Path::new("."), &["rev-parse", "--show-toplevel"]).map_err(|e| {
-            format!(
-                "recipes need a git checkout (their paths are relative to its root, and git \
-                 says which files are tracked): {e}"
-            )
-        })?;
-        let root = PathBuf::from(top.trim());
-        let tracked = git(&root, &["ls-files", "-z"])?
-            .split('\0')
-            .filter(|s| !s.is_empty())
-            .map(String::from)
-            .collect();
-        Ok(Checkout { root, tracked })
-    }
-
-    /// Whether `path` (normalised, relative to the root) is tracked.
-    fn is_tracked(&self, path: &str) -> bool {
-        self.tracked.contains(path)
-    }
-}
-
-/// Runs `git -C dir args` and returns its stdout, or why it failed.
-fn git(dir: &Path, args: &[&str]) -> Result<String, String> {
-    let out = std::process::Command::new("git")
-        .arg("-C")
-        .arg(dir)
-        .args(args)
-        .output()
-        .map_err(|e| format!("git {}: {e}", args.join(" ")))?;
-    if !out.status.success() {
-        return Err(format!(
-            "git {}: {}",
-            args.join(" "),
-            String::from_utf8_lossy(&out.stderr).trim()
-        ));
-    }
-    Ok(String::from_utf8_lossy(&out.stdout).into_owned())
-}
-
 /// Reads and parses a recipe file (its steps are checked by [`check`]).
 pub fn load(path: &Path) -> Result<Recipe, String> {
     let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
@@ -182,217 +133,11 @@ pub fn load(path: &Path) -> Result<Recipe, String> {
     Ok(recipe)
 }
 
-/// `path` as the recipe compares paths: relative to the repository's root, `/`-separated,
-/// without `.` parts or a trailing `/`; refused when absolute, empty or leaving the root.
-fn normal(path: &str) -> Result<String, String> {
-    if path.starts_with('/') || path.contains('\\') {
-        return Err(format!(
-            "`{path}`: recipe paths are relative to the repository's root, with `/`"
-        ));
-    }
-    let parts: Vec<&str> = path
-        .split('/')
-        .filter(|p| !p.is_empty() && *p != ".")
-        .collect();
-    if parts.is_empty() || parts.contains(&"..") {
-        return Err(format!(
-            "`{path}`: a path inside the repository, without `..`"
-        ));
-    }
-    Ok(parts.join("/"))
-}
-
-/// Whether `path` lies inside the folder `dir` (both normalised).
-fn under(path: &str, dir: &str) -> bool {
-    path.strip_prefix(dir).is_some_and(|r| r.starts_with('/'))
-}
-
-/// Every value of `--flag` in `args` (as `--flag VALUE` or `--flag=VALUE`).
-fn flag_values<'a>(args: &'a [String], flag: &str) -> Vec<&'a str> {
-    let mut out = Vec::new();
-    for (i, a) in args.iter().enumerate() {
-        if a == flag {
-            if let Some(v) = args.get(i + 1) {
-                out.push(v.as_str());
-            }
-        } else if let Some(v) = a.strip_prefix(flag).and_then(|r| r.strip_prefix('=')) {
-            out.push(v);
-        }
-    }
-    out
-}
-
-/// The paths `step`'s command line reads and writes, as far as its flags say: `--config`,
-/// `--weights`, `--log` and a `--proposer` file are read; `--out` is written (`train`: its
-/// `NAME.safetensors` and card); `recipe set-card CARD` reads and writes the card; a training
-/// config's `init` and `demos` are read (the config is read from the checkout).
-fn named_paths(step: &Step, co: &Checkout) -> Result<(Vec<String>, Vec<String>), String> {
-    let args = &step.args;
-    let (mut reads, mut writes) = (Vec::new(), Vec::new());
-    for flag in ["--config", "--weights", "--log"] {
-        reads.extend(flag_values(args, flag).into_iter().map(String::from));
-    }
-    let proposers = flag_values(args, "--proposer");
-    reads.extend(proposers.into_iter().filter(|p| *p != "hand").map(String::from));
-    let outs: Vec<String> = flag_values(args, "--out").into_iter().map(String::from).collect();
-    match args[0].as_str() {
-        "train" => {
-            let name = flag_values(args, "--name").first().copied().unwrap_or("model");
-            for out in &outs {
-                writes.push(format!("{out}/{name}.safetensors"));
-                writes.push(format!("{out}/{name}.json"));
-            }
-            for config in flag_values(args, "--config") {
-                reads.extend(config_inputs(&co.root, config)?);
-            }
-        }
-        "recipe" => {
-            let card = args.get(2).filter(|c| !c.starts_with("--")).ok_or(
-                "`recipe set-card` takes the card first: [\"recipe\", \"set-card\", CARD, \"--set\", ...]",
-            )?;
-            reads.push(card.clone());
-            writes.push(card.clone());
-        }
-        "bench" => {}
-        _ => writes.extend(outs),
-    }
-    Ok((reads, writes))
-}
-
-/// The paths a training config (`path`, relative to `root`) makes the run read: its `init`
-/// and its `demos`.
-fn config_inputs(root: &Path, path: &str) -> Result<Vec<String>, String> {
-    let file = root.join(path);
-    let text = std::fs::read_to_string(&file)
-        .map_err(|e| format!("its config {path} cannot be read: {e}"))?;
-    let v: Value = serde_json::from_str(&text).map_err(|e| format!("its config {path}: {e}"))?;
-    let mut out = Vec::new();
-    if let Some(init) = v.get("init").and_then(Value::as_str) {
-        out.push(init.to_string());
-    }
-    for d in v.get("demos").and_then(Value::as_array).into_iter().flatten() {
-        let d = d
-            .as_str()
-            .ok_or_else(|| format!("its config {path}: `demos` holds a non-string"))?;
-        out.push(d.to_string());
-    }
-    Ok(out)
-}
-
-/// Checks one step's command line against its declared paths: the subcommand is one a recipe
-/// may run, every path its flags or config name is declared, and no other argument names a
-/// path under the data folders without being declared.
-fn check_command(step: &Step, reads: &[String], writes: &[String], co: &Checkout) -> Result<(), String> {
-    let Some(cmd) = step.args.first() else {
-        return Err("an empty command line".into());
-    };
-    if !STEP_COMMANDS.contains(&cmd.as_str()) {
-        return Err(format!(
-            "runs `pachs {cmd}`; a step runs one of: {}",
-            STEP_COMMANDS.join(", ")
-        ));
-    }
-    if cmd == "recipe" && step.args.get(1).map(String::as_str) != Some("set-card") {
-        return Err("of `pachs recipe`, a step may run `set-card` only".into());
-    }
-    let (named_reads, named_writes) = named_paths(step, co)?;
-    for p in named_reads {
-        if !reads.contains(&normal(&p)?) {
-            return Err(format!(
-                "its command reads {p}, which is not among the step's reads"
-            ));
-        }
-    }
-    for p in named_writes {
-        if !writes.contains(&normal(&p)?) {
-            return Err(format!(
-                "its command writes {p}, which is not among the step's writes"
-            ));
-        }
-    }
-    for a in &step.args {
-        let value = a.split_once('=').map_or(a.as_str(), |(_, v)| v);
-        if DATA_FOLDERS.iter().any(|f| value.starts_with(f)) {
-            let p = normal(value)?;
-            let declared = |list: &[String]| list.iter().any(|d| *d == p || under(d, &p));
-            if !declared(reads) && !declared(writes) {
-                return Err(format!(
-                    "its command names {value}, which is in neither the step's reads nor its writes"
-                ));
-            }
-        }
-    }
-    Ok(())
-}
-
-/// Every path of `list`, normalised.
-fn normal_all(list: &[String]) -> Result<Vec<String>, String> {
-    list.iter().map(|p| normal(p)).collect()
-}
-
-/// The recipe's run directory, normalised: refused under `weights/` or holding tracked files.
-fn run_dir(recipe: &Recipe, co: &Checkout) -> Result<String, String> {
-    let dir = normal(&recipe.run_dir).map_err(|e| format!("run_dir {e}"))?;
-    if dir == "weights" || under(&dir, "weights") {
-        return Err(format!(
-            "run_dir {dir} is under weights/: a recipe never writes over the shipped models"
-        ));
-    }
-    if let Some(t) = co.tracked.iter().find(|t| under(t, &dir)) {
-        return Err(format!(
-            "run_dir {dir} holds the tracked file {t}: a run directory is for outputs"
-        ));
-    }
-    Ok(dir)
-}
-
-/// The dry run: `Ok` when every read of every step is tracked in git or written by an earlier
-/// step, every write lies under the run directory, the command lines name only declared
-/// paths, and every rebuilt file is tracked and written; else the first problem, naming the
-/// step and the path.
-pub fn check(recipe: &Recipe, co: &Checkout) -> Result<(), String> {
-    let dir = run_dir(recipe, co)?;
-    if recipe.steps.is_empty() {
-        return Err("no steps".into());
-    }
-    let mut written: HashSet<String> = HashSet::new();
-    for (i, step) in recipe.steps.iter().enumerate() {
-        let at = |m: String| format!("step {} (`{}`): {m}", i + 1, step.name);
-        let reads = normal_all(&step.reads).map_err(at)?;
-        let writes = normal_all(&step.writes).map_err(at)?;
-        check_command(step, &reads, &writes, co).map_err(at)?;
-        if let Some(r) = reads
-            .iter()
-            .find(|r| !co.is_tracked(r) && !written.contains(*r))
-        {
-            return Err(at(format!(
-                "reads {r}, which is neither tracked in git nor written by an earlier step"
-            )));
-        }
-        if let Some(w) = writes.iter().find(|w| !under(w, &dir)) {
-            return Err(at(format!(
-                "writes {w}, outside the run directory {dir}"
-            )));
-        }
-        written.extend(writes);
-    }
-    for (shipped, rebuilt) in &recipe.rebuilds {
-        if !co.is_tracked(&normal(shipped)?) {
-            return Err(format!("rebuilds {shipped}, which is not tracked in git"));
-        }
-        if !written.contains(&normal(rebuilt)?) {
-            return Err(format!(
-                "rebuilds {shipped} as {rebuilt}, which no step writes"
-            ));
-        }
-    }
-    Ok(())
-}
-
 /// A command line as a shell would take it back (arguments with spaces or quotes quoted).
 fn shell_line(args: &[String]) -> String {
     let quote = |a: &String| {
-        if a.is_empty() || a.contains(|c: char| c.is_whitespace() || "'\"$\\[]{}*?;&|<>".contains(c))
+        if a.is_empty()
+            || a.contains(|c: char| c.is_whitespace() || "'\"$\\[]{}*?;&|<>".contains(c))
         {
             format!("'{}'", a.replace('\'', r"'\''"))
         } else {
@@ -407,16 +152,23 @@ fn shell_line(args: &[String]) -> String {
 
 /// Prints a checked recipe's summary and step list.
 fn print_steps(file: &Path, recipe: &Recipe) {
-    let rebuilt: Vec<&str> = recipe.rebuilds.keys().map(String::as_str).collect();
+    // The weights files; their cards, logs and curves go with them.
+    let weights: Vec<&str> = recipe
+        .rebuilds
+        .keys()
+        .map(String::as_str)
+        .filter(|k| k.ends_with(".safetensors"))
+        .collect();
     println!(
-        "{}: ok: `{}` rebuilds {} in {} steps under {} ({})",
+        "{}: ok: `{}` rebuilds {} ({} files with cards, logs and curves) in {} steps under {}",
         file.display(),
         recipe.model,
-        rebuilt.join(", "),
+        weights.join(", "),
+        recipe.rebuilds.len(),
         recipe.steps.len(),
         recipe.run_dir,
-        recipe.cost
     );
+    println!("  cost: {}", recipe.cost);
     for (i, s) in recipe.steps.iter().enumerate() {
         println!("  {:>2}. {}", i + 1, s.name);
         println!("      {}", shell_line(&s.args));
@@ -427,8 +179,8 @@ fn print_steps(file: &Path, recipe: &Recipe) {
 pub fn recipe_cmd(c: &RecipeCommand) -> Result<(), String> {
     match c {
         RecipeCommand::Check(a) => check_cmd(a),
-        RecipeCommand::Run(a) => run_cmd(a),
-        RecipeCommand::SetCard(a) => set_card_cmd(a),
+        RecipeCommand::Run(a) => run::run_cmd(a),
+        RecipeCommand::SetCard(a) => card::set_card_cmd(a),
     }
 }
 
@@ -437,7 +189,11 @@ fn check_cmd(a: &CheckArgs) -> Result<(), String> {
     let co = Checkout::find()?;
     let mut failures = Vec::new();
     for file in &a.files {
-        match load(file).and_then(|r| check(&r, &co).map(|()| r).map_err(|e| format!("{}: {e}", file.display()))) {
+        match load(file).and_then(|r| {
+            check(&r, &co)
+                .map(|()| r)
+                .map_err(|e| format!("{}: {e}", file.display()))
+        }) {
             Ok(r) => print_steps(file, &r),
             Err(e) => failures.push(e),
         }
@@ -447,190 +203,4 @@ fn check_cmd(a: &CheckArgs) -> Result<(), String> {
     } else {
         Err(failures.join("\nerror: "))
     }
-}
-
-/// How far `pachs recipe run` got in a run directory (`recipe_state.json`).
-#[derive(Debug, Default, Serialize, Deserialize)]
-struct RunState {
-    /// The recipe's model (a state of another recipe is refused).
-    model: String,
-    /// Steps 1 to this one finished.
-    steps_done: usize,
-    /// One entry per finished step: number, name, wall time.
-    log: Vec<Value>,
-}
-
-impl RunState {
-    /// The state in `path`, or a fresh one for `model` when there is none.
-    fn load(path: &Path, model: &str) -> Result<RunState, String> {
-        if !path.exists() {
-            return Ok(RunState {
-                model: model.into(),
-                ..RunState::default()
-            });
-        }
-        let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
-        let s: RunState =
-            serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
-        if s.model != model {
-            return Err(format!(
-                "{} is the state of the recipe of `{}`, not `{model}`",
-                path.display(),
-                s.model
-            ));
-        }
-        Ok(s)
-    }
-
-    /// Writes the state.
-    fn save(&self, path: &Path) -> Result<(), String> {
-        let text = serde_json::to_string_pretty(self).expect("state serialises");
-        std::fs::write(path, text).map_err(|e| format!("{}: {e}", path.display()))
-    }
-}
-
-/// `pachs recipe run`: the dry run first, then the steps from `--from-step` (else after the
-/// last finished one) to the end, the state saved after each.
-fn run_cmd(a: &RunArgs) -> Result<(), String> {
-    let co = Checkout::find()?;
-    let recipe = load(&a.file)?;
-    check(&recipe, &co).map_err(|e| format!("{}: {e}", a.file.display()))?;
-    let dir = co.root.join(&recipe.run_dir);
-    std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
-    let state_path = dir.join("recipe_state.json");
-    let mut state = RunState::load(&state_path, &recipe.model)?;
-    let n = recipe.steps.len();
-    let last = match a.to_step {
-        Some(s) if s == 0 || s > n => {
-            return Err(format!("--to-step {s}: the recipe has steps 1 to {n}"))
-        }
-        Some(s) => s,
-        None => n,
-    };
-    let first = match a.from_step {
-        Some(s) if s == 0 || s > n => {
-            return Err(format!("--from-step {s}: the recipe has steps 1 to {n}"))
-        }
-        Some(s) => s,
-        None => state.steps_done + 1,
-    };
-    if first > last {
-        println!(
-            "steps 1 to {} of {} are done ({}); --from-step N runs them again from N",
-            state.steps_done,
-            a.file.display(),
-            state_path.display()
-        );
-        return Ok(());
-    }
-    if a.from_step.is_none() && state.steps_done > 0 {
-        eprintln!("resuming at step {first} of {n} (steps 1 to {} are done)", state.steps_done);
-    }
-    let exe = std::env::current_exe().map_err(|e| format!("this binary's path: {e}"))?;
-    for i in first..=last {
-        let wall_s = run_step(&exe, &co.root, &recipe.steps[i - 1], i, n, &a.file)?;
-        state.steps_done = i;
-        state.log.push(json!({"step": i, "name": recipe.steps[i - 1].name, "wall_s": wall_s}));
-        state.save(&state_path)?;
-    }
-    for (shipped, rebuilt) in &recipe.rebuilds {
-        if co.root.join(rebuilt).exists() {
-            println!("{shipped} rebuilt as {rebuilt}");
-        }
-    }
-    Ok(())
-}
-
-/// Runs step `i` of `n` as a subprocess `exe` in `root` (its reads must exist; the folders of
-/// its writes are made first); returns its wall time in seconds.
-fn run_step(exe: &Path, root: &Path, step: &Step, i: usize, n: usize, file: &Path) -> Result<f64, String> {
-    let at = |m: String| format!("step {i} (`{}`): {m}", step.name);
-    for r in &step.reads {
-        if !root.join(r).exists() {
-            return Err(at(format!("reads {r}, which does not exist")));
-        }
-    }
-    for w in &step.writes {
-        if let Some(parent) = root.join(w).parent() {
-            std::fs::create_dir_all(parent).map_err(|e| at(format!("{}: {e}", parent.display())))?;
-        }
-    }
-    eprintln!("[{i}/{n}] {}\n        {}", step.name, shell_line(&step.args));
-    let t0 = std::time::Instant::now();
-    let status = std::process::Command::new(exe)
-        .args(&step.args)
-        .current_dir(root)
-        .status()
-        .map_err(|e| at(format!("{}: {e}", exe.display())))?;
-    if !status.success() {
-        return Err(at(format!(
-            "failed ({status}); once fixed, go on with `pachs recipe run {} --from-step {i}`",
-            file.display()
-        )));
-    }
-    Ok(t0.elapsed().as_secs_f64())
-}
-
-/// Sets `key` (dotted: `search.std_scale`) in `v` to `value`, making the objects on the way.
-fn set_path(v: &mut Value, key: &str, value: Value) -> Result<(), String> {
-    let mut at = v;
-    let parts: Vec<&str> = key.split('.').collect();
-    if parts.iter().any(|p| p.is_empty()) {
-        return Err(format!("--set {key}: an empty part in the key"));
-    }
-    for p in &parts[..parts.len() - 1] {
-        let obj = at
-            .as_object_mut()
-            .ok_or_else(|| format!("--set {key}: `{p}` is inside a value that is not an object"))?;
-        at = obj.entry(p.to_string()).or_insert_with(|| json!({}));
-    }
-    let obj = at
-        .as_object_mut()
-        .ok_or_else(|| format!("--set {key}: its parent is not an object"))?;
-    obj.insert(parts[parts.len() - 1].to_string(), value);
-    Ok(())
-}
-
-/// `pachs recipe set-card`: the fields set, the edits listed in the card's
-/// `provenance.card_edits`, the card checked and written; the model (with its ensemble) must
-/// then load as the commands load it, else the old card is put back.
-fn set_card_cmd(a: &SetCardArgs) -> Result<(), String> {
-    let path = if a.card.extension().is_some_and(|e| e == "safetensors") {
-        ModelCard::path_for(&a.card)
-    } else {
-        a.card.clone()
-    };
-    let old = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
-    let mut v: Value = serde_json::from_str(&old).map_err(|e| format!("{}: {e}", path.display()))?;
-    let mut edits = Vec::new();
-    for s in &a.sets {
-        let (key, raw) = s
-            .split_once('=')
-            .ok_or_else(|| format!("--set {s}: expected KEY=VALUE"))?;
-        let value = serde_json::from_str(raw).unwrap_or_else(|_| Value::String(raw.into()));
-        edits.push(json!(format!("{key} = {value}")));
-        set_path(&mut v, key, value)?;
-    }
-    let mut card: ModelCard =
-        serde_json::from_value(v).map_err(|e| format!("{}: {e}", path.display()))?;
-    card.check().map_err(|e| e.to_string())?;
-    if let Some(s) = &card.search {
-        s.check().map_err(|e| format!("{}: {e}", path.display()))?;
-    }
-    let log = card
-        .provenance
-        .entry("card_edits".into())
-        .or_insert_with(|| json!([]));
-    match log.as_array_mut() {
-        Some(list) => list.extend(edits),
-        None => return Err(format!("{}: provenance.card_edits is not a list", path.display())),
-    }
-    card.save(&path).map_err(|e| e.to_string())?;
-    let weights = path.with_extension("safetensors");
-    if let Err(e) = crate::models::check_model_for(&weights, &card.domain) {
-        std::fs::write(&path, old).map_err(|e| format!("{}: {e}", path.display()))?;
-        return Err(format!("{e} (the card is left as it was)"));
-    }
-    println!("{}: set {}", path.display(), a.sets.join(", "));
-    Ok(())
 }
