@@ -13,7 +13,8 @@ use std::path::PathBuf;
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct TrainConfig {
-    /// Seed of everything (network initialisation is Burn's and not seeded by this).
+    /// Seed of everything: the network initialisation ([`crate::policy::weights::seeded_model`]),
+    /// the environments, the random actions, the minibatches and the distillation rounds.
     pub seed: u64,
     /// Environment transitions in total.
     pub total_steps: u64,
