@@ -13,7 +13,8 @@ use std::path::PathBuf;
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct TrainConfig {
-    /// Seed of everything (network initialisation is Burn's and not seeded by this).
+    /// Seed of everything: the network initialisation ([`crate::policy::weights::seeded_model`]),
+    /// the environments, the random actions, the minibatches and the distillation rounds.
     pub seed: u64,
     /// Environment transitions in total.
     pub total_steps: u64,
@@ -77,6 +78,12 @@ pub struct TrainConfig {
     /// Search distillation: PACHS with the current networks on training instances every so
     /// often, its solutions into the demonstration buffer.
     pub distill: DistillConfig,
+    /// PushT only: the state-key lattice's position cell of the run's instances, metres
+    /// (`None`: the domain's, 0.01). Only the distillation searches read it; the shipped
+    /// PushT models were distilled on the lattice of their day, 5 mm and 3 degrees.
+    pub key_resolution: Option<f64>,
+    /// PushT only: the lattice's yaw cell, radians (`None`: the domain's, 2 pi / 60).
+    pub yaw_resolution: Option<f64>,
 }
 
 /// Search-distilled training: every `every` transitions, PACHS with the current networks plans
@@ -156,6 +163,8 @@ impl Default for TrainConfig {
             demo_capacity: 200_000,
             demo_ratio: 0.5,
             distill: DistillConfig::default(),
+            key_resolution: None,
+            yaw_resolution: None,
         }
     }
 }
@@ -268,6 +277,13 @@ impl TrainConfig {
         }
         if !(0.0..=1.0).contains(&self.demo_ratio) || self.demo_capacity == 0 {
             return bad("demo_ratio must be in [0, 1] and demo_capacity positive");
+        }
+        if [self.key_resolution, self.yaw_resolution]
+            .iter()
+            .flatten()
+            .any(|r| !(r.is_finite() && *r > 0.0))
+        {
+            return bad("key_resolution and yaw_resolution must be finite and positive");
         }
         self.check_actor()?;
         if self.distill.every > 0 {
