@@ -599,3 +599,28 @@ fn a_pusht_request_takes_maniskills_success_rule() {
         serde_json::from_str::<PlanRequest>(r#"{"domain": "pusht", "success": "pixels"}"#).is_err()
     );
 }
+
+/// A request's JSON is one flat object (the problem's `"domain"` tag and its fields beside
+/// the request's own), as clients of the service send it; it reads back to the same request.
+#[test]
+fn a_request_round_trips_through_its_flat_json() {
+    use pachs::problem::{PandaProblem, Problem, PushTProblem};
+    let mut req = PlanRequest::new(PushTProblem::fresh(Variant::Random, 7));
+    req.params = Some(serde_json::json!({"threads": 1}));
+    req.budget.max_edges = Some(100);
+    let v = serde_json::to_value(&req).unwrap();
+    assert_eq!(v["domain"], "pusht", "{v}");
+    assert_eq!(v["instance_seed"], 7, "{v}");
+    assert_eq!(v["variant"], "random", "{v}");
+    assert_eq!(v["budget"]["max_edges"], 100, "{v}");
+    assert!(v.get("problem").is_none(), "{v}");
+    let back: PlanRequest = serde_json::from_value(v).unwrap();
+    assert_eq!(back, req);
+    let panda = PlanRequest::new(PandaProblem::test(4));
+    let v = serde_json::to_value(&panda).unwrap();
+    assert_eq!(v["domain"], "panda-shelf", "{v}");
+    assert_eq!(
+        serde_json::from_value::<PlanRequest>(v).unwrap().problem,
+        Problem::PandaShelf(PandaProblem::test(4))
+    );
+}
