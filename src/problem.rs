@@ -94,7 +94,9 @@ impl Problem {
         // The Panda-Shelf test set is built once per cache; every other problem per call.
         if let Problem::PandaShelf(s) = self {
             if let Some(id) = s.test_index() {
-                return Ok(visit_built(s, cache.panda.get(id), visitor));
+                if let Some(d) = cache.panda.get(id) {
+                    return Ok(visit_built(s, d, visitor));
+                }
             }
         }
         self.with_spec(Build(visitor))
@@ -103,7 +105,10 @@ impl Problem {
     /// The problem of a JSON object (`"domain"` and the spec's fields). A field of another
     /// domain's spec is a [`FieldError::OtherDomain`]; any other fault is
     /// [`SpecError::Invalid`] with serde's message.
-    pub fn from_json(object: Map<String, Value>) -> Result<Problem, SpecError> {
+    pub fn from_json(mut object: Map<String, Value>) -> Result<Problem, SpecError> {
+        // A null field is a field not given (clients that write every optional field, and the
+        // flat request form of earlier versions, send `"instance": null` on the toy).
+        object.retain(|k, v| k == "domain" || !v.is_null());
         let kind: DomainKind = match object.get("domain") {
             None => return Err(SpecError::Invalid("missing field `domain`".into())),
             Some(Value::String(s)) => s
@@ -117,6 +122,20 @@ impl Problem {
         };
         for key in object.keys().filter(|k| *k != "domain") {
             check_owner(kind, key)?;
+            if !DomainKind::ALL
+                .iter()
+                .any(|k| fields(*k).contains(&key.as_str()))
+            {
+                return Err(SpecError::Invalid(format!(
+                    "unknown field `{key}` (a request takes `start`, `algorithm`, `params`, \
+                     `budget`, `proposer` and its problem's fields; a {kind} problem's: {})",
+                    fields(kind)
+                        .iter()
+                        .map(|f| format!("`{f}`"))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                )));
+            }
         }
         serde_json::from_value(Value::Object(object)).map_err(|e| SpecError::Invalid(e.to_string()))
     }
@@ -306,6 +325,14 @@ mod tests {
         assert!(e.to_string().contains("unknown domain `mars`"), "{e}");
         let e = Problem::from_json(obj(r#"{"instance": 3}"#)).unwrap_err();
         assert!(e.to_string().contains("missing field `domain`"), "{e}");
+        // Null fields are fields not given, on every domain (the old flat form wrote them all).
+        let all_null = r#"{"instance": null, "variant": null, "instance_seed": null,
+            "scene": null, "goal": null, "toy": null, "pusht": null, "success": null,
+            "hand_critic": null"#;
+        for k in DomainKind::ALL {
+            let p = Problem::from_json(obj(&format!(r#"{all_null}, "domain": "{k}"}}"#)));
+            assert_eq!(p.unwrap(), Problem::default_for(k), "{k}");
+        }
         let p = Problem::from_json(obj(r#"{"domain": "pusht", "instance": 3}"#)).unwrap();
         assert_eq!(
             p,

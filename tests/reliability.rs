@@ -519,4 +519,8 @@ fn overshoot_requests_are_interrupted_by_their_limit() {
     let r = reliability::overshoot(p, "toy", 3, 0.05, 2, &|| {}).unwrap();
     assert_eq!(r.timed_out, 3, "{r:?}");
     assert!(r.overshoot_p50_ms.is_finite());
+    // An unknown domain is a typed error, not a panic.
+    let e = reliability::overshoot(p, "mars", 1, 0.05, 1, &|| {}).unwrap_err();
+    assert!(matches!(e, PlannerError::BadRequest(_)), "{e}");
+    assert!(e.to_string().contains("unknown domain `mars`"), "{e}");
 }

@@ -33,8 +33,15 @@ pub fn endless_toy(work: u64) -> crate::domain::toy::ToyConfig {
 /// Request `i` of the overshoot bench on `domain`: a wall-clock limit and nothing else, on a
 /// problem the limit interrupts (toy: [`endless_toy`]; PushT and Panda: test instances, whose
 /// searches rarely finish within a few tens of milliseconds).
-pub fn overshoot_request(domain: &str, i: usize, limit_s: f64, threads: usize) -> PlanRequest {
-    let kind: DomainKind = domain.parse().expect("a known domain");
+pub fn overshoot_request(
+    domain: &str,
+    i: usize,
+    limit_s: f64,
+    threads: usize,
+) -> Result<PlanRequest, PlannerError> {
+    let kind: DomainKind = domain
+        .parse()
+        .map_err(|e: crate::util::UnknownName| PlannerError::BadRequest(e.to_string()))?;
     let id = (i % 100) as u64;
     let mut req = PlanRequest::new(match kind {
         DomainKind::Toy => Problem::from(ToyProblem::config(endless_toy(2_000))),
@@ -43,7 +50,7 @@ pub fn overshoot_request(domain: &str, i: usize, limit_s: f64, threads: usize) -
     });
     req.params = Some(serde_json::json!({"threads": threads, "seed": i}));
     req.budget.time_limit_s = Some(limit_s);
-    req
+    Ok(req)
 }
 
 /// Overshoot of one domain's searches past their wall-clock limit.
@@ -93,7 +100,7 @@ pub fn overshoot(
     let mut proposer = String::new();
     let mut by_status = BTreeMap::new();
     for i in 0..searches {
-        let req = overshoot_request(domain, i, limit_s, threads);
+        let req = overshoot_request(domain, i, limit_s, threads)?;
         let t0 = Instant::now();
         let v = planner.plan(&req, None)?;
         let dt = t0.elapsed().as_secs_f64();

@@ -116,9 +116,11 @@ impl Default for TestSet {
 }
 
 impl TestSet {
-    /// Test instance `id` (`0..TEST_INSTANCES`), built now if it was not.
-    pub fn get(&self, id: u64) -> &PandaDomain {
-        self.cells[id as usize].get_or_init(|| build_test(id))
+    /// Test instance `id`, built now if it was not; `None` beyond the test set
+    /// (`id >= TEST_INSTANCES`).
+    pub fn get(&self, id: u64) -> Option<&PandaDomain> {
+        let cell = self.cells.get(usize::try_from(id).ok()?)?;
+        Some(cell.get_or_init(|| build_test(id)))
     }
 
     /// Builds every instance not built yet, on every core; returns how many this call built.
