@@ -270,6 +270,19 @@ fn recipe_run_resumes_and_its_cards_record_the_git_commit() {
     let out = pachs_in(root, &["recipe", "run", file]);
     ok(&out);
     assert!(String::from_utf8_lossy(&out.stdout).contains("are done"));
+    // A finished step edited since it ran is not skipped silently: the resume names it.
+    let mut edited = recipe.clone();
+    edited["steps"][0]["args"][10] = serde_json::json!("5");
+    std::fs::write(file, serde_json::to_string_pretty(&edited).unwrap()).unwrap();
+    let out = pachs_in(root, &["recipe", "run", file]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("step 1 of")
+            && err.contains("changed since it ran")
+            && err.contains("--from-step 1"),
+        "{err}"
+    );
 }
 
 #[test]

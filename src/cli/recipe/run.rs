@@ -12,8 +12,41 @@ struct RunState {
     model: String,
     /// Steps 1 to this one finished.
     steps_done: usize,
-    /// One entry per finished step: number, name, wall time.
+    /// One entry per finished step: number, name, wall time and the step's digest
+    /// ([`step_digest`]), which a resume compares with the recipe as it is now.
     log: Vec<Value>,
+}
+
+/// A digest of what a step runs (its command line, reads and writes; FNV-1a, stable across
+/// builds): a finished step whose recipe entry has changed since is not skipped on resume.
+fn step_digest(step: &Step) -> String {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for part in [&step.args, &step.reads, &step.writes] {
+        for s in part.iter().map(String::as_str).chain(["\u{1f}"]) {
+            for b in s.bytes().chain([0]) {
+                h ^= u64::from(b);
+                h = h.wrapping_mul(0x0100_0000_01b3);
+            }
+        }
+    }
+    format!("{h:016x}")
+}
+
+impl RunState {
+    /// The first finished step whose recipe entry differs from the one that ran (by
+    /// [`step_digest`]; entries from before digests were recorded are taken as they are).
+    fn changed_step(&self, steps: &[Step]) -> Option<usize> {
+        // The last run of each step counts (`--from-step` runs steps again).
+        let ran: std::collections::BTreeMap<usize, &str> = self
+            .log
+            .iter()
+            .filter_map(|e| Some((e["step"].as_u64()? as usize, e["digest"].as_str()?)))
+            .collect();
+        ran.into_iter().find_map(|(i, digest)| {
+            let now = steps.get(i.checked_sub(1)?).map(step_digest);
+            (now.as_deref() != Some(digest)).then_some(i)
+        })
+    }
 }
 
 impl RunState {
@@ -55,6 +88,15 @@ pub(super) fn run_cmd(a: &RunArgs) -> Result<(), String> {
     std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
     let state_path = dir.join("recipe_state.json");
     let mut state = RunState::load(&state_path, &recipe.model)?;
+    if a.from_step.is_none() {
+        if let Some(k) = state.changed_step(&recipe.steps) {
+            return Err(format!(
+                "step {k} of {} changed since it ran (its command, reads or writes): run it \
+                 again with `--from-step {k}`",
+                a.file.display()
+            ));
+        }
+    }
     let n = recipe.steps.len();
     let last = match a.to_step {
         Some(s) if s == 0 || s > n => {
@@ -92,9 +134,10 @@ pub(super) fn run_cmd(a: &RunArgs) -> Result<(), String> {
     for i in first..=last {
         let wall_s = run_step(&exe, &co.root, &recipe.steps[i - 1], i, n, &a.file)?;
         state.steps_done = i;
-        state
-            .log
-            .push(json!({"step": i, "name": recipe.steps[i - 1].name, "wall_s": wall_s}));
+        state.log.push(
+            json!({"step": i, "name": recipe.steps[i - 1].name, "wall_s": wall_s,
+                         "digest": step_digest(&recipe.steps[i - 1])}),
+        );
         state.save(&state_path)?;
     }
     for (shipped, rebuilt) in &recipe.rebuilds {
