@@ -529,42 +529,27 @@ fn train_and_eval_commands_work_end_to_end_and_refuse_bad_input() {
     let out = pachs(&["train", "--domain", "chess", "--out", d]);
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("unknown task"));
-    std::fs::write(&cfg, r#"{"total_steps": 0}"#).unwrap();
-    let out = pachs(&[
-        "train",
-        "--domain",
-        "toy",
-        "--out",
-        d,
-        "--config",
-        cfg.to_str().unwrap(),
-    ]);
-    assert_eq!(out.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&out.stderr).contains("total_steps"));
+    // A config refused before training: exit 2, its fault named.
+    let refused = |config: &str, needle: &str| {
+        std::fs::write(&cfg, config).unwrap();
+        let out = pachs(&[
+            "train",
+            "--domain",
+            "toy",
+            "--out",
+            d,
+            "--config",
+            cfg.to_str().unwrap(),
+        ]);
+        assert_eq!(out.status.code(), Some(2), "{config}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(needle), "{config}: {err}");
+    };
+    refused(r#"{"total_steps": 0}"#, "total_steps");
     // A zero logging interval is refused, not a division by zero in the run.
-    std::fs::write(&cfg, r#"{"log_every": 0}"#).unwrap();
-    let out = pachs(&[
-        "train",
-        "--domain",
-        "toy",
-        "--out",
-        d,
-        "--config",
-        cfg.to_str().unwrap(),
-    ]);
-    assert_eq!(out.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&out.stderr).contains("log_every must be positive"));
-    std::fs::write(&cfg, r#"{"total_stepz": 10}"#).unwrap();
-    let out = pachs(&[
-        "train",
-        "--domain",
-        "toy",
-        "--out",
-        d,
-        "--config",
-        cfg.to_str().unwrap(),
-    ]);
-    assert_eq!(out.status.code(), Some(2), "unknown fields are refused");
+    refused(r#"{"log_every": 0}"#, "log_every must be positive");
+    // Unknown fields are refused.
+    refused(r#"{"total_stepz": 10}"#, "total_stepz");
 }
 
 #[test]
