@@ -5,8 +5,8 @@
 //! built domain, its hand-made proposer and the spec's type (start layout, default weight).
 //!
 //! Adding a domain is a folder under `src/domain/` with a spec type implementing
-//! [`ProblemSpec`], plus one variant here and one arm in each of the two matches below
-//! (`docs/architecture.md` walks through it).
+//! [`ProblemSpec`], plus one variant here and one arm in each match on it below (the compiler
+//! names them; `docs/architecture.md` walks through it).
 
 pub use crate::domain::panda::problem::PandaProblem;
 use crate::domain::panda::problem::TestSet;
@@ -75,12 +75,20 @@ impl Problem {
 
     /// The problem's domain.
     pub fn kind(&self) -> DomainKind {
-        self.with_spec(Kind)
+        match self {
+            Problem::Toy(_) => DomainKind::Toy,
+            Problem::PandaShelf(_) => DomainKind::PandaShelf,
+            Problem::Pusht(_) => DomainKind::Pusht,
+        }
     }
 
     /// Fields that do not go together ([`ProblemSpec::check`]).
     pub fn check(&self) -> Result<(), FieldError> {
-        self.with_spec(Check)
+        match self {
+            Problem::Toy(s) => s.check(),
+            Problem::PandaShelf(s) => s.check(),
+            Problem::Pusht(s) => s.check(),
+        }
     }
 
     /// Builds the problem and hands it to `visitor` (the spec checked first). `cache` keeps the
@@ -99,7 +107,11 @@ impl Problem {
                 }
             }
         }
-        self.with_spec(Build(visitor))
+        match self {
+            Problem::Toy(s) => Ok(visit_built(s, &s.build()?, visitor)),
+            Problem::PandaShelf(s) => Ok(visit_built(s, &s.build()?, visitor)),
+            Problem::Pusht(s) => Ok(visit_built(s, &s.build()?, visitor)),
+        }
     }
 
     /// The problem of a JSON object (`"domain"` and the spec's fields). A field of another
@@ -139,16 +151,6 @@ impl Problem {
         }
         serde_json::from_value(Value::Object(object)).map_err(|e| SpecError::Invalid(e.to_string()))
     }
-
-    /// Hands the spec, typed, to `f` (the one match on the variants besides
-    /// [`Problem::default_for`], [`fields`] and [`ProblemCache::prepare`]).
-    fn with_spec<F: SpecFn>(&self, f: F) -> F::Out {
-        match self {
-            Problem::Toy(s) => f.call(s),
-            Problem::PandaShelf(s) => f.call(s),
-            Problem::Pusht(s) => f.call(s),
-        }
-    }
 }
 
 /// The field names of `kind`'s spec ([`ProblemSpec::FIELDS`]).
@@ -161,24 +163,21 @@ pub fn fields(kind: DomainKind) -> &'static [&'static str] {
 }
 
 /// `Ok` when `field` is not a field of another domain's spec than `kind`'s (a field of no
-/// spec at all is left to serde, which names the fields it expected):
-/// [`FieldError::OtherDomain`] names the domains it belongs to.
+/// spec at all is [`Problem::from_json`]'s to refuse): [`FieldError::OtherDomain`] names the
+/// domains it belongs to.
 pub fn check_owner(kind: DomainKind, field: &str) -> Result<(), FieldError> {
     if fields(kind).contains(&field) {
         return Ok(());
     }
-    let mut name = None;
     let owners: Vec<DomainKind> = DomainKind::ALL
         .into_iter()
-        .filter(|k| match fields(*k).iter().find(|f| **f == field) {
-            Some(f) => {
-                name = Some(*f);
-                true
-            }
-            None => false,
-        })
+        .filter(|k| fields(*k).contains(&field))
         .collect();
-    match name {
+    // The field's name as the owner's spec spells it (a `&'static str`).
+    match owners
+        .first()
+        .and_then(|k| fields(*k).iter().find(|f| **f == field))
+    {
         Some(field) => Err(FieldError::OtherDomain {
             field,
             domains: owners,
@@ -209,39 +208,6 @@ impl From<PushTProblem> for Problem {
 fn visit_built<S: ProblemSpec, V: ProblemVisitor>(spec: &S, domain: &S::Domain, v: V) -> V::Out {
     let hand = Locked::new(spec.hand_proposer(domain));
     v.visit(spec, domain, &hand)
-}
-
-/// A function of a spec of any type (what [`Problem::with_spec`] calls).
-trait SpecFn {
-    type Out;
-    fn call<S: ProblemSpec>(self, spec: &S) -> Self::Out;
-}
-
-struct Kind;
-
-impl SpecFn for Kind {
-    type Out = DomainKind;
-    fn call<S: ProblemSpec>(self, _: &S) -> DomainKind {
-        S::KIND
-    }
-}
-
-struct Check;
-
-impl SpecFn for Check {
-    type Out = Result<(), FieldError>;
-    fn call<S: ProblemSpec>(self, spec: &S) -> Result<(), FieldError> {
-        spec.check()
-    }
-}
-
-struct Build<V>(V);
-
-impl<V: ProblemVisitor> SpecFn for Build<V> {
-    type Out = Result<V::Out, SpecError>;
-    fn call<S: ProblemSpec>(self, spec: &S) -> Result<V::Out, SpecError> {
-        Ok(visit_built(spec, &spec.build()?, self.0))
-    }
 }
 
 #[cfg(test)]

@@ -2,6 +2,31 @@
 //! searches' and the trainer's sampling independent of threads and batching, and the error of
 //! a name that is none of the known ones ([`UnknownName`]).
 
+/// FNV-1a, 64 bits: a hash stable across builds and platforms (the fingerprints of suites,
+/// results files and recipe steps that are written to disk and compared later).
+pub(crate) struct Fnv1a(u64);
+
+impl Fnv1a {
+    /// The empty hash.
+    pub(crate) fn new() -> Self {
+        Fnv1a(0xcbf2_9ce4_8422_2325)
+    }
+
+    /// Adds `bytes`.
+    pub(crate) fn write(&mut self, bytes: &[u8]) -> &mut Self {
+        for &b in bytes {
+            self.0 ^= u64::from(b);
+            self.0 = self.0.wrapping_mul(0x0100_0000_01b3);
+        }
+        self
+    }
+
+    /// The hash.
+    pub(crate) fn finish(&self) -> u64 {
+        self.0
+    }
+}
+
 /// Turns a panic payload into a message.
 pub(crate) fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
     if let Some(s) = payload.downcast_ref::<&str>() {

@@ -42,7 +42,7 @@ pub fn overshoot_request(
     let kind: DomainKind = domain
         .parse()
         .map_err(|e: crate::util::UnknownName| PlannerError::BadRequest(e.to_string()))?;
-    let id = (i % 100) as u64;
+    let id = (i % 100) as u64; // within the test sets (0..100)
     let mut req = PlanRequest::new(match kind {
         DomainKind::Toy => Problem::from(ToyProblem::config(endless_toy(2_000))),
         DomainKind::PandaShelf => PandaProblem::test(id).into(),

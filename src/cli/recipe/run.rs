@@ -20,16 +20,13 @@ struct RunState {
 /// A digest of what a step runs (its command line, reads and writes; FNV-1a, stable across
 /// builds): a finished step whose recipe entry has changed since is not skipped on resume.
 fn step_digest(step: &Step) -> String {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    let mut h = crate::util::Fnv1a::new();
     for part in [&step.args, &step.reads, &step.writes] {
         for s in part.iter().map(String::as_str).chain(["\u{1f}"]) {
-            for b in s.bytes().chain([0]) {
-                h ^= u64::from(b);
-                h = h.wrapping_mul(0x0100_0000_01b3);
-            }
+            h.write(s.as_bytes()).write(&[0]);
         }
     }
-    format!("{h:016x}")
+    format!("{:016x}", h.finish())
 }
 
 impl RunState {

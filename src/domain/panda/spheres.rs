@@ -226,17 +226,14 @@ mod tests {
     /// FNV-1a (64-bit) over every sphere's link (as a `u64`) and the bits of its x, y, z and
     /// radius, little-endian, in table order.
     fn checksum(spheres: &[Sphere]) -> u64 {
-        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+        let mut h = crate::util::Fnv1a::new();
         for s in spheres {
             let [x, y, z] = s.center.map(f64::to_bits);
             for w in [s.link as u64, x, y, z, s.radius.to_bits()] {
-                for b in w.to_le_bytes() {
-                    h ^= u64::from(b);
-                    h = h.wrapping_mul(0x0000_0100_0000_01b3);
-                }
+                h.write(&w.to_le_bytes());
             }
         }
-        h
+        h.finish()
     }
 
     /// `spheres.csv` parses to exactly the constants it replaced, every number bit for bit: the

@@ -223,13 +223,10 @@ impl Suite {
     /// A fingerprint of the run list (FNV-1a over the ids), so that a directory of a suite
     /// whose definition changed is not mixed with new results.
     pub fn fingerprint(&self) -> String {
-        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+        let mut h = crate::util::Fnv1a::new();
         for r in &self.runs {
-            for b in r.id().bytes().chain(std::iter::once(b'\n')) {
-                h ^= b as u64;
-                h = h.wrapping_mul(0x0100_0000_01b3);
-            }
+            h.write(r.id().as_bytes()).write(b"\n");
         }
-        format!("{h:016x}")
+        format!("{:016x}", h.finish())
     }
 }

@@ -7,16 +7,6 @@ use crate::models;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
-/// FNV-1a, 64 bits.
-fn fnv(bytes: &[u8]) -> u64 {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for &b in bytes {
-        h ^= b as u64;
-        h = h.wrapping_mul(0x0100_0000_01b3);
-    }
-    h
-}
-
 /// A directory's `manifest.json`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -61,7 +51,8 @@ impl Manifest {
                     .get(d)
                     .cloned()
                     .or_else(|| models::shipped_for(d))?;
-                let hash = std::fs::read(&path).map_or(0, |b| fnv(&b));
+                let hash = std::fs::read(&path)
+                    .map_or(0, |b| crate::util::Fnv1a::new().write(&b).finish());
                 Some((d.to_string(), format!("{} {hash:016x}", path.display())))
             })
             .collect();
