@@ -17,12 +17,12 @@
 
 use crate::domain::execution::Rooted;
 use crate::domain::spec::{ProblemSpec, SpecError};
-use crate::domain::{Domain, DomainError, DomainKind, MotionPrimitives};
+use crate::domain::{Domain, DomainError, DomainKind};
 use crate::models;
 use crate::policy::backend::BackendChoice;
 use crate::policy::dispatch::{Dispatcher, DispatcherConfig};
 use crate::policy::weights::{Layout, SearchDefaults};
-use crate::policy::ProposerHandle;
+use crate::policy::{Locked, ProposerHandle};
 use crate::problem::{Problem, ProblemCache, ProblemVisitor};
 use crate::search::{report_json, report_summary, run_algorithm, AlgoParams, Algorithm};
 use crate::search::{Budget, Cancel, Progress, SearchError};
@@ -376,7 +376,14 @@ impl Planner {
         // instance's first use builds it, about 30 ms; [`Planner::prepare`] builds them
         // beforehand) comes out of the search's share.
         let budget = self.budget(&req.budget, cancel, progress)?;
-        self.with_problem(req, PlanJob { budget: &budget })
+        self.with_problem(
+            req,
+            PlanJob {
+                planner: self,
+                req,
+                budget: &budget,
+            },
+        )
     }
 
     /// Builds `domain`'s test-set problems now rather than on their first request (the
@@ -401,7 +408,7 @@ impl Planner {
         req: &PlanRequest,
         report: &serde_json::Value,
     ) -> Result<(), PlannerError> {
-        self.with_problem(req, VerifyJob { report })
+        self.with_problem(req, VerifyJob { req, report })
     }
 
     /// Replays `actions` from the request's start (its `start`, else the instance's) through
@@ -416,19 +423,15 @@ impl Planner {
         req: &PlanRequest,
         actions: &[Vec<f32>],
     ) -> Result<Simulation, PlannerError> {
-        self.with_problem(req, SimulateJob { actions })
+        self.with_problem(req, SimulateJob { req, actions })
     }
 
-    /// Builds the request's problem (domain, hand-made proposer) and hands it to `job`.
-    fn with_problem<J: Job>(&self, req: &PlanRequest, job: J) -> Result<J::Out, PlannerError> {
-        req.problem.visit(
-            &self.problems,
-            JobVisitor {
-                planner: self,
-                req,
-                job,
-            },
-        )?
+    /// Builds the request's problem and hands it to `job`.
+    fn with_problem<T, J>(&self, req: &PlanRequest, job: J) -> Result<T, PlannerError>
+    where
+        J: ProblemVisitor<Out = Result<T, PlannerError>>,
+    {
+        req.problem.visit(&self.problems, job)?
     }
 
     fn budget(
@@ -465,21 +468,23 @@ impl Planner {
         })
     }
 
-    #[allow(clippy::too_many_arguments)]
-    fn run<D: MotionPrimitives>(
+    /// Plans `spec`'s problem `domain` from `start` (its own when `None`) with the request's
+    /// proposer: the domain's model, or the spec's hand-made proposer (built only then).
+    fn run<S: ProblemSpec>(
         &self,
         req: &PlanRequest,
-        domain: &D,
-        start: Option<D::State>,
-        hand: &dyn ProposerHandle,
+        spec: &S,
+        domain: &S::Domain,
+        start: Option<<S::Domain as Domain>::State>,
         budget: &Budget,
-        default_w: f64,
     ) -> Result<PlanAnswer, PlannerError> {
         let kind = req.problem.kind();
         let model = self.models.get(kind.name());
+        let hand;
         let (proposer, card): (&dyn ProposerHandle, SearchDefaults) = match (req.proposer, model) {
             (ProposerChoice::Hand, _) | (ProposerChoice::Auto, None) => {
-                (hand, SearchDefaults::default())
+                hand = Locked::new(spec.hand_proposer(domain));
+                (&hand, SearchDefaults::default())
             }
             (_, Some(m)) => (&m.dispatcher, m.card.clone()),
             (ProposerChoice::Model, None) => {
@@ -488,7 +493,7 @@ impl Planner {
         };
         let mut base = serde_json::to_value(
             AlgoParams {
-                w: default_w,
+                w: S::DEFAULT_W,
                 horizon: kind.default_horizon(),
                 ..AlgoParams::default()
             }
@@ -549,28 +554,9 @@ impl From<SearchError> for PlannerError {
     }
 }
 
-/// Reads a state from its [`Domain::state_to_vec`] layout.
-type Parse<S> = dyn Fn(&[f64]) -> Result<S, PlannerError>;
-
-/// Hands a built problem to a [`Job`], with the spec's start parser and default weight.
-struct JobVisitor<'a, J> {
-    planner: &'a Planner,
-    req: &'a PlanRequest,
-    job: J,
-}
-
-impl<J: Job> ProblemVisitor for JobVisitor<'_, J> {
-    type Out = Result<J::Out, PlannerError>;
-    fn visit<S: ProblemSpec>(
-        self,
-        _spec: &S,
-        domain: &S::Domain,
-        hand: &dyn ProposerHandle,
-    ) -> Self::Out {
-        let parse = |v: &[f64]| S::parse_state(v).map_err(|e| bad(&e.to_string()));
-        self.job
-            .run(self.planner, self.req, domain, &parse, hand, S::DEFAULT_W)
-    }
+/// A state of `S`'s domain from its [`Domain::state_to_vec`] layout.
+fn parse<S: ProblemSpec>(v: &[f64]) -> Result<<S::Domain as Domain>::State, PlannerError> {
+    S::parse_state(v).map_err(|e| bad(&e.to_string()))
 }
 
 impl From<SpecError> for PlannerError {
@@ -583,38 +569,19 @@ impl From<SpecError> for PlannerError {
     }
 }
 
-/// What is done with a request's problem once it is built: plan it, or verify a plan of it.
-trait Job {
-    type Out;
-    fn run<D: MotionPrimitives>(
-        self,
-        planner: &Planner,
-        req: &PlanRequest,
-        domain: &D,
-        parse: &Parse<D::State>,
-        hand: &dyn ProposerHandle,
-        default_w: f64,
-    ) -> Result<Self::Out, PlannerError>;
-}
-
+/// Plans a request's problem.
 struct PlanJob<'a> {
+    planner: &'a Planner,
+    req: &'a PlanRequest,
     /// Its time limit counts from when the planner took the request (`since`).
     budget: &'a Budget,
 }
 
-impl Job for PlanJob<'_> {
-    type Out = PlanAnswer;
-    fn run<D: MotionPrimitives>(
-        self,
-        planner: &Planner,
-        req: &PlanRequest,
-        domain: &D,
-        parse: &Parse<D::State>,
-        hand: &dyn ProposerHandle,
-        default_w: f64,
-    ) -> Result<PlanAnswer, PlannerError> {
-        let start = req.start.as_deref().map(parse).transpose()?;
-        planner.run(req, domain, start, hand, self.budget, default_w)
+impl ProblemVisitor for PlanJob<'_> {
+    type Out = Result<PlanAnswer, PlannerError>;
+    fn visit<S: ProblemSpec>(self, spec: &S, domain: &S::Domain) -> Self::Out {
+        let start = self.req.start.as_deref().map(parse::<S>).transpose()?;
+        self.planner.run(self.req, spec, domain, start, self.budget)
     }
 }
 
@@ -635,23 +602,17 @@ pub struct Simulation {
     pub distance_to_goal: Vec<f64>,
 }
 
+/// Replays actions through a request's problem.
 struct SimulateJob<'a> {
+    req: &'a PlanRequest,
     actions: &'a [Vec<f32>],
 }
 
-impl Job for SimulateJob<'_> {
-    type Out = Simulation;
-    fn run<D: MotionPrimitives>(
-        self,
-        _planner: &Planner,
-        req: &PlanRequest,
-        domain: &D,
-        parse: &Parse<D::State>,
-        _hand: &dyn ProposerHandle,
-        _default_w: f64,
-    ) -> Result<Simulation, PlannerError> {
-        let start = match req.start.as_deref() {
-            Some(v) => parse(v)?,
+impl ProblemVisitor for SimulateJob<'_> {
+    type Out = Result<Simulation, PlannerError>;
+    fn visit<S: ProblemSpec>(self, _spec: &S, domain: &S::Domain) -> Self::Out {
+        let start = match self.req.start.as_deref() {
+            Some(v) => parse::<S>(v)?,
             None => domain.start(),
         };
         domain.check_start(&start)?;
@@ -688,26 +649,24 @@ impl Job for SimulateJob<'_> {
     }
 }
 
+/// Replays a report's plan through a request's problem.
 struct VerifyJob<'a> {
+    req: &'a PlanRequest,
     report: &'a serde_json::Value,
 }
 
-impl Job for VerifyJob<'_> {
-    type Out = ();
-    fn run<D: MotionPrimitives>(
-        self,
-        _planner: &Planner,
-        req: &PlanRequest,
-        domain: &D,
-        parse: &Parse<D::State>,
-        _hand: &dyn ProposerHandle,
-        _default_w: f64,
-    ) -> Result<(), PlannerError> {
+impl ProblemVisitor for VerifyJob<'_> {
+    type Out = Result<(), PlannerError>;
+    fn visit<S: ProblemSpec>(self, _spec: &S, domain: &S::Domain) -> Self::Out {
+        let req = self.req;
         let p = &self.report["plan"];
         let states: Vec<Vec<f64>> = serde_json::from_value(p["states"].clone())
             .map_err(|e| bad(&format!("report plan.states: {e}")))?;
         let plan = crate::search::Plan {
-            states: states.iter().map(|v| parse(v)).collect::<Result<_, _>>()?,
+            states: states
+                .iter()
+                .map(|v| parse::<S>(v))
+                .collect::<Result<_, _>>()?,
             actions: serde_json::from_value(p["actions"].clone())
                 .map_err(|e| bad(&format!("report plan.actions: {e}")))?,
             costs: serde_json::from_value(p["costs"].clone())
@@ -734,7 +693,7 @@ impl Job for VerifyJob<'_> {
         };
         match req.start.as_deref() {
             Some(s) => {
-                let rooted = Rooted::new(domain, parse(s)?)?;
+                let rooted = Rooted::new(domain, parse::<S>(s)?)?;
                 let ok = same(
                     rooted.state_to_vec(first),
                     rooted.state_to_vec(&rooted.start()),

@@ -14,7 +14,6 @@ pub use crate::domain::pusht::problem::PushTProblem;
 pub use crate::domain::spec::{FieldError, HandCritic, ProblemSpec, SpecError, StateError};
 pub use crate::domain::toy::problem::ToyProblem;
 use crate::domain::DomainKind;
-use crate::policy::{Locked, ProposerHandle};
 use serde::{Deserialize, Serialize};
 use serde_json::{Map, Value};
 
@@ -37,12 +36,9 @@ pub trait ProblemVisitor {
     /// The visit's result.
     type Out;
     /// Visits one built problem.
-    fn visit<S: ProblemSpec>(
-        self,
-        spec: &S,
-        domain: &S::Domain,
-        hand: &dyn ProposerHandle,
-    ) -> Self::Out;
+    /// Visits one built problem (the visitor asks the spec for its hand-made proposer,
+    /// [`ProblemSpec::hand_proposer`], only when it plans with it).
+    fn visit<S: ProblemSpec>(self, spec: &S, domain: &S::Domain) -> Self::Out;
 }
 
 /// Problems that are built once and kept across requests (the Panda-Shelf test set), shared by
@@ -206,8 +202,7 @@ impl From<PushTProblem> for Problem {
 }
 
 fn visit_built<S: ProblemSpec, V: ProblemVisitor>(spec: &S, domain: &S::Domain, v: V) -> V::Out {
-    let hand = Locked::new(spec.hand_proposer(domain));
-    v.visit(spec, domain, &hand)
+    v.visit(spec, domain)
 }
 
 #[cfg(test)]
