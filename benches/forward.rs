@@ -11,7 +11,6 @@
 //!
 //! The bench binary uses mimalloc, as the `pachs` binary does (see `examples/matmul_probe.rs`).
 
-#[cfg(feature = "mimalloc")]
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 

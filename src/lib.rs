@@ -18,9 +18,10 @@
 //! [`planner`] (a long-lived [`planner::Planner`] owning the models, one shared dispatcher per
 //! model, `plan` from any thread), [`replan`] (closed-loop execution in an
 //! [`domain::execution::ExecutionWorld`] that need not be the planning model),
-//! `serve` (the HTTP service on a planner, `pachs serve`; the default `serve` feature), [`experiments`] (the paper's
-//! suites, sharded and resumable, their reports, and the reliability benches) and [`cli`] (one
-//! module per subcommand; `src/bin/pachs.rs` only parses and dispatches).
+//! `serve` (the HTTP service on a planner, behind the default `serve` feature). The `pachs`
+//! command line, its benches and the experiment runner (the paper's suites, sharded and
+//! resumable, and their reports) are a separate crate of the workspace, `pachs-cli` (`cli/`),
+//! so that a controller embedding this library builds none of clap, indicatif or plotters.
 //!
 //! ## Example
 //!
@@ -46,10 +47,7 @@
 
 #![warn(missing_docs)]
 
-#[cfg(feature = "cli")]
-pub mod cli;
 pub mod domain;
-pub mod experiments;
 pub mod models;
 pub mod planner;
 pub mod policy;

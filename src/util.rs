@@ -4,16 +4,23 @@
 
 /// FNV-1a, 64 bits: a hash stable across builds and platforms (the fingerprints of suites,
 /// results files and recipe steps that are written to disk and compared later).
-pub(crate) struct Fnv1a(u64);
+#[derive(Clone, Copy, Debug)]
+pub struct Fnv1a(u64);
+
+impl Default for Fnv1a {
+    fn default() -> Self {
+        Fnv1a::new()
+    }
+}
 
 impl Fnv1a {
     /// The empty hash.
-    pub(crate) fn new() -> Self {
+    pub fn new() -> Self {
         Fnv1a(0xcbf2_9ce4_8422_2325)
     }
 
     /// Adds `bytes`.
-    pub(crate) fn write(&mut self, bytes: &[u8]) -> &mut Self {
+    pub fn write(&mut self, bytes: &[u8]) -> &mut Self {
         for &b in bytes {
             self.0 ^= u64::from(b);
             self.0 = self.0.wrapping_mul(0x0100_0000_01b3);
@@ -22,7 +29,7 @@ impl Fnv1a {
     }
 
     /// The hash.
-    pub(crate) fn finish(&self) -> u64 {
+    pub fn finish(&self) -> u64 {
         self.0
     }
 }

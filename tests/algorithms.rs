@@ -1,7 +1,7 @@
 //! Algorithm properties on the toy domain: solves what is solvable, never fakes a plan,
 //! replays, is deterministic with one thread, never deadlocks with many, honours budgets.
 
-use crate::common::{toy, watchdog};
+use crate::common::{toy, watchdog, Wrapped};
 use pachs::domain::toy::{ToyConfig, ToyDomain, ToyProposer};
 use pachs::domain::{Domain, MotionPrimitives, SyntheticWork};
 use pachs::policy::Locked;
@@ -517,4 +517,58 @@ fn an_own_mode_ensemble_ranks_each_plan_edge_by_its_proposers_critic() {
         from_blind + from_field > 0,
         "the members never disagreed along the plan: the check above proved nothing"
     );
+}
+
+/// Only ePA*SE asks a domain for motion primitives: on a domain without them it is refused,
+/// naming the domain, and every other algorithm plans (PACHS recovers with the proposer's
+/// actions alone).
+#[test]
+fn a_domain_without_motion_primitives_plans_with_all_but_epase() {
+    let (inner, proposer) = toy(ToyConfig::wall_with_gap());
+    let mut domain = Wrapped::new(inner);
+    domain.without_primitives = true;
+    assert!(domain.motion_primitives().is_none());
+    for algo in Algorithm::ALL {
+        let r = run_algorithm(
+            algo,
+            &params(2, 1),
+            &domain,
+            &proposer,
+            &Budget::edges(20_000),
+        );
+        if algo == Algorithm::Epase {
+            let e = r.expect_err("ePA*SE needs primitives").to_string();
+            assert!(
+                e.contains("motion primitives") && e.contains("wrapped-toy"),
+                "{e}"
+            );
+        } else {
+            let r = r.unwrap_or_else(|e| panic!("{}: {e}", algo.name()));
+            if r.outcome.is_solved() {
+                let plan = r.outcome.plan();
+                assert!((verify_plan(&domain, plan).unwrap() - plan.cost()).abs() < 1e-9);
+            }
+        }
+    }
+    // PACHS solves it without them.
+    let r = run_algorithm(
+        Algorithm::Pachs,
+        &params(2, 1),
+        &domain,
+        &proposer,
+        &Budget::edges(20_000),
+    )
+    .unwrap();
+    assert!(r.outcome.is_solved(), "{:?}", r.outcome.status());
+    // With them, ePA*SE plans as before.
+    domain.without_primitives = false;
+    let r = run_algorithm(
+        Algorithm::Epase,
+        &params(2, 1),
+        &domain,
+        &proposer,
+        &Budget::edges(20_000),
+    )
+    .unwrap();
+    assert!(r.outcome.is_solved());
 }

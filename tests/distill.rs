@@ -30,7 +30,7 @@ fn opts(out: &Path, resume: bool) -> TrainOptions {
         out: out.to_path_buf(),
         name: "toy".into(),
         resume,
-        progress: false,
+        progress: None,
         device: Device::flex(),
         device_name: "cpu (flex)".into(),
         provenance: Default::default(),

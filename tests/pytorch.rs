@@ -281,35 +281,3 @@ fn truncated_garbage_and_wrong_layouts_are_clear_errors() {
     .unwrap();
     assert_eq!(c.cfg.actor_hidden, vec![8, 8]);
 }
-
-#[test]
-fn inspect_reads_a_pt_file_and_prints_pytorchs_numbers() {
-    let r = reference("maniskill_new.pt");
-    let (obs, act) = (rows(&r["obs"]), rows(&r["action"]));
-    let join = |v: &[f32]| {
-        v.iter()
-            .map(|x| format!("{x}"))
-            .collect::<Vec<_>>()
-            .join(",")
-    };
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_pachs"))
-        .args(["inspect", "--weights"])
-        .arg(fixture("maniskill_new.pt"))
-        .args(["--layout", "maniskill", "--json", "--obs"])
-        .arg(join(&obs[1]))
-        .arg("--action")
-        .arg(join(&act[1]))
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    assert_eq!(v["obs_normalised"], true);
-    let q1 = v["inspection"]["q1"].as_f64().unwrap() as f32;
-    assert!(close(q1, r["q1"][1].as_f64().unwrap() as f32), "{v}");
-    let m0 = v["inspection"]["mean_action"][0].as_f64().unwrap() as f32;
-    assert!(close(m0, rows(&r["mean_action"])[1][0]), "{v}");
-}

@@ -100,6 +100,9 @@ impl Domain for Line {
             tolerance: 0.0,
         }
     }
+    fn motion_primitives(&self) -> Option<&dyn MotionPrimitives<State = Self::State>> {
+        Some(self)
+    }
 }
 
 impl MotionPrimitives for Line {
@@ -304,7 +307,7 @@ fn a_running_search_publishes_its_best_partial_plan() {
     use pachs::domain::Domain;
     use pachs::search::{Cancel, Progress};
     // No solution exists: the search runs until it is cancelled.
-    let domain = ToyDomain::new(pachs::experiments::reliability::endless_toy(2_000)).unwrap();
+    let domain = ToyDomain::new(pachs::domain::toy::ToyConfig::endless(2_000)).unwrap();
     let proposer = Locked::new(ToyProposer::for_domain(&domain));
     let progress = Progress::new();
     let cancel = Cancel::new();

@@ -1,4 +1,4 @@
-//! Integration tests, the library without trained models: the algorithms and their properties, the engine's stopping rules, bad input, the domains, the Planner, suites and reports, property/mutation/stress tests, closed loop and execution worlds.
+//! Integration tests, the library without trained models: the algorithms and their properties, the engine's stopping rules, bad input, the domains, the Planner, property/mutation/stress tests, execution worlds.
 //!
 //! One test binary per group (each links Burn, rapier and the rest once); each module is one
 //! file of `tests/`.
@@ -7,11 +7,8 @@ mod common;
 
 mod algorithms;
 mod bad_input;
-mod closed_loop;
-mod experiments;
 mod panda;
 mod planner;
 mod pusht;
-mod reliability;
 mod search_engine;
 mod toy_domain;

@@ -24,10 +24,38 @@ fn opts(out: PathBuf, resume: bool) -> TrainOptions {
         out,
         name: "toy".into(),
         resume,
-        progress: false,
+        progress: None,
         device: Device::flex(),
         device_name: "cpu (flex)".into(),
         provenance: Default::default(),
+    }
+}
+
+/// A progress display that writes down what it is told.
+#[derive(Debug, Default)]
+struct Recorder(std::sync::Mutex<Vec<String>>);
+
+impl Recorder {
+    fn push(&self, e: String) {
+        self.0.lock().unwrap().push(e);
+    }
+}
+
+impl train::TrainProgress for Recorder {
+    fn start(&self, total: u64, label: &str, position: u64) {
+        self.push(format!("start {total} {label} {position}"));
+    }
+    fn set_position(&self, position: u64) {
+        self.push(format!("at {position}"));
+    }
+    fn set_message(&self, message: &str) {
+        self.push(format!("msg {message}"));
+    }
+    fn println(&self, line: &str) {
+        self.push(format!("line {line}"));
+    }
+    fn finish(&self) {
+        self.push("finish".into());
     }
 }
 
@@ -108,7 +136,10 @@ fn a_short_toy_run_raises_the_single_rollout_success_rate() {
     );
 
     let out = tmp("learns");
-    let summary = train::train(&ToyTask, &cfg, &opts(out.clone(), false)).unwrap();
+    let seen = std::sync::Arc::new(Recorder::default());
+    let mut o = opts(out.clone(), false);
+    o.progress = Some(seen.clone());
+    let summary = train::train(&ToyTask, &cfg, &o).unwrap();
     let after = summary.eval.clone().unwrap();
     assert!(
         after.success_rate >= before.success_rate + 0.2,
@@ -126,8 +157,29 @@ fn a_short_toy_run_raises_the_single_rollout_success_rate() {
     let log = train::curves::read_csv(&out.join("toy_log.csv")).unwrap();
     assert_eq!(log.len(), summary.log.len());
     assert!(log.len() >= 5);
-    let svg = std::fs::read_to_string(out.join("toy_curves.svg")).unwrap();
-    assert!(svg.contains("<svg") && svg.contains("polyline"));
+    // The library draws no curves (the command line does, from the log: tests/cli.rs).
+    assert!(!out.join("toy_curves.svg").exists());
+    // The progress display heard the run: started at 0 of the total, moved forward to the
+    // end, told of each log interval, finished once.
+    let events = seen.0.lock().unwrap().clone();
+    assert_eq!(
+        events.first(),
+        Some(&format!("start {} toy 0", cfg.total_steps))
+    );
+    assert_eq!(events.last().map(String::as_str), Some("finish"));
+    let positions: Vec<u64> = events
+        .iter()
+        .filter_map(|e| e.strip_prefix("at ")?.parse().ok())
+        .collect();
+    assert!(
+        positions.windows(2).all(|w| w[0] <= w[1]),
+        "positions move forward"
+    );
+    assert_eq!(positions.last(), Some(&cfg.total_steps));
+    assert!(
+        events.iter().filter(|e| e.starts_with("msg ")).count() >= 4,
+        "{events:?}"
+    );
     // The evaluation command's function agrees with the trainer's own evaluation.
     let p = NetworkProposer::load(
         &out.join("toy.safetensors"),

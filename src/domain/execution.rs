@@ -136,6 +136,10 @@ impl<D: Domain> Domain for Rooted<'_, D> {
     fn goal(&self) -> Goal {
         self.inner.goal()
     }
+    // The inner domain's: re-rooting changes the start, not the primitives or the heuristic.
+    fn motion_primitives(&self) -> Option<&dyn MotionPrimitives<State = D::State>> {
+        self.inner.motion_primitives()
+    }
 }
 
 impl<D: MotionPrimitives> MotionPrimitives for Rooted<'_, D> {

@@ -169,6 +169,14 @@ pub trait Domain: Send + Sync {
 
     /// A description of the goal, for reports and JSON.
     fn goal(&self) -> Goal;
+
+    /// The domain's motion primitives, when it has them: a domain that implements
+    /// [`MotionPrimitives`] returns `Some(self)`. ePA*SE plans with nothing else (it refuses a
+    /// domain without them), and PACHS's recovery expansions fall back on them (without them it
+    /// recovers with the proposer's actions alone); no other algorithm asks. Default: none.
+    fn motion_primitives(&self) -> Option<&dyn MotionPrimitives<State = Self::State>> {
+        None
+    }
 }
 
 /// The domains of this crate, by name: the one place a domain's name string is read

@@ -4,7 +4,7 @@
 //! error for a spec whose fields do not go together. The registry that holds one spec of any
 //! domain is [`crate::problem::Problem`].
 
-use super::{DomainError, DomainKind, MotionPrimitives};
+use super::{Domain, DomainError, DomainKind};
 use crate::policy::Proposer;
 use serde::de::DeserializeOwned;
 use serde::Serialize;
@@ -22,7 +22,7 @@ pub trait ProblemSpec: Clone + Default + Serialize + DeserializeOwned + Send + S
     /// card sets one.
     const DEFAULT_W: f64;
     /// The domain the spec builds.
-    type Domain: MotionPrimitives;
+    type Domain: Domain;
     /// The domain's hand-made proposer (the planner's choice when no model is loaded).
     type Hand: Proposer + 'static;
 

@@ -316,7 +316,7 @@ impl Replanner {
     /// re-rooted at each observed state and the budget of that plan (any search fits, e.g.
     /// [`crate::search::run_algorithm`]). A retry after a search that returned no action
     /// calls `plan` again from the same state: a closure that should then sample differently
-    /// varies its seed per call (as [`crate::experiments::closed_loop::episode`] does). Errors only when the first search cannot run;
+    /// varies its seed per call (as the experiment runner's closed-loop episodes do). Errors only when the first search cannot run;
     /// everything that goes wrong later ends the episode with its reason.
     pub fn run<D, W, F>(
         &self,

@@ -15,7 +15,7 @@ use super::epase::{Epase, EpaseConfig};
 use super::pachs::{Pachs, PachsConfig};
 use super::rollout::{ParallelRollout, ParallelRolloutConfig, SingleRollout, SingleRolloutConfig};
 use super::{Budget, SearchError, SearchReport};
-use crate::domain::MotionPrimitives;
+use crate::domain::Domain;
 use crate::policy::weights::SearchDefaults;
 use crate::policy::ProposerHandle;
 use serde::{Deserialize, Serialize};
@@ -224,7 +224,7 @@ impl AlgorithmConfig {
 /// Runs the configured algorithm on `domain` (ePA*SE ignores `proposer`). `warm` is PACHS's
 /// warm start ([`Pachs::plan_warm`]: actions from the start with the cost-to-go each was
 /// ranked by, e.g. the rest of a previous plan); the other algorithms ignore it.
-pub fn run<D: MotionPrimitives>(
+pub fn run<D: Domain>(
     config: &AlgorithmConfig,
     domain: &D,
     proposer: &dyn ProposerHandle,
@@ -247,7 +247,7 @@ pub fn run<D: MotionPrimitives>(
 }
 
 /// Runs `algo` with `params` on `domain` ([`run`] of [`AlgorithmConfig::from_params`]).
-pub fn run_algorithm<D: MotionPrimitives>(
+pub fn run_algorithm<D: Domain>(
     algo: Algorithm,
     params: &AlgoParams,
     domain: &D,
@@ -258,7 +258,7 @@ pub fn run_algorithm<D: MotionPrimitives>(
 }
 
 /// [`run_algorithm`] with PACHS's warm start (see [`run`]).
-pub fn run_algorithm_warm<D: MotionPrimitives>(
+pub fn run_algorithm_warm<D: Domain>(
     algo: Algorithm,
     params: &AlgoParams,
     domain: &D,

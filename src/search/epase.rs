@@ -13,7 +13,7 @@
 use super::engine::{self, EdgeGenerator, EngineParams};
 use super::open::NodeId;
 use super::{check_positive, check_weight, Budget, SearchError, SearchReport, Stats};
-use crate::domain::MotionPrimitives;
+use crate::domain::Domain;
 use serde::{Deserialize, Serialize};
 
 /// Parameters of ePA*SE.
@@ -46,13 +46,23 @@ impl Epase {
         Ok(Epase { config })
     }
 
-    /// Plans on `domain` from its start state.
-    pub fn plan<D: MotionPrimitives>(
+    /// Plans on `domain` from its start state with the domain's motion primitives
+    /// ([`Domain::motion_primitives`]; a domain without them is refused).
+    pub fn plan<D: Domain>(
         &self,
         domain: &D,
         budget: &Budget,
     ) -> Result<SearchReport<D::State>, SearchError> {
-        let primitives = domain.primitives();
+        let Some(moves) = domain.motion_primitives() else {
+            return Err(SearchError::InvalidParameter {
+                name: "primitives",
+                reason: format!(
+                    "ePA*SE plans with a domain's motion primitives; `{}` has none",
+                    domain.name()
+                ),
+            });
+        };
+        let primitives = moves.primitives();
         if primitives.is_empty() {
             return Err(SearchError::InvalidParameter {
                 name: "primitives",
@@ -89,7 +99,7 @@ struct PrimitiveGenerator {
     primitives: Vec<Vec<f32>>,
 }
 
-impl<D: MotionPrimitives> EdgeGenerator<D> for PrimitiveGenerator {
+impl<D: Domain> EdgeGenerator<D> for PrimitiveGenerator {
     fn generate(
         &self,
         domain: &D,
@@ -98,7 +108,10 @@ impl<D: MotionPrimitives> EdgeGenerator<D> for PrimitiveGenerator {
         _round: u32,
         stats: &mut Stats,
     ) -> Result<Vec<(Vec<f32>, f64)>, SearchError> {
-        let h = domain.heuristic(state);
+        // `plan` checked that the domain has them.
+        let h = domain
+            .motion_primitives()
+            .map_or(f64::NAN, |m| m.heuristic(state));
         if !h.is_finite() {
             stats.nan_proposals_dropped += self.primitives.len() as u64;
             return Ok(Vec::new());
@@ -111,6 +124,8 @@ impl<D: MotionPrimitives> EdgeGenerator<D> for PrimitiveGenerator {
     }
 
     fn successor_h(&self, domain: &D, next: &D::State, _edge_h: f64, _cost: f64) -> f64 {
-        domain.heuristic(next).max(0.0)
+        domain
+            .motion_primitives()
+            .map_or(f64::INFINITY, |m| m.heuristic(next).max(0.0))
     }
 }

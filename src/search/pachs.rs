@@ -20,7 +20,7 @@
 use super::engine::{self, EdgeGenerator, Edges, EngineParams, PendingActions};
 use super::open::NodeId;
 use super::{check_positive, check_weight, mix_seed, Budget, SearchError, SearchReport, Stats};
-use crate::domain::{Domain, MotionPrimitives};
+use crate::domain::Domain;
 use crate::policy::{Proposals, ProposeRequest, ProposerHandle, Ticket};
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
@@ -149,9 +149,10 @@ impl Pachs {
         })
     }
 
-    /// [`Pachs::plan`], with the domain's motion primitives as the fallback actions of a
-    /// recovery expansion (see [`PachsConfig::recover`]).
-    pub fn plan_with_primitives<D: MotionPrimitives>(
+    /// [`Pachs::plan`], with the domain's motion primitives ([`Domain::motion_primitives`],
+    /// where it has them) as the fallback actions of a recovery expansion (see
+    /// [`PachsConfig::recover`]).
+    pub fn plan_with_primitives<D: Domain>(
         &self,
         domain: &D,
         proposer: &dyn ProposerHandle,
@@ -166,14 +167,17 @@ impl Pachs {
     /// enter the graph and OPEN before the search begins (up to its first refused edge), so the
     /// search continues the old plan where that still pays and departs from it where it does not;
     /// one that reaches the goal is the plan at once.
-    pub fn plan_warm<D: MotionPrimitives>(
+    pub fn plan_warm<D: Domain>(
         &self,
         domain: &D,
         proposer: &dyn ProposerHandle,
         budget: &Budget,
         warm: &[(Vec<f32>, f64)],
     ) -> Result<SearchReport<D::State>, SearchError> {
-        let primitives = domain.primitives();
+        let primitives = domain
+            .motion_primitives()
+            .map(|m| m.primitives())
+            .unwrap_or_default();
         super::drive(domain, Some(proposer), || {
             self.plan_unbatched(domain, proposer, budget, primitives, warm)
         })

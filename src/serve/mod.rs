@@ -25,7 +25,6 @@
 //!
 //! Ids the server makes start with `srv-`, which clients may not use.
 
-pub mod load;
 pub mod metrics;
 
 use crate::planner::{PlanRequest, Planner, PlannerError};

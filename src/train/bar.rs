@@ -1,72 +1,76 @@
-//! The trainer's progress bar: indicatif's with the `cli` feature; without it, none (the
-//! evaluation lines it prints above the bar go to stderr when progress is asked for).
+//! How the trainer reports its progress: a [`TrainProgress`] the caller gives in
+//! [`TrainOptions::progress`](super::TrainOptions). The library draws nothing itself (the
+//! `pachs` command line draws an indicatif bar); [`EvalLines`] prints the evaluation lines on
+//! stderr and nothing else.
 
-/// A progress bar over training steps.
-pub(crate) struct Bar {
-    #[cfg(feature = "cli")]
-    bar: indicatif::ProgressBar,
-    #[cfg(not(feature = "cli"))]
-    visible: bool,
+use std::sync::Arc;
+
+/// A display of a training run's progress. Every method is called from the training thread.
+pub trait TrainProgress: Send + Sync + std::fmt::Debug {
+    /// A run of `total` steps starts (or resumes) at step `position`; `label` is the task.
+    fn start(&self, total: u64, label: &str, position: u64);
+    /// The run is at step `position`.
+    fn set_position(&self, position: u64);
+    /// The last interval in a few words (return, success, update rate).
+    fn set_message(&self, message: &str);
+    /// A line to keep (an evaluation's result).
+    fn println(&self, line: &str);
+    /// The run is over.
+    fn finish(&self);
 }
 
+/// Progress as lines on stderr: the evaluation lines, no bar.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct EvalLines;
+
+impl TrainProgress for EvalLines {
+    fn start(&self, _: u64, _: &str, _: u64) {}
+    fn set_position(&self, _: u64) {}
+    fn set_message(&self, _: &str) {}
+    fn println(&self, line: &str) {
+        eprintln!("{line}");
+    }
+    fn finish(&self) {}
+}
+
+/// The run's handle on its display (none: nothing is shown).
+pub(crate) struct Bar(Option<Arc<dyn TrainProgress>>);
+
 impl Bar {
-    /// A bar of `total` steps at `position`, labelled `prefix`; hidden unless `visible`.
-    pub(crate) fn new(visible: bool, total: u64, prefix: &str, position: u64) -> Bar {
-        #[cfg(feature = "cli")]
-        {
-            let bar = if visible {
-                let b = indicatif::ProgressBar::new(total);
-                b.set_style(
-                    indicatif::ProgressStyle::with_template(
-                        "{spinner} train {prefix} [{bar:30}] {pos}/{len} steps {msg} (eta {eta})",
-                    )
-                    .expect("template")
-                    .progress_chars("=> "),
-                );
-                b.set_prefix(prefix.to_string());
-                b.set_position(position);
-                b
-            } else {
-                indicatif::ProgressBar::hidden()
-            };
-            Bar { bar }
+    /// Starts `progress` for a run of `total` steps at `position`, labelled `label`.
+    pub(crate) fn new(
+        progress: Option<&Arc<dyn TrainProgress>>,
+        total: u64,
+        label: &str,
+        position: u64,
+    ) -> Bar {
+        if let Some(p) = progress {
+            p.start(total, label, position);
         }
-        #[cfg(not(feature = "cli"))]
-        {
-            let _ = (total, prefix, position);
-            Bar { visible }
+        Bar(progress.cloned())
+    }
+
+    pub(crate) fn set_position(&self, position: u64) {
+        if let Some(p) = &self.0 {
+            p.set_position(position);
         }
     }
 
-    /// Moves the bar to step `pos`.
-    pub(crate) fn set_position(&self, pos: u64) {
-        #[cfg(feature = "cli")]
-        self.bar.set_position(pos);
-        #[cfg(not(feature = "cli"))]
-        let _ = pos;
+    pub(crate) fn set_message(&self, message: String) {
+        if let Some(p) = &self.0 {
+            p.set_message(&message);
+        }
     }
 
-    /// The text beside the bar.
-    pub(crate) fn set_message(&self, msg: String) {
-        #[cfg(feature = "cli")]
-        self.bar.set_message(msg);
-        #[cfg(not(feature = "cli"))]
-        let _ = msg;
-    }
-
-    /// A line above the bar (stderr without the `cli` feature, when the bar is visible).
     pub(crate) fn println(&self, line: String) {
-        #[cfg(feature = "cli")]
-        self.bar.println(line);
-        #[cfg(not(feature = "cli"))]
-        if self.visible {
-            eprintln!("{line}");
+        if let Some(p) = &self.0 {
+            p.println(&line);
         }
     }
 
-    /// Removes the bar.
     pub(crate) fn finish_and_clear(&self) {
-        #[cfg(feature = "cli")]
-        self.bar.finish_and_clear();
+        if let Some(p) = &self.0 {
+            p.finish();
+        }
     }
 }

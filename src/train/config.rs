@@ -365,15 +365,17 @@ impl DistillConfig {
 /// Options of [`train`](super::train) that are not part of the run's identity.
 #[derive(Clone, Debug)]
 pub struct TrainOptions {
-    /// Output directory: `{name}.safetensors` (+ card `{name}.json`), `{name}_log.csv`,
-    /// `{name}_curves.svg`, and the checkpoint directory `{name}.checkpoint/`.
+    /// Output directory: `{name}.safetensors` (+ card `{name}.json`), `{name}_log.csv` and the
+    /// checkpoint directory `{name}.checkpoint/` (`pachs train` adds the curves,
+    /// `{name}_curves.svg`, drawn from the log).
     pub out: PathBuf,
     /// Base name of the outputs.
     pub name: String,
     /// Resume from `out/checkpoint` if it exists.
     pub resume: bool,
-    /// Show the progress bar.
-    pub progress: bool,
+    /// Where progress goes (`None`: nowhere; [`EvalLines`](super::EvalLines): the evaluation
+    /// lines on stderr; the command line's indicatif bar).
+    pub progress: Option<std::sync::Arc<dyn super::TrainProgress>>,
     /// The device (plain; autodiff is added).
     pub device: Device,
     /// Its name for the card.

@@ -1,12 +1,12 @@
 //! SAC training in Burn (autodiff), so the shipped models are made by this crate, reproducibly.
 //!
 //! [`train`] is a run (`run::Run`): created fresh or resumed from its checkpoint, stepped one
-//! vector step at a time, then finished (the model with its card, evaluated, and the curves).
+//! vector step at a time, then finished (the model with its card, evaluated).
 //!
 //! * [`learner`]: the SAC update (twin Q with Polyak targets, automatic entropy tuning);
 //! * [`replay`]: the replay buffer;
 //! * [`tasks`]: what is trained on (instance distributions, held-out test sets, shaping);
-//! * [`curves`]: the CSV log and the SVG plot of return and success against steps;
+//! * [`curves`]: the CSV log (the command line draws it as SVG);
 //! * [`eval`]: single-rollout success on the test set and the critic's rank correlation with
 //!   realised costs;
 //! * [`demos`]: the demonstration file format, and [`collect_demos`] that fills one by search.
@@ -50,6 +50,7 @@ pub mod replay;
 mod run;
 pub mod tasks;
 
+pub use bar::{EvalLines, TrainProgress};
 pub use card::{git_provenance, load_model, model_path};
 pub use checkpoint::Progress;
 pub use collect::{
@@ -62,8 +63,8 @@ pub use error::TrainError;
 use run::Run;
 pub use run::TrainSummary;
 
-/// Trains a SAC model on `task`, writing the model (and its card), the log, the curves and
-/// checkpoints under `opts.out`.
+/// Trains a SAC model on `task`, writing the model (and its card), the log and checkpoints
+/// under `opts.out`.
 pub fn train<T: tasks::Task>(
     task: &T,
     cfg: &TrainConfig,

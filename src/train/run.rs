@@ -1,8 +1,7 @@
 //! A training run as a value: created fresh or resumed from its checkpoint ([`Run::new`]),
 //! stepped one vector step at a time ([`Run::step`]: the environments' transitions, the updates
 //! they pay for, and the log row, distillation round and checkpoint that fall due), then
-//! finished ([`Run::finish`]: the last checkpoint, the model with its card, evaluated, and the
-//! curves).
+//! finished ([`Run::finish`]: the last checkpoint, the model with its card, evaluated).
 
 use super::bar::Bar;
 use super::card::{model_path, Setup};
@@ -159,7 +158,12 @@ impl<'a, T: Task> Run<'a, T> {
         let shaper = Shaper::new(cfg, card.potential.clone(), card.obs_norm.clone());
         let envs = env::vector(task, cfg, progress.envs.take(), progress.step, &shaper);
         let demos = Demonstrations::open(task, cfg, opts, &ckpt, &setup, &shaper, &mut progress)?;
-        let bar = Bar::new(opts.progress, cfg.total_steps, task.name(), progress.step);
+        let bar = Bar::new(
+            opts.progress.as_ref(),
+            cfg.total_steps,
+            task.name(),
+            progress.step,
+        );
         let start = Instant::now();
         let recent = std::mem::take(&mut progress.recent).into();
         let interval = Interval::new(
@@ -408,7 +412,7 @@ impl<'a, T: Task> Run<'a, T> {
     }
 
     /// Ends the run: the last checkpoint (when checkpoints are on), the model and its card
-    /// (with the evaluation on the test set and the run's provenance), and the curves.
+    /// (with the evaluation on the test set and the run's provenance).
     pub fn finish(mut self) -> Result<TrainSummary, TrainError> {
         self.bar.finish_and_clear();
         self.sync_progress();
@@ -426,12 +430,6 @@ impl<'a, T: Task> Run<'a, T> {
         let secs = self.start.elapsed().as_secs_f64();
         self.setup.card.provenance = self.provenance(eval.as_ref());
         self.setup.card.save(&ModelCard::path_for(&path))?;
-        let svg = self.opts.out.join(format!("{}_curves.svg", self.opts.name));
-        // The curves' SVG needs plotters (the `cli` feature); the CSV log is written either way.
-        #[cfg(feature = "cli")]
-        curves::plot(&svg, &self.log, self.task.name()).map_err(io(&svg))?;
-        #[cfg(not(feature = "cli"))]
-        let _ = &svg;
         Ok(TrainSummary {
             steps: self.progress.step,
             updates: self.learner.updates(),

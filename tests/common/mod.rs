@@ -44,24 +44,6 @@ impl Drop for Scratch {
     }
 }
 
-/// Runs the `pachs` binary with `args`.
-pub fn pachs(args: &[&str]) -> std::process::Output {
-    std::process::Command::new(env!("CARGO_BIN_EXE_pachs"))
-        .args(args)
-        .output()
-        .expect("the binary runs")
-}
-
-/// Asserts that the command succeeded (its stderr in the message) and parses its JSON stdout.
-pub fn json_ok(out: &std::process::Output) -> serde_json::Value {
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).expect("JSON on stdout")
-}
-
 /// Runs `f` on its own thread and fails the test if it does not finish within `limit`
 /// (a hang becomes a failure instead of a stuck CI job).
 pub fn watchdog<T: Send + 'static>(limit: Duration, f: impl FnOnce() -> T + Send + 'static) -> T {
@@ -229,13 +211,15 @@ impl Proposer for PanickingProposer {
     }
 }
 
-/// The toy domain with a start that can be overridden (to reach the search's own start check)
-/// and an `evaluate` that panics on its `panic_at`-th call.
+/// The toy domain with a start that can be overridden (to reach the search's own start check),
+/// an `evaluate` that panics on its `panic_at`-th call, and motion primitives that can be
+/// withheld (a domain that has none).
 pub struct Wrapped {
     pub inner: ToyDomain,
     pub start: Option<pachs::domain::toy::ToyState>,
     pub panic_at: Option<u64>,
     pub calls: AtomicU64,
+    pub without_primitives: bool,
 }
 
 impl Wrapped {
@@ -245,6 +229,7 @@ impl Wrapped {
             start: None,
             panic_at: None,
             calls: AtomicU64::new(0),
+            without_primitives: false,
         }
     }
 }
@@ -293,6 +278,9 @@ impl Domain for Wrapped {
     }
     fn goal(&self) -> Goal {
         self.inner.goal()
+    }
+    fn motion_primitives(&self) -> Option<&dyn MotionPrimitives<State = Self::State>> {
+        (!self.without_primitives).then_some(self as &dyn MotionPrimitives<State = Self::State>)
     }
 }
 

@@ -319,6 +319,9 @@ impl Domain for PandaDomain {
             tolerance: self.cfg.goal_tolerance,
         }
     }
+    fn motion_primitives(&self) -> Option<&dyn MotionPrimitives<State = Self::State>> {
+        Some(self)
+    }
 }
 
 impl MotionPrimitives for PandaDomain {

@@ -77,6 +77,17 @@ pub enum Variant {
     Obstacles,
 }
 
+impl Variant {
+    /// Its name, as [`FromStr`](std::str::FromStr) reads it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Variant::Fixed => "fixed",
+            Variant::Random => "random",
+            Variant::Obstacles => "obstacles",
+        }
+    }
+}
+
 impl std::str::FromStr for Variant {
     type Err = crate::util::UnknownName;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
@@ -622,6 +633,9 @@ impl Domain for PushTDomain {
             target: vec![self.cfg.goal.x, self.cfg.goal.y, self.cfg.goal.yaw],
             tolerance: self.cfg.success_overlap,
         }
+    }
+    fn motion_primitives(&self) -> Option<&dyn MotionPrimitives<State = Self::State>> {
+        Some(self)
     }
 }
 

@@ -244,6 +244,9 @@ impl Domain for ToyDomain {
             tolerance: self.cfg.goal_radius,
         }
     }
+    fn motion_primitives(&self) -> Option<&dyn MotionPrimitives<State = Self::State>> {
+        Some(self)
+    }
 }
 
 impl MotionPrimitives for ToyDomain {

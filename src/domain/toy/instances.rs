@@ -59,6 +59,21 @@ impl Default for ToyConfig {
 }
 
 impl ToyConfig {
+    /// A problem without a solution (the wall of [`ToyConfig::wall_with_gap`] closed) on a fine
+    /// lattice, with `work` iterations of synthetic CPU work per edge: a search on it runs until
+    /// its budget, its time limit or its cancellation (the reliability benches and tests use it).
+    pub fn endless(work: u64) -> Self {
+        let mut cfg = ToyConfig::wall_with_gap();
+        let mut y = 8.0;
+        while y <= 10.0 + 1e-9 {
+            cfg.obstacles.push(Disc { x: 5.0, y, r: 0.4 });
+            y += 0.5;
+        }
+        cfg.key_resolution = 0.01;
+        cfg.work = SyntheticWork { iterations: work };
+        cfg
+    }
+
     /// An empty box: start `(1, 1)`, goal `(9, 9)`.
     pub fn open_field() -> Self {
         ToyConfig::default()
