@@ -209,6 +209,24 @@ fn visit_built<S: ProblemSpec, V: ProblemVisitor>(spec: &S, domain: &S::Domain, 
 mod tests {
     use super::*;
 
+    /// Each kind's action and state lengths are its problems' own.
+    #[test]
+    fn each_kind_knows_its_action_and_state_lengths() {
+        struct Dims;
+        impl ProblemVisitor for Dims {
+            type Out = (usize, usize);
+            fn visit<S: ProblemSpec>(self, _: &S, d: &S::Domain) -> (usize, usize) {
+                use crate::domain::Domain;
+                (d.action_dim(), d.state_to_vec(&d.start()).len())
+            }
+        }
+        let cache = ProblemCache::default();
+        for kind in DomainKind::ALL {
+            let got = Problem::default_for(kind).visit(&cache, Dims).unwrap();
+            assert_eq!(got, (kind.action_dim(), kind.state_dim()), "{kind}");
+        }
+    }
+
     /// Each spec's `FIELDS` are exactly the keys of its serde form.
     #[test]
     fn fields_match_the_serde_form() {

@@ -132,7 +132,15 @@ fn the_library_without_default_features_has_no_application_crates() {
             .filter_map(|l| l.split_whitespace().next().map(str::to_string))
             .collect()
     };
-    let app = ["clap", "indicatif", "plotters", "axum", "tokio", "ureq", "mimalloc"];
+    let app = [
+        "clap",
+        "indicatif",
+        "plotters",
+        "axum",
+        "tokio",
+        "ureq",
+        "mimalloc",
+    ];
     let lean = crates(&tree(&["-p", "pachs", "--no-default-features"]));
     assert!(
         lean.iter().any(|c| c == "burn"),

@@ -215,6 +215,25 @@ impl DomainKind {
         }
     }
 
+    /// The length of an action of the domain ([`Domain::action_dim`] of each of its problems):
+    /// 2 on the toy and PushT (a displacement), 7 on Panda-Shelf (joint increments).
+    pub fn action_dim(self) -> usize {
+        match self {
+            DomainKind::Toy | DomainKind::Pusht => 2,
+            DomainKind::PandaShelf => panda::kinematics::DOF,
+        }
+    }
+
+    /// The length of a state in its [`Domain::state_to_vec`] layout: the toy's point (2),
+    /// PushT's pusher and block pose (5), the Panda's joint angles (7).
+    pub fn state_dim(self) -> usize {
+        match self {
+            DomainKind::Toy => 2,
+            DomainKind::Pusht => 5,
+            DomainKind::PandaShelf => panda::kinematics::DOF,
+        }
+    }
+
     /// The observation layout this build's domain gives a model: (name, version).
     pub fn observation_layout(self) -> (&'static str, u32) {
         match self {
