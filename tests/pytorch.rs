@@ -2,6 +2,7 @@
 //! layouts, against outputs PyTorch computed (tests/fixtures/pt, made by
 //! `scripts/make_pt_fixtures.py`, which says how), and each bad file refused by name.
 
+use crate::common::{close, floats, pt_fixture as fixture, pt_reference as reference, rows};
 use burn::tensor::Device;
 use pachs::policy::backend::BackendChoice;
 use pachs::policy::network::NetworkProposer;
@@ -10,35 +11,7 @@ use pachs::policy::weights::{
 };
 use pachs::policy::{ProposeRequest, Proposer};
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
-
-fn fixture(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures/pt")
-        .join(name)
-}
-
-fn reference(file: &str) -> serde_json::Value {
-    let text = std::fs::read_to_string(fixture("reference.json")).unwrap();
-    let v: serde_json::Value = serde_json::from_str(&text).unwrap();
-    v["files"][file].clone()
-}
-
-fn floats(v: &serde_json::Value) -> Vec<f32> {
-    v.as_array()
-        .unwrap()
-        .iter()
-        .map(|x| x.as_f64().unwrap() as f32)
-        .collect()
-}
-
-fn rows(v: &serde_json::Value) -> Vec<Vec<f32>> {
-    v.as_array().unwrap().iter().map(floats).collect()
-}
-
-fn close(a: f32, b: f32) -> bool {
-    (a - b).abs() <= 1e-5 * (1.0 + b.abs())
-}
+use std::path::Path;
 
 /// Loads `file` in `layout` and checks the actor's mean action and log-std and both critics
 /// against PyTorch's numbers, the file's observation normalisation applied first.

@@ -1,32 +1,6 @@
 //! The `pachs` binary on what tests/pytorch.rs tests in-process: `pachs inspect` on a `.pt` file.
 
-use std::path::PathBuf;
-
-fn fixture(name: &str) -> PathBuf {
-    crate::common::root("tests/fixtures/pt").join(name)
-}
-
-fn reference(file: &str) -> serde_json::Value {
-    let text = std::fs::read_to_string(fixture("reference.json")).unwrap();
-    let v: serde_json::Value = serde_json::from_str(&text).unwrap();
-    v["files"][file].clone()
-}
-
-fn floats(v: &serde_json::Value) -> Vec<f32> {
-    v.as_array()
-        .unwrap()
-        .iter()
-        .map(|x| x.as_f64().unwrap() as f32)
-        .collect()
-}
-
-fn rows(v: &serde_json::Value) -> Vec<Vec<f32>> {
-    v.as_array().unwrap().iter().map(floats).collect()
-}
-
-fn close(a: f32, b: f32) -> bool {
-    (a - b).abs() <= 1e-5 * (1.0 + b.abs())
-}
+use crate::common::{close, pt_fixture as fixture, pt_reference as reference, rows};
 
 #[test]
 fn inspect_reads_a_pt_file_and_prints_pytorchs_numbers() {

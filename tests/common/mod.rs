@@ -292,3 +292,39 @@ impl MotionPrimitives for Wrapped {
         self.inner.heuristic(s)
     }
 }
+
+/// A file of the PyTorch fixtures (tests/fixtures/pt, made by scripts/make_pt_fixtures.py).
+pub fn pt_fixture(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .ancestors()
+        .find(|d| d.join("tests/fixtures/pt").is_dir())
+        .expect("the repository's tests/fixtures/pt")
+        .join("tests/fixtures/pt")
+        .join(name)
+}
+
+/// PyTorch's own numbers for fixture `file` (its entry of reference.json).
+pub fn pt_reference(file: &str) -> serde_json::Value {
+    let text = std::fs::read_to_string(pt_fixture("reference.json")).unwrap();
+    let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    v["files"][file].clone()
+}
+
+/// A JSON array of numbers as f32.
+pub fn floats(v: &serde_json::Value) -> Vec<f32> {
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap() as f32)
+        .collect()
+}
+
+/// A JSON array of arrays of numbers as rows of f32.
+pub fn rows(v: &serde_json::Value) -> Vec<Vec<f32>> {
+    v.as_array().unwrap().iter().map(floats).collect()
+}
+
+/// Equal to PyTorch's number within 1e-5, relative.
+pub fn close(a: f32, b: f32) -> bool {
+    (a - b).abs() <= 1e-5 * (1.0 + b.abs())
+}
