@@ -29,7 +29,7 @@ ENV="$CACHE/env"
 rm -rf "$ENV"
 "$PY" -m venv "$ENV"
 "$ENV/bin/pip" install -q --upgrade pip
-"$ENV/bin/pip" install -q "$WHEELS"/pachs-*.whl "numpy>=1.23" "pytest>=7"
+"$ENV/bin/pip" install -q "$WHEELS"/pachs-*.whl "numpy>=1.23" "pytest>=7" "gymnasium>=1.0,<2"
 # The tests compare with the command line's binary (the Rust tests built it).
 export PACHS_BIN="${PACHS_BIN:-$CARGO_TARGET_DIR/debug/pachs}"
 (cd "$HERE/tests" && "$ENV/bin/python" -m pytest -q -p no:cacheprovider .)

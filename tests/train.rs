@@ -157,7 +157,7 @@ fn a_short_toy_run_raises_the_single_rollout_success_rate() {
     let log = train::curves::read_csv(&out.join("toy_log.csv")).unwrap();
     assert_eq!(log.len(), summary.log.len());
     assert!(log.len() >= 5);
-    // The library draws no curves (the command line does, from the log: tests/cli.rs).
+    // The library draws no curves (the command line does, from the log: cli/tests/cli.rs).
     assert!(!out.join("toy_curves.svg").exists());
     // The progress display heard the run: started at 0 of the total, moved forward to the
     // end, told of each log interval, finished once.

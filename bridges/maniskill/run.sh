@@ -14,7 +14,7 @@ source "$HERE/env.sh"
 TARGET="${CARGO_TARGET_DIR:-$ROOT/target}"
 BIN="${PACHS_BIN:-$TARGET/release/pachs}"
 if [[ -z "${PACHS_BIN:-}" ]]; then
-    newest="$(find "$ROOT/src" "$ROOT/cli/src" "$ROOT/cli/Cargo.toml" "$ROOT/Cargo.toml" "$ROOT/Cargo.lock" -newer "$BIN" -print -quit 2>/dev/null || echo missing)"
+    newest="$(find "$ROOT/src" "$ROOT/cli/src" "$ROOT/shaders" "$ROOT/cli/Cargo.toml" "$ROOT/Cargo.toml" "$ROOT/Cargo.lock" -newer "$BIN" -print -quit 2>/dev/null || echo missing)"
     if [[ ! -x "$BIN" || -n "$newest" ]]; then
         echo "bridges/maniskill: building $BIN" >&2
         (cd "$ROOT" && cargo build --release --locked --quiet) >&2

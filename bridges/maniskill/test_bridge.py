@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""The ManiSkill bridge for real (tests/maniskill.rs runs this with the bridge's venv): short
+"""The ManiSkill bridge for real (cli/tests/maniskill.rs runs this with the bridge's venv): short
 PushT-v1 episodes, ManiSkill executing, `pachs serve` on 127.0.0.1 planning over HTTP.
 
 Asserts the state mapping (the T's pose the bridge reads equals ManiSkill's own reading, and

@@ -76,7 +76,7 @@ class PlanResult:
     ``states`` (n+1, state_dim) float64 from the start, ``actions`` (n, action_dim) float32,
     ``costs`` (n,) float64, ``heuristic`` (n,) float64: the cost-to-go each plan edge was ranked
     by (PACHS and ePA*SE; ``None`` for the rollouts and beam). ``status`` says how the search
-    stopped (``solved``, ``budget_exhausted``, ``timed_out``, ``cancelled``, ``exhausted``);
+    stopped (``solved``, ``budget_exhausted``, ``timed_out``, ``cancelled``, ``no_solution``);
     ``report`` is the whole JSON answer (``stats``, ``goal``, ``proposer``, ...).
     """
 
@@ -242,7 +242,8 @@ class Planner:
     ) -> Simulation:
         """Replays ``actions`` (m, action_dim) from the problem's start (or ``start``) up to the
         first edge the domain refuses; no search."""
-        action_dim, _ = _native.dims(str(problem.get("domain")))
+        req = _request(problem, "pachs", None, None, start, "auto")
+        action_dim, _ = _native.dims(str(problem["domain"]))
         a = np.asarray(actions, dtype=np.float32)
         if a.ndim != 2 or a.shape[1] != action_dim:
             raise BadRequestError(
@@ -250,7 +251,6 @@ class Planner:
             )
         if not np.all(np.isfinite(a)):
             raise BadRequestError("actions must be finite")
-        req = _request(problem, "pachs", None, None, start, "auto")
         sim = json.loads(self._inner.simulate(_dumps(req), np.ascontiguousarray(a)))
         return Simulation(
             states=np.asarray(sim["states"], dtype=np.float64),

@@ -10,13 +10,15 @@ use numpy::ndarray::{Array1, Array2};
 use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArray2, PyReadonlyArray3};
 use pachs::planner::{ModelOptions, PlanRequest, Planner as Inner, PlannerConfig, PlannerError};
 use pachs::policy::ProposerHandle;
-use pachs::search::Cancel;
+use pachs::search::{Algorithm, Cancel};
 use pyo3::create_exception;
 use pyo3::exceptions::PyException;
 use pyo3::prelude::*;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::time::Duration;
+
+mod env;
 
 create_exception!(
     pachs,
@@ -56,7 +58,7 @@ create_exception!(
 );
 
 /// The Python exception of a planner error (one class per kind, [`PachsError`] above all).
-fn raise(e: PlannerError) -> PyErr {
+pub(crate) fn raise(e: PlannerError) -> PyErr {
     let m = e.to_string();
     match e {
         PlannerError::BadRequest(_) | PlannerError::Field(_) => BadRequestError::new_err(m),
@@ -114,6 +116,7 @@ fn plan_arrays<'py>(
     report: &serde_json::Value,
     state_dim: usize,
     action_dim: usize,
+    ranked: bool,
 ) -> PyResult<PlanArrays<'py>> {
     let p = &report["plan"];
     let bad = |what: &str| PachsError::new_err(format!("the planner's report has no plan {what}"));
@@ -141,8 +144,15 @@ fn plan_arrays<'py>(
     let actions = Array2::from_shape_vec((n_actions, action_dim), actions).map_err(shape)?;
     let costs = Array1::from(column(&p["costs"], "costs")?);
     let heuristic = column(&p["heuristic"], "heuristic")?;
-    let heuristic =
-        (heuristic.len() == n_actions).then(|| Array1::from(heuristic).into_pyarray(py));
+    // The open-list searches rank every plan edge (an empty plan: an empty array); the rollouts
+    // and beam rank none. An infinite value travels as JSON null and arrives as inf.
+    let heuristic = ranked.then(|| {
+        let h: Vec<f64> = heuristic
+            .into_iter()
+            .map(|x| if x.is_nan() { f64::INFINITY } else { x })
+            .collect();
+        Array1::from(h).into_pyarray(py)
+    });
     Ok((
         states.into_pyarray(py),
         actions.into_pyarray(py),
@@ -176,11 +186,14 @@ impl Planner {
         let backend = backend
             .parse()
             .map_err(|e: pachs::policy::PolicyError| BadRequestError::new_err(e.to_string()))?;
-        if !(max_time_limit_s.is_finite() && max_time_limit_s > 0.0) {
-            return Err(BadRequestError::new_err(format!(
-                "max_time_limit_s must be finite and positive, got {max_time_limit_s}"
-            )));
-        }
+        let max_time_limit = Duration::try_from_secs_f64(max_time_limit_s)
+            .ok()
+            .filter(|d| !d.is_zero())
+            .ok_or_else(|| {
+                BadRequestError::new_err(format!(
+                    "max_time_limit_s must be positive and finite, got {max_time_limit_s}"
+                ))
+            })?;
         let mut model_options = BTreeMap::new();
         for (domain, layout) in layouts.unwrap_or_default() {
             let layout = layout
@@ -201,7 +214,7 @@ impl Planner {
             model_options,
             backend,
             max_concurrent,
-            max_time_limit: Duration::from_secs_f64(max_time_limit_s),
+            max_time_limit,
             batch_invariant,
             cap_params,
             ..PlannerConfig::default()
@@ -222,7 +235,8 @@ impl Planner {
         let cancel = cancel.map(|c| c.0.clone());
         let report = py.detach(|| self.0.plan(&req, cancel)).map_err(raise)?;
         let kind = req.problem.kind();
-        let arrays = plan_arrays(py, &report, kind.state_dim(), kind.action_dim())?;
+        let ranked = matches!(req.algorithm, Algorithm::Pachs | Algorithm::Epase);
+        let arrays = plan_arrays(py, &report, kind.state_dim(), kind.action_dim(), ranked)?;
         Ok((report.to_string(), arrays))
     }
 
@@ -327,6 +341,8 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     let py = m.py();
     m.add_class::<Planner>()?;
     m.add_class::<CancelToken>()?;
+    m.add_class::<env::Env>()?;
+    m.add_class::<env::VecEnv>()?;
     m.add_function(wrap_pyfunction!(dims, m)?)?;
     m.add("PachsError", py.get_type::<PachsError>())?;
     m.add("BadRequestError", py.get_type::<BadRequestError>())?;

@@ -17,7 +17,7 @@
 //! | [`perturbed`](PushTMismatch::perturbed) (until 2026-12) | viscous damping 5 s^-1 | 0.6 (x1.2) | x2 | 10 mm | 1 mm noise | 25-60 mm |
 //!
 //! (`none`, the planning model itself, is [`crate::domain::execution::ModelWorld`].) The
-//! coasts are bounded by `tests/closed_loop.rs` (a block pushed three actions at full speed,
+//! coasts are bounded by `cli/tests/closed_loop.rs` (a block pushed three actions at full speed,
 //! then left alone).
 //!
 //! Sources of `maniskill`'s constants: ManiSkill PushT-v1 (`mani_skill/envs/tasks/tabletop/

@@ -1,0 +1,149 @@
+"""Our domains as Gymnasium environments, stepped in Rust.
+
+    import gymnasium as gym
+    import pachs.gym  # registers the ids below
+    env = gym.make("pachs/PushT-v0", variant="random")
+    obs, info = env.reset(seed=3)
+
+* ``pachs/PushT-v0`` (``variant``: ``fixed``, ``random``, ``obstacles``): ``reset(seed=k)``
+  starts the fresh instance ``k`` of the variant (``instance_seed``, as ``pachs plan
+  --instance-seed`` draws it: held out from the test set); without a seed, one drawn from the
+  environment's generator.
+* ``pachs/PandaShelf-v0``: ``reset(seed=k)`` starts instance ``k`` of the shelf task (the
+  test set is instances 0-99).
+* ``pachs/Toy-v0``: the toy domain's ``wall`` problem whatever the seed (one problem).
+
+Observations are the domain's own (what the shipped models read: 6 values on the toy, 16 on
+the Panda, PushT's 12), float32. Actions are the domain's (a 2-D pusher displacement, 7 joint
+increments), clipped to their bounds. The reward is the negated edge cost (the cost the search
+accumulates); a refused edge (a collision, leaving the workspace) ends the episode with reward
+-1 (the trainer's ``collision_cost``); ``terminated`` at the goal, ``truncated`` after the
+domain's default horizon (PushT 200 steps, the others 100) unless ``horizon`` is given.
+``info`` holds ``valid``, ``cost``, ``distance_to_goal`` and ``state`` (the domain's state
+layout, what ``Planner.plan(start=...)`` takes).
+
+:class:`PushTVectorEnv` and :func:`make_vec` step many environments in one Rust call
+(``gymnasium.vector.VectorEnv``, next-step autoreset).
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any, Callable, Optional
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv
+
+from . import _native
+
+_FIRST_FRESH = 0  # seeds map to instance seeds one to one
+
+
+def _problem_of(domain: str, variant: Optional[str]) -> Callable[[int], dict[str, Any]]:
+    if domain == "pusht":
+        v = variant or "fixed"
+        if v not in ("fixed", "random", "obstacles"):
+            raise ValueError(f"unknown PushT variant {v!r} (fixed, random, obstacles)")
+        return lambda seed: {"domain": "pusht", "variant": v, "instance_seed": _FIRST_FRESH + seed}
+    if variant is not None:
+        raise ValueError(f"variant is PushT's, not {domain}'s")
+    if domain == "panda-shelf":
+        return lambda seed: {"domain": "panda-shelf", "instance": seed}
+    if domain == "toy":
+        return lambda seed: {"domain": "toy"}
+    raise ValueError(f"unknown domain {domain!r} (toy, panda-shelf, pusht)")
+
+
+def _spaces(domain: str, problem: dict[str, Any], horizon: Optional[int]):
+    probe = _native.Env(horizon)
+    probe.reset(json.dumps(problem))
+    obs_dim, low, high = probe.spaces()
+    obs = spaces.Box(-np.inf, np.inf, (obs_dim,), np.float32)
+    act = spaces.Box(np.asarray(low, np.float32), np.asarray(high, np.float32), dtype=np.float32)
+    return obs, act
+
+
+class PachsEnv(gym.Env):
+    """One environment of a domain (see the module's docs)."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, domain: str = "pusht", variant: Optional[str] = None, horizon: Optional[int] = None):
+        super().__init__()
+        self.domain = domain
+        self._problem = _problem_of(domain, variant)
+        self._env = _native.Env(horizon)
+        self.observation_space, self.action_space = _spaces(domain, self._problem(0), horizon)
+
+    def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
+        super().reset(seed=seed)
+        k = int(seed) if seed is not None else int(self.np_random.integers(0, 2**31))
+        problem = (options or {}).get("problem") or self._problem(k)
+        obs, state = self._env.reset(json.dumps(problem))
+        return obs, {"state": state, "problem": problem}
+
+    def step(self, action):
+        a = np.asarray(action, dtype=np.float32).reshape(-1)
+        obs, reward, terminated, truncated, (valid, cost, dist, state) = self._env.step(a.tolist())
+        info = {"valid": valid, "cost": cost, "distance_to_goal": dist, "state": state}
+        return obs, float(reward), bool(terminated), bool(truncated), info
+
+
+class PachsVectorEnv(VectorEnv):
+    """``num_envs`` environments of one domain, stepped together in Rust. Next-step autoreset:
+    the step after an episode ended resets that environment (its action is ignored) and
+    returns the new episode's first observation with reward 0."""
+
+    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP}
+
+    def __init__(self, num_envs: int, domain: str = "pusht", variant: Optional[str] = None,
+                 horizon: Optional[int] = None):
+        self.num_envs = num_envs
+        self.domain = domain
+        self._problem = _problem_of(domain, variant)
+        self._env = _native.VecEnv(num_envs, horizon)
+        self.single_observation_space, self.single_action_space = _spaces(domain, self._problem(0), horizon)
+        self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, num_envs)
+        self.action_space = gym.vector.utils.batch_space(self.single_action_space, num_envs)
+        self._done = np.zeros(num_envs, dtype=bool)
+        self._rng = np.random.default_rng()
+
+    def _seed_of(self, i: int, seed: Optional[int]) -> int:
+        return int(seed) + i if seed is not None else int(self._rng.integers(0, 2**31))
+
+    def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        obs = np.stack([self._env.reset(i, json.dumps(self._problem(self._seed_of(i, seed))))
+                        for i in range(self.num_envs)])
+        self._done[:] = False
+        return obs, {}
+
+    def step(self, actions):
+        a = np.ascontiguousarray(actions, dtype=np.float32).reshape(self.num_envs, -1)
+        obs, reward, terminated, truncated, valid = self._env.step(a)
+        # Next-step autoreset: the environments whose episode ended last step start anew.
+        for i in np.flatnonzero(self._done):
+            obs[i] = self._env.reset(int(i), json.dumps(self._problem(self._seed_of(int(i), None))))
+            reward[i], terminated[i], truncated[i], valid[i] = 0.0, False, False, True
+        self._done = terminated | truncated
+        return obs, reward, terminated, truncated, {"valid": valid}
+
+
+def make_vec(num_envs: int, domain: str = "pusht", **kw: Any) -> PachsVectorEnv:
+    """``num_envs`` environments of ``domain`` stepped together in Rust."""
+    return PachsVectorEnv(num_envs, domain, **kw)
+
+
+def _register() -> None:
+    for env_id, kwargs in (("pachs/PushT-v0", {"domain": "pusht"}),
+                           ("pachs/PandaShelf-v0", {"domain": "panda-shelf"}),
+                           ("pachs/Toy-v0", {"domain": "toy"})):
+        if env_id not in gym.registry:
+            gym.register(env_id, entry_point="pachs.gym:PachsEnv", kwargs=kwargs,
+                         vector_entry_point="pachs.gym:PachsVectorEnv")
+
+
+_register()

@@ -1,0 +1,111 @@
+"""Our domains as Gymnasium environments: Gymnasium's own checker passes, resets are
+reproducible, the reward is the negated edge cost, a plan replayed as actions reaches the goal,
+and the vectorised form steps as the same environments stepped one by one."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import pachs
+import pachs.gym  # noqa: F401  (registers the ids)
+
+IDS = [("pachs/PushT-v0", {"variant": "fixed"}), ("pachs/PushT-v0", {"variant": "random"}),
+       ("pachs/PushT-v0", {"variant": "obstacles"}), ("pachs/PandaShelf-v0", {}), ("pachs/Toy-v0", {})]
+
+
+@pytest.mark.parametrize("env_id, kw", IDS)
+def test_gymnasiums_checker_passes(env_id, kw):
+    env = gym.make(env_id, **kw)
+    check_env(env.unwrapped, skip_render_check=True)
+
+
+@pytest.mark.parametrize("env_id, kw", IDS)
+def test_reset_with_a_seed_is_reproducible_and_seeds_differ(env_id, kw):
+    env = gym.make(env_id, **kw).unwrapped
+    a, _ = env.reset(seed=5)
+    b, _ = env.reset(seed=5)
+    np.testing.assert_array_equal(a, b)
+    if env_id != "pachs/Toy-v0":  # the toy is one problem
+        c, _ = env.reset(seed=6)
+        assert not np.array_equal(a, c)
+
+
+def test_the_reward_is_the_negated_edge_cost_and_a_plan_reaches_the_goal():
+    """Plan fresh PushT instance 2 (random goal) with the shipped model, then replay the plan's
+    actions in the environment reset with seed 2: the same states, rewards equal to the plan's
+    negated costs, terminated at the last action."""
+    planner = pachs.Planner()
+    env = gym.make("pachs/PushT-v0", variant="random").unwrapped
+    obs, info = env.reset(seed=2)
+    r = planner.plan(info["problem"], budget={"time_limit_s": 20}, params={"threads": 2, "seed": 1})
+    assert r.solved, r.status
+    np.testing.assert_allclose(info["state"], r.states[0], atol=1e-12)
+    for i, a in enumerate(r.actions):
+        obs, reward, terminated, truncated, info = env.step(a)
+        assert info["valid"]
+        assert reward == pytest.approx(-r.costs[i], abs=1e-9)
+        np.testing.assert_allclose(info["state"], r.states[i + 1], atol=1e-9)
+        assert terminated == (i == len(r.actions) - 1)
+        if terminated:
+            break
+    assert terminated
+
+
+def test_a_refused_edge_ends_the_episode():
+    """The toy's start faces the wall: pushing into it until an edge is refused terminates with
+    the collision reward and leaves the state where it was."""
+    env = gym.make("pachs/Toy-v0").unwrapped
+    _, info = env.reset(seed=0)
+    for _ in range(50):
+        before = info["state"]
+        _, reward, terminated, truncated, info = env.step(np.array([1.0, 0.0], np.float32))
+        if not info["valid"]:
+            assert terminated and reward == -1.0
+            np.testing.assert_array_equal(info["state"], before)
+            return
+        assert not terminated
+    pytest.fail("the toy's wall never refused an edge")
+
+
+@pytest.mark.parametrize("domain, variant", [("pusht", "random"), ("panda-shelf", None)])
+def test_a_vectorised_rollout_equals_single_environments_stepped_one_by_one(domain, variant):
+    n, steps = 4, 60
+    vec = pachs.gym.make_vec(n, domain, variant=variant, horizon=25)
+    singles = [pachs.gym.PachsEnv(domain, variant, horizon=25) for _ in range(n)]
+    obs, _ = vec.reset(seed=10)
+    one = [e.reset(seed=10 + i)[0] for i, e in enumerate(singles)]
+    np.testing.assert_array_equal(obs, np.stack(one))
+    rng = np.random.default_rng(0)
+    # An environment is compared until its first episode ends (the vector then autoresets it
+    # with a seed of its own drawing).
+    retired = np.zeros(n, dtype=bool)
+    compared = 0
+    for _ in range(steps):
+        a = rng.uniform(vec.single_action_space.low, vec.single_action_space.high,
+                        (n, vec.single_action_space.shape[0])).astype(np.float32)
+        obs, rew, term, trunc, _ = vec.step(a)
+        for i, e in enumerate(singles):
+            if retired[i]:
+                continue
+            o, r, t, tr, _ = e.step(a[i])
+            np.testing.assert_array_equal(obs[i], o)
+            assert (rew[i], term[i], trunc[i]) == (r, t, tr)
+            compared += 1
+        retired |= term | trunc
+        if retired.all():
+            break
+    assert compared >= n * 10, compared
+
+
+def test_bad_actions_are_refused():
+    env = gym.make("pachs/PushT-v0").unwrapped
+    env.reset(seed=0)
+    with pytest.raises(pachs.BadRequestError, match="2 values"):
+        env.step(np.zeros(3, np.float32))
+    with pytest.raises(pachs.BadRequestError, match="finite"):
+        env.step(np.array([np.nan, 0.0], np.float32))
+    with pytest.raises(ValueError, match="variant"):
+        pachs.gym.PachsEnv("pusht", "sideways")
