@@ -119,6 +119,9 @@ def test_a_truncated_weights_file_is_a_model_error(tmp_path):
         pachs.Planner({"mars": src})
     with pytest.raises(pachs.BadRequestError, match="backend"):
         pachs.Planner({}, backend="abacus")
+    for t in (0.0, -1.0, float("nan"), 1e20):
+        with pytest.raises(pachs.BadRequestError, match="max_time_limit_s"):
+            pachs.Planner({}, max_time_limit_s=t)
 
 
 def test_the_gil_is_released_while_a_search_runs(planner):
