@@ -66,29 +66,50 @@ def _spaces(domain: str, problem: dict[str, Any], horizon: Optional[int]):
 
 
 class PachsEnv(gym.Env):
-    """One environment of a domain (see the module's docs)."""
+    """One environment of a domain (see the module's docs). PushT renders ``rgb_array``: a
+    96x96 top view (``pachs.draw.raster``)."""
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
-    def __init__(self, domain: str = "pusht", variant: Optional[str] = None, horizon: Optional[int] = None):
+    def __init__(self, domain: str = "pusht", variant: Optional[str] = None, horizon: Optional[int] = None,
+                 render_mode: Optional[str] = None):
         super().__init__()
+        if render_mode not in (None, "rgb_array") or (render_mode and domain != "pusht"):
+            raise ValueError(f"render_mode {render_mode!r}: only PushT renders, as 'rgb_array'")
         self.domain = domain
+        self.render_mode = render_mode
         self._problem = _problem_of(domain, variant)
         self._env = _native.Env(horizon)
         self.observation_space, self.action_space = _spaces(domain, self._problem(0), horizon)
+        self._cfg: Optional[dict] = None
+        self._state = None
 
     def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
         super().reset(seed=seed)
         k = int(seed) if seed is not None else int(self.np_random.integers(0, 2**31))
         problem = (options or {}).get("problem") or self._problem(k)
         obs, state = self._env.reset(json.dumps(problem))
+        self._state = state
+        self._cfg = None
+        if self.render_mode == "rgb_array":
+            from . import draw
+
+            self._cfg = draw.config(problem)
         return obs, {"state": state, "problem": problem}
 
     def step(self, action):
         a = np.asarray(action, dtype=np.float32).reshape(-1)
         obs, reward, terminated, truncated, (valid, cost, dist, state) = self._env.step(a.tolist())
         info = {"valid": valid, "cost": cost, "distance_to_goal": dist, "state": state}
+        self._state = state
         return obs, float(reward), bool(terminated), bool(truncated), info
+
+    def render(self):
+        if self.render_mode != "rgb_array" or self._cfg is None:
+            return None
+        from . import draw
+
+        return draw.raster(self._cfg, self._state)
 
 
 class PachsVectorEnv(VectorEnv):

@@ -18,6 +18,7 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::time::Duration;
 
+mod draw;
 mod env;
 
 create_exception!(
@@ -344,6 +345,8 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<env::Env>()?;
     m.add_class::<env::VecEnv>()?;
     m.add_function(wrap_pyfunction!(dims, m)?)?;
+    m.add_function(wrap_pyfunction!(draw::pusht_config, m)?)?;
+    m.add_function(wrap_pyfunction!(draw::t_polygons_at, m)?)?;
     m.add("PachsError", py.get_type::<PachsError>())?;
     m.add("BadRequestError", py.get_type::<BadRequestError>())?;
     m.add("DomainError", py.get_type::<DomainError>())?;

@@ -1,0 +1,30 @@
+"""Plans a PushT problem with the shipped model and draws the plan.
+
+    python python/examples/plan_pusht.py [--variant random] [--instance-seed 7] [--out plan.svg]
+"""
+
+import argparse
+
+import pachs
+import pachs.draw
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--variant", default="random", choices=["fixed", "random", "obstacles"])
+    ap.add_argument("--instance-seed", type=int, default=7)
+    ap.add_argument("--budget-s", type=float, default=10.0)
+    ap.add_argument("--out", default="plan.svg")
+    a = ap.parse_args()
+    planner = pachs.Planner()
+    problem = {"domain": "pusht", "variant": a.variant, "instance_seed": a.instance_seed}
+    r = planner.plan(problem, budget={"time_limit_s": a.budget_s}, params={"threads": 2})
+    print(f"{r.status}: {r.steps} actions, cost {r.cost:.3f}, {r.planning_time_s:.2f} s, "
+          f"{r.report['edges_evaluated']} edges")
+    if r.solved:
+        planner.verify(r)  # replays the plan through the domain
+    print("drew", pachs.draw.plan_svg(problem, r.states, a.out))
+
+
+if __name__ == "__main__":
+    main()
