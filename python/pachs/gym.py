@@ -14,7 +14,7 @@
 * ``pachs/Toy-v0``: the toy domain's ``wall`` problem whatever the seed (one problem).
 
 Observations are the domain's own (what the shipped models read: 6 values on the toy, 16 on
-the Panda, PushT's 12), float32. Actions are the domain's (a 2-D pusher displacement, 7 joint
+the Panda, 14 on PushT), float32. Actions are the domain's (a 2-D pusher displacement, 7 joint
 increments), clipped to their bounds. The reward is the negated edge cost (the cost the search
 accumulates); a refused edge (a collision, leaving the workspace) ends the episode with reward
 -1 (the trainer's ``collision_cost``); ``terminated`` at the goal, ``truncated`` after the

@@ -109,3 +109,12 @@ def test_bad_actions_are_refused():
         env.step(np.array([np.nan, 0.0], np.float32))
     with pytest.raises(ValueError, match="variant"):
         pachs.gym.PachsEnv("pusht", "sideways")
+
+
+def test_gymnasiums_make_vec_builds_the_rust_stepped_vector():
+    v = gym.make_vec("pachs/PushT-v0", num_envs=4, vectorization_mode="vector_entry_point", variant="random")
+    assert isinstance(v, pachs.gym.PachsVectorEnv) and v.num_envs == 4
+    obs, _ = v.reset(seed=1)
+    assert obs.shape == (4, 14) and obs.dtype == np.float32
+    o, r, t, tr, _ = v.step(v.action_space.sample())
+    assert o.shape == (4, 14) and r.shape == (4,) and t.dtype == bool
