@@ -2,8 +2,9 @@
 ``PachsEnv.render()`` returns) and an SVG of a whole plan.
 
     import pachs, pachs.draw
-    r = pachs.Planner().plan({"domain": "pusht", "instance": 0})
-    pachs.draw.plan_svg(r.request, r.states, "plan.svg")
+    problem = {"domain": "pusht", "instance": 0}
+    r = pachs.Planner().plan(problem)
+    pachs.draw.plan_svg(problem, r.states, "plan.svg")
 """
 
 from __future__ import annotations
@@ -47,10 +48,13 @@ def _inside(poly: np.ndarray, px: np.ndarray, py: np.ndarray) -> np.ndarray:
 
 
 def raster(cfg: Mapping[str, Any], state: Sequence[float], size: int = 96) -> np.ndarray:
-    """A (size, size, 3) uint8 top view of PushT state ``[pusher x, y, block x, y, yaw]`` in
-    ``cfg``'s workspace: the goal T (green), obstacles (grey), the block (blue), the pusher
-    (red); +y up."""
+    """A (size, size, 3) uint8 top view of PushT state ``[pusher x, y, block x, y, yaw]``:
+    ``cfg``'s workspace at one scale on both axes (centred; the margin of the shorter side is
+    white), the goal T (green), obstacles (grey), the block (blue), the pusher (red); +y up."""
     x0, y0, x1, y1 = cfg["workspace"]
+    span = max(x1 - x0, y1 - y0)
+    cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
+    x0, x1, y0, y1 = cx - span / 2, cx + span / 2, cy - span / 2, cy + span / 2
     xs = x0 + (np.arange(size) + 0.5) * (x1 - x0) / size
     ys = y1 - (np.arange(size) + 0.5) * (y1 - y0) / size
     px, py = np.meshgrid(xs, ys)
@@ -103,7 +107,7 @@ def plan_svg(problem: Mapping[str, Any], states: np.ndarray, path: str | Path, e
             out.append(poly(corners, 'fill="#5a5a5a"'))
     states = np.asarray(states, dtype=np.float64)
     n = len(states)
-    for i in list(range(0, n, max(1, every))) + [n - 1]:
+    for i in sorted(set(range(0, n, max(1, every))) | {n - 1}):
         alpha = 0.15 + 0.6 * i / max(1, n - 1)
         style = f'fill="#466ec8" fill-opacity="{alpha:.2f}"'
         if i in (0, n - 1):

@@ -22,8 +22,9 @@ domain's default horizon (PushT 200 steps, the others 100) unless ``horizon`` is
 ``info`` holds ``valid``, ``cost``, ``distance_to_goal`` and ``state`` (the domain's state
 layout, what ``Planner.plan(start=...)`` takes).
 
-:class:`PushTVectorEnv` and :func:`make_vec` step many environments in one Rust call
-(``gymnasium.vector.VectorEnv``, next-step autoreset).
+:class:`PachsVectorEnv` and :func:`make_vec` step many environments in one Rust call per
+vector step (``gymnasium.vector.VectorEnv``, next-step autoreset: one more call per environment
+that starts a new episode).
 """
 
 from __future__ import annotations
@@ -88,6 +89,8 @@ class PachsEnv(gym.Env):
         super().reset(seed=seed)
         k = int(seed) if seed is not None else int(self.np_random.integers(0, 2**31))
         problem = (options or {}).get("problem") or self._problem(k)
+        if problem.get("domain") != self.domain:
+            raise ValueError(f"options['problem'] is a {problem.get('domain')} problem; this environment is {self.domain}")
         obs, state = self._env.reset(json.dumps(problem))
         self._state = state
         self._cfg = None
@@ -131,26 +134,38 @@ class PachsVectorEnv(VectorEnv):
         self._done = np.zeros(num_envs, dtype=bool)
         self._rng = np.random.default_rng()
 
-    def _seed_of(self, i: int, seed: Optional[int]) -> int:
-        return int(seed) + i if seed is not None else int(self._rng.integers(0, 2**31))
+    def _seeds(self, seed: Any) -> list[int]:
+        if seed is None:
+            return [int(self._rng.integers(0, 2**31)) for _ in range(self.num_envs)]
+        if isinstance(seed, (list, tuple, np.ndarray)):
+            if len(seed) != self.num_envs:
+                raise ValueError(f"{len(seed)} seeds for {self.num_envs} environments")
+            return [int(s) for s in seed]
+        return [int(seed) + i for i in range(self.num_envs)]
 
-    def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
+    def reset(self, *, seed: Any = None, options: Optional[dict] = None):
+        """Resets every environment: environment ``i`` with ``seed + i`` (or ``seed[i]`` of a
+        list); later autoresets draw their seeds from the generator this seed starts."""
+        super().reset(seed=seed if isinstance(seed, int) else None)
         if seed is not None:
-            self._rng = np.random.default_rng(seed)
-        obs = np.stack([self._env.reset(i, json.dumps(self._problem(self._seed_of(i, seed))))
-                        for i in range(self.num_envs)])
+            first = seed if isinstance(seed, int) else int(seed[0])
+            self._rng = np.random.default_rng(first)
+        seeds = self._seeds(seed)
+        obs = np.stack([self._env.reset(i, json.dumps(self._problem(s))) for i, s in enumerate(seeds)])
         self._done[:] = False
         return obs, {}
 
     def step(self, actions):
         a = np.ascontiguousarray(actions, dtype=np.float32).reshape(self.num_envs, -1)
-        obs, reward, terminated, truncated, valid = self._env.step(a)
-        # Next-step autoreset: the environments whose episode ended last step start anew.
-        for i in np.flatnonzero(self._done):
-            obs[i] = self._env.reset(int(i), json.dumps(self._problem(self._seed_of(int(i), None))))
-            reward[i], terminated[i], truncated[i], valid[i] = 0.0, False, False, True
+        # Next-step autoreset: the environments whose episode ended last step are not stepped
+        # (their actions are ignored); they start anew and answer their first observation.
+        done = self._done.copy()
+        obs, reward, terminated, truncated, valid = self._env.step(a, done.tolist())
+        for i in np.flatnonzero(done):
+            obs[i] = self._env.reset(int(i), json.dumps(self._problem(int(self._rng.integers(0, 2**31)))))
         self._done = terminated | truncated
-        return obs, reward, terminated, truncated, {"valid": valid}
+        ones = np.ones(self.num_envs, dtype=bool)
+        return obs, reward, terminated, truncated, {"valid": valid, "_valid": ones}
 
 
 def make_vec(num_envs: int, domain: str = "pusht", **kw: Any) -> PachsVectorEnv:

@@ -9,7 +9,7 @@ use pyo3::prelude::*;
 
 /// The `PushTConfig` (JSON text) of a PushT problem (`{"domain": "pusht", ...}`).
 #[pyfunction]
-pub fn pusht_config(problem_json: &str) -> PyResult<String> {
+pub fn pusht_config(py: Python<'_>, problem_json: &str) -> PyResult<String> {
     let v: serde_json::Value = serde_json::from_str(problem_json)
         .map_err(|e| BadRequestError::new_err(format!("malformed problem: {e}")))?;
     let serde_json::Value::Object(m) = v else {
@@ -22,7 +22,9 @@ pub fn pusht_config(problem_json: &str) -> PyResult<String> {
             "not a PushT problem: {kind}"
         )));
     };
-    let cfg = PushTProblem::configuration(&spec).map_err(|e| raise(e.into()))?;
+    let cfg = py
+        .detach(|| PushTProblem::configuration(&spec))
+        .map_err(|e| raise(e.into()))?;
     serde_json::to_string(&cfg).map_err(|e| BadRequestError::new_err(e.to_string()))
 }
 

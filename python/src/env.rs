@@ -84,15 +84,16 @@ impl<D: Domain> Episode for Typed<D> {
     }
 }
 
-/// Builds a problem's episode (the domain built anew: an episode owns it).
+/// Builds a problem's episode (an episode owns its domain: a clone of the one the registry
+/// built, or kept, as the Panda-Shelf test set is).
 struct Make {
     horizon: Option<usize>,
 }
 
 impl ProblemVisitor for Make {
     type Out = Result<(Box<dyn Episode>, Dims), PlannerError>;
-    fn visit<S: ProblemSpec>(self, spec: &S, _built: &S::Domain) -> Self::Out {
-        let domain = spec.build()?;
+    fn visit<S: ProblemSpec>(self, _spec: &S, built: &S::Domain) -> Self::Out {
+        let domain = built.clone();
         let b = domain.action_bounds();
         let dims = Dims {
             obs: domain.observation_dim(),
@@ -198,7 +199,7 @@ impl Env {
     )> {
         let (e, d) = self.episode.as_mut().ok_or_else(not_reset)?;
         check_action(&action, d)?;
-        let s = e.step(&action);
+        let s = py.detach(|| e.step(&action));
         Ok((
             Array1::from(s.obs).into_pyarray(py),
             s.reward,
@@ -284,13 +285,16 @@ impl VecEnv {
         Ok(obs)
     }
 
-    /// Steps every slot with its row of `actions` (n, action_dim): (observations (n, obs),
-    /// rewards (n,), terminated (n,), truncated (n,), valid (n,)).
+    /// Steps every slot with its row of `actions` (n, action_dim), except those `skip` marks
+    /// (they are left as they are and answer their current observation, reward 0): (observations
+    /// (n, obs), rewards (n,), terminated (n,), truncated (n,), valid (n,)).
     #[allow(clippy::type_complexity)]
+    #[pyo3(signature = (actions, skip=None))]
     fn step<'py>(
         &mut self,
         py: Python<'py>,
         actions: PyReadonlyArray2<'_, f32>,
+        skip: Option<Vec<bool>>,
     ) -> PyResult<(
         Bound<'py, PyArray2<f32>>,
         Bound<'py, PyArray1<f64>>,
@@ -306,16 +310,40 @@ impl VecEnv {
                 a.nrows()
             )));
         }
+        let skip = skip.unwrap_or_else(|| vec![false; n]);
+        if skip.len() != n {
+            return Err(BadRequestError::new_err(format!(
+                "skip must have one flag per environment ({n}), got {}",
+                skip.len()
+            )));
+        }
         let rows: Vec<Vec<f32>> = a.rows().into_iter().map(|r| r.to_vec()).collect();
-        for (slot, row) in self.slots.iter().zip(&rows) {
+        for ((slot, row), skip) in self.slots.iter().zip(&rows).zip(&skip) {
             let (_, d) = slot.as_ref().ok_or_else(not_reset)?;
-            check_action(row, d)?;
+            if !skip {
+                check_action(row, d)?;
+            }
         }
         let steps: Vec<Step> = py.detach(|| {
             self.slots
                 .iter_mut()
                 .zip(&rows)
-                .map(|(s, r)| s.as_mut().expect("checked").0.step(r))
+                .zip(&skip)
+                .map(|((s, r), skip)| {
+                    let e = &mut s.as_mut().expect("checked above").0;
+                    if *skip {
+                        Step {
+                            obs: e.observe(),
+                            reward: 0.0,
+                            terminated: false,
+                            truncated: false,
+                            valid: true,
+                            cost: 0.0,
+                        }
+                    } else {
+                        e.step(r)
+                    }
+                })
                 .collect()
         });
         let od = steps.first().map_or(0, |s| s.obs.len());

@@ -24,8 +24,8 @@ def run(script: str, *args: str, cwd: Path) -> str:
 
 
 def test_the_planning_example_plans_and_draws(tmp_path):
-    text = run("plan_pusht.py", "--variant", "fixed", "--instance-seed", "1", "--budget-s", "20",
-               "--out", "plan.svg", cwd=tmp_path)
+    text = run("plan_pusht.py", "--variant", "fixed", "--instance-seed", "1", "--max-edges", "60000",
+               "--threads", "1", "--out", "plan.svg", cwd=tmp_path)
     assert text.startswith("solved:"), text
     svg = (tmp_path / "plan.svg").read_text()
     assert svg.startswith("<svg") and svg.count("<polygon") >= 6 and "<polyline" in svg
@@ -43,14 +43,16 @@ def test_render_draws_the_goal_the_block_and_the_pusher():
     img = env.render()
     assert img.shape == (96, 96, 3) and img.dtype == np.uint8
     colours = {tuple(c) for c in img.reshape(-1, 3)}
-    for c in (pachs.draw._BLOCK, pachs.draw._PUSHER, pachs.draw._OBSTACLE):
+    for c in (pachs.draw._GOAL, pachs.draw._BLOCK, pachs.draw._PUSHER, pachs.draw._OBSTACLE):
         assert c in colours, c
     # The block is drawn where the state puts it: the pixel under its pose origin is blue
     # (the origin lies inside the T's crossbar or stem).
     cfg = pachs.draw.config(info["problem"])
     x0, y0, x1, y1 = cfg["workspace"]
+    span = max(x1 - x0, y1 - y0)  # one scale on both axes, centred
+    left, top = (x0 + x1 - span) / 2, (y0 + y1 + span) / 2
     s = info["state"]
-    col = int((s[2] - x0) / (x1 - x0) * 96)
-    row = int((y1 - s[3]) / (y1 - y0) * 96)
+    col = int((s[2] - left) / span * 96)
+    row = int((top - s[3]) / span * 96)
     near = img[max(0, row - 1):row + 2, max(0, col - 1):col + 2].reshape(-1, 3)
     assert any(tuple(c) == pachs.draw._BLOCK for c in near)

@@ -12,6 +12,8 @@ from gymnasium.utils.env_checker import check_env
 import pachs
 import pachs.gym  # noqa: F401  (registers the ids)
 
+EDGES = 60_000  # enough for fresh random-goal instance 2 with the shipped model
+
 IDS = [("pachs/PushT-v0", {"variant": "fixed"}), ("pachs/PushT-v0", {"variant": "random"}),
        ("pachs/PushT-v0", {"variant": "obstacles"}), ("pachs/PandaShelf-v0", {}), ("pachs/Toy-v0", {})]
 
@@ -40,7 +42,8 @@ def test_the_reward_is_the_negated_edge_cost_and_a_plan_reaches_the_goal():
     planner = pachs.Planner()
     env = gym.make("pachs/PushT-v0", variant="random").unwrapped
     obs, info = env.reset(seed=2)
-    r = planner.plan(info["problem"], budget={"time_limit_s": 20}, params={"threads": 2, "seed": 1})
+    # One thread, a seed and an edge budget: the same search on any machine, however loaded.
+    r = planner.plan(info["problem"], budget={"max_edges": EDGES}, params={"threads": 1, "seed": 1})
     assert r.solved, r.status
     np.testing.assert_allclose(info["state"], r.states[0], atol=1e-12)
     for i, a in enumerate(r.actions):
@@ -118,3 +121,26 @@ def test_gymnasiums_make_vec_builds_the_rust_stepped_vector():
     assert obs.shape == (4, 14) and obs.dtype == np.float32
     o, r, t, tr, _ = v.step(v.action_space.sample())
     assert o.shape == (4, 14) and r.shape == (4,) and t.dtype == bool
+
+
+def test_the_step_after_an_episode_ended_is_the_next_step_autoreset():
+    """An environment whose episode ended (a horizon of 3 truncates it) is not stepped on the
+    next vector step: it answers a fresh first observation with reward 0, not done, and then
+    plays its new episode."""
+    vec = pachs.gym.make_vec(2, "pusht", variant="random", horizon=3)
+    vec.reset(seed=0)
+    a = np.zeros((2, 2), np.float32)
+    a[:, 0] = 0.5
+    for _ in range(2):
+        _, _, term, trunc, _ = vec.step(a)
+        assert not (term | trunc).any()
+    _, _, term, trunc, _ = vec.step(a)
+    assert trunc.all() and not term.any()
+    obs, rew, term, trunc, info = vec.step(a)
+    assert (rew == 0).all() and not (term | trunc).any() and info["_valid"].all()
+    assert obs.shape == (2, 14)
+    for _ in range(2):
+        _, rew2, term2, trunc2, _ = vec.step(a)
+        assert (rew2 <= 0).all() and not (term2 | trunc2).any()
+    _, _, term3, trunc3, _ = vec.step(a)
+    assert trunc3.all(), "the new episodes count their own horizon (3 steps)"

@@ -22,7 +22,7 @@ pub trait ProblemSpec: Clone + Default + Serialize + DeserializeOwned + Send + S
     /// card sets one.
     const DEFAULT_W: f64;
     /// The domain the spec builds.
-    type Domain: Domain + 'static;
+    type Domain: Domain + Clone + 'static;
     /// The domain's hand-made proposer (the planner's choice when no model is loaded).
     type Hand: Proposer + 'static;
 
