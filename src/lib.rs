@@ -17,7 +17,8 @@
 //! [`train`] (SAC in Burn with autodiff, which made the models shipped in `weights/`). On top:
 //! [`planner`] (a long-lived [`planner::Planner`] owning the models, one shared dispatcher per
 //! model, `plan` from any thread), [`replan`] (closed-loop execution in an
-//! [`domain::execution::ExecutionWorld`] that need not be the planning model),
+//! [`domain::execution::ExecutionWorld`] that need not be the planning model), [`render`]
+//! (plans drawn as SVG),
 //! `serve` (the HTTP service on a planner, behind the default `serve` feature). The `pachs`
 //! command line, its benches and the experiment runner (the paper's suites, sharded and
 //! resumable, and their reports) are a separate crate of the workspace, `pachs-cli` (`cli/`),
@@ -52,6 +53,7 @@ pub mod models;
 pub mod planner;
 pub mod policy;
 pub mod problem;
+pub mod render;
 pub mod replan;
 pub mod search;
 #[cfg(feature = "serve")]

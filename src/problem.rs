@@ -31,11 +31,10 @@ pub enum Problem {
 
 /// What is done with a built problem: [`Problem::visit`] calls [`ProblemVisitor::visit`] with
 /// the spec (its type gives the start layout, [`ProblemSpec::parse_state`], and the default
-/// weight), the domain and the domain's hand-made proposer.
+/// weight) and the domain.
 pub trait ProblemVisitor {
     /// The visit's result.
     type Out;
-    /// Visits one built problem.
     /// Visits one built problem (the visitor asks the spec for its hand-made proposer,
     /// [`ProblemSpec::hand_proposer`], only when it plans with it).
     fn visit<S: ProblemSpec>(self, spec: &S, domain: &S::Domain) -> Self::Out;
@@ -99,14 +98,14 @@ impl Problem {
         if let Problem::PandaShelf(s) = self {
             if let Some(id) = s.test_index() {
                 if let Some(d) = cache.panda.get(id) {
-                    return Ok(visit_built(s, d, visitor));
+                    return Ok(visitor.visit(s, d));
                 }
             }
         }
         match self {
-            Problem::Toy(s) => Ok(visit_built(s, &s.build()?, visitor)),
-            Problem::PandaShelf(s) => Ok(visit_built(s, &s.build()?, visitor)),
-            Problem::Pusht(s) => Ok(visit_built(s, &s.build()?, visitor)),
+            Problem::Toy(s) => Ok(visitor.visit(s, &s.build()?)),
+            Problem::PandaShelf(s) => Ok(visitor.visit(s, &s.build()?)),
+            Problem::Pusht(s) => Ok(visitor.visit(s, &s.build()?)),
         }
     }
 
@@ -199,10 +198,6 @@ impl From<PushTProblem> for Problem {
     fn from(s: PushTProblem) -> Self {
         Problem::Pusht(s)
     }
-}
-
-fn visit_built<S: ProblemSpec, V: ProblemVisitor>(spec: &S, domain: &S::Domain, v: V) -> V::Out {
-    v.visit(spec, domain)
 }
 
 #[cfg(test)]

@@ -28,7 +28,8 @@ def main() -> None:
           f"{r.report['edges_evaluated']} edges")
     if r.solved:
         planner.verify(r)  # replays the plan through the domain
-    print("drew", pachs.draw.plan_svg(problem, r.states, a.out))
+    title = f"PushT {a.variant}, fresh instance {a.instance_seed}: {r.status} in {r.steps} actions"
+    print("drew", pachs.draw.plan_svg(problem, r.states, a.out, title))
 
 
 if __name__ == "__main__":

@@ -21,7 +21,6 @@ them (docs/service.md): e.g. ``{"domain": "pusht", "variant": "random", "instanc
 from __future__ import annotations
 
 import json
-import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Optional
@@ -77,7 +76,8 @@ class PlanResult:
     ``costs`` (n,) float64, ``heuristic`` (n,) float64: the cost-to-go each plan edge was ranked
     by (PACHS and ePA*SE; ``None`` for the rollouts and beam). ``status`` says how the search
     stopped (``solved``, ``budget_exhausted``, ``timed_out``, ``cancelled``, ``no_solution``);
-    ``report`` is the whole JSON answer (``stats``, ``goal``, ``proposer``, ...).
+    ``report`` is the rest of the JSON answer (``stats``, ``goal``, ``proposer``, ...; the plan
+    is the arrays).
     """
 
     status: str
@@ -277,21 +277,3 @@ class Planner:
         latency), or ``None`` without a model."""
         s = self._inner.dispatcher_stats(domain)
         return None if s is None else json.loads(s)
-
-
-def plan_in_thread(planner: Planner, problem: Mapping[str, Any], **kw: Any):
-    """Starts ``planner.plan(problem, **kw)`` on a thread with a fresh :class:`CancelToken`;
-    returns ``(thread, token, box)`` where ``box["result"]`` (or ``box["error"]``) is filled
-    when the thread ends."""
-    token = CancelToken()
-    box: dict[str, Any] = {}
-
-    def run() -> None:
-        try:
-            box["result"] = planner.plan(problem, cancel=token, **kw)
-        except PachsError as e:  # noqa: PERF203
-            box["error"] = e
-
-    t = threading.Thread(target=run, daemon=True)
-    t.start()
-    return t, token, box

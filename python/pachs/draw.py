@@ -78,45 +78,13 @@ def raster(cfg: Mapping[str, Any], state: Sequence[float], size: int = 96) -> np
     return img
 
 
-def plan_svg(problem: Mapping[str, Any], states: np.ndarray, path: str | Path, every: int = 10) -> Path:
-    """An SVG of a PushT plan: the goal T, the obstacles, the block every ``every`` states
-    (fading in), the pusher's path, and the start and final block outlined."""
-    cfg = config(problem)
-    x0, y0, x1, y1 = cfg["workspace"]
-    scale = 800 / (x1 - x0)
-    w, h = 800, int(round((y1 - y0) * scale))
-
-    def pt(x: float, y: float) -> str:
-        return f"{(x - x0) * scale:.1f},{(y1 - y) * scale:.1f}"
-
-    def poly(p: np.ndarray, style: str) -> str:
-        return f'<polygon points="{" ".join(pt(*c) for c in p)}" {style}/>'
-
-    out = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}">',
-           f'<rect width="{w}" height="{h}" fill="white" stroke="black"/>']
-    g = cfg["goal"]
-    out += [poly(p, 'fill="#3ca03c" fill-opacity="0.35"') for p in t_polygons(g["x"], g["y"], g["yaw"])]
-    for o in cfg.get("obstacles", []):
-        if o["type"] == "disc":
-            (cx, cy), r = o["center"], o["radius"]
-            out.append(f'<circle cx="{(cx - x0) * scale:.1f}" cy="{(y1 - cy) * scale:.1f}" r="{r * scale:.1f}" fill="#5a5a5a"/>')
-        elif o["type"] == "box":
-            (cx, cy), (hx, hy), a = o["center"], o["half"], o.get("yaw", 0.0)
-            c, s = np.cos(a), np.sin(a)
-            corners = np.array([[cx + c * u - s * v, cy + s * u + c * v] for u, v in ((-hx, -hy), (hx, -hy), (hx, hy), (-hx, hy))])
-            out.append(poly(corners, 'fill="#5a5a5a"'))
-    states = np.asarray(states, dtype=np.float64)
-    n = len(states)
-    for i in sorted(set(range(0, n, max(1, every))) | {n - 1}):
-        alpha = 0.15 + 0.6 * i / max(1, n - 1)
-        style = f'fill="#466ec8" fill-opacity="{alpha:.2f}"'
-        if i in (0, n - 1):
-            style += ' stroke="black" stroke-width="1.5"'
-        out += [poly(p, style) for p in t_polygons(*states[i, 2:5])]
-    out.append(f'<polyline points="{" ".join(pt(x, y) for x, y in states[:, :2])}" fill="none" stroke="#dc3c28" stroke-width="2"/>')
-    out.append("</svg>")
+def plan_svg(problem: Mapping[str, Any], states: np.ndarray, path: str | Path, title: str = "") -> Path:
+    """An SVG of a PushT plan through ``states`` (n, 5): the workspace, obstacles, the goal T,
+    the block's poses fading in and the pusher's path, drawn by the library's renderer (the
+    picture ``pachs render`` draws)."""
+    s = np.ascontiguousarray(states, dtype=np.float64)
     p = Path(path)
-    p.write_text("\n".join(out))
+    p.write_text(_native.pusht_plan_svg(json.dumps(dict(problem)), s, title))
     return p
 
 

@@ -16,8 +16,9 @@
 Observations are the domain's own (what the shipped models read: 6 values on the toy, 16 on
 the Panda, 14 on PushT), float32. Actions are the domain's (a 2-D pusher displacement, 7 joint
 increments), clipped to their bounds. The reward is the negated edge cost (the cost the search
-accumulates); a refused edge (a collision, leaving the workspace) ends the episode with reward
--1 (the trainer's ``collision_cost``); ``terminated`` at the goal, ``truncated`` after the
+accumulates); a refused edge (a collision, leaving the workspace) is not taken, as in the
+trainer's environments: the state stays, at the reward ``-collision_cost`` of the domain's
+training config (1 on the toy and the Panda, 5 on PushT); ``terminated`` at the goal, ``truncated`` after the
 domain's default horizon (PushT 200 steps, the others 100) unless ``horizon`` is given.
 ``info`` holds ``valid``, ``cost``, ``distance_to_goal`` and ``state`` (the domain's state
 layout, what ``Planner.plan(start=...)`` takes).
@@ -39,15 +40,12 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 
 from . import _native
 
-_FIRST_FRESH = 0  # seeds map to instance seeds one to one
-
-
 def _problem_of(domain: str, variant: Optional[str]) -> Callable[[int], dict[str, Any]]:
     if domain == "pusht":
         v = variant or "fixed"
         if v not in ("fixed", "random", "obstacles"):
             raise ValueError(f"unknown PushT variant {v!r} (fixed, random, obstacles)")
-        return lambda seed: {"domain": "pusht", "variant": v, "instance_seed": _FIRST_FRESH + seed}
+        return lambda seed: {"domain": "pusht", "variant": v, "instance_seed": seed}
     if variant is not None:
         raise ValueError(f"variant is PushT's, not {domain}'s")
     if domain == "panda-shelf":
@@ -57,10 +55,9 @@ def _problem_of(domain: str, variant: Optional[str]) -> Callable[[int], dict[str
     raise ValueError(f"unknown domain {domain!r} (toy, panda-shelf, pusht)")
 
 
-def _spaces(domain: str, problem: dict[str, Any], horizon: Optional[int]):
-    probe = _native.Env(horizon)
-    probe.reset(json.dumps(problem))
-    obs_dim, low, high = probe.spaces()
+def _spaces(env: Any) -> tuple[spaces.Box, spaces.Box]:
+    """The observation and action spaces of a native environment that has been reset."""
+    obs_dim, low, high = env.spaces()
     obs = spaces.Box(-np.inf, np.inf, (obs_dim,), np.float32)
     act = spaces.Box(np.asarray(low, np.float32), np.asarray(high, np.float32), dtype=np.float32)
     return obs, act
@@ -81,7 +78,8 @@ class PachsEnv(gym.Env):
         self.render_mode = render_mode
         self._problem = _problem_of(domain, variant)
         self._env = _native.Env(horizon)
-        self.observation_space, self.action_space = _spaces(domain, self._problem(0), horizon)
+        self._env.reset(json.dumps(self._problem(0)))
+        self.observation_space, self.action_space = _spaces(self._env)
         self._cfg: Optional[dict] = None
         self._state = None
 
@@ -128,15 +126,16 @@ class PachsVectorEnv(VectorEnv):
         self.domain = domain
         self._problem = _problem_of(domain, variant)
         self._env = _native.VecEnv(num_envs, horizon)
-        self.single_observation_space, self.single_action_space = _spaces(domain, self._problem(0), horizon)
+        probe = _native.Env(horizon)
+        probe.reset(json.dumps(self._problem(0)))
+        self.single_observation_space, self.single_action_space = _spaces(probe)
         self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, num_envs)
         self.action_space = gym.vector.utils.batch_space(self.single_action_space, num_envs)
         self._done = np.zeros(num_envs, dtype=bool)
-        self._rng = np.random.default_rng()
 
     def _seeds(self, seed: Any) -> list[int]:
         if seed is None:
-            return [int(self._rng.integers(0, 2**31)) for _ in range(self.num_envs)]
+            return [int(self.np_random.integers(0, 2**31)) for _ in range(self.num_envs)]
         if isinstance(seed, (list, tuple, np.ndarray)):
             if len(seed) != self.num_envs:
                 raise ValueError(f"{len(seed)} seeds for {self.num_envs} environments")
@@ -145,11 +144,10 @@ class PachsVectorEnv(VectorEnv):
 
     def reset(self, *, seed: Any = None, options: Optional[dict] = None):
         """Resets every environment: environment ``i`` with ``seed + i`` (or ``seed[i]`` of a
-        list); later autoresets draw their seeds from the generator this seed starts."""
-        super().reset(seed=seed if isinstance(seed, int) else None)
+        list); later autoresets draw their seeds from ``np_random``, which this seed (or the
+        list's first) seeds."""
         if seed is not None:
-            first = seed if isinstance(seed, int) else int(seed[0])
-            self._rng = np.random.default_rng(first)
+            super().reset(seed=int(seed) if isinstance(seed, (int, np.integer)) else int(seed[0]))
         seeds = self._seeds(seed)
         obs = np.stack([self._env.reset(i, json.dumps(self._problem(s))) for i, s in enumerate(seeds)])
         self._done[:] = False
@@ -162,7 +160,7 @@ class PachsVectorEnv(VectorEnv):
         done = self._done.copy()
         obs, reward, terminated, truncated, valid = self._env.step(a, done.tolist())
         for i in np.flatnonzero(done):
-            obs[i] = self._env.reset(int(i), json.dumps(self._problem(int(self._rng.integers(0, 2**31)))))
+            obs[i] = self._env.reset(int(i), json.dumps(self._problem(int(self.np_random.integers(0, 2**31)))))
         self._done = terminated | truncated
         ones = np.ones(self.num_envs, dtype=bool)
         return obs, reward, terminated, truncated, {"valid": valid, "_valid": ones}

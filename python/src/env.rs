@@ -4,26 +4,23 @@
 //! a step evaluates one edge through the domain:
 //!
 //! * the action is clipped to the domain's bounds, then evaluated;
-//! * reward = -(edge cost); an edge the domain refuses (a collision, leaving the workspace)
-//!   ends the episode (terminated) with reward `-collision_cost` (1, the trainer's) and the
-//!   state unchanged;
+//! * reward = -(edge cost); an edge the domain refuses (a collision, leaving the workspace) is
+//!   not taken, as in the trainer's environments: the state stays, at the reward
+//!   `-collision_cost` of the domain's training config (`TrainConfig::for_task`: 1 on the toy
+//!   and the Panda, 5 on PushT);
 //! * terminated at the goal; truncated after `horizon` steps (the domain's default horizon
 //!   unless given).
 
-use crate::{raise, BadRequestError, PachsError};
+use crate::{problem, raise, BadRequestError, PachsError};
 use numpy::ndarray::{Array1, Array2};
 use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArray2};
 use pachs::domain::Domain;
-use pachs::planner::PlannerError;
-use pachs::problem::{Problem, ProblemCache, ProblemSpec, ProblemVisitor};
+use pachs::problem::{ProblemCache, ProblemSpec, ProblemVisitor};
+use pachs::train::TrainConfig;
 use pyo3::prelude::*;
 
-/// What the trainer charges for a refused edge (`TrainConfig::collision_cost`).
-const COLLISION_COST: f64 = 1.0;
-
-/// One step's outcome.
+/// One step's outcome (its observation is written where the caller says).
 struct Step {
-    obs: Vec<f32>,
     reward: f64,
     terminated: bool,
     truncated: bool,
@@ -33,9 +30,20 @@ struct Step {
 
 /// A domain's episode behind an object-safe face (the state's type stays inside).
 trait Episode: Send + Sync {
-    fn observe(&self) -> Vec<f32>;
+    /// (observation length, action low, action high).
+    fn spaces(&self) -> Spaces;
+    fn action_dim(&self) -> usize;
+    fn observation_dim(&self) -> usize;
+    /// Appends the current observation to `out` (`Domain::observe` itself overwrites).
+    fn observe_into(&self, out: &mut Vec<f32>);
+    fn observe(&self) -> Vec<f32> {
+        let mut out = Vec::new();
+        self.observe_into(&mut out);
+        out
+    }
     fn state(&self) -> Vec<f64>;
-    fn step(&mut self, action: &[f32]) -> Step;
+    /// One step; the next observation is appended to `obs`.
+    fn step(&mut self, action: &[f32], obs: &mut Vec<f32>) -> Step;
     fn distance_to_goal(&self) -> f64;
 }
 
@@ -44,18 +52,34 @@ struct Typed<D: Domain> {
     state: D::State,
     steps: usize,
     horizon: usize,
+    collision_cost: f64,
+    /// The last observation (reused: no allocation per step).
+    scratch: Vec<f32>,
 }
 
+/// (observation length, action low, action high).
+type Spaces = (usize, Vec<f32>, Vec<f32>);
+
 impl<D: Domain> Episode for Typed<D> {
-    fn observe(&self) -> Vec<f32> {
-        let mut out = Vec::with_capacity(self.domain.observation_dim());
-        self.domain.observe(&self.state, &mut out);
-        out
+    fn spaces(&self) -> Spaces {
+        let b = self.domain.action_bounds();
+        (self.domain.observation_dim(), b.low, b.high)
+    }
+    fn action_dim(&self) -> usize {
+        self.domain.action_dim()
+    }
+    fn observation_dim(&self) -> usize {
+        self.domain.observation_dim()
+    }
+    fn observe_into(&self, out: &mut Vec<f32>) {
+        let mut o = Vec::with_capacity(self.domain.observation_dim());
+        self.domain.observe(&self.state, &mut o);
+        out.extend_from_slice(&o);
     }
     fn state(&self) -> Vec<f64> {
         self.domain.state_to_vec(&self.state)
     }
-    fn step(&mut self, action: &[f32]) -> Step {
+    fn step(&mut self, action: &[f32], obs: &mut Vec<f32>) -> Step {
         let b = self.domain.action_bounds();
         let a: Vec<f32> = action
             .iter()
@@ -68,10 +92,12 @@ impl<D: Domain> Episode for Typed<D> {
             self.state = t.next;
             (-t.cost, self.domain.is_goal(&self.state), true, t.cost)
         } else {
-            (-COLLISION_COST, true, false, 0.0)
+            (-self.collision_cost, false, false, 0.0)
         };
+        // `Domain::observe` overwrites its buffer: observe into this episode's own, then append.
+        self.domain.observe(&self.state, &mut self.scratch);
+        obs.extend_from_slice(&self.scratch);
         Step {
-            obs: self.observe(),
             reward,
             terminated,
             truncated: !terminated && self.steps >= self.horizon,
@@ -91,54 +117,27 @@ struct Make {
 }
 
 impl ProblemVisitor for Make {
-    type Out = Result<(Box<dyn Episode>, Dims), PlannerError>;
+    type Out = Box<dyn Episode>;
     fn visit<S: ProblemSpec>(self, _spec: &S, built: &S::Domain) -> Self::Out {
         let domain = built.clone();
-        let b = domain.action_bounds();
-        let dims = Dims {
-            obs: domain.observation_dim(),
-            low: b.low,
-            high: b.high,
-        };
         let state = domain.start();
-        let horizon = self.horizon.unwrap_or(S::KIND.default_horizon());
-        Ok((
-            Box::new(Typed {
-                domain,
-                state,
-                steps: 0,
-                horizon,
-            }),
-            dims,
-        ))
+        let collision_cost =
+            TrainConfig::for_task(S::KIND.name()).map_or(1.0, |c| c.collision_cost);
+        Box::new(Typed {
+            domain,
+            state,
+            steps: 0,
+            horizon: self.horizon.unwrap_or(S::KIND.default_horizon()),
+            collision_cost,
+            scratch: Vec::new(),
+        })
     }
 }
 
-#[derive(Clone, PartialEq)]
-struct Dims {
-    obs: usize,
-    low: Vec<f32>,
-    high: Vec<f32>,
-}
-
-fn problem(json: &str) -> PyResult<Problem> {
-    let v: serde_json::Value = serde_json::from_str(json)
-        .map_err(|e| BadRequestError::new_err(format!("malformed problem: {e}")))?;
-    let serde_json::Value::Object(m) = v else {
-        return Err(BadRequestError::new_err("a problem is a JSON object"));
-    };
-    Problem::from_json(m).map_err(|e| raise(e.into()))
-}
-
-fn start(
-    cache: &ProblemCache,
-    json: &str,
-    horizon: Option<usize>,
-) -> PyResult<(Box<dyn Episode>, Dims)> {
+fn start(cache: &ProblemCache, json: &str, horizon: Option<usize>) -> PyResult<Box<dyn Episode>> {
     problem(json)?
         .visit(cache, Make { horizon })
-        .map_err(|e| raise(e.into()))?
-        .map_err(raise)
+        .map_err(|e| raise(e.into()))
 }
 
 /// One environment. `reset(problem_json)` starts an episode of that problem.
@@ -146,7 +145,7 @@ fn start(
 pub struct Env {
     cache: ProblemCache,
     horizon: Option<usize>,
-    episode: Option<(Box<dyn Episode>, Dims)>,
+    episode: Option<Box<dyn Episode>>,
 }
 
 fn not_reset() -> PyErr {
@@ -176,8 +175,8 @@ impl Env {
     ) -> PyResult<(Bound<'py, PyArray1<f32>>, Bound<'py, PyArray1<f64>>)> {
         let e = py.detach(|| start(&self.cache, problem_json, self.horizon))?;
         let out = (
-            Array1::from(e.0.observe()).into_pyarray(py),
-            Array1::from(e.0.state()).into_pyarray(py),
+            Array1::from(e.observe()).into_pyarray(py),
+            Array1::from(e.state()).into_pyarray(py),
         );
         self.episode = Some(e);
         Ok(out)
@@ -197,11 +196,12 @@ impl Env {
         bool,
         (bool, f64, f64, Bound<'py, PyArray1<f64>>),
     )> {
-        let (e, d) = self.episode.as_mut().ok_or_else(not_reset)?;
-        check_action(&action, d)?;
-        let s = py.detach(|| e.step(&action));
+        let e = self.episode.as_mut().ok_or_else(not_reset)?;
+        check_action(&action, e.action_dim())?;
+        let mut obs = Vec::new();
+        let s = py.detach(|| e.step(&action, &mut obs));
         Ok((
-            Array1::from(s.obs).into_pyarray(py),
+            Array1::from(obs).into_pyarray(py),
             s.reward,
             s.terminated,
             s.truncated,
@@ -215,17 +215,15 @@ impl Env {
     }
 
     /// (observation length, action low, action high) of the current episode.
-    fn spaces(&self) -> PyResult<(usize, Vec<f32>, Vec<f32>)> {
-        let (_, d) = self.episode.as_ref().ok_or_else(not_reset)?;
-        Ok((d.obs, d.low.clone(), d.high.clone()))
+    fn spaces(&self) -> PyResult<Spaces> {
+        Ok(self.episode.as_ref().ok_or_else(not_reset)?.spaces())
     }
 }
 
-fn check_action(a: &[f32], d: &Dims) -> PyResult<()> {
-    if a.len() != d.low.len() {
+fn check_action(a: &[f32], dim: usize) -> PyResult<()> {
+    if a.len() != dim {
         return Err(BadRequestError::new_err(format!(
-            "an action has {} values here, got {}",
-            d.low.len(),
+            "an action has {dim} values here, got {}",
             a.len()
         )));
     }
@@ -243,7 +241,7 @@ fn check_action(a: &[f32], d: &Dims) -> PyResult<()> {
 pub struct VecEnv {
     cache: ProblemCache,
     horizon: Option<usize>,
-    slots: Vec<Option<(Box<dyn Episode>, Dims)>>,
+    slots: Vec<Option<Box<dyn Episode>>>,
 }
 
 #[pymethods]
@@ -273,20 +271,20 @@ impl VecEnv {
             return Err(BadRequestError::new_err(format!("slot {i} of {n}")));
         }
         let e = py.detach(|| start(&self.cache, problem_json, self.horizon))?;
-        if let Some(Some((_, d))) = self.slots.iter().find(|s| s.is_some()) {
-            if *d != e.1 {
+        if let Some(Some(other)) = self.slots.iter().find(|s| s.is_some()) {
+            if other.spaces() != e.spaces() {
                 return Err(BadRequestError::new_err(
                     "every slot of a VecEnv must have the same spaces (one domain)",
                 ));
             }
         }
-        let obs = Array1::from(e.0.observe()).into_pyarray(py);
+        let obs = Array1::from(e.observe()).into_pyarray(py);
         self.slots[i] = Some(e);
         Ok(obs)
     }
 
     /// Steps every slot with its row of `actions` (n, action_dim), except those `skip` marks
-    /// (they are left as they are and answer their current observation, reward 0): (observations
+    /// (they are left as they are and answer zeros, reward 0: the caller resets them): (observations
     /// (n, obs), rewards (n,), terminated (n,), truncated (n,), valid (n,)).
     #[allow(clippy::type_complexity)]
     #[pyo3(signature = (actions, skip=None))]
@@ -317,23 +315,34 @@ impl VecEnv {
                 skip.len()
             )));
         }
-        let rows: Vec<Vec<f32>> = a.rows().into_iter().map(|r| r.to_vec()).collect();
-        for ((slot, row), skip) in self.slots.iter().zip(&rows).zip(&skip) {
-            let (_, d) = slot.as_ref().ok_or_else(not_reset)?;
+        let flat = actions
+            .as_slice()
+            .map_err(|_| BadRequestError::new_err("actions must be a contiguous array"))?;
+        let ad = a.ncols();
+        if ad == 0 {
+            return Err(BadRequestError::new_err(
+                "actions must have at least one column",
+            ));
+        }
+        let mut od = 0;
+        for ((slot, skip), row) in self.slots.iter().zip(&skip).zip(flat.chunks(ad)) {
+            let e = slot.as_ref().ok_or_else(not_reset)?;
+            od = e.observation_dim();
             if !skip {
-                check_action(row, d)?;
+                check_action(row, e.action_dim())?;
             }
         }
+        let mut obs = Vec::with_capacity(n * od);
         let steps: Vec<Step> = py.detach(|| {
             self.slots
                 .iter_mut()
-                .zip(&rows)
+                .zip(flat.chunks(ad))
                 .zip(&skip)
                 .map(|((s, r), skip)| {
-                    let e = &mut s.as_mut().expect("checked above").0;
+                    let e = s.as_mut().expect("checked above");
                     if *skip {
+                        obs.extend(std::iter::repeat_n(0.0, od));
                         Step {
-                            obs: e.observe(),
                             reward: 0.0,
                             terminated: false,
                             truncated: false,
@@ -341,13 +350,11 @@ impl VecEnv {
                             cost: 0.0,
                         }
                     } else {
-                        e.step(r)
+                        e.step(r, &mut obs)
                     }
                 })
                 .collect()
         });
-        let od = steps.first().map_or(0, |s| s.obs.len());
-        let obs: Vec<f32> = steps.iter().flat_map(|s| s.obs.iter().copied()).collect();
         let obs =
             Array2::from_shape_vec((n, od), obs).map_err(|e| PachsError::new_err(e.to_string()))?;
         let col = |f: &dyn Fn(&Step) -> bool| {

@@ -10,6 +10,7 @@ use numpy::ndarray::{Array1, Array2};
 use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArray2, PyReadonlyArray3};
 use pachs::planner::{ModelOptions, PlanRequest, Planner as Inner, PlannerConfig, PlannerError};
 use pachs::policy::ProposerHandle;
+use pachs::problem::Problem;
 use pachs::search::{Algorithm, Cancel};
 use pyo3::create_exception;
 use pyo3::exceptions::PyException;
@@ -75,6 +76,16 @@ pub(crate) fn raise(e: PlannerError) -> PyErr {
 fn request(json: &str) -> PyResult<PlanRequest> {
     serde_json::from_str(json)
         .map_err(|e| BadRequestError::new_err(format!("malformed request: {e}")))
+}
+
+/// A problem from its JSON text (`{"domain": ..., fields}`, as a plan request names it).
+pub(crate) fn problem(json: &str) -> PyResult<Problem> {
+    let v: serde_json::Value = serde_json::from_str(json)
+        .map_err(|e| BadRequestError::new_err(format!("malformed problem: {e}")))?;
+    let serde_json::Value::Object(m) = v else {
+        return Err(BadRequestError::new_err("a problem is a JSON object"));
+    };
+    Problem::from_json(m).map_err(|e| raise(e.into()))
 }
 
 /// A cancel token: hand it to `Planner.plan(cancel=...)` and call `cancel()` from any thread;
@@ -224,7 +235,7 @@ impl Planner {
     }
 
     /// Plans the request `request_json` (the JSON of `POST /v1/plan`). Returns the report's
-    /// JSON text and the plan as arrays ([`PlanArrays`]).
+    /// JSON text without its plan, and the plan as arrays ([`PlanArrays`]).
     #[pyo3(signature = (request_json, cancel=None))]
     fn plan<'py>(
         &self,
@@ -234,10 +245,14 @@ impl Planner {
     ) -> PyResult<(String, PlanArrays<'py>)> {
         let req = request(request_json)?;
         let cancel = cancel.map(|c| c.0.clone());
-        let report = py.detach(|| self.0.plan(&req, cancel)).map_err(raise)?;
+        let mut report = py.detach(|| self.0.plan(&req, cancel)).map_err(raise)?;
         let kind = req.problem.kind();
         let ranked = matches!(req.algorithm, Algorithm::Pachs | Algorithm::Epase);
         let arrays = plan_arrays(py, &report, kind.state_dim(), kind.action_dim(), ranked)?;
+        // The plan travels as the arrays; the report's text goes without it.
+        if let Some(r) = report.as_object_mut() {
+            r.remove("plan");
+        }
         Ok((report.to_string(), arrays))
     }
 
@@ -347,6 +362,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(dims, m)?)?;
     m.add_function(wrap_pyfunction!(draw::pusht_config, m)?)?;
     m.add_function(wrap_pyfunction!(draw::t_polygons_at, m)?)?;
+    m.add_function(wrap_pyfunction!(draw::pusht_plan_svg, m)?)?;
     m.add("PachsError", py.get_type::<PachsError>())?;
     m.add("BadRequestError", py.get_type::<BadRequestError>())?;
     m.add("DomainError", py.get_type::<DomainError>())?;

@@ -57,16 +57,17 @@ def test_the_reward_is_the_negated_edge_cost_and_a_plan_reaches_the_goal():
     assert terminated
 
 
-def test_a_refused_edge_ends_the_episode():
-    """The toy's start faces the wall: pushing into it until an edge is refused terminates with
-    the collision reward and leaves the state where it was."""
+def test_a_refused_edge_is_not_taken_at_the_collision_cost():
+    """The toy's start faces the wall: pushing into it until an edge is refused gives the toy's
+    training collision cost (1) as a negative reward and leaves the state where it was, without
+    ending the episode (the trainer's rule)."""
     env = gym.make("pachs/Toy-v0").unwrapped
     _, info = env.reset(seed=0)
     for _ in range(50):
         before = info["state"]
         _, reward, terminated, truncated, info = env.step(np.array([1.0, 0.0], np.float32))
         if not info["valid"]:
-            assert terminated and reward == -1.0
+            assert not terminated and reward == -1.0
             np.testing.assert_array_equal(info["state"], before)
             return
         assert not terminated
@@ -139,6 +140,12 @@ def test_the_step_after_an_episode_ended_is_the_next_step_autoreset():
     obs, rew, term, trunc, info = vec.step(a)
     assert (rew == 0).all() and not (term | trunc).any() and info["_valid"].all()
     assert obs.shape == (2, 14)
+    # The new episodes are the instances of the seeds the vector drew from its np_random
+    # (seeded by reset(seed=0)), one per environment in order.
+    draw = np.random.default_rng(0)
+    for i in range(2):
+        first, _ = pachs.gym.PachsEnv("pusht", "random", horizon=3).reset(seed=int(draw.integers(0, 2**31)))
+        np.testing.assert_array_equal(obs[i], first)
     for _ in range(2):
         _, rew2, term2, trunc2, _ = vec.step(a)
         assert (rew2 <= 0).all() and not (term2 | trunc2).any()

@@ -10,6 +10,7 @@ import subprocess
 import threading
 import time
 from pathlib import Path
+from typing import Any, Mapping
 
 import numpy as np
 import pytest
@@ -17,6 +18,24 @@ import pytest
 import pachs
 
 ROOT = Path(__file__).resolve().parents[2]
+
+
+def plan_in_thread(planner: pachs.Planner, problem: Mapping[str, Any], **kw: Any):
+    """Starts ``planner.plan(problem, **kw)`` on a thread with a fresh :class:`CancelToken`;
+    returns ``(thread, token, box)`` where ``box["result"]`` (or ``box["error"]``) is filled
+    when the thread ends."""
+    token = pachs.CancelToken()
+    box: dict[str, Any] = {}
+
+    def run() -> None:
+        try:
+            box["result"] = planner.plan(problem, cancel=token, **kw)
+        except pachs.PachsError as e:
+            box["error"] = e
+
+    t = threading.Thread(target=run, daemon=True)
+    t.start()
+    return t, token, box
 
 
 @pytest.fixture(scope="module")
@@ -126,8 +145,8 @@ def test_a_truncated_weights_file_is_a_model_error(tmp_path):
 
 def test_the_gil_is_released_while_a_search_runs(planner):
     """While a search plans on another thread, this thread keeps running Python."""
-    t, token, box = pachs.plan_in_thread(
-        planner, {"domain": "toy", "toy": json.loads(json.dumps(_endless_toy()))},
+    t, token, box = plan_in_thread(
+        planner, {"domain": "toy", "toy": _endless_toy()},
         params={"threads": 1}, budget={"time_limit_s": 30})
     time.sleep(0.2)
     ticks, until = 0, time.monotonic() + 0.5

@@ -13,7 +13,7 @@
 use super::engine::{self, EdgeGenerator, EngineParams};
 use super::open::NodeId;
 use super::{check_positive, check_weight, Budget, SearchError, SearchReport, Stats};
-use crate::domain::Domain;
+use crate::domain::{Domain, MotionPrimitives};
 use serde::{Deserialize, Serialize};
 
 /// Parameters of ePA*SE.
@@ -76,7 +76,7 @@ impl Epase {
                 reason: format!("primitive {p:?} is outside the action bounds"),
             });
         }
-        let generator = PrimitiveGenerator { primitives };
+        let generator = PrimitiveGenerator { moves, primitives };
         let params = EngineParams {
             threads: self.config.threads,
             w: self.config.w,
@@ -95,23 +95,22 @@ impl Epase {
     }
 }
 
-struct PrimitiveGenerator {
+/// The domain's primitives from every state, each ranked by the domain's heuristic.
+struct PrimitiveGenerator<'a, S> {
+    moves: &'a dyn MotionPrimitives<State = S>,
     primitives: Vec<Vec<f32>>,
 }
 
-impl<D: Domain> EdgeGenerator<D> for PrimitiveGenerator {
+impl<D: Domain> EdgeGenerator<D> for PrimitiveGenerator<'_, D::State> {
     fn generate(
         &self,
-        domain: &D,
+        _domain: &D,
         state: &D::State,
         _node: NodeId,
         _round: u32,
         stats: &mut Stats,
     ) -> Result<Vec<(Vec<f32>, f64)>, SearchError> {
-        // `plan` checked that the domain has them.
-        let h = domain
-            .motion_primitives()
-            .map_or(f64::NAN, |m| m.heuristic(state));
+        let h = self.moves.heuristic(state);
         if !h.is_finite() {
             stats.nan_proposals_dropped += self.primitives.len() as u64;
             return Ok(Vec::new());
@@ -123,9 +122,7 @@ impl<D: Domain> EdgeGenerator<D> for PrimitiveGenerator {
             .collect())
     }
 
-    fn successor_h(&self, domain: &D, next: &D::State, _edge_h: f64, _cost: f64) -> f64 {
-        domain
-            .motion_primitives()
-            .map_or(f64::INFINITY, |m| m.heuristic(next).max(0.0))
+    fn successor_h(&self, _domain: &D, next: &D::State, _edge_h: f64, _cost: f64) -> f64 {
+        self.moves.heuristic(next).max(0.0)
     }
 }

@@ -365,7 +365,7 @@ fn render_toy(a: &RenderArgs) -> Result<String, String> {
     let traces: Vec<_> = reports
         .iter()
         .zip(colors)
-        .map(|(r, color)| crate::experiments::svg::Trace {
+        .map(|(r, color)| pachs::render::Trace {
             label: format!(
                 "{}: {}, cost {:.2}, {} edges evaluated",
                 r.stats.algorithm,
@@ -377,7 +377,7 @@ fn render_toy(a: &RenderArgs) -> Result<String, String> {
             plan: r.outcome.plan(),
         })
         .collect();
-    Ok(crate::experiments::svg::toy_svg(&domain, &traces, 48.0))
+    Ok(pachs::render::toy_svg(&domain, &traces, 48.0))
 }
 
 /// The panda-shelf picture: one PACHS plan (by `network` or the hand-made proposer) in
@@ -402,11 +402,7 @@ fn render_panda(
         r.outcome.plan().cost(),
         r.stats.edges_evaluated
     );
-    Ok(crate::experiments::svg::panda_svg(
-        &domain,
-        r.outcome.plan(),
-        &title,
-    ))
+    Ok(pachs::render::panda_svg(&domain, r.outcome.plan(), &title))
 }
 
 /// The pusht picture: one PACHS plan (by `network` or the hand-made proposer) on a test-set
@@ -444,11 +440,7 @@ fn render_pusht(
         domain.overlap(r.outcome.plan().last()),
         r.stats.edges_evaluated
     );
-    Ok(crate::experiments::svg::pusht_svg(
-        &domain,
-        r.outcome.plan(),
-        &title,
-    ))
+    Ok(pachs::render::pusht_svg(&domain, r.outcome.plan(), &title))
 }
 
 /// Flags of `pachs render`.

@@ -6,7 +6,6 @@ pub mod closed_loop;
 pub mod reliability;
 pub mod report;
 pub mod suite;
-pub mod svg;
 pub mod threads;
 
 // The algorithm registry is `pachs::search::algorithm`; the JSON of one search,

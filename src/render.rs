@@ -1,7 +1,9 @@
-//! Pictures of toy plans as SVG, written by hand (no dependency).
+//! Pictures of plans as SVG, written by hand (no dependency): the toy, the Panda-Shelf arm and
+//! PushT from above. `pachs render` and the Python package (`pachs.draw.plan_svg`) draw with
+//! these.
 
-use pachs::domain::toy::{ToyDomain, ToyState};
-use pachs::search::Plan;
+use crate::domain::toy::{ToyDomain, ToyState};
+use crate::search::Plan;
 use std::fmt::Write;
 
 /// One plan to draw.
@@ -112,7 +114,7 @@ fn evenly_spaced(n: usize, k: usize) -> Vec<usize> {
 /// obstacles, the arm's link chain at evenly spaced steps fading in over time, the TCP path and
 /// the goal.
 pub fn panda_svg(
-    domain: &pachs::domain::panda::PandaDomain,
+    domain: &crate::domain::panda::PandaDomain,
     plan: &Plan<[f64; 7]>,
     title: &str,
 ) -> String {
@@ -158,8 +160,8 @@ type PandaView = (&'static str, usize, usize, [f64; 4]);
 
 /// The arm's link chain (link origins, flange, TCP) at every state of `plan`.
 fn arm_chains(plan: &Plan<[f64; 7]>) -> Vec<Vec<glam::DVec3>> {
+    use crate::domain::panda::kinematics::forward;
     use glam::DVec3;
-    use pachs::domain::panda::kinematics::forward;
     plan.states
         .iter()
         .map(|q| {
@@ -176,7 +178,7 @@ fn arm_chains(plan: &Plan<[f64; 7]>) -> Vec<Vec<glam::DVec3>> {
 /// obstacles, the arm at the `shown` steps, the TCP path and the goal.
 fn panda_view(
     s: &mut String,
-    domain: &pachs::domain::panda::PandaDomain,
+    domain: &crate::domain::panda::PandaDomain,
     view: &PandaView,
     x0: f64,
     px: f64,
@@ -247,13 +249,13 @@ fn panda_view(
 /// cylinder) as a disc, anything else as the box around its projected bounding box's corners.
 fn panda_obstacle(
     s: &mut String,
-    o: &pachs::domain::panda::scene::Obstacle,
+    o: &crate::domain::panda::scene::Obstacle,
     top_view: bool,
     px: f64,
     map: &impl Fn(glam::DVec3) -> (f64, f64),
 ) {
+    use crate::domain::panda::scene::Obstacle;
     use glam::DVec3;
-    use pachs::domain::panda::scene::Obstacle;
     let pose = o.pose();
     match o {
         Obstacle::Sphere { radius, .. } => {
@@ -343,11 +345,11 @@ impl PushTCanvas {
 /// A PushT plan from above: the workspace, obstacles, the goal T outlined, the block's poses
 /// fading in over time, and the pusher's path.
 pub fn pusht_svg(
-    domain: &pachs::domain::pusht::PushTDomain,
-    plan: &Plan<pachs::domain::pusht::PushTState>,
+    domain: &crate::domain::pusht::PushTDomain,
+    plan: &Plan<crate::domain::pusht::PushTState>,
     title: &str,
 ) -> String {
-    use pachs::domain::pusht::geometry::t_polygons;
+    use crate::domain::pusht::geometry::t_polygons;
     let c = domain.config();
     let ws = c.workspace;
     let px = 1100.0;
@@ -404,10 +406,10 @@ pub fn pusht_svg(
 /// Draws the PushT obstacles (discs and rotated boxes) in grey.
 fn pusht_obstacles(
     s: &mut String,
-    obstacles: &[pachs::domain::pusht::physics::Obstacle2],
+    obstacles: &[crate::domain::pusht::physics::Obstacle2],
     canvas: &PushTCanvas,
 ) {
-    use pachs::domain::pusht::physics::Obstacle2;
+    use crate::domain::pusht::physics::Obstacle2;
     for o in obstacles {
         match *o {
             Obstacle2::Disc { center, radius } => {
@@ -419,7 +421,7 @@ fn pusht_obstacles(
                 );
             }
             Obstacle2::Box { center, half, yaw } => {
-                let p = pachs::domain::pusht::geometry::Pose2::new(center[0], center[1], yaw);
+                let p = crate::domain::pusht::geometry::Pose2::new(center[0], center[1], yaw);
                 let corners = [
                     [-half[0], -half[1]],
                     [half[0], -half[1]],
@@ -441,10 +443,10 @@ fn pusht_obstacles(
 /// solid, the others as outlines fading in over time.
 fn pusht_block_poses(
     s: &mut String,
-    plan: &Plan<pachs::domain::pusht::PushTState>,
+    plan: &Plan<crate::domain::pusht::PushTState>,
     canvas: &PushTCanvas,
 ) {
-    use pachs::domain::pusht::geometry::t_polygons;
+    use crate::domain::pusht::geometry::t_polygons;
     let shown = evenly_spaced(plan.states.len(), 12);
     for (k, &i) in shown.iter().enumerate() {
         let last = k + 1 == shown.len();
