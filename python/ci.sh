@@ -32,5 +32,8 @@ rm -rf "$ENV"
 "$ENV/bin/pip" install -q "$WHEELS"/pachs-*.whl "numpy>=1.23" "pytest>=7" "gymnasium>=1.0,<2"
 # The tests compare with the command line's binary (the Rust tests built it).
 export PACHS_BIN="${PACHS_BIN:-$CARGO_TARGET_DIR/debug/pachs}"
+# A CleanRL checkpoint is written by real `torch.save` in an interpreter that has PyTorch: the
+# ManiSkill bridge's environment, which the Rust tests installed (not a dependency of pachs).
+export PACHS_TORCH_PYTHON="${PACHS_TORCH_PYTHON:-${PACHS_MANISKILL_HOME:-$HOME/.cache/pachs-maniskill}/venv/bin/python}"
 (cd "$HERE/tests" && "$ENV/bin/python" -m pytest -q -p no:cacheprovider .)
 echo "python/ci.sh: wheel built in $((built - start)) s, installed and tested in $(( $(date +%s) - built )) s" >&2

@@ -1,6 +1,6 @@
 """Writes the small PyTorch checkpoints under tests/fixtures/pt/ and their reference outputs.
 
-How the committed fixtures were made (PyTorch 2.15.0 CPU, numpy 2.4, safetensors 0.x):
+How the committed fixtures were made (PyTorch 2.16.0 CPU, numpy 2.4, safetensors 0.x):
 
     python3 -m venv /tmp/torchenv && /tmp/torchenv/bin/pip install torch numpy safetensors
     /tmp/torchenv/bin/python scripts/make_pt_fixtures.py tests/fixtures/pt
@@ -142,6 +142,8 @@ def main(out):
         os.path.join(out, "cleanrl_dict.pt"),
     )
     ref["cleanrl_dict.pt"] = outputs(a, q1, q2, obs, act)
+    # The loader reads the tuple itself (ZIP files): the same outputs.
+    ref["cleanrl_tuple.cleanrl_model"] = ref["cleanrl_dict.pt"]
     # The safetensors conversion documented in src/policy/weights/mod.rs, verbatim.
     import safetensors.torch as st
 
@@ -200,6 +202,14 @@ def main(out):
         {"actor": a.state_dict(), "qf1": q1.state_dict(), "qf2": bad},
         os.path.join(out, "maniskill_old_nan.pt"),
     )
+
+    # Tuples the loader refuses, each with the conversion to run: a pre-1.6 (non-ZIP) file,
+    # and a tuple that is not CleanRL's three state dicts. (Written last: they draw nothing
+    # from `gen`, so the files above stay as they were.)
+    a, q1, q2 = torch.load(tup)
+    torch.save((a, q1, q2), os.path.join(out, "cleanrl_tuple_legacy.cleanrl_model"),
+               _use_new_zipfile_serialization=False)
+    torch.save((a, q1), os.path.join(out, "cleanrl_pair.pt"))
 
     with open(os.path.join(out, "reference.json"), "w") as f:
         json.dump({"torch": torch.__version__, "files": ref}, f, indent=1)

@@ -176,14 +176,33 @@ fn load_err(path: &Path, layout: Layout) -> WeightsError {
 }
 
 #[test]
-fn a_cleanrl_tuple_is_refused_with_the_conversion() {
-    let e = load_err(&fixture("cleanrl_tuple.cleanrl_model"), Layout::Cleanrl);
-    match &e {
-        WeightsError::Unsupported(m) => {
-            assert!(m.contains("tuple"), "{m}");
-            assert!(m.contains(CLEANRL_TUPLE_CONVERSION), "{m}");
+fn a_cleanrl_tuple_loads_directly_and_matches_pytorch() {
+    // `torch.save((actor, qf1, qf2))` as CleanRL writes it: the same networks as the dict.
+    check_against_pytorch("cleanrl_tuple.cleanrl_model", Layout::Cleanrl, false, false);
+    let path = fixture("cleanrl_tuple.cleanrl_model");
+    let before = std::fs::read(&path).unwrap();
+    let c = weights::load_checkpoint(&path, Layout::Cleanrl, None, &Device::flex()).unwrap();
+    assert_eq!(c.format, Format::Pytorch);
+    assert_eq!(
+        std::fs::read(&path).unwrap(),
+        before,
+        "the file is left as it was"
+    );
+}
+
+#[test]
+fn tuples_the_loader_cannot_map_are_refused_with_the_conversion() {
+    for (file, why) in [
+        ("cleanrl_tuple_legacy.cleanrl_model", "pre-1.6"),
+        ("cleanrl_pair.pt", "[\"0\", \"1\"]"),
+    ] {
+        match &load_err(&fixture(file), Layout::Cleanrl) {
+            WeightsError::Unsupported(m) => {
+                assert!(m.contains("tuple") && m.contains(why), "{file}: {m}");
+                assert!(m.contains(CLEANRL_TUPLE_CONVERSION), "{file}: {m}");
+            }
+            other => panic!("{file}: {other}"),
         }
-        other => panic!("{other}"),
     }
 }
 

@@ -1,11 +1,14 @@
 """A model from Python training: a CleanRL-layout SAC checkpoint written here with NumPy alone
 (safetensors is a JSON header and raw little-endian tensors), loaded by the planner, its
-critic's answers equal to a NumPy forward pass, and planned with."""
+critic's answers equal to a NumPy forward pass, and planned with; and a CleanRL `.cleanrl_model`
+(the tuple `torch.save` writes) made by PyTorch itself, loaded as it is."""
 
 from __future__ import annotations
 
 import json
+import os
 import struct
+import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -107,3 +110,62 @@ def test_q_values_refuses_wrong_shapes_and_nan(checkpoint):
         p.q_values("pusht", obs, np.zeros((2, 1, ACT), dtype=np.float32))
     # Still usable.
     assert p.q_values("toy", obs, np.zeros((2, 1, ACT), dtype=np.float32)).shape == (2, 1)
+
+
+# A real `torch.save` of CleanRL's tuple, in an interpreter that has PyTorch (the ManiSkill
+# bridge's environment, which CI installs before these tests: PACHS_TORCH_PYTHON names it).
+# PyTorch is not a dependency of pachs; this script writes the checkpoint and PyTorch's own Q
+# values for it, and the planner loads the `.cleanrl_model` as it is, tuple and all.
+TORCH_SCRIPT = r"""
+import json, sys, torch, torch.nn as nn
+OBS, ACT, H = 6, 2, 32
+torch.manual_seed(5)
+class Actor(nn.Module):  # CleanRL sac_continuous_action.py's names and buffers
+    def __init__(self):
+        super().__init__()
+        self.fc1, self.fc2 = nn.Linear(OBS, H), nn.Linear(H, H)
+        self.fc_mean, self.fc_logstd = nn.Linear(H, ACT), nn.Linear(H, ACT)
+        self.register_buffer("action_scale", torch.ones(ACT))
+        self.register_buffer("action_bias", torch.zeros(ACT))
+class SoftQNetwork(nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.fc1, self.fc2, self.fc3 = nn.Linear(OBS + ACT, H), nn.Linear(H, H), nn.Linear(H, 1)
+    def forward(self, x, a):
+        x = torch.cat([x, a], 1)
+        return self.fc3(torch.relu(self.fc2(torch.relu(self.fc1(x)))))
+actor, qf1, qf2 = Actor(), SoftQNetwork(), SoftQNetwork()
+torch.save((actor.state_dict(), qf1.state_dict(), qf2.state_dict()), sys.argv[1])
+obs, act = torch.rand(5, OBS) * 2 - 1, torch.rand(5, ACT) * 2 - 1
+with torch.no_grad():
+    q = torch.minimum(qf1(obs, act), qf2(obs, act))[:, 0]
+json.dump({"obs": obs.tolist(), "act": act.tolist(), "min_q": q.tolist()}, open(sys.argv[2], "w"))
+"""
+
+
+def torch_python() -> str:
+    exe = os.environ.get("PACHS_TORCH_PYTHON")
+    if exe and subprocess.run([exe, "-c", "import torch"], capture_output=True).returncode == 0:
+        return exe
+    why = f"no interpreter with PyTorch (PACHS_TORCH_PYTHON={exe!r})"
+    if os.environ.get("PACHS_REQUIRE_TORCH") == "1":
+        pytest.fail(why)
+    pytest.skip(why)
+
+
+def test_a_cleanrl_model_written_by_torch_loads_as_it_is_and_plans(tmp_path):
+    exe = torch_python()
+    ckpt, ref = tmp_path / "run.cleanrl_model", tmp_path / "reference.json"
+    subprocess.run([exe, "-c", TORCH_SCRIPT, str(ckpt), str(ref)], check=True)
+    r = json.loads(ref.read_text())
+    p = pachs.Planner({"toy": ckpt}, layouts={"toy": "cleanrl"})
+    obs = np.asarray(r["obs"], dtype=np.float32)
+    act = np.asarray(r["act"], dtype=np.float32)[:, None, :]
+    got = p.q_values("toy", obs, act)[:, 0]
+    # No model card: Q is a negated cost, so the cost-to-go is -min(Q1, Q2).
+    np.testing.assert_allclose(got, -np.asarray(r["min_q"]), rtol=1e-5, atol=1e-5)
+    res = p.plan({"domain": "toy", "toy": {}}, proposer="model", params={"threads": 1, "seed": 1},
+                 budget={"max_edges": 2000})
+    assert res.stats["proposer_calls"] > 0
+    if res.solved:
+        p.verify(res)

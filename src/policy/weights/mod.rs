@@ -28,17 +28,19 @@
 //! files are read with Burn's `pytorch-reader` (the reader inside burn-store), which needs a
 //! dict at the root: nested dicts and lists flatten with dots (`qfs.0.net.0.weight`), which is
 //! how ManiSkill's checkpoints and a dict of CleanRL state dicts load directly. A CleanRL
-//! `.cleanrl_model` holds the tuple `(actor, qf1, qf2)` instead; the loader refuses it and says
-//! to convert it, either to a dict ([`CLEANRL_TUPLE_CONVERSION`]) or to one safetensors file
-//! with two lines of Python:
+//! `.cleanrl_model` holds the tuple `(actor, qf1, qf2)` instead; it loads directly too: the
+//! archive is copied to a temporary file with its pickle's root wrapped in a dict, and the three
+//! entries are named `actor.`, `qf1.`, `qf2.`. A pre-1.6 (non-ZIP) tuple file, or a tuple of
+//! other than three state dicts, is refused with the conversion to a dict
+//! ([`CLEANRL_TUPLE_CONVERSION`]); the two lines of Python that make one safetensors file of it:
 //!
 //! ```python
 //! import torch, safetensors.torch as st
 //! a, q1, q2 = torch.load("run.cleanrl_model"); st.save_file({**{"actor."+k: v for k, v in a.items()}, **{"qf1."+k: v for k, v in q1.items()}, **{"qf2."+k: v for k, v in q2.items()}}, "model.safetensors")
 //! ```
 //!
-//! (`scripts/make_pt_fixtures.py` runs both conversions on a real `torch.save` file; the tests
-//! load the results and compare with PyTorch's outputs.)
+//! (`scripts/make_pt_fixtures.py` runs both conversions on a real `torch.save` tuple; the
+//! tests load the tuple and both results and compare with PyTorch's outputs.)
 //!
 //! Everything is checked on load, each failure a [`WeightsError`] naming the problem:
 //! truncated or malformed files, missing and extra keys, dtypes other than f32/f64 (f16 and
@@ -125,8 +127,8 @@ pub enum WeightsError {
     /// An unknown layout name.
     #[error("unknown layout `{0}` (pachs, cleanrl, maniskill)")]
     Layout(String),
-    /// A checkpoint this loader understands but cannot map onto the SAC model (a tuple at the
-    /// root, more than two Q networks, a state projection, ...); the message says what to do.
+    /// A checkpoint this loader understands but cannot map onto the SAC model (a tuple it
+    /// cannot name, more than two Q networks, a state projection, ...); the message says what to do.
     #[error("unsupported checkpoint: {0}")]
     Unsupported(String),
 }
