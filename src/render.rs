@@ -1,6 +1,7 @@
 //! Pictures of plans as SVG, written by hand (no dependency): the toy, the Panda-Shelf arm and
 //! PushT from above. `pachs render` and the Python package (`pachs.draw.plan_svg`) draw with
-//! these.
+//! these. [`PandaPicture`] and [`panda_chain`] are the Panda's picture as data (world
+//! coordinates), for drawings made elsewhere (the Python environments' rasters).
 
 use crate::domain::toy::{ToyDomain, ToyState};
 use crate::search::Plan;
@@ -158,20 +159,101 @@ pub fn panda_svg(
 /// world range shown `[right min, right max, up min, up max]`, metres.
 type PandaView = (&'static str, usize, usize, [f64; 4]);
 
-/// The arm's link chain (link origins, flange, TCP) at every state of `plan`.
+/// The arm's link chain ([`panda_chain`]) at every state of `plan`.
 fn arm_chains(plan: &Plan<[f64; 7]>) -> Vec<Vec<glam::DVec3>> {
-    use crate::domain::panda::kinematics::forward;
-    use glam::DVec3;
     plan.states
         .iter()
         .map(|q| {
-            let f = forward(q);
-            let mut pts: Vec<DVec3> = f.links.iter().map(|t| t.translation).collect();
-            pts.push(f.flange.translation);
-            pts.push(f.tcp.translation);
-            pts
+            panda_chain(q)
+                .into_iter()
+                .map(glam::DVec3::from_array)
+                .collect()
         })
         .collect()
+}
+
+/// The arm's link chain at configuration `q`, world coordinates (metres): the base
+/// (`panda_link0`), each joint's frame origin, the flange and the TCP, in order along the arm.
+pub fn panda_chain(q: &[f64; 7]) -> Vec<[f64; 3]> {
+    use crate::domain::panda::kinematics::forward;
+    let f = forward(q);
+    let mut pts: Vec<[f64; 3]> = f.links.iter().map(|t| t.translation.to_array()).collect();
+    pts.push(f.flange.translation.to_array());
+    pts.push(f.tcp.translation.to_array());
+    pts
+}
+
+/// A Panda-Shelf problem as a picture needs it (world coordinates, metres): the scene's
+/// obstacles as the scene file writes them, each with its axis-aligned bounds, and the goal.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct PandaPicture {
+    /// The obstacles.
+    pub obstacles: Vec<PictureObstacle>,
+    /// The TCP's goal position.
+    pub goal: [f64; 3],
+    /// How near the TCP must come.
+    pub goal_tolerance: f64,
+}
+
+/// One obstacle of a [`PandaPicture`]: the scene file's fields (`type`, sizes, `xyz`, `rpy`,
+/// `name`) and the world box around it, `lo`..`hi`.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct PictureObstacle {
+    /// The obstacle as the scene has it.
+    #[serde(flatten)]
+    pub obstacle: crate::domain::panda::scene::Obstacle,
+    /// Its world bounds' low corner.
+    pub lo: [f64; 3],
+    /// Its world bounds' high corner.
+    pub hi: [f64; 3],
+}
+
+impl PandaPicture {
+    /// The picture of `domain`'s problem.
+    pub fn of(domain: &crate::domain::panda::PandaDomain) -> PandaPicture {
+        PandaPicture {
+            obstacles: domain
+                .scene()
+                .obstacles
+                .iter()
+                .map(|o| {
+                    let (lo, hi) = world_bounds(o);
+                    PictureObstacle {
+                        obstacle: o.clone(),
+                        lo: lo.to_array(),
+                        hi: hi.to_array(),
+                    }
+                })
+                .collect(),
+            goal: domain.goal_position().to_array(),
+            goal_tolerance: domain.config().goal_tolerance,
+        }
+    }
+}
+
+/// The world-axis-aligned bounds of an obstacle: the box around its local bounding box's
+/// eight corners (exact for a sphere and an unrotated box).
+fn world_bounds(o: &crate::domain::panda::scene::Obstacle) -> (glam::DVec3, glam::DVec3) {
+    use crate::domain::panda::scene::Obstacle;
+    use glam::DVec3;
+    let pose = o.pose();
+    let half = match o {
+        Obstacle::Box { size, .. } => DVec3::from_array(*size) * 0.5,
+        Obstacle::Cylinder { radius, height, .. } => DVec3::new(*radius, *radius, height / 2.0),
+        Obstacle::Sphere { radius, .. } => DVec3::splat(*radius),
+    };
+    let (mut lo, mut hi) = (DVec3::INFINITY, DVec3::NEG_INFINITY);
+    for c in 0..8 {
+        let corner = DVec3::new(
+            if c & 1 == 0 { -half.x } else { half.x },
+            if c & 2 == 0 { -half.y } else { half.y },
+            if c & 4 == 0 { -half.z } else { half.z },
+        );
+        let p = pose.transform_point3(corner);
+        lo = lo.min(p);
+        hi = hi.max(p);
+    }
+    (lo, hi)
 }
 
 /// Draws one view of [`panda_svg`] at `x0`: its frame and name, then, clipped to it, the
@@ -246,7 +328,7 @@ fn panda_view(
 }
 
 /// Draws one obstacle of a Panda scene through `map`: a sphere (and, in the top view, a
-/// cylinder) as a disc, anything else as the box around its projected bounding box's corners.
+/// cylinder) as a disc, anything else as its world bounds ([`world_bounds`]) projected.
 fn panda_obstacle(
     s: &mut String,
     o: &crate::domain::panda::scene::Obstacle,
@@ -255,7 +337,6 @@ fn panda_obstacle(
     map: &impl Fn(glam::DVec3) -> (f64, f64),
 ) {
     use crate::domain::panda::scene::Obstacle;
-    use glam::DVec3;
     let pose = o.pose();
     match o {
         Obstacle::Sphere { radius, .. } => {
@@ -276,28 +357,11 @@ fn panda_obstacle(
             );
         }
         _ => {
-            // Project the 8 corners of the bounding box and draw their hull's box.
-            let half = match o {
-                Obstacle::Box { size, .. } => DVec3::from_array(*size) * 0.5,
-                Obstacle::Cylinder { radius, height, .. } => {
-                    DVec3::new(*radius, *radius, height / 2.0)
-                }
-                Obstacle::Sphere { radius, .. } => DVec3::splat(*radius),
-            };
-            let (mut lo, mut hi) = (
-                (f64::INFINITY, f64::INFINITY),
-                (f64::NEG_INFINITY, f64::NEG_INFINITY),
-            );
-            for c in 0..8 {
-                let corner = DVec3::new(
-                    if c & 1 == 0 { -half.x } else { half.x },
-                    if c & 2 == 0 { -half.y } else { half.y },
-                    if c & 4 == 0 { -half.z } else { half.z },
-                );
-                let (u, v) = map(pose.transform_point3(corner));
-                lo = (lo.0.min(u), lo.1.min(v));
-                hi = (hi.0.max(u), hi.1.max(v));
-            }
+            // The world bounds, projected.
+            let (b_lo, b_hi) = world_bounds(o);
+            let (u0, v0) = map(b_lo);
+            let (u1, v1) = map(b_hi);
+            let (lo, hi) = ((u0.min(u1), v0.min(v1)), (u0.max(u1), v0.max(v1)));
             let fill = if o.name() == Some("table") {
                 "#d9cbb3"
             } else {

@@ -1,5 +1,6 @@
-"""PushT pictures from the domain's own geometry: a small RGB raster (what
-``PachsEnv.render()`` returns) and an SVG of a whole plan.
+"""Pictures from the domains' own geometry: small RGB rasters of a state (what
+``PachsEnv.render()`` returns: ``raster`` for PushT, ``toy_raster``, ``panda_raster``) and an SVG
+of a whole PushT plan.
 
     import pachs, pachs.draw
     problem = {"domain": "pusht", "instance": 0}
@@ -76,6 +77,85 @@ def raster(cfg: Mapping[str, Any], state: Sequence[float], size: int = 96) -> np
     r = cfg["physics"]["pusher_radius"]
     img[(px - s[0]) ** 2 + (py - s[1]) ** 2 <= max(r, (x1 - x0) / size) ** 2] = _PUSHER
     return img
+
+
+def _segment_distance(px: np.ndarray, py: np.ndarray, a: Sequence[float], b: Sequence[float]) -> np.ndarray:
+    """Each pixel's distance to the segment a-b."""
+    ax, ay = a
+    dx, dy = b[0] - ax, b[1] - ay
+    t = np.clip(((px - ax) * dx + (py - ay) * dy) / max(dx * dx + dy * dy, 1e-18), 0.0, 1.0)
+    return np.hypot(px - (ax + t * dx), py - (ay + t * dy))
+
+
+def _grid(x0: float, x1: float, y0: float, y1: float, size: int) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel centres of a (size, size) view of [x0, x1] x [y0, y1], +y up."""
+    xs = x0 + (np.arange(size) + 0.5) * (x1 - x0) / size
+    ys = y1 - (np.arange(size) + 0.5) * (y1 - y0) / size
+    return np.meshgrid(xs, ys)
+
+
+def toy_raster(cfg: Mapping[str, Any], state: Sequence[float], size: int = 96) -> np.ndarray:
+    """A (size, size, 3) uint8 picture of toy state ``[x, y]`` in the configuration ``cfg``
+    (``Env.picture()``): the box, the discs (grey), the goal disc (green), the point (red)."""
+    w, h = float(cfg["width"]), float(cfg["height"])
+    span = max(w, h)
+    px, py = _grid((w - span) / 2, (w + span) / 2, (h - span) / 2, (h + span) / 2, size)
+    img = np.full((size, size, 3), 255, dtype=np.uint8)
+    img[(px < 0) | (px > w) | (py < 0) | (py > h)] = (235, 235, 235)
+    for d in cfg["obstacles"]:
+        img[(px - d["x"]) ** 2 + (py - d["y"]) ** 2 <= d["r"] ** 2] = _OBSTACLE
+    (gx, gy), gr = cfg["goal"], cfg["goal_radius"]
+    img[(px - gx) ** 2 + (py - gy) ** 2 <= gr * gr] = _GOAL
+    x, y = float(state[0]), float(state[1])
+    r = max(0.015 * span, 1.5 * span / size)
+    img[(px - x) ** 2 + (py - y) ** 2 <= r * r] = _PUSHER
+    return img
+
+
+# The Panda's two views: (world axes drawn right and up, range [right min, right max, up min,
+# up max] in metres), top then side, one scale.
+_PANDA_VIEWS = ((0, 1, (-0.4, 1.1, -0.75, 0.75)), (0, 2, (-0.4, 1.1, -0.15, 1.35)))
+_TABLE = (217, 203, 179)
+_SHELF = (139, 111, 78)
+_ARM = (31, 78, 156)
+
+
+def panda_chain(q: Sequence[float]) -> np.ndarray:
+    """The arm's link chain at joint angles ``q`` (7): base, joint frames, flange, TCP, as an
+    (n, 3) array of world positions (metres)."""
+    return np.asarray(_native.panda_chain([float(v) for v in q]), dtype=np.float64)
+
+
+def panda_raster(picture: Mapping[str, Any], q: Sequence[float], size: int = 96) -> np.ndarray:
+    """A (size, 2 * size, 3) uint8 picture of the Panda at joint angles ``q`` in the problem
+    ``picture`` (``Env.picture()``): the top view (x right, y up) beside the side view (x right,
+    z up); obstacles as their world bounds (the table tan, left out of the top view, the shelf
+    brown; spheres as discs), the goal tolerance (green), the arm's link chain (blue) and the
+    TCP (red)."""
+    chain = panda_chain(q)
+    views = []
+    for a, b, (u0, u1, v0, v1) in _PANDA_VIEWS:
+        px, py = _grid(u0, u1, v0, v1, size)
+        img = np.full((size, size, 3), 255, dtype=np.uint8)
+        for o in picture["obstacles"]:
+            table = o.get("name") == "table"
+            if table and b == 1:
+                continue
+            if o["type"] == "sphere":
+                c, r = o["xyz"], o["radius"]
+                img[(px - c[a]) ** 2 + (py - c[b]) ** 2 <= r * r] = _OBSTACLE
+            else:
+                lo, hi = o["lo"], o["hi"]
+                img[(px >= lo[a]) & (px <= hi[a]) & (py >= lo[b]) & (py <= hi[b])] = _TABLE if table else _SHELF
+        g, tol = picture["goal"], picture["goal_tolerance"]
+        img[(px - g[a]) ** 2 + (py - g[b]) ** 2 <= tol * tol] = _GOAL
+        thick = max(0.025, 1.0 * (u1 - u0) / size)
+        for p0, p1 in zip(chain[:-1], chain[1:]):
+            img[_segment_distance(px, py, (p0[a], p0[b]), (p1[a], p1[b])) <= thick] = _ARM
+        t = chain[-1]
+        img[(px - t[a]) ** 2 + (py - t[b]) ** 2 <= (1.5 * thick) ** 2] = _PUSHER
+        views.append(img)
+    return np.concatenate(views, axis=1)
 
 
 def plan_svg(problem: Mapping[str, Any], states: np.ndarray, path: str | Path, title: str = "") -> Path:

@@ -64,23 +64,24 @@ def _spaces(env: Any) -> tuple[spaces.Box, spaces.Box]:
 
 
 class PachsEnv(gym.Env):
-    """One environment of a domain (see the module's docs). PushT renders ``rgb_array``: a
-    96x96 top view (``pachs.draw.raster``)."""
+    """One environment of a domain (see the module's docs). Each renders ``rgb_array``: PushT
+    and the toy a 96x96 top view (``pachs.draw.raster``, ``pachs.draw.toy_raster``), the Panda a
+    96x192 top and side view (``pachs.draw.panda_raster``)."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
     def __init__(self, domain: str = "pusht", variant: Optional[str] = None, horizon: Optional[int] = None,
                  render_mode: Optional[str] = None):
         super().__init__()
-        if render_mode not in (None, "rgb_array") or (render_mode and domain != "pusht"):
-            raise ValueError(f"render_mode {render_mode!r}: only PushT renders, as 'rgb_array'")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode {render_mode!r}: the environments render 'rgb_array'")
         self.domain = domain
         self.render_mode = render_mode
         self._problem = _problem_of(domain, variant)
         self._env = _native.Env(horizon)
         self._env.reset(json.dumps(self._problem(0)))
         self.observation_space, self.action_space = _spaces(self._env)
-        self._cfg: Optional[dict] = None
+        self._picture: Optional[dict] = None
         self._state = None
 
     def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
@@ -91,11 +92,8 @@ class PachsEnv(gym.Env):
             raise ValueError(f"options['problem'] is a {problem.get('domain')} problem; this environment is {self.domain}")
         obs, state = self._env.reset(json.dumps(problem))
         self._state = state
-        self._cfg = None
-        if self.render_mode == "rgb_array":
-            from . import draw
-
-            self._cfg = draw.config(problem)
+        # What render() draws the states on (the domain's own geometry, read once an episode).
+        self._picture = json.loads(self._env.picture()) if self.render_mode == "rgb_array" else None
         return obs, {"state": state, "problem": problem}
 
     def step(self, action):
@@ -106,11 +104,12 @@ class PachsEnv(gym.Env):
         return obs, float(reward), bool(terminated), bool(truncated), info
 
     def render(self):
-        if self.render_mode != "rgb_array" or self._cfg is None:
+        if self.render_mode != "rgb_array" or self._picture is None:
             return None
         from . import draw
 
-        return draw.raster(self._cfg, self._state)
+        draw_state = {"pusht": draw.raster, "toy": draw.toy_raster, "panda-shelf": draw.panda_raster}[self.domain]
+        return draw_state(self._picture, self._state)
 
 
 class PachsVectorEnv(VectorEnv):

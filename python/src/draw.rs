@@ -1,6 +1,7 @@
-//! What Python needs to draw a PushT problem: its whole configuration (workspace, goal,
-//! obstacles, the pusher's radius) and the T's two rectangles at a pose, from the domain's own
-//! geometry (so a picture cannot disagree with the physics).
+//! What Python needs to draw a problem: PushT's whole configuration (workspace, goal,
+//! obstacles, the pusher's radius) and the T's two rectangles at a pose, the Panda's link chain
+//! at a configuration, from the domains' own geometry (so a picture cannot disagree with the
+//! physics).
 
 use crate::{raise, BadRequestError};
 use pachs::domain::pusht::geometry::{t_polygons, Pose2};
@@ -73,4 +74,16 @@ pub fn t_polygons_at(x: f64, y: f64, yaw: f64) -> Vec<Vec<[f64; 2]>> {
         .iter()
         .map(|r| r.to_vec())
         .collect()
+}
+
+/// The Panda's link chain at configuration `q` (7 joint angles, radians): the base, each
+/// joint's frame origin, the flange and the TCP, world coordinates (metres).
+#[pyfunction]
+pub fn panda_chain(q: [f64; 7]) -> PyResult<Vec<[f64; 3]>> {
+    if q.iter().any(|v| !v.is_finite()) {
+        return Err(BadRequestError::new_err(format!(
+            "q must be 7 finite joint angles, got {q:?}"
+        )));
+    }
+    Ok(pachs::render::panda_chain(&q))
 }

@@ -45,6 +45,9 @@ trait Episode: Send + Sync {
     /// One step; the next observation is appended to `obs`.
     fn step(&mut self, action: &[f32], obs: &mut Vec<f32>) -> Step;
     fn distance_to_goal(&self) -> f64;
+    /// What a picture of the episode's problem needs (JSON): the toy's and PushT's
+    /// configurations, the Panda's [`pachs::render::PandaPicture`].
+    fn picture(&self) -> String;
 }
 
 struct Typed<D: Domain> {
@@ -60,7 +63,7 @@ struct Typed<D: Domain> {
 /// (observation length, action low, action high).
 type Spaces = (usize, Vec<f32>, Vec<f32>);
 
-impl<D: Domain> Episode for Typed<D> {
+impl<D: Domain + 'static> Episode for Typed<D> {
     fn spaces(&self) -> Spaces {
         let b = self.domain.action_bounds();
         (self.domain.observation_dim(), b.low, b.high)
@@ -108,6 +111,20 @@ impl<D: Domain> Episode for Typed<D> {
     fn distance_to_goal(&self) -> f64 {
         self.domain.distance_to_goal(&self.state)
     }
+    fn picture(&self) -> String {
+        use pachs::domain::{panda::PandaDomain, pusht::PushTDomain, toy::ToyDomain};
+        let any = &self.domain as &dyn std::any::Any;
+        let json = if let Some(d) = any.downcast_ref::<ToyDomain>() {
+            serde_json::to_string(d.config())
+        } else if let Some(d) = any.downcast_ref::<PushTDomain>() {
+            serde_json::to_string(d.config())
+        } else if let Some(d) = any.downcast_ref::<PandaDomain>() {
+            serde_json::to_string(&pachs::render::PandaPicture::of(d))
+        } else {
+            Ok("null".to_string())
+        };
+        json.expect("a picture serialises")
+    }
 }
 
 /// Builds a problem's episode (an episode owns its domain: a clone of the one the registry
@@ -140,6 +157,9 @@ fn start(cache: &ProblemCache, json: &str, horizon: Option<usize>) -> PyResult<B
         .map_err(|e| raise(e.into()))
 }
 
+/// An observation and the state it observes, as NumPy arrays.
+type ObsState<'py> = (Bound<'py, PyArray1<f32>>, Bound<'py, PyArray1<f64>>);
+
 /// One environment. `reset(problem_json)` starts an episode of that problem.
 #[pyclass(module = "pachs._native")]
 pub struct Env {
@@ -168,11 +188,7 @@ impl Env {
     }
 
     /// Starts an episode of `problem_json`; returns (observation, state).
-    fn reset<'py>(
-        &mut self,
-        py: Python<'py>,
-        problem_json: &str,
-    ) -> PyResult<(Bound<'py, PyArray1<f32>>, Bound<'py, PyArray1<f64>>)> {
+    fn reset<'py>(&mut self, py: Python<'py>, problem_json: &str) -> PyResult<ObsState<'py>> {
         let e = py.detach(|| start(&self.cache, problem_json, self.horizon))?;
         let out = (
             Array1::from(e.observe()).into_pyarray(py),
@@ -217,6 +233,12 @@ impl Env {
     /// (observation length, action low, action high) of the current episode.
     fn spaces(&self) -> PyResult<Spaces> {
         Ok(self.episode.as_ref().ok_or_else(not_reset)?.spaces())
+    }
+
+    /// What a picture of the current episode's problem needs, as JSON: the toy's or PushT's
+    /// configuration, or the Panda's obstacles (with world bounds) and goal.
+    fn picture(&self) -> PyResult<String> {
+        Ok(self.episode.as_ref().ok_or_else(not_reset)?.picture())
     }
 }
 

@@ -185,6 +185,7 @@ impl Planner {
     /// `backend`: `cpu`, `auto` (the GPU when one answers) or `wgpu`.
     #[new]
     #[pyo3(signature = (weights, layouts=None, backend="cpu", max_concurrent=64, max_time_limit_s=60.0, batch_invariant=false, cap_params=false))]
+    #[allow(clippy::too_many_arguments)] // Python's keyword arguments, one each
     fn new(
         py: Python<'_>,
         weights: BTreeMap<String, PathBuf>,
@@ -363,6 +364,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(draw::pusht_config, m)?)?;
     m.add_function(wrap_pyfunction!(draw::t_polygons_at, m)?)?;
     m.add_function(wrap_pyfunction!(draw::pusht_plan_svg, m)?)?;
+    m.add_function(wrap_pyfunction!(draw::panda_chain, m)?)?;
     m.add("PachsError", py.get_type::<PachsError>())?;
     m.add("BadRequestError", py.get_type::<BadRequestError>())?;
     m.add("DomainError", py.get_type::<DomainError>())?;

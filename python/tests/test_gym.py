@@ -20,8 +20,8 @@ IDS = [("pachs/PushT-v0", {"variant": "fixed"}), ("pachs/PushT-v0", {"variant": 
 
 @pytest.mark.parametrize("env_id, kw", IDS)
 def test_gymnasiums_checker_passes(env_id, kw):
-    env = gym.make(env_id, **kw)
-    check_env(env.unwrapped, skip_render_check=True)
+    env = gym.make(env_id, render_mode="rgb_array", **kw)
+    check_env(env.unwrapped)  # its render check included
 
 
 @pytest.mark.parametrize("env_id, kw", IDS)
