@@ -162,6 +162,71 @@ fn the_library_without_default_features_has_no_application_crates() {
     }
 }
 
+/// The Python wheel's build (`maturin build`, `-p pachs-python`) and the Rust test build
+/// (`cargo test --features wgpu`) ask for the same features of every crate they share but
+/// `pachs` itself, so in one target dir the wheel reuses the tests' compiled dependencies
+/// (python/Cargo.toml's alignment entries): a lock update or a new dependency that parts them
+/// fails here, not as twenty more minutes of CI.
+#[test]
+fn the_wheel_and_the_test_build_share_their_dependencies_features() {
+    use std::collections::{BTreeMap, BTreeSet};
+    let features = |args: &[&str]| -> BTreeMap<String, BTreeSet<String>> {
+        let out = Command::new(env!("CARGO"))
+            .args(["tree", "--locked", "--offline", "--prefix", "none"])
+            .args(["--format", "{p} [{f}]"])
+            .args(args)
+            .current_dir(crate::common::ROOT)
+            .output()
+            .expect("cargo runs");
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let mut m: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
+        for line in String::from_utf8(out.stdout).unwrap().lines() {
+            let (Some(open), Some(close)) = (line.rfind('['), line.rfind(']')) else {
+                continue;
+            };
+            let mut words = line.split_whitespace();
+            let (Some(name), Some(version)) = (words.next(), words.next()) else {
+                continue;
+            };
+            m.entry(format!("{name} {version}")).or_default().extend(
+                line[open + 1..close]
+                    .split(',')
+                    .filter(|f| !f.is_empty())
+                    .map(str::to_string),
+            );
+        }
+        m
+    };
+    let tests = features(&["--features", "wgpu", "-e", "normal,build,dev"]);
+    let wheel = features(&["-p", "pachs-python", "-e", "normal,build"]);
+    assert!(
+        wheel.contains_key("burn v0.22.1") && wheel.contains_key("pyo3 v0.30.1"),
+        "the wheel's tree was read: {:?}",
+        wheel.keys().take(5).collect::<Vec<_>>()
+    );
+    let parted: Vec<String> = wheel
+        .iter()
+        .filter(|(p, _)| !p.starts_with("pachs "))
+        .filter_map(|(p, f)| {
+            let t = tests.get(p)?;
+            (t != f).then(|| {
+                format!(
+                    "{p}: tests only {:?}, wheel only {:?}",
+                    t.difference(f).collect::<Vec<_>>(),
+                    f.difference(t).collect::<Vec<_>>()
+                )
+            })
+        })
+        .collect();
+    let shared = wheel.keys().filter(|p| tests.contains_key(*p)).count();
+    assert!(shared > 200, "{shared} crates shared");
+    assert!(parted.is_empty(), "features parted: {parted:#?}");
+}
+
 /// With no budget flag, every algorithm returns on its own: on the toy `wall` instance,
 /// which no rollout of the hand proposer solves, parallel rollout (which restarts until its
 /// budget ends) stops at the default edge budget.
