@@ -448,7 +448,11 @@ fn the_fast_validity_test_agrees_with_the_full_check() {
     for _ in 0..5000 {
         let q: [f64; 7] = std::array::from_fn(|i| rng.random_range(Q_MIN[i]..Q_MAX[i]));
         let full = checker.check(&q);
-        assert_eq!(checker.is_valid(&q), full.valid, "{q:?}: {full:?}");
+        assert_eq!(
+            checker.is_valid_reference(&q),
+            full.valid,
+            "{q:?}: {full:?}"
+        );
         if full.valid {
             valid += 1;
             assert!(full.min_clearance >= 0.0 && full.min_self_clearance >= 0.0);
@@ -460,6 +464,79 @@ fn the_fast_validity_test_agrees_with_the_full_check() {
         valid > 100 && invalid > 100,
         "{valid} valid, {invalid} invalid"
     );
+}
+
+/// The vectorised `f32` check against the scalar `f64` reference on the shelf scenes of four
+/// test instances: never valid where the reference finds a contact, and invalid where the
+/// reference passes only within `INFLATE` (plus rounding) of contact. Random configurations
+/// rarely come that near, so the boundary is also sought on purpose: bisecting segments from a
+/// valid configuration to a colliding one down to 1e-9 rad, the lanes must refuse the
+/// colliding end.
+#[test]
+fn the_vectorised_check_agrees_with_the_scalar_reference() {
+    use pachs::domain::panda::lanes::INFLATE;
+    let cfg = ShelfConfig::default();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+    let (mut valid, mut invalid, mut near) = (0, 0, 0);
+    let near_contact = |c: &pachs::domain::panda::collision::ConfigCheck| {
+        c.min_clearance.min(c.min_self_clearance) < 2.0 * INFLATE as f64
+    };
+    for inst in test_set(&cfg, 4) {
+        let domain = PandaDomain::shelf(&cfg, &inst).unwrap();
+        let checker = domain.checker();
+        let mut last_valid = None;
+        for _ in 0..4000 {
+            let q: [f64; 7] = std::array::from_fn(|i| rng.random_range(Q_MIN[i]..Q_MAX[i]));
+            let (fast, reference) = (checker.is_valid(&q), checker.is_valid_reference(&q));
+            if fast {
+                assert!(reference, "the lanes pass a contact: {q:?}");
+                valid += 1;
+                last_valid = Some(q);
+            } else if reference {
+                assert!(
+                    near_contact(&checker.check(&q)),
+                    "refused far from contact: {q:?}"
+                );
+            } else {
+                invalid += 1;
+                // The boundary between this and the last valid configuration.
+                let Some(free) = last_valid else { continue };
+                let (mut lo, mut hi) = (free, q);
+                for _ in 0..40 {
+                    let mid: [f64; 7] = std::array::from_fn(|i| 0.5 * (lo[i] + hi[i]));
+                    if checker.is_valid_reference(&mid) {
+                        lo = mid;
+                    } else {
+                        hi = mid;
+                    }
+                }
+                assert!(!checker.is_valid(&hi), "the lanes pass a contact: {hi:?}");
+                if !checker.is_valid(&lo) {
+                    assert!(near_contact(&checker.check(&lo)), "{lo:?}");
+                    near += 1;
+                }
+                assert_eq!(checker.all_valid(&[free, lo]), checker.is_valid(&lo));
+                assert!(!checker.all_valid(&[free, hi]));
+            }
+        }
+    }
+    assert!(
+        valid > 500 && invalid > 500,
+        "{valid} valid, {invalid} invalid"
+    );
+    println!("{valid} valid, {invalid} invalid, {near} boundary points refused within INFLATE");
+}
+
+#[test]
+fn an_edge_is_checked_at_every_interior_point_once_coarse_to_fine() {
+    use pachs::domain::panda::bisection_order;
+    assert!(bisection_order(1).is_empty());
+    assert_eq!(bisection_order(4), vec![2, 1, 3]);
+    for n in 1..70 {
+        let mut o = bisection_order(n);
+        o.sort_unstable();
+        assert_eq!(o, (1..n).collect::<Vec<_>>(), "n = {n}");
+    }
 }
 
 #[test]

@@ -1,6 +1,7 @@
 //! Collision checking of the arm (its sphere model) against a scene and against itself.
 
 use super::kinematics::{first_limit_violation, forward, Frames, DOF};
+use super::lanes::SphereLanes;
 use super::scene::{Prepared, Scene};
 use super::spheres::{Sphere, ARM_SPHERES, ARM_SPHERE_COUNT, BODIES, BODY_NAMES};
 use glam::DVec3;
@@ -70,6 +71,8 @@ pub struct CollisionChecker {
     bodies: Vec<(std::ops::Range<usize>, DVec3, f64)>,
     /// Body pairs checked for self-collision, each with its sphere pairs.
     body_pairs: Vec<(usize, usize)>,
+    /// The same model in `f32` lanes: what [`is_valid`](Self::is_valid) runs.
+    lanes: SphereLanes,
 }
 
 impl CollisionChecker {
@@ -129,6 +132,7 @@ impl CollisionChecker {
                 }
             }
         }
+        let lanes = SphereLanes::new(&spheres, scene, &body_pairs);
         CollisionChecker {
             obstacles,
             obstacle_names,
@@ -137,6 +141,7 @@ impl CollisionChecker {
             first_moving,
             bodies,
             body_pairs,
+            lanes,
         }
     }
 
@@ -159,8 +164,22 @@ impl CollisionChecker {
         self.self_pairs.len()
     }
 
-    /// Whether `q` is inside the limits and collision-free (stops at the first contact).
+    /// Whether `q` is inside the limits and collision-free (stops at the first contact): the
+    /// vectorised check ([`SphereLanes`]), which may refuse a configuration within 0.01 mm of
+    /// contact that [`is_valid_reference`](Self::is_valid_reference) passes, never the other way.
     pub fn is_valid(&self, q: &[f64; DOF]) -> bool {
+        self.lanes.is_valid(q)
+    }
+
+    /// Whether every configuration of `qs` is valid, checked in `qs`' order, stopping at the
+    /// first contact.
+    pub fn all_valid(&self, qs: &[[f64; DOF]]) -> bool {
+        self.lanes.all_valid(qs)
+    }
+
+    /// [`is_valid`](Self::is_valid) in scalar `f64`, sphere by sphere: the reference the
+    /// vectorised check is tested against.
+    pub fn is_valid_reference(&self, q: &[f64; DOF]) -> bool {
         if first_limit_violation(q).is_some() {
             return false;
         }

@@ -22,6 +22,7 @@ pub mod collision;
 pub mod execution;
 pub mod heuristic;
 pub mod kinematics;
+pub mod lanes;
 pub mod problem;
 pub mod proposer;
 pub mod scene;
@@ -192,20 +193,36 @@ impl PandaDomain {
         self.goal
     }
 
-    /// Whether the joint-space segment `a -> b` is valid (see the module docs).
+    /// Whether the joint-space segment `a -> b` is valid (see the module docs): its
+    /// configurations checked together ([`CollisionChecker::all_valid`]), the far end first
+    /// (most likely to fail), then the interior coarse to fine ([`bisection_order`]).
     pub fn segment_valid(&self, a: &[f64; DOF], b: &[f64; DOF]) -> bool {
         let max = (0..DOF).map(|i| (b[i] - a[i]).abs()).fold(0.0, f64::max);
         let n = ((max / self.cfg.check_resolution).ceil() as usize).max(1);
-        // Check the far end first (most likely to fail), then the interior.
-        if !self.checker.is_valid(b) {
-            return false;
-        }
-        (1..n).all(|k| {
+        let mut qs = Vec::with_capacity(n);
+        qs.push(*b);
+        qs.extend(bisection_order(n).into_iter().map(|k| {
             let t = k as f64 / n as f64;
-            let q: [f64; DOF] = std::array::from_fn(|i| a[i] + t * (b[i] - a[i]));
-            self.checker.is_valid(&q)
-        })
+            std::array::from_fn(|i| a[i] + t * (b[i] - a[i]))
+        }));
+        self.checker.all_valid(&qs)
     }
+}
+
+/// The interior points `1..n` of `n` equal steps, coarse to fine: the middle, then the middles
+/// of both halves, and so on (each exactly once).
+pub fn bisection_order(n: usize) -> Vec<usize> {
+    let mut out = Vec::with_capacity(n.saturating_sub(1));
+    let mut spans = std::collections::VecDeque::from([(0, n)]);
+    while let Some((lo, hi)) = spans.pop_front() {
+        if hi - lo >= 2 {
+            let mid = (lo + hi) / 2;
+            out.push(mid);
+            spans.push_back((lo, mid));
+            spans.push_back((mid, hi));
+        }
+    }
+    out
 }
 
 impl Domain for PandaDomain {

@@ -46,6 +46,9 @@ pub(crate) fn bench_panda(args: &PandaArgs) -> Result<(), String> {
         .map(|_| (0..7).map(|_| rng.random_range(-1.0f32..1.0)).collect())
         .collect();
     let (t_cfg, valid) = best_of(5, || qs.iter().filter(|q| checker.is_valid(q)).count());
+    let (t_cfg_ref, valid_ref) = best_of(5, || {
+        qs.iter().filter(|q| checker.is_valid_reference(q)).count()
+    });
     let (t_fk, _) = best_of(5, || {
         qs.iter()
             .map(|q| forward(q).tcp.translation.x as usize)
@@ -60,6 +63,27 @@ pub(crate) fn bench_panda(args: &PandaArgs) -> Result<(), String> {
             .filter(|(q, a)| pachs::domain::Domain::evaluate(&domain, q, a).valid)
             .count()
     });
+    // The same edges, every configuration through the scalar reference, in the old order (the
+    // far end, then the interior from the start).
+    let cfg = domain.config().clone();
+    let (t_edge_ref, valid_edges_ref) = best_of(5, || {
+        valid_qs
+            .iter()
+            .zip(&acts)
+            .filter(|(q, a)| {
+                let b: [f64; 7] =
+                    std::array::from_fn(|i| q[i] + (a[i] as f64).clamp(-1.0, 1.0) * cfg.max_step);
+                let max = (0..7).map(|i| (b[i] - q[i]).abs()).fold(0.0, f64::max);
+                let n = ((max / cfg.check_resolution).ceil() as usize).max(1);
+                checker.is_valid_reference(&b)
+                    && (1..n).all(|k| {
+                        let t = k as f64 / n as f64;
+                        let c: [f64; 7] = std::array::from_fn(|i| q[i] + t * (b[i] - q[i]));
+                        checker.is_valid_reference(&c)
+                    })
+            })
+            .count()
+    });
     let m = valid_qs.len().max(1) as f64;
     let algos = if instances > 0 {
         algorithm_rows(&shelf_cfg, instances)?
@@ -72,21 +96,28 @@ pub(crate) fn bench_panda(args: &PandaArgs) -> Result<(), String> {
         "valid_fraction": valid as f64 / qs.len() as f64,
         "fk_us": 1e6 * t_fk / qs.len() as f64,
         "config_check_us": 1e6 * t_cfg / qs.len() as f64,
+        "config_check_reference_us": 1e6 * t_cfg_ref / qs.len() as f64,
+        "valid_fraction_reference": valid_ref as f64 / qs.len() as f64,
         "edge_check_us": 1e6 * t_edge / m,
+        "edge_check_reference_us": 1e6 * t_edge_ref / m,
         "edge_valid_fraction": valid_edges as f64 / m,
+        "edge_valid_fraction_reference": valid_edges_ref as f64 / m,
         "spheres": pachs::domain::panda::spheres::ARM_SPHERES.len(),
         "obstacles": domain.scene().obstacles.len(),
         "self_pairs": checker.self_pair_count(),
-        "note": "random configurations within the limits against the shelf scene; best of 5 passes; edges are 0.05 rad max-norm steps checked every 0.01 rad",
+        "note": "random configurations within the limits against the shelf scene; best of 5 passes; edges are 0.05 rad max-norm steps checked every 0.01 rad; config_check_us and edge_check_us are the vectorised f32 checks the domain runs, the *_reference_us the scalar f64 checks they are tested against (the reference edge in the old order: far end, then from the start)",
     });
     if json {
         print_json(&out);
     } else {
         println!(
-            "FK {:.2} us, configuration check {:.2} us, edge check {:.2} us",
+            "FK {:.2} us, configuration check {:.2} us (scalar reference {:.2} us), edge check {:.2} us (reference {:.2} us), {} spheres",
             out["fk_us"].as_f64().unwrap_or(0.0),
             out["config_check_us"].as_f64().unwrap_or(0.0),
-            out["edge_check_us"].as_f64().unwrap_or(0.0)
+            out["config_check_reference_us"].as_f64().unwrap_or(0.0),
+            out["edge_check_us"].as_f64().unwrap_or(0.0),
+            out["edge_check_reference_us"].as_f64().unwrap_or(0.0),
+            out["spheres"]
         );
         for a in &algos {
             println!("{}: solved {}/{}, {:.2} edges/expansion, {:.0} edges per instance, {:.3} s per instance", a["algorithm"].as_str().unwrap_or(""), a["solved"], a["instances"], a["edges_per_expansion"].as_f64().unwrap_or(0.0), a["mean_edges_evaluated"].as_f64().unwrap_or(0.0), a["mean_planning_time_s"].as_f64().unwrap_or(0.0));
