@@ -1,17 +1,39 @@
 #!/usr/bin/env python3
 """Fit the Panda collision spheres of src/domain/panda/spheres.csv (dev-only; not run by CI).
 
-Needs `pip install example-robot-data trimesh numpy scipy`. Reads the collision meshes
-(link0..link7, hand) and the fingers' collision boxes of the Panda URDF that example-robot-data
-installs, samples points on their surfaces (in each link's own frame, which is the modified-DH
-frame of src/domain/panda/kinematics.rs), clusters them with k-means, and gives every cluster the
-sphere that contains all of its points, plus a margin. Then it checks coverage on a fresh,
-denser sample and prints the table's rows (CSV, with the coverage report as `#` comments; the
-file's provenance header above them is kept by hand). Nothing of the meshes is committed: only
-the fitted spheres (our own numbers).
+Needs `pip install example-robot-data==6.0.0 trimesh numpy scipy rtree`. The geometry is the
+Panda URDF's collision geometry as example-robot-data installs it: the meshes
+`meshes/collision/link0..link7.stl` and `hand.stl` (closed meshes of about 200-300 triangles, in
+each link's own frame, which is the modified-DH frame of src/domain/panda/kinematics.rs), and the
+fingers' collision boxes, swept over the whole finger travel (0 to 0.04 m along the hand's y).
+That is the finest collision geometry a registry package ships: ManiSkill 3.0.1 ships the same
+STL files (the same sizes) plus their convex hulls (`*.convex.stl`, coarser); the visual meshes
+(`meshes/visual/*.dae`, 10-30k triangles) are finer but are not closed, so they have no inside
+to fit spheres in or to measure excess from.
 
-Usage: python3 scripts/fit_panda_spheres.py > /tmp/spheres.csv
+The fit, per body (a link, or the hand with both swept fingers: the union of its parts):
+
+* every sphere is centred inside the body at a candidate point `c` of depth `d(c)` (the distance
+  to the surface) with radius `d(c) + DELTA`. The ball of radius `d(c)` lies inside the body, so
+  no point of the sphere is farther than DELTA from the body: the excess is at most DELTA;
+* candidates are points inside the body (a uniform sample of its bounding box, kept where
+  inside, and surface samples pushed inwards along their normals at several depths); a
+  candidate covers a surface sample within its radius minus SLACK (so that the surface between
+  samples is covered too);
+* spheres are chosen greedily, the candidate covering the most uncovered samples first, until
+  every sample is covered.
+
+Then it checks the fit on fresh samples: coverage of a fresh 40,000-point surface sample (the
+fraction inside some sphere of the body, which must be 100%), and the excess (points sampled on
+the surface of the sphere union, their distance to the body outside it: maximum and 95th
+percentile). It prints the table (CSV, the report as `#` comments; the file's provenance header
+above them is kept by hand) and writes the report as JSON where `--report` says.
+
+Usage: python3 scripts/fit_panda_spheres.py --report docs/panda_spheres.json > /tmp/spheres.csv
+       python3 scripts/fit_panda_spheres.py --measure src/domain/panda/spheres.csv   # any table
 """
+import argparse
+import json
 import math
 import os
 import sys
@@ -19,7 +41,7 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 import trimesh
-from scipy.cluster.vq import kmeans2
+from scipy.spatial import cKDTree
 
 ROOT = None
 for base in sys.path:
@@ -30,10 +52,10 @@ for base in sys.path:
 if ROOT is None:
     sys.exit("example-robot-data is not installed (pip install example-robot-data)")
 
-# Spheres per link: more where links are long.
-COUNTS = {0: 5, 1: 8, 2: 8, 3: 8, 4: 8, 5: 10, 6: 8, 7: 6, 8: 10}
-MARGIN = 0.004  # metres added to every radius (covers the mesh between samples)
-FINGER_OPENINGS = (0.0, 0.02, 0.04)  # cover the fingers at every opening
+DELTA = 0.0095  # metres: every sphere reaches at most this far beyond the body (target: 1 cm)
+SLACK = 0.0015  # metres: a sample counts as covered only this far inside a sphere
+FINGER_TRAVEL = 0.04  # metres: each finger slides 0..0.04 along the hand's +-y
+FINGER_JOINT_Z = 0.0584  # the finger joints' origin in the hand frame (URDF)
 
 
 def rpy_matrix(r, p, y):
@@ -44,10 +66,12 @@ def rpy_matrix(r, p, y):
     return rz @ ry @ rx
 
 
-def finger_points(n, rng):
-    """Surface samples of both fingers' collision boxes, in the hand frame."""
+def finger_parts():
+    """Both fingers' collision boxes in the hand frame, each swept over the finger's travel (a
+    box moved along y is the box lengthened by the travel, when it is not rotated about x or
+    z; the one tilted box is swept as the hull of its two end positions)."""
     tree = ET.parse(os.path.join(ROOT, "urdf", "panda.urdf"))
-    pts = []
+    parts = []
     for link, sign in (("panda_leftfinger", 1.0), ("panda_rightfinger", -1.0)):
         el = tree.find(f"link[@name='{link}']")
         for col in el.findall("collision"):
@@ -59,65 +83,156 @@ def finger_points(n, rng):
             xyz = np.array([float(v) for v in org.get("xyz").split()]) if org is not None else np.zeros(3)
             rpy = [float(v) for v in org.get("rpy").split()] if org is not None else [0, 0, 0]
             m = trimesh.creation.box(extents=size)
-            s = m.sample(n // 8, seed=int(rng.integers(1 << 30)))
-            s = s @ rpy_matrix(*rpy).T + xyz
-            for opening in FINGER_OPENINGS:
-                # finger joint: origin (0, 0, 0.0584) in the hand frame, sliding along +-y
-                pts.append(s + np.array([0.0, sign * opening, 0.0584]))
-    return np.vstack(pts)
+            m.apply_transform(np.vstack([np.hstack([rpy_matrix(*rpy), xyz[:, None]]), [0, 0, 0, 1]]))
+            ends = [m.vertices + np.array([0.0, sign * o, FINGER_JOINT_Z]) for o in (0.0, FINGER_TRAVEL)]
+            parts.append(trimesh.convex.convex_hull(np.vstack(ends)))
+    return parts
 
 
-def link_points(link, n, rng):
-    name = "hand" if link == 8 else f"link{link}"
-    mesh = trimesh.load(os.path.join(ROOT, "meshes", "collision", f"{name}.stl"))
-    pts = [mesh.sample(n, seed=int(rng.integers(1 << 30))), np.asarray(mesh.vertices)]
-    if link == 8:
-        pts.append(finger_points(n, rng))
-    return np.vstack(pts)
+def body_parts(body):
+    name = "hand" if body == 8 else f"link{body}"
+    parts = [trimesh.load(os.path.join(ROOT, "meshes", "collision", f"{name}.stl"))]
+    if body == 8:
+        parts += finger_parts()
+    return parts
 
 
-def fit(points, k, seed):
-    centers, labels = kmeans2(points, k, seed=seed, minit="++")
-    spheres = []
-    for i in range(k):
-        mine = points[labels == i]
-        if len(mine) == 0:
-            continue
-        # Shrink the enclosing sphere a little by moving the centre to the bounding-box middle.
-        c = 0.5 * (mine.min(axis=0) + mine.max(axis=0))
-        r = np.linalg.norm(mine - c, axis=1).max()
-        c2 = centers[i]
-        r2 = np.linalg.norm(mine - c2, axis=1).max()
-        if r2 < r:
-            c, r = c2, r2
-        spheres.append((c, r + MARGIN))
-    return spheres
+def depth(parts, pts):
+    """Signed distance to the body's surface, positive inside: the largest over its parts (the
+    ball of that radius lies inside one part, hence inside the body)."""
+    return np.max([trimesh.proximity.signed_distance(p, pts) for p in parts], axis=0)
 
 
-def coverage(points, spheres):
-    c = np.array([s[0] for s in spheres])
-    r = np.array([s[1] for s in spheres])
-    d = np.linalg.norm(points[:, None, :] - c[None, :, :], axis=2) - r[None, :]
-    worst = d.min(axis=1)
-    return float((worst <= 0).mean()), float(worst.max())
+def surface(parts, n, rng):
+    """About n points on the body's surface (area-weighted over the parts; the parts' points
+    inside another part are dropped), with their outward normals."""
+    areas = np.array([p.area for p in parts])
+    pts, nrm = [], []
+    for i, p in enumerate(parts):
+        k = max(64, int(n * areas[i] / areas.sum()))
+        s, f = trimesh.sample.sample_surface(p, k, seed=int(rng.integers(1 << 30)))
+        keep = np.ones(len(s), dtype=bool)
+        for j, q in enumerate(parts):
+            if j != i:
+                keep &= trimesh.proximity.signed_distance(q, s) < 1e-9
+        pts.append(s[keep])
+        nrm.append(p.face_normals[f][keep])
+    return np.vstack(pts), np.vstack(nrm)
+
+
+def candidates(parts, pts, nrm, rng):
+    lo = np.min([p.bounds[0] for p in parts], axis=0)
+    hi = np.max([p.bounds[1] for p in parts], axis=0)
+    box = lo + rng.random((6000, 3)) * (hi - lo)
+    inward = [pts[::4] - d * nrm[::4] for d in np.arange(0.002, 0.07, 0.004)]
+    c = np.vstack([box] + inward)
+    d = depth(parts, c)
+    keep = d > 0.0
+    return c[keep], d[keep]
+
+
+def greedy(pts, cand, radius):
+    """Greedy set cover of `pts` by the balls (cand, radius - SLACK)."""
+    tree = cKDTree(pts)
+    covers = [np.asarray(ix, dtype=np.int64) for ix in tree.query_ball_point(cand, radius - SLACK)]
+    uncovered = np.ones(len(pts), dtype=bool)
+    chosen = []
+    while uncovered.any():
+        gain = np.array([uncovered[ix].sum() for ix in covers])
+        best = int(gain.argmax())
+        if gain[best] == 0:
+            sys.exit(f"{int(uncovered.sum())} samples no candidate covers: add candidates")
+        chosen.append(best)
+        uncovered[covers[best]] = False
+    return chosen
+
+
+def union_surface(centres, radii, n_per, rng):
+    """Points on the surface of the union of the spheres (each sphere's surface sampled, the
+    points inside another sphere dropped)."""
+    out = []
+    for i, (c, r) in enumerate(zip(centres, radii)):
+        v = rng.normal(size=(n_per, 3))
+        p = c + r * v / np.linalg.norm(v, axis=1, keepdims=True)
+        inside = np.linalg.norm(p[:, None, :] - centres[None], axis=2) < radii[None] - 1e-9
+        inside[:, i] = False
+        out.append(p[~inside.any(axis=1)])
+    return np.vstack(out)
+
+
+def measure(body, parts, centres, radii, rng):
+    """Coverage of a fresh 40k-point surface sample and the excess of the sphere union."""
+    check, _ = surface(parts, 40000, rng)
+    dist = np.linalg.norm(check[:, None, :] - centres[None], axis=2) - radii[None]
+    covered = float((dist.min(axis=1) <= 0.0).mean())
+    worst_miss = float(max(dist.min(axis=1).max(), 0.0))
+    shell = union_surface(centres, radii, 400, rng)
+    excess = np.maximum(-depth(parts, shell), 0.0)
+    return {
+        "body": body,
+        "spheres": len(centres),
+        "coverage": covered,
+        "worst_miss_mm": 1000 * worst_miss,
+        "excess_max_mm": 1000 * float(excess.max()),
+        "excess_p95_mm": 1000 * float(np.percentile(excess, 95)),
+    }
+
+
+def fit_body(body, rng):
+    parts = body_parts(body)
+    pts, nrm = surface(parts, 30000, rng)
+    pts = np.vstack([pts] + [p.vertices for p in parts])
+    nrm = np.vstack([nrm] + [p.vertex_normals for p in parts])
+    cand, d = candidates(parts, pts, nrm, rng)
+    radius = d + DELTA
+    chosen = greedy(pts, cand, radius)
+    centres, radii = cand[chosen], radius[chosen]
+    # Rounded as the table writes them (centres to 0.1 mm, radii up to the next 0.1 mm), then
+    # checked on fresh samples.
+    centres, radii = np.round(centres, 4), np.ceil(radii * 1e4) / 1e4
+    return centres, radii, measure(body, parts, centres, radii, rng)
+
+
+def read_table(path):
+    rows = [l for l in open(path) if l.strip() and not l.startswith("#")][1:]
+    t = np.array([[float(v) for v in l.split(",")] for l in rows])
+    return {b: (t[t[:, 0] == b, 1:4], t[t[:, 0] == b, 4]) for b in range(9)}
 
 
 def main():
-    rng = np.random.default_rng(20261213)
-    rows = []
-    report = []
-    for link in range(9):
-        pts = link_points(link, 6000, rng)
-        spheres = fit(pts, COUNTS[link], seed=link + 1)
-        check = link_points(link, 40000, rng)
-        frac, worst = coverage(check, spheres)
-        report.append(f"# link {link}: {len(spheres)} spheres, covers {100 * frac:.3f}% of a fresh 40k-point sample (worst miss {1000 * max(worst, 0):.2f} mm)")
-        for c, r in spheres:
-            rows.append(f"{link},{c[0]:.4f},{c[1]:.4f},{c[2]:.4f},{r:.4f}")
-    print("\n".join(report))
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--report", help="write the coverage and excess report here (JSON)")
+    ap.add_argument("--measure", help="measure this sphere table (CSV) instead of fitting one")
+    ap.add_argument("--bodies", default="0-8", help="fit these bodies only (a trial), e.g. 1 or 1-3")
+    args = ap.parse_args()
+    lo, _, hi = args.bodies.partition("-")
+    bodies = range(int(lo), int(hi or lo) + 1)
+    # One generator per body: a body fits the same alone (--bodies) as in the full run.
+    rng_of = lambda body: np.random.default_rng([20261222, body])  # noqa: E731
+    if args.measure:
+        table = read_table(args.measure)
+        for body in bodies:
+            print(json.dumps(measure(body, body_parts(body), *table[body], rng_of(body))))
+        return
+    rows, report = [], []
+    for body in bodies:
+        centres, radii, r = fit_body(body, rng_of(body))
+        report.append(r)
+        for c, rad in zip(centres, radii):
+            rows.append(f"{body},{c[0]:.4f},{c[1]:.4f},{c[2]:.4f},{rad:.4f}")
+        print(f"body {body}: {r}", file=sys.stderr)
+    for r in report:
+        print(f"# link {r['body']}: {r['spheres']} spheres, covers {100 * r['coverage']:.3f}% of a fresh "
+              f"40k-point sample (worst miss {r['worst_miss_mm']:.2f} mm); excess max {r['excess_max_mm']:.1f} mm, "
+              f"p95 {r['excess_p95_mm']:.1f} mm")
     print("#")
     print("link,x,y,z,radius")
     print("\n".join(rows))
+    if args.report:
+        with open(args.report, "w") as f:
+            json.dump({"source": "example-robot-data 6.0.0, panda_description collision geometry",
+                       "delta_m": DELTA, "slack_m": SLACK, "bodies": report}, f, indent=1)
+            f.write("\n")
 
 
 if __name__ == "__main__":
