@@ -15,7 +15,8 @@ The fit, per body (a link, or the hand with both swept fingers: the union of its
 
 * every sphere is centred inside the body at a candidate point `c` of depth `d(c)` (the distance
   to the surface) with radius `d(c) + DELTA`. The ball of radius `d(c)` lies inside the body, so
-  no point of the sphere is farther than DELTA from the body: the excess is at most DELTA;
+  no point of the sphere is farther than DELTA from the body: the excess is at most DELTA (plus
+  the table's rounding, centres to 0.1 mm and radii up to the next 0.1 mm: about 0.2 mm);
 * candidates are points inside the body (a uniform sample of its bounding box, kept where
   inside, and surface samples pushed inwards along their normals at several depths); a
   candidate covers a surface sample within its radius minus SLACK (so that the surface between
@@ -29,7 +30,7 @@ the surface of the sphere union, their distance to the body outside it: maximum 
 percentile). It prints the table (CSV, the report as `#` comments; the file's provenance header
 above them is kept by hand) and writes the report as JSON where `--report` says.
 
-Usage: python3 scripts/fit_panda_spheres.py --report docs/panda_spheres.json > /tmp/spheres.csv
+Usage: python3 scripts/fit_panda_spheres.py --report docs/panda/spheres_fit.json > docs/panda/spheres_fit.csv
        python3 scripts/fit_panda_spheres.py --measure src/domain/panda/spheres.csv   # any table
 """
 import argparse

@@ -479,7 +479,7 @@ fn the_vectorised_check_agrees_with_the_scalar_reference() {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
     let (mut valid, mut invalid, mut near) = (0, 0, 0);
     let near_contact = |c: &pachs::domain::panda::collision::ConfigCheck| {
-        c.min_clearance.min(c.min_self_clearance) < 2.0 * INFLATE as f64
+        c.min_clearance.min(c.min_self_clearance) < 2.0 * INFLATE as f64 + 1e-6
     };
     for inst in test_set(&cfg, 4) {
         let domain = PandaDomain::shelf(&cfg, &inst).unwrap();

@@ -194,7 +194,7 @@ fn a_cleanrl_tuple_loads_directly_and_matches_pytorch() {
 fn tuples_the_loader_cannot_map_are_refused_with_the_conversion() {
     for (file, why) in [
         ("cleanrl_tuple_legacy.cleanrl_model", "pre-1.6"),
-        ("cleanrl_pair.pt", "[\"0\", \"1\"]"),
+        ("cleanrl_pair.pt", "of 2 entries"),
     ] {
         match &load_err(&fixture(file), Layout::Cleanrl) {
             WeightsError::Unsupported(m) => {

@@ -9,11 +9,11 @@
 //!
 //! How one configuration is checked ([`SphereLanes::is_valid`]):
 //!
-//! * each body's pose is composed with each obstacle's inverse pose once (one `f32` affine per
-//!   (obstacle, body)), and a body whose bounding sphere clears the obstacle is skipped;
+//! * a body whose bounding sphere clears an obstacle is skipped; otherwise its pose is composed
+//!   with the obstacle's inverse pose (one `f32` affine per such (obstacle, body));
 //! * otherwise its spheres, in the body's frame, are mapped into the obstacle's frame and
 //!   tested in lanes: a sphere of radius `r` centred at `p` touches a box of half extents `h`
-//!   when `|max(|p| - h, 0)|^2 < r^2` (no square root), a cylinder and a sphere likewise;
+//!   when `|max(|p| - h, 0)|^2 < r^2` (no square root; a cylinder and a sphere take one);
 //! * self-collision: the body pairs checked (non-adjacent, minus the skip list) whose bounding
 //!   spheres meet, each sphere of one against the lanes of the other.
 //!
@@ -35,14 +35,14 @@ const FAR: f32 = 1000.0;
 /// Added to every sphere's radius (metres, 0.01 mm): more than `f32` rounding moves a sphere
 /// (about 1e-6 m at the arm's reach), so the lanes never pass a configuration that the `f64`
 /// reference finds in contact; they refuse one the reference passes only within this of
-/// contact.
+/// contact. (An absolute margin: it holds for scenes within a few metres of the base, as the
+/// shelf is; obstacles tens of metres away would need a larger one.)
 pub const INFLATE: f32 = 1e-5;
 
-/// One obstacle prepared for lanes: its inverse pose (`f64`, composed with the body's pose
-/// before the conversion to `f32`) and its shape.
+/// One obstacle prepared for lanes: its inverse pose (`f32`) and its shape.
 #[derive(Clone, Debug)]
 struct LaneObstacle {
-    inv: DAffine3,
+    inv: Affine3A,
     shape: LaneShape,
 }
 
@@ -109,8 +109,8 @@ impl SphereLanes {
                         .fold(0.0, f64::max)
                         + INFLATE as f64;
                     l.bound_center = c.as_vec3();
-                    // Rounded up a little: the bound must hold in f32.
-                    l.bound_radius = (r * (1.0 + 1e-6) + 1e-6) as f32;
+                    // 0.02 mm more: the bound must hold through f32 rounding of the poses.
+                    l.bound_radius = (r + 2e-5) as f32;
                 }
                 l
             })
@@ -119,7 +119,7 @@ impl SphereLanes {
             .obstacles
             .iter()
             .map(|o| LaneObstacle {
-                inv: o.pose().inverse(),
+                inv: to_f32(&o.pose().inverse()),
                 shape: match o {
                     Obstacle::Box { size, .. } => LaneShape::Box {
                         half: size.map(|v| (v * 0.5) as f32),
@@ -146,53 +146,44 @@ impl SphereLanes {
         first_limit_violation(q).is_none() && self.frames_valid(&forward(q))
     }
 
-    /// Whether every configuration of `qs` is inside the limits and collision-free: all
-    /// forward kinematics first, then the checks in `qs`' order, stopping at the first
-    /// collision.
+    /// Whether every configuration of `qs` is inside the limits and collision-free: the
+    /// limits of all first, then each configuration's kinematics and checks in `qs`' order,
+    /// stopping at the first collision.
     pub fn all_valid(&self, qs: &[[f64; DOF]]) -> bool {
-        if qs.iter().any(|q| first_limit_violation(q).is_some()) {
-            return false;
-        }
-        let frames: Vec<Frames> = qs.iter().map(forward).collect();
-        frames.iter().all(|f| self.frames_valid(f))
+        qs.iter().all(|q| first_limit_violation(q).is_none())
+            && qs.iter().all(|q| self.frames_valid(&forward(q)))
     }
 
     /// The collision part of [`is_valid`](Self::is_valid) for given frames.
     fn frames_valid(&self, frames: &Frames) -> bool {
-        let poses: [DAffine3; BODIES] = std::array::from_fn(|b| body_pose(frames, b));
+        // Each body's pose and bounding-sphere centre, in f32, once.
+        let world: [Affine3A; BODIES] = std::array::from_fn(|b| to_f32(&body_pose(frames, b)));
+        let bound: [Vec3; BODIES] =
+            std::array::from_fn(|b| world[b].transform_point3(self.bodies[b].bound_center));
         // The base (body 0) is fixed on the table: not checked against the scene.
         for o in &self.obstacles {
             for (b, body) in self.bodies.iter().enumerate().skip(1) {
-                if body.count == 0 {
+                if body.count == 0
+                    || clears(o.shape, o.inv.transform_point3(bound[b]), body.bound_radius)
+                {
                     continue;
                 }
-                let m = to_f32(&(o.inv * poses[b]));
-                let c = m.transform_point3(body.bound_center);
-                if clears(o.shape, c, body.bound_radius) {
-                    continue;
-                }
-                if touches_obstacle(o.shape, &m, body) {
+                if touches_obstacle(o.shape, &(o.inv * world[b]), body) {
                     return false;
                 }
             }
         }
-        if self.body_pairs.is_empty() {
-            return true;
-        }
-        let world: [Affine3A; BODIES] = std::array::from_fn(|b| to_f32(&poses[b]));
         for &(i, j) in &self.body_pairs {
             let (bi, bj) = (&self.bodies[i], &self.bodies[j]);
-            if bi.count == 0 || bj.count == 0 {
-                continue;
-            }
-            let ci = world[i].transform_point3(bi.bound_center);
-            let cj = world[j].transform_point3(bj.bound_center);
             let reach = bi.bound_radius + bj.bound_radius;
-            if ci.distance_squared(cj) >= reach * reach {
+            if bi.count == 0
+                || bj.count == 0
+                || bound[i].distance_squared(bound[j]) >= reach * reach
+            {
                 continue;
             }
             // Body i's spheres in body j's frame, each against body j's lanes.
-            let m = to_f32(&(poses[j].inverse() * poses[i]));
+            let m = world[j].inverse() * world[i];
             for k in 0..bi.count {
                 let p = m.transform_point3(Vec3::new(bi.x[k], bi.y[k], bi.z[k]));
                 if sphere_touches_lanes(p, bi.r[k], bj) {
@@ -242,6 +233,7 @@ fn outside_squared(shape: LaneShape, x: f32, y: f32, z: f32) -> f32 {
 /// Whether any sphere of `body` (its frame), mapped by `m` into an obstacle's frame, touches
 /// the obstacle: [`LANES`] spheres per step.
 #[inline]
+#[allow(clippy::needless_range_loop)] // lane-indexed on purpose: the loop vectorises
 fn touches_obstacle(shape: LaneShape, m: &Affine3A, body: &BodyLanes) -> bool {
     let [c0, c1, c2] = [m.matrix3.x_axis, m.matrix3.y_axis, m.matrix3.z_axis];
     let t = m.translation;
@@ -268,6 +260,7 @@ fn touches_obstacle(shape: LaneShape, m: &Affine3A, body: &BodyLanes) -> bool {
 
 /// Whether the sphere `(p, r)` (in `body`'s frame) touches any of `body`'s spheres.
 #[inline]
+#[allow(clippy::needless_range_loop)] // lane-indexed on purpose: the loop vectorises
 fn sphere_touches_lanes(p: Vec3, r: f32, body: &BodyLanes) -> bool {
     for g in (0..body.x.len()).step_by(LANES) {
         let mut hit = [false; LANES];

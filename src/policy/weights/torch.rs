@@ -121,7 +121,21 @@ fn parse_cleanrl_tuple(path: &Path, found: &str) -> Result<Raw, WeightsError> {
         path: std::env::temp_dir().display().to_string(),
         reason: e.to_string(),
     })?;
-    rewrite_archive(path, copy.path()).map_err(malformed)?;
+    let out = copy.as_file().try_clone().map_err(|e| WeightsError::Io {
+        path: copy.path().display().to_string(),
+        reason: e.to_string(),
+    })?;
+    rewrite_archive(path, out).map_err(malformed)?;
+    let len = match PytorchReader::read_pickle_data(copy.path(), Some(WRAPPED_ROOT)) {
+        Ok(PickleValue::List(items)) => items.len(),
+        Ok(_) => 0,
+        Err(e) => return Err(convert(path, e)),
+    };
+    if len != CLEANRL_TUPLE_NAMES.len() {
+        return Err(unsupported(format!(
+            "{found} of {len} entries, not CleanRL's three"
+        )));
+    }
     let reader = PytorchReader::new(copy.path()).map_err(|e| convert(path, e))?;
     let mut roots: Vec<String> = reader
         .keys()
@@ -148,9 +162,9 @@ fn parse_cleanrl_tuple(path: &Path, found: &str) -> Result<Raw, WeightsError> {
     })
 }
 
-/// Copies the ZIP checkpoint at `from` to `to`, every entry byte for byte except `data.pkl`,
+/// Copies the ZIP checkpoint at `from` into `out`, every entry byte for byte except `data.pkl`,
 /// which [`wrap_tuple_root`] rewrites (stored uncompressed).
-fn rewrite_archive(from: &Path, to: &Path) -> Result<(), String> {
+fn rewrite_archive(from: &Path, out: std::fs::File) -> Result<(), String> {
     use std::io::{Read, Write};
     use zip::write::SimpleFileOptions;
     let file = std::fs::File::open(from).map_err(|e| e.to_string())?;
@@ -184,7 +198,6 @@ fn rewrite_archive(from: &Path, to: &Path) -> Result<(), String> {
         ));
     }
     let wrapped = wrap_tuple_root(&pickle)?;
-    let out = std::fs::File::create(to).map_err(|e| e.to_string())?;
     let mut writer = zip::ZipWriter::new(std::io::BufWriter::new(out));
     for i in 0..archive.len() {
         let entry = archive.by_index_raw(i).map_err(|e| e.to_string())?;
