@@ -100,33 +100,28 @@ fn plan_without_json_prints_a_summary() {
     assert!(text.contains("pachs on toy: solved"), "{text}");
 }
 
+/// `cargo tree --locked --offline --prefix none` of the workspace with `args`, as text.
+fn cargo_tree(args: &[&str]) -> String {
+    let out = Command::new(env!("CARGO"))
+        .args(["tree", "--locked", "--offline", "--prefix", "none"])
+        .args(args)
+        .current_dir(crate::common::ROOT)
+        .output()
+        .expect("cargo runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).unwrap()
+}
+
 /// A controller that embeds the library with `default-features = false` builds none of the
 /// application's crates: no command line (clap), progress bars (indicatif), plots (plotters)
 /// or HTTP service (axum, tokio, ureq) in its dependency tree.
 #[test]
 fn the_library_without_default_features_has_no_application_crates() {
-    let tree = |features: &[&str]| {
-        let out = Command::new(env!("CARGO"))
-            .args([
-                "tree",
-                "--locked",
-                "--offline",
-                "-e",
-                "normal",
-                "--prefix",
-                "none",
-            ])
-            .args(features)
-            .current_dir(crate::common::ROOT)
-            .output()
-            .expect("cargo runs");
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        String::from_utf8(out.stdout).unwrap()
-    };
+    let tree = |features: &[&str]| cargo_tree(&[&["-e", "normal"], features].concat());
     let crates = |t: &str| -> Vec<String> {
         t.lines()
             .filter_map(|l| l.split_whitespace().next().map(str::to_string))
@@ -171,20 +166,9 @@ fn the_library_without_default_features_has_no_application_crates() {
 fn the_wheel_and_the_test_build_share_their_dependencies_features() {
     use std::collections::{BTreeMap, BTreeSet};
     let features = |args: &[&str]| -> BTreeMap<String, BTreeSet<String>> {
-        let out = Command::new(env!("CARGO"))
-            .args(["tree", "--locked", "--offline", "--prefix", "none"])
-            .args(["--format", "{p} [{f}]"])
-            .args(args)
-            .current_dir(crate::common::ROOT)
-            .output()
-            .expect("cargo runs");
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        let text = cargo_tree(&[&["--format", "{p} [{f}]"], args].concat());
         let mut m: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
-        for line in String::from_utf8(out.stdout).unwrap().lines() {
+        for line in text.lines() {
             let (Some(open), Some(close)) = (line.rfind('['), line.rfind(']')) else {
                 continue;
             };
